@@ -1,0 +1,374 @@
+"""Target configurations ("formations"): loading, built-in shapes and validation.
+
+A formation is a configuration P = [p_1, ..., p_N] ∈ ℝ^{D×N} (the paper's Section II-A), stored
+here row-wise as an (N, D) array, plus an optional set of leaders. AFC needs the augmented
+configuration P̄ = [Pᵀ 1]ᵀ ∈ ℝ^{(D+1)×N} to have full row rank D+1 (the points affinely span ℝ^D)
+and N ≥ D+2 (otherwise the stress matrix, of rank N−D−1, is zero).
+
+The file format is JSON: ``{"name": ..., "dimension": D, "positions": [[x, y], ...],
+"leaders": [0, 1, 2]}``; only ``positions`` is required.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass
+from importlib import resources
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SUPPORTED_DIMENSIONS = (2, 3)
+
+
+class FormationError(ValueError):
+    """A configuration that cannot be used for affine formation control; the message names the
+    problem and the fix."""
+
+
+@dataclass(frozen=True, eq=False)
+class Formation:
+    """A validated target configuration.
+
+    positions: (N, D) array, row i is p_i. leaders: agent indices that follow a prescribed
+    maneuver (empty for a leaderless formation).
+    """
+
+    name: str
+    positions: np.ndarray
+    leaders: tuple[int, ...] = ()
+    source: str = ""
+    note: str = ""
+
+    def __post_init__(self) -> None:
+        positions = validate_positions(self.positions, self.name)
+        object.__setattr__(self, "positions", positions)
+        object.__setattr__(self, "leaders", validate_leaders(self.leaders, len(positions)))
+        positions.setflags(write=False)
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def followers(self) -> tuple[int, ...]:
+        return tuple(i for i in range(self.n) if i not in set(self.leaders))
+
+    @property
+    def augmented(self) -> np.ndarray:
+        """P̄ = [Pᵀ; 1ᵀ] ∈ ℝ^{(D+1)×N}."""
+        return augmented_configuration(self.positions)
+
+    def leaders_span(self) -> bool:
+        """True when the leaders affinely span ℝ^D (needed for a unique leader–follower target)."""
+        if not self.leaders:
+            return False
+        sub = augmented_configuration(self.positions[list(self.leaders)])
+        return int(np.linalg.matrix_rank(sub, tol=_rank_tol(sub))) == self.dim + 1
+
+    def with_leaders(self, leaders: tuple[int, ...] | list[int]) -> Formation:
+        return Formation(self.name, self.positions, tuple(leaders), self.source, self.note)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "name": self.name,
+            "dimension": self.dim,
+            "positions": self.positions.tolist(),
+            "leaders": list(self.leaders),
+        }
+        if self.source:
+            out["source"] = self.source
+        if self.note:
+            out["note"] = self.note
+        return out
+
+    @classmethod
+    def from_dict(cls, data: Any, name: str = "formation") -> Formation:
+        return formation_from_dict(data, name)
+
+
+def augmented_configuration(positions: np.ndarray) -> np.ndarray:
+    """P̄ = [Pᵀ; 1ᵀ] for positions given row-wise, shape (N, D) → (D+1, N)."""
+    positions = np.asarray(positions, dtype=float)
+    return np.vstack([positions.T, np.ones(positions.shape[0])])
+
+
+def _rank_tol(matrix: np.ndarray) -> float:
+    scale = max(1.0, float(np.abs(matrix).max(initial=0.0)))
+    return 1e-9 * scale * max(matrix.shape)
+
+
+def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
+    """Return positions as a float (N, D) array, or raise FormationError saying what is wrong."""
+    where = f"formation {name!r}"
+    if isinstance(positions, np.ndarray):
+        arr = positions.astype(float, copy=True)
+    else:
+        if not isinstance(positions, (list, tuple)) or not positions:
+            raise FormationError(
+                f"{where}: 'positions' must be a non-empty list of coordinate rows "
+                "like [[0, 0], [1, 0], ...]"
+            )
+        lengths = set()
+        for k, row in enumerate(positions):
+            if not isinstance(row, (list, tuple)):
+                raise FormationError(
+                    f"{where}: position {k} is {row!r}, not a list of coordinates; "
+                    "write each agent as [x, y] or [x, y, z]"
+                )
+            for c in row:
+                if isinstance(c, bool) or not isinstance(c, (int, float)):
+                    raise FormationError(
+                        f"{where}: position {k} has a non-numeric coordinate {c!r}; "
+                        "use plain numbers"
+                    )
+            lengths.add(len(row))
+        if len(lengths) != 1:
+            raise FormationError(
+                f"{where}: rows have different lengths {sorted(lengths)} (ragged); every "
+                "position needs the same number of coordinates"
+            )
+        arr = np.array(positions, dtype=float)
+    if arr.ndim != 2:
+        raise FormationError(f"{where}: positions must be an (N, D) array, got shape {arr.shape}")
+    n, dim = arr.shape
+    if dim not in SUPPORTED_DIMENSIONS:
+        raise FormationError(
+            f"{where}: dimension {dim} is not supported; give 2-D [x, y] or 3-D [x, y, z] rows"
+        )
+    bad = np.argwhere(~np.isfinite(arr))
+    if bad.size:
+        k = int(bad[0, 0])
+        raise FormationError(
+            f"{where}: position {k} is not finite ({arr[k].tolist()}); replace NaN/inf with "
+            "real coordinates"
+        )
+    if n < dim + 2:
+        raise FormationError(
+            f"{where}: {n} agents in {dim}-D; affine formation control needs at least "
+            f"D+2 = {dim + 2} agents (the stress matrix has rank N-D-1); add agents"
+        )
+    scale = max(1.0, float(np.ptp(arr, axis=0).max()))
+    diffs = arr[:, None, :] - arr[None, :, :]
+    dist = np.sqrt((diffs**2).sum(-1))
+    np.fill_diagonal(dist, np.inf)
+    i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
+    if dist[i, j] <= 1e-9 * scale:
+        a, b = sorted((int(i), int(j)))
+        raise FormationError(
+            f"{where}: agents {a} and {b} are at the same point {arr[a].tolist()}; every agent "
+            "needs its own position"
+        )
+    aug = augmented_configuration(arr)
+    centred = arr - arr.mean(axis=0)
+    sv = np.linalg.svd(centred, compute_uv=False)
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300) or np.linalg.matrix_rank(aug) < dim + 1:
+        shape = "collinear" if dim == 2 else "coplanar (or collinear)"
+        raise FormationError(
+            f"{where}: the points are {shape}, so they do not affinely span R^{dim} "
+            f"(P̄ has rank {int(np.linalg.matrix_rank(aug, tol=1e-9 * sv[0] * n))} < {dim + 1}); "
+            f"move at least one agent off that {'line' if dim == 2 else 'plane'}, or describe "
+            f"the formation in {dim - 1}-D"
+        )
+    return arr
+
+
+def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
+    if leaders is None:
+        return ()
+    if not isinstance(leaders, (list, tuple)):
+        raise FormationError(f"'leaders' must be a list of agent indices, got {leaders!r}")
+    out = []
+    for v in leaders:
+        if isinstance(v, bool) or not isinstance(v, (int, np.integer)):
+            raise FormationError(f"leader {v!r} is not an agent index; use integers 0..{n - 1}")
+        if not 0 <= int(v) < n:
+            raise FormationError(f"leader {v} is out of range; agents are numbered 0..{n - 1}")
+        out.append(int(v))
+    if len(set(out)) != len(out):
+        raise FormationError(f"leaders {out} contain a repeated index; list each leader once")
+    if len(out) == n:
+        raise FormationError("every agent is a leader; leave at least one follower")
+    return tuple(out)
+
+
+def formation_from_dict(data: Any, name: str = "formation") -> Formation:
+    if not isinstance(data, dict):
+        raise FormationError(
+            f"formation {name!r}: expected a JSON object with 'positions', got {type(data).__name__}"
+        )
+    if "positions" not in data:
+        raise FormationError(
+            f"formation {name!r}: missing 'positions' (a list of [x, y] or [x, y, z] rows)"
+        )
+    name = str(data.get("name", name))
+    positions = validate_positions(data["positions"], name)
+    declared = data.get("dimension")
+    if declared is not None and declared != positions.shape[1]:
+        raise FormationError(
+            f"formation {name!r}: 'dimension' is {declared!r} but the positions have "
+            f"{positions.shape[1]} coordinates; make them agree"
+        )
+    return Formation(
+        name=name,
+        positions=positions,
+        leaders=validate_leaders(data.get("leaders"), positions.shape[0]),
+        source=str(data.get("source", "")),
+        note=str(data.get("note", "")),
+    )
+
+
+def load_formation_file(path: str | Path) -> Formation:
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as exc:
+        raise FormationError(f"cannot read formation file {str(path)!r}: {exc.strerror}") from exc
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise FormationError(
+            f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}; "
+            "fix the syntax (the format is {\"positions\": [[x, y], ...]})"
+        ) from exc
+    return formation_from_dict(data, path.stem)
+
+
+# --- built-in shapes -------------------------------------------------------------------------
+
+
+def regular_polygon(n: int, radius: float = 1.0) -> Formation:
+    """Regular n-gon of given radius, vertex k at angle 2πk/n (nongeneric)."""
+    if n < 4:
+        raise FormationError(f"polygon:{n}: a regular polygon needs at least 4 vertices in 2-D")
+    if not radius > 0:
+        raise FormationError(f"polygon radius must be positive, got {radius}")
+    ang = 2 * np.pi * np.arange(n) / n
+    pos = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    return Formation(f"polygon-{n}", pos, source=f"regular {n}-gon of radius {radius:g}")
+
+
+def random_generic(n: int, dim: int = 2, seed: int = 0) -> Formation:
+    """n points drawn uniformly from [-1, 1]^dim (generic with probability one)."""
+    rng = np.random.default_rng(seed)
+    pos = rng.uniform(-1.0, 1.0, size=(n, dim))
+    return Formation(f"random-{n}-{dim}d-s{seed}", pos, source=f"uniform random, seed {seed}")
+
+
+def cube_with_centre(side: float = 2.0) -> Formation:
+    """The 8 vertices of a cube plus its centre (3-D, nongeneric, 9 agents)."""
+    h = side / 2
+    corners = [[x, y, z] for x in (-h, h) for y in (-h, h) for z in (-h, h)]
+    return Formation("cube", np.array([*corners, [0.0, 0.0, 0.0]]), source="cube with centre")
+
+
+def prism(k: int = 3, radius: float = 1.0, height: float = 2.0) -> Formation:
+    """Right prism over a regular k-gon (3-D, 2k agents)."""
+    if k < 3:
+        raise FormationError(f"prism:{k}: the base polygon needs at least 3 vertices")
+    ang = 2 * np.pi * np.arange(k) / k
+    base = radius * np.column_stack([np.cos(ang), np.sin(ang)])
+    pos = np.vstack(
+        [np.column_stack([base, np.full(k, -height / 2)]), np.column_stack([base, np.full(k, height / 2)])]
+    )
+    return Formation(f"prism-{k}", pos, source=f"right prism over a regular {k}-gon")
+
+
+def octahedron(radius: float = 1.0) -> Formation:
+    """Regular octahedron: ±r e_x, ±r e_y, ±r e_z (3-D, 6 agents)."""
+    pos = radius * np.vstack([np.eye(3), -np.eye(3)])
+    return Formation("octahedron", pos, source="regular octahedron")
+
+
+def grid(rows: int, cols: int, spacing: float = 1.0) -> Formation:
+    """rows × cols lattice in 2-D (nongeneric)."""
+    if rows < 2 or cols < 2 or rows * cols < 4:
+        raise FormationError(f"grid:{rows}x{cols}: needs at least 2 rows and 2 columns")
+    pos = spacing * np.array([[c, r] for r in range(rows) for c in range(cols)], dtype=float)
+    return Formation(f"grid-{rows}x{cols}", pos, source=f"{rows}x{cols} lattice")
+
+
+BUILTIN_HELP = """\
+Built-in formations:
+  polygon:N[:RADIUS]        regular N-gon (2-D), e.g. polygon:10:2
+  random:N:D[:seed=S]       N uniform random points in [-1,1]^D, e.g. random:8:2:seed=3
+  grid:RxC                  R-by-C lattice (2-D), e.g. grid:3x4
+  cube                      cube with centre (3-D, 9 agents)
+  prism[:K]                 prism over a regular K-gon (3-D, 2K agents)
+  octahedron                regular octahedron (3-D, 6 agents)
+  polygon-10 xiao-6 zhao-7  the paper's reference configurations
+Or a path to a JSON file {"positions": [[x, y], ...], "leaders": [...]}."""
+
+
+def reference_names() -> list[str]:
+    root = resources.files("designer") / "reference"
+    return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".json"))
+
+
+def _parse_spec_args(spec: str, parts: list[str]) -> tuple[list[str], dict[str, str]]:
+    positional, keyword = [], {}
+    for part in parts:
+        if "=" in part:
+            k, v = part.split("=", 1)
+            keyword[k.strip()] = v.strip()
+        else:
+            positional.append(part.strip())
+    return positional, keyword
+
+
+def _num(spec: str, text: str, kind: type = int) -> Any:
+    try:
+        value = kind(text)
+    except ValueError:
+        raise FormationError(
+            f"{spec!r}: {text!r} is not a valid {kind.__name__}; see --help for the syntax"
+        ) from None
+    if kind is float and not math.isfinite(value):
+        raise FormationError(f"{spec!r}: {text!r} must be finite")
+    return value
+
+
+def load_formation(spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None) -> Formation:
+    """Resolve a formation from a file path, a reference name or a built-in spec (see
+    ``BUILTIN_HELP``); ``leaders`` overrides the file's leaders."""
+    text = str(spec)
+    path = Path(text)
+    if path.suffix == ".json" or path.exists():
+        form = load_formation_file(path)
+    elif text in reference_names():
+        data = (resources.files("designer") / "reference" / f"{text}.json").read_text()
+        form = formation_from_dict(json.loads(data), text)
+    else:
+        kind, *rest = text.split(":")
+        pos, kw = _parse_spec_args(text, rest)
+        if kind == "polygon" and len(pos) in (1, 2):
+            form = regular_polygon(_num(text, pos[0]), _num(text, pos[1], float) if len(pos) > 1 else 1.0)
+        elif kind == "random" and len(pos) in (1, 2):
+            dim = _num(text, pos[1]) if len(pos) > 1 else 2
+            if dim not in SUPPORTED_DIMENSIONS:
+                raise FormationError(f"{text!r}: dimension {dim} is not supported; use 2 or 3")
+            form = random_generic(_num(text, pos[0]), dim, _num(text, kw.get("seed", "0")))
+        elif kind == "grid" and len(pos) == 1 and "x" in pos[0]:
+            r, c = pos[0].split("x", 1)
+            form = grid(_num(text, r), _num(text, c))
+        elif kind == "cube" and not pos:
+            form = cube_with_centre()
+        elif kind == "prism" and len(pos) <= 1:
+            form = prism(_num(text, pos[0]) if pos else 3)
+        elif kind == "octahedron" and not pos:
+            form = octahedron()
+        else:
+            raise FormationError(
+                f"unknown formation {text!r}: not a file and not a built-in (polygon:N, "
+                "random:N:D[:seed=S], grid:RxC, cube, prism[:K], octahedron, polygon-10, xiao-6, "
+                "zhao-7; see 'rigidswarm design --help')"
+            )
+    if leaders is not None:
+        form = form.with_leaders(tuple(leaders))
+    return form

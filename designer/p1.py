@@ -1,0 +1,369 @@
+"""Sparse stress design by the convex SDP P1 of Li, Leus & Rajan (Section III, eq. 10):
+
+    minimise_ω   c ∘ |ω| summed − α ψᵀω                 (10a; c = 1: the L1 norm)
+    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (10b)
+                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (10c)
+                 E ω = 0                                  (10d, eq. 8)
+
+with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 9), B̄ the incidence matrix
+of the candidate graph (complete by default) and E as in eq. (8). Defaults β = 1, γ = 0.1 and
+α = 1/‖ψ‖∞ (the upper end of the sparse range, eq. 11).
+
+Solver paths (all give the same optimum):
+- ``plain``: the paper's formulation as its code writes it: an explicit spectral-norm constraint
+  on the N×N matrix Ω (a 2N×2N LMI). Reference only; cost grows like N^6.
+- ``lmi``: since Ew = 0 puts the range of Ω in span Q, ‖Ω‖₂ ≤ β ⇔ Ψ diag(ω) Ψᵀ ⪯ βI: two LMIs of
+  size N−D−1.
+
+After the solve, weights below ``prune_tol``·max|ω| are dropped and the design is *polished* on
+the support S so that P is an exact equilibrium again (pruning alone breaks eq. 4):
+- ``project``: ω_S ← orthogonal projection of ω_S onto ker E_S (keeps P1's weights);
+- ``rate``: maximise λ_{D+2} subject to ‖Ω‖₂ ≤ β on S, parametrised in ker E_S (raises the
+  convergence rate on the same links);
+- ``none``: deliver the pruned weights as they are (the paper's code; may fail `check`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from designer.formations import Formation, augmented_configuration
+from designer.stress import (
+    Edge,
+    StressDesign,
+    check_stress,
+    complete_graph_edges,
+    design_from_weights,
+    incidence_matrix,
+    null_residual,
+    stress_matrix,
+)
+
+SOLVER_PATHS = ("lmi", "plain")
+POLISH_MODES = ("project", "rate", "none")
+DEFAULT_BETA = 1.0
+DEFAULT_GAMMA = 0.1
+DEFAULT_PRUNE_TOL = 1e-6
+
+
+class DesignError(ValueError):
+    """The design problem cannot be solved as posed; the message says what to change."""
+
+
+@dataclass(frozen=True, eq=False)
+class P1Data:
+    """The constant matrices of P1 for a configuration and a candidate edge set."""
+
+    positions: np.ndarray
+    edges: tuple[Edge, ...]
+    q: np.ndarray  # N × (N−D−1), orthonormal basis of ker P̄
+    incidence: np.ndarray  # B̄, N × M
+    psi_matrix: np.ndarray  # Ψ = QᵀB̄, (N−D−1) × M
+    psi: np.ndarray  # ψ = diag(ΨᵀΨ), M
+    e: np.ndarray  # E of eq. (8), N(D+1) × M
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def m(self) -> int:
+        return len(self.edges)
+
+    def restrict(self, mask: np.ndarray) -> P1Data:
+        """The same data on the candidate subset ``mask`` (Q does not depend on the edges)."""
+        idx = np.flatnonzero(mask)
+        return P1Data(
+            self.positions,
+            tuple(self.edges[k] for k in idx),
+            self.q,
+            self.incidence[:, idx],
+            self.psi_matrix[:, idx],
+            self.psi[idx],
+            self.e[:, idx],
+        )
+
+
+def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edge]) -> np.ndarray:
+    """E ∈ ℝ^{N(D+1)×M} of eq. (8): block row i is P̄ B̄ diag(b̄_i), so E ω = vec((Ω P̄ᵀ)ᵀ)."""
+    pbar = augmented_configuration(positions)
+    n, d1 = positions.shape[0], pbar.shape[0]
+    e = np.zeros((n * d1, len(edges)))
+    for k, (i, j) in enumerate(edges):
+        diff = pbar[:, i] - pbar[:, j]
+        e[i * d1 : (i + 1) * d1, k] += diff
+        e[j * d1 : (j + 1) * d1, k] -= diff
+    return e
+
+
+def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None = None) -> P1Data:
+    positions = np.asarray(positions, dtype=float)
+    n = positions.shape[0]
+    edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
+    q = scipy.linalg.null_space(augmented_configuration(positions))
+    b = incidence_matrix(n, edges)
+    psi_m = q.T @ b
+    return P1Data(positions, edges, q, b, psi_m, np.einsum("km,km->m", psi_m, psi_m),
+                  equilibrium_matrix(positions, edges))
+
+
+def recommended_alpha(data: P1Data) -> float:
+    """α = 1/‖ψ‖∞, the upper bound of the sparse range 0 < α < 1/‖ψ‖∞ (eq. 11)."""
+    return 1.0 / float(np.max(data.psi))
+
+
+def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
+    for name, v in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
+        if not np.isfinite(v):
+            raise DesignError(f"{name} = {v} is not a finite number")
+    if alpha <= 0:
+        raise DesignError(f"alpha = {alpha:g} must be > 0 (the weight of the convergence term)")
+    if gamma <= 0:
+        raise DesignError(
+            f"gamma = {gamma:g} must be > 0: it bounds λ_{{D+2}} from below and excludes ω = 0"
+        )
+    if beta <= gamma:
+        raise DesignError(
+            f"beta = {beta:g} must be larger than gamma = {gamma:g}: they bound λ_max and "
+            "λ_{D+2}, so beta <= gamma is infeasible; e.g. beta = 1, gamma = 0.1"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class P1Solution:
+    """A solver's raw answer to P1 on ``P1Data.edges`` (before pruning)."""
+
+    weights: np.ndarray
+    objective: float
+    status: str
+    solver: str
+    solve_time_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def _l1(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
+    c = np.ones(m) if l1_weights is None else np.asarray(l1_weights, dtype=float)
+    if c.shape != (m,) or np.any(c < 0) or not np.all(np.isfinite(c)):
+        raise DesignError("l1_weights must be one finite, non-negative number per candidate edge")
+    return c
+
+
+def _solve_cvxpy(problem: Any, solver: str) -> None:
+    import cvxpy as cp
+
+    try:
+        problem.solve(solver=solver)
+    except cp.error.SolverError as exc:
+        raise DesignError(f"the solver {solver} failed ({exc}); try --solver-path plain or SCS") from exc
+
+
+def solve_p1_cvxpy(
+    data: P1Data,
+    alpha: float,
+    beta: float,
+    gamma: float,
+    path: str = "lmi",
+    l1_weights: np.ndarray | None = None,
+    solver: str = "CLARABEL",
+) -> P1Solution:
+    """Solve P1 with cvxpy; ``path`` selects the spectral-norm constraint (see module doc)."""
+    import cvxpy as cp
+
+    c = _l1(l1_weights, data.m)
+    w = cp.Variable(data.m)
+    k = data.q.shape[1]
+    gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
+    cons = [gram >> gamma * np.eye(k), data.e @ w == 0]
+    if path == "plain":
+        cons.append(cp.sigma_max(data.incidence @ cp.diag(w) @ data.incidence.T) <= beta)
+    elif path == "lmi":
+        cons.append(gram << beta * np.eye(k))
+    else:
+        raise DesignError(f"unknown solver path {path!r}; choose one of {SOLVER_PATHS}")
+    prob = cp.Problem(cp.Minimize(c @ cp.abs(w) - alpha * data.psi @ w), cons)
+    t0 = time.perf_counter()
+    _solve_cvxpy(prob, solver)
+    elapsed = time.perf_counter() - t0
+    stats = prob.solver_stats
+    return P1Solution(
+        weights=np.asarray(w.value, dtype=float) if w.value is not None else np.full(data.m, np.nan),
+        objective=float(prob.value) if prob.value is not None else float("nan"),
+        status=str(prob.status),
+        solver=f"{solver} via cvxpy ({path})",
+        solve_time_s=elapsed,
+        info={"iterations": getattr(stats, "num_iters", None)},
+    )
+
+
+def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: bool) -> None:
+    if sol.status in ("infeasible", "infeasible_inaccurate"):
+        if restricted:
+            raise DesignError(
+                f"no valid stress exists on the allowed links with gamma = {gamma:g}, beta = "
+                f"{beta:g}: allow more links (larger range, fewer forbidden pairs) or lower gamma"
+            )
+        raise DesignError(
+            f"P1 is infeasible with gamma = {gamma:g}, beta = {beta:g}; lower gamma or raise beta"
+        )
+    if sol.status not in ("optimal", "optimal_inaccurate") or not np.all(np.isfinite(sol.weights)):
+        raise DesignError(
+            f"the solver ended with status {sol.status!r} and no usable answer; rescale the "
+            "formation (coordinates of order 1), loosen gamma/beta, or try --solver-path plain"
+        )
+
+
+def prune_mask(weights: np.ndarray, rel_tol: float = DEFAULT_PRUNE_TOL) -> np.ndarray:
+    """Support of ω: |ω_e| > rel_tol · max|ω| (relative, because weights scale with β)."""
+    weights = np.asarray(weights, dtype=float)
+    return np.abs(weights) > rel_tol * max(float(np.abs(weights).max(initial=0.0)), 1e-300)
+
+
+def project_to_equilibrium(e_support: np.ndarray, weights: np.ndarray) -> np.ndarray:
+    """Orthogonal projection of ω_S onto ker E_S, so that Ω P̄ᵀ = 0 holds to round-off."""
+    basis = scipy.linalg.null_space(e_support, rcond=1e-10)
+    return basis @ (basis.T @ weights)
+
+
+def maximise_rate_on_support(data: P1Data, beta: float, solver: str = "CLARABEL") -> np.ndarray | None:
+    """max t s.t. tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI, ω ∈ ker E_S (all edges of ``data``): the fastest
+    stress on the given links, λ_{D+2}/λ_max ≥ t/β. None when the support carries no stress."""
+    import cvxpy as cp
+
+    basis = scipy.linalg.null_space(data.e, rcond=1e-10)
+    if basis.shape[1] == 0:
+        return None
+    z = cp.Variable(basis.shape[1])
+    t = cp.Variable()
+    k = data.q.shape[1]
+    w = basis @ z
+    gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
+    prob = cp.Problem(cp.Maximize(t), [gram >> t * np.eye(k), gram << beta * np.eye(k)])
+    _solve_cvxpy(prob, solver)
+    if z.value is None or prob.status not in ("optimal", "optimal_inaccurate") or t.value <= 0:
+        return None
+    return basis @ np.asarray(z.value)
+
+
+def polish_support(
+    data: P1Data,
+    weights: np.ndarray,
+    mode: str = "project",
+    beta: float = DEFAULT_BETA,
+) -> np.ndarray | None:
+    """Make ω_S (weights on every edge of ``data``) an exact equilibrium; see module doc."""
+    if mode == "none":
+        return weights
+    if mode == "project":
+        return project_to_equilibrium(data.e, weights)
+    if mode == "rate":
+        polished = maximise_rate_on_support(data, beta)
+        return None if polished is None else project_to_equilibrium(data.e, polished)
+    raise DesignError(f"unknown polish mode {mode!r}; choose one of {POLISH_MODES}")
+
+
+def finish_design(
+    formation: Formation,
+    data: P1Data,
+    sol: P1Solution,
+    method: str,
+    params: dict[str, Any],
+    polish: str = "project",
+    prune_tol: float = DEFAULT_PRUNE_TOL,
+    beta: float = DEFAULT_BETA,
+    elapsed: float | None = None,
+    extra: dict[str, Any] | None = None,
+) -> StressDesign:
+    """Prune a raw solution, polish it on its support, verify it and package it (λ_max = 1)."""
+    t0 = time.perf_counter()
+    raw = sol.weights
+    mask = prune_mask(raw, prune_tol)
+    sub = data.restrict(mask)
+    raw_omega = stress_matrix(data.n, sub.edges, raw[mask])
+    raw_residual = null_residual(raw_omega, data.positions)
+    raw_eig = np.linalg.eigvalsh(raw_omega)
+    d = data.dim
+    before = {
+        "n_candidates": data.m,
+        "n_edges": int(mask.sum()),
+        "null_residual": raw_residual,
+        "convergence_ratio": float(raw_eig[d + 1] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
+        "lambda_min_ratio": float(raw_eig[0] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
+    }
+    polished = polish_support(sub, raw[mask], polish, beta)
+    if polished is None:
+        raise DesignError(
+            "after pruning, the remaining links carry no valid stress; lower --prune-tol"
+        )
+    edges = list(sub.edges)
+    if polish != "none":
+        # A polish can drive further weights to zero; those links are not needed.
+        keep = prune_mask(polished, prune_tol)
+        if not keep.all():
+            edges = [e for e, k in zip(edges, keep, strict=True) if k]
+            polished = project_to_equilibrium(sub.restrict(keep).e, polished[keep])
+    verdict = check_stress(stress_matrix(data.n, edges, polished), data.positions, edges, ())
+    if polish != "none" and not verdict.valid:
+        raise DesignError(
+            f"the polished design is not a valid stress ({verdict.explain()}); lower "
+            "--prune-tol or try --polish project"
+        )
+    total = (elapsed if elapsed is not None else sol.solve_time_s) + time.perf_counter() - t0
+    info = {"polish": polish, "prune_tol": prune_tol, "before_polish": before, **(extra or {})}
+    return design_from_weights(
+        formation,
+        edges,
+        polished,
+        method=method,
+        params=params,
+        solve_time_s=total,
+        solver={"name": sol.solver, "status": sol.status, "objective": sol.objective, **sol.info},
+        extra=info,
+    )
+
+
+def design_sparse_stress(
+    formation: Formation,
+    alpha: float | None = None,
+    beta: float = DEFAULT_BETA,
+    gamma: float = DEFAULT_GAMMA,
+    candidates: list[Edge] | tuple[Edge, ...] | None = None,
+    polish: str = "project",
+    prune_tol: float = DEFAULT_PRUNE_TOL,
+    solver_path: str = "lmi",
+    l1_weights: np.ndarray | None = None,
+) -> StressDesign:
+    """Solve P1 for ``formation`` and return a verified, normalised sparse stress design.
+
+    alpha None → 1/‖ψ‖∞ (eq. 11). ``candidates`` restricts the links (default: complete graph).
+    """
+    t0 = time.perf_counter()
+    if polish not in POLISH_MODES:
+        raise DesignError(f"unknown polish mode {polish!r}; choose one of {POLISH_MODES}")
+    data = p1_data(formation.positions, candidates)
+    if data.m == 0:
+        raise DesignError("the candidate set has no links; allow some links")
+    alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
+    validate_hyperparameters(alpha_used, beta, gamma)
+    sol = solve_p1_cvxpy(data, alpha_used, beta, gamma, solver_path, l1_weights)
+    _raise_for_status(sol, gamma, beta, candidates is not None)
+    params = {
+        "alpha": alpha_used,
+        "alpha_recommended": recommended_alpha(data),
+        "alpha_is_default": alpha is None,
+        "beta": beta,
+        "gamma": gamma,
+        "solver_path": solver_path,
+    }
+    return finish_design(
+        formation, data, sol, "p1", params, polish, prune_tol, beta,
+        elapsed=time.perf_counter() - t0,
+    )

@@ -1,0 +1,86 @@
+"""Figures of stress designs, in the style of the paper's Fig. 2–4 (matplotlib, Agg)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from designer.stress import StressDesign
+
+POSITIVE = "#1f77b4"  # ω > 0: attracting link
+NEGATIVE = "#d62728"  # ω < 0: repelling link
+
+
+def _pyplot() -> Any:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def draw_graph(ax: Any, design: StressDesign, title: str | None = None) -> None:
+    """The formation with its links: colour by sign of ω, width by |ω|, leaders as squares.
+    3-D formations are drawn in the (x, y) plane with z as marker shade."""
+    pos = design.formation.positions
+    w = np.abs(design.weights)
+    wmax = float(w.max(initial=1.0)) or 1.0
+    for (i, j), wij in zip(design.edges, design.weights, strict=True):
+        ax.plot(
+            [pos[i, 0], pos[j, 0]],
+            [pos[i, 1], pos[j, 1]],
+            color=POSITIVE if wij > 0 else NEGATIVE,
+            linewidth=0.5 + 3.0 * abs(wij) / wmax,
+            alpha=0.8,
+            zorder=1,
+        )
+    leaders = set(design.formation.leaders)
+    shade = pos[:, 2] if pos.shape[1] == 3 else np.zeros(len(pos))
+    for k, p in enumerate(pos):
+        ax.scatter(
+            p[0], p[1], s=140 if k in leaders else 90, marker="s" if k in leaders else "o",
+            c=[[0.15 + 0.3 * (shade[k] - shade.min()) / (np.ptp(shade) or 1.0)] * 3],
+            edgecolors="gold" if k in leaders else "white", linewidths=2, zorder=2,
+        )
+        ax.annotate(str(k), p[:2], color="white", fontsize=7, ha="center", va="center", zorder=3)
+    m = design.metrics
+    ax.set_title(title or f"{design.method}: {m.n_edges} edges, λ$_{{D+2}}$/λ$_{{max}}$ = "
+                 f"{m.convergence_ratio:.3f}", fontsize=9)
+    ax.set_aspect("equal")
+    ax.axis("off")
+
+
+def draw_eigenvalues(ax: Any, designs: Sequence[StressDesign], labels: Sequence[str]) -> None:
+    """Normalised eigenvalues λ_k/λ_max of each design against k (the paper's Fig. 3 right)."""
+    for design, label in zip(designs, labels, strict=True):
+        eig = np.asarray(design.metrics.eigenvalues)
+        lmax = eig[-1] if eig[-1] > 0 else 1.0
+        ax.plot(np.arange(1, len(eig) + 1), eig / lmax, marker="o", markersize=4, label=label)
+    if designs:
+        d = designs[0].formation.dim
+        ax.axvline(d + 2, color="grey", linestyle=":", linewidth=1)
+        ax.text(d + 2.1, 0.02, f"λ$_{{{d + 2}}}$", color="grey", fontsize=8)
+    ax.set_xlabel("k")
+    ax.set_ylabel("λ$_k$ / λ$_{max}$")
+    ax.set_ylim(-0.05, 1.05)
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7)
+
+
+def plot_design(design: StressDesign, path: str | Path) -> Path:
+    """Write a two-panel PNG: the graph and the normalised eigenvalues."""
+    plt = _pyplot()
+    fig, (ax_g, ax_e) = plt.subplots(1, 2, figsize=(9, 4.2), gridspec_kw={"width_ratios": [1.2, 1]})
+    draw_graph(ax_g, design)
+    draw_eigenvalues(ax_e, [design], [design.method])
+    fig.suptitle(f"{design.formation.name} (N = {design.formation.n}, D = {design.formation.dim})")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path

@@ -1,0 +1,328 @@
+"""Stress matrices: construction, the checks AFC needs, and the figures a user compares.
+
+Definitions follow the paper (Section II):
+- equilibrium stress (eq. 1): Σ_{(i,j)∈E} ω_ij (p_i − p_j) = 0 for every i;
+- stress matrix (eq. 2–3): Ω = B diag(ω) Bᵀ, B the N×M incidence matrix (column e = e_i − e_j);
+- AFC needs (Section II-C): Ω ⪰ 0, rank Ω = N − D − 1, Ω P̄ᵀ = 0 with P̄ = [Pᵀ 1]ᵀ;
+- convergence rate: λ_{D+2}(Ω) (leaderless), λ_min(Ω_ff) (leader–follower, Zhao 2018).
+
+Everything here is pure numpy: no solver, no network.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+
+from designer.formations import Formation, augmented_configuration
+
+Edge = tuple[int, int]
+
+# Relative tolerances of `check_stress` (relative to λ_max of Ω).
+PSD_TOL = 1e-9
+RANK_TOL = 1e-7
+NULL_TOL = 1e-8
+
+
+def complete_graph_edges(n: int) -> list[Edge]:
+    """All N(N−1)/2 pairs (i, j), i < j, in lexicographic order (the paper's candidate set)."""
+    return [(i, j) for i in range(n) for j in range(i + 1, n)]
+
+
+def incidence_matrix(n: int, edges: list[Edge] | tuple[Edge, ...]) -> np.ndarray:
+    """B ∈ ℝ^{N×M} with column e = e_i − e_j for edge e = (i, j)."""
+    b = np.zeros((n, len(edges)))
+    for e, (i, j) in enumerate(edges):
+        b[i, e] = 1.0
+        b[j, e] = -1.0
+    return b
+
+
+def stress_matrix(n: int, edges: list[Edge] | tuple[Edge, ...], weights: np.ndarray) -> np.ndarray:
+    """Ω = B diag(ω) Bᵀ (eq. 3): Ω_ij = −ω_ij on edges, Ω_ii = Σ_k ω_ik."""
+    omega = np.zeros((n, n))
+    for (i, j), w in zip(edges, np.asarray(weights, dtype=float), strict=True):
+        omega[i, j] -= w
+        omega[j, i] -= w
+        omega[i, i] += w
+        omega[j, j] += w
+    return omega
+
+
+def edges_from_matrix(omega: np.ndarray, rel_tol: float = 1e-12) -> tuple[list[Edge], np.ndarray]:
+    """Read (edges, ω) back from a stress matrix: ω_ij = −Ω_ij for |Ω_ij| > rel_tol·max|Ω|."""
+    omega = np.asarray(omega, dtype=float)
+    n = omega.shape[0]
+    thresh = rel_tol * max(np.abs(omega).max(), 1e-300)
+    edges = [(i, j) for i in range(n) for j in range(i + 1, n) if abs(omega[i, j]) > thresh]
+    return edges, np.array([-omega[i, j] for i, j in edges])
+
+
+def null_residual(omega: np.ndarray, positions: np.ndarray) -> float:
+    """‖Ω P̄ᵀ‖₂ / (‖Ω‖₂ ‖P̄‖₂): how far P is from being an equilibrium of Ω (0 is exact)."""
+    pbar = augmented_configuration(positions)
+    denom = np.linalg.norm(omega, 2) * np.linalg.norm(pbar, 2)
+    return float(np.linalg.norm(omega @ pbar.T, 2) / denom) if denom > 0 else float("inf")
+
+
+@dataclass(frozen=True)
+class StressMetrics:
+    """The figures of a stress matrix Ω for configuration P (all eigenvalues ascending)."""
+
+    n_agents: int
+    dimension: int
+    n_edges: int
+    eigenvalues: list[float]
+    lambda_min: float  # smallest eigenvalue: ≥ 0 up to round-off for a PSD Ω
+    lambda_d2: float  # λ_{D+2}: smallest nonzero eigenvalue, the convergence rate
+    lambda_max: float
+    convergence_ratio: float  # λ_{D+2}/λ_max
+    condition_number: float  # λ_max/λ_{D+2}
+    rank: int
+    expected_rank: int  # N − D − 1
+    null_residual: float  # ‖ΩP̄ᵀ‖₂/(‖Ω‖₂‖P̄‖₂)
+    max_degree: int
+    n_positive: int
+    n_negative: int
+    leaders: list[int] = field(default_factory=list)
+    leaders_span: bool | None = None  # do the leaders affinely span ℝ^D?
+    follower_lambda_min: float | None = None  # λ_min(Ω_ff): leader–follower rate
+
+    def to_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+def stress_metrics(
+    omega: np.ndarray,
+    positions: np.ndarray,
+    edges: list[Edge] | tuple[Edge, ...] | None = None,
+    leaders: tuple[int, ...] | list[int] = (),
+    rank_tol: float = RANK_TOL,
+) -> StressMetrics:
+    omega = np.asarray(omega, dtype=float)
+    positions = np.asarray(positions, dtype=float)
+    n, dim = positions.shape
+    if omega.shape != (n, n):
+        raise ValueError(f"stress matrix is {omega.shape}, expected ({n}, {n}) for {n} agents")
+    sym = (omega + omega.T) / 2
+    eig = np.linalg.eigvalsh(sym)
+    lmax = float(eig[-1])
+    scale = max(abs(lmax), abs(float(eig[0])), 1e-300)
+    rank = int(np.sum(np.abs(eig) > rank_tol * scale))
+    if edges is None:
+        edges, weights = edges_from_matrix(sym)
+    else:
+        weights = np.array([-sym[i, j] for i, j in edges])
+    degree = np.zeros(n, dtype=int)
+    for i, j in edges:
+        degree[i] += 1
+        degree[j] += 1
+    ld2 = float(eig[dim + 1]) if n > dim + 1 else 0.0
+    leaders = sorted(int(v) for v in leaders)
+    leaders_span = None
+    follower_min = None
+    if leaders:
+        sub = augmented_configuration(positions[leaders])
+        leaders_span = bool(np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, np.abs(sub).max())) == dim + 1)
+        followers = [i for i in range(n) if i not in set(leaders)]
+        if followers:
+            follower_min = float(np.linalg.eigvalsh(sym[np.ix_(followers, followers)])[0])
+    return StressMetrics(
+        n_agents=n,
+        dimension=dim,
+        n_edges=len(edges),
+        eigenvalues=[float(v) for v in eig],
+        lambda_min=float(eig[0]),
+        lambda_d2=ld2,
+        lambda_max=lmax,
+        convergence_ratio=ld2 / lmax if lmax > 0 else 0.0,
+        condition_number=lmax / ld2 if ld2 > 0 else float("inf"),
+        rank=rank,
+        expected_rank=n - dim - 1,
+        null_residual=null_residual(sym, positions),
+        max_degree=int(degree.max(initial=0)),
+        n_positive=int(np.sum(weights > 0)),
+        n_negative=int(np.sum(weights < 0)),
+        leaders=leaders,
+        leaders_span=leaders_span,
+        follower_lambda_min=follower_min,
+    )
+
+
+@dataclass(frozen=True)
+class StressCheck:
+    """Verdict of `check_stress`: ``valid`` and, when not, the reasons in plain words."""
+
+    valid: bool
+    reasons: tuple[str, ...]
+    metrics: StressMetrics
+
+    def __bool__(self) -> bool:
+        return self.valid
+
+    def explain(self) -> str:
+        return "valid stress for AFC" if self.valid else "; ".join(self.reasons)
+
+
+def check_stress(
+    omega: np.ndarray,
+    positions: np.ndarray,
+    edges: list[Edge] | tuple[Edge, ...] | None = None,
+    leaders: tuple[int, ...] | list[int] = (),
+    psd_tol: float = PSD_TOL,
+    rank_tol: float = RANK_TOL,
+    null_tol: float = NULL_TOL,
+) -> StressCheck:
+    """Is Ω a valid stress matrix for AFC of P? Symmetric, Ω1 = 0, ΩP̄ᵀ = 0 (eq. 4), Ω ⪰ 0 and
+    rank Ω = N − D − 1 (Theorem 1); with leaders, also Ω_ff ≻ 0 (leader–follower stability)."""
+    omega = np.asarray(omega, dtype=float)
+    m = stress_metrics(omega, positions, edges, leaders, rank_tol)
+    reasons = []
+    scale = max(abs(m.lambda_max), 1e-300)
+    asym = float(np.abs(omega - omega.T).max()) / scale
+    if asym > null_tol:
+        reasons.append(f"not symmetric (max |Ω−Ωᵀ| = {asym:.2e}·λ_max)")
+    if not np.all(np.isfinite(omega)):
+        reasons.append("contains NaN or inf")
+    if m.lambda_max <= 0:
+        reasons.append("has no positive eigenvalue (Ω = 0 or negative definite)")
+    if m.null_residual > null_tol:
+        reasons.append(
+            f"P is not an equilibrium: null residual ‖ΩP̄ᵀ‖/(‖Ω‖‖P̄‖) = {m.null_residual:.2e} > {null_tol:g}"
+        )
+    if m.lambda_min < -psd_tol * scale:
+        reasons.append(f"not PSD: smallest eigenvalue {m.lambda_min / scale:.3e}·λ_max < 0")
+    if m.rank != m.expected_rank:
+        reasons.append(
+            f"rank {m.rank} ≠ N−D−1 = {m.expected_rank}"
+            + (" (too few edges or stresses: the framework is not universally rigid)" if m.rank < m.expected_rank else "")
+        )
+    if leaders and m.follower_lambda_min is not None and m.follower_lambda_min <= psd_tol * scale:
+        reasons.append(
+            f"follower block Ω_ff is not positive definite (λ_min = {m.follower_lambda_min:.3e}); "
+            "the leaders must affinely span R^D"
+        )
+    return StressCheck(valid=not reasons, reasons=tuple(reasons), metrics=m)
+
+
+def _jsonable(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.floating, np.integer)):
+        return value.item()
+    if isinstance(value, float) and not np.isfinite(value):
+        return str(value)
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    return value
+
+
+@dataclass(frozen=True, eq=False)
+class StressDesign:
+    """A stress design: edges with weights, Ω (normalised to λ_max = 1 unless stated), the
+    metrics of `stress_metrics`, and how it was obtained."""
+
+    formation: Formation
+    method: str
+    params: dict[str, Any]
+    edges: tuple[Edge, ...]
+    weights: np.ndarray
+    metrics: StressMetrics
+    solve_time_s: float
+    solver: dict[str, Any]
+    normalisation: str = "lambda_max = 1"
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def omega(self) -> np.ndarray:
+        return stress_matrix(self.formation.n, self.edges, self.weights)
+
+    @property
+    def n_edges(self) -> int:
+        return len(self.edges)
+
+    def check(self, **tolerances: float) -> StressCheck:
+        return check_stress(
+            self.omega, self.formation.positions, self.edges, self.formation.leaders, **tolerances
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return _jsonable(
+            {
+                "formation": self.formation.to_dict(),
+                "method": self.method,
+                "params": self.params,
+                "normalisation": self.normalisation,
+                "edges": [[i, j, float(w)] for (i, j), w in zip(self.edges, self.weights, strict=True)],
+                "stress_matrix": self.omega,
+                "metrics": self.metrics.to_dict(),
+                "solve_time_s": self.solve_time_s,
+                "solver": self.solver,
+                "extra": self.extra,
+            }
+        )
+
+    def to_json(self, indent: int | None = 1) -> str:
+        return json.dumps(self.to_dict(), indent=indent)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> StressDesign:
+        form = Formation.from_dict(data["formation"])
+        edges = tuple((int(i), int(j)) for i, j, _ in data["edges"])
+        weights = np.array([float(w) for _, _, w in data["edges"]])
+        return design_from_weights(
+            form,
+            edges,
+            weights,
+            method=data["method"],
+            params=data.get("params", {}),
+            solve_time_s=float(data.get("solve_time_s", 0.0)),
+            solver=data.get("solver", {}),
+            normalise=False,
+            normalisation=data.get("normalisation", "lambda_max = 1"),
+            extra=data.get("extra", {}),
+        )
+
+    @classmethod
+    def from_json(cls, text: str) -> StressDesign:
+        return cls.from_dict(json.loads(text))
+
+
+def design_from_weights(
+    formation: Formation,
+    edges: list[Edge] | tuple[Edge, ...],
+    weights: np.ndarray,
+    method: str,
+    params: dict[str, Any] | None = None,
+    solve_time_s: float = 0.0,
+    solver: dict[str, Any] | None = None,
+    normalise: bool = True,
+    normalisation: str = "lambda_max = 1",
+    extra: dict[str, Any] | None = None,
+) -> StressDesign:
+    """Package edge weights as a StressDesign, scaling Ω to λ_max = 1 when ``normalise``."""
+    edges = tuple((int(min(i, j)), int(max(i, j))) for i, j in edges)
+    weights = np.asarray(weights, dtype=float).copy()
+    if normalise:
+        lmax = float(np.linalg.eigvalsh(stress_matrix(formation.n, edges, weights))[-1])
+        if lmax > 0:
+            weights /= lmax
+    omega = stress_matrix(formation.n, edges, weights)
+    metrics = stress_metrics(omega, formation.positions, edges, formation.leaders)
+    return StressDesign(
+        formation=formation,
+        method=method,
+        params=dict(params or {}),
+        edges=edges,
+        weights=weights,
+        metrics=metrics,
+        solve_time_s=float(solve_time_s),
+        solver=dict(solver or {}),
+        normalisation=normalisation if normalise or normalisation else "none",
+        extra=dict(extra or {}),
+    )
