@@ -201,7 +201,8 @@ def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
 def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     if not isinstance(data, dict):
         raise FormationError(
-            f"formation {name!r}: expected a JSON object with 'positions', got {type(data).__name__}"
+            f"formation {name!r}: expected a JSON object with 'positions', "
+            f"got {type(data).__name__}"
         )
     if "positions" not in data:
         raise FormationError(
@@ -235,7 +236,7 @@ def load_formation_file(path: str | Path) -> Formation:
     except json.JSONDecodeError as exc:
         raise FormationError(
             f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}; "
-            "fix the syntax (the format is {\"positions\": [[x, y], ...]})"
+            'fix the syntax (the format is {"positions": [[x, y], ...]})'
         ) from exc
     return formation_from_dict(data, path.stem)
 
@@ -275,7 +276,10 @@ def prism(k: int = 3, radius: float = 1.0, height: float = 2.0) -> Formation:
     ang = 2 * np.pi * np.arange(k) / k
     base = radius * np.column_stack([np.cos(ang), np.sin(ang)])
     pos = np.vstack(
-        [np.column_stack([base, np.full(k, -height / 2)]), np.column_stack([base, np.full(k, height / 2)])]
+        [
+            np.column_stack([base, np.full(k, -height / 2)]),
+            np.column_stack([base, np.full(k, height / 2)]),
+        ]
     )
     return Formation(f"prism-{k}", pos, source=f"right prism over a regular {k}-gon")
 
@@ -334,7 +338,9 @@ def _num(spec: str, text: str, kind: type = int) -> Any:
     return value
 
 
-def load_formation(spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None) -> Formation:
+def load_formation(
+    spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None
+) -> Formation:
     """Resolve a formation from a file path, a reference name or a built-in spec (see
     ``BUILTIN_HELP``); ``leaders`` overrides the file's leaders."""
     text = str(spec)
@@ -348,7 +354,9 @@ def load_formation(spec: str | Path, leaders: list[int] | tuple[int, ...] | None
         kind, *rest = text.split(":")
         pos, kw = _parse_spec_args(text, rest)
         if kind == "polygon" and len(pos) in (1, 2):
-            form = regular_polygon(_num(text, pos[0]), _num(text, pos[1], float) if len(pos) > 1 else 1.0)
+            form = regular_polygon(
+                _num(text, pos[0]), _num(text, pos[1], float) if len(pos) > 1 else 1.0
+            )
         elif kind == "random" and len(pos) in (1, 2):
             dim = _num(text, pos[1]) if len(pos) > 1 else 2
             if dim not in SUPPORTED_DIMENSIONS:

@@ -112,8 +112,15 @@ def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None =
     q = scipy.linalg.null_space(augmented_configuration(positions))
     b = incidence_matrix(n, edges)
     psi_m = q.T @ b
-    return P1Data(positions, edges, q, b, psi_m, np.einsum("km,km->m", psi_m, psi_m),
-                  equilibrium_matrix(positions, edges))
+    return P1Data(
+        positions,
+        edges,
+        q,
+        b,
+        psi_m,
+        np.einsum("km,km->m", psi_m, psi_m),
+        equilibrium_matrix(positions, edges),
+    )
 
 
 def recommended_alpha(data: P1Data) -> float:
@@ -163,7 +170,9 @@ def _solve_cvxpy(problem: Any, solver: str) -> None:
     try:
         problem.solve(solver=solver)
     except cp.error.SolverError as exc:
-        raise DesignError(f"the solver {solver} failed ({exc}); try --solver-path plain or SCS") from exc
+        raise DesignError(
+            f"the solver {solver} failed ({exc}); try --solver-path plain or SCS"
+        ) from exc
 
 
 def solve_p1_cvxpy(
@@ -195,7 +204,9 @@ def solve_p1_cvxpy(
     elapsed = time.perf_counter() - t0
     stats = prob.solver_stats
     return P1Solution(
-        weights=np.asarray(w.value, dtype=float) if w.value is not None else np.full(data.m, np.nan),
+        weights=np.asarray(w.value, dtype=float)
+        if w.value is not None
+        else np.full(data.m, np.nan),
         objective=float(prob.value) if prob.value is not None else float("nan"),
         status=str(prob.status),
         solver=f"{solver} via cvxpy ({path})",
@@ -233,7 +244,9 @@ def project_to_equilibrium(e_support: np.ndarray, weights: np.ndarray) -> np.nda
     return basis @ (basis.T @ weights)
 
 
-def maximise_rate_on_support(data: P1Data, beta: float, solver: str = "CLARABEL") -> np.ndarray | None:
+def maximise_rate_on_support(
+    data: P1Data, beta: float, solver: str = "CLARABEL"
+) -> np.ndarray | None:
     """max t s.t. tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI, ω ∈ ker E_S (all edges of ``data``): the fastest
     stress on the given links, λ_{D+2}/λ_max ≥ t/β. None when the support carries no stress."""
     import cvxpy as cp
@@ -364,6 +377,13 @@ def design_sparse_stress(
         "solver_path": solver_path,
     }
     return finish_design(
-        formation, data, sol, "p1", params, polish, prune_tol, beta,
+        formation,
+        data,
+        sol,
+        "p1",
+        params,
+        polish,
+        prune_tol,
+        beta,
         elapsed=time.perf_counter() - t0,
     )

@@ -42,14 +42,23 @@ def draw_graph(ax: Any, design: StressDesign, title: str | None = None) -> None:
     shade = pos[:, 2] if pos.shape[1] == 3 else np.zeros(len(pos))
     for k, p in enumerate(pos):
         ax.scatter(
-            p[0], p[1], s=140 if k in leaders else 90, marker="s" if k in leaders else "o",
+            p[0],
+            p[1],
+            s=140 if k in leaders else 90,
+            marker="s" if k in leaders else "o",
             c=[[0.15 + 0.3 * (shade[k] - shade.min()) / (np.ptp(shade) or 1.0)] * 3],
-            edgecolors="gold" if k in leaders else "white", linewidths=2, zorder=2,
+            edgecolors="gold" if k in leaders else "white",
+            linewidths=2,
+            zorder=2,
         )
         ax.annotate(str(k), p[:2], color="white", fontsize=7, ha="center", va="center", zorder=3)
     m = design.metrics
-    ax.set_title(title or f"{design.method}: {m.n_edges} edges, λ$_{{D+2}}$/λ$_{{max}}$ = "
-                 f"{m.convergence_ratio:.3f}", fontsize=9)
+    ax.set_title(
+        title
+        or f"{design.method}: {m.n_edges} edges, λ$_{{D+2}}$/λ$_{{max}}$ = "
+        f"{m.convergence_ratio:.3f}",
+        fontsize=9,
+    )
     ax.set_aspect("equal")
     ax.axis("off")
 

@@ -126,7 +126,9 @@ def stress_metrics(
     follower_min = None
     if leaders:
         sub = augmented_configuration(positions[leaders])
-        leaders_span = bool(np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, np.abs(sub).max())) == dim + 1)
+        leaders_span = bool(
+            np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, np.abs(sub).max())) == dim + 1
+        )
         followers = [i for i in range(n) if i not in set(leaders)]
         if followers:
             follower_min = float(np.linalg.eigvalsh(sym[np.ix_(followers, followers)])[0])
@@ -191,14 +193,19 @@ def check_stress(
         reasons.append("has no positive eigenvalue (Ω = 0 or negative definite)")
     if m.null_residual > null_tol:
         reasons.append(
-            f"P is not an equilibrium: null residual ‖ΩP̄ᵀ‖/(‖Ω‖‖P̄‖) = {m.null_residual:.2e} > {null_tol:g}"
+            "P is not an equilibrium: null residual ‖ΩP̄ᵀ‖/(‖Ω‖‖P̄‖) = "
+            f"{m.null_residual:.2e} > {null_tol:g}"
         )
     if m.lambda_min < -psd_tol * scale:
         reasons.append(f"not PSD: smallest eigenvalue {m.lambda_min / scale:.3e}·λ_max < 0")
     if m.rank != m.expected_rank:
         reasons.append(
             f"rank {m.rank} ≠ N−D−1 = {m.expected_rank}"
-            + (" (too few edges or stresses: the framework is not universally rigid)" if m.rank < m.expected_rank else "")
+            + (
+                " (too few edges or stresses: the framework is not universally rigid)"
+                if m.rank < m.expected_rank
+                else ""
+            )
         )
     if leaders and m.follower_lambda_min is not None and m.follower_lambda_min <= psd_tol * scale:
         reasons.append(
@@ -258,7 +265,9 @@ class StressDesign:
                 "method": self.method,
                 "params": self.params,
                 "normalisation": self.normalisation,
-                "edges": [[i, j, float(w)] for (i, j), w in zip(self.edges, self.weights, strict=True)],
+                "edges": [
+                    [i, j, float(w)] for (i, j), w in zip(self.edges, self.weights, strict=True)
+                ],
                 "stress_matrix": self.omega,
                 "metrics": self.metrics.to_dict(),
                 "solve_time_s": self.solve_time_s,

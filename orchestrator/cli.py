@@ -11,13 +11,9 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-COMMANDS = (
-    "orchestrator.cmd_design",
-)
+from orchestrator.errors import UserError
 
-
-class UserError(Exception):
-    """An error caused by the user's input; printed as one line, exit code 2."""
+COMMANDS = ("orchestrator.cmd_design",)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -22,60 +22,96 @@ FORMATION is a JSON file or a built-in:
 def parse_leaders(text: str | None) -> list[int] | None:
     if text is None:
         return None
-    from orchestrator.cli import UserError
+    from orchestrator.errors import UserError
 
     try:
         return [int(v) for v in text.split(",") if v.strip()]
     except ValueError:
-        raise UserError(f"--leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2") from None
+        raise UserError(
+            f"--leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2"
+        ) from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name (see above)")
-    p.add_argument("--alpha", type=float, default=None,
-                   help="weight of the convergence term; default 1/||psi||_inf (printed)")
+    p.add_argument(
+        "--alpha",
+        type=float,
+        default=None,
+        help="weight of the convergence term; default 1/||psi||_inf (printed)",
+    )
     p.add_argument("--beta", type=float, default=1.0, help="bound on ||Omega||_2 (default 1)")
-    p.add_argument("--gamma", type=float, default=0.1,
-                   help="lower bound on the nonzero eigenvalues (default 0.1)")
-    p.add_argument("--leaders", default=None,
-                   help="comma-separated leader indices (overrides the file's leaders)")
-    p.add_argument("--polish", choices=("project", "rate", "none"), default="project",
-                   help="after pruning: project onto exact equilibrium (default), maximise "
-                   "lambda_{D+2} on the found links (rate), or nothing (the paper's code)")
-    p.add_argument("--prune-tol", type=float, default=1e-6,
-                   help="drop weights below this fraction of the largest |w| (default 1e-6)")
-    p.add_argument("--solver-path", choices=("lmi", "plain"), default="lmi",
-                   help="lmi: two small LMIs (default); plain: explicit spectral norm (reference)")
+    p.add_argument(
+        "--gamma",
+        type=float,
+        default=0.1,
+        help="lower bound on the nonzero eigenvalues (default 0.1)",
+    )
+    p.add_argument(
+        "--leaders",
+        default=None,
+        help="comma-separated leader indices (overrides the file's leaders)",
+    )
+    p.add_argument(
+        "--polish",
+        choices=("project", "rate", "none"),
+        default="project",
+        help="after pruning: project onto exact equilibrium (default), maximise "
+        "lambda_{D+2} on the found links (rate), or nothing (the paper's code)",
+    )
+    p.add_argument(
+        "--prune-tol",
+        type=float,
+        default=1e-6,
+        help="drop weights below this fraction of the largest |w| (default 1e-6)",
+    )
+    p.add_argument(
+        "--solver-path",
+        choices=("lmi", "plain"),
+        default="lmi",
+        help="lmi: two small LMIs (default); plain: explicit spectral norm (reference)",
+    )
     p.add_argument("--out", type=Path, default=None, help="write the design as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of graph and eigenvalues")
 
 
-def summary(design) -> str:  # noqa: ANN001 - StressDesign, imported lazily
+def summary(design) -> str:
     m = design.metrics
     p = design.params
+    n_candidates = design.extra.get("before_polish", {}).get("n_candidates", "?")
     lines = [
         f"formation   {design.formation.name}: N = {m.n_agents}, D = {m.dimension}"
         + (f", leaders {m.leaders}" if m.leaders else ""),
-        f"alpha       {p['alpha']:.4g}" + (" (default 1/||psi||_inf)" if p.get("alpha_is_default") else
-                                           f" (recommended 1/||psi||_inf = {p['alpha_recommended']:.4g})"),
+        f"alpha       {p['alpha']:.4g}"
+        + (
+            " (default 1/||psi||_inf)"
+            if p.get("alpha_is_default")
+            else f" (recommended 1/||psi||_inf = {p['alpha_recommended']:.4g})"
+        ),
         f"beta/gamma  {p['beta']:g} / {p['gamma']:g}",
-        f"edges       {m.n_edges} of {design.extra.get('before_polish', {}).get('n_candidates', '?')}"
-        f" candidates ({m.n_positive} positive, {m.n_negative} negative), max degree {m.max_degree}",
+        f"edges       {m.n_edges} of {n_candidates} candidates ({m.n_positive} positive, "
+        f"{m.n_negative} negative), max degree {m.max_degree}",
         f"lambda      lambda_{m.dimension + 2}/lambda_max = {m.convergence_ratio:.4f}, "
         f"lambda_min = {m.lambda_min:.1e}, rank {m.rank} (N-D-1 = {m.expected_rank})",
         f"residual    ||Omega Pbar'|| / (||Omega|| ||Pbar||) = {m.null_residual:.1e}",
     ]
     if m.follower_lambda_min is not None:
-        lines.append(f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.4f}, "
-                     f"leaders span R^D: {m.leaders_span}")
+        lines.append(
+            f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.4f}, "
+            f"leaders span R^D: {m.leaders_span}"
+        )
     before = design.extra.get("before_polish")
     if before:
-        lines.append(f"polish      {design.extra['polish']}: before residual {before['null_residual']:.1e},"
-                     f" ratio {before['convergence_ratio']:.4f} -> after {m.null_residual:.1e},"
-                     f" {m.convergence_ratio:.4f}")
+        lines.append(
+            f"polish      {design.extra['polish']}: before residual {before['null_residual']:.1e},"
+            f" ratio {before['convergence_ratio']:.4f} -> after {m.null_residual:.1e},"
+            f" {m.convergence_ratio:.4f}"
+        )
     verdict = design.check()
-    lines.append(f"solve       {design.solve_time_s:.2f} s, {design.solver.get('name')} "
-                 f"status {design.solver.get('status')}")
+    lines.append(
+        f"solve       {design.solve_time_s:.2f} s, {design.solver.get('name')} "
+        f"status {design.solver.get('status')}"
+    )
     lines.append(f"check       {verdict.explain()}")
     return "\n".join(lines)
 
@@ -86,8 +122,13 @@ def run(args: argparse.Namespace) -> int:
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     design = design_sparse_stress(
-        formation, alpha=args.alpha, beta=args.beta, gamma=args.gamma, polish=args.polish,
-        prune_tol=args.prune_tol, solver_path=args.solver_path,
+        formation,
+        alpha=args.alpha,
+        beta=args.beta,
+        gamma=args.gamma,
+        polish=args.polish,
+        prune_tol=args.prune_tol,
+        solver_path=args.solver_path,
     )
     print(summary(design))
     if args.out:

@@ -1,0 +1,91 @@
+"""`rigidswarm design` as a user runs it: a real process, real solve, files on disk."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from designer.formations import augmented_configuration
+
+CLI = [sys.executable, "-m", "orchestrator.cli"]
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_design_writes_json_and_plot(tmp_path):
+    out, png = tmp_path / "d.json", tmp_path / "d.png"
+    res = run_cli("design", "polygon:10:2", "--alpha", "0.5", "--out", str(out), "--plot", str(png))
+    assert res.returncode == 0, res.stderr
+    assert "edges" in res.stdout and "alpha" in res.stdout and "valid stress" in res.stdout
+    data = json.loads(out.read_text())
+    for key in (
+        "formation",
+        "method",
+        "params",
+        "edges",
+        "stress_matrix",
+        "metrics",
+        "solve_time_s",
+        "solver",
+        "normalisation",
+    ):
+        assert key in data
+    assert data["params"]["alpha"] == 0.5 and data["params"]["beta"] == 1.0
+    omega = np.array(data["stress_matrix"])
+    pbar = augmented_configuration(np.array(data["formation"]["positions"]))
+    assert np.abs(omega @ pbar.T).max() < 1e-9
+    assert np.linalg.eigvalsh(omega)[-1] == pytest.approx(1.0)
+    assert all(0 <= i < j < 10 for i, j, _ in data["edges"])
+    assert data["metrics"]["n_edges"] == len(data["edges"]) == 15
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_default_alpha_is_printed():
+    res = run_cli("design", "xiao-6")
+    assert res.returncode == 0
+    assert "default 1/||psi||_inf" in res.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["nope"], "unknown formation"),
+        (["polygon:10", "--alpha", "-2"], "alpha"),
+        (["polygon:10", "--beta", "0.05"], "beta"),
+        (["polygon:10", "--leaders", "0,a"], "leaders"),
+        (["polygon:10", "--leaders", "0,99"], "out of range"),
+    ],
+)
+def test_bad_input_one_line_error(args, fragment):
+    res = run_cli("design", *args)
+    assert res.returncode != 0
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and fragment in lines[0]
+
+
+def test_malformed_file(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text('{"positions": [[0, 0], [1, 0]\n, [0, 1],, [1, 1]]}')
+    res = run_cli("design", str(bad))
+    assert res.returncode == 2 and "line 2" in res.stderr
+
+
+def test_help_explains_every_option():
+    res = run_cli("design", "--help")
+    for opt in (
+        "--alpha",
+        "--beta",
+        "--gamma",
+        "--leaders",
+        "--polish",
+        "--prune-tol",
+        "--solver-path",
+        "--out",
+        "--plot",
+        "polygon:N",
+    ):
+        assert opt in res.stdout

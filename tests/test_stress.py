@@ -1,0 +1,89 @@
+import numpy as np
+import pytest
+
+from designer.formations import load_formation
+from designer.stress import (
+    StressDesign,
+    check_stress,
+    complete_graph_edges,
+    design_from_weights,
+    edges_from_matrix,
+    incidence_matrix,
+    stress_matrix,
+)
+
+
+def test_stress_matrix_equals_incidence_form():
+    rng = np.random.default_rng(0)
+    edges = complete_graph_edges(6)
+    w = rng.normal(size=len(edges))
+    b = incidence_matrix(6, edges)
+    assert np.allclose(stress_matrix(6, edges, w), b @ np.diag(w) @ b.T)
+    e2, w2 = edges_from_matrix(stress_matrix(6, edges, w))
+    assert e2 == edges and np.allclose(w2, w)
+
+
+def _exact_stress(spec):
+    """Ω = Q Qᵀ: a valid (dense) stress for any configuration, built without any solver."""
+    import scipy.linalg
+
+    f = load_formation(spec)
+    q = scipy.linalg.null_space(f.augmented)
+    return f, q @ q.T
+
+
+@pytest.mark.parametrize("spec", ["polygon-10", "xiao-6", "cube", "random:9:3:seed=2"])
+def test_check_accepts_projector_stress(spec):
+    f, omega = _exact_stress(spec)
+    verdict = check_stress(omega, f.positions)
+    assert verdict.valid, verdict.explain()
+    assert verdict.metrics.rank == f.n - f.dim - 1
+    assert verdict.metrics.convergence_ratio == pytest.approx(1.0)
+
+
+def test_check_rejects_and_explains():
+    f, omega = _exact_stress("polygon-10")
+    bad_psd = omega - 0.5 * np.outer(np.ones(10), np.ones(10)) / 10 + omega @ omega * 0
+    assert not check_stress(-omega, f.positions).valid
+    assert "not PSD" in check_stress(-omega, f.positions).explain()
+    # a Laplacian: PSD but rank N−1 and P not an equilibrium
+    lap = stress_matrix(10, complete_graph_edges(10), np.ones(45))
+    verdict = check_stress(lap, f.positions)
+    assert not verdict.valid
+    assert any("equilibrium" in r for r in verdict.reasons)
+    assert any("rank 9" in r for r in verdict.reasons)
+    # removing one positively stressed link of a valid stress (a link failure) breaks it
+    edges, w = edges_from_matrix(omega)
+    k = int(np.argmax(w))
+    broken = omega - w[k] * np.outer(
+        np.eye(10)[edges[k][0]] - np.eye(10)[edges[k][1]],
+        np.eye(10)[edges[k][0]] - np.eye(10)[edges[k][1]],
+    )
+    assert not check_stress(broken, f.positions).valid
+    assert not check_stress(bad_psd + np.eye(10), f.positions).valid
+
+
+def test_follower_block_metrics():
+    f, omega = _exact_stress("zhao-7")
+    m = check_stress(omega, f.positions, leaders=f.leaders).metrics
+    assert m.leaders_span is True
+    followers = [3, 4, 5, 6]
+    assert m.follower_lambda_min == pytest.approx(
+        np.linalg.eigvalsh(omega[np.ix_(followers, followers)])[0]
+    )
+    assert m.follower_lambda_min > 0
+
+
+def test_design_json_round_trip():
+    f, omega = _exact_stress("xiao-6")
+    edges, w = edges_from_matrix(omega)
+    d = design_from_weights(f, edges, 3.0 * w, method="projector", params={"k": 1})
+    assert d.metrics.lambda_max == pytest.approx(1.0)  # normalised
+    back = StressDesign.from_json(d.to_json())
+    assert back.edges == d.edges and np.allclose(back.weights, d.weights)
+    assert back.metrics == d.metrics
+    assert back.formation.leaders == f.leaders
+    data = d.to_dict()
+    assert data["normalisation"] == "lambda_max = 1"
+    assert np.allclose(np.array(data["stress_matrix"]), d.omega)
+    assert all(i < j for i, j, _ in data["edges"])
