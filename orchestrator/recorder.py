@@ -1,0 +1,240 @@
+"""The Rerun recording of a run (rerun-sdk 0.41): what the swarm did, frame by frame.
+
+Entities (2-D formations use Points2D/LineStrips2D, 3-D ones the 3-D archetypes):
+
+| entity                  | archetype      | content                                             |
+|-------------------------|----------------|-----------------------------------------------------|
+| ``swarm/agents``        | Points         | positions z_i, labels "i" (leaders "L i"), leaders  |
+|                         |                | gold and larger, followers blue                     |
+| ``swarm/target``        | Points         | the target: A(t)P + b(t), or the nearest affine     |
+|                         |                | image of P (leaderless)                             |
+| ``swarm/edges/positive``| LineStrips     | active links with ω_ij > 0 (blue)                   |
+| ``swarm/edges/negative``| LineStrips     | active links with ω_ij < 0 (red)                    |
+| ``swarm/edges/failed``  | LineStrips     | links that are cut, dead or removed (grey, labelled)|
+| ``metrics/tracking_error``, ``metrics/log10_tracking_error`` | Scalars                  |
+| ``epoch/number``, ``epoch/edges``, ``epoch/rate`` | Scalars: the rate is λ_{D+2}, or        |
+|                         |                | λ_min(Ω_ff) with leaders                            |
+| ``events``              | TextLog        | faults, epochs, deaths, exits                       |
+
+Timelines: ``step`` (control step k) and ``sim_time`` (t_k = k·dt, seconds). The file is written
+incrementally (`rr.RecordingStream.save`) and flushed about once a second, so a killed run still
+leaves a stream-readable file; closing the recorder writes the footer that ``rerun rrd verify``
+wants. `rrd_contents` reads a file back with ``rerun.chunk.RrdReader``.
+"""
+
+from __future__ import annotations
+
+import shutil
+import subprocess
+import sys
+import time
+import warnings
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import Any
+
+import numpy as np
+
+APPLICATION_ID = "rigidswarm"
+LEADER = (230, 170, 20)
+FOLLOWER = (40, 110, 200)
+TARGET = (150, 150, 150, 120)
+POSITIVE = (31, 119, 180)
+NEGATIVE = (214, 39, 40)
+FAILED = (90, 90, 90)
+LEVELS = ("INFO", "WARN", "ERROR", "DEBUG")
+
+Edge = tuple[int, int]
+
+
+def _rr() -> Any:
+    import rerun as rr
+
+    return rr
+
+
+def _blueprint(dim: int) -> Any:
+    import rerun.blueprint as rrb
+
+    spatial = rrb.Spatial2DView if dim == 2 else rrb.Spatial3DView
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            spatial(origin="/swarm", name="swarm"),
+            rrb.Vertical(
+                rrb.TimeSeriesView(origin="/metrics", name="tracking error"),
+                rrb.TimeSeriesView(origin="/epoch", name="epochs"),
+                rrb.TextLogView(origin="/events", name="events"),
+            ),
+            column_shares=[3, 2],
+        ),
+        collapse_panels=True,
+    )
+
+
+class RunRecorder:
+    """Write one run to ``path`` (an .rrd). Use as a context manager; ``close`` writes the footer.
+
+    dim: 2 or 3; leaders: indices drawn as leaders; flush_every: seconds of wall time between
+    flushes to disk.
+    """
+
+    def __init__(self, path: str | Path, dim: int, leaders: Sequence[int] = (),
+                 recording_id: str | None = None, flush_every: float = 1.0) -> None:
+        rr = _rr()
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.dim = int(dim)
+        self.leaders = frozenset(int(i) for i in leaders)
+        self.flush_every = flush_every
+        self._last_flush = time.monotonic()
+        self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
+        self._rec.save(str(self.path), default_blueprint=_blueprint(self.dim))
+        self._points = rr.Points2D if self.dim == 2 else rr.Points3D
+        self._strips = rr.LineStrips2D if self.dim == 2 else rr.LineStrips3D
+        self._closed = False
+        self._rec.log("metrics/tracking_error", rr.SeriesLines(names="tracking error"), static=True)
+        self._rec.log("metrics/log10_tracking_error", rr.SeriesLines(names="log10 error"),
+                      static=True)
+
+    # --- context manager ---
+    def __enter__(self) -> RunRecorder:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def close(self) -> None:
+        """Flush and write the footer (idempotent)."""
+        if not self._closed:
+            self._closed = True
+            self._rec.flush()
+            self._rec.disconnect()
+
+    def flush(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if force or now - self._last_flush >= self.flush_every:
+            self._rec.flush()
+            self._last_flush = now
+
+    # --- logging ---
+    def _time(self, step: int, t: float) -> None:
+        self._rec.set_time("step", sequence=int(step))
+        self._rec.set_time("sim_time", duration=float(t))
+
+    def set_leaders(self, leaders: Sequence[int]) -> None:
+        self.leaders = frozenset(int(i) for i in leaders)
+
+    def log_frame(self, step: int, t: float, positions: np.ndarray, agents: Sequence[int],
+                  active: Sequence[tuple[int, int, float]] = (), failed: Sequence[Edge] = (),
+                  target: np.ndarray | None = None, error: float | None = None) -> None:
+        """One snapshot: positions (N, D) indexed by agent id (rows of absent agents unused),
+        ``agents`` the ids to draw, ``active`` the links (i, j, ω_ij) in use, ``failed`` links
+        that are down, ``target`` (N, D) target positions, ``error`` the tracking error."""
+        rr = _rr()
+        self._time(step, t)
+        agents = [int(i) for i in agents]
+        pos = np.asarray(positions, dtype=float)
+        is_leader = [i in self.leaders for i in agents]
+        self._rec.log("swarm/agents", self._points(
+            pos[agents] if agents else np.zeros((0, self.dim)),
+            labels=[f"L{i}" if lead else str(i) for i, lead in zip(agents, is_leader, strict=True)],
+            colors=[LEADER if lead else FOLLOWER for lead in is_leader],
+            radii=[0.09 if lead else 0.06 for lead in is_leader],
+        ))
+        if target is not None:
+            tgt = np.asarray(target, dtype=float)
+            self._rec.log("swarm/target", self._points(
+                tgt[agents] if agents else np.zeros((0, self.dim)), colors=[TARGET] * len(agents),
+                radii=[0.12] * len(agents),
+            ))
+        shown = set(agents)
+        for name, keep in (("positive", lambda w: w > 0), ("negative", lambda w: w < 0)):
+            strips = [[pos[i], pos[j]] for i, j, w in active if keep(w) and {i, j} <= shown]
+            widths = [0.01 + 0.04 * min(abs(w), 1.0) for i, j, w in active
+                      if keep(w) and {i, j} <= shown]
+            color = POSITIVE if name == "positive" else NEGATIVE
+            self._rec.log(f"swarm/edges/{name}", self._strips(
+                strips, colors=[color] * len(strips), radii=widths))
+        down = [(i, j) for i, j in failed if {i, j} <= shown]
+        self._rec.log("swarm/edges/failed", self._strips(
+            [[pos[i], pos[j]] for i, j in down], colors=[FAILED] * len(down),
+            radii=[0.015] * len(down), labels=[f"{i}-{j} down" for i, j in down],
+        ))
+        if error is not None and np.isfinite(error):
+            self._rec.log("metrics/tracking_error", rr.Scalars(float(error)))
+            self._rec.log("metrics/log10_tracking_error",
+                          rr.Scalars(float(np.log10(max(error, 1e-16)))))
+        self.flush()
+
+    def log_epoch(self, step: int, t: float, epoch: int, n_edges: int, rate: float,
+                  text: str) -> None:
+        """A new weight epoch: its number, edge count and convergence rate, and an event."""
+        rr = _rr()
+        self._time(step, t)
+        self._rec.log("epoch/number", rr.Scalars(float(epoch)))
+        self._rec.log("epoch/edges", rr.Scalars(float(n_edges)))
+        self._rec.log("epoch/rate", rr.Scalars(float(rate)))
+        self.log_event(step, t, text)
+
+    def log_event(self, step: int, t: float, text: str, level: str = "INFO") -> None:
+        rr = _rr()
+        self._time(step, t)
+        self._rec.log("events", rr.TextLog(text, level=level if level in LEVELS else "INFO"))
+        self.flush()
+
+
+# --- reading back -----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class RrdContents:
+    """What an .rrd holds: rows per entity, the event texts, and the columns of each entity
+    (lists of per-row values, component name → list)."""
+
+    rows: dict[str, int]
+    events: list[str]
+    columns: dict[str, dict[str, list[Any]]] = field(default_factory=dict)
+
+    def column(self, entity: str, component: str) -> list[Any]:
+        return self.columns.get(entity, {}).get(component, [])
+
+
+def rrd_contents(path: str | Path) -> RrdContents:
+    """Read every chunk of the first recording in ``path`` (also files without a footer, as a
+    killed recorder leaves them)."""
+    import pyarrow as pa
+    from rerun.chunk import RrdReader
+
+    rows: dict[str, int] = {}
+    columns: dict[str, dict[str, list[Any]]] = {}
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # "no footer" on an interrupted file is expected
+        reader = RrdReader(str(path))
+        for chunk in reader.stream():
+            entity = chunk.entity_path
+            rows[entity] = rows.get(entity, 0) + chunk.num_rows
+            batch = chunk.to_record_batch()
+            cols = columns.setdefault(entity, {})
+            for name in batch.schema.names:
+                col = batch.column(name)
+                if pa.types.is_timestamp(col.type) or pa.types.is_duration(col.type):
+                    col = col.cast(pa.int64())  # nanoseconds
+                cols.setdefault(name, []).extend(col.to_pylist())
+    events = [t for row in columns.get("/events", {}).get("TextLog:text", []) for t in row or []]
+    return RrdContents(rows=rows, events=events, columns=columns)
+
+
+def rerun_cli() -> str:
+    """Path of the ``rerun`` CLI shipped in the rerun-sdk wheel (next to this interpreter)."""
+    local = Path(sys.executable).with_name("rerun")
+    return str(local) if local.exists() else (shutil.which("rerun") or "rerun")
+
+
+def verify_rrd(path: str | Path, timeout: float = 60.0) -> tuple[bool, str]:
+    """Run ``rerun rrd verify PATH``; returns (ok, output)."""
+    proc = subprocess.run([rerun_cli(), "rrd", "verify", str(path)], capture_output=True,
+                          text=True, timeout=timeout)
+    return proc.returncode == 0, (proc.stdout + proc.stderr).strip()

@@ -1,0 +1,488 @@
+"""Scenario files (TOML): what to fly, how to design it, which faults to inject, where to record.
+
+A scenario is parsed with ``tomllib`` and validated field by field; every error names the field
+(``[run].rate``, ``[[faults]] #2``) and says how to fix it. Example::
+
+    name = "demo"
+
+    [formation]
+    shape = "xiao-6"          # a built-in (see `rigidswarm design --help`) or a JSON file
+    leaders = [0, 1, 2]       # optional: overrides the formation's leaders ([] = leaderless)
+
+    [design]
+    method = "p1"
+    gamma = 0.1               # alpha (default 1/||psi||_inf), beta = 1, gamma = 0.1
+    redesign = true           # re-design around dead links and dead agents
+    stale_after = 0.5         # s of wall time both ends must report a link stale
+
+    [run]
+    mode = "async"            # "sync" (lockstep) or "async" (free-running)
+    rate = 50                 # control ticks per second of wall time
+    dt = 0.5                  # simulated seconds per tick; t_k = k dt
+    gain = 1.0
+    duration = 120            # simulated seconds
+    seed = 1
+    initial = "random"        # target + spread * N(0, I), or a list of N positions
+    spread = 1.0
+
+    [[maneuver.via]]          # leader via-points (t, A, b): z*_l(t) = A(t) p_l + b(t)
+    t = 0
+    [[maneuver.via]]
+    t = 60
+    A = [[0, -1], [1, 0]]
+    b = [2, 0]
+
+    [[faults]]
+    t = 30
+    cut = [0, 3]              # or restore = [i, j], loss = {link = [i, j], p = 0.3},
+                              # loss = {p = 0.2} (every link), burst = {link = [i, j],
+                              # duration = 2}, kill = 4, kill = "designer", restart = 4
+
+    [record]
+    out = "runs/demo"
+
+Times in [[faults]] and [maneuver] are simulated seconds. Pure parsing: nothing here opens a
+network session or starts a process.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import tomllib
+
+from designer.formations import Formation, FormationError, load_formation
+from orchestrator.errors import UserError
+
+MODES = ("sync", "async")
+METHODS = ("p1",)
+FAULT_KINDS = ("cut", "restore", "loss", "burst", "kill", "restart")
+DESIGNER = "designer"
+
+TOP_KEYS = ("name", "swarm", "formation", "design", "run", "maneuver", "faults", "record")
+FORMATION_KEYS = ("shape", "leaders")
+DESIGN_KEYS = ("method", "alpha", "beta", "gamma", "redesign", "stale_after")
+RUN_KEYS = ("mode", "rate", "dt", "gain", "duration", "seed", "initial", "spread", "timeout")
+MANEUVER_KEYS = ("via",)
+VIA_KEYS = ("t", "A", "b")
+FAULT_KEYS = ("t", *FAULT_KINDS)
+LOSS_KEYS = ("link", "p")
+BURST_KEYS = ("link", "duration")
+RECORD_KEYS = ("out", "rrd", "figures")
+
+
+class ScenarioError(UserError, ValueError):
+    """A scenario that cannot be run; the message names the file, the field and the fix."""
+
+
+Link = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class DesignSpec:
+    """How the designer service designs (and re-designs) the stress: P1 with α, β, γ."""
+
+    method: str = "p1"
+    alpha: float | None = None
+    beta: float = 1.0
+    gamma: float = 0.1
+    redesign: bool = True
+    stale_after: float = 0.5
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """How the agents fly: mode, wall-clock rate, step, gain, simulated duration, start."""
+
+    mode: str = "async"
+    rate: float = 50.0
+    dt: float = 0.5
+    gain: float = 1.0
+    duration: float = 60.0
+    seed: int = 0
+    initial: str | tuple[tuple[float, ...], ...] = "random"
+    spread: float = 1.0
+    timeout: float | None = None  # sync mode: wall seconds to wait for a neighbour's step
+
+    @property
+    def steps(self) -> int:
+        return math.ceil(self.duration / self.dt - 1e-9)
+
+    @property
+    def wall_seconds(self) -> float:
+        return self.steps / self.rate
+
+
+@dataclass(frozen=True)
+class Fault:
+    """One scheduled fault at simulated time ``t``.
+
+    kind: cut / restore / loss / burst (link faults, sent on ``faults``), kill / restart
+    (signals to a process). ``link`` is None for a loss on every link; ``target`` is an agent id
+    or "designer" for kill/restart.
+    """
+
+    t: float
+    kind: str
+    link: Link | None = None
+    p: float | None = None
+    duration: float | None = None
+    target: int | str | None = None
+
+    def describe(self) -> str:
+        if self.kind in ("kill", "restart"):
+            who = "the designer" if self.target == DESIGNER else f"agent {self.target}"
+            return f"{self.kind} {who}"
+        link = "every link" if self.link is None else f"link {self.link[0]}-{self.link[1]}"
+        if self.kind == "loss":
+            return f"loss p = {self.p:g} on {link}"
+        if self.kind == "burst":
+            return f"burst of {self.duration:g} s on {link}"
+        return f"{self.kind} {link}"
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"t": self.t, "kind": self.kind}
+        for key in ("link", "p", "duration", "target"):
+            value = getattr(self, key)
+            if value is not None:
+                out[key] = list(value) if key == "link" else value
+        return out
+
+
+@dataclass(frozen=True)
+class RecordSpec:
+    out: Path = Path("runs/run")
+    rrd: bool = True
+    figures: bool = True
+
+
+@dataclass(frozen=True, eq=False)
+class Scenario:
+    """A validated scenario. ``formation`` is loaded and checked; ``initial_positions`` is the
+    (N, D) start; ``maneuver_points`` the via-points as dicts (see `maneuver`)."""
+
+    name: str
+    swarm: str
+    formation: Formation
+    formation_spec: str
+    design: DesignSpec
+    run: RunSpec
+    maneuver_points: tuple[dict[str, Any], ...]
+    faults: tuple[Fault, ...]
+    record: RecordSpec
+    source: Path | None = None
+    initial_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+
+    def maneuver(self) -> Any:
+        """The leaders' maneuver as an ``agent.maneuver.Maneuver`` (hold at identity when the
+        scenario gives none)."""
+        from agent.maneuver import Maneuver
+
+        if not self.maneuver_points:
+            return Maneuver.hold(self.formation.dim)
+        return Maneuver.from_dict({"via_points": [dict(v) for v in self.maneuver_points]})
+
+    def with_overrides(self, **changes: Any) -> Scenario:
+        """A copy with some sections replaced (e.g. ``record=RecordSpec(out=...)``)."""
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
+# --- validation helpers --------------------------------------------------------------------
+
+
+def _fail(where: str, problem: str, fix: str) -> ScenarioError:
+    return ScenarioError(f"{where}: {problem}; {fix}")
+
+
+def _check_keys(table: Any, allowed: tuple[str, ...], where: str) -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise _fail(where, f"must be a table, got {type(table).__name__}",
+                    f"write it as [{where.strip('[]')}] with key = value lines")
+    for key in table:
+        if key not in allowed:
+            near = difflib.get_close_matches(key, allowed, n=1)
+            hint = f"did you mean {near[0]!r}?" if near else f"allowed keys: {', '.join(allowed)}"
+            raise _fail(where, f"unknown key {key!r}", hint)
+    return table
+
+
+def _number(value: Any, where: str, example: str, *, positive: bool = False,
+            minimum: float | None = None, maximum: float | None = None) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise _fail(where, f"must be a finite number, got {value!r}", f"e.g. {example}")
+    if positive and value <= 0:
+        raise _fail(where, f"must be > 0, got {value!r}", f"e.g. {example}")
+    if minimum is not None and value < minimum:
+        raise _fail(where, f"must be >= {minimum:g}, got {value!r}", f"e.g. {example}")
+    if maximum is not None and value > maximum:
+        raise _fail(where, f"must be <= {maximum:g}, got {value!r}", f"e.g. {example}")
+    return float(value)
+
+
+def _integer(value: Any, where: str, example: str, n: int | None = None) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _fail(where, f"must be an integer, got {value!r}", f"e.g. {example}")
+    if n is not None and not 0 <= value < n:
+        raise _fail(where, f"agent {value} does not exist", f"agents are numbered 0..{n - 1}")
+    return int(value)
+
+
+def _choice(value: Any, choices: tuple[str, ...], where: str) -> str:
+    if value not in choices:
+        raise _fail(where, f"{value!r} is not allowed", f"choose one of {', '.join(choices)}")
+    return str(value)
+
+
+def _bool(value: Any, where: str) -> bool:
+    if not isinstance(value, bool):
+        raise _fail(where, f"must be true or false, got {value!r}", "write true or false")
+    return value
+
+
+def _link(value: Any, where: str, n: int) -> Link:
+    if not (isinstance(value, list) and len(value) == 2):
+        raise _fail(where, f"a link is two agent ids, got {value!r}", "e.g. [0, 3]")
+    i, j = (_integer(v, where, "[0, 3]", n) for v in value)
+    if i == j:
+        raise _fail(where, f"a link joins two different agents, got [{i}, {j}]", "e.g. [0, 3]")
+    return (min(i, j), max(i, j))
+
+
+def _matrix(value: Any, rows: int, cols: int, where: str, example: str) -> list[list[float]]:
+    if not (isinstance(value, list) and len(value) == rows
+            and all(isinstance(r, list) and len(r) == cols for r in value)):
+        raise _fail(where, f"must be {rows} rows of {cols} numbers, got {value!r}",
+                    f"e.g. {example}")
+    return [[_number(x, where, example) for x in r] for r in value]
+
+
+# --- sections ------------------------------------------------------------------------------
+
+
+def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
+    table = _check_keys(table, FORMATION_KEYS, "[formation]")
+    if "shape" not in table:
+        raise _fail("[formation]", "missing 'shape'",
+                    'add shape = "xiao-6" (a built-in) or shape = "my-formation.json"')
+    shape = table["shape"]
+    if not isinstance(shape, str) or not shape:
+        raise _fail("[formation].shape", f"must be a string, got {shape!r}",
+                    'e.g. shape = "xiao-6"')
+    spec = shape
+    if base is not None and shape.endswith(".json") and not Path(shape).is_absolute():
+        spec = str(base / shape)
+    leaders = None
+    if "leaders" in table:
+        raw = table["leaders"]
+        if not isinstance(raw, list):
+            raise _fail("[formation].leaders", f"must be a list of agent ids, got {raw!r}",
+                        "e.g. leaders = [0, 1, 2], or [] for a leaderless swarm")
+        leaders = [_integer(v, "[formation].leaders", "leaders = [0, 1, 2]") for v in raw]
+    try:
+        formation = load_formation(spec, leaders)
+    except FormationError as exc:
+        raise ScenarioError(f"[formation]: {exc}") from None
+    if formation.leaders and not formation.leaders_span():
+        raise _fail("[formation].leaders", f"leaders {list(formation.leaders)} do not affinely "
+                    f"span R^{formation.dim}", f"choose at least {formation.dim + 1} leaders in "
+                    "general position, or leaders = [] for a leaderless swarm")
+    return formation, spec
+
+
+def _parse_design(table: Any) -> DesignSpec:
+    table = _check_keys(table, DESIGN_KEYS, "[design]")
+    w = "[design]."
+    alpha = table.get("alpha")
+    return DesignSpec(
+        method=_choice(table.get("method", "p1"), METHODS, w + "method"),
+        alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", minimum=0),
+        beta=_number(table.get("beta", 1.0), w + "beta", "beta = 1", positive=True),
+        gamma=_number(table.get("gamma", 0.1), w + "gamma", "gamma = 0.1", positive=True),
+        redesign=_bool(table.get("redesign", True), w + "redesign"),
+        stale_after=_number(table.get("stale_after", 0.5), w + "stale_after", "stale_after = 0.5",
+                            positive=True),
+    )
+
+
+def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
+    table = _check_keys(table, RUN_KEYS, "[run]")
+    w = "[run]."
+    gain = _number(table.get("gain", 1.0), w + "gain", "gain = 1", positive=True)
+    dt = _number(table.get("dt", 0.5), w + "dt", "dt = 0.5", positive=True)
+    if gain * dt >= 2.0:
+        # Euler on ż = −gΩz with λ_max(Ω) = 1 is stable iff g·dt < 2.
+        raise _fail(w + "dt", f"gain * dt = {gain * dt:g} makes the Euler step unstable "
+                    "(the stress is normalised to lambda_max = 1, stability needs gain * dt < 2)",
+                    "use e.g. dt = 0.5 with gain = 1")
+    rate = _number(table.get("rate", 50.0), w + "rate", "rate = 50", positive=True, maximum=1000)
+    duration = _number(table.get("duration", 60.0), w + "duration", "duration = 60", positive=True)
+    seed = _integer(table.get("seed", 0), w + "seed", "seed = 1")
+    spread = _number(table.get("spread", 1.0), w + "spread", "spread = 1", minimum=0)
+    timeout = table.get("timeout")
+    if timeout is not None:
+        timeout = _number(timeout, w + "timeout", "timeout = 0.2", positive=True)
+    raw = table.get("initial", "random")
+    n, d = formation.positions.shape
+    if raw == "random":
+        z0 = formation.positions + spread * np.random.default_rng(seed).standard_normal((n, d))
+        initial: Any = "random"
+    elif isinstance(raw, list):
+        z0 = np.array(_matrix(raw, n, d, w + "initial", f"{n} rows like [0.0, 1.5]"))
+        initial = tuple(tuple(r) for r in z0.tolist())
+    else:
+        raise _fail(w + "initial", f"{raw!r} is not allowed",
+                    f'use "random" (target + spread * noise) or a list of {n} positions')
+    spec = RunSpec(
+        mode=_choice(table.get("mode", "async"), MODES, w + "mode"), rate=rate, dt=dt, gain=gain,
+        duration=duration, seed=seed, initial=initial, spread=spread, timeout=timeout,
+    )
+    return spec, z0
+
+
+def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, Any], ...]:
+    table = _check_keys(table, MANEUVER_KEYS, "[maneuver]")
+    via = table.get("via", [])
+    if not isinstance(via, list):
+        raise _fail("[maneuver].via", "must be an array of tables", "write [[maneuver.via]] blocks")
+    eye = np.eye(dim).tolist()
+    points: list[dict[str, Any]] = []
+    last = -math.inf
+    for k, v in enumerate(via, start=1):
+        where = f"[[maneuver.via]] #{k}"
+        v = _check_keys(v, VIA_KEYS, where)
+        if "t" not in v:
+            raise _fail(where, "missing 't'", "add t = <simulated seconds>")
+        t = _number(v["t"], where + ".t", "t = 10", minimum=0)
+        if t <= last:
+            raise _fail(where + ".t", f"times must increase, got {t:g} after {last:g}",
+                        "list via-points in time order")
+        last = t
+        a = _matrix(v.get("A", eye), dim, dim, where + ".A", f"A = {eye}")
+        if abs(np.linalg.det(np.array(a))) < 1e-9:
+            raise _fail(where + ".A", "is singular: the formation would collapse",
+                        "use an invertible matrix (rotation, scaling, shear)")
+        b = v.get("b", [0.0] * dim)
+        if not (isinstance(b, list) and len(b) == dim):
+            raise _fail(where + ".b", f"must be {dim} numbers, got {b!r}",
+                        f"e.g. b = {[0.0] * dim}")
+        b = [_number(x, where + ".b", f"b = {[0.0] * dim}") for x in b]
+        points.append({"t": t, "A": a, "b": b})
+    if points and points[-1]["t"] > duration:
+        raise _fail(f"[[maneuver.via]] #{len(points)}.t",
+                    f"t = {points[-1]['t']:g} is after the end of the run ({duration:g})",
+                    "raise [run].duration or move the via-point earlier")
+    return tuple(points)
+
+
+def _parse_fault(entry: Any, k: int, n: int, duration: float) -> Fault:
+    where = f"[[faults]] #{k}"
+    entry = _check_keys(entry, FAULT_KEYS, where)
+    if "t" not in entry:
+        raise _fail(where, "missing 't'", "add t = <simulated seconds>")
+    t = _number(entry["t"], where + ".t", "t = 10", minimum=0)
+    if t > duration:
+        raise _fail(where + ".t", f"t = {t:g} is after the end of the run ({duration:g})",
+                    "raise [run].duration or move the fault earlier")
+    kinds = [key for key in FAULT_KINDS if key in entry]
+    if len(kinds) != 1:
+        raise _fail(where, f"needs exactly one of {', '.join(FAULT_KINDS)}, got {kinds or 'none'}",
+                    "write one fault per [[faults]] block, e.g. cut = [0, 3]")
+    kind = kinds[0]
+    value = entry[kind]
+    w = f"{where}.{kind}"
+    if kind in ("cut", "restore"):
+        return Fault(t, kind, link=_link(value, w, n))
+    if kind == "loss":
+        value = _check_keys(value, LOSS_KEYS, w)
+        if "p" not in value:
+            raise _fail(w, "missing 'p'", "e.g. loss = {link = [0, 3], p = 0.3}")
+        link = value.get("link", "all")
+        return Fault(t, kind, link=None if link == "all" else _link(link, w + ".link", n),
+                     p=_number(value["p"], w + ".p", "p = 0.3", minimum=0, maximum=1))
+    if kind == "burst":
+        value = _check_keys(value, BURST_KEYS, w)
+        if "duration" not in value:
+            raise _fail(w, "missing 'duration'", "e.g. burst = {link = [0, 3], duration = 2}")
+        link = value.get("link", "all")
+        return Fault(t, kind, link=None if link == "all" else _link(link, w + ".link", n),
+                     duration=_number(value["duration"], w + ".duration", "duration = 2",
+                                      positive=True))
+    if value == DESIGNER:
+        return Fault(t, kind, target=DESIGNER)
+    return Fault(t, kind, target=_integer(value, w, f'{kind} = 3 or {kind} = "designer"', n))
+
+
+def _parse_record(table: Any, name: str, base: Path | None) -> RecordSpec:
+    table = _check_keys(table, RECORD_KEYS, "[record]")
+    out = table.get("out", f"runs/{name}")
+    if not isinstance(out, str) or not out:
+        raise _fail("[record].out", f"must be a folder name, got {out!r}", 'e.g. out = "runs/demo"')
+    return RecordSpec(
+        out=Path(out),
+        rrd=_bool(table.get("rrd", True), "[record].rrd"),
+        figures=_bool(table.get("figures", True), "[record].figures"),
+    )
+
+
+def _name(value: Any, where: str) -> str:
+    if not isinstance(value, str) or not value or not all(c.isalnum() or c in "-_" for c in value):
+        raise _fail(where, f"{value!r} is not a plain name",
+                    "use letters, digits, '-' and '_' (it becomes a Zenoh key segment)")
+    return value
+
+
+def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | None = None,
+                   source: Path | None = None) -> Scenario:
+    """Validate a decoded TOML document and build a `Scenario` (``base`` resolves relative
+    formation files)."""
+    _check_keys(data, TOP_KEYS, "scenario")
+    name = _name(data.get("name", name), "name")
+    swarm = _name(data.get("swarm", name), "swarm")
+    if "formation" not in data:
+        raise _fail("scenario", "missing [formation]", 'add [formation] with shape = "xiao-6"')
+    formation, spec = _parse_formation(data["formation"], base)
+    design = _parse_design(data.get("design", {}))
+    run, z0 = _parse_run(data.get("run", {}), formation)
+    maneuver = _parse_maneuver(data.get("maneuver", {}), formation.dim, run.duration)
+    if maneuver and not formation.leaders:
+        raise _fail("[maneuver]", "a maneuver needs leaders, and this formation has none",
+                    "add leaders = [...] under [formation] or remove [maneuver]")
+    faults = data.get("faults", [])
+    if not isinstance(faults, list):
+        raise _fail("faults", "must be an array of tables", "write [[faults]] blocks")
+    parsed = tuple(sorted((_parse_fault(f, k, formation.n, run.duration)
+                           for k, f in enumerate(faults, start=1)), key=lambda f: f.t))
+    record = _parse_record(data.get("record", {}), name, base)
+    return Scenario(
+        name=name, swarm=swarm, formation=formation, formation_spec=spec, design=design, run=run,
+        maneuver_points=maneuver, faults=parsed, record=record, source=source,
+        initial_positions=z0,
+    )
+
+
+def parse_scenario_text(text: str, name: str = "scenario", base: Path | None = None,
+                        source: Path | None = None) -> Scenario:
+    where = str(source) if source else name
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    try:
+        return parse_scenario(data, name, base, source)
+    except ScenarioError as exc:
+        raise ScenarioError(f"{where}: {exc}") from None
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and validate a scenario file; raise ScenarioError naming the problem."""
+    path = Path(path)
+    if not path.is_file():
+        raise ScenarioError(f"{path}: no such scenario file; see examples/*.toml")
+    return parse_scenario_text(path.read_text(), path.stem, path.parent, path)
