@@ -1,0 +1,237 @@
+"""A small network of Linux network namespaces: real hosts, real links, real faults.
+
+Layout (one switch, a star of links)::
+
+    <prefix>-sw   namespace holding the bridge ``br0`` (the switch)
+    <prefix>-h<k> host k: interface ``eth0`` with address <subnet>.<k+1>, the other end ``v<k>``
+                  of its veth pair plugged into ``br0``
+
+Addresses exist only inside these namespaces (nothing is added to the caller's namespace), so
+traffic between hosts never leaves the machine. Faults act on a host's link:
+
+- loss: nftables in the host's namespace, ``numgen random mod 100 < P drop`` on ``eth0`` in both
+  directions (``tc netem`` is not in every kernel; this is);
+- cut: nftables plain ``drop`` on ``eth0`` — a silent cut: TCP connections stay open and only the
+  Zenoh lease notices;
+- down: ``ip link set v<k> down`` on the switch side — the host loses carrier.
+
+:class:`NetnsLab` is a context manager that deletes every namespace it made, also when building
+the network or the body of the ``with`` fails. Requires root, ``ip`` (iproute2) and ``nft``.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import os
+import shutil
+import subprocess
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+NETNS_DIR = Path("/run/netns")
+FAULT_TABLE = "rsfault"
+
+
+class NetnsError(RuntimeError):
+    """A namespace, link or nftables command failed (message includes the command's stderr)."""
+
+
+def netns_unavailable_reason() -> str | None:
+    """Why network namespaces cannot be used here (None when they can)."""
+    if os.geteuid() != 0:
+        return "network namespaces need root (run as root or in CI as root)"
+    for tool, package in (("ip", "iproute2"), ("nft", "nftables")):
+        if shutil.which(tool) is None:
+            return f"'{tool}' not found: install {package} (apt-get install {package})"
+    probe = f"rsprobe-{os.getpid()}"
+    try:
+        _run(["ip", "netns", "add", probe])
+        _run(["ip", "netns", "exec", probe, "nft", "list", "ruleset"])
+    except NetnsError as exc:
+        return f"cannot create a network namespace with nftables here: {exc}"
+    finally:
+        subprocess.run(["ip", "netns", "del", probe], capture_output=True, check=False)
+    return None
+
+
+def _run(argv: Sequence[str], stdin: str | None = None) -> str:
+    proc = subprocess.run(list(argv), input=stdin, capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise NetnsError(f"{' '.join(argv)}: {proc.stderr.strip() or f'exit {proc.returncode}'}")
+    return proc.stdout
+
+
+def loss_ruleset(percent: float, interface: str = "eth0") -> str:
+    """nftables script: drop each packet in and out of ``interface`` with probability percent/100.
+
+    ``percent`` is rounded to an integer (nft's ``numgen random mod 100``); 100 is a plain drop
+    (a cut); 0 removes the rules.
+    """
+    p = round(float(percent))
+    if not 0 <= p <= 100:
+        raise NetnsError(f"loss {percent}%: give a percentage between 0 and 100")
+    # 'add' then 'delete' makes the script work whether or not the table exists (one transaction)
+    head = f"add table inet {FAULT_TABLE}\ndelete table inet {FAULT_TABLE}\n"
+    if p == 0:
+        return head
+    match = "drop" if p == 100 else f"numgen random mod 100 < {p} drop"
+    return head + (
+        f"table inet {FAULT_TABLE} {{\n"
+        f"  chain in {{ type filter hook input priority 0; policy accept;\n"
+        f'    iifname "{interface}" {match}\n  }}\n'
+        f"  chain out {{ type filter hook output priority 0; policy accept;\n"
+        f'    oifname "{interface}" {match}\n  }}\n'
+        f"}}\n"
+    )
+
+
+@dataclass(frozen=True)
+class Host:
+    """One namespace on the switch: ``netns`` name, ``address`` of its ``eth0``, switch ``port``."""
+
+    index: int
+    netns: str
+    address: str
+    port: str
+
+    def endpoint(self, port: int, proto: str = "tcp") -> str:
+        """A Zenoh endpoint on this host, e.g. ``tcp/10.77.0.1:7447``."""
+        return f"{proto}/{self.address}:{port}"
+
+
+class NetnsLab:
+    """``n_hosts`` namespaces joined by a bridge in its own namespace (see the module docstring).
+
+    Use as ``with NetnsLab(3) as lab: lab.popen(lab.hosts[0], [...])``; on exit every namespace
+    made (switch and hosts) is deleted, which also removes their veth pairs and nft rules.
+    """
+
+    def __init__(self, n_hosts: int, prefix: str | None = None,
+                 subnet: str = "10.77.0.0/24") -> None:
+        net = ipaddress.ip_network(subnet)
+        if not 1 <= n_hosts <= min(net.num_addresses - 2, 250):
+            raise NetnsError(f"{n_hosts} hosts do not fit in {subnet}")
+        self.prefix = prefix or f"rsnet{os.getpid()}"
+        self.prefixlen = net.prefixlen
+        self.switch = f"{self.prefix}-sw"
+        self.hosts = [Host(k, f"{self.prefix}-h{k}", str(net.network_address + k + 1), f"v{k}")
+                      for k in range(n_hosts)]
+        self._made: list[str] = []
+
+    # -- life cycle -------------------------------------------------------------------------------
+
+    def __enter__(self) -> NetnsLab:
+        try:
+            self._build()
+        except BaseException:
+            self.close()
+            raise
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+    def _add_netns(self, name: str) -> None:
+        if (NETNS_DIR / name).exists():
+            raise NetnsError(f"network namespace {name!r} already exists; remove it with "
+                             f"'ip netns del {name}' or use another prefix")
+        _run(["ip", "netns", "add", name])
+        self._made.append(name)
+        self.ip(name, "link", "set", "lo", "up")
+
+    def _build(self) -> None:
+        self._add_netns(self.switch)
+        self.ip(self.switch, "link", "add", "br0", "type", "bridge")
+        self.ip(self.switch, "link", "set", "br0", "up")
+        for h in self.hosts:
+            self._add_netns(h.netns)
+            self.ip(self.switch, "link", "add", h.port, "type", "veth", "peer", "name", "eth0",
+                    "netns", h.netns)
+            self.ip(self.switch, "link", "set", h.port, "master", "br0", "up")
+            self.ip(h.netns, "addr", "add", f"{h.address}/{self.prefixlen}", "dev", "eth0")
+            self.ip(h.netns, "link", "set", "eth0", "up")
+
+    def close(self) -> None:
+        """Delete every namespace this lab made (idempotent; keeps going past errors)."""
+        errors = []
+        while self._made:
+            name = self._made.pop()
+            proc = subprocess.run(["ip", "netns", "del", name], capture_output=True, text=True,
+                                  check=False)
+            if proc.returncode != 0 and (NETNS_DIR / name).exists():
+                errors.append(f"{name}: {proc.stderr.strip()}")
+        if errors:
+            raise NetnsError("could not delete namespaces: " + "; ".join(errors))
+
+    @property
+    def namespaces(self) -> list[str]:
+        """The namespaces that currently exist because of this lab."""
+        return list(self._made)
+
+    # -- running things ---------------------------------------------------------------------------
+
+    @staticmethod
+    def exec_argv(host: Host | str, argv: Sequence[str]) -> list[str]:
+        """``argv`` run inside the host's namespace (``ip netns exec`` execs it: same pid)."""
+        ns = host.netns if isinstance(host, Host) else host
+        return ["ip", "netns", "exec", ns, *argv]
+
+    def ip(self, netns: str, *args: str) -> str:
+        return _run(["ip", "-n", netns, *args])
+
+    def run(self, host: Host | str, argv: Sequence[str],
+            **kwargs: Any) -> subprocess.CompletedProcess:
+        """Run ``argv`` to completion inside the host's namespace."""
+        kwargs.setdefault("capture_output", True)
+        kwargs.setdefault("text", True)
+        return subprocess.run(self.exec_argv(host, argv), check=False, **kwargs)
+
+    def popen(self, host: Host | str, argv: Sequence[str], **kwargs: Any) -> subprocess.Popen:
+        """Start ``argv`` inside the host's namespace; the caller owns (and must end) it."""
+        return subprocess.Popen(self.exec_argv(host, argv), **kwargs)
+
+    # -- faults -----------------------------------------------------------------------------------
+
+    def set_loss(self, host: Host, percent: float) -> None:
+        """Random loss of ``percent`` % of packets each way on the host's link (0 restores)."""
+        _run(self.exec_argv(host, ["nft", "-f", "-"]), stdin=loss_ruleset(percent))
+
+    def cut(self, host: Host) -> None:
+        """Silently drop everything on the host's link (nftables ``drop``)."""
+        self.set_loss(host, 100)
+
+    def restore(self, host: Host) -> None:
+        """Undo :meth:`set_loss` / :meth:`cut` and bring the link up again."""
+        self.set_loss(host, 0)
+        self.ip(self.switch, "link", "set", host.port, "up")
+
+    def link_down(self, host: Host) -> None:
+        """Take the switch side of the host's link down (``ip link set v<k> down``)."""
+        self.ip(self.switch, "link", "set", host.port, "down")
+
+    def rules(self, host: Host) -> str:
+        """The host's nftables ruleset (for logs and tests)."""
+        return _run(self.exec_argv(host, ["nft", "list", "ruleset"]))
+
+
+def stale_namespaces(prefix: str = "rsnet") -> list[str]:
+    """Namespaces named ``<prefix><pid>-…`` whose creating process no longer runs."""
+    if not NETNS_DIR.is_dir():
+        return []
+    stale = []
+    for p in NETNS_DIR.iterdir():
+        head = p.name.split("-", 1)[0]
+        pid = head[len(prefix):]
+        if head.startswith(prefix) and pid.isdigit() and not Path(f"/proc/{pid}").exists():
+            stale.append(p.name)
+    return sorted(stale)
+
+
+def remove_stale_namespaces(prefix: str = "rsnet") -> list[str]:
+    """Delete the namespaces left by crashed labs; returns their names."""
+    names = stale_namespaces(prefix)
+    for name in names:
+        subprocess.run(["ip", "netns", "del", name], capture_output=True, check=False)
+    return names
