@@ -1,0 +1,379 @@
+"""Reference simulator of the AFC closed loop (pure numpy; no network).
+
+The ground truth the distributed runs are checked against. Single integrators ż_i = u_i under
+the law of `agent.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's eq. 5–6),
+
+    leaderless:       Ż = −g Ω Z                                                      (1)
+    leader–follower:  Ż_f = −g (Ω_ff Z_f + Ω_fl Z_l),  Z_l(t) = A(t) P*_l + b(t)       (2)
+
+Two integrators, documented by name:
+
+* ``simulate_exact`` — the exact solution of the linear system, for leaders held fixed. With the
+  eigendecomposition Ω = V Λ Vᵀ (Ω symmetric), Z(t) = V e^{−g t Λ} Vᵀ Z0 = expm(−g t Ω) Z0; with
+  fixed leaders, Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*) where Ω_ff = V_f Λ_f V_fᵀ and
+  Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11; `follower_steady_state`).
+* ``simulate_discrete`` — the fixed-step forward-Euler scheme an **agent process runs** (the
+  Simulator rule): t_k = t0 + k dt; at every step k (k = 0 included, overriding Z0) the leaders sit
+  on the maneuver target A(t_k) p*_l + b(t_k); every other agent does
+  z_i(k+1) = euler_step(z_i(k), control_input(z_i(k), z_N(k), ω, g), dt). It is evaluated for
+  the whole swarm at once with `agent.control.swarm_velocity` (−g Ω Z, whose row i equals
+  `control_input` of agent i because Ω_ii = Σ_j ω_ij, Ω_ij = −ω_ij) and `agent.control.euler_step`
+  — the same functions, not a copy. Leaderless it is Z(k) = (I − dt g Ω)^k Z0, stable iff
+  dt < 2/(g λ_max).
+
+Tracking error δ(t) (`tracking_error`): with leaders, δ = ‖Z − (P* A(t)ᵀ + 1 b(t)ᵀ)‖_F over all
+agents (leaders contribute 0 in `simulate_discrete`); leaderless, the distance to the nearest
+affine image of P*, i.e. the least-squares residual of fitting Z by P̄ᵀ M (M ∈ ℝ^{(D+1)×D}):
+δ = ‖(I − P̄ᵀ(P̄P̄ᵀ)⁻¹P̄) Z‖_F, computed from an orthonormal basis U of range(P̄ᵀ) (thin QR) as
+‖Z − U Uᵀ Z‖_F. Since range(Ω) = range(P̄ᵀ)^⊥ for a valid stress, this is exactly the size of the
+non-affine modes, which decay at g λ_{D+2} (continuous) or −log max|1 − dt g λ|/dt (discrete).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agent.control import euler_step, swarm_velocity
+from agent.maneuver import Maneuver
+from designer.formations import augmented_configuration
+
+
+class SimulationError(ValueError):
+    """Inputs the simulator cannot use; the message names the problem and the fix."""
+
+
+@dataclass(frozen=True, eq=False)
+class Trajectory:
+    """States Z(t_k) of the swarm: times (K+1,), z (K+1, N, D), and optionally the tracking
+    errors δ(t_k) (K+1,). ``integrator`` is "exact" or "euler" (the agents' scheme)."""
+
+    times: np.ndarray
+    z: np.ndarray
+    errors: np.ndarray | None = None
+    integrator: str = "euler"
+
+    @property
+    def final(self) -> np.ndarray:
+        return self.z[-1]
+
+    def with_errors(self, positions: np.ndarray, leaders: Sequence[int] = (),
+                    maneuver: Maneuver | None = None) -> Trajectory:
+        """This trajectory with δ(t_k) filled in (see `tracking_errors`)."""
+        errs = tracking_errors(self, positions, leaders, maneuver)
+        return Trajectory(self.times, self.z, errs, self.integrator)
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"integrator": self.integrator, "times": self.times.tolist(),
+                               "z": self.z.tolist()}
+        if self.errors is not None:
+            out["errors"] = self.errors.tolist()
+        return out
+
+
+@dataclass(frozen=True)
+class RateFit:
+    """Least-squares fit log δ(t) ≈ c − rate·t over [t_start, t_end] (n_points samples);
+    rms_residual is the rms of the fit's residual in log δ."""
+
+    rate: float
+    intercept: float
+    t_start: float
+    t_end: float
+    n_points: int
+    rms_residual: float
+
+
+# ---- input checks -------------------------------------------------------------------------
+
+
+def _check_omega(omega: np.ndarray) -> np.ndarray:
+    om = np.asarray(omega, dtype=float)
+    if om.ndim != 2 or om.shape[0] != om.shape[1]:
+        raise SimulationError(f"Omega must be a square N x N matrix, got shape {om.shape}")
+    if not np.all(np.isfinite(om)):
+        raise SimulationError("Omega contains NaN or infinity; pass a finite stress matrix")
+    if not np.allclose(om, om.T, atol=1e-12 * max(1.0, np.abs(om).max())):
+        raise SimulationError("Omega is not symmetric; a stress matrix is B diag(w) B' "
+                              "(build it with designer.stress.stress_matrix)")
+    return om
+
+
+def _check_state(z: np.ndarray, n: int, what: str = "z0") -> np.ndarray:
+    arr = np.array(z, dtype=float)
+    if arr.ndim != 2 or arr.shape[0] != n:
+        raise SimulationError(f"{what} must be an (N, D) array with N = {n} rows (one per agent),"
+                              f" got shape {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise SimulationError(f"{what} contains NaN or infinity")
+    return arr
+
+
+def _check_leaders(leaders: Sequence[int], n: int) -> list[int]:
+    out = [int(i) for i in leaders]
+    if any(i < 0 or i >= n for i in out) or len(set(out)) != len(out):
+        raise SimulationError(f"leaders {list(leaders)} must be distinct indices in 0..{n - 1}")
+    if len(out) == n:
+        raise SimulationError("every agent is a leader; leave at least one follower")
+    return out
+
+
+def _followers(n: int, leaders: Sequence[int]) -> list[int]:
+    lead = set(leaders)
+    return [i for i in range(n) if i not in lead]
+
+
+def _symmetric_eig(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Eigenvalues (ascending) and orthonormal eigenvectors of the symmetrised m."""
+    return np.linalg.eigh(0.5 * (m + m.T))
+
+
+# ---- steady state and rates -----------------------------------------------------------------
+
+
+def follower_steady_state(omega: np.ndarray, leaders: Sequence[int],
+                          z_leaders: np.ndarray) -> np.ndarray:
+    """Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11): the followers' equilibrium of (2) for fixed
+    leaders, rows in follower order (ascending index). Equals A p*_f + b when Z_l = A p*_l + b
+    and Ω P̄ᵀ = 0. Needs Ω_ff ≻ 0 (leaders that affinely span ℝ^D)."""
+    om = _check_omega(omega)
+    lead = _check_leaders(leaders, om.shape[0])
+    if not lead:
+        raise SimulationError("follower_steady_state needs at least one leader")
+    fol = _followers(om.shape[0], lead)
+    zl = _check_state(z_leaders, len(lead), "z_leaders")
+    om_ff = om[np.ix_(fol, fol)]
+    lam = np.linalg.eigvalsh(om_ff)
+    if lam[0] <= 1e-12 * max(lam[-1], 1e-300):
+        raise SimulationError(f"Omega_ff is singular (lambda_min = {lam[0]:.1e}): the leaders "
+                              f"{lead} do not pin the formation; choose leaders that affinely "
+                              "span R^D")
+    return -np.linalg.solve(om_ff, om[np.ix_(fol, lead)] @ zl)
+
+
+def relevant_eigenvalues(omega: np.ndarray, dim: int, leaders: Sequence[int] = ()) -> np.ndarray:
+    """The eigenvalues that govern convergence, ascending: leaderless, the N − D − 1 largest of Ω
+    (λ_{D+2} … λ_N; the D + 1 smallest belong to the affine images, ker Ω ⊇ range P̄ᵀ); with
+    leaders, all eigenvalues of Ω_ff."""
+    om = _check_omega(omega)
+    lead = _check_leaders(leaders, om.shape[0])
+    if lead:
+        fol = _followers(om.shape[0], lead)
+        return np.linalg.eigvalsh(om[np.ix_(fol, fol)])
+    if not 1 <= dim <= om.shape[0] - 2:
+        raise SimulationError(f"dim = {dim}: need 1 <= D <= N - 2 for N = {om.shape[0]} agents")
+    return np.linalg.eigvalsh(om)[dim + 1:]
+
+
+def theoretical_rate(omega: np.ndarray, dim: int, gain: float = 1.0, leaders: Sequence[int] = (),
+                     dt: float | None = None) -> float:
+    """Exponential rate r of δ(t) ~ e^{−r t}.
+
+    Continuous (dt None): r = g λ_{D+2}(Ω) leaderless, r = g λ_min(Ω_ff) with leaders.
+    Discrete (the agents' Euler step dt): r = −log(max_λ |1 − dt g λ|)/dt over
+    `relevant_eigenvalues`; r ≤ 0 means the step is unstable (dt ≥ 2/(g λ_max)).
+    """
+    lam = relevant_eigenvalues(omega, dim, leaders)
+    if dt is None:
+        return float(gain * lam[0])
+    if not dt > 0:
+        raise SimulationError(f"dt = {dt!r} must be > 0")
+    rho = float(np.max(np.abs(1.0 - dt * gain * lam)))
+    return -math.log(rho) / dt if rho > 0 else math.inf
+
+
+def max_stable_dt(omega: np.ndarray, dim: int, gain: float = 1.0,
+                  leaders: Sequence[int] = ()) -> float:
+    """The Euler step must satisfy dt < 2/(g λ_max) over `relevant_eigenvalues`."""
+    return float(2.0 / (gain * relevant_eigenvalues(omega, dim, leaders)[-1]))
+
+
+def tracking_lag_bound(omega: np.ndarray, leaders: Sequence[int], speed: float,
+                       gain: float = 1.0) -> float:
+    """Steady tracking error of a maneuver whose target moves at constant velocity V (‖V‖_F =
+    ``speed``): the followers' error e = Z_f − Z_f* obeys ė = −g Ω_ff e − Ż_f*, so it settles at
+    e = −(g Ω_ff)⁻¹ Ż_f* and ‖e‖_F ≤ speed / (g λ_min(Ω_ff)) (the same for the Euler scheme)."""
+    if not leaders:
+        raise SimulationError("tracking_lag_bound is for leader-follower runs; pass leaders")
+    lam = relevant_eigenvalues(omega, 1, leaders)
+    return float(speed / (gain * lam[0]))
+
+
+# ---- integrators --------------------------------------------------------------------------
+
+
+def simulate_exact(omega: np.ndarray, z0: np.ndarray, times: Sequence[float] | np.ndarray,
+                   gain: float = 1.0, leaders: Sequence[int] = ()) -> Trajectory:
+    """Exact solution of (1), or of (2) with the leaders held at their rows of z0, at ``times``
+    (measured from the start, t = 0 is z0). Uses Ω = V Λ Vᵀ: Z(t) = V e^{−g t Λ} Vᵀ Z0, and for
+    leader–follower Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*)."""
+    om = _check_omega(omega)
+    n = om.shape[0]
+    z0 = _check_state(z0, n)
+    lead = _check_leaders(leaders, n)
+    ts = np.asarray(times, dtype=float).reshape(-1)
+    if not np.all(np.isfinite(ts)):
+        raise SimulationError("times must be finite")
+    if lead:
+        fol = _followers(n, lead)
+        zf_star = follower_steady_state(om, lead, z0[lead])
+        lam, vec = _symmetric_eig(om[np.ix_(fol, fol)])
+        coeff = vec.T @ (z0[fol] - zf_star)
+    else:
+        fol = list(range(n))
+        zf_star = np.zeros_like(z0)
+        lam, vec = _symmetric_eig(om)
+        coeff = vec.T @ z0
+    z = np.repeat(z0[None, :, :], len(ts), axis=0)
+    decay = np.exp(-gain * np.outer(ts, lam))  # (K, M)
+    z[:, fol, :] = zf_star[None] + np.einsum("im,km,md->kid", vec, decay, coeff)
+    return Trajectory(ts, z, None, "exact")
+
+
+def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
+                      gain: float = 1.0, leaders: Sequence[int] = (),
+                      maneuver: Maneuver | None = None, positions: np.ndarray | None = None,
+                      t0: float = 0.0, record_every: int = 1) -> Trajectory:
+    """The agents' forward-Euler scheme (module docstring, Simulator rule) for ``steps`` steps.
+
+    Leaders (if any) are placed on maneuver.target(positions, t_k)[leaders] at every step k;
+    without a maneuver they hold at positions[leaders] (or, without positions, at z0[leaders]).
+    Returns Z at t_k for k = 0, record_every, 2·record_every, …, plus the final step.
+    """
+    om = _check_omega(omega)
+    n = om.shape[0]
+    z = _check_state(z0, n)
+    lead = _check_leaders(leaders, n)
+    if isinstance(steps, bool) or int(steps) != steps or steps < 0:
+        raise SimulationError(f"steps = {steps!r} must be a non-negative integer")
+    if not (math.isfinite(dt) and dt > 0):
+        raise SimulationError(f"dt = {dt!r} must be a positive step in seconds")
+    if int(record_every) != record_every or record_every < 1:
+        raise SimulationError(f"record_every = {record_every!r} must be a positive integer")
+    pos = None if positions is None else _check_state(positions, n, "positions")
+    if pos is not None and pos.shape[1] != z.shape[1]:
+        raise SimulationError(f"positions are {pos.shape[1]}-D but z0 is {z.shape[1]}-D")
+    if maneuver is not None:
+        if pos is None:
+            raise SimulationError("a maneuver needs the nominal positions P* (positions=...)")
+        if maneuver.dim != z.shape[1]:
+            raise SimulationError(f"the maneuver is {maneuver.dim}-D but the swarm is "
+                                  f"{z.shape[1]}-D")
+        if not lead:
+            raise SimulationError("a maneuver drives the leaders; pass leaders=... (leaderless "
+                                  "swarms only converge to some affine image)")
+    if lead and pos is not None and maneuver is None:
+        maneuver = Maneuver.hold(z.shape[1])
+    held = z[lead].copy()
+
+    def place_leaders(state: np.ndarray, t: float) -> None:
+        if lead:
+            state[lead] = maneuver.target(pos[lead], t) if maneuver is not None else held
+
+    steps = int(steps)
+    kept = list(range(0, steps + 1, int(record_every)))
+    if kept[-1] != steps:
+        kept.append(steps)
+    out = np.empty((len(kept), n, z.shape[1]))
+    place_leaders(z, t0)
+    j = 0
+    for k in range(steps + 1):
+        if k == kept[j]:
+            out[j] = z
+            j += 1
+        if k == steps:
+            break
+        z = euler_step(z, swarm_velocity(om, z, gain), dt)
+        place_leaders(z, t0 + (k + 1) * dt)
+    return Trajectory(t0 + dt * np.array(kept, dtype=float), out, None, "euler")
+
+
+# ---- tracking error and fitted rate ---------------------------------------------------------
+
+
+def _affine_basis(positions: np.ndarray) -> np.ndarray:
+    """Orthonormal basis U (N × (D+1)) of range(P̄ᵀ), the affine images of P*."""
+    pbar_t = augmented_configuration(np.asarray(positions, dtype=float)).T
+    q, r = np.linalg.qr(pbar_t)
+    if np.min(np.abs(np.diag(r))) <= 1e-12 * np.max(np.abs(np.diag(r))):
+        raise SimulationError("the positions do not affinely span R^D, so 'nearest affine image' "
+                              "is not unique; use a valid formation")
+    return q
+
+
+def tracking_errors(traj: Trajectory | np.ndarray, positions: np.ndarray,
+                    leaders: Sequence[int] = (), maneuver: Maneuver | None = None,
+                    times: np.ndarray | None = None) -> np.ndarray:
+    """δ(t_k) for every state of a trajectory (or a (K, N, D) stack with ``times``); see
+    `tracking_error`."""
+    if isinstance(traj, Trajectory):
+        zs, ts = traj.z, traj.times
+    else:
+        zs = np.asarray(traj, dtype=float)
+        ts = np.zeros(len(zs)) if times is None else np.asarray(times, dtype=float)
+    pos = np.asarray(positions, dtype=float)
+    if zs.ndim != 3 or zs.shape[1:] != pos.shape:
+        raise SimulationError(f"states of shape {zs.shape[1:]} do not match positions "
+                              f"{pos.shape}")
+    if leaders:
+        _check_leaders(leaders, pos.shape[0])
+        m = maneuver if maneuver is not None else Maneuver.hold(pos.shape[1])
+        targets = np.stack([m.target(pos, t) for t in ts])
+        return np.linalg.norm((zs - targets).reshape(len(zs), -1), axis=1)
+    u = _affine_basis(pos)
+    resid = zs - np.einsum("ia,ja,kjd->kid", u, u, zs)
+    return np.linalg.norm(resid.reshape(len(zs), -1), axis=1)
+
+
+def tracking_error(z: np.ndarray, positions: np.ndarray, leaders: Sequence[int] = (),
+                   maneuver: Maneuver | None = None, t: float = 0.0) -> float:
+    """δ at time t. With leaders: ‖Z − target(P*, t)‖_F (the hold maneuver if none is given).
+    Leaderless: ‖(I − P̄ᵀ(P̄P̄ᵀ)⁻¹P̄) Z‖_F, the distance of Z to the nearest affine image
+    P* Aᵀ + 1 bᵀ (least squares over A, b; computed with a QR basis of range P̄ᵀ)."""
+    z = np.asarray(z, dtype=float)
+    return float(tracking_errors(z[None], positions, leaders, maneuver, np.array([t]))[0])
+
+
+def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
+                         window: tuple[float, float] | None = None, upper: float = 1e-2,
+                         floor_factor: float = 10.0) -> RateFit:
+    """Fit log δ(t) ≈ c − r t by least squares and return r (RateFit).
+
+    Default window (robust to the initial transient and to the floor): the samples with
+    δ ≤ upper · max δ (the fast modes have died out) up to the first sample with
+    δ < floor_factor · floor, where the floor is the smallest positive δ seen (round-off, ~1e-15
+    relative, or a plateau). Near the floor log δ bends, and within a factor 10 of it the bias is
+    at most log(1.1); if δ still decays at the end, this only drops the last decade.
+    Pass ``window=(t_start, t_end)`` to choose the samples yourself. Raises SimulationError
+    when fewer than 3 samples qualify.
+    """
+    ts = np.asarray(times, dtype=float).reshape(-1)
+    errs = np.asarray(errors, dtype=float).reshape(-1)
+    if ts.shape != errs.shape:
+        raise SimulationError(f"times {ts.shape} and errors {errs.shape} differ in length")
+    positive = errs > 0
+    if not np.any(positive):
+        raise SimulationError("all tracking errors are zero; nothing to fit")
+    if window is not None:
+        mask = (ts >= window[0]) & (ts <= window[1]) & positive
+    else:
+        floor = float(np.min(errs[positive]))
+        low = floor_factor * floor
+        below = np.nonzero(errs < low)[0]
+        cut = below[0] if len(below) else len(errs)
+        mask = np.zeros(len(errs), dtype=bool)
+        mask[:cut] = errs[:cut] <= upper * float(np.max(errs))
+        mask &= positive
+    if int(mask.sum()) < 3:
+        raise SimulationError(
+            f"only {int(mask.sum())} samples in the fit window; simulate longer (more steps) or "
+            "pass window=(t_start, t_end)")
+    tw, lw = ts[mask], np.log(errs[mask])
+    slope, intercept = np.polyfit(tw, lw, 1)
+    resid = lw - (slope * tw + intercept)
+    return RateFit(float(-slope), float(intercept), float(tw[0]), float(tw[-1]), int(mask.sum()),
+                   float(np.sqrt(np.mean(resid**2))))
