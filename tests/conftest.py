@@ -1,0 +1,143 @@
+"""Process fixtures shared by the multi-process tests: a free loopback port, a real Zenoh router
+process, spawning/cleaning up real child processes, and a check that no test leaves a process
+behind (autouse: any child of the test runner still alive after a test fails it, and is killed).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that was free a moment ago (the OS picks it)."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+def child_pids(parent: int | None = None) -> set[int]:
+    """Live (non-zombie) children of ``parent`` (default: this process), read from /proc."""
+    parent = os.getpid() if parent is None else parent
+    out = set()
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit():
+            continue
+        try:
+            stat = Path(f"/proc/{entry}/stat").read_text()
+        except OSError:
+            continue
+        fields = stat.rsplit(")", 1)[1].split()
+        if int(fields[1]) == parent and fields[0] != "Z":
+            out.add(int(entry))
+    return out
+
+
+class Processes:
+    """Spawns real child processes (``sys.executable -m module ...``, never fork after zenoh)
+    with stdout/stderr in files under ``logdir``; `close` stops them all: SIGTERM, then SIGKILL
+    after ``grace`` seconds."""
+
+    def __init__(self, logdir: Path) -> None:
+        self.logdir = logdir
+        self.procs: list[tuple[subprocess.Popen, str]] = []
+
+    def spawn(self, module: str, *args: str, name: str | None = None,
+              env: dict[str, str] | None = None) -> subprocess.Popen:
+        name = name or f"{module}-{len(self.procs)}"
+        out = open(self.logdir / f"{name}.out", "wb")  # noqa: SIM115 - closed in close()
+        err = open(self.logdir / f"{name}.err", "wb")  # noqa: SIM115
+        proc = subprocess.Popen(
+            [sys.executable, "-m", module, *args], cwd=ROOT, stdout=out, stderr=err,
+            env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+        )
+        proc._log_files = (out, err)  # type: ignore[attr-defined]
+        self.procs.append((proc, name))
+        return proc
+
+    def log(self, name: str, stream: str = "err") -> str:
+        return (self.logdir / f"{name}.{stream}").read_text(errors="replace")
+
+    def wait_all(self, procs: Sequence[subprocess.Popen], timeout: float) -> list[int | None]:
+        """Wait for ``procs`` to exit by themselves; None for those still running at the end."""
+        deadline = time.monotonic() + timeout
+        codes: list[int | None] = []
+        for p in procs:
+            try:
+                codes.append(p.wait(max(0.0, deadline - time.monotonic())))
+            except subprocess.TimeoutExpired:
+                codes.append(None)
+        return codes
+
+    def close(self, grace: float = 3.0) -> None:
+        for p, _ in self.procs:
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for p, _ in self.procs:
+            try:
+                p.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        for p, _ in self.procs:
+            for f in p._log_files:  # type: ignore[attr-defined]
+                f.close()
+
+
+@pytest.fixture
+def procs(tmp_path: Path) -> Iterator[Processes]:
+    group = Processes(tmp_path)
+    try:
+        yield group
+    finally:
+        group.close()
+
+
+def start_router(group: Processes, port: int | None = None, *extra: str,
+                 timeout: float = 15.0) -> str:
+    """Start ``python -m wire.router`` on a free port; returns its endpoint once it printed
+    ``router ready``."""
+    endpoint = f"tcp/127.0.0.1:{port or free_port()}"
+    proc = group.spawn("wire.router", "--listen", endpoint, *extra, name="router")
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if "router ready" in group.log("router", "out"):
+            return endpoint
+        if proc.poll() is not None:
+            raise RuntimeError(f"router exited {proc.returncode}: {group.log('router')}")
+        time.sleep(0.05)
+    raise RuntimeError(f"router not ready after {timeout} s: {group.log('router')}")
+
+
+@pytest.fixture
+def router(procs: Processes) -> str:
+    """The endpoint (``tcp/127.0.0.1:PORT``) of a fresh router process for this test."""
+    return start_router(procs)
+
+
+@pytest.fixture(autouse=True)
+def no_leftover_processes() -> Iterator[None]:
+    """Fail a test that leaves a child process running (and kill the leftovers)."""
+    before = child_pids()
+    yield
+    deadline = time.monotonic() + 2.0
+    left = child_pids() - before
+    while left and time.monotonic() < deadline:
+        time.sleep(0.05)
+        left = child_pids() - before
+    for pid in left:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
+    assert not left, f"test left processes behind: {sorted(left)}"

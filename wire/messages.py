@@ -1,0 +1,397 @@
+"""The message types of the rigidswarm wire protocol (schema `wire.codec.SCHEMA_VERSION`).
+
+Every type is a small frozen dataclass with ``encode() -> bytes`` and a ``decode(data, ...)``
+classmethod that validates (types, sizes, finite numbers, agent ids within the swarm) and raises
+`wire.codec.WireError` with a reason. Positions are float64 on the wire.
+
+- `Position`  (``pos/<i>``): agent i's state z_i at step ``step``; in sync mode also the state at
+  step−1 (``prev``) so that a neighbour one step behind can still complete its step when the
+  earlier frame was lost (neighbours in lockstep are never more than one step apart).
+- `Weights`   (``weights``): one epoch of the design: N, D, edges (i, j, ω_ij), leaders, the
+  target configuration P, optional maneuver / gain / dt, and ``switch_step`` (sync mode: the
+  step boundary at which agents switch to this epoch; None = at their next step boundary).
+- `DesignRequest` / `DesignReply` (``design`` queryable): configuration + method + parameters →
+  a StressDesign as a dict (``StressDesign.to_dict()``) or an error text.
+- `Health`    (``health/<i>``): per-neighbour link health and the agent's drop counters.
+- `Fault`     (``faults``): link faults — cut, restore, loss probability, bursts — seeded.
+- `Control`   (``ctl``): swarm-wide commands (``stop``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+from typing import Any, ClassVar
+
+from wire.codec import (
+    MAX_AGENTS,
+    MAX_DIM,
+    WireError,
+    as_agent,
+    as_bool,
+    as_float,
+    as_int,
+    as_list,
+    as_matrix,
+    as_pairs,
+    as_plain,
+    as_str,
+    as_vector,
+    pack,
+    seq_of_floats,
+    unpack,
+)
+from wire.codec import field as get
+
+MAX_EDGES = 65536
+MAX_POS_BYTES = 1024
+MAX_HEALTH_BYTES = 256 * 1024
+MAX_SMALL_BYTES = 64 * 1024
+
+Edge = tuple[int, int]
+
+
+@dataclass(frozen=True)
+class Position:
+    id: int
+    seq: int  # per-sender publication counter (resends of one step get new seqs)
+    t: float  # sender's wall clock at publication (time.time(), s): age and latency
+    epoch: int  # weights epoch the sender runs
+    position: tuple[float, ...]
+    step: int  # sync: the step k of ``position``; async: the sender's tick count
+    prev: tuple[float, ...] | None = None  # sync: the sender's state at step − 1
+
+    KIND: ClassVar[str] = "pos"
+
+    def encode(self) -> bytes:
+        body: dict[str, Any] = {
+            "id": self.id, "seq": self.seq, "t": float(self.t), "epoch": self.epoch,
+            "p": seq_of_floats(self.position), "k": self.step,
+        }
+        if self.prev is not None:
+            body["pp"] = seq_of_floats(self.prev)
+        return pack(self.KIND, body)
+
+    @classmethod
+    def decode(
+        cls, data: bytes, n_agents: int | None = None, dim: int | None = None,
+        key_id: int | None = None,
+    ) -> Position:
+        """Validate a position frame; ``key_id`` is the id in the key it arrived on (a frame
+        whose payload id differs is rejected with reason ``key_mismatch``)."""
+        b = unpack(data, cls.KIND, MAX_POS_BYTES)
+        i = as_agent(get(b, "id"), "id", n_agents)
+        if key_id is not None and i != key_id:
+            raise WireError("key_mismatch", f"payload id {i} arrived on key of agent {key_id}")
+        pp = get(b, "pp", None)
+        return cls(
+            id=i,
+            seq=as_int(get(b, "seq"), "seq"),
+            t=as_float(get(b, "t"), "t"),
+            epoch=as_int(get(b, "epoch"), "epoch"),
+            position=as_vector(get(b, "p"), "position", dim),
+            step=as_int(get(b, "k"), "step"),
+            prev=None if pp is None else as_vector(pp, "prev", dim),
+        )
+
+
+@dataclass(frozen=True)
+class Weights:
+    epoch: int
+    n: int
+    dim: int
+    edges: tuple[tuple[int, int, float], ...]  # (i, j, ω_ij), i < j, each link once
+    leaders: tuple[int, ...]
+    positions: tuple[tuple[float, ...], ...]  # target configuration P, (N, D)
+    maneuver: dict[str, Any] | None = None  # agent.maneuver.Maneuver.to_dict()
+    gain: float | None = None  # None: the agent's own --gain
+    dt: float | None = None  # None: the agent's own --dt
+    switch_step: int | None = None  # sync mode: switch at this step boundary (None: next one)
+    t_start: float | None = None  # wall-clock origin of maneuver time (None: agent's start)
+    name: str = ""
+    method: str = ""
+
+    KIND: ClassVar[str] = "weights"
+
+    def neighbours(self, i: int) -> dict[int, float]:
+        """N_i with ω_ij: the row of Ω an agent needs (off-diagonal entries only)."""
+        out: dict[int, float] = {}
+        for a, b, w in self.edges:
+            if a == i:
+                out[b] = out.get(b, 0.0) + w
+            elif b == i:
+                out[a] = out.get(a, 0.0) + w
+        return out
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {
+            "epoch": self.epoch, "n": self.n, "dim": self.dim,
+            "edges": [[int(i), int(j), float(w)] for i, j, w in self.edges],
+            "leaders": list(self.leaders),
+            "P": [seq_of_floats(p) for p in self.positions],
+            "maneuver": self.maneuver, "gain": self.gain, "dt": self.dt,
+            "switch_step": self.switch_step, "t_start": self.t_start,
+            "name": self.name, "method": self.method,
+        })
+
+    @classmethod
+    def decode(cls, data: bytes, n_agents: int | None = None) -> Weights:
+        b = unpack(data, cls.KIND)
+        n = as_int(get(b, "n"), "n", 1, MAX_AGENTS)
+        if n_agents is not None and n != n_agents:
+            raise WireError("id_range", f"weights for N = {n}, this swarm has N = {n_agents}")
+        dim = as_int(get(b, "dim"), "dim", 1, MAX_DIM)
+        edges, seen = [], set()
+        for k, e in enumerate(as_list(get(b, "edges"), "edges", MAX_EDGES)):
+            e = as_list(e, f"edges[{k}]", 3)
+            if len(e) != 3:
+                raise WireError("schema", f"edges[{k}] must be [i, j, w]")
+            i, j = as_agent(e[0], f"edges[{k}].i", n), as_agent(e[1], f"edges[{k}].j", n)
+            if i == j or (min(i, j), max(i, j)) in seen:
+                raise WireError("schema", f"edges[{k}] = ({i}, {j}) is a self-loop or a duplicate")
+            seen.add((min(i, j), max(i, j)))
+            edges.append((min(i, j), max(i, j), as_float(e[2], f"edges[{k}].w")))
+        leaders = tuple(as_agent(v, "leaders", n) for v in as_list(get(b, "leaders"), "leaders", n))
+        if len(set(leaders)) != len(leaders):
+            raise WireError("schema", f"leaders {leaders} has duplicates")
+        man = as_plain(get(b, "maneuver", None), "maneuver")
+        if man is not None and not isinstance(man, dict):
+            raise WireError("schema", "maneuver must be a map (Maneuver.to_dict())")
+        gain, dt, sw, t0 = (get(b, k, None) for k in ("gain", "dt", "switch_step", "t_start"))
+        return cls(
+            epoch=as_int(get(b, "epoch"), "epoch"), n=n, dim=dim, edges=tuple(edges),
+            leaders=leaders, positions=as_matrix(get(b, "P"), "P", n, dim), maneuver=man,
+            gain=None if gain is None else as_float(gain, "gain", 0.0),
+            dt=None if dt is None else as_float(dt, "dt", 0.0),
+            switch_step=None if sw is None else as_int(sw, "switch_step"),
+            t_start=None if t0 is None else as_float(t0, "t_start"),
+            name=as_str(get(b, "name", ""), "name"), method=as_str(get(b, "method", ""), "method"),
+        )
+
+    @classmethod
+    def from_design_dict(cls, design: Mapping[str, Any], epoch: int = 0, **extra: Any) -> Weights:
+        """Weights from a StressDesign dict (``StressDesign.to_dict()`` / a design JSON file);
+        ``extra`` sets maneuver, gain, dt, switch_step, t_start."""
+        form = design["formation"]
+        positions = tuple(tuple(float(x) for x in p) for p in form["positions"])
+        return cls(
+            epoch=epoch, n=len(positions), dim=len(positions[0]),
+            edges=tuple((int(i), int(j), float(w)) for i, j, w in design["edges"]),
+            leaders=tuple(int(v) for v in form.get("leaders", ())), positions=positions,
+            name=str(form.get("name", "")), method=str(design.get("method", "")), **extra,
+        )
+
+
+@dataclass(frozen=True)
+class DesignRequest:
+    """Ask the designer for a stress design of ``positions`` (N, D) with ``method`` and
+    ``params`` (e.g. {"alpha": 0.5, "gamma": 0.1}); ``excluded`` links must not be used (a
+    failed link), ``candidates`` restrict the graph (None: complete graph). With ``publish``
+    the designer also publishes the result as the next `Weights` epoch."""
+
+    request_id: str
+    positions: tuple[tuple[float, ...], ...]
+    leaders: tuple[int, ...] = ()
+    method: str = "p1"
+    params: dict[str, Any] = field(default_factory=dict)
+    excluded: tuple[Edge, ...] = ()
+    candidates: tuple[Edge, ...] | None = None
+    name: str = ""
+    publish: bool = False
+
+    KIND: ClassVar[str] = "design_request"
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {
+            "request_id": self.request_id,
+            "P": [seq_of_floats(p) for p in self.positions],
+            "leaders": list(self.leaders), "method": self.method, "params": self.params,
+            "excluded": [list(e) for e in self.excluded],
+            "candidates": None if self.candidates is None else [list(e) for e in self.candidates],
+            "name": self.name, "publish": self.publish,
+        })
+
+    @classmethod
+    def decode(cls, data: bytes) -> DesignRequest:
+        b = unpack(data, cls.KIND)
+        rows = as_list(get(b, "P"), "P", MAX_AGENTS)
+        positions = as_matrix(rows, "P", len(rows))
+        n = len(positions)
+        params = as_plain(get(b, "params", {}), "params")
+        if not isinstance(params, dict):
+            raise WireError("schema", "params must be a map")
+        cand = get(b, "candidates", None)
+        return cls(
+            request_id=as_str(get(b, "request_id"), "request_id"), positions=positions,
+            leaders=tuple(as_agent(v, "leaders", n) for v in as_list(get(b, "leaders", []),
+                                                                     "leaders", n)),
+            method=as_str(get(b, "method", "p1"), "method"), params=params,
+            excluded=as_pairs(get(b, "excluded", []), "excluded", n, MAX_EDGES),
+            candidates=None if cand is None else as_pairs(cand, "candidates", n, MAX_EDGES),
+            name=as_str(get(b, "name", ""), "name"),
+            publish=as_bool(get(b, "publish", False), "publish"),
+        )
+
+
+@dataclass(frozen=True)
+class DesignReply:
+    request_id: str
+    ok: bool
+    design: dict[str, Any] | None = None  # StressDesign.to_dict()
+    error: str = ""
+    epoch: int | None = None  # the weights epoch it was published as (publish=True)
+
+    KIND: ClassVar[str] = "design_reply"
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {"request_id": self.request_id, "ok": self.ok,
+                                "design": self.design, "error": self.error, "epoch": self.epoch})
+
+    @classmethod
+    def decode(cls, data: bytes) -> DesignReply:
+        b = unpack(data, cls.KIND)
+        design = as_plain(get(b, "design", None), "design")
+        ok = as_bool(get(b, "ok"), "ok")
+        if ok and not isinstance(design, dict):
+            raise WireError("schema", "a successful design reply needs a design map")
+        epoch = get(b, "epoch", None)
+        return cls(request_id=as_str(get(b, "request_id"), "request_id"), ok=ok,
+                   design=design if isinstance(design, dict) else None,
+                   error=as_str(get(b, "error", ""), "error", 4096),
+                   epoch=None if epoch is None else as_int(epoch, "epoch"))
+
+
+@dataclass(frozen=True)
+class LinkHealth:
+    """Receiver-side health of the link j → i."""
+
+    neighbour: int
+    age_s: float | None  # time since the last accepted sample (None: nothing yet)
+    received: int  # samples accepted
+    expected: int  # samples the sender's rate implies (sync: steps; async: ticks at its rate)
+    dropped: int  # samples from j dropped (faults, validation, stale)
+    stale: bool
+
+
+@dataclass(frozen=True)
+class Health:
+    id: int
+    seq: int
+    t: float
+    epoch: int
+    step: int
+    mode: str
+    position: tuple[float, ...]
+    links: tuple[LinkHealth, ...]
+    drops: dict[str, int]  # per reason, over all keys the agent listens to
+    ticks: int
+    late_ticks: int
+
+    KIND: ClassVar[str] = "health"
+
+    @property
+    def stale(self) -> tuple[int, ...]:
+        return tuple(h.neighbour for h in self.links if h.stale)
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {
+            "id": self.id, "seq": self.seq, "t": float(self.t), "epoch": self.epoch,
+            "k": self.step, "mode": self.mode, "p": seq_of_floats(self.position),
+            "links": [[h.neighbour, h.age_s, h.received, h.expected, h.dropped, h.stale]
+                      for h in self.links],
+            "drops": dict(self.drops), "ticks": self.ticks, "late": self.late_ticks,
+        })
+
+    @classmethod
+    def decode(cls, data: bytes, n_agents: int | None = None, key_id: int | None = None) -> Health:
+        b = unpack(data, cls.KIND, MAX_HEALTH_BYTES)
+        i = as_agent(get(b, "id"), "id", n_agents)
+        if key_id is not None and i != key_id:
+            raise WireError("key_mismatch", f"payload id {i} arrived on key of agent {key_id}")
+        links = []
+        for k, row in enumerate(as_list(get(b, "links"), "links", MAX_AGENTS)):
+            row = as_list(row, f"links[{k}]", 6)
+            if len(row) != 6:
+                raise WireError("schema", f"links[{k}] must have 6 fields")
+            links.append(LinkHealth(
+                neighbour=as_agent(row[0], f"links[{k}].neighbour", n_agents),
+                age_s=None if row[1] is None else as_float(row[1], f"links[{k}].age_s", 0.0),
+                received=as_int(row[2], "received"), expected=as_int(row[3], "expected"),
+                dropped=as_int(row[4], "dropped"), stale=as_bool(row[5], "stale")))
+        drops = get(b, "drops")
+        if not isinstance(drops, dict) or len(drops) > 64:
+            raise WireError("schema", "drops must be a map reason -> count")
+        return cls(
+            id=i, seq=as_int(get(b, "seq"), "seq"), t=as_float(get(b, "t"), "t"),
+            epoch=as_int(get(b, "epoch"), "epoch"), step=as_int(get(b, "k"), "step"),
+            mode=as_str(get(b, "mode"), "mode", 16), position=as_vector(get(b, "p"), "position"),
+            links=tuple(links),
+            drops={as_str(k, "drops key", 32): as_int(v, "drops") for k, v in drops.items()},
+            ticks=as_int(get(b, "ticks"), "ticks"), late_ticks=as_int(get(b, "late"), "late"))
+
+
+FAULT_ACTIONS = ("cut", "restore", "loss", "burst", "clear")
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A link fault, applied by the receiving agent on receipt (both directions of a link).
+
+    - ``cut``: drop everything on ``links``; ``restore``: undo cut/loss/burst on ``links``;
+    - ``loss``: drop each sample independently with probability ``p``;
+    - ``burst``: with probability ``p`` per sample, start dropping ``burst`` consecutive
+      samples (Gilbert-style bursts);
+    - ``clear``: remove every fault on every link.
+    ``links`` empty means every link. Randomness is seeded by (seed, min(i,j), max(i,j),
+    receiver), so each link direction draws a reproducible sequence."""
+
+    action: str
+    links: tuple[Edge, ...] = ()
+    p: float = 0.0
+    burst: int = 0
+    seed: int = 0
+    seq: int = 0
+
+    KIND: ClassVar[str] = "fault"
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {"action": self.action, "links": [list(e) for e in self.links],
+                                "p": float(self.p), "burst": self.burst, "seed": self.seed,
+                                "seq": self.seq})
+
+    @classmethod
+    def decode(cls, data: bytes, n_agents: int | None = None) -> Fault:
+        b = unpack(data, cls.KIND, MAX_SMALL_BYTES)
+        action = as_str(get(b, "action"), "action", 16)
+        if action not in FAULT_ACTIONS:
+            raise WireError("schema", f"fault action {action!r} not one of {FAULT_ACTIONS}")
+        return cls(action=action,
+                   links=as_pairs(get(b, "links", []), "links", n_agents, MAX_EDGES),
+                   p=as_float(get(b, "p", 0.0), "p", 0.0, 1.0),
+                   burst=as_int(get(b, "burst", 0), "burst", 0, 1_000_000),
+                   seed=as_int(get(b, "seed", 0), "seed", 0, 2**63 - 1),
+                   seq=as_int(get(b, "seq", 0), "seq"))
+
+
+CONTROL_COMMANDS = ("stop",)
+
+
+@dataclass(frozen=True)
+class Control:
+    """A swarm-wide command; ``stop``: every agent finishes its step, reports and exits."""
+
+    command: str
+    t: float = 0.0
+
+    KIND: ClassVar[str] = "control"
+
+    def encode(self) -> bytes:
+        return pack(self.KIND, {"command": self.command, "t": float(self.t)})
+
+    @classmethod
+    def decode(cls, data: bytes) -> Control:
+        b = unpack(data, cls.KIND, MAX_SMALL_BYTES)
+        command = as_str(get(b, "command"), "command", 16)
+        if command not in CONTROL_COMMANDS:
+            raise WireError("schema", f"command {command!r} not one of {CONTROL_COMMANDS}")
+        return cls(command=command, t=as_float(get(b, "t", 0.0), "t"))
