@@ -50,6 +50,7 @@ RECORDER = "recorder"
 
 DICTIONARY_FILE = "router/dictionary.txt"
 ACL_FILE = "router/access_control.json"
+ROUTER_CONFIG_FILE = "router/zenoh.json5"
 MEMBERS_DIR = "members"
 
 _USER_RE = re.compile(r"^[A-Za-z0-9_.-]{1,64}$")
@@ -72,6 +73,13 @@ class Credentials:
         if not self.password or any(c in self.password for c in ":\r\n"):
             raise TrustError(f"password of {self.user!r}: must be non-empty, without ':' or "
                              "newlines")
+
+    @classmethod
+    def from_file(cls, path: str | os.PathLike[str]) -> Credentials:
+        """Read a credentials file (one line ``user:password``)."""
+        creds = load_credentials(path)
+        assert creds is not None
+        return creds
 
     def line(self) -> str:
         """The ``user:password`` line of a credentials or dictionary file."""
@@ -109,7 +117,7 @@ def load_credentials(path: str | os.PathLike[str] | None = None,
 
     Looked up in order: the file ``path`` (e.g. from a ``--credentials FILE`` option: the path may
     be on the command line, the secret is not), the file named by ``$RIGIDSWARM_CREDENTIALS``,
-    then ``$RIGIDSWARM_USER`` with ``$RIGIDSWARM_PASSWORD``.
+    then ``$RIGIDSWARM_USER`` with ``$RIGIDSWARM_PASSWORD``. Empty variables count as unset.
     """
     env = os.environ if environ is None else environ
     file = path if path is not None else env.get(ENV_CREDENTIALS) or None
@@ -119,7 +127,7 @@ def load_credentials(path: str | os.PathLike[str] | None = None,
             raise TrustError(f"credentials file {str(p)!r} does not exist; create it with "
                              f"'rigidswarm trust' or point {ENV_CREDENTIALS} at it")
         return parse_credentials(p.read_text(), source=str(p))
-    user, password = env.get(ENV_USER), env.get(ENV_PASSWORD)
+    user, password = env.get(ENV_USER) or None, env.get(ENV_PASSWORD) or None
     if user is None and password is None:
         return None
     if not user or not password:
@@ -233,7 +241,7 @@ def router_trust_config(dictionary_file: str | os.PathLike[str],
                         access_control: Mapping[str, Any] | None) -> dict[str, Any]:
     """The router side: password dictionary file and (optionally) access control."""
     cfg: dict[str, Any] = {"transport": {"auth": {"usrpwd": {
-        "dictionary_file": str(Path(dictionary_file).resolve())}}}}
+        "dictionary_file": str(dictionary_file)}}}}
     if access_control is not None:
         cfg["access_control"] = dict(access_control)
     return cfg
@@ -259,6 +267,11 @@ class SwarmTrust:
     def acl_file(self) -> Path:
         return self.root / ACL_FILE
 
+    @property
+    def router_config_file(self) -> Path:
+        """Zenoh JSON5 config for the router (``python -m wire.router --zenoh-config FILE``)."""
+        return self.root / ROUTER_CONFIG_FILE
+
     def member_file(self, user: str) -> Path:
         return self.root / MEMBERS_DIR / f"{user}.cred"
 
@@ -271,9 +284,12 @@ class SwarmTrust:
         return router_trust_config(self.dictionary_file, rules)
 
 
-def write_swarm_trust(root: str | os.PathLike[str], swarm: str, n_agents: int) -> SwarmTrust:
+def write_swarm_trust(root: str | os.PathLike[str], swarm: str, n_agents: int,
+                      router_root: str | os.PathLike[str] | None = None) -> SwarmTrust:
     """Make fresh credentials for every member of a swarm and the router's files under ``root``.
 
+    ``router_root``: where the router will see this folder (e.g. ``/trust`` inside a container;
+    default: ``root`` itself); ``router/zenoh.json5`` names the dictionary file under it.
     Existing files are overwritten (old passwords stop working once the router restarts).
     """
     acl = swarm_access_control(swarm, n_agents)
@@ -283,6 +299,9 @@ def write_swarm_trust(root: str | os.PathLike[str], swarm: str, n_agents: int) -
     _write_secret(trust.acl_file, json.dumps(acl, indent=1) + "\n")
     for c in creds:
         _write_secret(trust.member_file(c.user), c.line() + "\n")
+    seen_from = Path(router_root) if router_root is not None else trust.root.resolve()
+    router = router_trust_config(seen_from / DICTIONARY_FILE, acl)
+    _write_secret(trust.router_config_file, json.dumps(router, indent=1) + "\n")
     meta = {"swarm": swarm, "n_agents": n_agents}
     (trust.root / "swarm.json").write_text(json.dumps(meta) + "\n")
     return trust

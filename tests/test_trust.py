@@ -1,0 +1,208 @@
+"""Only members join a swarm: Zenoh password login plus the router's access control
+(wire/trust.py), checked with a real router process and real client processes on loopback."""
+
+from __future__ import annotations
+
+import json
+import os
+import stat
+import time
+from pathlib import Path
+
+import pytest
+from conftest import Processes, start_router
+
+from wire import keys
+from wire.trust import (
+    DESIGNER,
+    ENV_CREDENTIALS,
+    ENV_PASSWORD,
+    ENV_USER,
+    RECORDER,
+    Credentials,
+    SwarmTrust,
+    TrustError,
+    agent_user,
+    load_credentials,
+    member_users,
+    parse_credentials,
+    swarm_access_control,
+    write_swarm_trust,
+)
+
+SWARM = "trusty"
+N = 3
+COUNT = 20
+
+
+def _allowed(acl: dict, user: str, message: str, flow: str) -> set[str]:
+    """Key expressions on which ``user`` may send/receive ``message`` in ``flow``."""
+    rules = {r["id"]: r for r in acl["rules"]}
+    subjects = {s["id"] for s in acl["subjects"] if user in s["usernames"]}
+    out: set[str] = set()
+    for pol in acl["policies"]:
+        if subjects & set(pol["subjects"]):
+            for rid in pol["rules"]:
+                r = rules[rid]
+                if message in r["messages"] and flow in r["flows"] and r["permission"] == "allow":
+                    out |= set(r["key_exprs"])
+    return out
+
+
+def test_access_control_gives_each_role_only_its_own_keys() -> None:
+    acl = swarm_access_control(SWARM, 5)
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert {s["id"] for s in acl["subjects"]} == set(member_users(5))
+    for i in range(5):
+        assert _allowed(acl, agent_user(i), "put", "ingress") == {keys.pos(SWARM, i),
+                                                                  keys.health(SWARM, i)}
+        assert _allowed(acl, agent_user(i), "liveliness_token", "ingress") == {
+            keys.alive(SWARM, i)}
+        assert keys.weights(SWARM) not in _allowed(acl, agent_user(i), "declare_queryable",
+                                                   "ingress")
+    publishers_of_weights = [u for u in member_users(5)
+                             if keys.weights(SWARM) in _allowed(acl, u, "put", "ingress")]
+    assert publishers_of_weights == [DESIGNER]
+    publishers_of_faults = [u for u in member_users(5)
+                            if keys.faults(SWARM) in _allowed(acl, u, "put", "ingress")]
+    assert publishers_of_faults == ["orchestrator"]
+    assert _allowed(acl, RECORDER, "put", "ingress") == set()
+    assert _allowed(acl, RECORDER, "declare_subscriber", "ingress") == {keys.everything(SWARM)}
+
+
+def test_credentials_come_from_a_file_or_the_environment(tmp_path: Path) -> None:
+    f = tmp_path / "me.cred"
+    f.write_text("# agent 3\nagent-3:pa55word\n")
+    assert load_credentials(f, environ={}) == Credentials("agent-3", "pa55word")
+    assert load_credentials(environ={ENV_CREDENTIALS: str(f)}).user == "agent-3"
+    assert load_credentials(environ={ENV_USER: "designer", ENV_PASSWORD: "x"}) == Credentials(
+        "designer", "x")
+    assert load_credentials(environ={}) is None
+    assert "pa55word" not in repr(load_credentials(f, environ={}))
+    with pytest.raises(TrustError, match="both"):
+        load_credentials(environ={ENV_USER: "designer"})
+    with pytest.raises(TrustError, match="does not exist"):
+        load_credentials(tmp_path / "missing.cred", environ={})
+    with pytest.raises(TrustError, match="exactly one line"):
+        parse_credentials("a:b\nc:d\n")
+    with pytest.raises(TrustError, match="user name"):
+        Credentials("bad name", "x")
+
+
+def test_trust_folder_has_one_secret_per_member_readable_by_owner_only(tmp_path: Path) -> None:
+    trust = write_swarm_trust(tmp_path / "trust", SWARM, N)
+    dictionary = trust.dictionary_file.read_text().split()
+    users = member_users(N)
+    assert [line.split(":")[0] for line in dictionary] == users
+    assert len({line.split(":")[1] for line in dictionary}) == len(users)  # distinct passwords
+    for user, line in zip(users, dictionary, strict=True):
+        assert trust.credentials(user).line() == line
+        assert stat.S_IMODE(os.stat(trust.member_file(user)).st_mode) == 0o600
+    config = json.loads(trust.router_config_file.read_text())
+    assert config["transport"]["auth"]["usrpwd"]["dictionary_file"] == str(trust.dictionary_file)
+    assert config["access_control"] == swarm_access_control(SWARM, N)
+
+
+# --- a real router and real members ---------------------------------------------------------
+
+
+def _member(procs: Processes, name: str, cred: Path | None, *args: str):
+    env = {ENV_CREDENTIALS: str(cred) if cred else "", ENV_USER: "", ENV_PASSWORD: ""}
+    return procs.spawn("tests.zenoh_member", *args, name=name, env=env)
+
+
+def _result(procs: Processes, name: str) -> dict:
+    lines = [ln for ln in procs.log(name, "out").splitlines() if ln.strip()]
+    assert lines, f"{name} printed nothing; stderr: {procs.log(name)}"
+    return json.loads(lines[-1])
+
+
+def _wait_ready(procs: Processes, names: list[str], timeout: float = 15.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if all('"ready"' in procs.log(n, "out") for n in names):
+            return
+        time.sleep(0.05)
+    raise AssertionError(f"listeners not ready: {[procs.log(n) for n in names]}")
+
+
+def _fly_members(procs: Processes, trust: SwarmTrust, endpoint: str, tmp_path: Path) -> dict:
+    """Two member listeners; legitimate publishers, a forger and two rogues publish at once."""
+    wrong = tmp_path / "wrong.cred"
+    wrong.write_text(f"{agent_user(1)}:not-the-password\n")
+    m = trust.member_file
+    listeners = {
+        "recorder": _member(procs, "recorder", m(RECORDER), "listen", endpoint, "4.5",
+                            keys.everything(SWARM)),
+        "agent0": _member(procs, "agent0", m(agent_user(0)), "listen", endpoint, "4.5",
+                          keys.pos_all(SWARM), keys.weights(SWARM)),
+    }
+    _wait_ready(procs, list(listeners))
+    pub = ("publish", endpoint, str(COUNT), "0.05")
+    publishers = {
+        "agent1": _member(procs, "agent1", m(agent_user(1)), *pub,
+                          f"{keys.pos(SWARM, 1)}=legit-1"),
+        "designer": _member(procs, "designer", m(DESIGNER), *pub,
+                            f"{keys.weights(SWARM)}=legit-w"),
+        "forger": _member(procs, "forger", m(agent_user(2)), *pub,
+                          f"{keys.pos(SWARM, 2)}=legit-2", f"{keys.pos(SWARM, 1)}=forged",
+                          f"{keys.weights(SWARM)}=forged", f"{keys.health(SWARM, 0)}=forged"),
+        "rogue": _member(procs, "rogue", None, *pub, f"{keys.pos(SWARM, 1)}=rogue",
+                         f"{keys.weights(SWARM)}=rogue"),
+        "wrongpw": _member(procs, "wrongpw", wrong, *pub, f"{keys.pos(SWARM, 1)}=rogue"),
+    }
+    codes = procs.wait_all([*publishers.values(), *listeners.values()], timeout=30)
+    names = [*publishers, *listeners]
+    return {"codes": dict(zip(names, codes, strict=True)),
+            **{n: _result(procs, n) for n in names}}
+
+
+def _router_with(procs: Processes, config: dict, tmp_path: Path) -> str:
+    cfg = tmp_path / "router.json5"
+    cfg.write_text(json.dumps(config))
+    return start_router(procs, None, "--zenoh-config", str(cfg))
+
+
+def _check_rogues_refused(run: dict) -> None:
+    for rogue in ("rogue", "wrongpw"):
+        assert run["codes"][rogue] == 3, run[rogue]
+        assert run[rogue]["opened"] is False
+        assert "reachable but refused" in run[rogue]["reason"], run[rogue]["reason"]
+
+
+def test_rogues_cannot_join_and_a_member_cannot_forge_another_id(procs: Processes,
+                                                                 tmp_path: Path) -> None:
+    trust = write_swarm_trust(tmp_path / "trust", SWARM, N)
+    run = _fly_members(procs, trust, _router_with(procs, trust.router_config(), tmp_path),
+                       tmp_path)
+    _check_rogues_refused(run)
+    for member in ("agent1", "designer", "forger", "recorder", "agent0"):
+        assert run["codes"][member] == 0, procs.log(member)
+    recorder, agent0 = run["recorder"]["counts"], run["agent0"]["counts"]
+    legit = {f"{keys.pos(SWARM, 1)} legit-1": COUNT, f"{keys.pos(SWARM, 2)} legit-2": COUNT,
+             f"{keys.weights(SWARM)} legit-w": COUNT}
+    # members still communicate, every message arrives ...
+    assert recorder == legit, recorder
+    assert agent0 == legit, agent0
+    # ... and nothing forged or rogue reached anyone (the forger's own pos/2 did)
+
+
+def test_without_access_control_a_member_can_forge(procs: Processes, tmp_path: Path) -> None:
+    """The control experiment: password login alone keeps rogues out but lets a member forge."""
+    trust = write_swarm_trust(tmp_path / "trust", SWARM, N)
+    run = _fly_members(procs, trust,
+                       _router_with(procs, trust.router_config(acl=False), tmp_path), tmp_path)
+    _check_rogues_refused(run)
+    recorder = run["recorder"]["counts"]
+    assert recorder[f"{keys.pos(SWARM, 1)} forged"] == COUNT
+    assert recorder[f"{keys.weights(SWARM)} forged"] == COUNT
+    assert not any("rogue" in k for k in recorder)
+
+
+def test_a_client_without_credentials_is_told_nothing_listens_when_nothing_does() -> None:
+    from conftest import free_port
+
+    from wire.trust import diagnose_open_failure
+
+    reason = diagnose_open_failure([f"tcp/127.0.0.1:{free_port()}"], None)
+    assert reason.startswith("no Zenoh router listens")
