@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from orchestrator.errors import UserError
 
-COMMANDS = ("orchestrator.cmd_design",)
+COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -365,15 +365,19 @@ def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, An
                         "list via-points in time order")
         last = t
         a = _matrix(v.get("A", eye), dim, dim, where + ".A", f"A = {eye}")
-        if abs(np.linalg.det(np.array(a))) < 1e-9:
-            raise _fail(where + ".A", "is singular: the formation would collapse",
-                        "use an invertible matrix (rotation, scaling, shear)")
         b = v.get("b", [0.0] * dim)
         if not (isinstance(b, list) and len(b) == dim):
             raise _fail(where + ".b", f"must be {dim} numbers, got {b!r}",
                         f"e.g. b = {[0.0] * dim}")
         b = [_number(x, where + ".b", f"b = {[0.0] * dim}") for x in b]
         points.append({"t": t, "A": a, "b": b})
+    if points:
+        from agent.maneuver import Maneuver, ManeuverError
+
+        try:
+            Maneuver.from_dict({"via_points": points})
+        except ManeuverError as exc:
+            raise ScenarioError(f"[maneuver]: {exc}") from None
     if points and points[-1]["t"] > duration:
         raise _fail(f"[[maneuver.via]] #{len(points)}.t",
                     f"t = {points[-1]['t']:g} is after the end of the run ({duration:g})",

@@ -1,0 +1,417 @@
+"""The designer service: one process per swarm that owns the stress design and heals it.
+
+It serves, over Zenoh (keys in `wire.keys`):
+
+- ``design`` (queryable): a `DesignRequest` (configuration, leaders, method, parameters,
+  excluded links, optional candidate set) → a `DesignReply` with a StressDesign dict, or an
+  error text. A bad request gets an error reply and is counted; the service never crashes.
+- ``weights`` (publisher + queryable): the swarm's current `Weights` with an epoch number; late
+  joiners query it, running agents receive each new epoch.
+
+and it watches ``alive/*`` (liveliness tokens), ``health/*`` and ``faults``:
+
+- a link (i, j) is *dead* when both ends report it stale for longer than ``stale_after``
+  seconds, or when a ``cut`` of it is reported on ``faults``. A dead link's term
+  ω_ij (e_i − e_j)(e_i − e_j)ᵀ is missing from every agent's sum, so Ω is no longer the designed
+  stress (P stops being an equilibrium and, if ω_ij > 0, Ω can become indefinite). The service
+  re-solves P1 on the candidate set K_N minus the dead links and publishes epoch k+1.
+- an agent whose token disappears is removed: the formation is re-designed over the remaining
+  agents (same ids), provided the remaining leaders still affinely span ℝ^D (leader–follower
+  needs Ω_ff ≻ 0) and the remaining points are a valid AFC configuration; otherwise the
+  service logs exactly why it cannot and keeps the last epoch. A token that comes back
+  re-joins its agent.
+
+The healing logic (`SwarmDesigner`, `LinkWatch`) is pure; `run_service` is the Zenoh shell.
+"""
+
+from __future__ import annotations
+
+import itertools
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field, replace
+from typing import Any
+
+import numpy as np
+
+from designer.formations import Formation, FormationError
+from designer.p1 import DesignError, design_sparse_stress
+from designer.stress import Edge, StressDesign, design_from_weights
+
+METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
+PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    """P1 hyper-parameters (see `designer.p1.design_sparse_stress`)."""
+
+    method: str = "p1"
+    alpha: float | None = None
+    beta: float = 1.0
+    gamma: float = 0.1
+
+    def kwargs(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}
+
+
+def _method(name: str) -> Callable[..., StressDesign]:
+    if name not in METHODS:
+        raise DesignError(f"unknown design method {name!r}; use one of {', '.join(METHODS)}")
+    return METHODS[name]
+
+
+def design_request(positions: Any, leaders: Sequence[int], method: str, params: dict[str, Any],
+                   excluded: Sequence[Edge] = (), candidates: Sequence[Edge] | None = None,
+                   name: str = "request") -> StressDesign:
+    """Answer a design query: solve ``method`` on ``positions`` with the candidate links
+    (complete graph by default) minus ``excluded``. Raises FormationError/DesignError with a
+    message for the requester."""
+    unknown = sorted(set(params) - set(PARAM_KEYS))
+    if unknown:
+        raise DesignError(f"unknown design parameter(s) {unknown}; allowed: {list(PARAM_KEYS)}")
+    formation = Formation(name or "request", np.asarray(positions, dtype=float), tuple(leaders))
+    n = formation.n
+    pool = candidates if candidates is not None else itertools.combinations(range(n), 2)
+    drop = {(min(i, j), max(i, j)) for i, j in excluded}
+    cand = [(min(i, j), max(i, j)) for i, j in pool if (min(i, j), max(i, j)) not in drop]
+    restricted = candidates is not None or bool(drop)
+    return _method(method)(formation, candidates=cand if restricted else None, **params)
+
+
+def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edge],
+                params: DesignParams) -> StressDesign:
+    """P1 on the sub-formation of ``agents`` (global ids kept) without ``dead_links``.
+
+    The sub-configuration P_S (rows ``agents``) with the leaders that remain is designed on
+    K_S minus the dead links; its edges are mapped back to global ids, so the result is an N×N
+    stress with zero rows for absent agents. Raises DesignError/FormationError saying why not.
+    """
+    agents = sorted(int(i) for i in agents)
+    index = {g: k for k, g in enumerate(agents)}
+    leaders = tuple(index[g] for g in formation.leaders if g in index)
+    if formation.leaders and not leaders:
+        raise DesignError("every leader is gone: the maneuver has nobody to carry it")
+    try:
+        sub = Formation(f"{formation.name}[{len(agents)}]", formation.positions[agents], leaders)
+    except FormationError as exc:
+        raise DesignError(f"the remaining agents {agents} are not a valid formation: {exc}") \
+            from None
+    if leaders and not sub.leaders_span():
+        raise DesignError(
+            f"the remaining leaders {[agents[k] for k in leaders]} no longer affinely span "
+            f"R^{sub.dim}, so the followers' target is not unique (needs {sub.dim + 1} leaders "
+            "in general position)")
+    cand = [(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
+            if (agents[a], agents[b]) not in dead_links]
+    design = _method(params.method)(sub, candidates=cand, **params.kwargs())
+    edges = [(agents[a], agents[b]) for a, b in design.edges]
+    return design_from_weights(
+        formation, edges, design.weights, method=design.method, params=design.params,
+        solve_time_s=design.solve_time_s, solver=design.solver, normalise=False,
+        extra={**design.extra, "agents": agents, "excluded": sorted(dead_links),
+               "sub_metrics": design.metrics.to_dict()},
+    )
+
+
+@dataclass
+class LinkWatch:
+    """Per-link staleness from both ends' health reports.
+
+    ``since[(i, j)][r]`` is when reporter r ∈ {i, j} first reported the link stale in its
+    current run of stale reports; a fresh report clears it. `dead` gives the links whose two ends
+    have both been reporting stale for at least ``stale_after`` seconds.
+    """
+
+    stale_after: float
+    since: dict[Edge, dict[int, float]] = field(default_factory=dict)
+
+    def report(self, reporter: int, stale: dict[int, bool], now: float) -> None:
+        for j, is_stale in stale.items():
+            link = (min(reporter, j), max(reporter, j))
+            ends = self.since.setdefault(link, {})
+            if is_stale:
+                ends.setdefault(reporter, now)
+            else:
+                ends.pop(reporter, None)
+
+    def dead(self, now: float) -> set[Edge]:
+        return {link for link, ends in self.since.items()
+                if len(ends) == 2 and now - max(ends.values()) >= self.stale_after}
+
+    def forget(self, links: set[Edge]) -> None:
+        for link in links:
+            self.since.pop(link, None)
+
+
+@dataclass(frozen=True)
+class Epoch:
+    number: int
+    design: StressDesign
+    agents: tuple[int, ...]
+    dead_links: tuple[Edge, ...]
+    reason: str
+
+
+class SwarmDesigner:
+    """The swarm's design state: which agents are in, which links are dead, the current epoch.
+
+    `update` re-designs when the set of agents or dead links changed; a refusal (no valid design
+    for what is left) keeps the current epoch and returns the reason in ``self.refusal``.
+    """
+
+    def __init__(self, formation: Formation, params: DesignParams, redesign: bool = True) -> None:
+        self.formation = formation
+        self.params = params
+        self.redesign = redesign
+        self.agents: set[int] = set(range(formation.n))
+        self.dead_links: set[Edge] = set()
+        self.epoch: Epoch | None = None
+        self.refusal: str = ""
+        self._pending: list[str] = []
+
+    def start(self, design: StressDesign | None = None) -> Epoch:
+        """Epoch 0: the given design, or P1 on the full formation."""
+        design = design or design_over(self.formation, sorted(self.agents), set(), self.params)
+        self.epoch = Epoch(0, design, tuple(sorted(self.agents)), (), "initial design")
+        return self.epoch
+
+    def link_dead(self, link: Edge, why: str) -> None:
+        link = (min(link), max(link))
+        if link not in self.dead_links:
+            self.dead_links.add(link)
+            self._pending.append(f"link {link[0]}-{link[1]} dead ({why})")
+
+    def link_restored(self, link: Edge) -> None:
+        """A restored link becomes a candidate again (used at the next re-design)."""
+        self.dead_links.discard((min(link), max(link)))
+
+    def agent_left(self, i: int) -> None:
+        if i in self.agents:
+            self.agents.discard(i)
+            self._pending.append(f"agent {i} gone")
+
+    def agent_joined(self, i: int) -> None:
+        if 0 <= i < self.formation.n and i not in self.agents:
+            self.agents.add(i)
+            self._pending.append(f"agent {i} back")
+
+    def _uses(self, epoch: Epoch) -> bool:
+        """Does the current epoch depend on something that changed?"""
+        edges = set(epoch.design.edges)
+        return bool(edges & self.dead_links) or set(epoch.agents) != self.agents
+
+    def update(self) -> Epoch | None:
+        """Re-design if needed; the new epoch, or None (nothing to do, disabled, or refused)."""
+        if not self._pending or self.epoch is None:
+            return None
+        reason = "; ".join(self._pending)
+        self._pending = []
+        if not self._uses(self.epoch):
+            return None
+        if not self.redesign:
+            self.refusal = f"{reason}: re-design disabled, keeping epoch {self.epoch.number}"
+            return None
+        try:
+            design = design_over(self.formation, sorted(self.agents), self.dead_links, self.params)
+        except (DesignError, FormationError) as exc:
+            self.refusal = f"{reason}: cannot re-design ({exc}); keeping epoch {self.epoch.number}"
+            return None
+        self.refusal = ""
+        self.epoch = Epoch(self.epoch.number + 1, design, tuple(sorted(self.agents)),
+                           tuple(sorted(self.dead_links)), reason)
+        return self.epoch
+
+
+# --- the Zenoh shell ---------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class ServiceConfig:
+    swarm: str
+    formation: Formation
+    params: DesignParams = DesignParams()
+    redesign: bool = True
+    stale_after: float = 0.5
+    maneuver: dict[str, Any] | None = None
+    gain: float | None = None
+    dt: float | None = None
+    sync_margin_steps: int | None = None  # sync mode: switch this many steps after the latest
+    initial: StressDesign | None = None
+    poll_s: float = 0.005
+
+
+def _log(text: str) -> None:
+    from wire.session import log
+
+    log("designer", text)
+
+
+def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -> Any:
+    from wire.messages import Weights
+
+    d = epoch.design
+    return Weights(
+        epoch=epoch.number, n=cfg.formation.n, dim=cfg.formation.dim,
+        edges=tuple((i, j, float(w)) for (i, j), w in zip(d.edges, d.weights, strict=True)),
+        leaders=tuple(i for i in cfg.formation.leaders if i in epoch.agents),
+        positions=tuple(tuple(float(x) for x in p) for p in cfg.formation.positions),
+        maneuver=cfg.maneuver, gain=cfg.gain, dt=cfg.dt, switch_step=switch_step,
+        name=cfg.formation.name, method=d.method,
+    )
+
+
+def answer_design_query(payload: bytes | None, swarm: Any) -> Any:
+    """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` and a
+    request for this swarm's configuration, the design becomes the next epoch (via ``swarm``,
+    a callable taking the StressDesign and returning its epoch number)."""
+    from wire.codec import WireError
+    from wire.messages import DesignReply, DesignRequest
+
+    try:
+        req = DesignRequest.decode(payload or b"")
+    except WireError as exc:
+        return DesignReply(request_id="", ok=False, error=f"bad design request: {exc}")
+    try:
+        design = design_request(req.positions, req.leaders, req.method, req.params,
+                                req.excluded, req.candidates, req.name)
+        epoch = swarm(design) if req.publish else None
+        return DesignReply(request_id=req.request_id, ok=True, design=design.to_dict(),
+                           epoch=epoch)
+    except (DesignError, FormationError, ValueError) as exc:
+        return DesignReply(request_id=req.request_id, ok=False, error=str(exc))
+    except Exception as exc:  # a solver blowing up must not take the service down
+        return DesignReply(request_id=req.request_id, ok=False,
+                           error=f"design failed: {type(exc).__name__}: {exc}")
+
+
+def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
+    """Serve until ``stop`` (a threading.Event) is set. Returns 0."""
+    import zenoh
+
+    from wire import keys
+    from wire.codec import WireError
+    from wire.messages import Fault, Health
+    from wire.session import open_session
+
+    state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign)
+    epoch = state.start(cfg.initial)
+    m = epoch.design.metrics
+    _log(f"epoch 0: {m.n_edges} edges, rate {_rate(epoch.design):.4f} ({cfg.formation.name}, "
+         f"N = {cfg.formation.n})")
+    watch = LinkWatch(cfg.stale_after)
+    latest_step = 0
+    seen_alive: set[int] = set()
+    bad = 0
+    current = weights_message(cfg, epoch, None)
+
+    with open_session(zopts, name="designer", stop=stop) as session:
+        token = session.liveliness().declare_token(keys.alive(cfg.swarm, "designer"))
+        pub = session.declare_publisher(keys.weights(cfg.swarm))
+        wq = session.declare_queryable(keys.weights(cfg.swarm), zenoh.handlers.FifoChannel(256))
+        dq = session.declare_queryable(keys.design(cfg.swarm), zenoh.handlers.FifoChannel(64))
+        health = session.declare_subscriber(keys.health_all(cfg.swarm),
+                                            zenoh.handlers.FifoChannel(4096))
+        faults = session.declare_subscriber(keys.faults(cfg.swarm), zenoh.handlers.FifoChannel(256))
+        alive = session.liveliness().declare_subscriber(
+            keys.alive_all(cfg.swarm), zenoh.handlers.FifoChannel(1024), history=True)
+        pub.put(current.encode())
+        _log("ready")
+
+        def publish(new: Epoch) -> None:
+            nonlocal current
+            switch = None
+            if cfg.sync_margin_steps is not None:
+                switch = latest_step + cfg.sync_margin_steps
+            current = weights_message(cfg, new, switch)
+            pub.put(current.encode())
+            d = new.design
+            _log(f"epoch {new.number}: {d.n_edges} edges, rate {_rate(d):.4f}, agents "
+                 f"{list(new.agents)}, dead links {list(new.dead_links)} ({new.reason})")
+
+        def adopt(design: StressDesign) -> int:
+            """A published design query for this swarm's full configuration."""
+            if design.formation.n != cfg.formation.n:
+                raise DesignError(f"cannot publish a design for N = {design.formation.n} to a "
+                                  f"swarm of N = {cfg.formation.n}")
+            assert state.epoch is not None
+            new = Epoch(state.epoch.number + 1, replace(design, formation=cfg.formation),
+                        tuple(range(cfg.formation.n)), (), "published by a design query")
+            state.epoch = new
+            publish(new)
+            return new.number
+
+        while not stop.is_set():
+            busy = False
+            while (q := wq.try_recv()) is not None:
+                busy = True
+                q.reply(keys.weights(cfg.swarm), current.encode())
+            while (q := dq.try_recv()) is not None:
+                busy = True
+                payload = None if q.payload is None else q.payload.to_bytes()
+                reply = answer_design_query(payload, adopt)
+                if not reply.ok:
+                    bad += 1
+                    _log(f"design query refused ({bad} so far): {reply.error}")
+                q.reply(keys.design(cfg.swarm), reply.encode())
+            now = time.monotonic()
+            while (s := health.try_recv()) is not None:
+                busy = True
+                try:
+                    h = Health.decode(s.payload.to_bytes(), cfg.formation.n,
+                                      keys.last_id(str(s.key_expr)))
+                except WireError:
+                    bad += 1
+                    continue
+                latest_step = max(latest_step, h.step)
+                watch.report(h.id, {lk.neighbour: lk.stale for lk in h.links}, now)
+            while (s := faults.try_recv()) is not None:
+                busy = True
+                try:
+                    f = Fault.decode(s.payload.to_bytes(), cfg.formation.n)
+                except WireError:
+                    bad += 1
+                    continue
+                if f.action == "cut":
+                    for link in f.links:
+                        state.link_dead(link, "cut reported")
+                elif f.action == "restore":
+                    for link in f.links:
+                        state.link_restored(link)
+                        watch.forget({link})
+            while (s := alive.try_recv()) is not None:
+                busy = True
+                i = keys.last_id(str(s.key_expr))
+                if i is None or i >= cfg.formation.n:
+                    continue
+                if s.kind == zenoh.SampleKind.DELETE:
+                    if i in seen_alive:
+                        state.agent_left(i)
+                else:
+                    if i not in seen_alive:
+                        seen_alive.add(i)
+                    state.agent_joined(i)
+            for link in watch.dead(now):
+                if link[0] in state.agents and link[1] in state.agents:
+                    state.link_dead(link, f"stale on both ends for {cfg.stale_after:g} s")
+            watch.forget(state.dead_links)
+            new = state.update()
+            if new is not None:
+                publish(new)
+            elif state.refusal:
+                _log(state.refusal)
+                state.refusal = ""
+            if not busy:
+                stop.wait(cfg.poll_s)
+        for ent in (alive, faults, health, dq, wq, pub, token):
+            ent.undeclare()
+    _log(f"stopped at epoch {current.epoch}; {bad} bad messages dropped")
+    return 0
+
+
+def _rate(design: StressDesign) -> float:
+    """The convergence rate of a design: λ_min(Ω_ff) with leaders, λ_{D+2} without (of the
+    designed sub-formation when agents were removed)."""
+    m = design.extra.get("sub_metrics") or design.metrics.to_dict()
+    follower = m.get("follower_lambda_min")
+    return float(follower if follower is not None else m["lambda_d2"])

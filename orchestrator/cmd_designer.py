@@ -1,0 +1,93 @@
+"""``rigidswarm designer``: the designer service process of one swarm."""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+NAME = "designer"
+HELP = "run the designer service of a swarm (design queries, weights epochs, self-healing)"
+DESCRIPTION = """\
+Run the designer service of swarm NAME: it designs the stress (P1) for the formation, publishes it
+as weights epoch 0 on rs/NAME/weights (and answers queries there for late joiners), answers
+design queries on rs/NAME/design, and heals the swarm: a link both of whose ends report it stale
+for longer than --stale-after seconds (or a reported cut) is removed from the candidate set and
+the stress re-designed; an agent whose liveliness token disappears is designed out (if the
+remaining leaders still span R^D). Each new design is published as the next epoch.
+
+The formation and parameters come from --scenario FILE (its [formation], [design], [maneuver],
+[run] gain/dt) or from --formation SPEC and the options below (which override the scenario).
+Stops cleanly on SIGINT/SIGTERM.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    from wire.session import add_arguments as zenoh_arguments
+
+    p.add_argument("--swarm", default=None, help="swarm name (default: the scenario's)")
+    p.add_argument("--scenario", type=Path, default=None, help="a scenario TOML file")
+    p.add_argument("--formation", default=None, help="formation (built-in or JSON file)")
+    p.add_argument("--leaders", default=None, help="comma-separated leader ids (override)")
+    p.add_argument("--alpha", type=float, default=None)
+    p.add_argument("--beta", type=float, default=None)
+    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--stale-after", type=float, default=None,
+                   help="seconds both ends must report a link stale before it counts as dead "
+                   "(default 0.5)")
+    p.add_argument("--no-redesign", action="store_true",
+                   help="never re-design (keep epoch 0 whatever fails): for comparisons")
+    p.add_argument("--weights", type=Path, default=None,
+                   help="start from this design JSON (`rigidswarm design --out`) instead of P1")
+    zenoh_arguments(p)
+
+
+def run(args: argparse.Namespace) -> int:
+    from designer.formations import load_formation
+    from designer.service import DesignParams, ServiceConfig, run_service
+    from designer.stress import StressDesign
+    from orchestrator.cmd_design import parse_leaders
+    from orchestrator.errors import UserError
+    from orchestrator.scenario import load_scenario
+    from wire.session import SessionError, log, options_from_args, stop_on_signals
+
+    scenario = load_scenario(args.scenario) if args.scenario else None
+    if scenario is None and args.formation is None:
+        raise UserError("give --scenario FILE or --formation SPEC")
+    if scenario is None and args.swarm is None:
+        raise UserError("give --swarm NAME (or a --scenario that names it)")
+    leaders = parse_leaders(args.leaders)
+    if args.formation is not None:
+        formation = load_formation(args.formation, leaders)
+    else:
+        formation = scenario.formation if leaders is None else \
+            scenario.formation.with_leaders(tuple(leaders))
+    spec = scenario.design if scenario else None
+
+    def pick(value: float | None, attr: str, default: float | None) -> float | None:
+        if value is not None:
+            return value
+        return getattr(spec, attr) if spec is not None else default
+
+    params = DesignParams(
+        method=spec.method if spec else "p1", alpha=pick(args.alpha, "alpha", None),
+        beta=float(pick(args.beta, "beta", 1.0)), gamma=float(pick(args.gamma, "gamma", 0.1)))
+    initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
+    run_spec = scenario.run if scenario else None
+    sync_margin = None
+    if run_spec is not None and run_spec.mode == "sync":
+        sync_margin = max(3, math.ceil(0.3 * run_spec.rate))  # ≈ 0.3 s of steps ahead
+    cfg = ServiceConfig(
+        swarm=args.swarm or scenario.swarm, formation=formation, params=params,
+        redesign=not args.no_redesign and (spec.redesign if spec else True),
+        stale_after=float(pick(args.stale_after, "stale_after", 0.5)),
+        maneuver=scenario.maneuver().to_dict() if scenario and scenario.maneuver_points else None,
+        gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
+        sync_margin_steps=sync_margin, initial=initial,
+    )
+    with stop_on_signals() as stop:
+        try:
+            return run_service(cfg, options_from_args(args), stop)
+        except SessionError as exc:
+            log("designer", f"error: {exc}")
+            return 2
