@@ -193,14 +193,20 @@ def max_stable_dt(omega: np.ndarray, dim: int, gain: float = 1.0,
 
 
 def tracking_lag_bound(omega: np.ndarray, leaders: Sequence[int], speed: float,
-                       gain: float = 1.0) -> float:
-    """Steady tracking error of a maneuver whose target moves at constant velocity V (‖V‖_F =
-    ``speed``): the followers' error e = Z_f − Z_f* obeys ė = −g Ω_ff e − Ż_f*, so it settles at
-    e = −(g Ω_ff)⁻¹ Ż_f* and ‖e‖_F ≤ speed / (g λ_min(Ω_ff)) (the same for the Euler scheme)."""
+                       gain: float = 1.0, dt: float | None = None) -> float:
+    """Bound on the followers' tracking error caused by a moving target (after the initial error
+    has decayed): with ‖Ż_f*‖_F ≤ ``speed`` (e.g. `Maneuver.max_speed`), e = Z_f − Z_f* obeys
+    ė = −g Ω_ff e − Ż_f*, hence ‖e(t)‖ ≤ e^{−g λ_min t}‖e(0)‖ + speed/(g λ_min(Ω_ff)); a constant
+    velocity V gives exactly e → −(g Ω_ff)⁻¹ V. For the Euler scheme with step dt,
+    e(k+1) = (I − dt g Ω_ff) e(k) − ΔZ_f*, ‖ΔZ_f*‖ ≤ speed·dt, so ‖e(k)‖ ≤ ρ^k ‖e(0)‖ +
+    speed·dt/(1 − ρ), ρ = max|1 − dt g λ| (= speed/(g λ_min) when dt g (λ_min + λ_max) ≤ 2)."""
     if not leaders:
         raise SimulationError("tracking_lag_bound is for leader-follower runs; pass leaders")
     lam = relevant_eigenvalues(omega, 1, leaders)
-    return float(speed / (gain * lam[0]))
+    if dt is None:
+        return float(speed / (gain * lam[0]))
+    rho = float(np.max(np.abs(1.0 - dt * gain * lam)))
+    return float(speed * dt / (1.0 - rho)) if rho < 1 else math.inf
 
 
 # ---- integrators --------------------------------------------------------------------------
