@@ -13,7 +13,7 @@ from collections.abc import Sequence
 
 from orchestrator.errors import UserError
 
-COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer")
+COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust")
 
 
 def build_parser() -> argparse.ArgumentParser:

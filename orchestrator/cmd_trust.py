@@ -1,0 +1,56 @@
+"""``rigidswarm trust``: make a swarm's credentials and the router's access-control files."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "trust"
+HELP = "make per-member credentials and the router's login/access-control files for a swarm"
+DESCRIPTION = """\
+Write a trust folder for a swarm: a random password per member (agent-0 ... agent-<N-1>,
+designer, orchestrator, recorder) in members/<user>.cred, the router's user:password dictionary
+and its access-control rules (default deny; agent i may publish only pos/<i> and health/<i>; only
+the designer publishes weights; only the orchestrator publishes faults) in router/. All files are
+mode 0600.
+
+Then start the router with `python -m wire.router --trust DIR` and give each process its own
+file through the environment: RIGIDSWARM_CREDENTIALS=DIR/members/agent-3.cred (never on the
+command line, where `ps` would show the password).
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--out", type=Path, required=True, help="the trust folder to write")
+    p.add_argument("--scenario", type=Path, default=None,
+                   help="take the swarm name and N from this scenario TOML")
+    p.add_argument("--swarm", default=None, help="swarm name (default: the scenario's)")
+    p.add_argument("--agents", type=int, default=None, help="number of agents N")
+    p.add_argument("--router-path", default=None, metavar="DIR",
+                   help="where the router will see the folder (e.g. /trust in a container); "
+                   "default: --out itself")
+
+
+def run(args: argparse.Namespace) -> int:
+    from orchestrator.errors import UserError
+    from wire.keys import KeySpaceError, check_swarm
+    from wire.trust import TrustError, member_users, write_swarm_trust
+
+    swarm, n = args.swarm, args.agents
+    if args.scenario is not None:
+        from orchestrator.scenario import load_scenario
+
+        sc = load_scenario(args.scenario)
+        swarm = swarm or sc.swarm
+        n = n if n is not None else sc.formation.positions.shape[0]
+    if swarm is None or n is None:
+        raise UserError("give --scenario FILE, or both --swarm NAME and --agents N")
+    try:
+        check_swarm(swarm)
+        trust = write_swarm_trust(args.out, swarm, n, router_root=args.router_path)
+    except (KeySpaceError, TrustError) as exc:
+        raise UserError(str(exc)) from None
+    print(f"trust folder {trust.root}: swarm {swarm!r}, {len(member_users(n))} members")
+    print(f"  router: python -m wire.router --trust {args.router_path or trust.root}")
+    print(f"  member: RIGIDSWARM_CREDENTIALS={trust.member_file('agent-0')} rigidswarm agent ...")
+    return 0
