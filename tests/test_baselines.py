@@ -1,0 +1,116 @@
+"""Baselines (Lin 2016, Zhao 2018, Yang 2018) on the paper's cases: real SDP solves, every
+result through the same `check` as P1, graph structures verified by a certificate stress."""
+
+import numpy as np
+import pytest
+
+from designer.baselines.lin import lin_design
+from designer.baselines.structures import (
+    ZHAO7_EDGES,
+    StructureError,
+    default_structure,
+    henneberg_construction,
+    structure_edges,
+    verify_construction,
+)
+from designer.baselines.yang import yang_design
+from designer.baselines.zhao import zhao_design
+from designer.formations import load_formation
+from designer.p1 import DesignError
+from tests.cases import assert_valid_afc_stress
+
+REFERENCE = ("polygon-10", "xiao-6", "zhao-7")
+
+
+def generic_bound(n: int, d: int) -> int:
+    return d * n - d * (d + 1) // 2 + 1
+
+
+@pytest.mark.parametrize("spec", REFERENCE)
+@pytest.mark.parametrize("method", [lin_design, zhao_design, yang_design], ids=lambda f: f.__name__)
+def test_baseline_valid_on_reference(spec, method):
+    design = method(load_formation(spec))
+    assert_valid_afc_stress(design)
+
+
+def test_lin_uses_the_papers_structures():
+    poly = load_formation("polygon-10")
+    assert default_structure(poly) == "wheel"
+    d = lin_design(poly)
+    assert d.n_edges == 18 == 2 * poly.n - 2  # hub + cycle of the paper's code (Fig. 2c)
+    xiao = load_formation("xiao-6")
+    assert default_structure(xiao) == "connelly-xiao6"
+    assert lin_design(xiao).n_edges == 10
+
+
+def test_chord_structure_is_the_circulant_grunbaum_stress():
+    poly = load_formation("polygon-10")
+    d = lin_design(poly, structure="chords")
+    assert_valid_afc_stress(d)
+    assert d.n_edges == 20
+    cycle = [w for (i, j), w in zip(d.edges, d.weights, strict=True) if (j - i) % 10 in (1, 9)]
+    chord = [w for (i, j), w in zip(d.edges, d.weights, strict=True) if (j - i) % 10 in (2, 8)]
+    theta = 2 * np.pi / 10
+    assert np.allclose(cycle, cycle[0]) and np.allclose(chord, chord[0])
+    assert chord[0] / cycle[0] == pytest.approx(-(1 - np.cos(theta)) / (1 - np.cos(2 * theta)))
+
+
+def test_lin_maximises_rate_on_the_graph_zhao_is_feasible_only():
+    form = load_formation("polygon-10")
+    edges = (*structure_edges(form, "chords"), (0, 5), (2, 7))
+    lin, zhao = lin_design(form, edges=edges), zhao_design(form, edges=edges)
+    assert lin.metrics.convergence_ratio >= zhao.metrics.convergence_ratio - 1e-6
+    assert set(lin.edges) <= set(edges) and set(zhao.edges) <= set(edges)
+
+
+def test_zhao_on_zhaos_graph_with_leaders():
+    form = load_formation("zhao-7")
+    d = zhao_design(form)
+    assert set(d.edges) == set(ZHAO7_EDGES)
+    assert d.metrics.follower_lambda_min > 1e-3  # leaders 0, 1, 2 span the plane
+
+
+def test_lin_on_a_flexible_graph_fails_clearly():
+    form = load_formation("polygon-10")
+    cycle = [(i, (i + 1) % 10) for i in range(10)]
+    with pytest.raises(DesignError, match="not universally rigid"):
+        lin_design(form, edges=cycle)
+
+
+@pytest.mark.parametrize("spec", ["random:9:2:seed=1", "random:14:2:seed=2", "random:8:3:seed=3"])
+def test_henneberg_reaches_generic_bound_with_certificate(spec):
+    form = load_formation(spec)
+    c = henneberg_construction(form.positions)
+    assert c.surplus == 0
+    assert len(c.edges) == generic_bound(form.n, form.dim)
+    assert verify_construction(form, c)
+    assert_valid_afc_stress(lin_design(form, structure="henneberg"))
+
+
+def test_henneberg_on_a_grid_and_refusal_on_a_cube():
+    """Collinear agents: some additions cannot cancel a link (surplus), the certificate holds.
+    The cube's first D+2 agents include a coplanar face: a clear refusal."""
+    grid = load_formation("grid:3x4")
+    c = henneberg_construction(grid.positions)
+    assert verify_construction(grid, c)
+    assert len(c.edges) == generic_bound(grid.n, grid.dim) + c.surplus
+    with pytest.raises(StructureError, match="general position"):
+        henneberg_construction(load_formation("cube").positions)
+
+
+def test_yang_banded_pattern():
+    form = load_formation("random:9:2:seed=4")
+    d = yang_design(form)
+    assert_valid_afc_stress(d)
+    assert all(j - i <= form.dim + 1 for i, j in d.edges)
+
+
+@pytest.mark.parametrize("spec", ["grid:3x4", "cube"])
+def test_yang_reported_invalid_on_degenerate_windows(spec):
+    """Agents on a line / face inside a band window: the banded factor loses rank. The result
+    is shown invalid with the reason, not repaired."""
+    d = yang_design(load_formation(spec))
+    verdict = d.check()
+    assert not verdict.valid
+    assert any("rank" in r for r in verdict.reasons)
+    assert d.extra["factor_rank"] < d.formation.n - d.formation.dim - 1
