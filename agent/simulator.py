@@ -8,10 +8,12 @@ the law of `agent.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's eq.
 
 Two integrators, documented by name:
 
-* ``simulate_exact`` — the exact solution of the linear system, for leaders held fixed. With the
-  eigendecomposition Ω = V Λ Vᵀ (Ω symmetric), Z(t) = V e^{−g t Λ} Vᵀ Z0 = expm(−g t Ω) Z0; with
-  fixed leaders, Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*) where Ω_ff = V_f Λ_f V_fᵀ and
-  Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11; `follower_steady_state`).
+* ``simulate_exact`` — the exact solution of the continuous-time linear system (reference only;
+  no agent runs it). With the eigendecomposition Ω = V Λ Vᵀ (Ω symmetric),
+  Z(t) = V e^{−g t Λ} Vᵀ Z0 = expm(−g t Ω) Z0; with fixed leaders,
+  Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*) where Ω_ff = V_f Λ_f V_fᵀ and
+  Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11; `follower_steady_state`); with a piecewise-linear
+  maneuver, the same closed form segment by segment (see the function).
 * ``simulate_discrete`` — the fixed-step forward-Euler scheme an **agent process runs** (the
   Simulator rule): t_k = t0 + k dt; at every step k (k = 0 included, overriding Z0) the leaders sit
   on the maneuver target A(t_k) p*_l + b(t_k); every other agent does
@@ -135,6 +137,27 @@ def _symmetric_eig(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
 # ---- steady state and rates -----------------------------------------------------------------
 
 
+@dataclass(frozen=True, eq=False)
+class _FollowerBlocks:
+    """Ω_ff = V Λ Vᵀ and the gain K = −Ω_ff⁻¹ Ω_fl mapping leader to follower equilibria."""
+
+    followers: list[int]
+    lam: np.ndarray
+    vec: np.ndarray
+    k: np.ndarray
+
+
+def _follower_blocks(om: np.ndarray, lead: list[int]) -> _FollowerBlocks:
+    fol = _followers(om.shape[0], lead)
+    lam, vec = _symmetric_eig(om[np.ix_(fol, fol)])
+    if lam[0] <= 1e-12 * max(lam[-1], 1e-300):
+        raise SimulationError(f"Omega_ff is singular (lambda_min = {lam[0]:.1e}): the leaders "
+                              f"{lead} do not pin the formation; choose leaders that affinely "
+                              "span R^D")
+    k = -vec @ ((vec.T @ om[np.ix_(fol, lead)]) / lam[:, None])
+    return _FollowerBlocks(fol, lam, vec, k)
+
+
 def follower_steady_state(omega: np.ndarray, leaders: Sequence[int],
                           z_leaders: np.ndarray) -> np.ndarray:
     """Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11): the followers' equilibrium of (2) for fixed
@@ -144,15 +167,8 @@ def follower_steady_state(omega: np.ndarray, leaders: Sequence[int],
     lead = _check_leaders(leaders, om.shape[0])
     if not lead:
         raise SimulationError("follower_steady_state needs at least one leader")
-    fol = _followers(om.shape[0], lead)
     zl = _check_state(z_leaders, len(lead), "z_leaders")
-    om_ff = om[np.ix_(fol, fol)]
-    lam = np.linalg.eigvalsh(om_ff)
-    if lam[0] <= 1e-12 * max(lam[-1], 1e-300):
-        raise SimulationError(f"Omega_ff is singular (lambda_min = {lam[0]:.1e}): the leaders "
-                              f"{lead} do not pin the formation; choose leaders that affinely "
-                              "span R^D")
-    return -np.linalg.solve(om_ff, om[np.ix_(fol, lead)] @ zl)
+    return _follower_blocks(om, lead).k @ zl
 
 
 def relevant_eigenvalues(omega: np.ndarray, dim: int, leaders: Sequence[int] = ()) -> np.ndarray:
@@ -212,31 +228,73 @@ def tracking_lag_bound(omega: np.ndarray, leaders: Sequence[int], speed: float,
 # ---- integrators --------------------------------------------------------------------------
 
 
+def _leader_motion(z0: np.ndarray, lead: list[int], maneuver: Maneuver | None,
+                   positions: np.ndarray | None) -> tuple[Maneuver, np.ndarray]:
+    """(maneuver, P*_l) with the leaders at maneuver.target(P*_l, t), shared by both integrators:
+    the given maneuver on positions[leaders]; without a maneuver the hold on positions[leaders];
+    without positions either, the hold on z0[leaders] (leaders stay where they start)."""
+    n, dim = z0.shape
+    pos = None if positions is None else _check_state(positions, n, "positions")
+    if pos is not None and pos.shape[1] != dim:
+        raise SimulationError(f"positions are {pos.shape[1]}-D but z0 is {dim}-D")
+    if maneuver is not None:
+        if pos is None:
+            raise SimulationError("a maneuver needs the nominal positions P* (positions=...)")
+        if maneuver.dim != dim:
+            raise SimulationError(f"the maneuver is {maneuver.dim}-D but the swarm is {dim}-D")
+        if not lead:
+            raise SimulationError("a maneuver drives the leaders; pass leaders=... (leaderless "
+                                  "swarms only converge to some affine image)")
+    nominal = z0 if pos is None else pos
+    return (maneuver or Maneuver.hold(dim)), nominal[lead].copy()
+
+
 def simulate_exact(omega: np.ndarray, z0: np.ndarray, times: Sequence[float] | np.ndarray,
-                   gain: float = 1.0, leaders: Sequence[int] = ()) -> Trajectory:
-    """Exact solution of (1), or of (2) with the leaders held at their rows of z0, at ``times``
-    (measured from the start, t = 0 is z0). Uses Ω = V Λ Vᵀ: Z(t) = V e^{−g t Λ} Vᵀ Z0, and for
-    leader–follower Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*)."""
+                   gain: float = 1.0, leaders: Sequence[int] = (),
+                   maneuver: Maneuver | None = None, positions: np.ndarray | None = None,
+                   t0: float = 0.0) -> Trajectory:
+    """Exact solution of (1) or (2) at ``times`` (≥ t0; z0 is the state at t0).
+
+    Leaderless: Z(t) = V e^{−g (t − t0) Λ} Vᵀ Z0 with Ω = V Λ Vᵀ (= expm(−g (t − t0) Ω) Z0).
+    Leader–follower: the leaders are on the maneuver target at every t (the same leader rule as
+    `simulate_discrete`, overriding z0's leader rows). Between via-points the leaders move at
+    constant velocity, so the followers' equilibrium Z_f*(t) = K Z_l(t), K = −Ω_ff⁻¹Ω_fl, moves
+    at a constant W, and the error e = Z_f − Z_f* solves ė = −g Ω_ff e − W exactly:
+    e(s + τ) = e_∞ + V_f e^{−g τ Λ_f} V_fᵀ (e(s) − e_∞), e_∞ = −(g Ω_ff)⁻¹ W. This is propagated
+    from via-point to via-point; for leaders that hold still (W = 0) it is
+    Z_f(t) = Z_f* + V_f e^{−g (t − t0) Λ_f} V_fᵀ (Z_f(t0) − Z_f*).
+    """
     om = _check_omega(omega)
     n = om.shape[0]
     z0 = _check_state(z0, n)
     lead = _check_leaders(leaders, n)
+    man, nominal = _leader_motion(z0, lead, maneuver, positions)
     ts = np.asarray(times, dtype=float).reshape(-1)
-    if not np.all(np.isfinite(ts)):
-        raise SimulationError("times must be finite")
-    if lead:
-        fol = _followers(n, lead)
-        zf_star = follower_steady_state(om, lead, z0[lead])
-        lam, vec = _symmetric_eig(om[np.ix_(fol, fol)])
-        coeff = vec.T @ (z0[fol] - zf_star)
-    else:
-        fol = list(range(n))
-        zf_star = np.zeros_like(z0)
+    if not np.all(np.isfinite(ts)) or (len(ts) and ts.min() < t0):
+        raise SimulationError(f"times must be finite and >= t0 = {t0:g}")
+    if not lead:
         lam, vec = _symmetric_eig(om)
-        coeff = vec.T @ z0
-    z = np.repeat(z0[None, :, :], len(ts), axis=0)
-    decay = np.exp(-gain * np.outer(ts, lam))  # (K, M)
-    z[:, fol, :] = zf_star[None] + np.einsum("im,km,md->kid", vec, decay, coeff)
+        decay = np.exp(-gain * np.outer(ts - t0, lam))  # (K, N)
+        z = np.einsum("im,km,md->kid", vec, decay, vec.T @ z0)
+        return Trajectory(ts, z, None, "exact")
+    blocks = _follower_blocks(om, lead)
+    lam, vec, k = blocks.lam, blocks.vec, blocks.k
+    t_max = float(ts.max()) if len(ts) else t0
+    events = sorted(set(ts.tolist()) | {t for t in man.times.tolist() if t0 < t < t_max})
+    e = z0[blocks.followers] - k @ man.target(nominal, t0)
+    s, states = t0, {}
+    for t in events:
+        if t > s:
+            w = k @ man.target_velocity(nominal, s)  # constant on [s, t): no via-point inside
+            e_inf = -vec @ ((vec.T @ w) / (gain * lam)[:, None])
+            e = e_inf + vec @ (np.exp(-gain * lam * (t - s))[:, None] * (vec.T @ (e - e_inf)))
+            s = t
+        zl = man.target(nominal, t)
+        state = np.empty_like(z0)
+        state[lead] = zl
+        state[blocks.followers] = k @ zl + e
+        states[t] = state
+    z = np.array([states[t] for t in ts.tolist()]).reshape(len(ts), *z0.shape)
     return Trajectory(ts, z, None, "exact")
 
 
@@ -260,25 +318,11 @@ def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
         raise SimulationError(f"dt = {dt!r} must be a positive step in seconds")
     if int(record_every) != record_every or record_every < 1:
         raise SimulationError(f"record_every = {record_every!r} must be a positive integer")
-    pos = None if positions is None else _check_state(positions, n, "positions")
-    if pos is not None and pos.shape[1] != z.shape[1]:
-        raise SimulationError(f"positions are {pos.shape[1]}-D but z0 is {z.shape[1]}-D")
-    if maneuver is not None:
-        if pos is None:
-            raise SimulationError("a maneuver needs the nominal positions P* (positions=...)")
-        if maneuver.dim != z.shape[1]:
-            raise SimulationError(f"the maneuver is {maneuver.dim}-D but the swarm is "
-                                  f"{z.shape[1]}-D")
-        if not lead:
-            raise SimulationError("a maneuver drives the leaders; pass leaders=... (leaderless "
-                                  "swarms only converge to some affine image)")
-    if lead and pos is not None and maneuver is None:
-        maneuver = Maneuver.hold(z.shape[1])
-    held = z[lead].copy()
+    man, nominal = _leader_motion(z, lead, maneuver, positions)
 
     def place_leaders(state: np.ndarray, t: float) -> None:
         if lead:
-            state[lead] = maneuver.target(pos[lead], t) if maneuver is not None else held
+            state[lead] = man.target(nominal, t)
 
     steps = int(steps)
     kept = list(range(0, steps + 1, int(record_every)))

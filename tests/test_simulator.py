@@ -241,3 +241,30 @@ def test_input_errors(polygon):
         simulate_exact(om + np.triu(np.ones_like(om)), pos, [1.0])
     traj = simulate_discrete(om, pos, 5, 0.1)
     assert isinstance(traj, Trajectory) and traj.to_dict()["integrator"] == "euler"
+
+
+def test_exact_with_moving_leaders_matches_euler_and_lag(polygon):
+    om, pos = polygon.omega, polygon.formation.positions
+    lead, gain = POLYGON_LEADERS, 1.5
+    man = Maneuver.sequence([Maneuver.rotation(1.0, duration=6.0, centre=[0.3, 0.0]),
+                             Maneuver.translation([40.0, -20.0], duration=80.0)])
+    z0 = _start(pos, seed=9, scale=0.3)
+    t_end = 5.3  # inside the rotation, after several via-points
+    exact = simulate_exact(om, z0, [0.0, t_end], gain, lead, man, pos)
+    assert np.array_equal(exact.z[0][list(lead)], man.target(pos, 0.0)[list(lead)])
+    errs = []
+    for dt in (4e-3, 2e-3):
+        euler = simulate_discrete(om, z0, round(t_end / dt), dt, gain, lead, man, pos,
+                                  record_every=10_000)
+        errs.append(np.max(np.abs(euler.final - exact.final)))
+    assert errs[1] < 1e-2 and 1.8 < errs[0] / errs[1] < 2.2  # first order in dt
+    # late in the constant-velocity translation: e -> -(g Ω_ff)^-1 W exactly
+    t_late = 80.0
+    z = simulate_exact(om, z0, [t_late], gain, lead, man, pos).final
+    fol = [i for i in range(10) if i not in lead]
+    w = man.target_velocity(pos, t_late)[fol]
+    lag = -np.linalg.solve(gain * om[np.ix_(fol, fol)], w)
+    assert np.allclose(z[fol] - man.target(pos, t_late)[fol], lag, atol=1e-6)
+    assert np.linalg.norm(lag) > 0.1  # a real lag, not zero
+    with pytest.raises(SimulationError, match="t0"):
+        simulate_exact(om, z0, [-1.0])
