@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import threading
@@ -25,6 +26,8 @@ import zenoh
 from wire import trust
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
+ENV_CONNECT = "RIGIDSWARM_CONNECT"  # comma-separated endpoints when no --connect is given
+ENV_LISTEN = "RIGIDSWARM_LISTEN"  # comma-separated endpoints when no --listen is given
 MODES = ("client", "peer", "router")
 
 
@@ -160,9 +163,11 @@ def add_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
     g = p.add_argument_group("zenoh")
     g.add_argument("--mode", choices=MODES, default=mode, help=f"zenoh mode (default {mode})")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to connect to, repeatable (client default {DEFAULT_ENDPOINT})")
+                   help=f"endpoint to connect to, repeatable (default ${ENV_CONNECT}, else "
+                   f"{DEFAULT_ENDPOINT} for a client)")
     g.add_argument("--listen", action="append", default=[], metavar="ENDPOINT",
-                   help=f"endpoint to listen on, repeatable (router default {DEFAULT_ENDPOINT})")
+                   help=f"endpoint to listen on, repeatable (default ${ENV_LISTEN}, else "
+                   f"{DEFAULT_ENDPOINT} for a router)")
     g.add_argument("--zenoh-config", type=Path, default=None, metavar="FILE",
                    help="a Zenoh JSON5 config loaded first (TLS, access control, ...)")
     g.add_argument("--credentials", type=Path, default=None, metavar="FILE",
@@ -172,6 +177,10 @@ def add_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
                    help="transport lease in ms (zenoh default 10000)")
 
 
+def _env_endpoints(name: str) -> tuple[str, ...]:
+    return tuple(e.strip() for e in os.environ.get(name, "").split(",") if e.strip())
+
+
 def options_from_args(
     args: argparse.Namespace, fragments: Sequence[Mapping[str, Any]] = ()
 ) -> ZenohOptions:
@@ -179,7 +188,8 @@ def options_from_args(
     (`wire.trust.load_credentials`; a router takes none)."""
     creds = None if args.mode == "router" else trust.load_credentials(args.credentials)
     return ZenohOptions(
-        mode=args.mode, connect=tuple(args.connect), listen=tuple(args.listen),
+        mode=args.mode, connect=tuple(args.connect) or _env_endpoints(ENV_CONNECT),
+        listen=tuple(args.listen) or _env_endpoints(ENV_LISTEN),
         credentials=creds, config_file=args.zenoh_config, lease_ms=args.lease_ms,
         fragments=tuple(fragments),
     )
