@@ -294,11 +294,14 @@ def finish_design(
     beta: float = DEFAULT_BETA,
     elapsed: float | None = None,
     extra: dict[str, Any] | None = None,
+    keep_mask: np.ndarray | None = None,
 ) -> StressDesign:
-    """Prune a raw solution, polish it on its support, verify it and package it (λ_max = 1)."""
+    """Prune a raw solution, polish it on its support, verify it and package it (λ_max = 1).
+    ``keep_mask`` (over ``data.edges``) marks links that pruning never drops."""
     t0 = time.perf_counter()
     raw = sol.weights
-    mask = prune_mask(raw, prune_tol)
+    kept = np.zeros(data.m, dtype=bool) if keep_mask is None else np.asarray(keep_mask, bool)
+    mask = prune_mask(raw, prune_tol) | kept
     sub = data.restrict(mask)
     raw_omega = stress_matrix(data.n, sub.edges, raw[mask])
     raw_residual = null_residual(raw_omega, data.positions)
@@ -319,7 +322,7 @@ def finish_design(
     edges = list(sub.edges)
     if polish != "none":
         # A polish can drive further weights to zero; those links are not needed.
-        keep = prune_mask(polished, prune_tol)
+        keep = prune_mask(polished, prune_tol) | kept[mask]
         if not keep.all():
             edges = [e for e, k in zip(edges, keep, strict=True) if k]
             polished = project_to_equilibrium(sub.restrict(keep).e, polished[keep])
@@ -353,10 +356,12 @@ def design_sparse_stress(
     prune_tol: float = DEFAULT_PRUNE_TOL,
     solver_path: str = "lmi",
     l1_weights: np.ndarray | None = None,
+    keep_edges: list[Edge] | tuple[Edge, ...] | None = None,
 ) -> StressDesign:
     """Solve P1 for ``formation`` and return a verified, normalised sparse stress design.
 
-    alpha None → 1/‖ψ‖∞ (eq. 11). ``candidates`` restricts the links (default: complete graph).
+    alpha None → 1/‖ψ‖∞ (eq. 11). ``candidates`` restricts the links (default: complete graph);
+    ``keep_edges`` (among the candidates) are never pruned.
     """
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
