@@ -13,7 +13,8 @@ from collections.abc import Sequence
 
 from orchestrator.errors import UserError
 
-COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust")
+COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust",
+            "orchestrator.cmd_agent", "orchestrator.cmd_simulate")
 
 
 def build_parser() -> argparse.ArgumentParser:

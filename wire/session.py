@@ -158,10 +158,12 @@ def stop_on_signals(
             signal.signal(sig, h)
 
 
-def add_arguments(p: argparse.ArgumentParser, mode: str = "client") -> None:
+def add_arguments(p: argparse.ArgumentParser, mode: str = "client",
+                  mode_flag: str = "--mode") -> None:
     """--mode/--connect/--listen/--zenoh-config/--credentials/--lease-ms."""
     g = p.add_argument_group("zenoh")
-    g.add_argument("--mode", choices=MODES, default=mode, help=f"zenoh mode (default {mode})")
+    g.add_argument(mode_flag, dest="zenoh_mode", choices=MODES, default=mode,
+                   help=f"zenoh mode (default {mode})")
     g.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
                    help=f"endpoint to connect to, repeatable (default ${ENV_CONNECT}, else "
                    f"{DEFAULT_ENDPOINT} for a client)")
@@ -186,9 +188,9 @@ def options_from_args(
 ) -> ZenohOptions:
     """Options from `add_arguments`' flags; credentials from --credentials or the environment
     (`wire.trust.load_credentials`; a router takes none)."""
-    creds = None if args.mode == "router" else trust.load_credentials(args.credentials)
+    creds = None if args.zenoh_mode == "router" else trust.load_credentials(args.credentials)
     return ZenohOptions(
-        mode=args.mode, connect=tuple(args.connect) or _env_endpoints(ENV_CONNECT),
+        mode=args.zenoh_mode, connect=tuple(args.connect) or _env_endpoints(ENV_CONNECT),
         listen=tuple(args.listen) or _env_endpoints(ENV_LISTEN),
         credentials=creds, config_file=args.zenoh_config, lease_ms=args.lease_ms,
         fragments=tuple(fragments),

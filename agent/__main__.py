@@ -1,0 +1,25 @@
+"""``python -m agent --swarm NAME --id I [--connect ENDPOINT] ...``: one agent process."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+
+from agent.process import add_arguments, config_from_args, main
+from wire.session import log
+
+
+def cli(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(prog="python -m agent", description=__doc__)
+    add_arguments(p)
+    args = p.parse_args(argv)
+    try:
+        config = config_from_args(args)
+    except ValueError as exc:
+        log("agent", f"error: {exc}")
+        return 2
+    return main(config)
+
+
+if __name__ == "__main__":
+    sys.exit(cli())

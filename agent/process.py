@@ -1,0 +1,678 @@
+"""One agent as an OS process on Zenoh: the distributed AFC control loop.
+
+Agent i publishes z_i on ``rs/<swarm>/pos/i``, subscribes to the positions of its neighbours
+N_i (one polled `RingChannel` subscriber per neighbour, so the router forwards only what i
+needs), and applies the law of `agent.control` — u_i = −g Σ_{j∈N_i} ω_ij (z_i − z_j),
+z_i ← z_i + dt u_i (the paper's eq. 5–6, forward Euler) — the same functions the reference
+simulator `agent.simulator.simulate_discrete` calls. Leaders do not run the law: at step k
+(time t_k = k dt) they sit on the maneuver target A(t_k) p*_l + b(t_k).
+
+Modes
+- ``sync`` (lockstep): z_i(k+1) is computed from the neighbours' step-k states, so a swarm of
+  agents reproduces `simulate_discrete` step for step. Agent i waits for the step-k state of
+  every neighbour; while waiting it re-sends its own current frame every ``resend`` seconds
+  (a neighbour may have missed it), and each frame also carries the state at step − 1, since a
+  neighbour can be one step ahead (never more: it waits for i). A neighbour that has not
+  delivered within ``sync_timeout`` is treated as a lost link for that step (dropped from the
+  sum, counted as ``sync_timeout``) — never a deadlock. After the last step an agent lingers
+  until its neighbours have reached the last step too (bounded), so they can finish.
+- ``async`` (free-running at ``rate`` Hz on its own clock): each tick uses the latest state of
+  each neighbour; one older than ``stale_after`` seconds (by receipt time) is dropped from the
+  sum and counted as stale. Before the first tick the agent waits (bounded by ``start_wait``)
+  until it has heard from every neighbour, publishing meanwhile.
+
+Weights: from a StressDesign JSON file (``weights_file``), or by query on ``rs/<swarm>/weights``
+(retried, bounded by ``wait_weights``) and then by subscription to new epochs. A newer epoch is
+switched to at a step boundary: in sync mode at ``Weights.switch_step`` when it is given (all
+agents then switch at the same step, as the simulator would), otherwise at the next boundary;
+in async mode at the next tick. Neighbour subscriptions are re-declared for the new N_i.
+
+Robustness: every received frame is validated (`wire.messages`); what does not validate, what
+a link fault drops (`agent.faults`), frames from agents that are not neighbours, and frames
+whose key and payload ids differ are dropped and counted per reason; nothing received can stop
+the loop. SIGINT/SIGTERM (or a ``stop`` on ``rs/<swarm>/ctl``) ends the loop within one poll;
+the session is closed (so the liveliness token ``rs/<swarm>/alive/i`` disappears) and a JSON
+report is written when asked.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import resource
+import threading
+import time
+from collections import Counter
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import zenoh
+
+from agent.control import control_input, euler_step
+from agent.faults import FaultFilter
+from agent.maneuver import Maneuver
+from wire import keys
+from wire.codec import WireError
+from wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
+from wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
+from wire.session import add_arguments as session_arguments
+from wire.session import options_from_args as zenoh_options
+
+RING = 64  # samples kept per neighbour subscription between two polls
+POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
+LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
+
+
+@dataclass(frozen=True)
+class AgentConfig:
+    swarm: str
+    id: int
+    zenoh: ZenohOptions = field(default_factory=ZenohOptions)
+    mode: str = "async"  # "sync" | "async"
+    rate: float = 20.0  # Hz; sync: upper bound on the step rate (0: as fast as possible)
+    dt: float | None = None  # Euler step; None: the weights' dt, else 1/rate
+    gain: float | None = None  # None: the weights' gain, else 1
+    initial: tuple[float, ...] | None = None  # z_i(0); None: p_i + N(0, spread²) seeded
+    spread: float = 0.5
+    seed: int = 0
+    weights_file: Path | None = None
+    maneuver_file: Path | None = None  # standalone: a Maneuver JSON for the leaders
+    steps: int | None = None  # stop after this many steps/ticks
+    duration: float | None = None  # stop after this many seconds of running
+    stale_after: float = 0.5  # async: neighbour older than this is dropped from the sum
+    sync_timeout: float = 1.0  # sync: wait this long for a neighbour's step-k state
+    resend: float = 0.02  # sync: re-send the current frame this often while waiting
+    start_wait: float = 10.0  # async: wait this long to hear every neighbour before moving
+    wait_router: float = 30.0
+    wait_weights: float = 30.0
+    health_period: float = 1.0
+    report: Path | None = None
+    history: bool = False  # keep (t, step, z) of every step in the report
+
+    def __post_init__(self) -> None:
+        keys.check_swarm(self.swarm)
+        problems = []
+        if self.mode not in ("sync", "async"):
+            problems.append(f"mode {self.mode!r}: use sync or async")
+        if not self.rate >= 0 or (self.mode == "async" and self.rate <= 0):
+            problems.append(f"rate {self.rate}: use a positive rate in Hz (sync allows 0)")
+        if self.dt is not None and not self.dt > 0:
+            problems.append(f"dt {self.dt}: use a positive time step")
+        if self.mode == "sync" and self.rate == 0 and self.dt is None:
+            problems.append("sync mode with rate 0 needs --dt")
+        if self.gain is not None and not self.gain > 0:
+            problems.append(f"gain {self.gain}: use a positive gain")
+        if self.steps is not None and self.steps < 0:
+            problems.append(f"steps {self.steps}: use a non-negative number")
+        if self.initial is not None and not all(math.isfinite(v) for v in self.initial):
+            problems.append("initial position must be finite")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+
+class Neighbour:
+    """What agent i knows about neighbour j: subscription, received states, counters."""
+
+    def __init__(self, j: int, weight: float, subscriber: Any) -> None:
+        self.j = j
+        self.weight = weight
+        self.subscriber = subscriber
+        self.states: dict[int, tuple[float, ...]] = {}  # sync: step -> z_j(step)
+        self.latest: tuple[float, ...] | None = None
+        self.latest_step = -1
+        self.latest_rx = -math.inf  # monotonic receipt time of the latest sample
+        self.first_seq: int | None = None
+        self.last_seq = -1
+        self.received = 0
+        self.dropped = 0
+        self.used = 0  # steps/ticks in which z_j entered the sum
+        self.missed = 0  # steps/ticks in which z_j was missing (sync timeout or stale)
+
+
+class Agent:
+    """The control loop of one agent on an open session (see the module docstring)."""
+
+    def __init__(self, config: AgentConfig, session: zenoh.Session, stop: threading.Event):
+        self.cfg = config
+        self.session = session
+        self.stop = stop
+        self.name = f"agent {config.id}"
+        self.drops: Counter[str] = Counter()
+        self.faults = FaultFilter(config.id)
+        self.neighbours: dict[int, Neighbour] = {}
+        self.weights: Weights | None = None
+        self.pending: Weights | None = None
+        self.z: np.ndarray | None = None
+        self.z_prev: np.ndarray | None = None
+        self.step = 0
+        self.seq = 0
+        self.sent = 0
+        self.ticks = 0
+        self.late_ticks = 0
+        self.health_seq = 0
+        self.latencies: list[float] = []
+        self.history: list[list[float]] = []
+        self.epochs_seen: list[int] = []
+        self.t_start_wall = time.time()
+        self.maneuver: Maneuver | None = None
+        self.stopped_by = ""
+        sw = config.swarm
+        self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
+        self.pub = session.declare_publisher(keys.pos(sw, config.id))
+        self.health_pub = session.declare_publisher(keys.health(sw, config.id))
+        self.weights_sub = session.declare_subscriber(keys.weights(sw),
+                                                      zenoh.handlers.RingChannel(4))
+        self.faults_sub = session.declare_subscriber(keys.faults(sw),
+                                                     zenoh.handlers.FifoChannel(256))
+        self.ctl_sub = session.declare_subscriber(keys.ctl(sw), zenoh.handlers.RingChannel(4))
+
+    # ---- parameters of the current epoch --------------------------------------------------
+
+    @property
+    def gain(self) -> float:
+        if self.cfg.gain is not None:
+            return self.cfg.gain
+        return self.weights.gain if self.weights and self.weights.gain else 1.0
+
+    @property
+    def dt(self) -> float:
+        if self.cfg.dt is not None:
+            return self.cfg.dt
+        if self.weights and self.weights.dt:
+            return self.weights.dt
+        return 1.0 / self.cfg.rate
+
+    @property
+    def is_leader(self) -> bool:
+        return self.weights is not None and self.cfg.id in self.weights.leaders
+
+    def leader_target(self, t: float) -> np.ndarray:
+        """A(t) p*_i + b(t) (`agent.maneuver.Maneuver.target`; hold when no maneuver)."""
+        p = np.asarray(self.weights.positions, dtype=float)[[self.cfg.id]]
+        man = self.maneuver or Maneuver.hold(self.weights.dim)
+        return man.target(p, t)[0]
+
+    # ---- weights ----------------------------------------------------------------------------
+
+    def _decode_weights(self, data: bytes) -> Weights | None:
+        n = self.weights.n if self.weights else None
+        try:
+            w = Weights.decode(data, n_agents=n)
+        except WireError as exc:
+            self.drops[exc.reason] += 1
+            return None
+        if self.cfg.id >= w.n:
+            self.drops["id_range"] += 1
+            log(self.name, f"weights epoch {w.epoch} has N = {w.n}: agent {self.cfg.id} is not "
+                           "part of it; ignored")
+            return None
+        if self.weights is not None and w.dim != self.weights.dim:
+            self.drops["dimension"] += 1
+            return None
+        if w.maneuver is not None:
+            try:
+                Maneuver.from_dict(w.maneuver)
+            except ValueError as exc:
+                self.drops["schema"] += 1
+                log(self.name, f"weights epoch {w.epoch}: bad maneuver ({exc}); ignored")
+                return None
+        return w
+
+    def _offer(self, w: Weights) -> None:
+        """A newer epoch becomes pending (switched to at a step boundary)."""
+        newest = max((x.epoch for x in (self.weights, self.pending) if x is not None), default=-1)
+        if w.epoch > newest:
+            self.pending = w
+
+    def query_weights(self) -> None:
+        """Ask the designer's queryable, retrying until ``wait_weights`` (bounded)."""
+        deadline = time.monotonic() + self.cfg.wait_weights
+        logged = False
+        key = keys.weights(self.cfg.swarm)
+        while self.pending is None and not self.stop.is_set():
+            for reply in self.session.get(key, timeout=1.0):
+                if reply.ok is not None:
+                    w = self._decode_weights(reply.ok.payload.to_bytes())
+                    if w is not None:
+                        self._offer(w)
+            self.poll_control()
+            if self.pending is not None or self.stop.is_set():
+                break
+            if time.monotonic() >= deadline:
+                raise SessionError(f"no weights on {key} after {self.cfg.wait_weights:g} s: "
+                                   "start the designer (or give --weights FILE)")
+            if not logged:
+                log(self.name, f"waiting up to {self.cfg.wait_weights:g} s for weights on {key} "
+                               "(designer not up yet?) ...")
+                logged = True
+            self.stop.wait(0.2)
+
+    def switch_epoch(self, w: Weights) -> None:
+        """Make ``w`` current: new neighbour set, weights, leaders, maneuver."""
+        old = self.neighbours
+        new = w.neighbours(self.cfg.id)
+        for j in set(old) - set(new):
+            old[j].subscriber.undeclare()
+        self.neighbours = {}
+        for j, wij in sorted(new.items()):
+            if j in old:
+                nb = old[j]
+                nb.weight = wij
+            else:
+                sub = self.session.declare_subscriber(keys.pos(self.cfg.swarm, j),
+                                                      zenoh.handlers.RingChannel(RING))
+                nb = Neighbour(j, wij, sub)
+            self.neighbours[j] = nb
+        self.weights = w
+        self.maneuver = Maneuver.from_dict(w.maneuver) if w.maneuver else self.maneuver
+        if w.t_start is not None:
+            self.t_start_wall = w.t_start
+        self.epochs_seen.append(w.epoch)
+        log(self.name, f"epoch {w.epoch}: {len(new)} neighbours {sorted(new)}"
+                       + (" (leader)" if self.is_leader else "") + f", step {self.step}")
+
+    def maybe_switch(self) -> None:
+        """At a step boundary: switch to the pending epoch when it is due."""
+        w = self.pending
+        if w is None:
+            return
+        if self.cfg.mode == "sync" and w.switch_step is not None and self.step < w.switch_step:
+            return
+        self.pending = None
+        self.switch_epoch(w)
+
+    # ---- receiving --------------------------------------------------------------------------
+
+    def poll_control(self) -> None:
+        """Drain weights, faults and ctl (never raises on bad input)."""
+        while (s := self.weights_sub.try_recv()) is not None:
+            w = self._decode_weights(s.payload.to_bytes())
+            if w is not None:
+                self._offer(w)
+        n = self.weights.n if self.weights else None
+        while (s := self.faults_sub.try_recv()) is not None:
+            try:
+                self.faults.apply(Fault.decode(s.payload.to_bytes(), n_agents=n))
+            except WireError as exc:
+                self.drops[exc.reason] += 1
+        while (s := self.ctl_sub.try_recv()) is not None:
+            try:
+                if Control.decode(s.payload.to_bytes()).command == "stop":
+                    self.stopped_by = "ctl stop"
+                    self.stop.set()
+            except WireError as exc:
+                self.drops[exc.reason] += 1
+
+    def poll_positions(self) -> None:
+        """Drain every neighbour subscription: validate, filter faults, store."""
+        w = self.weights
+        now, wall = time.monotonic(), time.time()
+        for nb in self.neighbours.values():
+            while (s := nb.subscriber.try_recv()) is not None:
+                try:
+                    m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim,
+                                        key_id=keys.last_id(str(s.key_expr)))
+                except WireError as exc:
+                    self.drops[exc.reason] += 1
+                    nb.dropped += 1
+                    continue
+                if m.id not in self.neighbours:
+                    self.drops["not_neighbour"] += 1
+                    continue
+                if self.faults.drops(m.id):
+                    self.drops["fault"] += 1
+                    nb.dropped += 1
+                    continue
+                self._store(nb, m, now, wall)
+
+    def _store(self, nb: Neighbour, m: Position, now: float, wall: float) -> None:
+        nb.received += 1
+        if nb.first_seq is None:
+            nb.first_seq = m.seq
+        nb.last_seq = max(nb.last_seq, m.seq)
+        if len(self.latencies) >= LATENCY_SAMPLES:
+            del self.latencies[: LATENCY_SAMPLES // 2]
+        self.latencies.append(wall - m.t)
+        if self.cfg.mode == "sync":
+            nb.states.setdefault(m.step, m.position)
+            if m.prev is not None and m.step > 0:
+                nb.states.setdefault(m.step - 1, m.prev)
+        if m.step >= nb.latest_step:
+            nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
+
+    # ---- sending ------------------------------------------------------------------------------
+
+    def publish(self) -> None:
+        prev = None
+        if self.cfg.mode == "sync" and self.z_prev is not None:
+            prev = tuple(float(v) for v in self.z_prev)
+        msg = Position(id=self.cfg.id, seq=self.seq, t=time.time(),
+                       epoch=self.weights.epoch, position=tuple(float(v) for v in self.z),
+                       step=self.step, prev=prev)
+        self.pub.put(msg.encode())
+        self.seq += 1
+        self.sent += 1
+
+    def link_health(self) -> tuple[LinkHealth, ...]:
+        now = time.monotonic()
+        out = []
+        for nb in self.neighbours.values():
+            age = now - nb.latest_rx if math.isfinite(nb.latest_rx) else None
+            if self.cfg.mode == "sync":
+                expected = self.step
+                stale = nb.latest_step < self.step - 1
+            else:
+                expected = 0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1
+                stale = age is None or age > self.cfg.stale_after
+            out.append(LinkHealth(nb.j, age, nb.received, expected, nb.dropped, stale))
+        return tuple(out)
+
+    def publish_health(self) -> None:
+        h = Health(id=self.cfg.id, seq=self.health_seq, t=time.time(), epoch=self.weights.epoch,
+                   step=self.step, mode=self.cfg.mode, position=tuple(float(v) for v in self.z),
+                   links=self.link_health(), drops=dict(self.drops), ticks=self.ticks,
+                   late_ticks=self.late_ticks)
+        self.health_pub.put(h.encode())
+        self.health_seq += 1
+
+    # ---- the law ----------------------------------------------------------------------------
+
+    def advance(self, states: dict[int, tuple[float, ...]]) -> None:
+        """z(k) → z(k+1) from the neighbour states used this step (`agent.control`)."""
+        self.z_prev = self.z
+        t_next = (self.step + 1) * self.dt
+        if self.is_leader:
+            self.z = self.leader_target(self._maneuver_time(t_next))
+        else:
+            js = sorted(states)
+            zn = np.array([states[j] for j in js], dtype=float).reshape(len(js), -1)
+            wn = np.array([self.neighbours[j].weight for j in js], dtype=float)
+            self.z = euler_step(self.z, control_input(self.z, zn, wn, self.gain), self.dt)
+        self.step += 1
+        if self.cfg.history:
+            self.history.append([time.time(), self.step, *map(float, self.z)])
+
+    def _maneuver_time(self, t_sync: float) -> float:
+        """Maneuver time: t_k = k dt in sync mode, wall time since the start in async mode."""
+        return t_sync if self.cfg.mode == "sync" else time.time() - self.t_start_wall
+
+    def initial_state(self) -> np.ndarray:
+        w = self.weights
+        if self.cfg.initial is not None:
+            if len(self.cfg.initial) != w.dim:
+                raise ValueError(f"--initial has {len(self.cfg.initial)} coordinates, the swarm "
+                                 f"is {w.dim}-D")
+            return np.array(self.cfg.initial, dtype=float)
+        rng = np.random.default_rng([self.cfg.seed, self.cfg.id])
+        return np.asarray(w.positions[self.cfg.id]) + self.cfg.spread * rng.standard_normal(w.dim)
+
+    # ---- loops ------------------------------------------------------------------------------
+
+    def done(self, t0: float) -> bool:
+        if self.stop.is_set():
+            return True
+        if self.cfg.steps is not None and self.step >= self.cfg.steps:
+            return True
+        return self.cfg.duration is not None and time.monotonic() - t0 >= self.cfg.duration
+
+    def run(self) -> dict[str, Any]:
+        if self.cfg.weights_file is not None:
+            self.pending = weights_from_file(self.cfg.weights_file, self.cfg.maneuver_file)
+        else:
+            self.query_weights()
+        if self.stop.is_set():
+            return self.report(0.0)
+        self.maybe_switch()
+        self.z = self.initial_state()
+        if self.is_leader:
+            self.z = self.leader_target(0.0)
+        if self.cfg.history:
+            self.history.append([time.time(), 0, *map(float, self.z)])
+        t0 = time.monotonic()
+        if self.cfg.mode == "sync":
+            self.run_sync(t0)
+        else:
+            self.run_async()
+        return self.report(time.monotonic() - t0)
+
+    def _tick_health(self, last: float) -> float:
+        now = time.monotonic()
+        if now - last >= self.cfg.health_period:
+            self.publish_health()
+            return now
+        return last
+
+    def run_sync(self, t0: float) -> None:
+        period = 1.0 / self.cfg.rate if self.cfg.rate > 0 else 0.0
+        health_t = time.monotonic()
+        self.publish()
+        last_send = next_step = time.monotonic()
+        while not self.done(t0):
+            deadline = time.monotonic() + self.cfg.sync_timeout
+            k = self.step
+            while True:
+                self.poll_control()
+                self.poll_positions()
+                missing = [j for j, nb in self.neighbours.items() if k not in nb.states]
+                now = time.monotonic()
+                if (not missing and now >= next_step) or now >= deadline or self.stop.is_set():
+                    break
+                if now - last_send >= self.cfg.resend:
+                    self.publish()
+                    last_send = now
+                health_t = self._tick_health(health_t)
+                time.sleep(POLL_S)
+            if self.stop.is_set():
+                break
+            for j in missing:
+                self.neighbours[j].missed += 1
+                self.drops["sync_timeout"] += 1
+            states = {j: nb.states[k] for j, nb in self.neighbours.items() if k in nb.states}
+            for j in states:
+                self.neighbours[j].used += 1
+            self.ticks += 1
+            if period and time.monotonic() > next_step + period:
+                self.late_ticks += 1
+            next_step = max(next_step + period, time.monotonic() - period)
+            self.advance(states)
+            for nb in self.neighbours.values():
+                for s in [s for s in nb.states if s < self.step - 1]:
+                    del nb.states[s]
+            self.maybe_switch()
+            self.publish()
+            last_send = time.monotonic()
+        self.linger()
+
+    def linger(self) -> None:
+        """Sync mode, after the last step: keep answering until every neighbour has reached our
+        last step (it may still need our state), bounded by 2 sync timeouts."""
+        deadline = time.monotonic() + 2 * self.cfg.sync_timeout
+        last_send = time.monotonic()
+        while time.monotonic() < deadline and not self.stop.is_set():
+            self.poll_control()
+            self.poll_positions()
+            if all(nb.latest_step >= self.step for nb in self.neighbours.values()):
+                break
+            if time.monotonic() - last_send >= self.cfg.resend:
+                self.publish()
+                last_send = time.monotonic()
+            time.sleep(POLL_S)
+
+    def run_async(self) -> None:
+        period = 1.0 / self.cfg.rate
+        health_t = time.monotonic()
+        # Start barrier (bounded): hear every neighbour once, publishing meanwhile.
+        barrier = time.monotonic() + self.cfg.start_wait
+        while not self.stop.is_set() and time.monotonic() < barrier:
+            self.publish()
+            self.poll_control()
+            self.poll_positions()
+            if all(nb.latest is not None for nb in self.neighbours.values()):
+                break
+            self.stop.wait(period)
+        if self.weights.t_start is None:
+            self.t_start_wall = time.time()
+        t0 = next_tick = time.monotonic()
+        while not self.done(t0):
+            self.poll_control()
+            self.poll_positions()
+            self.maybe_switch()
+            now = time.monotonic()
+            states = {}
+            for j, nb in self.neighbours.items():
+                if nb.latest is not None and now - nb.latest_rx <= self.cfg.stale_after:
+                    states[j] = nb.latest
+                    nb.used += 1
+                else:
+                    nb.missed += 1
+                    self.drops["stale"] += 1
+            self.advance(states)
+            self.ticks += 1
+            self.publish()
+            health_t = self._tick_health(health_t)
+            next_tick += period
+            now = time.monotonic()
+            if now > next_tick:  # this tick overran into the next one
+                self.late_ticks += 1
+                next_tick = max(next_tick, now - period)
+            self.stop.wait(max(0.0, next_tick - now))
+
+    # ---- report -----------------------------------------------------------------------------
+
+    def report(self, elapsed: float) -> dict[str, Any]:
+        ru = resource.getrusage(resource.RUSAGE_SELF)
+        lat = np.array(self.latencies) * 1e3
+        nbs = self.neighbours.values()
+        return {
+            "swarm": self.cfg.swarm, "id": self.cfg.id, "mode": self.cfg.mode,
+            "epoch": None if self.weights is None else self.weights.epoch,
+            "epochs": self.epochs_seen, "leader": self.is_leader,
+            "step": self.step, "ticks": self.ticks, "late_ticks": self.late_ticks,
+            "dt": self.dt if self.weights else None, "gain": self.gain,
+            "position": None if self.z is None else [float(v) for v in self.z],
+            "sent": self.sent,
+            "received": {str(nb.j): nb.received for nb in nbs},
+            "expected": {str(h.neighbour): h.expected for h in self.link_health()}
+            if self.weights else {},
+            "dropped": {str(nb.j): nb.dropped for nb in nbs},
+            "used": {str(nb.j): nb.used for nb in nbs},
+            "missed": {str(nb.j): nb.missed for nb in nbs},
+            "drops": dict(self.drops),
+            "latency_ms": {"n": int(lat.size),
+                           "p50": float(np.median(lat)) if lat.size else None,
+                           "p99": float(np.quantile(lat, 0.99)) if lat.size else None},
+            "elapsed_s": elapsed, "cpu_s": ru.ru_utime + ru.ru_stime,
+            "max_rss_mib": ru.ru_maxrss / 1024.0, "stopped_by": self.stopped_by or "done",
+            **({"history": self.history} if self.cfg.history else {}),
+        }
+
+
+def weights_from_file(path: Path, maneuver_file: Path | None = None) -> Weights:
+    """Epoch 0 from a StressDesign JSON (``rigidswarm design --out``), optionally with a
+    Maneuver JSON for the leaders."""
+    try:
+        design = json.loads(Path(path).read_text())
+        man = json.loads(Path(maneuver_file).read_text()) if maneuver_file else None
+        if man is not None:
+            Maneuver.from_dict(man)
+        return Weights.from_design_dict(design, epoch=0, maneuver=man)
+    except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
+        raise ValueError(f"weights file {path}: not a stress design JSON ({exc}); write one "
+                         "with `rigidswarm design FORMATION --out FILE`") from None
+
+
+def main(config: AgentConfig) -> int:
+    """Run one agent until done or stopped; returns the exit code (0 ok, 3 no router/weights,
+    2 bad input)."""
+    name = f"agent {config.id}"
+    with stop_on_signals() as stop:
+        try:
+            session = open_session(config.zenoh, wait_s=config.wait_router, name=name, stop=stop)
+        except SessionError as exc:
+            log(name, f"error: {exc}")
+            return 3
+        with session:
+            agent = Agent(config, session, stop)
+            try:
+                rep = agent.run()
+            except SessionError as exc:
+                log(name, f"error: {exc}")
+                return 3
+            except ValueError as exc:
+                log(name, f"error: {exc}")
+                return 2
+    if config.report is not None:
+        Path(config.report).write_text(json.dumps(rep) + "\n")
+    log(name, f"stopped ({rep['stopped_by']}) at step {rep['step']}, sent {rep['sent']}, "
+              f"dropped {sum(rep['drops'].values())}")
+    return 0
+
+
+# ---- command line (shared by `python -m agent` and `rigidswarm agent`) -------------------------
+
+
+def _floats(text: str) -> tuple[float, ...]:
+    try:
+        vals = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        msg = f"{text!r}: give comma-separated numbers, e.g. 1,-2"
+        raise argparse.ArgumentTypeError(msg) from None
+    if not all(math.isfinite(v) for v in vals):
+        raise argparse.ArgumentTypeError(f"{text!r}: coordinates must be finite")
+    return vals
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--swarm", required=True, help="swarm name (key prefix rs/<swarm>)")
+    p.add_argument("--id", type=int, required=True, help="agent index i in 0..N-1")
+    p.add_argument("--weights", type=Path, default=None, metavar="FILE",
+                   help="a StressDesign JSON (standalone); default: query rs/<swarm>/weights")
+    p.add_argument("--maneuver", type=Path, default=None, metavar="FILE",
+                   help="with --weights: a Maneuver JSON for the leaders")
+    p.add_argument("--mode", choices=("sync", "async"), default="async",
+                   help="sync: lockstep steps; async: free-running at --rate (default)")
+    p.add_argument("--rate", type=float, default=20.0,
+                   help="Hz: publication/tick rate (sync: maximum step rate, 0 = unlimited)")
+    p.add_argument("--dt", type=float, default=None,
+                   help="Euler step in s (default: the weights' dt, else 1/rate)")
+    p.add_argument("--gain", type=float, default=None,
+                   help="control gain g (default: the weights' gain, else 1)")
+    p.add_argument("--initial", type=_floats, default=None, metavar="X,Y[,Z]",
+                   help="initial position (default: p_i plus seeded noise of --spread)")
+    p.add_argument("--spread", type=float, default=0.5, help="std of the default initial noise")
+    p.add_argument("--seed", type=int, default=0, help="seed of the default initial position")
+    stop = p.add_mutually_exclusive_group()
+    stop.add_argument("--steps", type=int, default=None, help="stop after K steps/ticks")
+    stop.add_argument("--duration", type=float, default=None, help="stop after S seconds")
+    p.add_argument("--stale-after", type=float, default=0.5,
+                   help="async: drop a neighbour not heard for this many s (default 0.5)")
+    p.add_argument("--sync-timeout", type=float, default=1.0,
+                   help="sync: treat a neighbour as a lost link for a step after this many s")
+    p.add_argument("--start-wait", type=float, default=10.0,
+                   help="async: wait up to this many s to hear every neighbour before moving")
+    p.add_argument("--wait-router", type=float, default=30.0,
+                   help="wait up to this many s for the zenoh router")
+    p.add_argument("--wait-weights", type=float, default=30.0,
+                   help="wait up to this many s for the designer's weights")
+    p.add_argument("--health-period", type=float, default=1.0,
+                   help="publish link health every this many s")
+    p.add_argument("--report", type=Path, default=None, metavar="FILE",
+                   help="write a JSON report (counts, final position) here at exit")
+    p.add_argument("--history", action="store_true",
+                   help="include (wall time, step, position) of every step in the report")
+    session_arguments(p, mode="client", mode_flag="--zenoh-mode")
+
+
+def config_from_args(args: argparse.Namespace) -> AgentConfig:
+    return AgentConfig(
+        swarm=args.swarm, id=args.id, zenoh=zenoh_options(args), mode=args.mode,
+        rate=args.rate, dt=args.dt, gain=args.gain, initial=args.initial, spread=args.spread,
+        seed=args.seed, weights_file=args.weights, maneuver_file=args.maneuver,
+        steps=args.steps, duration=args.duration, stale_after=args.stale_after,
+        sync_timeout=args.sync_timeout, start_wait=args.start_wait, wait_router=args.wait_router,
+        wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
+        history=args.history,
+    )
