@@ -306,7 +306,9 @@ def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
 
     Leaders (if any) are placed on maneuver.target(positions, t_k)[leaders] at every step k;
     without a maneuver they hold at positions[leaders] (or, without positions, at z0[leaders]).
-    Returns Z at t_k for k = 0, record_every, 2·record_every, …, plus the final step.
+    Returns Z at t_k for k = 0, record_every, 2·record_every, …, plus the final step. An
+    unstable step (dt ≥ `max_stable_dt`) is simulated as is: the states grow (to inf/nan in a
+    long run), exactly as the agents' would.
     """
     om = _check_omega(omega)
     n = om.shape[0]
@@ -331,14 +333,15 @@ def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
     out = np.empty((len(kept), n, z.shape[1]))
     place_leaders(z, t0)
     j = 0
-    for k in range(steps + 1):
-        if k == kept[j]:
-            out[j] = z
-            j += 1
-        if k == steps:
-            break
-        z = euler_step(z, swarm_velocity(om, z, gain), dt)
-        place_leaders(z, t0 + (k + 1) * dt)
+    with np.errstate(over="ignore", invalid="ignore"):  # an unstable dt diverges: keep it visible
+        for k in range(steps + 1):
+            if k == kept[j]:
+                out[j] = z
+                j += 1
+            if k == steps:
+                break
+            z = euler_step(z, swarm_velocity(om, z, gain), dt)
+            place_leaders(z, t0 + (k + 1) * dt)
     return Trajectory(t0 + dt * np.array(kept, dtype=float), out, None, "euler")
 
 
@@ -372,11 +375,12 @@ def tracking_errors(traj: Trajectory | np.ndarray, positions: np.ndarray,
     if leaders:
         _check_leaders(leaders, pos.shape[0])
         m = maneuver if maneuver is not None else Maneuver.hold(pos.shape[1])
-        targets = np.stack([m.target(pos, t) for t in ts])
-        return np.linalg.norm((zs - targets).reshape(len(zs), -1), axis=1)
-    u = _affine_basis(pos)
-    resid = zs - np.einsum("ia,ja,kjd->kid", u, u, zs)
-    return np.linalg.norm(resid.reshape(len(zs), -1), axis=1)
+        resid = zs - np.stack([m.target(pos, t) for t in ts])
+    else:
+        u = _affine_basis(pos)
+        resid = zs - np.einsum("ia,ja,kjd->kid", u, u, zs)
+    with np.errstate(over="ignore", invalid="ignore"):  # a diverged run gives inf / nan
+        return np.linalg.norm(resid.reshape(len(zs), -1), axis=1)
 
 
 def tracking_error(z: np.ndarray, positions: np.ndarray, leaders: Sequence[int] = (),
@@ -396,8 +400,9 @@ def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
     Default window (robust to the initial transient and to the floor): the samples with
     δ ≤ upper · max δ (the fast modes have died out) up to the first sample with
     δ < floor_factor · floor, where the floor is the smallest positive δ seen (round-off, ~1e-15
-    relative, or a plateau). Near the floor log δ bends, and within a factor 10 of it the bias is
-    at most log(1.1); if δ still decays at the end, this only drops the last decade.
+    relative, or a plateau); near the floor log δ bends, and a factor 10 above it the bias is at
+    most log(1.1). When the smallest δ is the last sample, δ is still decaying and there is no
+    floor to cut.
     Pass ``window=(t_start, t_end)`` to choose the samples yourself. Raises SimulationError
     when fewer than 3 samples qualify.
     """
@@ -405,16 +410,18 @@ def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
     errs = np.asarray(errors, dtype=float).reshape(-1)
     if ts.shape != errs.shape:
         raise SimulationError(f"times {ts.shape} and errors {errs.shape} differ in length")
-    positive = errs > 0
+    positive = np.isfinite(errs) & (errs > 0)
     if not np.any(positive):
-        raise SimulationError("all tracking errors are zero; nothing to fit")
+        raise SimulationError("no finite positive tracking error to fit (all zero or diverged)")
     if window is not None:
         mask = (ts >= window[0]) & (ts <= window[1]) & positive
     else:
-        floor = float(np.min(errs[positive]))
-        low = floor_factor * floor
-        below = np.nonzero(errs < low)[0]
-        cut = below[0] if len(below) else len(errs)
+        # A floor shows as a plateau whose smallest sample is (almost surely) not the last one;
+        # if δ is smallest at the end it is still decaying there and every sample is kept.
+        idx = np.nonzero(positive)[0]
+        floored = idx[np.argmin(errs[idx])] != idx[-1]
+        below = np.nonzero(errs < floor_factor * float(np.min(errs[idx])))[0]
+        cut = below[0] if floored and len(below) else len(errs)
         mask = np.zeros(len(errs), dtype=bool)
         mask[:cut] = errs[:cut] <= upper * float(np.max(errs))
         mask &= positive

@@ -1,0 +1,302 @@
+"""``rigidswarm simulate``: the reference simulator on a formation or a stored design."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from orchestrator.errors import UserError
+
+NAME = "simulate"
+HELP = "simulate the AFC closed loop (reference simulator) and print the tracking error"
+PRESETS = ("hold", "translate", "rotate", "scale", "shear", "tour")
+DESCRIPTION = f"""\
+Run the reference simulator of the swarm z' = -g (Omega x I) z: the forward-Euler scheme the
+agent processes run (leaders on the maneuver target A(t) p* + b(t) at every step, followers
+u_i = -g sum_j w_ij (z_i - z_j)), next to the exact continuous-time solution. Prints the
+tracking error delta(t) (leaders: ||z - A p* - b||_F; leaderless: distance to the nearest affine
+image of P), the theoretical and fitted convergence rates, and with a moving maneuver the
+bound on the tracking lag.
+
+FORMATION is a built-in or formation JSON (designed here by P1, see `rigidswarm design`) or a
+design JSON written by `rigidswarm design --out`.
+--maneuver: one of {", ".join(PRESETS)} (about the formation's centroid; 'tour' is translate,
+then rotate, then shrink) or a JSON file {{"via_points": [{{"t": .., "A": [[..]], "b": [..]}}]}}
+with absolute times (the simulation starts at t = 0).
+"""
+
+
+@dataclass(frozen=True)
+class SimulateConfig:
+    spec: str
+    alpha: float | None
+    leaders: tuple[int, ...] | None  # None: the formation's own
+    steps: int
+    dt: float
+    gain: float
+    maneuver: str | None
+    maneuver_start: float | None
+    maneuver_duration: float | None
+    noise: float
+    seed: int
+    rows: int
+    plot: Path | None
+    out: Path | None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("formation", metavar="FORMATION", help="built-in, formation JSON or design JSON")
+    p.add_argument("--alpha", type=float, default=None,
+                   help="P1's alpha when designing here (default 1/||psi||_inf)")
+    p.add_argument("--leaders", default=None,
+                   help="comma-separated leader indices (default: the formation's; 'none' for a "
+                   "leaderless run)")
+    p.add_argument("--steps", type=int, default=2000, help="Euler steps (default 2000)")
+    p.add_argument("--dt", type=float, default=0.05, help="step in seconds (default 0.05)")
+    p.add_argument("--gain", type=float, default=1.0, help="control gain g (default 1)")
+    p.add_argument("--maneuver", default=None,
+                   help=f"leaders' maneuver: {', '.join(PRESETS)} or a via-point JSON file")
+    p.add_argument("--maneuver-start", type=float, default=None,
+                   help="preset start time in s (default: 1/4 of the run)")
+    p.add_argument("--maneuver-duration", type=float, default=None,
+                   help="preset duration in s (default: 2/5 of the run)")
+    p.add_argument("--noise", type=float, default=0.5,
+                   help="initial offset from P: Gaussian, this times the formation radius "
+                   "(default 0.5)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial offset (default 0)")
+    p.add_argument("--rows", type=int, default=12, help="rows of the printed table (default 12)")
+    p.add_argument("--plot", type=Path, default=None, help="write delta(t) (log scale) as a PNG")
+    p.add_argument("--out", type=Path, default=None,
+                   help="write times, errors and rates as JSON")
+
+
+def parse_leaders(text: str | None) -> tuple[int, ...] | None:
+    if text is None:
+        return None
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise UserError(f"--leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2, "
+                        "or 'none'") from None
+
+
+def config_from_args(args: argparse.Namespace) -> SimulateConfig:
+    if args.steps < 1:
+        raise UserError(f"--steps {args.steps}: give at least 1 step")
+    if not (math.isfinite(args.dt) and args.dt > 0):
+        raise UserError(f"--dt {args.dt}: give a positive step in seconds")
+    if not (math.isfinite(args.gain) and args.gain > 0):
+        raise UserError(f"--gain {args.gain}: give a positive gain")
+    if args.rows < 2:
+        raise UserError(f"--rows {args.rows}: give at least 2")
+    return SimulateConfig(
+        spec=args.formation, alpha=args.alpha, leaders=parse_leaders(args.leaders),
+        steps=args.steps, dt=args.dt, gain=args.gain, maneuver=args.maneuver,
+        maneuver_start=args.maneuver_start, maneuver_duration=args.maneuver_duration,
+        noise=args.noise, seed=args.seed, rows=args.rows, plot=args.plot, out=args.out,
+    )
+
+
+def load_design(spec: str, alpha: float | None, leaders: tuple[int, ...] | None) -> Any:
+    """A StressDesign: read from a design JSON (one with "edges"), else designed by P1."""
+    from designer.formations import load_formation
+    from designer.p1 import design_sparse_stress
+    from designer.stress import StressDesign
+
+    path = Path(spec)
+    if path.suffix == ".json" and path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise UserError(f"{spec}: not readable JSON ({exc})") from None
+        if isinstance(data, dict) and "edges" in data:
+            design = StressDesign.from_dict(data)
+            if leaders is not None:
+                design = StressDesign.from_dict(
+                    {**data, "formation": design.formation.with_leaders(leaders).to_dict()})
+            return design
+    formation = load_formation(spec, None if leaders is None else list(leaders))
+    return design_sparse_stress(formation, alpha=alpha)
+
+
+def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: float) -> Any:
+    """The named maneuver about the centroid c of P (radius r = max ‖p_i − c‖)."""
+    from agent.maneuver import Maneuver
+
+    dim = positions.shape[1]
+    c = positions.mean(axis=0)
+    r = float(np.max(np.linalg.norm(positions - c, axis=1)))
+    axis = None if dim == 2 else [0.0, 0.0, 1.0]
+    shift = np.zeros(dim)
+    shift[0] = 2 * r
+    if name == "hold":
+        return Maneuver.hold(dim)
+    if name == "translate":
+        return Maneuver.translation(shift, duration, start)
+    if name == "rotate":
+        return Maneuver.rotation(math.pi / 2, duration, start, centre=c, axis=axis)
+    if name == "scale":
+        return Maneuver.scaling(1.5, duration, start, centre=c)
+    if name == "shear":
+        return Maneuver.shear(0.5, duration, start, centre=c)
+    if name == "tour":
+        third = duration / 3
+        return Maneuver.sequence([
+            Maneuver.translation(shift, third, start),
+            Maneuver.rotation(math.pi / 2, third, centre=c + shift, axis=axis),
+            Maneuver.scaling(0.7, third, centre=c + shift),
+        ])
+    raise UserError(f"--maneuver {name!r}: choose one of {', '.join(PRESETS)} or give a JSON "
+                    "file of via-points")
+
+
+def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
+    from agent.maneuver import Maneuver, ManeuverError
+
+    if config.maneuver is None:
+        return None
+    t_total = config.steps * config.dt
+    if config.maneuver in PRESETS:
+        start = 0.25 * t_total if config.maneuver_start is None else config.maneuver_start
+        dur = 0.4 * t_total if config.maneuver_duration is None else config.maneuver_duration
+        try:
+            return preset_maneuver(config.maneuver, positions, start, dur)
+        except ManeuverError as exc:
+            raise UserError(f"--maneuver {config.maneuver}: {exc}") from None
+    path = Path(config.maneuver)
+    if not path.is_file():
+        raise UserError(f"--maneuver {config.maneuver!r}: neither a preset "
+                        f"({', '.join(PRESETS)}) nor an existing JSON file")
+    try:
+        maneuver = Maneuver.from_dict(json.loads(path.read_text()))
+    except json.JSONDecodeError as exc:
+        raise UserError(f"--maneuver {path}: not valid JSON ({exc})") from None
+    except ManeuverError as exc:
+        raise UserError(f"--maneuver {path}: {exc}") from None
+    if maneuver.dim != positions.shape[1]:
+        raise UserError(f"--maneuver {path}: a {maneuver.dim}-D maneuver for a "
+                        f"{positions.shape[1]}-D formation")
+    return maneuver
+
+
+def main(config: SimulateConfig) -> int:
+    from agent import simulator as sim
+
+    design = load_design(config.spec, config.alpha, config.leaders)
+    form = design.formation
+    pos, lead, om = form.positions, list(form.leaders), design.omega
+    maneuver = load_maneuver(config, pos)
+    if maneuver is not None and not lead:
+        raise UserError(f"--maneuver needs leaders; {form.name} has none: pass --leaders, e.g. "
+                        "three agents that affinely span the plane")
+    if lead and not form.leaders_span():
+        raise UserError(f"leaders {lead} do not affinely span R^{form.dim}: the followers' "
+                        "target is not unique; choose other leaders")
+    radius = float(np.max(np.linalg.norm(pos - pos.mean(axis=0), axis=1)))
+    rng = np.random.default_rng(config.seed)
+    z0 = pos + config.noise * radius * rng.normal(size=pos.shape)
+    g, dt = config.gain, config.dt
+
+    try:
+        euler = sim.simulate_discrete(om, z0, config.steps, dt, g, lead, maneuver, pos)
+        errors = sim.tracking_errors(euler, pos, lead, maneuver)
+        sample = np.unique(np.linspace(0, config.steps, min(config.steps + 1, 400)).astype(int))
+        exact = sim.simulate_exact(om, z0, euler.times[sample], g, lead, maneuver, pos)
+        exact_errors = sim.tracking_errors(exact, pos, lead, maneuver)
+    except sim.SimulationError as exc:
+        raise UserError(str(exc)) from None
+
+    rate_cont = sim.theoretical_rate(om, form.dim, g, lead)
+    rate_disc = sim.theoretical_rate(om, form.dim, g, lead, dt=dt)
+    dt_max = sim.max_stable_dt(om, form.dim, g, lead)
+    settle = euler.times > (maneuver.t_end if maneuver is not None else -math.inf)
+    try:
+        fit, no_fit = sim.fit_convergence_rate(euler.times[settle], errors[settle]), ""
+    except sim.SimulationError as exc:
+        fit, no_fit = None, str(exc)
+    lag = None
+    if maneuver is not None and maneuver.max_speed(pos) > 0:
+        lag = sim.tracking_lag_bound(om, lead, maneuver.max_speed(pos), g, dt=dt)
+
+    print(f"design      {form.name}: N = {form.n}, D = {form.dim}, {design.n_edges} edges "
+          f"({design.method}), leaders {lead if lead else 'none'}")
+    print(f"run         {config.steps} Euler steps of dt = {dt:g} s (T = {config.steps * dt:g} s),"
+          f" gain {g:g}, maneuver {config.maneuver or 'none'}"
+          + (f" ({maneuver.t_start:g}-{maneuver.t_end:g} s)" if maneuver is not None else ""))
+    if dt >= dt_max:
+        print(f"warning     dt = {dt:g} >= 2/(g lambda_max) = {dt_max:.4g}: the Euler step (and "
+              "an agent running it) diverges")
+    print(f"\n{'t [s]':>10}  {'delta euler':>12}  {'delta exact':>12}")
+    rows = np.unique(np.linspace(0, len(sample) - 1, config.rows).astype(int))
+    for r in rows:
+        k = sample[r]
+        print(f"{euler.times[k]:10.3f}  {errors[k]:12.4e}  {exact_errors[r]:12.4e}")
+    print(f"\nfinal       delta = {errors[-1]:.4e} (euler), {exact_errors[-1]:.4e} (exact); "
+          f"delta(0) = {errors[0]:.4e}")
+    which = "lambda_min(Omega_ff)" if lead else f"lambda_{form.dim + 2}"
+    print(f"rate        theory g*{which} = {rate_cont:.4f}/s (continuous), {rate_disc:.4f}/s "
+          f"(Euler, dt = {dt:g})" + (f"; fitted {fit.rate:.4f}/s on {fit.t_start:.1f}-"
+                                     f"{fit.t_end:.1f} s ({fit.rate / rate_disc:.3f} x theory)"
+                                     if fit else f"; fitted: n/a, {no_fit}"))
+    if lag is not None:
+        moving = (euler.times >= maneuver.t_start) & (euler.times <= maneuver.t_end)
+        print(f"maneuver    max delta while moving {errors[moving].max():.4e}, lag bound "
+              f"speed/(g lambda_min) = {lag:.4e}")
+    if config.out:
+        report = {
+            "formation": form.name, "leaders": lead, "edges": design.n_edges, "dt": dt,
+            "gain": g, "steps": config.steps,
+            "maneuver": maneuver.to_dict() if maneuver is not None else None,
+            "times": euler.times.tolist(), "errors": errors.tolist(),
+            "exact_times": exact.times.tolist(), "exact_errors": exact_errors.tolist(),
+            "rate_theory_continuous": rate_cont, "rate_theory_euler": rate_disc,
+            "rate_fitted": fit.rate if fit else None, "lag_bound": lag,
+        }
+        config.out.parent.mkdir(parents=True, exist_ok=True)
+        config.out.write_text(json.dumps(report))
+        print(f"wrote       {config.out}")
+    if config.plot:
+        path = plot_errors(config, form.name, euler.times, errors, exact, exact_errors, maneuver)
+        print(f"wrote       {path}")
+    return 0
+
+
+def plot_errors(config: SimulateConfig, name: str, times: np.ndarray, errors: np.ndarray,
+                exact: Any, exact_errors: np.ndarray, maneuver: Any) -> Path:
+    """δ(t) on a log scale, Euler and exact, with the maneuver interval shaded."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.0))
+    def positive(v: np.ndarray) -> np.ndarray:  # exact zeros (nothing to track) are not drawn
+        return np.where(v > 0, v, np.nan)
+
+    ax.semilogy(times, positive(errors), label=f"Euler, dt = {config.dt:g} (agents)")
+    ax.semilogy(exact.times, positive(exact_errors), "--", label="exact")
+    if maneuver is not None and maneuver.t_end > maneuver.t_start:
+        ax.axvspan(maneuver.t_start, maneuver.t_end, color="0.9", label="maneuver")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("tracking error δ(t)")
+    ax.set_title(f"{name}: gain {config.gain:g}")
+    ax.legend()
+    ax.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    path = Path(config.plot)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def run(args: argparse.Namespace) -> int:
+    return main(config_from_args(args))
