@@ -97,6 +97,10 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
         raise UserError(f"--gain {args.gain}: give a positive gain")
     if args.rows < 2:
         raise UserError(f"--rows {args.rows}: give at least 2")
+    if args.maneuver is not None and args.maneuver not in PRESETS and not Path(
+            args.maneuver).is_file():
+        raise UserError(f"--maneuver {args.maneuver!r}: neither a preset "
+                        f"({', '.join(PRESETS)}) nor an existing JSON file")
     return SimulateConfig(
         spec=args.formation, alpha=args.alpha, leaders=parse_leaders(args.leaders),
         steps=args.steps, dt=args.dt, gain=args.gain, maneuver=args.maneuver,
@@ -105,26 +109,40 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
     )
 
 
-def load_design(spec: str, alpha: float | None, leaders: tuple[int, ...] | None) -> Any:
-    """A StressDesign: read from a design JSON (one with "edges"), else designed by P1."""
+def load_design(config: SimulateConfig) -> Any:
+    """A StressDesign: read from a design JSON (one with "edges"), else designed by P1; the
+    leaders are checked before any solve."""
     from designer.formations import load_formation
     from designer.p1 import design_sparse_stress
     from designer.stress import StressDesign
 
-    path = Path(spec)
+    path = Path(config.spec)
     if path.suffix == ".json" and path.is_file():
         try:
             data = json.loads(path.read_text())
         except (OSError, json.JSONDecodeError) as exc:
-            raise UserError(f"{spec}: not readable JSON ({exc})") from None
+            raise UserError(f"{config.spec}: not readable JSON ({exc})") from None
         if isinstance(data, dict) and "edges" in data:
+            if config.leaders is not None:
+                form = StressDesign.from_dict(data).formation.with_leaders(config.leaders)
+                data = {**data, "formation": form.to_dict()}
             design = StressDesign.from_dict(data)
-            if leaders is not None:
-                design = StressDesign.from_dict(
-                    {**data, "formation": design.formation.with_leaders(leaders).to_dict()})
+            check_leaders(design.formation, config.maneuver is not None)
             return design
-    formation = load_formation(spec, None if leaders is None else list(leaders))
-    return design_sparse_stress(formation, alpha=alpha)
+    formation = load_formation(config.spec, None if config.leaders is None else
+                               list(config.leaders))
+    check_leaders(formation, config.maneuver is not None)
+    return design_sparse_stress(formation, alpha=config.alpha)
+
+
+def check_leaders(formation: Any, maneuver: bool) -> None:
+    if maneuver and not formation.leaders:
+        raise UserError(f"--maneuver needs leaders; {formation.name} has none: pass --leaders, "
+                        "e.g. three agents that affinely span the plane")
+    if formation.leaders and not formation.leaders_span():
+        raise UserError(f"leaders {list(formation.leaders)} do not affinely span "
+                        f"R^{formation.dim}: the followers' target is not unique; choose other "
+                        "leaders")
 
 
 def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: float) -> Any:
@@ -172,9 +190,6 @@ def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
         except ManeuverError as exc:
             raise UserError(f"--maneuver {config.maneuver}: {exc}") from None
     path = Path(config.maneuver)
-    if not path.is_file():
-        raise UserError(f"--maneuver {config.maneuver!r}: neither a preset "
-                        f"({', '.join(PRESETS)}) nor an existing JSON file")
     try:
         maneuver = Maneuver.from_dict(json.loads(path.read_text()))
     except json.JSONDecodeError as exc:
@@ -190,16 +205,10 @@ def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
 def main(config: SimulateConfig) -> int:
     from agent import simulator as sim
 
-    design = load_design(config.spec, config.alpha, config.leaders)
+    design = load_design(config)
     form = design.formation
     pos, lead, om = form.positions, list(form.leaders), design.omega
     maneuver = load_maneuver(config, pos)
-    if maneuver is not None and not lead:
-        raise UserError(f"--maneuver needs leaders; {form.name} has none: pass --leaders, e.g. "
-                        "three agents that affinely span the plane")
-    if lead and not form.leaders_span():
-        raise UserError(f"leaders {lead} do not affinely span R^{form.dim}: the followers' "
-                        "target is not unique; choose other leaders")
     radius = float(np.max(np.linalg.norm(pos - pos.mean(axis=0), axis=1)))
     rng = np.random.default_rng(config.seed)
     z0 = pos + config.noise * radius * rng.normal(size=pos.shape)

@@ -1,0 +1,65 @@
+"""`rigidswarm simulate` as a user runs it: a real process, a real P1 solve, files on disk."""
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+CLI = [sys.executable, "-m", "orchestrator.cli"]
+
+
+def run_cli(*args, cwd=None):
+    return subprocess.run([*CLI, *args], capture_output=True, text=True, timeout=120, cwd=cwd)
+
+
+def test_simulate_maneuver_writes_json_and_plot(tmp_path):
+    out, png = tmp_path / "sim.json", tmp_path / "sim.png"
+    res = run_cli("simulate", "polygon-10", "--leaders", "0,3,7", "--maneuver", "tour",
+                  "--gain", "2", "--out", str(out), "--plot", str(png))
+    assert res.returncode == 0, res.stderr
+    assert "delta euler" in res.stdout and "lag bound" in res.stdout
+    data = json.loads(out.read_text())
+    errors, times = np.array(data["errors"]), np.array(data["times"])
+    assert len(errors) == data["steps"] + 1 == len(times)
+    # the error rises while the leaders move, stays under the lag bound, then decays again
+    start, end = data["maneuver"]["via_points"][0]["t"], data["maneuver"]["via_points"][-1]["t"]
+    moving = (times >= start) & (times <= end)
+    assert errors[moving].max() <= data["lag_bound"]
+    assert errors[-1] < 1e-2 * errors[moving].max()
+    assert data["rate_fitted"] == pytest.approx(data["rate_theory_euler"], rel=0.03)
+    assert np.allclose(np.interp(data["exact_times"], times, errors), data["exact_errors"],
+                       rtol=0.1, atol=1e-3)
+    assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_simulate_design_file_leaderless(tmp_path):
+    design = tmp_path / "d.json"
+    assert run_cli("design", "xiao-6", "--out", str(design)).returncode == 0
+    res = run_cli("simulate", str(design), "--leaders", "none", "--steps", "800")
+    assert res.returncode == 0, res.stderr
+    assert "leaders none" in res.stdout and "lambda_4" in res.stdout
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["polygon-10", "--maneuver", "rotate"], "needs leaders"),
+        (["polygon-10", "--leaders", "0,1", "--maneuver", "rotate"], "affinely span"),
+        (["zhao-7", "--maneuver", "spin"], "neither a preset"),
+        (["zhao-7", "--dt", "0"], "--dt"),
+        (["zhao-7", "--leaders", "a,b"], "comma-separated"),
+    ],
+)
+def test_simulate_bad_input_is_one_line(args, message):
+    res = run_cli("simulate", *args)
+    assert res.returncode == 2
+    assert message in res.stderr and len(res.stderr.strip().splitlines()) == 1
+
+
+def test_simulate_bad_maneuver_file(tmp_path):
+    bad = tmp_path / "m.json"
+    bad.write_text(json.dumps({"via_points": [{"t": 0, "A": [[1, 0], [0, 1]], "b": [0]}]}))
+    res = run_cli("simulate", "zhao-7", "--maneuver", str(bad))
+    assert res.returncode == 2 and "length D = 2" in res.stderr
