@@ -170,10 +170,11 @@ class SwarmDesigner:
         self.refusal: str = ""
         self._pending: list[str] = []
 
-    def start(self, design: StressDesign | None = None) -> Epoch:
-        """Epoch 0: the given design, or P1 on the full formation."""
+    def start(self, design: StressDesign | None = None, number: int = 0) -> Epoch:
+        """The first epoch (0 unless continuing a count): the given design, or P1 on the full
+        formation."""
         design = design or design_over(self.formation, sorted(self.agents), set(), self.params)
-        self.epoch = Epoch(0, design, tuple(sorted(self.agents)), (), "initial design")
+        self.epoch = Epoch(number, design, tuple(sorted(self.agents)), (), "initial design")
         return self.epoch
 
     def link_dead(self, link: Edge, why: str) -> None:
@@ -238,6 +239,7 @@ class ServiceConfig:
     dt: float | None = None
     sync_margin_steps: int | None = None  # sync mode: switch this many steps after the latest
     initial: StressDesign | None = None
+    first_epoch: int = 0
     poll_s: float = 0.005
 
 
@@ -295,10 +297,10 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     from wire.session import open_session
 
     state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign)
-    epoch = state.start(cfg.initial)
+    epoch = state.start(cfg.initial, cfg.first_epoch)
     m = epoch.design.metrics
-    _log(f"epoch 0: {m.n_edges} edges, rate {_rate(epoch.design):.4f} ({cfg.formation.name}, "
-         f"N = {cfg.formation.n})")
+    _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design):.4f} "
+         f"({cfg.formation.name}, N = {cfg.formation.n})")
     watch = LinkWatch(cfg.stale_after)
     latest_step = 0
     seen_alive: set[int] = set()

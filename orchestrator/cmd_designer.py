@@ -37,6 +37,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default 0.5)")
     p.add_argument("--no-redesign", action="store_true",
                    help="never re-design (keep epoch 0 whatever fails): for comparisons")
+    p.add_argument("--first-epoch", type=int, default=0,
+                   help="number of the first epoch (a restarted designer continues the count)")
     p.add_argument("--weights", type=Path, default=None,
                    help="start from this design JSON (`rigidswarm design --out`) instead of P1")
     zenoh_arguments(p)
@@ -81,9 +83,9 @@ def run(args: argparse.Namespace) -> int:
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
         redesign=not args.no_redesign and (spec.redesign if spec else True),
         stale_after=float(pick(args.stale_after, "stale_after", 0.5)),
-        maneuver=scenario.maneuver().to_dict() if scenario and scenario.maneuver_points else None,
+        maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
-        sync_margin_steps=sync_margin, initial=initial,
+        sync_margin_steps=sync_margin, initial=initial, first_epoch=args.first_epoch,
     )
     with stop_on_signals() as stop:
         try:

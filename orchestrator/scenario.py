@@ -36,7 +36,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     t = 30
     cut = [0, 3]              # or restore = [i, j], loss = {link = [i, j], p = 0.3},
                               # loss = {p = 0.2} (every link), burst = {link = [i, j],
-                              # duration = 2}, kill = 4, kill = "designer", restart = 4
+                              # p = 0.05, length = 10}, kill = 4, kill = "designer",
+                              # restart = 4
 
     [record]
     out = "runs/demo"
@@ -72,7 +73,7 @@ MANEUVER_KEYS = ("via",)
 VIA_KEYS = ("t", "A", "b")
 FAULT_KEYS = ("t", *FAULT_KINDS)
 LOSS_KEYS = ("link", "p")
-BURST_KEYS = ("link", "duration")
+BURST_KEYS = ("link", "p", "length")
 RECORD_KEYS = ("out", "rrd", "figures")
 
 
@@ -123,15 +124,16 @@ class Fault:
     """One scheduled fault at simulated time ``t``.
 
     kind: cut / restore / loss / burst (link faults, sent on ``faults``), kill / restart
-    (signals to a process). ``link`` is None for a loss on every link; ``target`` is an agent id
-    or "designer" for kill/restart.
+    (signals to a process). ``link`` is None for every link; ``p`` the loss probability per
+    sample (loss) or the probability per sample that a burst of ``length`` consecutive samples
+    is dropped (burst); ``target`` is an agent id or "designer" for kill/restart.
     """
 
     t: float
     kind: str
     link: Link | None = None
     p: float | None = None
-    duration: float | None = None
+    length: int | None = None
     target: int | str | None = None
 
     def describe(self) -> str:
@@ -142,12 +144,12 @@ class Fault:
         if self.kind == "loss":
             return f"loss p = {self.p:g} on {link}"
         if self.kind == "burst":
-            return f"burst of {self.duration:g} s on {link}"
+            return f"bursts (p = {self.p:g}, {self.length} samples) on {link}"
         return f"{self.kind} {link}"
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {"t": self.t, "kind": self.kind}
-        for key in ("link", "p", "duration", "target"):
+        for key in ("link", "p", "length", "target"):
             value = getattr(self, key)
             if value is not None:
                 out[key] = list(value) if key == "link" else value
@@ -186,6 +188,15 @@ class Scenario:
         if not self.maneuver_points:
             return Maneuver.hold(self.formation.dim)
         return Maneuver.from_dict({"via_points": [dict(v) for v in self.maneuver_points]})
+
+    def agent_maneuver(self) -> dict[str, Any] | None:
+        """The maneuver in the agents' own time: sync agents use t_k = k dt (simulated seconds,
+        as written); async agents use wall seconds since their start, so via-point times are
+        divided by the simulated seconds per wall second, dt * rate."""
+        if not self.maneuver_points:
+            return None
+        scale = 1.0 if self.run.mode == "sync" else 1.0 / (self.run.dt * self.run.rate)
+        return {"via_points": [{**v, "t": v["t"] * scale} for v in self.maneuver_points]}
 
     def with_overrides(self, **changes: Any) -> Scenario:
         """A copy with some sections replaced (e.g. ``record=RecordSpec(out=...)``)."""
@@ -412,12 +423,18 @@ def _parse_fault(entry: Any, k: int, n: int, duration: float) -> Fault:
                      p=_number(value["p"], w + ".p", "p = 0.3", minimum=0, maximum=1))
     if kind == "burst":
         value = _check_keys(value, BURST_KEYS, w)
-        if "duration" not in value:
-            raise _fail(w, "missing 'duration'", "e.g. burst = {link = [0, 3], duration = 2}")
+        example = "burst = {link = [0, 3], p = 0.05, length = 10}"
+        for key in ("p", "length"):
+            if key not in value:
+                raise _fail(w, f"missing {key!r}", f"e.g. {example}")
         link = value.get("link", "all")
+        length = value["length"]
+        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+            raise _fail(w + ".length", f"must be a positive integer (samples), got {length!r}",
+                        f"e.g. {example}")
         return Fault(t, kind, link=None if link == "all" else _link(link, w + ".link", n),
-                     duration=_number(value["duration"], w + ".duration", "duration = 2",
-                                      positive=True))
+                     p=_number(value["p"], w + ".p", "p = 0.05", minimum=0, maximum=1),
+                     length=length)
     if value == DESIGNER:
         return Fault(t, kind, target=DESIGNER)
     return Fault(t, kind, target=_integer(value, w, f'{kind} = 3 or {kind} = "designer"', n))
@@ -463,6 +480,10 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
         raise _fail("faults", "must be an array of tables", "write [[faults]] blocks")
     parsed = tuple(sorted((_parse_fault(f, k, formation.n, run.duration)
                            for k, f in enumerate(faults, start=1)), key=lambda f: f.t))
+    if run.mode == "sync" and any(f.kind == "restart" and f.target != DESIGNER for f in parsed):
+        raise _fail("[[faults]]", "restarting an agent needs [run].mode = \"async\" (a "
+                    "restarted agent cannot rejoin a lockstep run at its step)",
+                    'set mode = "async" or remove the restart')
     record = _parse_record(data.get("record", {}), name, base)
     return Scenario(
         name=name, swarm=swarm, formation=formation, formation_spec=spec, design=design, run=run,

@@ -1,0 +1,78 @@
+"""The fault schedule of a scenario, applied as the run's simulated time passes.
+
+Link faults become `wire.messages.Fault` messages on ``rs/<swarm>/faults`` (the agents drop
+matching samples on receipt, seeded per link); ``kill`` SIGKILLs a process (a crash: its
+liveliness token vanishes), ``restart`` spawns it again with the arguments it had.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+from orchestrator.scenario import DESIGNER, Fault
+
+
+def fault_message(f: Fault, seed: int, seq: int) -> Any:
+    """The wire message for a link fault (cut/restore/loss/burst); ``link`` None = every link."""
+    from wire.messages import Fault as WireFault
+
+    links = () if f.link is None else (f.link,)
+    if f.kind in ("cut", "restore"):
+        return WireFault(f.kind, links=links, seed=seed, seq=seq)
+    if f.kind == "loss":
+        return WireFault("loss", links=links, p=float(f.p or 0.0), seed=seed, seq=seq)
+    if f.kind == "burst":
+        return WireFault("burst", links=links, p=float(f.p or 0.0), burst=int(f.length or 1),
+                         seed=seed, seq=seq)
+    raise ValueError(f"{f.kind} is not a link fault")
+
+
+def process_name(target: int | str | None) -> str:
+    return DESIGNER if target == DESIGNER else f"agent-{target}"
+
+
+@dataclass
+class FaultSchedule:
+    """Faults due at simulated times; `due(t)` pops those with fault.t ≤ t, in order."""
+
+    faults: list[Fault]
+    applied: list[tuple[float, Fault]] = field(default_factory=list)
+
+    def due(self, t: float) -> list[Fault]:
+        out = []
+        while self.faults and self.faults[0].t <= t + 1e-9:
+            out.append(self.faults.pop(0))
+        return out
+
+    @property
+    def done(self) -> bool:
+        return not self.faults
+
+
+@dataclass
+class FaultInjector:
+    """Applies faults: ``publish(bytes)`` puts on the faults key, ``kill(name)`` and
+    ``restart(name)`` act on processes; ``note(kind, text)`` records what happened."""
+
+    publish: Callable[[bytes], None]
+    kill: Callable[[str], Any]
+    restart: Callable[[str], Any]
+    note: Callable[[str, str, str], None]
+    on_link_fault: Callable[[str, tuple[tuple[int, int], ...]], None]
+    seed: int = 0
+    seq: int = 0
+
+    def apply(self, f: Fault, t: float) -> None:
+        if f.kind in ("kill", "restart"):
+            name = process_name(f.target)
+            result = (self.kill if f.kind == "kill" else self.restart)(name)
+            self.note("fault", f"t = {f.t:g}: {f.describe()}" +
+                      ("" if result is not False else " (not running: nothing to do)"), "WARN")
+            return
+        self.seq += 1
+        msg = fault_message(f, self.seed, self.seq)
+        self.publish(msg.encode())
+        self.on_link_fault(msg.action, msg.links)
+        self.note("fault", f"t = {f.t:g}: {f.describe()}", "WARN")

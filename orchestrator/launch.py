@@ -1,0 +1,190 @@
+"""Process management for a run: the router, the designer and N agents as real OS processes.
+
+Children are started with `subprocess.Popen` (fork+exec in C, no Python code runs between them,
+so starting them after ``zenoh.open`` is safe; the ``multiprocessing`` fork start method is
+not), each in its own session (``start_new_session``) so that a Ctrl-C in the terminal reaches
+only the orchestrator, which then stops them in order. `ProcessGroup` is a context manager:
+leaving it — normally, by an exception or by KeyboardInterrupt — sends SIGTERM to every child
+still running, waits ``grace`` seconds, then SIGKILLs the rest and reaps them. No orphan is ever
+left: the group also kills a child's own descendants (its process group).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import signal
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from types import TracebackType
+from typing import IO, Any
+
+
+def free_port() -> int:
+    """A TCP port on 127.0.0.1 that the OS just reported free."""
+    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+@dataclass
+class Child:
+    name: str
+    argv: list[str]
+    proc: subprocess.Popen
+    logs: tuple[IO[bytes], ...] = ()
+    exits: list[int] = field(default_factory=list)  # return codes of earlier incarnations
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def running(self) -> bool:
+        return self.proc.poll() is None
+
+
+class ProcessGroup:
+    """Spawn and stop named child processes; logs go to ``logdir/<name>.log``."""
+
+    def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None) -> None:
+        self.logdir = Path(logdir)
+        self.logdir.mkdir(parents=True, exist_ok=True)
+        self.grace = grace
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        self.children: dict[str, Child] = {}
+
+    def __enter__(self) -> ProcessGroup:
+        return self
+
+    def __exit__(self, exc_type: type[BaseException] | None, exc: BaseException | None,
+                 tb: TracebackType | None) -> None:
+        self.close()
+
+    def spawn(self, name: str, argv: Sequence[str]) -> Child:
+        """Start ``argv`` as child ``name`` (restarting a stopped child of that name)."""
+        old = self.children.get(name)
+        if old is not None and old.running():
+            raise RuntimeError(f"{name} is already running (pid {old.pid})")
+        log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
+        proc = subprocess.Popen(
+            list(argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            env=self.env, start_new_session=True, close_fds=True,
+        )
+        child = Child(name, list(argv), proc, (log,))
+        if old is not None:
+            child.exits = [*old.exits, old.proc.returncode]
+            self._close_logs(old)
+        self.children[name] = child
+        return child
+
+    def python(self, name: str, module: str, *args: str) -> Child:
+        """Spawn ``python -m module args`` with this interpreter."""
+        return self.spawn(name, [sys.executable, "-m", module, *args])
+
+    def signal(self, name: str, sig: int) -> bool:
+        """Send ``sig`` to child ``name`` (its process group); False if it is not running."""
+        child = self.children.get(name)
+        if child is None or not child.running():
+            return False
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(child.pid, sig)
+        return True
+
+    def stop(self, name: str, grace: float | None = None) -> int | None:
+        """SIGTERM, then SIGKILL after ``grace`` s; returns the exit code."""
+        child = self.children.get(name)
+        if child is None:
+            return None
+        self._stop([child], self.grace if grace is None else grace)
+        return child.proc.returncode
+
+    def kill(self, name: str) -> int | None:
+        """SIGKILL child ``name`` now and reap it (a crash, as a fault)."""
+        if self.signal(name, signal.SIGKILL):
+            return self.children[name].proc.wait()
+        return None
+
+    def exit_codes(self) -> dict[str, int | None]:
+        return {name: c.proc.poll() for name, c in self.children.items()}
+
+    def history(self) -> dict[str, list[int | None]]:
+        """Exit codes of every incarnation of every child (None: still running)."""
+        return {name: [*c.exits, c.proc.poll()] for name, c in self.children.items()}
+
+    def _stop(self, children: Sequence[Child], grace: float) -> None:
+        for c in children:
+            if c.running():
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(c.pid, signal.SIGTERM)
+        deadline = time.monotonic() + grace
+        for c in children:
+            try:
+                c.proc.wait(max(0.0, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                with contextlib.suppress(ProcessLookupError):
+                    os.killpg(c.pid, signal.SIGKILL)
+                c.proc.wait()
+            # A descendant that outlived its parent would be an orphan: take the group down.
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(c.pid, signal.SIGKILL)
+
+    def close(self, grace: float | None = None) -> None:
+        """Stop every child (SIGTERM, grace, SIGKILL) and close the logs; idempotent. Signals
+        arriving meanwhile (a second Ctrl-C) do not interrupt the cleanup."""
+        with _deferred_signals():
+            self._stop(list(self.children.values()), self.grace if grace is None else grace)
+            for c in self.children.values():
+                self._close_logs(c)
+
+    @staticmethod
+    def _close_logs(c: Child) -> None:
+        for f in c.logs:
+            with contextlib.suppress(OSError):
+                f.close()
+
+    def log_text(self, name: str) -> str:
+        path = self.logdir / f"{name}.log"
+        return path.read_text(errors="replace") if path.exists() else ""
+
+
+@contextlib.contextmanager
+def _deferred_signals() -> Iterator[None]:
+    """Ignore SIGINT/SIGTERM for the duration (main thread only), then restore the handlers."""
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        previous[sig] = signal.signal(sig, signal.SIG_IGN)
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+
+
+@contextlib.contextmanager
+def router_session(endpoint: str) -> Iterator[Any]:
+    """Host the Zenoh router in this process (mode "router" listening on ``endpoint``); the
+    session is also the orchestrator's own, for the recorder and the fault publisher."""
+    from wire.session import ZenohOptions, open_session
+
+    with open_session(ZenohOptions(mode="router", listen=(endpoint,)), wait_s=0.0,
+                      name="router") as session:
+        yield session
+
+
+def wait_until(predicate: Any, timeout: float, interval: float = 0.05) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        time.sleep(interval)
+    return bool(predicate())

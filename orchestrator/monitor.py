@@ -1,0 +1,301 @@
+"""The orchestrator's view of a running swarm: everything under ``rs/<swarm>/**`` turned into
+frames (one per control step), epochs, link statistics and events, fed to the recorder and to
+the run history.
+
+Frames: positions are grouped by the step k they carry (t_k = k·dt). Frame k is complete when
+every agent of the current epoch has reported step k, or when some agent is already
+``lag`` steps ahead (then the latest known position of a missing agent is used). The tracking
+error of a frame is `agent.simulator.tracking_error` over the epoch's agents: with leaders
+‖Z − target(t)‖_F, leaderless the distance to the nearest affine image of P.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from agent.maneuver import Maneuver
+from agent.simulator import tracking_error
+from designer.formations import Formation, augmented_configuration
+from designer.stress import design_from_weights
+from orchestrator.recorder import RunRecorder
+from orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
+
+Edge = tuple[int, int]
+
+
+def nearest_affine_image(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
+    """argmin over A, b of ‖Z − (P Aᵀ + 1 bᵀ)‖_F: the least-squares fit P̄ᵀ X ≈ Z."""
+    basis = augmented_configuration(positions).T  # (N, D+1)
+    coef, *_ = np.linalg.lstsq(basis, z, rcond=None)
+    return basis @ coef
+
+
+def epoch_agents(edges: Any, leaders: Any) -> tuple[int, ...]:
+    """Agents taking part in an epoch: the ends of its links and its leaders."""
+    return tuple(sorted({int(v) for e in edges for v in e[:2]} | {int(v) for v in leaders}))
+
+
+@dataclass
+class Monitor:
+    """Ingests decoded messages; ``recorder`` may be None (no .rrd)."""
+
+    formation: Formation
+    maneuver: Maneuver | None
+    history: RunHistory
+    recorder: RunRecorder | None = None
+    lag: int = 3
+    weights: Any = None  # current wire.messages.Weights
+    agents: tuple[int, ...] = ()
+    alive: set[int] = field(default_factory=set)
+    cut: set[Edge] = field(default_factory=set)
+    latest: dict[int, np.ndarray] = field(default_factory=dict)
+    pending: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
+    health: dict[int, Any] = field(default_factory=dict)
+    next_step: int = 0
+    max_step: int = -1
+    last_error: float = float("nan")
+    bad: int = 0
+    last_step: int | None = None  # no frames after this step (the end of the run)
+    closing: bool = False  # the run is over: tokens that vanish now are exits, not deaths
+
+    @property
+    def dt(self) -> float:
+        return self.history.dt
+
+    @property
+    def t(self) -> float:
+        """Simulated time of the newest complete frame."""
+        return max(self.next_step - 1, 0) * self.dt
+
+    def event(self, kind: str, text: str, level: str = "INFO", t: float | None = None) -> None:
+        t = self.t if t is None else t
+        step = round(t / self.dt)
+        self.history.events.append(Event(t, step, kind, text))
+        if self.recorder is not None:
+            self.recorder.log_event(step, t, f"[{kind}] {text}", level)
+
+    # --- inputs ---
+    def on_weights(self, w: Any) -> None:
+        if self.weights is not None and w.epoch <= self.weights.epoch:
+            return
+        old = set() if self.weights is None else {(i, j) for i, j, _ in self.weights.edges}
+        new = {(i, j) for i, j, _ in w.edges}
+        agents = epoch_agents(w.edges, w.leaders)
+        edges = [(i, j) for i, j, _ in w.edges]
+        weights = np.array([x for _, _, x in w.edges])
+        full = design_from_weights(self.formation, edges, weights, w.method or "p1",
+                                   normalise=False)
+        index = {g: k for k, g in enumerate(agents)}
+        sub_form = Formation(self.formation.name, self.formation.positions[list(agents)],
+                             tuple(index[g] for g in w.leaders if g in index))
+        sub = design_from_weights(sub_form, [(index[i], index[j]) for i, j in edges], weights,
+                                  w.method or "p1", normalise=False)
+        m = sub.metrics
+        rate = m.follower_lambda_min if m.follower_lambda_min is not None else m.lambda_d2
+        rec = EpochRecord(
+            epoch=w.epoch, t=self.t, step=self.next_step, agents=agents, n_edges=m.n_edges,
+            n_positive=m.n_positive, n_negative=m.n_negative, rate=float(rate),
+            convergence_ratio=float(m.convergence_ratio), valid=bool(sub.check().valid),
+            removed_links=tuple(sorted(old - new)) if self.weights is not None else (),
+            added_links=tuple(sorted(new - old)) if self.weights is not None else (),
+        )
+        self.weights, self.agents = w, agents
+        self.history.epochs.append(rec)
+        self.history.designs.append(full)
+        text = (f"epoch {w.epoch}: {m.n_edges} edges ({m.n_positive}+/{m.n_negative}-), rate "
+                f"{rate:.4f}, {len(agents)} agents")
+        if rec.removed_links:
+            text += ", removed " + " ".join(f"{i}-{j}" for i, j in rec.removed_links)
+        self.history.events.append(Event(self.t, self.next_step, "epoch", text))
+        if self.recorder is not None:
+            self.recorder.set_leaders(w.leaders)
+            self.recorder.log_epoch(self.next_step, self.t, w.epoch, m.n_edges, rate,
+                                    f"[epoch] {text}")
+
+    def on_position(self, p: Any) -> None:
+        z = np.asarray(p.position, dtype=float)
+        self.latest[p.id] = z
+        if p.step >= self.next_step:
+            self.pending.setdefault(p.step, {})[p.id] = z
+        self.max_step = max(self.max_step, p.step)
+
+    def on_health(self, h: Any) -> None:
+        self.health[h.id] = h
+
+    def on_alive(self, i: int, up: bool) -> None:
+        if up and i not in self.alive:
+            self.alive.add(i)
+        elif not up and i in self.alive:
+            self.alive.discard(i)
+            if self.closing:
+                self.event("exit", f"agent {i} left (end of run)")
+            else:
+                self.event("death", f"agent {i} liveliness token gone", "WARN")
+
+    def on_fault(self, kind: str, links: tuple[Edge, ...]) -> None:
+        if kind == "cut":
+            self.cut |= set(links)
+        elif kind == "restore":
+            self.cut -= set(links)
+        elif kind == "clear":
+            self.cut.clear()
+
+    # --- frames ---
+    def _ready(self, step: int) -> bool:
+        got = self.pending.get(step, {})
+        return all(i in got for i in self.agents) or self.max_step >= step + self.lag
+
+    def advance(self) -> int:
+        """Emit every complete frame; returns how many."""
+        count = 0
+        while self.weights is not None and self.next_step <= self.max_step \
+                and (self.last_step is None or self.next_step <= self.last_step) \
+                and self._ready(self.next_step):
+            self._frame(self.next_step, self.pending.pop(self.next_step, {}))
+            self.next_step += 1
+            count += 1
+        return count
+
+    def _frame(self, step: int, got: dict[int, np.ndarray]) -> None:
+        t = step * self.dt
+        n, d = self.formation.positions.shape
+        z = np.full((n, d), np.nan)
+        for i, zi in self.latest.items():
+            z[i] = zi
+        for i, zi in got.items():
+            z[i] = zi
+        agents = [i for i in self.agents if np.isfinite(z[i]).all()]
+        if not agents:
+            return
+        index = {g: k for k, g in enumerate(agents)}
+        leaders = [index[g] for g in self.weights.leaders if g in index]
+        pos = self.formation.positions[agents]
+        target = np.full((n, d), np.nan)
+        if leaders:
+            m = self.maneuver or Maneuver.hold(d)
+            target[agents] = m.target(pos, t)
+        else:
+            target[agents] = nearest_affine_image(z[agents], pos)
+        error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
+        self.last_error = error
+        self.history.add_error(step, t, error)
+        if self.recorder is not None:
+            shown = [i for i in range(n) if np.isfinite(z[i]).all() and
+                     (i in self.alive or i in got)]
+            failed = sorted(self.cut | self._stale_links())
+            self.recorder.log_frame(step, t, z, shown, self.weights.edges, failed, target, error)
+
+    def _stale_links(self) -> set[Edge]:
+        out = set()
+        for i, h in self.health.items():
+            for lk in h.links:
+                j = lk.neighbour
+                other = self.health.get(j)
+                if lk.stale and other is not None and j in other.stale:
+                    out.add((min(i, j), max(i, j)))
+        return out
+
+    def finish_links(self) -> None:
+        """Per-link counts from the last health report of each agent."""
+        links: dict[Edge, LinkStats] = {}
+        for i, h in self.health.items():
+            for lk in h.links:
+                s = links.setdefault((min(i, lk.neighbour), max(i, lk.neighbour)), LinkStats())
+                s.sent += lk.expected
+                s.received += lk.received
+                s.dropped += lk.dropped
+        self.history.links = links
+
+
+class SwarmTap:
+    """Zenoh subscriptions of the orchestrator on ``rs/<swarm>/**`` (FIFO channels, polled)."""
+
+    def __init__(self, session: Any, swarm: str, monitor: Monitor) -> None:
+        import zenoh
+
+        from wire import keys
+
+        self.monitor = monitor
+        self.swarm = swarm
+        n = monitor.formation.n
+        self._subs = {
+            "pos": session.declare_subscriber(keys.pos_all(swarm),
+                                              zenoh.handlers.FifoChannel(64 * n + 1024)),
+            "weights": session.declare_subscriber(keys.weights(swarm),
+                                                  zenoh.handlers.FifoChannel(64)),
+            "health": session.declare_subscriber(keys.health_all(swarm),
+                                                 zenoh.handlers.FifoChannel(16 * n + 256)),
+        }
+        self._alive = session.liveliness().declare_subscriber(
+            keys.alive_all(swarm), zenoh.handlers.FifoChannel(1024), history=True)
+        self._session = session
+        self._kind_delete = zenoh.SampleKind.DELETE
+
+    def query_weights(self, timeout: float = 2.0) -> None:
+        from wire import keys
+        from wire.codec import WireError
+        from wire.messages import Weights
+
+        for reply in self._session.get(keys.weights(self.swarm), timeout=timeout):
+            if reply.ok is not None:
+                try:
+                    self.monitor.on_weights(Weights.decode(reply.ok.payload.to_bytes(),
+                                                           self.monitor.formation.n))
+                except WireError:
+                    self.monitor.bad += 1
+
+    def poll(self) -> int:
+        """Drain every channel; returns the number of samples handled."""
+        from wire import keys
+        from wire.codec import WireError
+        from wire.messages import Health, Position, Weights
+
+        m, n, dim = self.monitor, self.monitor.formation.n, self.monitor.formation.dim
+        count = 0
+        while (s := self._subs["weights"].try_recv()) is not None:
+            count += 1
+            try:
+                m.on_weights(Weights.decode(s.payload.to_bytes(), n))
+            except WireError:
+                m.bad += 1
+        while (s := self._subs["pos"].try_recv()) is not None:
+            count += 1
+            try:
+                m.on_position(Position.decode(s.payload.to_bytes(), n, dim,
+                                              keys.last_id(str(s.key_expr))))
+            except WireError:
+                m.bad += 1
+        while (s := self._subs["health"].try_recv()) is not None:
+            count += 1
+            try:
+                m.on_health(Health.decode(s.payload.to_bytes(), n, keys.last_id(str(s.key_expr))))
+            except WireError:
+                m.bad += 1
+        while (s := self._alive.try_recv()) is not None:
+            count += 1
+            i = keys.last_id(str(s.key_expr))
+            if i is not None and i < n:
+                m.on_alive(i, s.kind != self._kind_delete)
+        m.advance()
+        return count
+
+    def close(self) -> None:
+        for sub in (*self._subs.values(), self._alive):
+            sub.undeclare()
+
+
+def wait_for(predicate: Any, tap: SwarmTap, timeout: float, stop: Any = None) -> bool:
+    """Poll ``tap`` until ``predicate()`` holds (True) or ``timeout`` wall seconds pass."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        tap.poll()
+        if predicate():
+            return True
+        if stop is not None and stop.is_set():
+            return False
+        time.sleep(0.01)
+    return False
