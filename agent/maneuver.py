@@ -1,8 +1,8 @@
 """Affine maneuvers for the leaders (pure numpy; no network).
 
 A maneuver is a time-varying affine map x ↦ A(t) x + b(t) of ℝ^D. In affine formation control
-(Zhao 2018, "Affine formation maneuver control of multiagent systems", IEEE TAC 63(12), Sec. IV;
-the paper's Section II-D) the leaders are steered to
+(Zhao 2018, "Affine formation maneuver control of multiagent systems", IEEE TAC 63(12)) the
+leaders are steered to
 
     p_l(t) = A(t) p*_l + b(t)                                       (leaders' target)
 

@@ -1,7 +1,7 @@
 """Reference simulator of the AFC closed loop (pure numpy; no network).
 
 The ground truth the distributed runs are checked against. Single integrators ż_i = u_i under
-the law of `agent.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's eq. 5–6),
+the law of `agent.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's Sec. II-B, eq. 5),
 
     leaderless:       Ż = −g Ω Z                                                      (1)
     leader–follower:  Ż_f = −g (Ω_ff Z_f + Ω_fl Z_l),  Z_l(t) = A(t) P*_l + b(t)       (2)
@@ -12,7 +12,7 @@ Two integrators, documented by name:
   no agent runs it). With the eigendecomposition Ω = V Λ Vᵀ (Ω symmetric),
   Z(t) = V e^{−g t Λ} Vᵀ Z0 = expm(−g t Ω) Z0; with fixed leaders,
   Z_f(t) = Z_f* + V_f e^{−g t Λ_f} V_fᵀ (Z_f(0) − Z_f*) where Ω_ff = V_f Λ_f V_fᵀ and
-  Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11; `follower_steady_state`); with a piecewise-linear
+  Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018; `follower_steady_state`); with a piecewise-linear
   maneuver, the same closed form segment by segment (see the function).
 * ``simulate_discrete`` — the fixed-step forward-Euler scheme an **agent process runs** (the
   Simulator rule): t_k = t0 + k dt; at every step k (k = 0 included, overriding Z0) the leaders sit
@@ -160,9 +160,9 @@ def _follower_blocks(om: np.ndarray, lead: list[int]) -> _FollowerBlocks:
 
 def follower_steady_state(omega: np.ndarray, leaders: Sequence[int],
                           z_leaders: np.ndarray) -> np.ndarray:
-    """Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, eq. 11): the followers' equilibrium of (2) for fixed
-    leaders, rows in follower order (ascending index). Equals A p*_f + b when Z_l = A p*_l + b
-    and Ω P̄ᵀ = 0. Needs Ω_ff ≻ 0 (leaders that affinely span ℝ^D)."""
+    """Z_f* = −Ω_ff⁻¹ Ω_fl Z_l (Zhao 2018, leader–follower AFC): the followers' equilibrium of
+    (2) for fixed leaders, rows in follower order (ascending index). Equals A p*_f + b when
+    Z_l = A p*_l + b and Ω P̄ᵀ = 0. Needs Ω_ff ≻ 0 (leaders that affinely span ℝ^D)."""
     om = _check_omega(omega)
     lead = _check_leaders(leaders, om.shape[0])
     if not lead:
