@@ -229,8 +229,10 @@ def main(config: SimulateConfig) -> int:
     settle = euler.times > (maneuver.t_end if maneuver is not None else -math.inf)
     try:
         fit, no_fit = sim.fit_convergence_rate(euler.times[settle], errors[settle]), ""
-    except sim.SimulationError as exc:
-        fit, no_fit = None, str(exc)
+    except sim.SimulationError:
+        fit, no_fit = None, ("delta did not fall 100x after the transient"
+                             + (" and the maneuver" if maneuver is not None else "")
+                             + "; raise --steps")
     lag = None
     if maneuver is not None and maneuver.max_speed(pos) > 0:
         lag = sim.tracking_lag_bound(om, lead, maneuver.max_speed(pos), g, dt=dt)
