@@ -14,7 +14,8 @@ from collections.abc import Sequence
 from orchestrator.errors import UserError
 
 COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust",
-            "orchestrator.cmd_agent", "orchestrator.cmd_simulate", "orchestrator.cmd_run")
+            "orchestrator.cmd_agent", "orchestrator.cmd_simulate", "orchestrator.cmd_run",
+            "orchestrator.cmd_compose")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,215 @@
+"""A docker-compose file for a scenario: one container per process of the swarm.
+
+Services (all from the project's image, built from the top-level ``Dockerfile``):
+
+- ``router``: ``python -m wire.router`` listening on ``tcp/0.0.0.0:PORT`` (published on the host,
+  so agents on other hosts can join), with a healthcheck that its port accepts connections;
+  with a trust folder it also requires member logins and applies the swarm's access control;
+- ``designer``: ``rigidswarm designer --scenario ...``;
+- ``orchestrator``: ``rigidswarm run ... --attach``: does not spawn or host anything, connects to
+  the router, applies the fault schedule and records the run into the ``runs`` volume;
+- ``agent-<i>`` for i = 0 … N−1: ``rigidswarm agent --swarm S --id i ...``.
+
+Every client finds the router through ``RIGIDSWARM_CONNECT`` (``tcp/router:PORT``) and starts
+once the router is healthy. With a trust folder each member reads its own password from a
+compose secret (``RIGIDSWARM_CREDENTIALS=/run/secrets/<user>``), never from its command line.
+The scenario's folder is mounted read-only at ``/scenario``; the run folder at ``/runs``.
+
+Pure: `compose_spec` returns the compose document as a dict, `to_yaml` renders it.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import PurePosixPath
+from typing import Any
+
+from orchestrator.scenario import Scenario
+from wire import trust
+
+IMAGE = "rigidswarm:latest"
+ROUTER = "router"
+DESIGNER = "designer"
+ORCHESTRATOR = "orchestrator"
+SCENARIO_MOUNT = "/scenario"
+RUNS_MOUNT = "/runs"
+TRUST_MOUNT = "/trust"
+SECRETS_MOUNT = "/run/secrets"
+
+
+def agent_service(i: int) -> str:
+    return f"agent-{i}"
+
+
+@dataclass(frozen=True)
+class ComposeOptions:
+    """Host-side layout of a compose deployment (paths relative to the compose file's folder).
+
+    ``scenario_file``: the scenario as the host sees it; its folder is mounted at /scenario.
+    ``trust_dir``: a trust folder (`wire.trust.write_swarm_trust`) or None for an open swarm.
+    ``lease_ms``: Zenoh lease of every process (how soon a silently cut link is noticed).
+    """
+
+    scenario_file: str
+    build: str = "."
+    image: str = IMAGE
+    port: int = 7447
+    runs_dir: str = "./runs"
+    trust_dir: str | None = None
+    lease_ms: int | None = None
+    user: str = "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
+
+
+def router_endpoint(opts: ComposeOptions) -> str:
+    """What clients connect to: the router service's name on the compose network."""
+    return f"tcp/{ROUTER}:{opts.port}"
+
+
+def _lease(opts: ComposeOptions) -> list[str]:
+    return [] if opts.lease_ms is None else ["--lease-ms", str(opts.lease_ms)]
+
+
+def _fmt(x: float) -> str:
+    return repr(float(x))
+
+
+def agent_argv(scenario: Scenario, i: int, opts: ComposeOptions) -> list[str]:
+    """The agent's command line (the stress, leaders, target and maneuver come with the
+    designer's weights epochs). No step limit: agents fly until the orchestrator's ``stop``."""
+    run = scenario.run
+    report = PurePosixPath(RUNS_MOUNT) / scenario.name / "agents" / f"agent-{i}.json"
+    argv = ["rigidswarm", "agent", "--swarm", scenario.swarm, "--id", str(i),
+            "--mode", run.mode, "--rate", _fmt(run.rate), "--dt", _fmt(run.dt),
+            "--gain", _fmt(run.gain),
+            "--initial=" + ",".join(_fmt(v) for v in scenario.initial_positions[i]),
+            "--report", str(report)]
+    if run.timeout is not None:
+        argv += ["--sync-timeout", _fmt(run.timeout)]
+    return argv + _lease(opts)
+
+
+def _scenario_in_container(opts: ComposeOptions) -> str:
+    return str(PurePosixPath(SCENARIO_MOUNT) / PurePosixPath(opts.scenario_file).name)
+
+
+def designer_argv(scenario: Scenario, opts: ComposeOptions) -> list[str]:
+    return ["rigidswarm", "designer", "--scenario", _scenario_in_container(opts), *_lease(opts)]
+
+
+def orchestrator_argv(scenario: Scenario, opts: ComposeOptions) -> list[str]:
+    out = PurePosixPath(RUNS_MOUNT) / scenario.name
+    return ["rigidswarm", "run", _scenario_in_container(opts), "--out", str(out), "--attach",
+            *_lease(opts)]
+
+
+def router_argv(opts: ComposeOptions) -> list[str]:
+    argv = ["python", "-m", "wire.router", "--listen", f"tcp/0.0.0.0:{opts.port}"]
+    if opts.trust_dir is not None:
+        argv += ["--trust", TRUST_MOUNT]
+    return argv + _lease(opts)
+
+
+def _scenario_dir(opts: ComposeOptions) -> str:
+    parent = str(PurePosixPath(opts.scenario_file).parent)
+    return parent if parent.startswith((".", "/")) else f"./{parent}"
+
+
+def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
+    """The compose document (a dict) for ``scenario`` laid out as ``opts`` says."""
+    n = int(scenario.formation.positions.shape[0])
+    scenario_volume = f"{_scenario_dir(opts)}:{SCENARIO_MOUNT}:ro"
+
+    def base(command: list[str], role_user: str | None) -> dict[str, Any]:
+        svc: dict[str, Any] = {"image": opts.image, "build": {"context": opts.build},
+                               "user": opts.user, "command": command, "init": True,
+                               "restart": "no", "stop_grace_period": "5s"}
+        env = {"PYTHONUNBUFFERED": "1"}
+        if role_user is not None:
+            env["RIGIDSWARM_CONNECT"] = router_endpoint(opts)
+            svc["depends_on"] = {ROUTER: {"condition": "service_healthy"}}
+            if opts.trust_dir is not None:
+                svc["secrets"] = [role_user]
+                env[trust.ENV_CREDENTIALS] = f"{SECRETS_MOUNT}/{role_user}"
+        svc["environment"] = env
+        return svc
+
+    router = base(router_argv(opts), None)
+    router["ports"] = [f"{opts.port}:{opts.port}"]
+    router["healthcheck"] = {
+        "test": ["CMD", "python", "-c",
+                 f"import socket; socket.create_connection(('127.0.0.1', {opts.port}), 1)"],
+        "interval": "2s", "timeout": "2s", "retries": 15, "start_period": "5s"}
+    if opts.trust_dir is not None:
+        router["volumes"] = [f"{opts.trust_dir}:{TRUST_MOUNT}:ro"]
+    services: dict[str, Any] = {ROUTER: router}
+
+    designer = base(designer_argv(scenario, opts), trust.DESIGNER)
+    designer["volumes"] = [scenario_volume]
+    services[DESIGNER] = designer
+
+    orch = base(orchestrator_argv(scenario, opts), trust.ORCHESTRATOR)
+    orch["volumes"] = [scenario_volume, f"{opts.runs_dir}:{RUNS_MOUNT}"]
+    orch["depends_on"][DESIGNER] = {"condition": "service_started"}
+    services[ORCHESTRATOR] = orch
+
+    for i in range(n):
+        agent = base(agent_argv(scenario, i, opts), trust.agent_user(i))
+        agent["volumes"] = [f"{opts.runs_dir}:{RUNS_MOUNT}"]
+        services[agent_service(i)] = agent
+
+    spec: dict[str, Any] = {"name": f"rigidswarm-{scenario.swarm}".lower(), "services": services}
+    if opts.trust_dir is not None:
+        users = [trust.DESIGNER, trust.ORCHESTRATOR, *(trust.agent_user(i) for i in range(n))]
+        spec["secrets"] = {u: {"file": f"{opts.trust_dir}/{trust.MEMBERS_DIR}/{u}.cred"}
+                           for u in users}
+    return spec
+
+
+# --- YAML ------------------------------------------------------------------------------------
+
+_PLAIN_KEY = re.compile(r"^[A-Za-z_][A-Za-z0-9_.-]*$")
+
+
+def _scalar(v: Any) -> str:
+    if isinstance(v, bool):
+        return "true" if v else "false"
+    if isinstance(v, int | float):
+        return json.dumps(v)
+    return json.dumps(str(v))  # a JSON string is a valid YAML double-quoted scalar
+
+
+def _key(k: str) -> str:
+    return k if _PLAIN_KEY.match(k) and k not in ("true", "false", "null", "yes", "no") \
+        else json.dumps(k)
+
+
+def _emit(value: Any, indent: int) -> list[str]:
+    pad = "  " * indent
+    lines: list[str] = []
+    if isinstance(value, Mapping):
+        for k, v in value.items():
+            nested = isinstance(v, Mapping) or (
+                isinstance(v, list) and any(isinstance(x, Mapping | list) for x in v))
+            if nested and v:
+                lines += [f"{pad}{_key(k)}:", *_emit(v, indent + 1)]
+            elif isinstance(v, list):
+                lines.append(f"{pad}{_key(k)}: [{', '.join(_scalar(x) for x in v)}]")
+            elif isinstance(v, Mapping):
+                lines.append(f"{pad}{_key(k)}: {{}}")
+            else:
+                lines.append(f"{pad}{_key(k)}: {_scalar(v)}")
+    else:
+        for item in value:
+            sub = _emit(item, indent + 1)
+            lines.append(f"{pad}- {sub[0].lstrip()}")
+            lines += sub[1:]
+    return lines
+
+
+def to_yaml(spec: Mapping[str, Any], header: str = "") -> str:
+    """Render a compose document (nested dicts, lists of scalars, scalars) as YAML."""
+    head = "".join(f"# {line}\n" for line in header.splitlines())
+    return head + "\n".join(_emit(spec, 0)) + "\n"
