@@ -39,6 +39,12 @@ class RunConfig:
     progress: bool = True
     health_period: float = 0.25
     start_timeout: float = 60.0
+    # across hosts (orchestrator/cmd_netns.py): the hosted router listens on ``host``; ``wrap``
+    # (name, argv) -> argv places each spawned process (e.g. in its network namespace);
+    # ``on_tick`` (t, event) is called every loop turn with the simulated time.
+    host: str = "127.0.0.1"
+    wrap: Any = None
+    on_tick: Any = None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -139,7 +145,7 @@ def main(cfg: RunConfig) -> int:
     (out / "agents").mkdir(parents=True, exist_ok=True)
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
-    endpoint = f"tcp/127.0.0.1:{cfg.port or free_port()}"
+    endpoint = f"tcp/{cfg.host}:{cfg.port or free_port()}"
     history = RunHistory(dt=r.dt, duration=r.duration)
     steps = r.steps
     progress = Progress(r.duration, cfg.progress)
@@ -147,7 +153,7 @@ def main(cfg: RunConfig) -> int:
     code = 0
     rec_path = out / "run.rrd"
     with stop_on_signals() as stop, router_session(endpoint) as session, \
-            ProcessGroup(out / "logs") as group, \
+            ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
             RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) as rec:
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
                           rec if sc.record.rrd else None)
@@ -198,6 +204,8 @@ def main(cfg: RunConfig) -> int:
                 tap.poll()
                 for f in schedule.due(monitor.t):
                     injector.apply(f, monitor.t)
+                if cfg.on_tick is not None:
+                    cfg.on_tick(monitor.t, monitor.event)
                 progress.show(monitor.t, monitor.last_error,
                               None if monitor.weights is None else monitor.weights.epoch,
                               len(monitor.alive), n)

@@ -51,7 +51,11 @@ class Child:
 class ProcessGroup:
     """Spawn and stop named child processes; logs go to ``logdir/<name>.log``."""
 
-    def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None) -> None:
+    def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None,
+                 wrap: Any = None) -> None:
+        """``wrap`` (name, argv) -> argv, if given, rewrites each command before it starts
+        (e.g. ``ip netns exec NS ...`` to place it in a network namespace)."""
+        self.wrap = wrap
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.grace = grace
@@ -70,9 +74,10 @@ class ProcessGroup:
         old = self.children.get(name)
         if old is not None and old.running():
             raise RuntimeError(f"{name} is already running (pid {old.pid})")
+        argv = list(argv) if self.wrap is None else list(self.wrap(name, list(argv)))
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
         proc = subprocess.Popen(
-            list(argv), stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+            argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
             env=self.env, start_new_session=True, close_fds=True,
         )
         child = Child(name, list(argv), proc, (log,))
