@@ -78,7 +78,7 @@ def run(args: argparse.Namespace) -> int:
     run_spec = scenario.run if scenario else None
     sync_margin = None
     if run_spec is not None and run_spec.mode == "sync":
-        sync_margin = max(3, math.ceil(0.3 * run_spec.rate))  # ≈ 0.3 s of steps ahead
+        sync_margin = max(3, math.ceil(0.6 * run_spec.rate))  # ≈ 0.6 s of steps ahead
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
         redesign=not args.no_redesign and (spec.redesign if spec else True),

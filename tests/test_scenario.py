@@ -1,0 +1,142 @@
+"""Scenario files: the examples parse, and bad input gets an error naming the field and the fix."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from orchestrator.scenario import (
+    ScenarioError,
+    load_scenario,
+    parse_scenario_text,
+)
+
+ROOT = Path(__file__).resolve().parents[1]
+BASE = '[formation]\nshape = "xiao-6"\n'
+
+
+@pytest.mark.parametrize("path", sorted((ROOT / "examples").glob("*.toml")), ids=lambda p: p.name)
+def test_examples_parse(path: Path) -> None:
+    sc = load_scenario(path)
+    assert sc.name == path.stem
+    assert sc.initial_positions.shape == sc.formation.positions.shape
+    assert np.isfinite(sc.initial_positions).all()
+    assert all(f.t <= sc.run.duration for f in sc.faults)
+    if sc.maneuver_points:
+        m = sc.maneuver()
+        a, b = m.transform(sc.maneuver_points[-1]["t"])
+        np.testing.assert_allclose(a, sc.maneuver_points[-1]["A"])
+
+
+def test_demo_has_maneuver_cut_and_loss() -> None:
+    sc = load_scenario(ROOT / "examples" / "demo.toml")
+    kinds = {f.kind for f in sc.faults}
+    assert {"cut", "loss"} <= kinds
+    assert sc.formation.leaders and sc.maneuver_points and sc.design.redesign
+
+
+def test_defaults_and_derived_values() -> None:
+    sc = parse_scenario_text(BASE, name="x")
+    assert sc.swarm == "x" and sc.run.mode == "async" and sc.design.method == "p1"
+    assert sc.run.steps == round(sc.run.duration / sc.run.dt)
+    assert sc.formation.leaders == (0, 1, 2)  # the file's leaders
+    again = parse_scenario_text(BASE, name="x")
+    np.testing.assert_array_equal(sc.initial_positions, again.initial_positions)  # seeded
+    leaderless = parse_scenario_text(BASE + "leaders = []\n")
+    assert leaderless.formation.leaders == ()
+
+
+def test_async_maneuver_time_is_scaled_to_wall_seconds() -> None:
+    text = BASE + ("[run]\nrate = 20\ndt = 0.5\nduration = 100\n"
+                   "[[maneuver.via]]\nt = 10\n[[maneuver.via]]\nt = 50\nb = [1, 0]\n")
+    sc = parse_scenario_text(text)
+    times = [v["t"] for v in sc.agent_maneuver()["via_points"]]
+    assert times == pytest.approx([10 / 10, 50 / 10])  # dt * rate = 10 simulated s per s
+    sync = parse_scenario_text(text.replace("[run]\n", '[run]\nmode = "sync"\n'))
+    assert [v["t"] for v in sync.agent_maneuver()["via_points"]] == [10, 50]
+
+
+def test_faults_parse_and_sort() -> None:
+    text = BASE + """
+[run]
+duration = 50
+[[faults]]
+t = 30
+cut = [4, 3]
+[[faults]]
+t = 10
+loss = {p = 0.3}
+[[faults]]
+t = 12
+loss = {link = [0, 1], p = 0.5}
+[[faults]]
+t = 20
+burst = {link = "all", p = 0.05, length = 8}
+[[faults]]
+t = 40
+kill = "designer"
+[[faults]]
+t = 41
+restore = [3, 4]
+"""
+    sc = parse_scenario_text(text)
+    assert [f.t for f in sc.faults] == [10, 12, 20, 30, 40, 41]
+    loss_all, loss_link, burst, cut, kill, restore = sc.faults
+    assert loss_all.link is None and loss_all.p == 0.3
+    assert loss_link.link == (0, 1)
+    assert burst.length == 8 and burst.link is None
+    assert cut.link == (3, 4) and restore.link == (3, 4)
+    assert kill.target == "designer"
+
+
+@pytest.mark.parametrize(("text", "needles"), [
+    ("[formation\nshape = 1", ["not valid TOML", "line 1"]),
+    ("[formation]\nshape = 'xiao-6'\n[run]\nrat = 3\n", ["[run]", "'rat'", "did you mean 'rate'"]),
+    ("[formatoin]\nshape = 'xiao-6'\n", ["unknown key 'formatoin'", "formation"]),
+    ("[run]\nrate = 5\n", ["missing [formation]"]),
+    ("[formation]\nshape = 'nonagon'\n", ["[formation]", "unknown formation"]),
+    (BASE + "leaders = [0, 1]\n", ["[formation].leaders", "span"]),
+    (BASE + "[run]\nrate = -1\n", ["[run].rate", "> 0"]),
+    (BASE + "[run]\nmode = 'lockstep'\n", ["[run].mode", "sync, async"]),
+    (BASE + "[run]\ndt = 1.5\ngain = 2\n", ["[run].dt", "gain * dt"]),
+    (BASE + "[run]\ninitial = [[0, 0]]\n", ["[run].initial", "6 rows"]),
+    (BASE + "[run]\nduration = 'long'\n", ["[run].duration", "finite number"]),
+    (BASE + "[design]\ngamma = 0\n", ["[design].gamma", "> 0"]),
+    (BASE + "[design]\nmethod = 'magic'\n", ["[design].method", "p1"]),
+    (BASE + "[[faults]]\ncut = [0, 1]\n", ["[[faults]] #1", "missing 't'"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [0, 9]\n", ["[[faults]] #1.cut", "agent 9", "0..5"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [2, 2]\n", ["#1.cut", "two different agents"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [0, 1]\nkill = 2\n", ["exactly one of"]),
+    (BASE + "[[faults]]\nt = 1\nloss = {p = 1.5}\n", ["#1.loss.p", "<= 1"]),
+    (BASE + "[[faults]]\nt = 1\nloss = {link = [0, 1]}\n", ["#1.loss", "missing 'p'"]),
+    (BASE + "[[faults]]\nt = 1\nburst = {p = 0.1, length = 0}\n", ["#1.burst.length"]),
+    (BASE + "[[faults]]\nt = 1\nexplode = 3\n", ["[[faults]] #1", "unknown key 'explode'"]),
+    (BASE + "[[faults]]\nt = 999\nkill = 3\n", ["#1.t", "after the end"]),
+    (BASE + "[run]\nmode = 'sync'\n[[faults]]\nt = 1\nrestart = 3\n", ["restart", "async"]),
+    (BASE + "[[maneuver.via]]\nt = 5\n[[maneuver.via]]\nt = 1\n", ["#2.t", "increase"]),
+    (BASE + "[[maneuver.via]]\nt = 0\nA = [[1, 0]]\n", ["#1.A", "2 rows of 2"]),
+    (BASE + "[[maneuver.via]]\nt = 0\n[[maneuver.via]]\nt = 10\nA = [[-1, 0], [0, -1]]\n",
+     ["[maneuver]", "singular"]),
+    ("[formation]\nshape = 'polygon-10'\n[[maneuver.via]]\nt = 0\n", ["needs leaders"]),
+    ("name = 'a/b'\n" + BASE, ["name", "plain name"]),
+    (BASE + "[record]\nout = 3\n", ["[record].out"]),
+])
+def test_bad_scenarios_name_the_field(text: str, needles: list[str]) -> None:
+    with pytest.raises(ScenarioError) as err:
+        parse_scenario_text(text, name="bad")
+    for needle in needles:
+        assert needle in str(err.value), str(err.value)
+
+
+def test_missing_file_and_relative_formation_file(tmp_path: Path) -> None:
+    with pytest.raises(ScenarioError, match="no such scenario file"):
+        load_scenario(tmp_path / "nope.toml")
+    (tmp_path / "tri.json").write_text(
+        '{"positions": [[0, 0], [1, 0], [0, 1], [1, 1.2], [0.4, 2]], "leaders": [0, 1, 2]}')
+    sub = tmp_path / "scen"
+    sub.mkdir()
+    (sub / "s.toml").write_text('[formation]\nshape = "../tri.json"\n')
+    sc = load_scenario(sub / "s.toml")
+    assert sc.formation.n == 5 and sc.formation.leaders == (0, 1, 2)
