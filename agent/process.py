@@ -313,14 +313,18 @@ class Agent:
         for nb in self.neighbours.values():
             while (s := nb.subscriber.try_recv()) is not None:
                 try:
-                    m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim,
-                                        key_id=keys.last_id(str(s.key_expr)))
+                    m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim)
                 except WireError as exc:
                     self.drops[exc.reason] += 1
                     nb.dropped += 1
                     continue
-                if m.id not in self.neighbours:
+                if m.id not in self.neighbours:  # forged, or a sample from an old epoch
                     self.drops["not_neighbour"] += 1
+                    nb.dropped += 1
+                    continue
+                if m.id != nb.j:  # a neighbour's id on another neighbour's key: forged
+                    self.drops["key_mismatch"] += 1
+                    nb.dropped += 1
                     continue
                 if self.faults.drops(m.id):
                     self.drops["fault"] += 1
@@ -388,7 +392,7 @@ class Agent:
             self.z = self.leader_target(self._maneuver_time(t_next))
         else:
             js = sorted(states)
-            zn = np.array([states[j] for j in js], dtype=float).reshape(len(js), -1)
+            zn = np.array([states[j] for j in js], dtype=float).reshape(len(js), len(self.z))
             wn = np.array([self.neighbours[j].weight for j in js], dtype=float)
             self.z = euler_step(self.z, control_input(self.z, zn, wn, self.gain), self.dt)
         self.step += 1
@@ -598,6 +602,8 @@ def main(config: AgentConfig) -> int:
             agent = Agent(config, session, stop)
             try:
                 rep = agent.run()
+                if stop.is_set() and not agent.stopped_by:
+                    rep["stopped_by"] = "signal"
             except SessionError as exc:
                 log(name, f"error: {exc}")
                 return 3
