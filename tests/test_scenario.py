@@ -26,7 +26,7 @@ def test_examples_parse(path: Path) -> None:
     assert all(f.t <= sc.run.duration for f in sc.faults)
     if sc.maneuver_points:
         m = sc.maneuver()
-        a, b = m.transform(sc.maneuver_points[-1]["t"])
+        a, _ = m.transform(sc.maneuver_points[-1]["t"])
         np.testing.assert_allclose(a, sc.maneuver_points[-1]["A"])
 
 

@@ -1,0 +1,148 @@
+"""The designer service: healing logic on real SDPs, and the real process over Zenoh (design
+queries good and bad, weights for late joiners, a reported cut → epoch 1 without the link)."""
+
+from __future__ import annotations
+
+import sys
+import time
+
+import numpy as np
+import pytest
+import zenoh
+from conftest import Processes
+
+from designer.formations import load_formation
+from designer.service import DesignParams, LinkWatch, SwarmDesigner, design_over
+from wire import keys
+from wire.messages import DesignReply, DesignRequest, Fault, Weights
+from wire.session import ZenohOptions, open_session
+
+
+def test_link_watch_needs_both_ends_for_long_enough() -> None:
+    w = LinkWatch(stale_after=0.5)
+    w.report(3, {5: True, 1: False}, now=10.0)
+    assert w.dead(11.0) == set()  # one end only
+    w.report(5, {3: True}, now=10.2)
+    assert w.dead(10.6) == set()  # both, but not for 0.5 s yet
+    assert w.dead(10.8) == {(3, 5)}
+    w.report(3, {5: False}, now=10.9)  # a fresh sample clears it
+    assert w.dead(11.5) == set()
+
+
+def test_redesign_without_a_positive_link_restores_a_valid_stress() -> None:
+    form = load_formation("xiao-6")
+    state = SwarmDesigner(form, DesignParams())
+    e0 = state.start()
+    assert e0.design.check().valid
+    (i, j), w = next(((e, w) for e, w in zip(e0.design.edges, e0.design.weights, strict=True)
+                      if w > 0 and e[0] in form.followers and e[1] in form.followers))
+    # Without the link, the follower block is indefinite: the swarm would diverge.
+    omega = e0.design.omega
+    cut = omega.copy()
+    cut[i, j] += w
+    cut[j, i] += w
+    cut[i, i] -= w
+    cut[j, j] -= w
+    f = list(form.followers)
+    assert np.linalg.eigvalsh(cut[np.ix_(f, f)])[0] < 0
+    state.link_dead((i, j), "test")
+    e1 = state.update()
+    assert e1 is not None and e1.number == 1
+    assert (i, j) not in e1.design.edges
+    assert e1.design.check().valid
+    assert state.update() is None  # nothing new
+
+
+def test_agent_loss_redesigns_over_the_rest_or_refuses_clearly() -> None:
+    form = load_formation("xiao-6")
+    state = SwarmDesigner(form, DesignParams())
+    state.start()
+    state.agent_left(4)  # a follower
+    e1 = state.update()
+    assert e1 is not None and 4 not in e1.agents
+    assert all(4 not in e for e in e1.design.edges)
+    sub = e1.design.extra["sub_metrics"]
+    assert sub["follower_lambda_min"] > 0 and sub["rank"] == sub["expected_rank"]
+    state.agent_left(0)  # a leader: 1 and 2 alone do not span the plane
+    assert state.update() is None
+    assert "no longer affinely span" in state.refusal and "keeping epoch 1" in state.refusal
+    state.agent_joined(0)
+    state.agent_joined(4)
+    e2 = state.update()
+    assert e2 is not None and e2.agents == tuple(range(6))
+
+
+def test_disabled_redesign_keeps_the_epoch() -> None:
+    state = SwarmDesigner(load_formation("polygon-10"), DesignParams(), redesign=False)
+    e0 = state.start()
+    state.link_dead(e0.design.edges[0], "test")
+    assert state.update() is None and "re-design disabled" in state.refusal
+
+
+def test_design_over_maps_ids_back() -> None:
+    form = load_formation("polygon-10")
+    d = design_over(form, [0, 1, 2, 4, 5, 6, 7, 8, 9], {(0, 1)}, DesignParams())
+    assert all(3 not in e and e != (0, 1) for e in d.edges)
+    assert np.abs(d.omega[3]).max() == 0.0
+
+
+def _get(session: zenoh.Session, key: str, payload: bytes | None = None,
+         timeout: float = 20.0) -> list[bytes]:
+    out = []
+    for reply in session.get(key, payload=payload, timeout=timeout):
+        assert reply.ok is not None, reply.err
+        out.append(reply.ok.payload.to_bytes())
+    return out
+
+
+def test_service_process_answers_and_heals(procs: Processes, router: str) -> None:
+    swarm = f"svc{int(time.time() * 1000) % 100000}"
+    designer = procs.spawn("orchestrator.cli", "designer", "--swarm", swarm, "--formation",
+                           "polygon-10", "--connect", router, name="designer")
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        sub = s.declare_subscriber(keys.weights(swarm), zenoh.handlers.FifoChannel(16))
+        deadline = time.monotonic() + 60
+        w0 = None
+        while w0 is None and time.monotonic() < deadline:  # a late joiner: query
+            got = _get(s, keys.weights(swarm), timeout=2.0)
+            w0 = Weights.decode(got[0]) if got else None
+            if w0 is None:
+                assert designer.poll() is None, procs.log("designer")
+                time.sleep(0.3)
+        assert w0 is not None and w0.epoch == 0 and w0.n == 10 and len(w0.edges) == 15
+
+        bad = [b"\x00garbage", DesignRequest("r1", positions=((0, 0), (1, 0), (2, 0), (3, 0)))
+               .encode(), DesignRequest("r2", positions=((0, 0), (1, 0), (0, 1), (1, 1), (2, 3)),
+                                        params={"gamma": -1.0}).encode(),
+               DesignRequest("r3", positions=((0, 0), (1, 0), (0, 1), (1, 1), (2, 3)),
+                             params={"colour": 1}).encode()]
+        for payload in bad:
+            (raw,) = _get(s, keys.design(swarm), payload)
+            reply = DesignReply.decode(raw)
+            assert not reply.ok and reply.error, reply
+        assert designer.poll() is None  # still alive after bad requests
+
+        pos = tuple(map(tuple, load_formation("xiao-6").positions.tolist()))
+        req = DesignRequest("ok", positions=pos, excluded=((3, 5),), params={"gamma": 0.1})
+        (raw,) = _get(s, keys.design(swarm), req.encode())
+        reply = DesignReply.decode(raw)
+        assert reply.ok and reply.request_id == "ok"
+        edges = {(i, j) for i, j, _ in reply.design["edges"]}
+        assert (3, 5) not in edges and len(edges) >= 2 * 6 - 2
+
+        i, j, _ = next(e for e in w0.edges if e[2] > 0)
+        s.put(keys.faults(swarm), Fault("cut", links=((i, j),)).encode())
+        w1 = Weights.decode(sub.recv().payload.to_bytes())
+        while w1.epoch == 0:  # the designer's own first put may be queued before
+            w1 = Weights.decode(sub.recv().payload.to_bytes())
+        assert w1.epoch == 1 and (i, j) not in {(a, b) for a, b, _ in w1.edges}
+        (raw,) = _get(s, keys.weights(swarm))
+        assert Weights.decode(raw).epoch == 1  # late joiners get the new epoch
+    procs.close()
+    assert designer.returncode == 0
+    log = procs.log("designer")
+    assert "epoch 1" in log and "refused" in log
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(pytest.main([__file__, "-q"]))
