@@ -15,7 +15,7 @@ from orchestrator.errors import UserError
 
 COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust",
             "orchestrator.cmd_agent", "orchestrator.cmd_simulate", "orchestrator.cmd_run",
-            "orchestrator.cmd_compose")
+            "orchestrator.cmd_compose", "orchestrator.cmd_netns")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -120,6 +120,16 @@ class NetnsLab:
                       for k in range(n_hosts)]
         self._made: list[str] = []
 
+    @classmethod
+    def attach(cls, prefix: str, n_hosts: int, subnet: str = "10.77.0.0/24") -> NetnsLab:
+        """The lab another process built with this ``prefix``: same names and addresses; this
+        object owns nothing (closing it deletes nothing)."""
+        lab = cls(n_hosts, prefix=prefix, subnet=subnet)
+        missing = [h.netns for h in lab.hosts if not (NETNS_DIR / h.netns).exists()]
+        if missing:
+            raise NetnsError(f"no such network namespaces: {', '.join(missing)}")
+        return lab
+
     # -- life cycle -------------------------------------------------------------------------------
 
     def __enter__(self) -> NetnsLab:
