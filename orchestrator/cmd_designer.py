@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import argparse
-import math
 from pathlib import Path
 
 NAME = "designer"
@@ -37,6 +36,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "(default 0.5)")
     p.add_argument("--no-redesign", action="store_true",
                    help="never re-design (keep epoch 0 whatever fails): for comparisons")
+    p.add_argument("--switch-margin", type=int, default=None, metavar="STEPS",
+                   help="sync mode: agents switch to a new epoch at the latest step reported "
+                   "in health plus STEPS (all at the same step); default: at their next step")
     p.add_argument("--first-epoch", type=int, default=0,
                    help="number of the first epoch (a restarted designer continues the count)")
     p.add_argument("--weights", type=Path, default=None,
@@ -76,16 +78,13 @@ def run(args: argparse.Namespace) -> int:
         beta=float(pick(args.beta, "beta", 1.0)), gamma=float(pick(args.gamma, "gamma", 0.1)))
     initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
     run_spec = scenario.run if scenario else None
-    sync_margin = None
-    if run_spec is not None and run_spec.mode == "sync":
-        sync_margin = max(3, math.ceil(0.6 * run_spec.rate))  # ≈ 0.6 s of steps ahead
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
         redesign=not args.no_redesign and (spec.redesign if spec else True),
         stale_after=float(pick(args.stale_after, "stale_after", 0.5)),
         maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
-        sync_margin_steps=sync_margin, initial=initial, first_epoch=args.first_epoch,
+        sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,
     )
     with stop_on_signals() as stop:
         try:

@@ -202,8 +202,12 @@ def main(cfg: RunConfig) -> int:
         try:
             while not stop.is_set():
                 tap.poll()
-                for f in schedule.due(monitor.t):
-                    injector.apply(f, monitor.t)
+                if monitor.next_step > 0:  # the agents are flying (and hear faults)
+                    for f in schedule.due(monitor.t):
+                        injector.apply(f, monitor.t)
+                if monitor.rejoined:
+                    monitor.rejoined.clear()
+                    injector.replay()
                 if cfg.on_tick is not None:
                     cfg.on_tick(monitor.t, monitor.event)
                 progress.show(monitor.t, monitor.last_error,

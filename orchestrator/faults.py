@@ -63,6 +63,13 @@ class FaultInjector:
     on_link_fault: Callable[[str, tuple[tuple[int, int], ...]], None]
     seed: int = 0
     seq: int = 0
+    sent: list[bytes] = field(default_factory=list)
+
+    def replay(self) -> None:
+        """Publish every link fault sent so far again, in order: a (re)started agent did not
+        hear them."""
+        for payload in self.sent:
+            self.publish(payload)
 
     def apply(self, f: Fault, t: float) -> None:
         if f.kind in ("kill", "restart"):
@@ -73,6 +80,7 @@ class FaultInjector:
             return
         self.seq += 1
         msg = fault_message(f, self.seed, self.seq)
-        self.publish(msg.encode())
+        self.sent.append(msg.encode())
+        self.publish(self.sent[-1])
         self.on_link_fault(msg.action, msg.links)
         self.note("fault", f"t = {f.t:g}: {f.describe()}", "WARN")

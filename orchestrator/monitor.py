@@ -60,6 +60,8 @@ class Monitor:
     last_error: float = float("nan")
     bad: int = 0
     last_step: int | None = None  # no frames after this step (the end of the run)
+    gone: set[int] = field(default_factory=set)
+    rejoined: list[int] = field(default_factory=list)  # agents back after a death (drained)
     closing: bool = False  # the run is over: tokens that vanish now are exits, not deaths
 
     @property
@@ -129,8 +131,13 @@ class Monitor:
     def on_alive(self, i: int, up: bool) -> None:
         if up and i not in self.alive:
             self.alive.add(i)
+            if i in self.gone:
+                self.gone.discard(i)
+                self.rejoined.append(i)
+                self.event("join", f"agent {i} is back")
         elif not up and i in self.alive:
             self.alive.discard(i)
+            self.gone.add(i)
             if self.closing:
                 self.event("exit", f"agent {i} left (end of run)")
             else:

@@ -1,0 +1,210 @@
+"""`rigidswarm run` end to end with real processes: router (hosted), designer, N agents.
+
+Each test flies polygon-10 (leaderless; λ_{D+2} = 0.38 so it converges in a few seconds of
+wall time at 50 Hz) or xiao-6 (leaders), injects faults and checks summary.json and the .rrd.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+
+from orchestrator.recorder import rrd_contents, verify_rrd
+
+ROOT = Path(__file__).resolve().parents[1]
+TOL = 1e-3
+
+POLYGON = """
+name = "{name}"
+[formation]
+shape = "polygon-10"
+[design]
+redesign = {redesign}
+stale_after = 0.3
+[run]
+mode = "{mode}"
+rate = 50
+dt = 0.5
+gain = 1.0
+duration = {duration}
+seed = 4
+spread = 0.5
+timeout = 0.05
+"""
+
+
+def processes_of(swarm: str) -> list[int]:
+    """PIDs of live processes whose command line mentions ``swarm`` (orphans would show)."""
+    out = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if swarm in cmd and state != "Z":
+            out.append(int(entry))
+    return out
+
+
+def write_scenario(tmp: Path, body: str, faults: str = "", **fmt: Any) -> tuple[Path, str]:
+    name = f"t{uuid.uuid4().hex[:10]}"
+    path = tmp / f"{name}.toml"
+    path.write_text(body.format(name=name, **fmt) + faults)
+    return path, name
+
+
+def run_scenario(path: Path, out: Path, timeout: float = 150.0) -> tuple[int, dict, Any]:
+    proc = subprocess.run(
+        [sys.executable, "-m", "orchestrator.cli", "run", str(path), "--out", str(out),
+         "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
+    assert not processes_of(path.stem), "processes left behind"
+    assert (out / "summary.json").exists(), proc.stderr[-3000:]
+    summary = json.loads((out / "summary.json").read_text())
+    ok, text = verify_rrd(out / "run.rrd")
+    assert ok, text
+    return proc.returncode, summary, rrd_contents(out / "run.rrd")
+
+
+def check_recording(rrd: Any, n: int, events: list[str]) -> None:
+    """Positions of every agent, edges and the events are in the .rrd."""
+    rows = rrd.column("/swarm/agents", "Points2D:positions")
+    assert len(rows) > 20 and max(len(r) for r in rows) == n
+    assert np.isfinite(np.array(rows[-1])).all()
+    assert rrd.rows["/swarm/edges/positive"] > 0 and rrd.rows["/metrics/tracking_error"] > 20
+    strips = rrd.column("/swarm/edges/positive", "LineStrips2D:strips")
+    assert max(len(s) for s in strips) > 0
+    text = "\n".join(rrd.events)
+    for needle in events:
+        assert needle in text, text
+
+
+def errors_between(summary: dict, rrd: Any, t0: float, t1: float) -> np.ndarray:
+    t = np.array(rrd.column("/metrics/tracking_error", "sim_time")[1:]) / 1e9
+    e = np.array([r[0] for r in rrd.column("/metrics/tracking_error", "Scalars:scalars")[1:]])
+    return e[(t >= t0) & (t <= t1)]
+
+
+def test_converges_with_30_percent_loss_on_every_link(tmp_path: Path) -> None:
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 0\nloss = {p = 0.3}\n",
+                             redesign="true", mode="async", duration=40)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
+    assert len(s["epochs"]) == 1
+    links = s["links"]
+    assert links and all(v["sent"] > 0 for v in links.values())
+    dropped = sum(v["dropped"] for v in links.values())
+    received = sum(v["received"] for v in links.values())
+    assert 0.2 < dropped / (dropped + received) < 0.4  # 30 % of the samples were dropped
+    assert all(code == 0 for name, code in s["exits"].items())
+    check_recording(rrd, 10, ["loss p = 0.3 on every link", "[epoch] epoch 0"])
+
+
+@pytest.mark.parametrize("redesign", [False, True], ids=["without-redesign", "with-redesign"])
+def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
+    """Cutting a positively stressed link of polygon-10 leaves an indefinite Ω: without
+    re-design the error grows and stays above 1e-3; with re-design it re-converges."""
+    from designer.formations import load_formation
+    from designer.p1 import design_sparse_stress
+
+    design = design_sparse_stress(load_formation("polygon-10"))
+    (i, j), w = max(zip(design.edges, design.weights, strict=True), key=lambda e: e[1])
+    omega = design.omega
+    omega[i, j] += w
+    omega[j, i] += w
+    omega[i, i] -= w
+    omega[j, j] -= w
+    assert np.linalg.eigvalsh(omega)[0] < -1e-3  # the cut leaves Ω indefinite
+    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\ncut = [{i}, {j}]\n",
+                             redesign=str(redesign).lower(), mode="async", duration=50)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    before = errors_between(s, rrd, 15, 20)
+    assert before.max() < 1e-2  # converging before the cut
+    check_recording(rrd, 10, [f"cut link {i}-{j}"])
+    if redesign:
+        assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
+        assert len(s["epochs"]) == 2
+        assert [i, j] in s["epochs"][1]["removed_links"] and s["epochs"][1]["valid"]
+        ttc = [e["time_to_converge"] for e in s["after_events"] if e["kind"] == "epoch"]
+        assert ttc[-1] is not None
+        assert "[epoch] epoch 1" in "\n".join(rrd.events)
+    else:
+        assert code == 1 and not s["converged"] and s["final_tracking_error"] > TOL
+        assert len(s["epochs"]) == 1
+        after = errors_between(s, rrd, 25, 50)
+        assert after[-1] > 3 * after[0]  # growing: the remaining Ω is indefinite
+        failed = rrd.column("/swarm/edges/failed", "LineStrips2D:labels")
+        assert any(row and f"{i}-{j} down" in row for row in failed)
+
+
+def test_kill_an_agent_redesigns_over_the_others(tmp_path: Path) -> None:
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 15\nkill = 3\n",
+                             redesign="true", mode="async", duration=45)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    assert len(s["epochs"]) == 2
+    e1 = s["epochs"][1]
+    assert 3 not in e1["agents"] and len(e1["agents"]) == 9 and e1["valid"]
+    assert s["exits"]["agent-3"] == -signal.SIGKILL
+    assert s["max_tracking_error"] < 10.0  # bounded
+    after = errors_between(s, rrd, 16, 45)
+    assert after.max() < 1.0 and s["final_tracking_error"] < TOL and code == 0
+    assert any(e["kind"] == "death" and "agent 3" in e["text"] for e in s["events"])
+    check_recording(rrd, 10, ["kill agent 3", "agent 3 liveliness token gone", "epoch 1"])
+
+
+def test_kill_the_designer_and_the_swarm_keeps_its_formation(tmp_path: Path) -> None:
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 2\nkill = \"designer\"\n",
+                             redesign="true", mode="async", duration=40)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    assert s["exits"]["designer"] == -signal.SIGKILL
+    assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
+    assert len(s["epochs"]) == 1
+    assert all(c == 0 for name, c in s["exits"].items() if name.startswith("agent"))
+    check_recording(rrd, 10, ["kill the designer"])
+
+
+def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> None:
+    path, swarm = write_scenario(tmp_path, POLYGON, redesign="true", mode="async",
+                                 duration=2000)
+    out = tmp_path / "run"
+    rrd_path = out / "run.rrd"
+    with open(tmp_path / "stderr.txt", "w+") as err:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "orchestrator.cli", "run", str(path), "--out", str(out)],
+            cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
+        try:
+            deadline = time.monotonic() + 90
+            # Frames are being recorded once the file grows past the blueprint and the start.
+            while time.monotonic() < deadline and (
+                    not rrd_path.exists() or rrd_path.stat().st_size < 150_000):
+                assert proc.poll() is None, (tmp_path / "stderr.txt").read_text()
+                time.sleep(0.2)
+            assert len(processes_of(swarm)) >= 12  # orchestrator, designer and 10 agents
+            proc.send_signal(signal.SIGINT)
+            proc.wait(timeout=30)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+        err.seek(0)
+        text = err.read()
+    assert proc.returncode == 130, text[-2000:]
+    assert "t =" in text and "error" in text  # the progress bar
+    assert not processes_of(swarm)
+    s = json.loads((out / "summary.json").read_text())
+    assert s["interrupted"] and s["samples"] > 5
+    ok, verdict = verify_rrd(rrd_path)
+    assert ok, verdict
+    check_recording(rrd_contents(rrd_path), 10, ["interrupted"])
