@@ -271,6 +271,14 @@ def test_sigkill_token_vanishes_within_a_second_and_sigterm_exits_cleanly(design
     agents = spawn_agents(procs, router, 3, swarm, tmp_path, "--weights", str(path),
                           "--mode", "async", "--rate", "20", "--start-wait", "0.2")
     with open_session(ZenohOptions(connect=(router,))) as s:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline:  # all three tokens present (liveliness query)
+            ids = {keys.last_id(str(r.ok.key_expr))
+                   for r in s.liveliness().get(keys.alive_all(swarm), timeout=1.0) if r.ok}
+            if ids == {0, 1, 2}:
+                break
+            time.sleep(0.1)
+        assert ids == {0, 1, 2}, (ids, [p.poll() for p in agents], procs.log("agent-1"))
         sub = s.liveliness().declare_subscriber(keys.alive_all(swarm),
                                                 zenoh.handlers.FifoChannel(256), history=True)
         alive: set[int] = set()
@@ -381,3 +389,23 @@ def test_agent_process_imports_neither_cvxpy_nor_rerun(designs, router, tmp_path
     out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
                          timeout=60)
     assert "rc 0 heavy []" in out.stdout, out.stdout + out.stderr
+
+
+def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, router,
+                                                              tmp_path) -> None:
+    """A cut link in lockstep: both ends miss each other (counted as sync_timeout and fault
+    drops) and every agent still completes all its steps."""
+    design, path = designs["polygon-10"]
+    n, swarm, steps = design.formation.n, "cut", 40
+    a, b = design.edges[0]
+    agents = spawn_agents(procs, router, n, swarm, tmp_path, "--weights", str(path), "--mode",
+                          "sync", "--rate", "50", "--steps", str(steps), "--sync-timeout", "0.05")
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        wait_for_positions(s, swarm, n)
+        s.put(keys.faults(swarm), Fault("cut", links=((a, b),)).encode())
+        reports = finish(procs, agents, tmp_path)
+    assert all(r["step"] == steps for r in reports)
+    for i, j in ((a, b), (b, a)):
+        assert reports[i]["missed"][str(j)] > 0
+        assert reports[i]["drops"]["fault"] > 0 and reports[i]["drops"]["sync_timeout"] > 0
+    assert all("fault" not in r["drops"] for i, r in enumerate(reports) if i not in (a, b))
