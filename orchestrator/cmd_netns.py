@@ -75,6 +75,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="a fault on real links (see above), repeatable")
     p.add_argument("--lease-ms", type=int, default=2000,
                    help="zenoh lease of every agent and the designer (default 2000)")
+    p.add_argument("--stale-after", type=float, default=None,
+                   help="async agents drop a neighbour not heard for this many s (agent "
+                   "default 0.5); TCP turns packet loss into stalls, so lossy links want more")
     p.add_argument("--subnet", default="10.77.0.0/24", help="addresses of the namespaces")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--inside", default=None, help=argparse.SUPPRESS)  # the re-executed half
@@ -109,6 +112,8 @@ def _outside(args: argparse.Namespace, scenario: object, out: Path) -> int:
                  "--inside", lab.prefix, *(f"--net={f}" for f in args.net)]
         if args.no_progress:
             inner.append("--no-progress")
+        if args.stale_after is not None:
+            inner += ["--stale-after", repr(args.stale_after)]
         proc = subprocess.Popen(lab.exec_argv(lab.hosts[0], inner))
         previous = {s: signal.signal(s, lambda sig, _f: proc.send_signal(sig))
                     for s in (signal.SIGINT, signal.SIGTERM)}
@@ -133,10 +138,11 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
     lab = NetnsLab.attach(args.inside, n + 1, subnet=args.subnet)
     hub, agent_hosts = lab.hosts[0], lab.hosts[1:]
     lease = ["--lease-ms", str(args.lease_ms)]
+    stale = [] if args.stale_after is None else ["--stale-after", repr(args.stale_after)]
 
     def wrap(name: str, argv: list[str]) -> list[str]:
         if name.startswith("agent-"):
-            return lab.exec_argv(agent_hosts[int(name.split("-")[1])], [*argv, *lease])
+            return lab.exec_argv(agent_hosts[int(name.split("-")[1])], [*argv, *lease, *stale])
         return [*argv, *lease]
 
     pending = sorted(faults, key=lambda f: f.t)
