@@ -206,3 +206,61 @@ def test_a_client_without_credentials_is_told_nothing_listens_when_nothing_does(
 
     reason = diagnose_open_failure([f"tcp/127.0.0.1:{free_port()}"], None)
     assert reason.startswith("no Zenoh router listens")
+
+
+# --- a real swarm among attackers --------------------------------------------------------------
+
+
+def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes,
+                                                               tmp_path: Path) -> None:
+    """Router with logins + ACL, the designer and 6 real agents (xiao-6, leaders 0, 1, 2), while
+    a member with agent 5's password (a second, compromised process) and two rogues send
+    well-formed hostile messages: agent 3 thrown away, a bogus weights epoch, cuts of every
+    link, a swarm-wide stop."""
+    import numpy as np
+
+    from agent.simulator import tracking_error
+    from designer.formations import load_formation
+
+    swarm, n, steps = "guarded", 6, 300
+    trust = write_swarm_trust(tmp_path / "trust", swarm, n)
+    endpoint = start_router(procs, None, "--trust", str(trust.root))
+    m = trust.member_file
+    wrong = tmp_path / "wrong.cred"
+    wrong.write_text(f"{agent_user(3)}:guess\n")
+    attack = ("attack", endpoint, "9", swarm, "3")
+    attackers = {
+        "forger": _member(procs, "forger", m(agent_user(5)), *attack),
+        "rogue": _member(procs, "rogue", None, *attack),
+        "wrongpw": _member(procs, "wrongpw", wrong, *attack),
+    }
+    procs.spawn("orchestrator.cli", "designer", "--swarm", swarm, "--formation", "xiao-6",
+                "--leaders", "0,1,2", "--connect", endpoint, name="designer",
+                env={ENV_CREDENTIALS: str(m(DESIGNER))})
+    agents = [procs.spawn("agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
+                          "--mode", "async", "--rate", "50", "--dt", "1.0", "--gain", "1.5",
+                          "--steps", str(steps), "--report", str(tmp_path / f"agent-{i}.json"),
+                          name=f"agent-{i}", env={ENV_CREDENTIALS: str(m(agent_user(i)))})
+              for i in range(n)]
+    codes = procs.wait_all(agents, timeout=90)
+    assert codes == [0] * n, [procs.log(f"agent-{i}") for i in range(n)]
+    procs.wait_all(list(attackers.values()), timeout=20)
+    reports = [json.loads((tmp_path / f"agent-{i}.json").read_text()) for i in range(n)]
+
+    forger = _result(procs, "forger")
+    assert forger["opened"] is True and forger["sent"] > 100  # it tried, as a member
+    for rogue in ("rogue", "wrongpw"):
+        assert _result(procs, rogue)["opened"] is False
+    for rep in reports:
+        assert rep["stopped_by"] == "done"  # the forged stop never arrived
+        assert rep["epochs"] == [0]  # nor the bogus epoch 99
+        assert rep["step"] >= steps
+        assert not rep["drops"], rep["drops"]  # nothing hostile even reached the decoders
+    # agent 3's neighbours only ever heard agent 3 itself: at most one message per tick
+    for rep in reports:
+        if "3" in rep["received"]:
+            assert rep["received"]["3"] <= reports[3]["sent"]
+    formation = load_formation("xiao-6", leaders=(0, 1, 2))
+    z = np.array([rep["position"] for rep in reports])
+    err = tracking_error(z, formation.positions, leaders=formation.leaders)
+    assert err < 1e-3, err

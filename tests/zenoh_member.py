@@ -6,7 +6,10 @@ real processes. Prints one JSON line on stdout and exits:
 - ``listen ENDPOINT SECONDS KEY...``: subscribe to each KEY, count samples per (key, payload),
   print ``{"opened": true, "counts": {"<key> <payload>": n}}``;
 - ``publish ENDPOINT COUNT PERIOD KEY=PAYLOAD...``: put each PAYLOAD on its KEY COUNT times,
-  print ``{"opened": true, "sent": COUNT}``.
+  print ``{"opened": true, "sent": COUNT}``;
+- ``attack ENDPOINT SECONDS SWARM VICTIM``: for SECONDS, well-formed hostile messages: agent
+  VICTIM's position thrown far away, a bogus weights epoch 99, a cut of every link, and a
+  ``stop`` for the whole swarm; print ``{"opened": true, "sent": n}``.
 
 When the session cannot be opened it prints ``{"opened": false, "reason": ...}`` (the reason
 from `wire.trust.diagnose_open_failure`) and exits 3.
@@ -21,6 +24,21 @@ from collections import Counter
 
 from wire.session import SessionError, ZenohOptions, open_session
 from wire.trust import diagnose_open_failure, load_credentials
+
+
+def _hostile(swarm: str, victim: int, seq: int) -> list[tuple[str, bytes]]:
+    from wire import keys
+    from wire.messages import Control, Fault, Position, Weights
+
+    links = tuple((i, j) for i in range(6) for j in range(i + 1, 6))
+    return [
+        (keys.pos(swarm, victim), Position(victim, 10**6 + seq, time.time(), 0, (1e3, -1e3),
+                                           10**6 + seq).encode()),
+        (keys.weights(swarm), Weights(99, 6, 2, ((3, 4, 5.0),), (0, 1, 2),
+                                      tuple((float(i), 0.0) for i in range(6))).encode()),
+        (keys.faults(swarm), Fault("cut", links, seq=seq).encode()),
+        (keys.ctl(swarm), Control("stop", time.time()).encode()),
+    ]
 
 
 def main(argv: list[str]) -> int:
@@ -62,8 +80,18 @@ def main(argv: list[str]) -> int:
                 time.sleep(period)
             time.sleep(0.2)
             print(json.dumps({"opened": True, "sent": count}), flush=True)
+        elif role == "attack":
+            seconds, swarm, victim = float(argv[2]), argv[3], int(argv[4])
+            sent = 0
+            deadline = time.monotonic() + seconds
+            while time.monotonic() < deadline:
+                for key, payload in _hostile(swarm, victim, sent):
+                    session.put(key, payload)
+                sent += 1
+                time.sleep(0.01)
+            print(json.dumps({"opened": True, "sent": sent}), flush=True)
         else:
-            raise SystemExit(f"unknown role {role!r}: use listen or publish")
+            raise SystemExit(f"unknown role {role!r}: use listen, publish or attack")
     return 0
 
 
