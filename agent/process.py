@@ -422,9 +422,10 @@ class Agent:
             return True
         return self.cfg.duration is not None and time.monotonic() - t0 >= self.cfg.duration
 
-    def run(self) -> dict[str, Any]:
-        if self.cfg.weights_file is not None:
-            self.pending = weights_from_file(self.cfg.weights_file, self.cfg.maneuver_file)
+    def run(self, weights: Weights | None = None) -> dict[str, Any]:
+        """Run with ``weights`` (standalone, from a file) or the designer's (query)."""
+        if weights is not None:
+            self.pending = weights
         else:
             self.query_weights()
         if self.stop.is_set():
@@ -592,6 +593,15 @@ def main(config: AgentConfig) -> int:
     """Run one agent until done or stopped; returns the exit code (0 ok, 3 no router/weights,
     2 bad input)."""
     name = f"agent {config.id}"
+    try:  # a bad weights file is the user's error: say so before touching the network
+        weights = None if config.weights_file is None else weights_from_file(
+            config.weights_file, config.maneuver_file)
+        if weights is not None and config.id >= weights.n:
+            raise ValueError(f"--id {config.id}: the design in {config.weights_file} has "
+                             f"agents 0..{weights.n - 1}")
+    except ValueError as exc:
+        log(name, f"error: {exc}")
+        return 2
     with stop_on_signals() as stop:
         try:
             session = open_session(config.zenoh, wait_s=config.wait_router, name=name, stop=stop)
@@ -601,7 +611,7 @@ def main(config: AgentConfig) -> int:
         with session:
             agent = Agent(config, session, stop)
             try:
-                rep = agent.run()
+                rep = agent.run(weights)
                 if stop.is_set() and not agent.stopped_by:
                     rep["stopped_by"] = "signal"
             except SessionError as exc:

@@ -409,3 +409,18 @@ def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, ro
         assert reports[i]["missed"][str(j)] > 0
         assert reports[i]["drops"]["fault"] > 0 and reports[i]["drops"]["sync_timeout"] > 0
     assert all("fault" not in r["drops"] for i, r in enumerate(reports) if i not in (a, b))
+
+
+@pytest.mark.parametrize(("args", "message"), [
+    (["--swarm", "a/b", "--id", "0"], "swarm name"),
+    (["--swarm", "s", "--id", "0", "--mode", "async", "--rate", "0"], "rate"),
+    (["--swarm", "s", "--id", "0", "--weights", "/nonexistent/design.json"], "weights file"),
+    (["--swarm", "s", "--id", "99", "--weights", "{polygon}"], "--id 99"),
+])
+def test_bad_agent_arguments_fail_with_a_clear_message(designs, args, message) -> None:
+    args = [a.replace("{polygon}", str(designs["polygon-10"][1])) for a in args]
+    out = subprocess.run([sys.executable, "-m", "orchestrator.cli", "agent", *args,
+                          "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait-router", "0"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 2, out.stderr
+    assert message in out.stderr and "Traceback" not in out.stderr
