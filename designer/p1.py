@@ -10,6 +10,8 @@ of the candidate graph (complete by default) and E as in eq. (8). Defaults β = 
 α = 1/‖ψ‖∞ (the upper end of the sparse range, eq. 11).
 
 Solver paths (all give the same optimum):
+- ``fast`` (default): column generation over the candidate links with a rank-one interior-point
+  method, certified optimal on all candidates by its dual (designer/p1_fast.py).
 - ``plain``: the paper's formulation as its code writes it: an explicit spectral-norm constraint
   on the N×N matrix Ω (a 2N×2N LMI). Reference only; cost grows like N^6.
 - ``lmi``: since Ew = 0 puts the range of Ω in span Q, ‖Ω‖₂ ≤ β ⇔ Ψ diag(ω) Ψᵀ ⪯ βI: two LMIs of
@@ -26,6 +28,7 @@ the support S so that P is an exact equilibrium again (pruning alone breaks eq. 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -44,7 +47,7 @@ from designer.stress import (
     stress_matrix,
 )
 
-SOLVER_PATHS = ("lmi", "plain")
+SOLVER_PATHS = ("fast", "lmi", "plain")
 POLISH_MODES = ("project", "rate", "none")
 DEFAULT_BETA = 1.0
 DEFAULT_GAMMA = 0.1
@@ -354,14 +357,16 @@ def design_sparse_stress(
     candidates: list[Edge] | tuple[Edge, ...] | None = None,
     polish: str = "project",
     prune_tol: float = DEFAULT_PRUNE_TOL,
-    solver_path: str = "lmi",
+    solver_path: str = "fast",
     l1_weights: np.ndarray | None = None,
     keep_edges: list[Edge] | tuple[Edge, ...] | None = None,
+    progress: Callable[[str], None] | None = None,
 ) -> StressDesign:
     """Solve P1 for ``formation`` and return a verified, normalised sparse stress design.
 
     alpha None → 1/‖ψ‖∞ (eq. 11). ``candidates`` restricts the links (default: complete graph);
-    ``keep_edges`` (among the candidates) are never pruned.
+    ``keep_edges`` (among the candidates) are never pruned. ``progress`` receives one line per
+    column-generation round of the fast path.
     """
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
@@ -371,7 +376,12 @@ def design_sparse_stress(
         raise DesignError("the candidate set has no links; allow some links")
     alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
     validate_hyperparameters(alpha_used, beta, gamma)
-    sol = solve_p1_cvxpy(data, alpha_used, beta, gamma, solver_path, l1_weights)
+    if solver_path == "fast":
+        from designer.p1_fast import solve_p1_fast
+
+        sol = solve_p1_fast(data, alpha_used, beta, gamma, l1_weights, progress=progress)
+    else:
+        sol = solve_p1_cvxpy(data, alpha_used, beta, gamma, solver_path, l1_weights)
     _raise_for_status(sol, gamma, beta, candidates is not None)
     params = {
         "alpha": alpha_used,

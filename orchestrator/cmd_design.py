@@ -3,6 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import sys
+import time
+from collections.abc import Callable
 from pathlib import Path
 
 NAME = "design"
@@ -67,9 +70,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument(
         "--solver-path",
-        choices=("lmi", "plain"),
-        default="lmi",
-        help="lmi: two small LMIs (default); plain: explicit spectral norm (reference)",
+        choices=("fast", "lmi", "plain"),
+        default="fast",
+        help="fast: column generation with a certified optimum (default); lmi: two small LMIs "
+        "via cvxpy; plain: explicit spectral norm (reference)",
     )
     p.add_argument("--out", type=Path, default=None, help="write the design as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of graph and eigenvalues")
@@ -116,6 +120,17 @@ def summary(design) -> str:
     return "\n".join(lines)
 
 
+def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
+    """A progress callback that prints to stderr once the solve has run for ``after_s``."""
+    start = time.perf_counter()
+
+    def show(line: str) -> None:
+        if time.perf_counter() - start >= after_s:
+            print(line, file=sys.stderr, flush=True)
+
+    return show
+
+
 def run(args: argparse.Namespace) -> int:
     from designer.formations import load_formation
     from designer.p1 import design_sparse_stress
@@ -129,6 +144,7 @@ def run(args: argparse.Namespace) -> int:
         polish=args.polish,
         prune_tol=args.prune_tol,
         solver_path=args.solver_path,
+        progress=progress_printer(),
     )
     print(summary(design))
     if args.out:

@@ -84,8 +84,10 @@ def test_more_shapes(designs, spec):
 
 
 def test_pruning_breaks_equilibrium_and_polish_mends_it(designs):
-    raw = designs("polygon-10", None, polish="none")
-    mended = designs("polygon-10", None, polish="project")
+    # the cvxpy path: its zero weights are ~1e-9, so pruning them visibly breaks eq. (4) (the
+    # fast path's are ~1e-12 and pruning alone stays below the 1e-9 threshold)
+    raw = designs("polygon-10", None, polish="none", solver_path="lmi")
+    mended = designs("polygon-10", None, polish="project", solver_path="lmi")
     assert raw.extra["before_polish"]["null_residual"] > 1e-9 >= mended.metrics.null_residual
     assert raw.edges == mended.edges
     assert mended.extra["before_polish"]["null_residual"] == pytest.approx(

@@ -1,0 +1,312 @@
+"""A primal–dual interior-point method for P1 on a candidate set, using its rank-one structure.
+
+The restricted problem (edges k = 1..m with ψ_k = column k of Ψ, A(ω) = Σ_k ω_k ψ_k ψ_kᵀ =
+Ψ diag(ω) Ψᵀ, and an elastic variable s ≥ 0 that makes every candidate set feasible):
+
+    minimise    cᵀt − α ψᵀω + ρ s
+    subject to  S₁ = A(ω) − (γ − s) I ⪰ 0,   S₂ = β I − A(ω) ⪰ 0       (P1, eq. 10b–c)
+                t − ω ≥ 0,  t + ω ≥ 0,  s ≥ 0,   F ω = 0                 (|ω| ≤ t; eq. 10d)
+
+F has orthonormal rows spanning the row space of E (eq. 8) on the candidates. Its dual:
+
+    maximise    γ tr X₁ − β tr X₂
+    subject to  |α ψ_k + ψ_kᵀ (X₁ − X₂) ψ_k − (Fᵀ y)_k| ≤ c_k  (every k),  tr X₁ ≤ ρ,  X₁, X₂ ⪰ 0.
+
+With s = 0 and tr X₁ < ρ, a solution solves P1 itself (the penalty is exact).
+
+Method: infeasible-dual, feasible-primal path following with the HKM direction and Mehrotra's
+predictor–corrector (Helmberg, Rendl, Vanderbei & Wolkowicz 1996; Kojima, Shindoh & Hara 1997;
+Monteiro 1997; as in SDPT3). The start ω = 0, t = 1, s = γ + 1 is strictly feasible, so only the
+dual residuals are driven to zero. For rank-one constraint matrices the Schur complement is
+
+    M = (Ψᵀ X₁ Ψ) ∘ (Ψᵀ S₁⁻¹ Ψ) + (Ψᵀ X₂ Ψ) ∘ (Ψᵀ S₂⁻¹ Ψ)          (m × m, Hadamard products)
+
+(the structure DSDP exploits), so one iteration costs O(K²m + Km² + m³) with K = N − D − 1 instead
+of the O(K⁶) of a generic conic KKT system with two dense K × K cones.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.linalg
+
+STEP_FRACTION = 0.98
+STALL_ITERATIONS = 4  # stop when the merit has not improved for this many iterations
+
+
+@dataclass(frozen=True, eq=False)
+class ConicResult:
+    """Primal (ω, t, s) and dual (X₁, X₂, y, z) of the restricted problem, with residuals."""
+
+    w: np.ndarray
+    s: float
+    x1: np.ndarray
+    x2: np.ndarray
+    y: np.ndarray  # multipliers of F ω = 0 (F with orthonormal rows)
+    primal_objective: float
+    dual_objective: float
+    dual_residual: float  # ‖stationarity residual‖∞, relative to 1 + ‖(c, αψ)‖∞
+    iterations: int
+    converged: bool
+
+
+def _min_step(x: np.ndarray, dx: np.ndarray) -> float:
+    """Largest a ≤ 1 with x + a·dx ≥ 0 (vectors)."""
+    neg = dx < 0
+    if not np.any(neg):
+        return 1.0
+    return float(min(1.0, np.min(-x[neg] / dx[neg])))
+
+
+def _min_step_psd(chol_lower: np.ndarray, dx: np.ndarray) -> float:
+    """Largest a ≤ 1 with X + a·dX ⪰ 0, X = LLᵀ: λ_min(L⁻¹ dX L⁻ᵀ) decides."""
+    t = scipy.linalg.solve_triangular(chol_lower, dx, lower=True)
+    t = scipy.linalg.solve_triangular(chol_lower, t.T, lower=True)
+    lam = float(scipy.linalg.eigvalsh((t + t.T) / 2, subset_by_index=[0, 0])[0])
+    return 1.0 if lam >= 0 else min(1.0, -1.0 / lam)
+
+
+def _robust_cholesky(a: np.ndarray) -> tuple[np.ndarray, bool]:
+    """Cholesky factor of a symmetric positive definite matrix; near the optimum the Schur
+    complement is ill-conditioned, so failed factorisations are retried with a diagonal shift
+    growing from 1e-14·max diag (standard in SDPT3/SeDuMi-type solvers)."""
+    shift = 0.0
+    top = float(np.max(np.abs(np.diag(a)), initial=1.0))
+    for _ in range(6):
+        try:
+            return scipy.linalg.cho_factor(a + shift * np.eye(a.shape[0]) if shift else a,
+                                           lower=True, check_finite=False)
+        except np.linalg.LinAlgError:
+            shift = top * (1e-14 if shift == 0.0 else 100 * shift / top)
+    raise np.linalg.LinAlgError("Schur complement not positive definite")
+
+
+def _sym(a: np.ndarray) -> np.ndarray:
+    return (a + a.T) / 2
+
+
+def _quad_diag(psi: np.ndarray, a: np.ndarray) -> np.ndarray:
+    """diag(Ψᵀ A Ψ) = (ψ_kᵀ A ψ_k)_k."""
+    return np.einsum("ik,ik->k", psi, a @ psi)
+
+
+def _gram(psi: np.ndarray, chol_lower: np.ndarray, inverse: bool) -> np.ndarray:
+    """Ψᵀ A Ψ for A = LLᵀ (inverse False) or A = (LLᵀ)⁻¹ (inverse True)."""
+    if inverse:
+        v = scipy.linalg.solve_triangular(chol_lower, psi, lower=True)
+    else:
+        v = chol_lower.T @ psi
+    return v.T @ v
+
+
+@dataclass(frozen=True, eq=False)
+class _Point:
+    """An interior iterate: primal ω, t, s with slacks S₁, S₂, l₁ = t − ω, l₂ = t + ω (carried
+    along rather than recomputed, so that cancellation cannot put them on their cone's boundary)
+    and dual X₁, X₂, z₁, z₂, z₃ (of l₁, l₂, s), y (of F ω = 0)."""
+
+    w: np.ndarray
+    t: np.ndarray
+    s: float
+    s1: np.ndarray
+    s2: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
+    x1: np.ndarray
+    x2: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    z3: float
+    y: np.ndarray
+
+    def complementarity(self) -> float:
+        return float(np.vdot(self.x1, self.s1) + np.vdot(self.x2, self.s2) + self.z1 @ self.l1
+                     + self.z2 @ self.l2 + self.z3 * self.s)
+
+
+@dataclass(frozen=True, eq=False)
+class _Step:
+    """A search direction; the slack directions follow from dω, dt, ds."""
+
+    w: np.ndarray
+    t: np.ndarray
+    s: float
+    s1: np.ndarray
+    s2: np.ndarray
+    l1: np.ndarray
+    l2: np.ndarray
+    x1: np.ndarray
+    x2: np.ndarray
+    z1: np.ndarray
+    z2: np.ndarray
+    z3: float
+    y: np.ndarray
+
+    def lengths(self, p: _Point, n: _Newton) -> tuple[float, float]:
+        """Largest primal and dual step lengths ≤ 1 that stay in the cones."""
+        ap = min(_min_step_psd(n.c1, self.s1), _min_step_psd(n.c2, self.s2),
+                 _min_step(p.l1, self.l1), _min_step(p.l2, self.l2),
+                 _min_step(np.array([p.s]), np.array([self.s])))
+        ad = min(_min_step_psd(n.cx1, self.x1), _min_step_psd(n.cx2, self.x2),
+                 _min_step(p.z1, self.z1), _min_step(p.z2, self.z2),
+                 _min_step(np.array([p.z3]), np.array([self.z3])))
+        return ap, ad
+
+    def take(self, p: _Point, ap: float, ad: float) -> _Point:
+        return _Point(
+            w=p.w + ap * self.w, t=p.t + ap * self.t, s=p.s + ap * self.s,
+            s1=_sym(p.s1 + ap * self.s1), s2=_sym(p.s2 + ap * self.s2),
+            l1=p.l1 + ap * self.l1, l2=p.l2 + ap * self.l2,
+            x1=_sym(p.x1 + ad * self.x1), x2=_sym(p.x2 + ad * self.x2),
+            z1=p.z1 + ad * self.z1, z2=p.z2 + ad * self.z2, z3=p.z3 + ad * self.z3,
+            y=p.y + ad * self.y,
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class _Newton:
+    """The factorised Newton system at an iterate (HKM direction, t and s eliminated):
+
+        H dω + Fᵀ dy = rhs,  F dω = −F ω,
+        H = (ΨᵀX₁Ψ)∘(ΨᵀS₁⁻¹Ψ) + (ΨᵀX₂Ψ)∘(ΨᵀS₂⁻¹Ψ) + diag(4 d₁d₂/(d₁+d₂)) − u uᵀ/(τ + d₃)
+
+    with d_i = z_i/l_i, u_k = ψ_kᵀX₁S₁⁻¹ψ_k, τ = tr X₁S₁⁻¹; H = LLᵀ, V = L⁻¹Fᵀ, VᵀV = FH⁻¹Fᵀ."""
+
+    c1: np.ndarray
+    c2: np.ndarray
+    cx1: np.ndarray
+    cx2: np.ndarray
+    s1inv: np.ndarray
+    s2inv: np.ndarray
+    u1: np.ndarray
+    tau: float
+    d1: np.ndarray
+    d2: np.ndarray
+    d3: float
+    chol: np.ndarray
+    v_f: np.ndarray
+    schur_f: tuple[np.ndarray, bool] | None
+    r_w: np.ndarray
+    r_t: np.ndarray
+    r_s: float
+
+    @staticmethod
+    def build(p: _Point, psi: np.ndarray, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
+              r_s: float) -> _Newton:
+        """Raises LinAlgError when round-off has made the system numerically singular."""
+        eye = np.eye(psi.shape[0])
+        c1, c2, cx1, cx2 = (np.linalg.cholesky(a) for a in (p.s1, p.s2, p.x1, p.x2))
+        s1inv = scipy.linalg.cho_solve((c1, True), eye)
+        s2inv = scipy.linalg.cho_solve((c2, True), eye)
+        h = _gram(psi, cx1, False) * _gram(psi, c1, True)
+        h += _gram(psi, cx2, False) * _gram(psi, c2, True)
+        u1 = np.einsum("ik,ik->k", p.x1 @ psi, s1inv @ psi)
+        tau = float(np.vdot(p.x1, s1inv))
+        d1, d2, d3 = p.z1 / p.l1, p.z2 / p.l2, p.z3 / p.s
+        h[np.diag_indices(h.shape[0])] += 4 * d1 * d2 / (d1 + d2)
+        h -= np.outer(u1, u1) / (tau + d3)
+        chol = _robust_cholesky(h)[0]
+        v_f = scipy.linalg.solve_triangular(chol, f.T, lower=True, check_finite=False)
+        schur_f = _robust_cholesky(v_f.T @ v_f) if f.shape[0] else None
+        return _Newton(c1, c2, cx1, cx2, s1inv, s2inv, u1, tau, d1, d2, d3, chol, v_f, schur_f,
+                       r_w, r_t, r_s)
+
+    def direction(self, p: _Point, psi: np.ndarray, f: np.ndarray, r1: np.ndarray,
+                  r2: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: float) -> _Step:
+        """Newton direction for the complementarity targets ΔX_j = R_j − sym(X_j ΔS_j S_j⁻¹),
+        Δz = q − (z/l) Δl (R_j and q hold the μ-terms and Mehrotra's corrections)."""
+        d1, d2, d3, dsum = self.d1, self.d2, self.d3, self.d1 + self.d2
+        rhs_w = -self.r_w + _quad_diag(psi, r1) - _quad_diag(psi, r2) - q1 + q2
+        rhs_t = -self.r_t + q1 + q2
+        rhs_s = -self.r_s + float(np.trace(r1)) + q3
+        rhs_w = rhs_w - (d2 - d1) / dsum * rhs_t - self.u1 * rhs_s / (self.tau + d3)
+        a = scipy.linalg.solve_triangular(self.chol, rhs_w, lower=True, check_finite=False)
+        dy = np.zeros(0)
+        if self.schur_f is not None:
+            dy = scipy.linalg.cho_solve(self.schur_f, self.v_f.T @ a + f @ p.w)
+            a = a - self.v_f @ dy
+        dw = scipy.linalg.solve_triangular(self.chol, a, lower=True, trans="T",
+                                           check_finite=False)
+        dt = (rhs_t - (d2 - d1) * dw) / dsum
+        ds = (rhs_s - self.u1 @ dw) / (self.tau + d3)
+        ads = (psi * dw) @ psi.T
+        ds1 = ads + ds * np.eye(psi.shape[0])
+        dl1, dl2 = dt - dw, dt + dw
+        return _Step(
+            w=dw, t=dt, s=float(ds), s1=ds1, s2=-ads, l1=dl1, l2=dl2,
+            x1=r1 - _sym(p.x1 @ ds1 @ self.s1inv), x2=r2 + _sym(p.x2 @ ads @ self.s2inv),
+            z1=q1 - d1 * dl1, z2=q2 - d2 * dl2, z3=float(q3 - d3 * ds), y=dy,
+        )
+
+
+def solve_restricted(
+    psi: np.ndarray,
+    psi_vec: np.ndarray,
+    f: np.ndarray,
+    c: np.ndarray,
+    alpha: float,
+    beta: float,
+    gamma: float,
+    rho: float,
+    tol: float = 1e-10,
+    max_iter: int = 100,
+) -> ConicResult:
+    """Solve the restricted problem of the module doc; ``psi`` is Ψ (K × m), ``psi_vec`` ψ (m),
+    ``f`` is F (r × m, orthonormal rows), ``c`` the L1 weights (m). Pure numpy in/out."""
+    k, m = psi.shape
+    eye = np.eye(k)
+    lin = -alpha * psi_vec  # objective coefficient of ω
+    scale = 1.0 + max(float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(lin))), rho / 1e3)
+    # primal: ω = 0, t = 1, s = γ + 1 is strictly feasible; dual: interior, r_t = r_s = 0
+    s0 = gamma + 1.0
+    z0 = np.maximum(c / 2, 1e-3)
+    p = _Point(w=np.zeros(m), t=np.ones(m), s=s0, s1=(s0 - gamma) * eye, s2=beta * eye,
+               l1=np.ones(m), l2=np.ones(m), x1=eye.copy(), x2=eye.copy(), z1=z0, z2=z0.copy(),
+               z3=max(rho - k, 1.0), y=np.zeros(f.shape[0]))
+    nu = 2 * k + 2 * m + 1
+    best: tuple[float, _Point, float, float, float] | None = None
+    stalled = 0
+    it = 0
+    for it in range(1, max_iter + 1):
+        # dual residuals (stationarity in ω, t, s)
+        r_w = lin - _quad_diag(psi, p.x1 - p.x2) + p.z1 - p.z2 + f.T @ p.y
+        r_t = c - p.z1 - p.z2
+        r_s = rho - float(np.trace(p.x1)) - p.z3
+        pobj = float(c @ p.t + lin @ p.w + rho * p.s)
+        dobj = float(gamma * np.trace(p.x1) - beta * np.trace(p.x2))
+        mu = p.complementarity() / nu
+        res = max(float(np.max(np.abs(r_w))), float(np.max(np.abs(r_t))), abs(r_s)) / scale
+        merit = max(res, abs(pobj - dobj) / (1.0 + abs(pobj) + abs(dobj)))
+        if best is None or merit < best[0]:
+            best, stalled = (merit, p, dobj, res, it), 0
+        else:
+            stalled += 1
+        if merit < tol or stalled >= STALL_ITERATIONS:
+            break
+        try:
+            newton = _Newton.build(p, psi, f, r_w, r_t, r_s)
+        except np.linalg.LinAlgError:
+            break  # round-off has made the Newton system singular: keep the best iterate
+        # predictor (affine scaling), then Mehrotra's corrector aiming at σμ
+        aff = newton.direction(p, psi, f, -p.x1, -p.x2, -p.z1, -p.z2, -p.z3)
+        ap, ad = aff.lengths(p, newton)
+        sigma = float(np.clip(aff.take(p, ap, ad).complementarity() / nu / mu, 0.0, 1.0)) ** 3
+        smu = sigma * mu
+        step = newton.direction(
+            p, psi, f,
+            smu * newton.s1inv - p.x1 - _sym(aff.x1 @ aff.s1 @ newton.s1inv),
+            smu * newton.s2inv - p.x2 - _sym(aff.x2 @ aff.s2 @ newton.s2inv),
+            smu / p.l1 - p.z1 - aff.z1 * aff.l1 / p.l1,
+            smu / p.l2 - p.z2 - aff.z2 * aff.l2 / p.l2,
+            smu / p.s - p.z3 - aff.z3 * aff.s / p.s,
+        )
+        ap, ad = step.lengths(p, newton)
+        p = step.take(p, min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad))
+    merit, p, dobj, res, _ = best
+    return ConicResult(
+        w=p.w, s=float(p.s), x1=p.x1, x2=p.x2, y=p.y,
+        primal_objective=float(c @ np.abs(p.w) + lin @ p.w + rho * p.s), dual_objective=dobj,
+        dual_residual=res, iterations=it, converged=merit < 1e3 * tol,
+    )

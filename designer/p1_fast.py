@@ -1,0 +1,221 @@
+"""The fast path for P1: column generation over the candidate links with a certified optimum.
+
+P1 (designer/p1.py, paper eq. 10) in its two-small-LMI form
+
+    minimise   Σ_e c_e |ω_e| − α ψᵀω   s.t.   γI ⪯ Ψ diag(ω) Ψᵀ ⪯ βI,   E ω = 0
+
+has the Lagrange dual (X₁, X₂ ⪰ 0 of size N−D−1, y for E ω = 0)
+
+    maximise   γ tr X₁ − β tr X₂   s.t.   |g_e| ≤ c_e  for every candidate e,
+    g_e = α ψ_e + ψ_eᵀ (X₁ − X₂) ψ_e − (Eᵀ y)_e                          (reduced cost of e).
+
+Column generation: solve P1 on a subset S of the candidates (designer/conic.py, an interior-point
+method on the rank-one structure, with an elastic variable so that every S is feasible); read
+(X₁, X₂, y) off the restricted dual; compute g_e for *every* candidate; add the links with
+|g_e| ≥ c_e (violated or tight) to S; repeat. When no link is added, (ω, X₁, X₂, y) is a
+primal–dual pair of the full problem: ω is feasible (zero off S), the dual is feasible on every
+candidate, so the duality gap bounds the sub-optimality: the answer is certified optimal on the
+complete graph (or the given candidate set). Tight links are added as well as violated ones, so
+S ends up holding every link of the optimal face and the interior-point answer has the same
+(maximal) support as a solve on all candidates.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from designer.conic import ConicResult, solve_restricted
+from designer.p1 import P1Data, P1Solution, _l1
+
+SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
+FULL_SOLVE_MAX_EDGES = 300  # up to this many candidates solve on all at once
+ELASTIC_PENALTY = 1e3  # ρ: price of relaxing γ; exact once ρ > tr X₁ at the optimum
+ELASTIC_PENALTY_MAX = 1e7  # s > 0 at this price (with no link entering): P1 is infeasible
+TIGHT_TOL = 1e-6  # a link with |g_e| ≥ (1 − TIGHT_TOL) c_e joins S
+CERT_TOL = 1e-7  # certificate: relative dual infeasibility and gap below this → "optimal"
+ROW_RANK_TOL = 1e-10
+INITIAL_NEAR = 4  # the first candidate set: 4·D nearest ...
+INITIAL_FAR = 3  # ... and 2 farthest candidate neighbours of every agent
+ROUND_TOL = 1e-6  # accuracy of the intermediate master solves (enough to rank the links)
+FINAL_TOL = 1e-10  # accuracy of the last master solve
+DROP_WEIGHT = 1e-6  # a link with |ω_e| below this fraction of max|ω| ...
+DROP_SLACK = 0.1  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
+
+
+@dataclass(frozen=True)
+class Certificate:
+    """Optimality certificate of a P1 answer on all candidates of its P1Data (JSON-friendly)."""
+
+    primal_objective: float
+    dual_objective: float  # γ tr X₁ − β tr X₂: a lower bound when the dual is feasible
+    duality_gap: float  # primal − dual, relative to 1 + |primal|
+    dual_infeasibility: float  # max_e (|g_e| − c_e)₊ / (1 + max c) over every candidate
+    dual_psd_min_eig: float  # min(λ_min X₁, λ_min X₂) (≥ 0 by construction)
+    lambda_min_minus_gamma: float  # λ_min(Ψ diag ω Ψᵀ) − γ (≥ 0: feasible)
+    beta_minus_lambda_max: float  # β − λ_max(Ψ diag ω Ψᵀ) (≥ 0: feasible)
+    equilibrium_residual: float  # ‖E ω‖ / (‖E‖_F ‖ω‖)
+    elastic: float  # s of the relaxation (0: the γ bound holds unrelaxed)
+
+    @property
+    def optimal(self) -> bool:
+        return bool(
+            self.duality_gap <= CERT_TOL and self.dual_infeasibility <= CERT_TOL
+            and self.lambda_min_minus_gamma >= -CERT_TOL and self.beta_minus_lambda_max >= -CERT_TOL
+            and self.equilibrium_residual <= CERT_TOL and self.elastic <= CERT_TOL
+        )
+
+    def to_dict(self) -> dict[str, Any]:
+        return {**self.__dict__, "optimal": self.optimal}
+
+
+@dataclass(frozen=True, eq=False)
+class FastP1Solution(P1Solution):
+    """P1Solution plus the dual (X₁, X₂, y of E ω = 0 on all candidates) behind the certificate."""
+
+    x1: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    x2: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+
+
+def reduced_costs(data: P1Data, alpha: float, x1: np.ndarray, x2: np.ndarray,
+                  y: np.ndarray) -> np.ndarray:
+    """g_e = α ψ_e + ψ_eᵀ (X₁ − X₂) ψ_e − (Eᵀ y)_e for every candidate e of ``data``."""
+    psi = data.psi_matrix
+    return alpha * data.psi + np.einsum("ik,ik->k", psi, (x1 - x2) @ psi) - data.e.T @ y
+
+
+def certify(data: P1Data, alpha: float, beta: float, gamma: float, c: np.ndarray,
+            w: np.ndarray, x1: np.ndarray, x2: np.ndarray, y: np.ndarray,
+            elastic: float = 0.0) -> Certificate:
+    """Primal feasibility, dual feasibility on every candidate and the duality gap of (ω; X, y)."""
+    gram = (data.psi_matrix * w) @ data.psi_matrix.T
+    eig = np.linalg.eigvalsh(gram)
+    g = reduced_costs(data, alpha, x1, x2, y)
+    primal = float(c @ np.abs(w) - alpha * data.psi @ w)
+    dual = float(gamma * np.trace(x1) - beta * np.trace(x2))
+    e_norm = float(np.linalg.norm(data.e)) * max(float(np.linalg.norm(w)), 1e-300)
+    return Certificate(
+        primal_objective=primal,
+        dual_objective=dual,
+        duality_gap=(primal - dual) / (1.0 + abs(primal)),
+        dual_infeasibility=float(np.max(np.maximum(np.abs(g) - c, 0.0), initial=0.0))
+        / (1.0 + float(np.max(c, initial=0.0))),
+        dual_psd_min_eig=float(min(np.linalg.eigvalsh(x1)[0], np.linalg.eigvalsh(x2)[0])),
+        lambda_min_minus_gamma=float(eig[0] - gamma),
+        beta_minus_lambda_max=float(beta - eig[-1]),
+        equilibrium_residual=float(np.linalg.norm(data.e @ w)) / e_norm,
+        elastic=float(elastic),
+    )
+
+
+def initial_links(data: P1Data, near: int, far: int) -> np.ndarray:
+    """Mask of the candidates that join each agent to its ``near`` nearest and ``far`` farthest
+    candidate neighbours: optimal supports are mostly short links plus a few of the longest."""
+    ends = np.array(data.edges).reshape(-1, 2)
+    length = np.linalg.norm(data.positions[ends[:, 0]] - data.positions[ends[:, 1]], axis=1)
+    mask = np.zeros(data.m, dtype=bool)
+    for agent in range(data.n):
+        mine = np.flatnonzero((ends[:, 0] == agent) | (ends[:, 1] == agent))
+        order = mine[np.argsort(length[mine], kind="stable")]
+        mask[order[:near]] = True
+        mask[order[::-1][:far]] = True
+    return mask
+
+
+def _solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
+                  c: np.ndarray, rho: float, tol: float) -> tuple[ConicResult, np.ndarray]:
+    """P1 on the candidates in ``mask``; returns the restricted result and y for the full E."""
+    idx = np.flatnonzero(mask)
+    e_sub = data.e[:, idx]
+    u, sv, vt = np.linalg.svd(e_sub, full_matrices=False)
+    rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)))
+    res = solve_restricted(data.psi_matrix[:, idx], data.psi[idx], vt[:rank], c[idx],
+                           alpha, beta, gamma, rho, tol)
+    # F = Σ⁻¹Uᵀ E_S on the kept rows, so Fᵀy = E_Sᵀ (U Σ⁻¹ y): the multiplier of E ω = 0 itself
+    y_full = u[:, :rank] @ (res.y / sv[:rank])
+    return res, y_full
+
+
+def solve_p1_fast(
+    data: P1Data,
+    alpha: float,
+    beta: float,
+    gamma: float,
+    l1_weights: np.ndarray | None = None,
+    progress: Callable[[str], None] | None = None,
+    max_rounds: int = 40,
+    full_solve_max_edges: int = FULL_SOLVE_MAX_EDGES,
+) -> FastP1Solution:
+    """Solve P1 on all candidates of ``data`` by column generation (module doc); the answer
+    carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
+    ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round."""
+    t0 = time.perf_counter()
+    c = _l1(l1_weights, data.m)
+    if data.m <= full_solve_max_edges:
+        mask = np.ones(data.m, dtype=bool)
+    else:
+        mask = initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR)
+    rho = ELASTIC_PENALTY * max(1.0, float(np.max(c)))
+    enter = np.zeros(0, dtype=int)
+    rounds: list[dict[str, Any]] = []
+    iterations = 0
+    tol = FINAL_TOL if mask.all() else ROUND_TOL
+    dropped = np.zeros(data.m, dtype=bool)  # a link leaves S at most once (no cycling)
+    for _ in range(max_rounds):
+        tr = time.perf_counter()
+        solved = mask.copy()
+        res, y = _solve_subset(data, solved, alpha, beta, gamma, c, rho, tol)
+        iterations += res.iterations
+        g = reduced_costs(data, alpha, res.x1, res.x2, y)
+        slack = np.abs(g) - (1.0 - TIGHT_TOL) * c
+        enter = np.flatnonzero(~mask & (slack >= 0))
+        log = {"links": int(mask.sum()), "iterations": res.iterations, "tol": tol,
+               "objective": res.primal_objective, "elastic": res.s,
+               "entering": int(enter.size), "time_s": time.perf_counter() - tr}
+        rounds.append(log)
+        if progress is not None:
+            progress(f"P1 round {len(rounds)}: {log['links']} links, {log['iterations']} "
+                     f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
+                     f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
+        if enter.size == 0:
+            if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX:
+                rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
+                continue
+            if tol > FINAL_TOL:
+                tol = FINAL_TOL  # the support is found: now solve to full accuracy on it
+                continue
+            break
+        # links that carry no weight and are far from entering make room
+        w_abs = np.zeros(data.m)
+        w_abs[mask] = np.abs(res.w)
+        drop = mask & ~dropped & (w_abs <= DROP_WEIGHT * w_abs.max()) & (slack < -DROP_SLACK * c)
+        mask &= ~drop
+        dropped |= drop
+        # the most violated first, at most as many as are in S already (keeps S small)
+        limit = max(int(ENTER_FRACTION * mask.sum()), 2 * data.n)
+        mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
+    w = np.zeros(data.m)
+    w[solved] = res.w
+    cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s)
+    if res.s > CERT_TOL and enter.size == 0:
+        status = "infeasible"  # even the elastic optimum needs λ_min ≥ γ − s with s > 0
+    elif cert.optimal:
+        status = "optimal"
+    else:
+        status = "optimal_inaccurate" if res.converged else "failed"
+    return FastP1Solution(
+        weights=w,
+        objective=cert.primal_objective,
+        status=status,
+        solver=SOLVER_NAME,
+        solve_time_s=time.perf_counter() - t0,
+        info={"iterations": iterations, "rounds": len(rounds), "master_links": int(solved.sum()),
+              "certificate": cert.to_dict(), "round_log": rounds},
+        x1=res.x1, x2=res.x2, y=y,
+    )

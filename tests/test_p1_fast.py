@@ -1,0 +1,166 @@
+"""The fast P1 path (column generation + rank-one IPM) against the cvxpy references, with its
+optimality certificate recomputed here from the returned weights and duals."""
+
+import numpy as np
+import pytest
+
+from designer.formations import augmented_configuration, load_formation
+from designer.p1 import (
+    DesignError,
+    design_sparse_stress,
+    p1_data,
+    prune_mask,
+    recommended_alpha,
+    solve_p1_cvxpy,
+)
+from designer.p1_fast import solve_p1_fast
+from designer.stress import stress_matrix
+from tests.cases import assert_valid_afc_stress
+
+BETA, GAMMA = 1.0, 0.1
+REL_OBJ = 1e-6
+
+AGREEMENT_CASES = [
+    ("polygon-10", 0.5, "plain"),
+    ("polygon-10", None, "lmi"),
+    ("polygon-10", 1.5, "lmi"),
+    ("polygon-10", 5.0, "lmi"),
+    ("xiao-6", 0.8, "plain"),
+    ("zhao-7", None, "lmi"),
+    ("cube", None, "lmi"),
+    ("octahedron", None, "lmi"),
+    ("grid:3x4", None, "lmi"),
+    ("random:10:2:seed=1", None, "lmi"),
+    ("random:12:2:seed=4", None, "plain"),
+    ("random:10:3:seed=2", None, "lmi"),
+]
+
+
+def reduced_costs_independent(formation, data, alpha, x1, x2, y):
+    """g_e = α ψ_e + b_eᵀ Q (X₁−X₂) Qᵀ b_e − (Eᵀy)_e via N × N matrices and position blocks."""
+    pos = formation.positions
+    pbar = augmented_configuration(pos)
+    w_mat = data.q @ (x1 - x2) @ data.q.T  # the dual in the agents' coordinates
+    yb = y.reshape(pos.shape[0], pbar.shape[0])  # block i of y is the multiplier of (ΩP̄ᵀ)_i
+    g = []
+    for i, j in data.edges:
+        psi_e = w_mat[i, i] + w_mat[j, j] - 2 * w_mat[i, j]
+        diff = pbar[:, i] - pbar[:, j]
+        psi_norm = np.sum((data.q[i] - data.q[j]) ** 2)
+        g.append(alpha * psi_norm + psi_e - diff @ (yb[i] - yb[j]))
+    return np.array(g)
+
+
+def check_certificate(formation, data, alpha, c, sol, tol=1e-6):
+    w = sol.weights
+    omega = stress_matrix(data.n, data.edges, w)
+    pbar = augmented_configuration(formation.positions)
+    eig = np.linalg.eigvalsh(data.q.T @ omega @ data.q)
+    # primal feasibility (eq. 10b–d)
+    assert eig[0] >= GAMMA - tol
+    assert eig[-1] <= BETA + tol
+    assert np.linalg.norm(omega @ pbar.T) <= tol * max(np.linalg.norm(omega), 1.0)
+    # dual feasibility on every candidate: X ⪰ 0 and |g_e| ≤ c_e
+    assert np.linalg.eigvalsh(sol.x1)[0] >= -tol
+    assert np.linalg.eigvalsh(sol.x2)[0] >= -tol
+    g = reduced_costs_independent(formation, data, alpha, sol.x1, sol.x2, sol.y)
+    assert np.all(np.abs(g) <= c + tol * (1 + c.max())), np.max(np.abs(g) - c)
+    # zero duality gap: c'|ω| − αψ'ω = γ tr X₁ − β tr X₂
+    primal = c @ np.abs(w) - alpha * data.psi @ w
+    dual = GAMMA * np.trace(sol.x1) - BETA * np.trace(sol.x2)
+    assert primal - dual <= tol * (1 + abs(primal))
+    assert primal == pytest.approx(sol.objective, rel=1e-9, abs=1e-12)
+    # complementary slackness seen through the support: links carrying weight are tight
+    supp = prune_mask(w, 1e-4)
+    assert np.allclose(np.abs(g[supp]), c[supp], rtol=1e-4, atol=1e-6)
+    assert sol.info["certificate"]["optimal"]
+
+
+@pytest.mark.parametrize("spec, alpha, ref_path", AGREEMENT_CASES,
+                         ids=[f"{s}-a{a}-{p}" for s, a, p in AGREEMENT_CASES])
+def test_fast_matches_reference_and_is_certified(spec, alpha, ref_path):
+    formation = load_formation(spec)
+    data = p1_data(formation.positions)
+    a = recommended_alpha(data) if alpha is None else alpha
+    ref = solve_p1_cvxpy(data, a, BETA, GAMMA, ref_path)
+    fast = solve_p1_fast(data, a, BETA, GAMMA)
+    assert fast.status == "optimal"
+    assert abs(fast.objective - ref.objective) <= REL_OBJ * max(abs(ref.objective), 1e-3)
+    check_certificate(formation, data, a, np.ones(data.m), fast)
+    # same support after pruning, polishing and verification
+    d_fast = design_sparse_stress(formation, alpha=alpha, solver_path="fast")
+    d_ref = design_sparse_stress(formation, alpha=alpha, solver_path=ref_path)
+    assert_valid_afc_stress(d_fast)
+    assert sorted(d_fast.edges) == sorted(d_ref.edges)
+    assert d_fast.metrics.convergence_ratio == pytest.approx(d_ref.metrics.convergence_ratio,
+                                                             rel=1e-3)
+
+
+@pytest.mark.parametrize("spec", ["random:30:2:seed=3", "polygon:24", "random:30:3:seed=5"])
+def test_column_generation_matches_one_shot_solve(spec):
+    """With a small initial candidate subset, column generation reaches the optimum of the solve
+    on all candidates, certified on all of them."""
+    formation = load_formation(spec)
+    data = p1_data(formation.positions)
+    a = recommended_alpha(data)
+    full = solve_p1_fast(data, a, BETA, GAMMA, full_solve_max_edges=data.m)
+    lines: list[str] = []
+    cg = solve_p1_fast(data, a, BETA, GAMMA, full_solve_max_edges=10, progress=lines.append)
+    assert full.info["rounds"] == 1
+    assert cg.info["rounds"] >= 2 and len(lines) == cg.info["rounds"]
+    assert cg.info["master_links"] < data.m
+    assert cg.status == "optimal"
+    assert cg.objective == pytest.approx(full.objective, rel=REL_OBJ)
+    assert np.array_equal(prune_mask(cg.weights), prune_mask(full.weights))
+    check_certificate(formation, data, a, np.ones(data.m), cg)
+
+
+RANGE = 1.6
+
+
+def test_restricted_candidates():
+    formation = load_formation("random:14:2:seed=7")
+    pos = formation.positions
+    edges = [(i, j) for i in range(14) for j in range(i + 1, 14)
+             if np.linalg.norm(pos[i] - pos[j]) < RANGE]
+    data = p1_data(pos, edges)
+    assert data.m < 91
+    a = recommended_alpha(data)
+    ref = solve_p1_cvxpy(data, a, BETA, GAMMA, "lmi")
+    fast = solve_p1_fast(data, a, BETA, GAMMA, full_solve_max_edges=20)
+    assert fast.weights.shape == (data.m,)
+    assert fast.objective == pytest.approx(ref.objective, rel=REL_OBJ)
+    check_certificate(formation, data, a, np.ones(data.m), fast)
+    d_fast = design_sparse_stress(formation, candidates=edges, solver_path="fast")
+    d_ref = design_sparse_stress(formation, candidates=edges, solver_path="lmi")
+    assert set(d_fast.edges) <= set(edges)
+    assert sorted(d_fast.edges) == sorted(d_ref.edges)
+
+
+def test_l1_weights():
+    formation = load_formation("random:12:2:seed=2")
+    data = p1_data(formation.positions)
+    a = recommended_alpha(data)
+    c = np.random.default_rng(0).uniform(0.5, 2.0, data.m)
+    ref = solve_p1_cvxpy(data, a, BETA, GAMMA, "lmi", l1_weights=c)
+    fast = solve_p1_fast(data, a, BETA, GAMMA, l1_weights=c)
+    unweighted = solve_p1_fast(data, a, BETA, GAMMA)
+    assert fast.objective == pytest.approx(ref.objective, rel=REL_OBJ)
+    assert not np.isclose(fast.objective, unweighted.objective, rtol=1e-3)
+    check_certificate(formation, data, a, c, fast)
+    cg = solve_p1_fast(data, a, BETA, GAMMA, l1_weights=c, full_solve_max_edges=10)
+    assert cg.objective == pytest.approx(ref.objective, rel=REL_OBJ)
+    check_certificate(formation, data, a, c, cg)
+
+
+def test_infeasible_candidate_set_is_reported():
+    """A path graph carries no universally rigid stress: the fast path says infeasible, and
+    design_sparse_stress turns that into the same DesignError as the reference path."""
+    formation = load_formation("random:8:2:seed=1")
+    path = [(i, i + 1) for i in range(7)]
+    data = p1_data(formation.positions, path)
+    sol = solve_p1_fast(data, recommended_alpha(data), BETA, GAMMA)
+    assert sol.status == "infeasible"
+    for solver_path in ("fast", "lmi"):
+        with pytest.raises(DesignError, match="no valid stress exists on the allowed links"):
+            design_sparse_stress(formation, candidates=path, solver_path=solver_path)
