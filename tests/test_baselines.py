@@ -13,6 +13,7 @@ from designer.baselines.structures import (
     structure_edges,
     verify_construction,
 )
+from designer.baselines.xiao import published_xiao6_design, xiao_design
 from designer.baselines.yang import yang_design
 from designer.baselines.zhao import zhao_design
 from designer.formations import load_formation
@@ -114,3 +115,39 @@ def test_yang_reported_invalid_on_degenerate_windows(spec):
     assert not verdict.valid
     assert any("rank" in r for r in verdict.reasons)
     assert d.extra["factor_rank"] < d.formation.n - d.formation.dim - 1
+
+
+# --- Xiao et al. (2022): exact minimum-link design by branch and bound -----------------------
+
+
+def test_xiao_branch_and_bound_finds_the_generic_bound_on_xiao6():
+    """Without any incumbent the search finds and proves 10 = 2N − 2 links (the paper: Xiao's
+    stress has 10 links; P1 at α = 0.8 too)."""
+    form = load_formation("xiao-6")
+    d = xiao_design(form, use_p1_incumbent=False)
+    assert_valid_afc_stress(d)
+    assert d.n_edges == 10 == generic_bound(6, 2)
+    assert d.extra["optimal"] and d.extra["lower_bound"] == 10 and d.extra["gap"] == 0
+    # the convergence requirement of the MISDP holds: λ_{D+2}/λ_max >= gamma/beta
+    assert d.metrics.convergence_ratio >= 0.1 - 1e-6
+
+
+def test_xiao_node_limit_returns_best_found_with_gap():
+    form = load_formation("zhao-7")
+    d = xiao_design(form, node_limit=5)
+    assert_valid_afc_stress(d)
+    assert not d.extra["optimal"]
+    assert d.extra["lower_bound"] <= d.n_edges
+    assert d.extra["gap"] == d.n_edges - d.extra["lower_bound"]
+
+
+def test_published_xiao_stress_is_shown_invalid_as_printed():
+    form = load_formation("xiao-6")
+    printed = published_xiao6_design(form)
+    verdict = printed.check()
+    assert not verdict.valid and any("equilibrium" in r for r in verdict.reasons)
+    assert printed.n_edges == 10
+    assert printed.metrics.convergence_ratio == pytest.approx(0.385, abs=0.002)
+    projected = published_xiao6_design(form, project=True)
+    assert_valid_afc_stress(projected)
+    assert projected.metrics.convergence_ratio == pytest.approx(0.385, abs=0.01)
