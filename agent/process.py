@@ -40,6 +40,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import resource
 import threading
 import time
@@ -64,6 +65,11 @@ from wire.session import options_from_args as zenoh_options
 RING = 64  # samples kept per neighbour subscription between two polls
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
 LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
+# One worker per zenoh runtime pool (zenoh reads ZENOH_RUNTIME when the first session opens):
+# an agent handles ~100 small samples a second, and a single rx worker saved ≈ 20 % of an
+# agent's CPU in benchmarks/swarm_scaling.py. Set ZENOH_RUNTIME yourself to override.
+ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (worker_threads: 1), "
+                 "rx: (worker_threads: 1), tx: (worker_threads: 1), net: (worker_threads: 1))")
 
 
 @dataclass(frozen=True)
@@ -602,6 +608,7 @@ def main(config: AgentConfig) -> int:
     except ValueError as exc:
         log(name, f"error: {exc}")
         return 2
+    os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     with stop_on_signals() as stop:
         try:
             session = open_session(config.zenoh, wait_s=config.wait_router, name=name, stop=stop)
