@@ -1,0 +1,243 @@
+"""How P1 scales: the plain formulation against the fast path, measured in the same run.
+
+For N in {10, 20, 30, 50, 100, 200} (2-D) and {10, 20, 40} (3-D), random generic formations
+(``random:N:D:seed=S``) on the complete candidate graph, default α = 1/‖ψ‖∞, β = 1, γ = 0.1:
+
+- ``plain``: ``solve_p1_cvxpy(path="plain")`` (the paper's formulation: an explicit spectral
+  norm on the N × N stress matrix, through cvxpy + Clarabel), capped by ``--plain-timeout`` and
+  not started above ``--plain-max-n`` (at N = 80 it needed 11 GB; see issue 4);
+- ``fast``: ``solve_p1_fast`` (designer/p1_fast.py: column generation + rank-one IPM), followed
+  by ``finish_design`` (prune, polish, verify) on its answer.
+
+Every solve runs in its own child process, so a timeout can kill it and its peak memory is its
+own (``ru_maxrss`` from ``os.wait4``). The speed-up is plain / fast solve time of the same
+formation in the same run. Where both finish, the optima are compared (relative objective
+difference, support after pruning); everywhere the fast path's own certificate (primal
+feasibility, dual feasibility on all candidates, duality gap) is reported. The machine is
+shared: the 1-minute load average before each row is recorded.
+
+    .venv/bin/python benchmarks/designer_scaling.py [--quick] [--max-n 100] [--plain-timeout 900]
+        [--plain-max-n 50] [--threads 1]
+
+Prints a table, writes benchmarks/results/designer_scaling.json and designer_scaling.png.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+RESULTS = ROOT / "benchmarks" / "results" / "designer_scaling.json"
+SIZES_2D = (10, 20, 30, 50, 100, 200)
+SIZES_3D = (10, 20, 40)
+QUICK_MAX_N = 30
+SEED = 1
+BETA, GAMMA = 1.0, 0.1
+THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RAYON_NUM_THREADS")
+
+
+def child(path: str, spec: str, out: Path) -> None:
+    """Solve P1 for ``spec`` on ``path`` and write the answer as JSON to ``out``."""
+    from designer.formations import load_formation
+    from designer.p1 import finish_design, p1_data, recommended_alpha, solve_p1_cvxpy
+    from designer.p1_fast import solve_p1_fast
+
+    formation = load_formation(spec)
+    t0 = time.perf_counter()
+    data = p1_data(formation.positions)
+    setup = time.perf_counter() - t0
+    alpha = recommended_alpha(data)
+    t0 = time.perf_counter()
+    if path == "fast":
+        sol = solve_p1_fast(data, alpha, BETA, GAMMA,
+                            progress=lambda line: print(f"    {line}", file=sys.stderr, flush=True))
+    else:
+        sol = solve_p1_cvxpy(data, alpha, BETA, GAMMA, path)
+    solve = time.perf_counter() - t0
+    row = {"status": sol.status, "objective": sol.objective, "solve_s": solve, "setup_s": setup,
+           "weights": sol.weights.tolist(), "edges": [list(e) for e in data.edges]}
+    if path == "fast":
+        row["certificate"] = sol.info["certificate"]
+        row["rounds"] = sol.info["round_log"]
+        row["master_links"] = sol.info["master_links"]
+        t0 = time.perf_counter()
+        design = finish_design(formation, data, sol, "p1", {"alpha": alpha}, beta=BETA)
+        row["finish_s"] = time.perf_counter() - t0
+        row["design"] = {"n_edges": design.metrics.n_edges,
+                         "null_residual": design.metrics.null_residual,
+                         "convergence_ratio": design.metrics.convergence_ratio,
+                         "valid": design.check().valid}
+    out.write_text(json.dumps(row))
+
+
+def run_child(path: str, spec: str, timeout: float, threads: int) -> dict:
+    """One solve in a child process (BLAS limited to ``threads``): its JSON answer plus wall
+    time and peak memory."""
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "row.json"
+        proc = subprocess.Popen(
+            [sys.executable, __file__, "--child", path, spec, str(out)], cwd=ROOT,
+            start_new_session=True,
+            env={**os.environ, **{v: str(threads) for v in THREAD_VARS}},
+        )
+        t0 = time.perf_counter()
+        rusage = None
+        while rusage is None:
+            pid, status, usage = os.wait4(proc.pid, os.WNOHANG)
+            if pid:
+                rusage, code = usage, os.waitstatus_to_exitcode(status)
+            elif time.perf_counter() - t0 > timeout:
+                os.killpg(proc.pid, signal.SIGKILL)
+                _, status, rusage = os.wait4(proc.pid, 0)
+                code = "timeout"
+            else:
+                time.sleep(0.05)
+        proc.returncode = code if isinstance(code, int) else -9  # reaped here, not by Popen
+        row = json.loads(out.read_text()) if code == 0 and out.exists() else {}
+    row.update(wall_s=time.perf_counter() - t0, peak_mib=rusage.ru_maxrss / 1024.0,
+               exit=code)
+    if code != 0:
+        row["status"] = "timeout" if code == "timeout" else f"failed (exit {code})"
+    return row
+
+
+def compare(fast: dict, plain: dict) -> dict:
+    """Objective and support agreement of two raw P1 answers on the same candidates."""
+    from designer.p1 import prune_mask
+
+    wf, wp = np.array(fast["weights"]), np.array(plain["weights"])
+    mf, mp = prune_mask(wf), prune_mask(wp)
+    differ = mf != mp
+    rel = lambda w: np.abs(w) / np.abs(w).max()  # noqa: E731 - a one-line helper
+    return {
+        "objective_rel_diff": abs(fast["objective"] - plain["objective"])
+        / max(abs(plain["objective"]), 1e-12),
+        "same_support": bool(not differ.any()),
+        "support_fast": int(mf.sum()),
+        "support_plain": int(mp.sum()),
+        # links kept by one answer only: their largest relative weight in either answer
+        "differing_links": int(differ.sum()),
+        "differing_max_rel_weight_plain": float(rel(wp)[differ].max(initial=0.0)),
+        "differing_max_rel_weight_fast": float(rel(wf)[differ].max(initial=0.0)),
+    }
+
+
+def load_1min() -> float:
+    return float(Path("/proc/loadavg").read_text().split()[0])
+
+
+def main(config: argparse.Namespace) -> list[dict]:
+    max_n = min(config.max_n, QUICK_MAX_N) if config.quick else config.max_n
+    cases = [(n, 2) for n in SIZES_2D if n <= max_n] + [(n, 3) for n in SIZES_3D if n <= max_n]
+    rows = []
+    for n, dim in cases:
+        spec = f"random:{n}:{dim}:seed={SEED}"
+        load = load_1min()
+        print(f"{spec}: fast ...", file=sys.stderr, flush=True)
+        fast = run_child("fast", spec, config.fast_timeout, config.threads)
+        if n <= config.plain_max_n:
+            print(f"{spec}: plain ...", file=sys.stderr, flush=True)
+            plain = run_child("plain", spec, config.plain_timeout, config.threads)
+        else:
+            plain = {"status": f"not run (N > --plain-max-n {config.plain_max_n})"}
+        row = {"n": n, "dim": dim, "formation": spec, "candidates": n * (n - 1) // 2,
+               "load_1min": load,
+               "fast": {k: v for k, v in fast.items() if k not in ("weights", "edges")},
+               "plain": {k: v for k, v in plain.items() if k not in ("weights", "edges")}}
+        if fast.get("status") == "optimal" and plain.get("status") in ("optimal",
+                                                                      "optimal_inaccurate"):
+            row["agreement"] = compare(fast, plain)
+            row["speedup"] = plain["solve_s"] / fast["solve_s"]
+        rows.append(row)
+        print_row(row)
+    return rows
+
+
+HEADER = (f"{'formation':>20} {'M':>6} {'plain s':>9} {'MiB':>6} {'fast s':>8} {'MiB':>6} "
+          f"{'speed-up':>9} {'rel obj':>8} {'support':>11} "
+          f"{'fast certificate (gap, dual inf)':>34}")
+
+
+def print_row(row: dict) -> None:
+    f, p, a = row["fast"], row["plain"], row.get("agreement")
+    plain_s = f"{p['solve_s']:.2f}" if "solve_s" in p else p["status"].split(" ")[0]
+    plain_mib = f"{p['peak_mib']:.0f}" if "peak_mib" in p else "-"
+    fast_s = f"{f['solve_s']:.2f}" if "solve_s" in f else f["status"]
+    speed = f"{row['speedup']:.1f}x" if "speedup" in row else "-"
+    rel = f"{a['objective_rel_diff']:.1e}" if a else "-"
+    supp = (f"{a['support_fast']}={a['support_plain']}" if a and a["same_support"]
+            else f"{a['support_fast']}/{a['support_plain']}" if a else "-")
+    cert = f.get("certificate", {})
+    cert_s = (f"{cert['duality_gap']:.1e}, {cert['dual_infeasibility']:.1e} "
+              f"{'optimal' if cert['optimal'] else 'NOT certified'}") if cert else "-"
+    print(f"{row['formation']:>20} {row['candidates']:>6} {plain_s:>9} {plain_mib:>6} "
+          f"{fast_s:>8} {f.get('peak_mib', 0):>6.0f} {speed:>9} {rel:>8} {supp:>11} {cert_s:>34}",
+          flush=True)
+
+
+def plot(rows: list[dict], path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.4, 4.4))
+    for dim, marker in ((2, "o"), (3, "s")):
+        sel = [r for r in rows if r["dim"] == dim]
+        for key, colour in (("plain", "tab:red"), ("fast", "tab:blue")):
+            pts = [(r["n"], r[key]["solve_s"]) for r in sel if "solve_s" in r[key]]
+            if pts:
+                ax.loglog(*zip(*pts, strict=True), marker=marker, color=colour,
+                          linestyle="-" if dim == 2 else "--", label=f"{key}, {dim}-D")
+    ax.set_xlabel("agents N (complete candidate graph, N(N-1)/2 links)")
+    ax.set_ylabel("P1 solve time [s]")
+    ax.set_title("P1: plain formulation vs fast path (same run)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+    return path
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    p.add_argument("--quick", action="store_true", help=f"only N <= {QUICK_MAX_N}")
+    p.add_argument("--max-n", type=int, default=max(SIZES_2D), help="largest N to run")
+    p.add_argument("--plain-max-n", type=int, default=50,
+                   help="do not start the plain formulation above this N (default 50)")
+    p.add_argument("--plain-timeout", type=float, default=900.0,
+                   help="kill a plain solve after this many seconds (default 900)")
+    p.add_argument("--fast-timeout", type=float, default=1800.0,
+                   help="kill a fast solve after this many seconds (default 1800)")
+    p.add_argument("--threads", type=int, default=1,
+                   help="BLAS/OpenMP threads per solve (default 1: the machine is shared, and "
+                   "multi-threaded BLAS on small matrices under load is slower)")
+    p.add_argument("--out", type=Path, default=RESULTS, help="JSON output (PNG next to it)")
+    p.add_argument("--child", nargs=3, metavar=("PATH", "SPEC", "OUT"), help=argparse.SUPPRESS)
+    return p.parse_args(argv)
+
+
+if __name__ == "__main__":
+    args = parse_args()
+    if args.child:
+        child(args.child[0], args.child[1], Path(args.child[2]))
+        sys.exit(0)
+    print(HEADER, flush=True)
+    result = main(args)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps({"beta": BETA, "gamma": GAMMA, "seed": SEED,
+                                    "cpu_count": os.cpu_count(), "threads": args.threads,
+                                    "rows": result}, indent=1))
+    print(f"wrote {args.out} and {plot(result, args.out.with_suffix('.png'))}")
