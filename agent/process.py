@@ -45,7 +45,7 @@ import resource
 import threading
 import time
 from collections import Counter
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -220,7 +220,7 @@ class Agent:
             return None
         if w.maneuver is not None:
             try:
-                Maneuver.from_dict(w.maneuver)
+                check_maneuver(w.maneuver, w.dim)
             except ValueError as exc:
                 self.drops["schema"] += 1
                 log(self.name, f"weights epoch {w.epoch}: bad maneuver ({exc}); ignored")
@@ -581,18 +581,32 @@ class Agent:
         }
 
 
+def check_maneuver(data: dict[str, Any], dim: int) -> Maneuver:
+    """A maneuver dict that `Maneuver.from_dict` accepts, of the swarm's dimension."""
+    man = Maneuver.from_dict(data)
+    if man.dim != dim:
+        raise ValueError(f"the maneuver is {man.dim}-D but the swarm is {dim}-D")
+    return man
+
+
 def weights_from_file(path: Path, maneuver_file: Path | None = None) -> Weights:
     """Epoch 0 from a StressDesign JSON (``rigidswarm design --out``), optionally with a
-    Maneuver JSON for the leaders."""
+    Maneuver JSON for the leaders; validated as if it had arrived on the wire."""
     try:
-        design = json.loads(Path(path).read_text())
-        man = json.loads(Path(maneuver_file).read_text()) if maneuver_file else None
-        if man is not None:
-            Maneuver.from_dict(man)
-        return Weights.from_design_dict(design, epoch=0, maneuver=man)
+        w = Weights.from_design_dict(json.loads(Path(path).read_text()), epoch=0)
+        w = Weights.decode(w.encode())
     except (OSError, ValueError, KeyError, TypeError, IndexError) as exc:
-        raise ValueError(f"weights file {path}: not a stress design JSON ({exc}); write one "
-                         "with `rigidswarm design FORMATION --out FILE`") from None
+        raise ValueError(f"weights file {path}: not a usable stress design JSON ({exc}); write "
+                         "one with `rigidswarm design FORMATION --out FILE`") from None
+    if maneuver_file is None:
+        return w
+    try:
+        man = json.loads(Path(maneuver_file).read_text())
+        check_maneuver(man, w.dim)
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"maneuver file {maneuver_file}: {exc}; write Maneuver.to_dict() as "
+                         "JSON") from None
+    return replace(w, maneuver=man)
 
 
 def main(config: AgentConfig) -> int:
