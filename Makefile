@@ -13,7 +13,8 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 demo: $(STAMP)
-	$(BIN)/rigidswarm design polygon-10 --out runs/demo/design.json --plot runs/demo/design.png
+	$(BIN)/rigidswarm run examples/demo.toml --out runs/demo
+	@echo "replay: $(BIN)/rerun runs/demo/run.rrd"
 
 test: $(STAMP)
 	$(BIN)/ruff check .

@@ -104,25 +104,19 @@ class Progress:
             sys.stderr.flush()
 
 
-def _link_stats_from_reports(out: Path, n: int) -> dict[tuple[int, int], Any]:
-    """Per-link sent/received/dropped from the agents' exit reports (both directions)."""
-    from orchestrator.summary import LinkStats
-
-    links: dict[tuple[int, int], LinkStats] = {}
+def _counts_from_reports(out: Path, n: int) -> dict[tuple[int, int], tuple[int, int, int]]:
+    """(receiver, sender) → (expected, received, dropped) from the agents' exit reports."""
+    counts: dict[tuple[int, int], tuple[int, int, int]] = {}
     for i in range(n):
         path = out / "agents" / f"agent-{i}.json"
-        if not path.exists():
-            continue
         try:
             rep = json.loads(path.read_text())
         except (OSError, ValueError):
             continue
         for j, got in rep.get("received", {}).items():
-            s = links.setdefault((min(i, int(j)), max(i, int(j))), LinkStats())
-            s.received += int(got)
-            s.dropped += int(rep.get("dropped", {}).get(j, 0))
-            s.sent += int(rep.get("expected", {}).get(j, 0))
-    return links
+            counts[(i, int(j))] = (int(rep.get("expected", {}).get(j, 0)), int(got),
+                                   int(rep.get("dropped", {}).get(j, 0)))
+    return counts
 
 
 def main(cfg: RunConfig) -> int:
@@ -188,7 +182,7 @@ def main(cfg: RunConfig) -> int:
 
         injector = FaultInjector(
             publish=fault_pub.put, kill=kill, restart=restart,
-            note=lambda kind, text, level: monitor.event(kind, text, level),
+            note=lambda kind, text, level, t: monitor.event(kind, text, level, t),
             on_link_fault=monitor.on_fault, seed=r.seed,
         )
         schedule = FaultSchedule(list(sc.faults))
@@ -198,13 +192,18 @@ def main(cfg: RunConfig) -> int:
         for i in range(n):
             group.spawn(f"agent-{i}", _agent_argv(cfg, endpoint, i, sc.initial_positions[i],
                                                   steps + spare))
+        t_spawn = time.monotonic()
         wall_cap = cfg.start_timeout + 3.0 * r.wall_seconds + 30.0
         try:
             while not stop.is_set():
                 tap.poll()
-                if monitor.next_step > 0:  # the agents are flying (and hear faults)
-                    for f in schedule.due(monitor.t):
-                        injector.apply(f, monitor.t)
+                flying = len(monitor.moving) == n or time.monotonic() - t_spawn > 30.0
+                if flying and monitor.next_step > 0:  # every agent flies (and hears faults)
+                    # Faults run on the agents' clock (the newest step heard), not on the
+                    # frames recorded so far, which can lag behind on a busy machine.
+                    t_agents = max(monitor.max_step, 0) * r.dt
+                    for f in schedule.due(t_agents):
+                        injector.apply(f, t_agents)
                 if monitor.rejoined:
                     monitor.rejoined.clear()
                     injector.replay()
@@ -248,9 +247,8 @@ def main(cfg: RunConfig) -> int:
             history.exits[name] = codes[-1] if len(codes) == 1 else codes
             if name.startswith("agent") and codes[-1] not in (0, None):
                 monitor.event("exit", f"{name} exited with {codes[-1]}", "WARN")
+        monitor.link_counts.update(_counts_from_reports(out, n))
         monitor.finish_links()
-        from_reports = _link_stats_from_reports(out, n)
-        history.links.update(from_reports)
         tap.close()
         fault_pub.undeclare()
     summary_path = write_summary(history, out)

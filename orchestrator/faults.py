@@ -54,12 +54,13 @@ class FaultSchedule:
 @dataclass
 class FaultInjector:
     """Applies faults: ``publish(bytes)`` puts on the faults key, ``kill(name)`` and
-    ``restart(name)`` act on processes; ``note(kind, text)`` records what happened."""
+    ``restart(name)`` act on processes; ``note(kind, text, level, t)`` records what happened
+    at simulated time t."""
 
     publish: Callable[[bytes], None]
     kill: Callable[[str], Any]
     restart: Callable[[str], Any]
-    note: Callable[[str, str, str], None]
+    note: Callable[[str, str, str, float], None]
     on_link_fault: Callable[[str, tuple[tuple[int, int], ...]], None]
     seed: int = 0
     seq: int = 0
@@ -76,11 +77,11 @@ class FaultInjector:
             name = process_name(f.target)
             result = (self.kill if f.kind == "kill" else self.restart)(name)
             self.note("fault", f"t = {f.t:g}: {f.describe()}" +
-                      ("" if result is not False else " (not running: nothing to do)"), "WARN")
+                      ("" if result is not False else " (not running: nothing to do)"), "WARN", t)
             return
         self.seq += 1
         msg = fault_message(f, self.seed, self.seq)
         self.sent.append(msg.encode())
         self.publish(self.sent[-1])
         self.on_link_fault(msg.action, msg.links)
-        self.note("fault", f"t = {f.t:g}: {f.describe()}", "WARN")
+        self.note("fault", f"t = {f.t:g}: {f.describe()}", "WARN", t)

@@ -55,11 +55,14 @@ class Monitor:
     latest: dict[int, np.ndarray] = field(default_factory=dict)
     pending: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
     health: dict[int, Any] = field(default_factory=dict)
+    # (receiver, sender) → (expected, received, dropped): the newest counts of each direction
+    link_counts: dict[Edge, tuple[int, int, int]] = field(default_factory=dict)
     next_step: int = 0
     max_step: int = -1
     last_error: float = float("nan")
     bad: int = 0
     last_step: int | None = None  # no frames after this step (the end of the run)
+    moving: set[int] = field(default_factory=set)  # agents that have taken a step
     gone: set[int] = field(default_factory=set)
     rejoined: list[int] = field(default_factory=list)  # agents back after a death (drained)
     closing: bool = False  # the run is over: tokens that vanish now are exits, not deaths
@@ -121,12 +124,16 @@ class Monitor:
     def on_position(self, p: Any) -> None:
         z = np.asarray(p.position, dtype=float)
         self.latest[p.id] = z
+        if p.step >= 1:
+            self.moving.add(p.id)
         if p.step >= self.next_step:
             self.pending.setdefault(p.step, {})[p.id] = z
         self.max_step = max(self.max_step, p.step)
 
     def on_health(self, h: Any) -> None:
         self.health[h.id] = h
+        for lk in h.links:
+            self.link_counts[(h.id, lk.neighbour)] = (lk.expected, lk.received, lk.dropped)
 
     def on_alive(self, i: int, up: bool) -> None:
         if up and i not in self.alive:
@@ -207,14 +214,15 @@ class Monitor:
         return out
 
     def finish_links(self) -> None:
-        """Per-link counts from the last health report of each agent."""
+        """Per-link counts (both directions summed) from the newest counts of each direction:
+        health reports during the run (so links of earlier epochs are kept), overridden by the
+        agents' exit reports when given."""
         links: dict[Edge, LinkStats] = {}
-        for i, h in self.health.items():
-            for lk in h.links:
-                s = links.setdefault((min(i, lk.neighbour), max(i, lk.neighbour)), LinkStats())
-                s.sent += lk.expected
-                s.received += lk.received
-                s.dropped += lk.dropped
+        for (i, j), (sent, received, dropped) in sorted(self.link_counts.items()):
+            s = links.setdefault((min(i, j), max(i, j)), LinkStats())
+            s.sent += sent
+            s.received += received
+            s.dropped += dropped
         self.history.links = links
 
 

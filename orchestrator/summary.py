@@ -176,7 +176,8 @@ def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
 
 
 def plot_epochs(h: RunHistory, path: Path) -> Path:
-    """The graph of each epoch side by side (sign of ω by colour, |ω| by width)."""
+    """The graph of each epoch side by side (sign of ω by colour, |ω| by width; links the
+    epoch dropped dashed grey, agents it lost crossed)."""
     from designer.plot import _pyplot, draw_graph
 
     plt = _pyplot()
@@ -186,9 +187,12 @@ def plot_epochs(h: RunHistory, path: Path) -> Path:
         removed = ", ".join(f"{i}-{j}" for i, j in rec.removed_links)
         draw_graph(ax, design, title=f"epoch {rec.epoch} (t = {rec.t:.1f} s): {rec.n_edges} "
                    f"edges, rate {rec.rate:.3f}" + (f"\nremoved {removed}" if removed else ""))
+        pos = design.formation.positions
+        for i, j in rec.removed_links:  # links this epoch dropped: dashed grey
+            ax.plot([pos[i, 0], pos[j, 0]], [pos[i, 1], pos[j, 1]], color="grey", ls="--",
+                    lw=1.2, zorder=0)
         gone = [i for i in range(design.formation.n) if i not in rec.agents]
         if gone:
-            pos = design.formation.positions
             ax.scatter(pos[gone, 0], pos[gone, 1], marker="x", s=160, c="black", zorder=4)
     if not h.designs:
         axes[0][0].axis("off")

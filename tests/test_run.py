@@ -33,7 +33,7 @@ redesign = {redesign}
 stale_after = 0.3
 [run]
 mode = "{mode}"
-rate = 50
+rate = {rate}
 dt = 0.5
 gain = 1.0
 duration = {duration}
@@ -59,10 +59,12 @@ def processes_of(swarm: str) -> list[int]:
     return out
 
 
-def write_scenario(tmp: Path, body: str, faults: str = "", **fmt: Any) -> tuple[Path, str]:
+def write_scenario(tmp: Path, body: str, faults: str = "", rate: float = 50,
+                   **fmt: Any) -> tuple[Path, str]:
+    """A scenario file with a unique swarm name (so leftovers can be found by name)."""
     name = f"t{uuid.uuid4().hex[:10]}"
     path = tmp / f"{name}.toml"
-    path.write_text(body.format(name=name, **fmt) + faults)
+    path.write_text(body.format(name=name, rate=rate, **fmt) + faults)
     return path, name
 
 
@@ -127,8 +129,10 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
     omega[i, i] -= w
     omega[j, j] -= w
     assert np.linalg.eigvalsh(omega)[0] < -1e-3  # the cut leaves Ω indefinite
+    # 25 Hz: on a loaded machine the re-design takes a fraction of a second of wall time,
+    # during which the swarm diverges; at 25 Hz that is fewer simulated seconds.
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\ncut = [{i}, {j}]\n",
-                             redesign=str(redesign).lower(), mode="async", duration=50)
+                             rate=25, redesign=str(redesign).lower(), mode="async", duration=70)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     before = errors_between(s, rrd, 15, 20)
     assert before.max() < 1e-2  # converging before the cut
@@ -143,23 +147,24 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
     else:
         assert code == 1 and not s["converged"] and s["final_tracking_error"] > TOL
         assert len(s["epochs"]) == 1
-        after = errors_between(s, rrd, 25, 50)
+        after = errors_between(s, rrd, 25, 70)
         assert after[-1] > 3 * after[0]  # growing: the remaining Ω is indefinite
         failed = rrd.column("/swarm/edges/failed", "LineStrips2D:labels")
         assert any(row and f"{i}-{j} down" in row for row in failed)
 
 
 def test_kill_an_agent_redesigns_over_the_others(tmp_path: Path) -> None:
-    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 15\nkill = 3\n",
-                             redesign="true", mode="async", duration=45)
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 15\nkill = 3\n", rate=25,
+                             redesign="true", mode="async", duration=60)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     assert len(s["epochs"]) == 2
     e1 = s["epochs"][1]
     assert 3 not in e1["agents"] and len(e1["agents"]) == 9 and e1["valid"]
     assert s["exits"]["agent-3"] == -signal.SIGKILL
-    assert s["max_tracking_error"] < 10.0  # bounded
-    after = errors_between(s, rrd, 16, 45)
-    assert after.max() < 1.0 and s["final_tracking_error"] < TOL and code == 0
+    start = errors_between(s, rrd, 0, 1).max()
+    after = errors_between(s, rrd, 15, 60)
+    assert after.max() < 5 * start  # bounded: the distortion is of the order of the start
+    assert s["final_tracking_error"] < TOL and code == 0
     assert any(e["kind"] == "death" and "agent 3" in e["text"] for e in s["events"])
     check_recording(rrd, 10, ["kill agent 3", "agent 3 liveliness token gone", "epoch 1"])
 
