@@ -17,6 +17,11 @@ mode 0600.
 Then start the router with `python -m wire.router --trust DIR` and give each process its own
 file through the environment: RIGIDSWARM_CREDENTIALS=DIR/members/agent-3.cred (never on the
 command line, where `ps` would show the password).
+
+With --tls it also makes a private CA and certificates (router, and one per member with the
+member's name as common name) in DIR/tls for mutual TLS, which encrypts as well:
+  python -m wire.router --zenoh-config DIR/tls/router.json5 --listen tls/0.0.0.0:7447
+  rigidswarm agent ... --zenoh-config DIR/tls/members/agent-3.json5 --connect tls/HOST:7447
 """
 
 
@@ -29,6 +34,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--router-path", default=None, metavar="DIR",
                    help="where the router will see the folder (e.g. /trust in a container); "
                    "default: --out itself")
+    p.add_argument("--tls", action="store_true",
+                   help="also make a CA and certificates for mutual TLS (needs openssl)")
+    p.add_argument("--router-name", action="append", default=[], metavar="NAME",
+                   help="with --tls: an address or host name of the router (repeatable; "
+                   "default 127.0.0.1, localhost, router)")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -48,9 +58,17 @@ def run(args: argparse.Namespace) -> int:
     try:
         check_swarm(swarm)
         trust = write_swarm_trust(args.out, swarm, n, router_root=args.router_path)
+        if args.tls:
+            from wire.tls import ROUTER_NAMES, write_swarm_tls
+
+            tls = write_swarm_tls(args.out, swarm, n, args.router_name or ROUTER_NAMES,
+                                  seen_from=args.router_path)
     except (KeySpaceError, TrustError) as exc:
         raise UserError(str(exc)) from None
     print(f"trust folder {trust.root}: swarm {swarm!r}, {len(member_users(n))} members")
+    if args.tls:
+        print(f"  tls:    python -m wire.router --zenoh-config {tls.router_config_file} "
+              "--listen tls/0.0.0.0:7447")
     print(f"  router: python -m wire.router --trust {args.router_path or trust.root}")
     print(f"  member: RIGIDSWARM_CREDENTIALS={trust.member_file('agent-0')} rigidswarm agent ...")
     return 0

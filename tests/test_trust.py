@@ -8,6 +8,7 @@ import os
 import stat
 import time
 from pathlib import Path
+from typing import Any
 
 import pytest
 from conftest import Processes, start_router
@@ -106,8 +107,14 @@ def test_trust_folder_has_one_secret_per_member_readable_by_owner_only(tmp_path:
 # --- a real router and real members ---------------------------------------------------------
 
 
-def _member(procs: Processes, name: str, cred: Path | None, *args: str):
-    env = {ENV_CREDENTIALS: str(cred) if cred else "", ENV_USER: "", ENV_PASSWORD: ""}
+def _pw_env(cred: Path | None) -> dict[str, str]:
+    """A member's environment for password login (no file: no credentials at all)."""
+    return {ENV_CREDENTIALS: str(cred) if cred else "", ENV_USER: "", ENV_PASSWORD: "",
+            "RS_MEMBER_ZENOH_CONFIG": ""}
+
+
+def _member(procs: Processes, name: str, cred: Path | dict | None, *args: str):
+    env = cred if isinstance(cred, dict) else _pw_env(cred)
     return procs.spawn("tests.zenoh_member", *args, name=name, env=env)
 
 
@@ -126,11 +133,15 @@ def _wait_ready(procs: Processes, names: list[str], timeout: float = 15.0) -> No
     raise AssertionError(f"listeners not ready: {[procs.log(n) for n in names]}")
 
 
-def _fly_members(procs: Processes, trust: SwarmTrust, endpoint: str, tmp_path: Path) -> dict:
-    """Two member listeners; legitimate publishers, a forger and two rogues publish at once."""
-    wrong = tmp_path / "wrong.cred"
-    wrong.write_text(f"{agent_user(1)}:not-the-password\n")
-    m = trust.member_file
+def _fly_members(procs: Processes, trust: SwarmTrust, endpoint: str, tmp_path: Path,
+                 member: Any = None, wrong: Any = None) -> dict:
+    """Two member listeners; legitimate publishers, a forger and two rogues publish at once.
+    ``member(user)``: how a member logs in (default: its password file); ``wrong``: the
+    second rogue's false login (default: agent 1 with a wrong password)."""
+    if wrong is None:
+        wrong = tmp_path / "wrong.cred"
+        wrong.write_text(f"{agent_user(1)}:not-the-password\n")
+    m = member or trust.member_file
     listeners = {
         "recorder": _member(procs, "recorder", m(RECORDER), "listen", endpoint, "4.5",
                             keys.everything(SWARM)),
@@ -197,6 +208,36 @@ def test_without_access_control_a_member_can_forge(procs: Processes, tmp_path: P
     assert recorder[f"{keys.pos(SWARM, 1)} forged"] == COUNT
     assert recorder[f"{keys.weights(SWARM)} forged"] == COUNT
     assert not any("rogue" in k for k in recorder)
+
+
+def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Processes,
+                                                                      tmp_path: Path) -> None:
+    from conftest import free_port
+
+    from wire.tls import write_swarm_tls
+
+    tls = write_swarm_tls(tmp_path / "trust", SWARM, N)
+    other = write_swarm_tls(tmp_path / "other", SWARM, N)  # a foreign CA, same member names
+    endpoint = f"tls/127.0.0.1:{free_port()}"
+    router = procs.spawn("wire.router", "--listen", endpoint, "--zenoh-config",
+                         str(tls.router_config_file), name="router")
+    deadline = time.monotonic() + 15
+    while "router ready" not in procs.log("router", "out"):
+        assert router.poll() is None and time.monotonic() < deadline, procs.log("router")
+        time.sleep(0.05)
+
+    def cert(user: str, lab=tls) -> dict[str, str]:
+        return {**_pw_env(None), "RS_MEMBER_ZENOH_CONFIG": str(lab.member_config_file(user))}
+
+    trust = SwarmTrust(tmp_path / "trust", SWARM, N)  # only for the member names
+    run = _fly_members(procs, trust, endpoint, tmp_path, member=cert,
+                       wrong=cert(agent_user(1), other))
+    for rogue in ("rogue", "wrongpw"):
+        assert run["codes"][rogue] == 3 and run[rogue]["opened"] is False, run[rogue]
+    legit = {f"{keys.pos(SWARM, 1)} legit-1": COUNT, f"{keys.pos(SWARM, 2)} legit-2": COUNT,
+             f"{keys.weights(SWARM)} legit-w": COUNT}
+    assert run["recorder"]["counts"] == legit
+    assert run["agent0"]["counts"] == legit
 
 
 def test_a_client_without_credentials_is_told_nothing_listens_when_nothing_does() -> None:

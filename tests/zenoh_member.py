@@ -1,7 +1,8 @@
 """A bare Zenoh client process for the trust tests: ``python -m tests.zenoh_member ROLE ...``.
 
-Credentials come from the environment only (``RIGIDSWARM_CREDENTIALS`` = a file), as in the
-real processes. Prints one JSON line on stdout and exits:
+Credentials come from the environment only (``RIGIDSWARM_CREDENTIALS`` = a file, or a Zenoh
+config file with a TLS client certificate in ``RS_MEMBER_ZENOH_CONFIG``), as in the real
+processes. Prints one JSON line on stdout and exits:
 
 - ``listen ENDPOINT SECONDS KEY...``: subscribe to each KEY, count samples per (key, payload),
   print ``{"opened": true, "counts": {"<key> <payload>": n}}``;
@@ -18,9 +19,11 @@ from `wire.trust.diagnose_open_failure`) and exits 3.
 from __future__ import annotations
 
 import json
+import os
 import sys
 import time
 from collections import Counter
+from pathlib import Path
 
 from wire.session import SessionError, ZenohOptions, open_session
 from wire.trust import diagnose_open_failure, load_credentials
@@ -44,7 +47,9 @@ def _hostile(swarm: str, victim: int, seq: int) -> list[tuple[str, bytes]]:
 def main(argv: list[str]) -> int:
     role, endpoint = argv[0], argv[1]
     creds = load_credentials()
-    opts = ZenohOptions(mode="client", connect=(endpoint,), credentials=creds)
+    config = os.environ.get("RS_MEMBER_ZENOH_CONFIG") or None
+    opts = ZenohOptions(mode="client", connect=(endpoint,), credentials=creds,
+                        config_file=None if config is None else Path(config))
     try:
         session = open_session(opts, wait_s=1.0, name=f"member-{role}")
     except SessionError:

@@ -163,8 +163,12 @@ def _rule(rule_id: str, messages: Sequence[str], flow: str, keys: Sequence[str])
             "key_exprs": list(keys)}
 
 
-def swarm_access_control(swarm: str, n_agents: int) -> dict[str, Any]:
+def swarm_access_control(swarm: str, n_agents: int,
+                         subject: str = "usernames") -> dict[str, Any]:
     """The router's ``access_control`` section for a swarm (default deny; see the module table).
+
+    Members are matched by their login (``subject="usernames"``) or, with mutual TLS, by the
+    common name of their certificate (``"cert_common_names"``, see `wire.tls`).
 
     Zenoh checks each message at the router against the rules of the connection's user name:
     *ingress* is what a client sends, *egress* what the router forwards to it. A subscriber needs
@@ -209,7 +213,9 @@ def swarm_access_control(swarm: str, n_agents: int) -> dict[str, Any]:
               [keys.alive(swarm, ORCHESTRATOR)]),
         _rule("recorder-token", ["liveliness_token"], "ingress", [keys.alive(swarm, RECORDER)]),
     ]
-    subjects = [{"id": u, "usernames": [u]} for u in member_users(n_agents)]
+    if subject not in ("usernames", "cert_common_names"):
+        raise TrustError(f"subject {subject!r}: use 'usernames' or 'cert_common_names'")
+    subjects = [{"id": u, subject: [u]} for u in member_users(n_agents)]
     agents = [agent_user(i) for i in range(n_agents)]
     agent_rules = ["hear-interest", "watch-alive", "see-alive", "agent-read", "agent-recv",
                    "agent-ask", "agent-answer"]
@@ -325,10 +331,10 @@ def read_swarm_trust(root: str | os.PathLike[str]) -> SwarmTrust:
 
 
 def _tcp_address(endpoint: str) -> tuple[str, int] | None:
-    m = re.match(r"^tcp/(\[[^\]]+\]|[^:]+):(\d+)", endpoint)
+    m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:]+):(\d+)", endpoint)
     if not m:
         return None
-    return m.group(1).strip("[]"), int(m.group(2))
+    return m.group(1).strip("[]"), int(m.group(2))  # tls/ runs over TCP too
 
 
 def diagnose_open_failure(endpoints: Sequence[str], credentials: Credentials | None,
