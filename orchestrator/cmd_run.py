@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -29,6 +30,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None,
                    help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--attach", nargs="?", const="", default=None, metavar="ENDPOINT",
+                   help="join a running router (default $RIGIDSWARM_CONNECT) whose designer and "
+                   "agents run elsewhere (e.g. docker compose): spawn nothing, host no router, "
+                   "inject link faults, record; kill/restart faults are skipped")
 
 
 @dataclass(frozen=True)
@@ -45,6 +50,7 @@ class RunConfig:
     host: str = "127.0.0.1"
     wrap: Any = None
     on_tick: Any = None
+    attach: str | None = None  # join this router; the designer and agents run elsewhere
 
 
 def run(args: argparse.Namespace) -> int:
@@ -52,7 +58,12 @@ def run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else scenario.record.out
-    return main(RunConfig(scenario, Path(out), args.port, not args.no_progress))
+    attach = args.attach
+    if attach == "":
+        from wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
+
+        attach = os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0].strip()
+    return main(RunConfig(scenario, Path(out), args.port, not args.no_progress, attach=attach))
 
 
 def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> list[str]:
@@ -124,7 +135,7 @@ def main(cfg: RunConfig) -> int:
     swarm converged, 1 when it did not, 130 when interrupted."""
     from orchestrator.errors import UserError
     from orchestrator.faults import FaultInjector, FaultSchedule, process_name
-    from orchestrator.launch import ProcessGroup, free_port, router_session
+    from orchestrator.launch import ProcessGroup, client_session, free_port, router_session
     from orchestrator.monitor import Monitor, SwarmTap, wait_for
     from orchestrator.recorder import RunRecorder
     from orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
@@ -141,12 +152,16 @@ def main(cfg: RunConfig) -> int:
         old.unlink()
     endpoint = f"tcp/{cfg.host}:{cfg.port or free_port()}"
     history = RunHistory(dt=r.dt, duration=r.duration)
+    if sc.maneuver_points:
+        history.maneuver = (sc.maneuver_points[0]["t"], sc.maneuver_points[-1]["t"])
     steps = r.steps
     progress = Progress(r.duration, cfg.progress)
     t_wall = time.monotonic()
     code = 0
     rec_path = out / "run.rrd"
-    with stop_on_signals() as stop, router_session(endpoint) as session, \
+    hosted = cfg.attach is None
+    with stop_on_signals() as stop, \
+            (router_session(endpoint) if hosted else client_session(cfg.attach)) as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
             RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) as rec:
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
@@ -156,7 +171,8 @@ def main(cfg: RunConfig) -> int:
         fault_pub = session.declare_publisher(keys.faults(sc.swarm))
         monitor.event("start", f"scenario {sc.name}: {sc.formation.name}, N = {n}, "
                       f"{r.mode} at {r.rate:g} Hz, dt = {r.dt:g}, gain = {r.gain:g}", t=0.0)
-        group.spawn("designer", _designer_argv(cfg, endpoint))
+        if hosted:
+            group.spawn("designer", _designer_argv(cfg, endpoint))
         if not wait_for(lambda: monitor.weights is not None, tap, cfg.start_timeout, stop) and \
                 not stop.is_set():
             # The designer publishes epoch 0 once; ask for it in case it came before us.
@@ -167,6 +183,8 @@ def main(cfg: RunConfig) -> int:
                                f"{cfg.start_timeout:g} s; see {out / 'logs' / 'designer.log'}")
 
         def restart(name: str) -> bool:
+            if not hosted:
+                return False
             if name == "designer":
                 epoch = monitor.weights.epoch + 1 if monitor.weights is not None else 0
                 group.spawn(name, _designer_argv(cfg, endpoint, epoch))
@@ -189,7 +207,7 @@ def main(cfg: RunConfig) -> int:
         # Agents get a few seconds of spare steps: the orchestrator ends the run at ``steps``
         # (designer first, then a ctl stop), so no agent finishes while the others still fly.
         spare = math.ceil(3.0 * r.rate)
-        for i in range(n):
+        for i in range(n if hosted else 0):
             group.spawn(f"agent-{i}", _agent_argv(cfg, endpoint, i, sc.initial_positions[i],
                                                   steps + spare))
         t_spawn = time.monotonic()

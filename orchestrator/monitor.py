@@ -76,8 +76,14 @@ class Monitor:
         """Simulated time of the newest complete frame."""
         return max(self.next_step - 1, 0) * self.dt
 
+    @property
+    def t_agents(self) -> float:
+        """Simulated time of the newest step heard from any agent (frames can lag behind)."""
+        return max(self.max_step, 0) * self.dt
+
     def event(self, kind: str, text: str, level: str = "INFO", t: float | None = None) -> None:
-        t = self.t if t is None else t
+        """Record an event at ``t`` (default: the agents' clock)."""
+        t = self.t_agents if t is None else t
         step = round(t / self.dt)
         self.history.events.append(Event(t, step, kind, text))
         if self.recorder is not None:
@@ -101,8 +107,9 @@ class Monitor:
                                   w.method or "p1", normalise=False)
         m = sub.metrics
         rate = m.follower_lambda_min if m.follower_lambda_min is not None else m.lambda_d2
+        t, step = self.t_agents, max(self.max_step, 0)
         rec = EpochRecord(
-            epoch=w.epoch, t=self.t, step=self.next_step, agents=agents, n_edges=m.n_edges,
+            epoch=w.epoch, t=t, step=step, agents=agents, n_edges=m.n_edges,
             n_positive=m.n_positive, n_negative=m.n_negative, rate=float(rate),
             convergence_ratio=float(m.convergence_ratio), valid=bool(sub.check().valid),
             removed_links=tuple(sorted(old - new)) if self.weights is not None else (),
@@ -115,11 +122,10 @@ class Monitor:
                 f"{rate:.4f}, {len(agents)} agents")
         if rec.removed_links:
             text += ", removed " + " ".join(f"{i}-{j}" for i, j in rec.removed_links)
-        self.history.events.append(Event(self.t, self.next_step, "epoch", text))
+        self.history.events.append(Event(t, step, "epoch", text))
         if self.recorder is not None:
             self.recorder.set_leaders(w.leaders)
-            self.recorder.log_epoch(self.next_step, self.t, w.epoch, m.n_edges, rate,
-                                    f"[epoch] {text}")
+            self.recorder.log_epoch(step, t, w.epoch, m.n_edges, rate, f"[epoch] {text}")
 
     def on_position(self, p: Any) -> None:
         z = np.asarray(p.position, dtype=float)

@@ -73,6 +73,7 @@ class RunHistory:
     links: dict[tuple[int, int], LinkStats] = field(default_factory=dict)
     exits: dict[str, int | None] = field(default_factory=dict)
     interrupted: bool = False
+    maneuver: tuple[float, float] | None = None  # (start, end) of the leaders' maneuver
 
     def add_error(self, step: int, t: float, error: float) -> None:
         self.steps.append(int(step))
@@ -153,6 +154,8 @@ def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
         ax.semilogy(h.times, np.maximum(h.errors, 1e-16), color="#1f77b4", lw=1.4,
                     label="tracking error δ")
     ax.axhline(h.tol, color="grey", ls=":", lw=1, label=f"tolerance {h.tol:g}")
+    if h.maneuver is not None:
+        ax.axvspan(*h.maneuver, color="#ff7f0e", alpha=0.12, label="leaders' maneuver")
     seen = set()
     for e in h.events:
         if e.kind not in EVENT_COLOURS:

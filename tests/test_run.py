@@ -114,10 +114,13 @@ def test_converges_with_30_percent_loss_on_every_link(tmp_path: Path) -> None:
     check_recording(rrd, 10, ["loss p = 0.3 on every link", "[epoch] epoch 0"])
 
 
-@pytest.mark.parametrize("redesign", [False, True], ids=["without-redesign", "with-redesign"])
-def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
+@pytest.mark.parametrize(("redesign", "silent"), [(False, False), (True, False), (True, True)],
+                         ids=["without-redesign", "with-redesign", "silent-loss-detected"])
+def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) -> None:
     """Cutting a positively stressed link of polygon-10 leaves an indefinite Ω: without
-    re-design the error grows and stays above 1e-3; with re-design it re-converges."""
+    re-design the error grows and stays above 1e-3; with re-design it re-converges. ``silent``:
+    the link loses every sample (loss p = 1) and nobody reports a cut; the designer finds it
+    from both ends' health reports (stale for longer than stale_after)."""
     from designer.formations import load_formation
     from designer.p1 import design_sparse_stress
 
@@ -131,12 +134,17 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
     assert np.linalg.eigvalsh(omega)[0] < -1e-3  # the cut leaves Ω indefinite
     # 25 Hz: on a loaded machine the re-design takes a fraction of a second of wall time,
     # during which the swarm diverges; at 25 Hz that is fewer simulated seconds.
-    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\ncut = [{i}, {j}]\n",
-                             rate=25, redesign=str(redesign).lower(), mode="async", duration=70)
+    fault = f"loss = {{link = [{i}, {j}], p = 1.0}}" if silent else f"cut = [{i}, {j}]"
+    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\n{fault}\n", rate=25,
+                             redesign=str(redesign).lower(), mode="async",
+                             duration=110 if silent else 70)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     before = errors_between(s, rrd, 15, 20)
     assert before.max() < 1e-2  # converging before the cut
-    check_recording(rrd, 10, [f"cut link {i}-{j}"])
+    check_recording(rrd, 10, [f"link {i}-{j}"])
+    designer_log = (tmp_path / "run" / "logs" / "designer.log").read_text()
+    if silent:
+        assert f"link {i}-{j} dead (stale on both ends" in designer_log, designer_log
     if redesign:
         assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
         assert len(s["epochs"]) == 2
@@ -147,8 +155,9 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool) -> None:
     else:
         assert code == 1 and not s["converged"] and s["final_tracking_error"] > TOL
         assert len(s["epochs"]) == 1
-        after = errors_between(s, rrd, 25, 70)
+        after = errors_between(s, rrd, 25, 70)  # (not silent: duration 70)
         assert after[-1] > 3 * after[0]  # growing: the remaining Ω is indefinite
+        assert "re-design disabled" in designer_log
         failed = rrd.column("/swarm/edges/failed", "LineStrips2D:labels")
         assert any(row and f"{i}-{j} down" in row for row in failed)
 
