@@ -20,6 +20,9 @@ test: $(STAMP)
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
+paper: $(STAMP)
+	$(BIN)/rigidswarm paper --out runs/paper
+
 lint: $(STAMP)
 	$(BIN)/ruff check .
 

@@ -15,7 +15,8 @@ from orchestrator.errors import UserError
 
 COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust",
             "orchestrator.cmd_agent", "orchestrator.cmd_simulate", "orchestrator.cmd_run",
-            "orchestrator.cmd_compose", "orchestrator.cmd_netns")
+            "orchestrator.cmd_compose", "orchestrator.cmd_netns", "orchestrator.cmd_compare",
+            "orchestrator.cmd_tradeoff", "orchestrator.cmd_paper")
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -1,0 +1,180 @@
+"""The sparsity/convergence trade-off of P1 that the paper discusses (Section III-D, Fig. 2–3):
+a sweep of α (and of γ at fixed β, which bounds the condition number λ_max/λ_{D+2} ≤ β/γ) with
+the Pareto front of (links, λ_{D+2}/λ_max).
+
+α below 1/‖ψ‖∞ (eq. 11) keeps the L1 cone's minimum, so P1 is sparse; above it the convergence
+term −αψᵀω dominates and the design densifies toward the complete graph with all nonzero
+eigenvalues equal. The edge count is not monotone in α on every formation, so only the sweep
+tells a user which α to pick: `pareto_front` keeps the designs that no other design beats in
+both fewer links and a higher λ_{D+2}/λ_max; the recommended α = 1/‖ψ‖∞ is marked.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+
+import numpy as np
+
+from designer.formations import Formation
+from designer.p1 import (
+    DEFAULT_BETA,
+    DEFAULT_GAMMA,
+    DesignError,
+    design_sparse_stress,
+    p1_data,
+    recommended_alpha,
+)
+
+DEFAULT_GAMMAS = (0.02, 0.05, 0.1, 0.2, 0.4)
+
+
+@dataclass(frozen=True)
+class TradeoffPoint:
+    sweep: str  # "alpha" or "gamma"
+    alpha: float
+    beta: float
+    gamma: float
+    n_edges: int | None
+    convergence_ratio: float | None
+    max_degree: int | None
+    valid: bool
+    error: str | None = None
+
+
+@dataclass(frozen=True)
+class Tradeoff:
+    formation: str
+    alpha_recommended: float
+    points: tuple[TradeoffPoint, ...]
+    pareto: tuple[int, ...]  # indices into points, by increasing edge count
+    recommended: int  # index of the α = 1/‖ψ‖∞, γ = default point
+
+    def to_dict(self) -> dict:
+        return {"formation": self.formation, "alpha_recommended": self.alpha_recommended,
+                "points": [asdict(p) for p in self.points], "pareto": list(self.pareto),
+                "recommended": self.recommended}
+
+
+def default_alphas(alpha_rec: float, count: int = 13) -> list[float]:
+    """``count`` (odd) log-spaced values from α*/10 to 10 α*; the middle one is α* = 1/‖ψ‖∞."""
+    half = count // 2
+    return [alpha_rec * 10.0 ** (k / half) for k in range(-half, half + 1)]
+
+
+def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
+    """Valid points not dominated in (fewer links, higher λ_{D+2}/λ_max), by increasing links."""
+    ok = [k for k, p in enumerate(points) if p.valid]
+    def dominates(j: int, k: int) -> bool:
+        a, b = points[j], points[k]
+        return ((a.n_edges <= b.n_edges and a.convergence_ratio >= b.convergence_ratio + 1e-9)
+                or (a.n_edges < b.n_edges and a.convergence_ratio >= b.convergence_ratio - 1e-9))
+
+    front = [k for k in ok if not any(dominates(j, k) for j in ok)]
+    seen, out = set(), []
+    for k in sorted(front, key=lambda k: (points[k].n_edges, -points[k].convergence_ratio)):
+        key = (points[k].n_edges, round(points[k].convergence_ratio, 9))
+        if key not in seen:
+            seen.add(key)
+            out.append(k)
+    return out
+
+
+def _point(formation: Formation, sweep: str, alpha: float, beta: float, gamma: float
+           ) -> TradeoffPoint:
+    try:
+        d = design_sparse_stress(formation, alpha=alpha, beta=beta, gamma=gamma)
+    except DesignError as exc:
+        return TradeoffPoint(sweep, alpha, beta, gamma, None, None, None, False, str(exc))
+    m = d.metrics
+    return TradeoffPoint(sweep, alpha, beta, gamma, m.n_edges, m.convergence_ratio,
+                         m.max_degree, d.check().valid)
+
+
+def sweep(
+    formation: Formation,
+    alphas: Sequence[float] | None = None,
+    gammas: Sequence[float] | None = DEFAULT_GAMMAS,
+    beta: float = DEFAULT_BETA,
+    gamma: float = DEFAULT_GAMMA,
+) -> Tradeoff:
+    """P1 over ``alphas`` at (β, γ), and over ``gammas`` at α = 1/‖ψ‖∞ and β."""
+    a_rec = recommended_alpha(p1_data(formation.positions))
+    alist = default_alphas(a_rec) if alphas is None else sorted({float(a) for a in alphas})
+    points = [_point(formation, "alpha", a, beta, gamma) for a in alist]
+    rec = next((k for k, a in enumerate(alist) if abs(a - a_rec) <= 1e-12 * a_rec), None)
+    if rec is None:
+        points.append(_point(formation, "alpha", a_rec, beta, gamma))
+        rec = len(points) - 1
+    points += [_point(formation, "gamma", a_rec, beta, g) for g in (gammas or ()) if g != gamma]
+    return Tradeoff(formation.name, a_rec, tuple(points), tuple(pareto_front(points)), rec)
+
+
+def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
+    """Left: links vs λ_{D+2}/λ_max with the Pareto front and α* marked. Right: both vs α."""
+    from designer.plot import _pyplot
+
+    plt = _pyplot()
+    fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.3))
+    pa = [p for p in t.points if p.valid and p.sweep == "alpha"]
+    pg = [p for p in t.points if p.valid and p.sweep == "gamma"]
+    sc = ax.scatter([p.n_edges for p in pa], [p.convergence_ratio for p in pa],
+                    c=np.log10([p.alpha for p in pa]), cmap="viridis", label="α sweep", zorder=3)
+    fig.colorbar(sc, ax=ax, label="log10 α")
+    ax.scatter([p.n_edges for p in pg], [p.convergence_ratio for p in pg], marker="s",
+               facecolors="none", edgecolors="k", label="γ sweep at α*", zorder=3)
+    for p in pg:
+        ax.annotate(f"γ={p.gamma:g}", (p.n_edges, p.convergence_ratio), fontsize=7,
+                    xytext=(4, -8), textcoords="offset points")
+    front = [t.points[k] for k in t.pareto]
+    ax.step([p.n_edges for p in front], [p.convergence_ratio for p in front], where="post",
+            color="grey", linestyle="--", label="Pareto front")
+    r = t.points[t.recommended]
+    if r.valid:
+        ax.scatter([r.n_edges], [r.convergence_ratio], marker="*", s=260, color="red",
+                   label=f"recommended α* = 1/‖ψ‖∞ = {t.alpha_recommended:.3g}", zorder=4)
+    ax.set_xlabel("links")
+    ax.set_ylabel("λ$_{D+2}$/λ$_{max}$")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=7, loc="lower right")
+    ax.set_title(f"{t.formation}: sparsity vs convergence", fontsize=10)
+    ax2.semilogx([p.alpha for p in pa], [p.n_edges for p in pa], "o-", color="C0")
+    ax2.set_xlabel("α")
+    ax2.set_ylabel("links", color="C0")
+    ax2.axvline(t.alpha_recommended, color="red", linestyle=":", label="α*")
+    ax3 = ax2.twinx()
+    ax3.semilogx([p.alpha for p in pa], [p.convergence_ratio for p in pa], "s-", color="C1")
+    ax3.set_ylabel("λ$_{D+2}$/λ$_{max}$", color="C1")
+    ax2.set_title("links and rate against α (β, γ fixed)", fontsize=10)
+    ax2.legend(fontsize=7, loc="upper left")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+def write_tradeoff(t: Tradeoff, out_dir: str | Path) -> list[Path]:
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    (out / "tradeoff.json").write_text(json.dumps(t.to_dict(), indent=1))
+    return [out / "tradeoff.json", plot_tradeoff(t, out / "tradeoff.png")]
+
+
+def format_tradeoff(t: Tradeoff) -> str:
+    lines = [f"{'sweep':6} {'alpha':>9} {'gamma':>6} {'links':>5} {'ratio':>7} {'maxdeg':>6}  "
+             "note"]
+    front = set(t.pareto)
+    for k, p in enumerate(t.points):
+        if p.error:
+            lines.append(f"{p.sweep:6} {p.alpha:9.4g} {p.gamma:6.3g}     —       —      —  "
+                         f"error: {p.error}")
+            continue
+        note = ", ".join(n for n, on in (("Pareto", k in front), ("recommended α*",
+                                          k == t.recommended), ("INVALID", not p.valid)) if on)
+        lines.append(f"{p.sweep:6} {p.alpha:9.4g} {p.gamma:6.3g} {p.n_edges:5d} "
+                     f"{p.convergence_ratio:7.4f} {p.max_degree:6d}  {note}")
+    return "\n".join(lines)

@@ -1,0 +1,105 @@
+"""``rigidswarm compare``: every applicable stress-design method on one formation."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "compare"
+HELP = "compare P1 with the baselines (Lin, Zhao, Yang, Xiao) on a formation"
+DESCRIPTION = """\
+Run every applicable stress-design method on FORMATION and print one table: method, edges,
+lambda_{D+2}/lambda_max, lambda_min(Omega_ff) with the formation's leaders, max degree, null
+residual, solve time, valid. Every design goes through the same check (PSD, rank N-D-1,
+Omega [P' 1] = 0, Omega_ff > 0); an invalid one is shown as such with its reasons.
+Writes DIR/compare.json, graphs.png, eigenvalues.png and tracking.png (delta(t), log scale,
+from the reference simulator with the agents' Euler scheme).
+
+Methods: p1 | p1:ALPHA | reweighted | restricted | lin[:STRUCTURE] | zhao[:STRUCTURE] | yang |
+         xiao | xiao-published     (STRUCTURE: wheel chords connelly-xiao6 zhao-7 henneberg)
+Default: yang lin zhao [xiao if N <= 7] [xiao-published on xiao-6] p1 (each --alpha) reweighted
+         [restricted if --max-range/--forbid/--require].
+Exit status 0 if every row is valid, 1 otherwise.
+"""
+
+
+def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
+    from orchestrator.cli import UserError
+
+    if not text:
+        return ()
+    out = []
+    for part in text.split(","):
+        try:
+            i, j = (int(v) for v in part.strip().split("-"))
+        except ValueError:
+            raise UserError(f"{flag} {text!r}: give links as I-J pairs, e.g. 0-5,2-7") from None
+        out.append((i, j))
+    return tuple(out)
+
+
+def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
+    from orchestrator.cli import UserError
+
+    if not text:
+        return ()
+    try:
+        return tuple(float(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise UserError(f"{flag} {text!r}: give comma-separated numbers, e.g. 0.5,1.5,5") from None
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name")
+    p.add_argument("--methods", default=None,
+                   help="comma-separated methods (see above); default: every applicable one")
+    p.add_argument("--alpha", default=None,
+                   help="comma-separated alpha values for P1 rows (default: 1/||psi||_inf)")
+    p.add_argument("--leaders", default=None, help="comma-separated leader indices (override)")
+    p.add_argument("--max-range", type=float, default=None,
+                   help="restricted design: longest allowed link")
+    p.add_argument("--forbid", default=None,
+                   help="restricted design: forbidden links, e.g. 0-1,4-5")
+    p.add_argument("--require", default=None, help="restricted design: required links, e.g. 0-5")
+    p.add_argument("--xiao-time-limit", type=float, default=30.0,
+                   help="seconds for the exact Xiao branch and bound (default 30)")
+    p.add_argument("--steps", type=int, default=4000, help="simulation steps (default 4000)")
+    p.add_argument("--dt", type=float, default=0.05, help="simulation step in s (default 0.05)")
+    p.add_argument("--gain", type=float, default=1.0, help="control gain (default 1)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the initial positions")
+    p.add_argument("--out", type=Path, default=Path("runs/compare"),
+                   help="output directory (default runs/compare/FORMATION)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from designer.compare import (
+        Restrictions,
+        SimulationSettings,
+        compare,
+        format_table,
+        write_outputs,
+    )
+    from designer.formations import load_formation
+    from orchestrator.cli import UserError
+    from orchestrator.cmd_design import parse_leaders
+
+    formation = load_formation(args.formation, parse_leaders(args.leaders))
+    if args.steps < 0 or not args.dt > 0 or not args.gain > 0:
+        raise UserError("--steps must be >= 0, --dt and --gain > 0")
+    if args.dt * args.gain >= 2.0:
+        raise UserError(f"--dt {args.dt:g} x --gain {args.gain:g} >= 2: the Euler scheme is "
+                        "unstable for lambda_max = 1; lower --dt")
+    restrictions = Restrictions(args.max_range, parse_links(args.forbid, "--forbid"),
+                                parse_links(args.require, "--require"))
+    methods = [m for m in args.methods.split(",") if m.strip()] if args.methods else None
+    sim = SimulationSettings(steps=args.steps, dt=args.dt, gain=args.gain, seed=args.seed,
+                             record_every=max(1, args.steps // 1000))
+    comp = compare(formation, methods, parse_floats(args.alpha, "--alpha"), restrictions,
+                   args.xiao_time_limit, sim if args.steps > 0 else None)
+    print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}"
+          + (f", leaders {list(formation.leaders)}" if formation.leaders else ", leaderless"))
+    print(format_table(comp))
+    out = args.out / formation.name if args.out == Path("runs/compare") else args.out
+    for path in write_outputs(comp, out):
+        print(f"wrote {path}")
+    return 0 if all(r.valid for r in comp.rows) else 1

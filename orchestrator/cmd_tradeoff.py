@@ -1,0 +1,46 @@
+"""``rigidswarm tradeoff``: sweep P1's alpha (and gamma) and plot links against convergence."""
+
+from __future__ import annotations
+
+import argparse
+from pathlib import Path
+
+NAME = "tradeoff"
+HELP = "sweep alpha and gamma of P1: Pareto front of links vs lambda_{D+2}/lambda_max"
+DESCRIPTION = """\
+Solve P1 on FORMATION for a sweep of alpha (default: 13 log-spaced values from alpha*/10 to
+10 alpha*, alpha* = 1/||psi||_inf the recommended value) at fixed beta, gamma, and for a sweep
+of gamma (which caps lambda_max/lambda_{D+2} at beta/gamma) at alpha*. Prints one line per
+design, marks the Pareto front (no other design has fewer links and a higher
+lambda_{D+2}/lambda_max) and the recommended alpha*, and writes DIR/tradeoff.json and
+DIR/tradeoff.png. The edge count is not monotone in alpha: the sweep is what tells you which
+alpha to use.
+"""
+
+
+def add_arguments(p: argparse.ArgumentParser) -> None:
+    p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name")
+    p.add_argument("--alphas", default=None, help="comma-separated alpha values")
+    p.add_argument("--gammas", default="0.02,0.05,0.1,0.2,0.4",
+                   help="comma-separated gamma values swept at alpha* ('' for none)")
+    p.add_argument("--beta", type=float, default=1.0, help="bound on ||Omega||_2 (default 1)")
+    p.add_argument("--gamma", type=float, default=0.1, help="gamma of the alpha sweep (0.1)")
+    p.add_argument("--out", type=Path, default=Path("runs/tradeoff"),
+                   help="output directory (default runs/tradeoff/FORMATION)")
+
+
+def run(args: argparse.Namespace) -> int:
+    from designer.formations import load_formation
+    from designer.tradeoff import format_tradeoff, sweep, write_tradeoff
+    from orchestrator.cmd_compare import parse_floats
+
+    formation = load_formation(args.formation)
+    alphas = parse_floats(args.alphas, "--alphas") or None
+    t = sweep(formation, alphas, parse_floats(args.gammas, "--gammas"), args.beta, args.gamma)
+    print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}, "
+          f"recommended alpha* = 1/||psi||_inf = {t.alpha_recommended:.4g}")
+    print(format_tradeoff(t))
+    out = args.out / formation.name if args.out == Path("runs/tradeoff") else args.out
+    for path in write_tradeoff(t, out):
+        print(f"wrote {path}")
+    return 0 if any(p.valid for p in t.points) else 1
