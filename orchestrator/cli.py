@@ -39,19 +39,29 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
-def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+def _user_error_types() -> tuple[type[BaseException], ...]:
+    """Errors that mean "your input is wrong": imported only when something failed, so that a
+    light command (``rigidswarm agent``) does not load scipy/cvxpy for its error handling."""
+    from agent.maneuver import ManeuverError
     from designer.formations import FormationError
     from designer.p1 import DesignError
+    from wire.trust import TrustError
 
+    return (UserError, FormationError, DesignError, ManeuverError, TrustError)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
-    except (UserError, FormationError, DesignError) as exc:
-        print(f"rigidswarm {args.command}: error: {exc}", file=sys.stderr)
-        return 2
     except KeyboardInterrupt:
         print(f"rigidswarm {args.command}: interrupted", file=sys.stderr)
         return 130
+    except Exception as exc:
+        if not isinstance(exc, _user_error_types()):
+            raise
+        print(f"rigidswarm {args.command}: error: {exc}", file=sys.stderr)
+        return 2
 
 
 if __name__ == "__main__":
