@@ -85,7 +85,7 @@ def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0) -> list[
     sc = cfg.scenario
     return [sys.executable, "-m", "orchestrator.cli", "designer", "--scenario",
             str(Path(sc.source).resolve()), "--swarm", sc.swarm, "--connect", endpoint,
-            "--first-epoch", str(first_epoch)]
+            "--first-epoch", str(first_epoch), "--parent-pid", str(os.getpid())]
 
 
 class Progress:
@@ -173,6 +173,8 @@ def main(cfg: RunConfig) -> int:
                       f"{r.mode} at {r.rate:g} Hz, dt = {r.dt:g}, gain = {r.gain:g}", t=0.0)
         if hosted:
             group.spawn("designer", _designer_argv(cfg, endpoint))
+        else:  # the designer may have published epoch 0 before we subscribed
+            tap.query_weights()
         if not wait_for(lambda: monitor.weights is not None, tap, cfg.start_timeout, stop) and \
                 not stop.is_set():
             # The designer publishes epoch 0 once; ask for it in case it came before us.

@@ -7,8 +7,10 @@ Services (all from the project's image, built from the top-level ``Dockerfile``)
   with a trust folder it also requires member logins and applies the swarm's access control;
 - ``designer``: ``rigidswarm designer --scenario ...``;
 - ``orchestrator``: ``rigidswarm run ... --attach``: does not spawn or host anything, connects to
-  the router, applies the fault schedule and records the run into the ``runs`` volume;
-- ``agent-<i>`` for i = 0 … N−1: ``rigidswarm agent --swarm S --id i ...``.
+  the router, applies the fault schedule and records the run into the ``runs`` volume; healthy
+  once it records;
+- ``agent-<i>`` for i = 0 … N−1: ``rigidswarm agent --swarm S --id i ...``, started once the
+  orchestrator is healthy (so the recording starts at step 0), stopped by its ``stop``.
 
 Every client finds the router through ``RIGIDSWARM_CONNECT`` (``tcp/router:PORT``) and starts
 once the router is healthy. With a trust folder each member reads its own password from a
@@ -101,8 +103,7 @@ def designer_argv(scenario: Scenario, opts: ComposeOptions) -> list[str]:
 
 def orchestrator_argv(scenario: Scenario, opts: ComposeOptions) -> list[str]:
     out = PurePosixPath(RUNS_MOUNT) / scenario.name
-    return ["rigidswarm", "run", _scenario_in_container(opts), "--out", str(out), "--attach",
-            *_lease(opts)]
+    return ["rigidswarm", "run", _scenario_in_container(opts), "--out", str(out), "--attach"]
 
 
 def router_argv(opts: ComposeOptions) -> list[str]:
@@ -153,11 +154,19 @@ def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
     orch = base(orchestrator_argv(scenario, opts), trust.ORCHESTRATOR)
     orch["volumes"] = [scenario_volume, f"{opts.runs_dir}:{RUNS_MOUNT}"]
     orch["depends_on"][DESIGNER] = {"condition": "service_started"}
+    # healthy once it records (its run.rrd is newer than the container's init process): the
+    # agents start then, so the recording and the fault schedule see them from step 0
+    rrd = PurePosixPath(RUNS_MOUNT) / scenario.name / "run.rrd"
+    orch["healthcheck"] = {
+        "test": ["CMD", "python", "-c", "import os, sys; sys.exit(not os.path.exists(f := "
+                 f"'{rrd}') or os.stat(f).st_mtime < os.stat('/proc/1').st_mtime)"],
+        "interval": "1s", "timeout": "2s", "retries": 60, "start_period": "5s"}
     services[ORCHESTRATOR] = orch
 
     for i in range(n):
         agent = base(agent_argv(scenario, i, opts), trust.agent_user(i))
         agent["volumes"] = [f"{opts.runs_dir}:{RUNS_MOUNT}"]
+        agent["depends_on"][ORCHESTRATOR] = {"condition": "service_healthy"}
         services[agent_service(i)] = agent
 
     spec: dict[str, Any] = {"name": f"rigidswarm-{scenario.swarm}".lower(), "services": services}

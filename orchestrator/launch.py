@@ -186,6 +186,18 @@ def router_session(endpoint: str) -> Iterator[Any]:
         yield session
 
 
+@contextlib.contextmanager
+def client_session(endpoint: str, wait_s: float = 30.0) -> Iterator[Any]:
+    """A client session to a router run elsewhere (``rigidswarm run --attach``); credentials
+    from the environment (`wire.trust.load_credentials`)."""
+    from wire.session import ZenohOptions, open_session
+    from wire.trust import load_credentials
+
+    opts = ZenohOptions(mode="client", connect=(endpoint,), credentials=load_credentials())
+    with open_session(opts, wait_s=wait_s, name="orchestrator") as session:
+        yield session
+
+
 def wait_until(predicate: Any, timeout: float, interval: float = 0.05) -> bool:
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
