@@ -111,8 +111,12 @@ class Restrictions:
 
 
 def run_method(formation: Formation, spec: MethodSpec, restrictions: Restrictions = Restrictions(),
-               xiao_time_limit_s: float = DEFAULT_XIAO_TIME_LIMIT_S) -> StressDesign:
-    """One method on ``formation``; raises DesignError when it cannot produce a design."""
+               xiao_time_limit_s: float = DEFAULT_XIAO_TIME_LIMIT_S,
+               graph: tuple[tuple[int, int], ...] | None = None) -> StressDesign:
+    """One method on ``formation``; raises DesignError when it cannot produce a design.
+    ``graph``: the user's graph for the given-graph methods (lin, zhao) unless they name a
+    structure."""
+    edges = graph if spec.arg is None else None
     from designer.baselines.lin import lin_design
     from designer.baselines.xiao import published_xiao6_design, xiao_design
     from designer.baselines.yang import yang_design
@@ -127,8 +131,8 @@ def run_method(formation: Formation, spec: MethodSpec, restrictions: Restriction
         "reweighted": lambda: reweighted_l1(formation),
         "restricted": lambda: design_restricted(
             formation, restrictions.max_range, restrictions.forbidden, restrictions.required),
-        "lin": lambda: lin_design(formation, structure=spec.arg),
-        "zhao": lambda: zhao_design(formation, structure=spec.arg),
+        "lin": lambda: lin_design(formation, edges=edges, structure=spec.arg),
+        "zhao": lambda: zhao_design(formation, edges=edges, structure=spec.arg),
         "yang": lambda: yang_design(formation),
         "xiao": lambda: xiao_design(formation, time_limit_s=xiao_time_limit_s),
         "xiao-published": lambda: published_xiao6_design(formation),
@@ -233,6 +237,7 @@ def compare(
     xiao_time_limit_s: float = DEFAULT_XIAO_TIME_LIMIT_S,
     simulation: SimulationSettings | None = DEFAULT_SIMULATION,
     progress: Callable[[str], None] | None = None,
+    graph: tuple[tuple[int, int], ...] | None = None,
 ) -> Comparison:
     """Run ``methods`` (default: `default_methods`) and simulate δ(t) for every design."""
     specs = ([m if isinstance(m, MethodSpec) else parse_method(m) for m in methods]
@@ -242,7 +247,7 @@ def compare(
     rows = []
     for spec in specs:
         row = evaluate(formation, spec, restrictions=restrictions,
-                       xiao_time_limit_s=xiao_time_limit_s)
+                       xiao_time_limit_s=xiao_time_limit_s, graph=graph)
         if progress:
             progress(f"{row.label}: " + (row.error or f"{row.design.n_edges} edges, "
                                          f"{'valid' if row.valid else 'INVALID'}"))

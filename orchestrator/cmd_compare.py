@@ -16,7 +16,8 @@ Writes DIR/compare.json, graphs.png, eigenvalues.png and tracking.png (delta(t),
 from the reference simulator with the agents' Euler scheme).
 
 Methods: p1 | p1:ALPHA | reweighted | restricted | lin[:STRUCTURE] | zhao[:STRUCTURE] | yang |
-         xiao | xiao-published     (STRUCTURE: wheel chords connelly-xiao6 zhao-7 henneberg)
+         xiao | xiao-published     (STRUCTURE: wheel chords connelly-xiao6 zhao-7 henneberg;
+         without one, lin and zhao use --graph, else the paper's structure for the formation)
 Default: yang lin zhao [xiao if N <= 7] [xiao-published on xiao-6] p1 (each --alpha) reweighted
          [restricted if --max-range/--forbid/--require].
 Exit status 0 if every row is valid, 1 otherwise.
@@ -56,6 +57,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alpha", default=None,
                    help="comma-separated alpha values for P1 rows (default: 1/||psi||_inf)")
     p.add_argument("--leaders", default=None, help="comma-separated leader indices (override)")
+    p.add_argument("--graph", default=None,
+                   help="your graph for lin and zhao (unless they name a STRUCTURE), e.g. "
+                   "0-1,1-2,2-0,...")
     p.add_argument("--max-range", type=float, default=None,
                    help="restricted design: longest allowed link")
     p.add_argument("--forbid", default=None,
@@ -95,7 +99,8 @@ def run(args: argparse.Namespace) -> int:
     sim = SimulationSettings(steps=args.steps, dt=args.dt, gain=args.gain, seed=args.seed,
                              record_every=max(1, args.steps // 1000))
     comp = compare(formation, methods, parse_floats(args.alpha, "--alpha"), restrictions,
-                   args.xiao_time_limit, sim if args.steps > 0 else None)
+                   args.xiao_time_limit, sim if args.steps > 0 else None,
+                   graph=parse_links(args.graph, "--graph") or None)
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}"
           + (f", leaders {list(formation.leaders)}" if formation.leaders else ", leaderless"))
     print(format_table(comp))

@@ -136,3 +136,13 @@ def test_paper_report(tmp_path):
             assert (tmp_path / name / f"{fig}.png").exists()
     p05 = next(r for r in run.polygon.rows if r.label == "P1 α=0.5").design
     assert p05.n_edges == 15 and dihedral_symmetries(p05) == 20
+
+
+def test_user_graph_for_lin_and_zhao():
+    form = load_formation("polygon-10")
+    cycle = tuple((i, (i + 1) % 10) for i in range(10))
+    comp = compare(form, ["lin", "zhao", "lin:wheel"], graph=cycle, simulation=None)
+    rows = {r.label: r for r in comp.rows}
+    assert rows["lin"].design is None and "not universally rigid" in rows["lin"].error
+    assert rows["zhao"].design is None
+    assert rows["lin:wheel"].valid  # a named structure overrides the user graph
