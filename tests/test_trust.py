@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import stat
 import time
 from pathlib import Path
@@ -210,6 +211,7 @@ def test_without_access_control_a_member_can_forge(procs: Processes, tmp_path: P
     assert not any("rogue" in k for k in recorder)
 
 
+@pytest.mark.skipif(shutil.which("openssl") is None, reason="mutual TLS needs the openssl command")
 def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Processes,
                                                                       tmp_path: Path) -> None:
     from conftest import free_port
