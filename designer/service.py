@@ -27,6 +27,7 @@ The healing logic (`SwarmDesigner`, `LinkWatch`) is pure; `run_service` is the Z
 from __future__ import annotations
 
 import itertools
+import os
 import time
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
@@ -240,6 +241,7 @@ class ServiceConfig:
     sync_margin_steps: int | None = None  # sync mode: switch this many steps after the latest
     initial: StressDesign | None = None
     first_epoch: int = 0
+    parent_pid: int | None = None  # stop when this process is gone (no orphan designer)
     poll_s: float = 0.005
 
 
@@ -403,6 +405,9 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             elif state.refusal:
                 _log(state.refusal)
                 state.refusal = ""
+            if cfg.parent_pid is not None and os.getppid() != cfg.parent_pid:
+                _log(f"parent {cfg.parent_pid} is gone: stopping")
+                stop.set()
             if not busy:
                 stop.wait(cfg.poll_s)
         for ent in (alive, faults, health, dq, wq, pub, token):

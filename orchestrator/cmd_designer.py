@@ -39,6 +39,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--switch-margin", type=int, default=None, metavar="STEPS",
                    help="sync mode: agents switch to a new epoch at the latest step reported "
                    "in health plus STEPS (all at the same step); default: at their next step")
+    p.add_argument("--parent-pid", type=int, default=None,
+                   help="stop when the process PID (the orchestrator) is gone")
     p.add_argument("--first-epoch", type=int, default=0,
                    help="number of the first epoch (a restarted designer continues the count)")
     p.add_argument("--weights", type=Path, default=None,
@@ -85,6 +87,7 @@ def run(args: argparse.Namespace) -> int:
         maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
         sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,
+        parent_pid=args.parent_pid,
     )
     with stop_on_signals() as stop:
         try:

@@ -179,14 +179,33 @@ def test_kill_an_agent_redesigns_over_the_others(tmp_path: Path) -> None:
 
 
 def test_kill_the_designer_and_the_swarm_keeps_its_formation(tmp_path: Path) -> None:
-    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 2\nkill = \"designer\"\n",
-                             redesign="true", mode="async", duration=40)
+    """Agents fly on their last weights without a designer; a restarted designer continues
+    the epoch count."""
+    faults = "[[faults]]\nt = 2\nkill = \"designer\"\n[[faults]]\nt = 10\nrestart = \"designer\"\n"
+    # 20 Hz, 100 s: the restarted designer needs a few wall seconds to import and solve.
+    path, _ = write_scenario(tmp_path, POLYGON, faults, rate=20, redesign="true",
+                             mode="async", duration=100)
     code, s, rrd = run_scenario(path, tmp_path / "run")
-    assert s["exits"]["designer"] == -signal.SIGKILL
+    assert s["exits"]["designer"] == [-signal.SIGKILL, 0]  # killed, then restarted and stopped
+    alone = errors_between(s, rrd, 2, 10)  # no designer at all: still converging
+    assert alone[-1] < alone[0] / 5
     assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
-    assert len(s["epochs"]) == 1
+    assert [e["epoch"] for e in s["epochs"]] == [0, 1]
     assert all(c == 0 for name, c in s["exits"].items() if name.startswith("agent"))
-    check_recording(rrd, 10, ["kill the designer"])
+    check_recording(rrd, 10, ["kill the designer", "restart the designer", "epoch 1"])
+
+
+def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
+    faults = "[[faults]]\nt = 10\nkill = 6\n[[faults]]\nt = 25\nrestart = 6\n"
+    path, _ = write_scenario(tmp_path, POLYGON, faults, rate=25, redesign="true",
+                             mode="async", duration=100)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    agents = [e["agents"] for e in s["epochs"]]
+    assert len(agents) == 3 and 6 not in agents[1] and agents[2] == list(range(10))
+    assert s["exits"]["agent-6"] == [-signal.SIGKILL, 0]
+    assert any(e["kind"] == "join" and "agent 6" in e["text"] for e in s["events"])
+    assert code == 0 and s["final_tracking_error"] < TOL
+    check_recording(rrd, 10, ["restart agent 6", "agent 6 is back"])
 
 
 def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> None:

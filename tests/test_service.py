@@ -138,6 +138,18 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
         assert w1.epoch == 1 and (i, j) not in {(a, b) for a, b, _ in w1.edges}
         (raw,) = _get(s, keys.weights(swarm))
         assert Weights.decode(raw).epoch == 1  # late joiners get the new epoch
+
+        p10 = tuple(map(tuple, load_formation("polygon-10").positions.tolist()))
+        req = DesignRequest("pub", positions=p10, params={"gamma": 0.2}, publish=True)
+        (raw,) = _get(s, keys.design(swarm), req.encode())
+        reply = DesignReply.decode(raw)
+        assert reply.ok and reply.epoch == 2
+        w2 = Weights.decode(sub.recv().payload.to_bytes())
+        assert w2.epoch == 2 and len(w2.edges) == len(reply.design["edges"])
+        req = DesignRequest("pub6", positions=pos, publish=True)  # N = 6 into a swarm of 10
+        (raw,) = _get(s, keys.design(swarm), req.encode())
+        reply = DesignReply.decode(raw)
+        assert not reply.ok and "N = 6" in reply.error
     procs.close()
     assert designer.returncode == 0
     log = procs.log("designer")
