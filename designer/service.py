@@ -265,10 +265,10 @@ def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -
     )
 
 
-def answer_design_query(payload: bytes | None, swarm: Any) -> Any:
-    """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` and a
-    request for this swarm's configuration, the design becomes the next epoch (via ``swarm``,
-    a callable taking the StressDesign and returning its epoch number)."""
+def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], int]) -> Any:
+    """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` the design
+    becomes the swarm's next epoch: ``adopt`` takes it and returns the epoch number (or raises
+    DesignError when it does not fit the swarm)."""
     from wire.codec import WireError
     from wire.messages import DesignReply, DesignRequest
 
@@ -279,7 +279,7 @@ def answer_design_query(payload: bytes | None, swarm: Any) -> Any:
     try:
         design = design_request(req.positions, req.leaders, req.method, req.params,
                                 req.excluded, req.candidates, req.name)
-        epoch = swarm(design) if req.publish else None
+        epoch = adopt(design) if req.publish else None
         return DesignReply(request_id=req.request_id, ok=True, design=design.to_dict(),
                            epoch=epoch)
     except (DesignError, FormationError, ValueError) as exc:

@@ -274,6 +274,7 @@ def main(cfg: RunConfig) -> int:
     summary_path = write_summary(history, out)
     summary = json.loads(summary_path.read_text())
     summary.update({"scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
+                    "faults": [f.to_dict() for f in sc.faults],
                     "wall_seconds": time.monotonic() - t_wall, "bad_messages": monitor.bad,
                     "process_names": [process_name(i) for i in range(n)] + ["designer"]})
     summary_path.write_text(json.dumps(summary, indent=1))

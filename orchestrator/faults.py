@@ -38,17 +38,12 @@ class FaultSchedule:
     """Faults due at simulated times; `due(t)` pops those with fault.t ≤ t, in order."""
 
     faults: list[Fault]
-    applied: list[tuple[float, Fault]] = field(default_factory=list)
 
     def due(self, t: float) -> list[Fault]:
         out = []
         while self.faults and self.faults[0].t <= t + 1e-9:
             out.append(self.faults.pop(0))
         return out
-
-    @property
-    def done(self) -> bool:
-        return not self.faults
 
 
 @dataclass

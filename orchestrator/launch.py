@@ -16,7 +16,6 @@ import os
 import signal
 import socket
 import subprocess
-import sys
 import time
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass, field
@@ -87,10 +86,6 @@ class ProcessGroup:
         self.children[name] = child
         return child
 
-    def python(self, name: str, module: str, *args: str) -> Child:
-        """Spawn ``python -m module args`` with this interpreter."""
-        return self.spawn(name, [sys.executable, "-m", module, *args])
-
     def signal(self, name: str, sig: int) -> bool:
         """Send ``sig`` to child ``name`` (its process group); False if it is not running."""
         child = self.children.get(name)
@@ -113,9 +108,6 @@ class ProcessGroup:
         if self.signal(name, signal.SIGKILL):
             return self.children[name].proc.wait()
         return None
-
-    def exit_codes(self) -> dict[str, int | None]:
-        return {name: c.proc.poll() for name, c in self.children.items()}
 
     def history(self) -> dict[str, list[int | None]]:
         """Exit codes of every incarnation of every child (None: still running)."""
@@ -196,12 +188,3 @@ def client_session(endpoint: str, wait_s: float = 30.0) -> Iterator[Any]:
     opts = ZenohOptions(mode="client", connect=(endpoint,), credentials=load_credentials())
     with open_session(opts, wait_s=wait_s, name="orchestrator") as session:
         yield session
-
-
-def wait_until(predicate: Any, timeout: float, interval: float = 0.05) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if predicate():
-            return True
-        time.sleep(interval)
-    return bool(predicate())

@@ -113,9 +113,10 @@ class RunRecorder:
             self._rec.flush()
             self._rec.disconnect()
 
-    def flush(self, force: bool = False) -> None:
+    def flush(self) -> None:
+        """Flush to disk when ``flush_every`` seconds have passed since the last flush."""
         now = time.monotonic()
-        if force or now - self._last_flush >= self.flush_every:
+        if now - self._last_flush >= self.flush_every:
             self._rec.flush()
             self._last_flush = now
 

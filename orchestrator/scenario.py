@@ -198,12 +198,6 @@ class Scenario:
         scale = 1.0 if self.run.mode == "sync" else 1.0 / (self.run.dt * self.run.rate)
         return {"via_points": [{**v, "t": v["t"] * scale} for v in self.maneuver_points]}
 
-    def with_overrides(self, **changes: Any) -> Scenario:
-        """A copy with some sections replaced (e.g. ``record=RecordSpec(out=...)``)."""
-        from dataclasses import replace
-
-        return replace(self, **changes)
-
 
 # --- validation helpers --------------------------------------------------------------------
 
