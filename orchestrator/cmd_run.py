@@ -221,7 +221,7 @@ def main(cfg: RunConfig) -> int:
                 if flying and monitor.next_step > 0:  # every agent flies (and hears faults)
                     # Faults run on the agents' clock (the newest step heard), not on the
                     # frames recorded so far, which can lag behind on a busy machine.
-                    t_agents = max(monitor.max_step, 0) * r.dt
+                    t_agents = monitor.t_agents
                     for f in schedule.due(t_agents):
                         injector.apply(f, t_agents)
                 if monitor.rejoined:

@@ -59,6 +59,7 @@ class Monitor:
     link_counts: dict[Edge, tuple[int, int, int]] = field(default_factory=dict)
     next_step: int = 0
     max_step: int = -1
+    steps: dict[int, int] = field(default_factory=dict)  # latest step of each live agent
     last_error: float = float("nan")
     bad: int = 0
     last_step: int | None = None  # no frames after this step (the end of the run)
@@ -77,9 +78,15 @@ class Monitor:
         return max(self.next_step - 1, 0) * self.dt
 
     @property
+    def clock_step(self) -> int:
+        """The swarm's step: the median of the agents' latest steps (async agents each run on
+        their own clock; frames can lag behind it)."""
+        return int(np.median(list(self.steps.values()))) if self.steps else 0
+
+    @property
     def t_agents(self) -> float:
-        """Simulated time of the newest step heard from any agent (frames can lag behind)."""
-        return max(self.max_step, 0) * self.dt
+        """Simulated time of `clock_step`."""
+        return self.clock_step * self.dt
 
     def event(self, kind: str, text: str, level: str = "INFO", t: float | None = None) -> None:
         """Record an event at ``t`` (default: the agents' clock)."""
@@ -107,7 +114,7 @@ class Monitor:
                                   w.method or "p1", normalise=False)
         m = sub.metrics
         rate = m.follower_lambda_min if m.follower_lambda_min is not None else m.lambda_d2
-        t, step = self.t_agents, max(self.max_step, 0)
+        t, step = self.t_agents, self.clock_step
         rec = EpochRecord(
             epoch=w.epoch, t=t, step=step, agents=agents, n_edges=m.n_edges,
             n_positive=m.n_positive, n_negative=m.n_negative, rate=float(rate),
@@ -135,6 +142,7 @@ class Monitor:
         if p.step >= self.next_step:
             self.pending.setdefault(p.step, {})[p.id] = z
         self.max_step = max(self.max_step, p.step)
+        self.steps[p.id] = p.step
 
     def on_health(self, h: Any) -> None:
         self.health[h.id] = h
@@ -151,6 +159,7 @@ class Monitor:
         elif not up and i in self.alive:
             self.alive.discard(i)
             self.gone.add(i)
+            self.steps.pop(i, None)
             if self.closing:
                 self.event("exit", f"agent {i} left (end of run)")
             else:

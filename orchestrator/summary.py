@@ -2,7 +2,8 @@
 
 Convergence: the run has converged when the final tracking error δ is below ``tol`` (1e-3 by
 default). After each event at time t_e, the time to converge is t* − t_e where t* is the first
-sample time ≥ t_e from which δ stays below ``tol`` until the next event (None if it never does).
+sample time ≥ t_e from which δ stays below ``tol`` until the next fault (None if it never
+does); epochs, deaths and joins are responses, they do not end the window.
 """
 
 from __future__ import annotations
@@ -102,13 +103,15 @@ def summarise(h: RunHistory) -> dict[str, Any]:
     times, errors = np.asarray(h.times), np.asarray(h.errors)
     final = float(errors[-1]) if len(errors) else math.nan
     marks = [e for e in h.events if e.kind in ("fault", "epoch", "death", "join")]
-    bounds = [e.t for e in marks[1:]] + [math.inf]
+    faults = sorted(e.t for e in h.events if e.kind == "fault")
     after = []
-    for e, end in zip(marks, bounds, strict=True):
+    for e in marks:
+        # Until the next fault: epochs, deaths and joins are the swarm's responses to faults.
+        end = min((t for t in faults if t > e.t), default=math.inf)
         ttc = time_to_converge(times, errors, e.t, end, h.tol) if len(times) else None
         after.append({"t": e.t, "kind": e.kind, "event": e.text, "time_to_converge": ttc})
-    start_ttc = time_to_converge(times, errors, 0.0, marks[0].t if marks else math.inf, h.tol) \
-        if len(times) else None
+    start_ttc = time_to_converge(times, errors, 0.0, faults[0] if faults else math.inf,
+                                 h.tol) if len(times) else None
     return {
         "converged": bool(len(errors) > 0 and final < h.tol),
         "tolerance": h.tol,
