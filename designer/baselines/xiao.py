@@ -1,5 +1,5 @@
-"""Xiao, Li, Liu & Zhang (2022), minimum-link stress design for affine formation control as a
-mixed-integer SDP (the paper's [xiao2022framework]), solved exactly for small N.
+"""Xiao et al. (2022, the paper's [xiao2022framework]): minimum-link stress design for affine
+formation control as a mixed-integer SDP (MISDP), solved here exactly for small N.
 
 Problem (binaries z_e, one per candidate link; the convergence requirement is the one of P1, so
 the two are comparable: λ_{D+2}/λ_max ≥ γ/β):
@@ -21,7 +21,11 @@ Exactness: when the tree is exhausted the edge count is optimal (``optimal = Tru
 With a node or time limit the best design found is returned with the global lower bound and
 ``optimal = False``. Finally the weights on the optimal support are those of the fastest stress
 (max λ_{D+2} s.t. ‖Ω‖₂ ≤ β), as Xiao et al. optimise the convergence on the chosen links.
-Measured (2-core machine): see `rigidswarm compare` / the README for nodes and seconds per N.
+Measured (2-core machine shared with other jobs, time limit 60 s): exact, no assumption, in 2-D
+for N ≤ 7 (random sets: N = 5: 1–9 nodes, < 2 s; N = 6 and xiao-6: 47–80 nodes, ≈ 0.5 s;
+N = 7 and zhao-7: 840–2400 nodes, 4–12 s); 3-D N = 7: 967 nodes, 4 s. N = 8 (28 links) does not
+close in 60 s (bound 12, best 14) unless ``assume_generic`` (then 430–1200 nodes, 4–7 s). The
+regular 10-gon closes at once: the degree cuts give 3N/2 = 15 = P1's count.
 """
 
 from __future__ import annotations

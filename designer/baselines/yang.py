@@ -1,6 +1,6 @@
-"""Yang, Sun, Cao, Fang & Chen, "Constructing universally rigid tensegrity frameworks with
-application in multiagent formation control", IEEE Trans. Automatic Control 64(1), 2019
-(online 2018; the paper's [yang2018constructing]).
+"""Q. Yang et al., "Constructing universally rigid tensegrity frameworks with application in
+multiagent formation control", IEEE Trans. Automatic Control, 2018 (doi 10.1109/TAC.2018.2829687;
+the paper's [yang2018constructing]).
 
 Yang et al. build the stress as Ω = D Dᵀ with P̄ D = 0: then Ω ⪰ 0 and Ω P̄ᵀ = 0 by
 construction, and rank Ω = rank D. D ∈ ℝ^{N×(N−D−1)} has a banded (echelon) sparsity pattern:
