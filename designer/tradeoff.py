@@ -125,9 +125,12 @@ def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
     fig.colorbar(sc, ax=ax, label="log10 α")
     ax.scatter([p.n_edges for p in pg], [p.convergence_ratio for p in pg], marker="s",
                facecolors="none", edgecolors="k", label="γ sweep at α*", zorder=3)
-    for p in pg:
-        ax.annotate(f"γ={p.gamma:g}", (p.n_edges, p.convergence_ratio), fontsize=7,
-                    xytext=(4, -8), textcoords="offset points")
+    labels: dict[tuple[int, float], list[str]] = {}
+    for p in pg:  # one label per distinct point, listing every γ that landed there
+        labels.setdefault((p.n_edges, round(p.convergence_ratio, 4)), []).append(f"{p.gamma:g}")
+    for (edges, ratio), gs in labels.items():
+        ax.annotate("γ=" + ",".join(gs), (edges, ratio), fontsize=7, xytext=(4, -9),
+                    textcoords="offset points")
     front = [t.points[k] for k in t.pareto]
     ax.step([p.n_edges for p in front], [p.convergence_ratio for p in front], where="post",
             color="grey", linestyle="--", label="Pareto front")
@@ -138,7 +141,7 @@ def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
     ax.set_xlabel("links")
     ax.set_ylabel("λ$_{D+2}$/λ$_{max}$")
     ax.grid(alpha=0.3)
-    ax.legend(fontsize=7, loc="lower right")
+    ax.legend(fontsize=7, loc="upper left")
     ax.set_title(f"{t.formation}: sparsity vs convergence", fontsize=10)
     ax2.semilogx([p.alpha for p in pa], [p.n_edges for p in pa], "o-", color="C0")
     ax2.set_xlabel("α")
