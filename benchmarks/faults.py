@@ -8,9 +8,12 @@ mid-size formation (the paper's polygon-10 by default, leaderless, async at 50 H
 - cut: one link of the epoch-0 design, drawn at random per seed, is cut at t = T_CUT (without a
   re-design the formation distorts, and diverges when the link carries positive stress); the
   designer re-designs without it; time to re-converge after the new epoch;
-- cut under 30 % loss: the same with loss on every link.
+- cut under 30 % loss: the same with loss on every link;
+- real packet loss (``--netns``, needs root): every agent in its own network namespace
+  (`rigidswarm netns`), nftables dropping P % of the packets on every agent's link, over TCP,
+  with the agents' default staleness bound (0.5 s) and a longer one (2 s).
 
-Messages lost are the links' dropped samples over the samples sent (from the agents' reports).
+Messages lost are the samples the senders' rates imply minus those received (agents' reports).
 Prints a table, writes benchmarks/results/faults.json and benchmarks/results/faults.png.
 
     .venv/bin/python benchmarks/faults.py [--seeds 6] [--formation polygon-10]
@@ -56,16 +59,18 @@ def _fault(t: float, body: str) -> str:
 
 
 def run_case(tmp: Path, name: str, formation: str, seed: int, faults: str,
-             duration: float) -> dict:
-    """One real run; returns its summary.json (plus the wall time)."""
+             duration: float, netns: list[str] | None = None) -> dict:
+    """One real run (``rigidswarm run``, or ``rigidswarm netns`` with the arguments ``netns``);
+    returns its summary.json (plus the wall time)."""
     sc = tmp / f"{name}.toml"
     sc.write_text(BASE.format(name=name, formation=formation, seed=seed, faults=faults,
                               duration=duration))
     out = tmp / name
     t0 = time.monotonic()
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", "run", str(sc), "--out",
-                           str(out), "--no-progress"], cwd=ROOT, capture_output=True, text=True,
-                          timeout=600)
+    command = ["run"] if netns is None else ["netns", *netns]
+    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", command[0], str(sc),
+                           "--out", str(out), "--no-progress", *command[1:]], cwd=ROOT,
+                          capture_output=True, text=True, timeout=600)
     summary_file = out / "summary.json"
     if not summary_file.exists():
         raise RuntimeError(f"{name}: no summary (exit {proc.returncode}): {proc.stderr[-800:]}")
@@ -76,10 +81,12 @@ def run_case(tmp: Path, name: str, formation: str, seed: int, faults: str,
 
 def _lost(summary: dict) -> tuple[int, int]:
     links = summary.get("links", {}).values()
-    return sum(v["dropped"] for v in links), sum(v["sent"] for v in links)
+    sent = sum(v["sent"] for v in links)
+    return max(0, sent - sum(v["received"] for v in links)), sent
 
 
-def _row(case: str, p: float, seed: int, summary: dict, link: list[int] | None) -> dict:
+def _row(case: str, p: float, seed: int, summary: dict, link: list[int] | None,
+         stale_after: float | None = None) -> dict:
     dropped, sent = _lost(summary)
     marks = summary["after_events"]
     # time to converge after the last event before the cut (epoch 0, or the loss switched on)
@@ -89,7 +96,7 @@ def _row(case: str, p: float, seed: int, summary: dict, link: list[int] | None) 
     if link is not None:  # time to re-converge after the first epoch following the cut
         after = [e for e in marks if e["kind"] == "epoch" and e["t"] >= T_CUT]
         reconverge = after[0]["time_to_converge"] if after else None
-    return {"case": case, "loss": p, "seed": seed, "link": link,
+    return {"case": case, "loss": p, "seed": seed, "link": link, "stale_after": stale_after,
             "converged": bool(summary["converged"]),
             "final_error": summary["final_tracking_error"],
             "max_error": summary["max_tracking_error"],
@@ -110,20 +117,27 @@ def design_edges(formation: str) -> list[tuple[int, int, float]]:
     return [(int(i), int(j), float(w)) for (i, j), w in zip(d.edges, d.weights, strict=True)]
 
 
-def main(formation: str, seeds: int, duration: float) -> dict:
+PARTS = ("loss", "cut", "netns")
+
+
+def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...]) -> dict:
+    """Run the sweep's ``parts``; rows of parts not run are kept from an earlier JSON."""
     rng = np.random.default_rng(2026)
     edges = design_edges(formation)
-    rows = []
+    case_part = {"loss": "loss", "cut": "cut", "netns-loss": "netns"}
+    old = RESULTS / "faults.json"
+    rows = [] if not old.exists() else [
+        r for r in json.loads(old.read_text())["rows"] if case_part[r["case"]] not in parts]
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
-        for p in LOSSES:
+        for p in LOSSES if "loss" in parts else ():
             for seed in range(2):
                 faults = _fault(1.0, f"loss = {{p = {p}}}") if p > 0 else ""
                 s = run_case(tmp, f"loss{int(p * 100)}-s{seed}", formation, seed, faults,
                              duration)
                 rows.append(_row("loss", p, seed, s, None))
                 print(_fmt(rows[-1]), flush=True)
-        for p in (0.0, 0.3):
+        for p in (0.0, 0.3) if "cut" in parts else ():
             for seed in range(seeds):
                 i, j, _ = edges[int(rng.integers(len(edges)))]
                 faults = _fault(T_CUT, f"cut = [{i}, {j}]")
@@ -133,6 +147,21 @@ def main(formation: str, seeds: int, duration: float) -> dict:
                              faults, duration)
                 rows.append(_row("cut", p, seed, s, [i, j]))
                 print(_fmt(rows[-1]), flush=True)
+        if "netns" in parts:
+            from orchestrator.netns import netns_unavailable_reason
+
+            reason = netns_unavailable_reason()
+            if reason is not None:
+                print(f"skipping the real-network sweep: {reason}")
+            for p in LOSSES if reason is None else ():
+                for stale in (0.5, 2.0):
+                    args = ["--stale-after", str(stale)]
+                    if p > 0:
+                        args.append(f"--net=1:loss:{100 * p:g}")
+                    s = run_case(tmp, f"net{int(p * 100)}-st{int(stale * 10)}", formation, 0, "",
+                                 duration, netns=args)
+                    rows.append(_row("netns-loss", p, 0, s, None, stale))
+                    print(_fmt(rows[-1]), flush=True)
     result = {"benchmark": "faults", "formation": formation, "mode": "async", "rate_hz": 50,
               "dt": 0.5, "gain": 1.0, "duration": duration, "t_cut": T_CUT,
               "design_edges": [[i, j, w] for i, j, w in edges], "rows": rows}
@@ -147,9 +176,10 @@ def _fmt(r: dict) -> str:
     link = "-" if r["link"] is None else f"{r['link'][0]}-{r['link'][1]}"
     ttc = r["time_to_reconverge"] if r["case"] == "cut" else r["time_to_converge"]
     lost = "-" if r["lost_fraction"] is None else f"{100 * r['lost_fraction']:.1f} %"
-    return (f"{r['case']:<5} loss {100 * r['loss']:>3.0f} %  seed {r['seed']}  link {link:<5} "
+    stale = "" if r.get("stale_after") is None else f"  stale {r['stale_after']:g} s"
+    return (f"{r['case']:<10} loss {100 * r['loss']:>3.0f} %  seed {r['seed']}  link {link:<5} "
             f"converged {r['converged']!s:<5}  final {r['final_error']:.2e}  "
-            f"t_conv {ttc if ttc is not None else '-':>6}  lost {lost}")
+            f"t_conv {ttc if ttc is not None else '-':>6}  lost {lost}{stale}")
 
 
 def plot(result: dict, path: Path) -> None:
@@ -159,7 +189,9 @@ def plot(result: dict, path: Path) -> None:
     import matplotlib.pyplot as plt
 
     rows = result["rows"]
-    fig, (a, b) = plt.subplots(1, 2, figsize=(11, 4))
+    net = [r for r in rows if r["case"] == "netns-loss"]
+    fig, axes = plt.subplots(1, 3 if net else 2, figsize=(16 if net else 11, 4))
+    a, b = axes[0], axes[1]
     loss = [r for r in rows if r["case"] == "loss"]
     for r in loss:
         ttc = r["time_to_converge"]
@@ -178,6 +210,18 @@ def plot(result: dict, path: Path) -> None:
     b.set_xticks(range(len(cuts)), labels, fontsize=7)
     b.set_ylabel("time to re-converge after re-design (sim. s)")
     b.set_title("single-link cut, re-designed (red = not converged)")
+    if net:
+        c = axes[2]
+        for stale, colour in ((0.5, "tab:orange"), (2.0, "tab:blue")):
+            pts = sorted((100 * r["loss"], r["final_error"])
+                         for r in net if r["stale_after"] == stale)
+            c.plot(*zip(*pts, strict=True), "o-", c=colour, label=f"staleness bound {stale:g} s")
+        c.axhline(1e-3, ls=":", c="grey", label="tolerance 1e-3")
+        c.set_yscale("log")
+        c.set_xlabel("packets dropped on every real link (%), TCP")
+        c.set_ylabel("final tracking error")
+        c.set_title("real packet loss across network namespaces")
+        c.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
@@ -190,9 +234,12 @@ if __name__ == "__main__":
     ap.add_argument("--seeds", type=int, default=6, help="random cuts per loss level")
     ap.add_argument("--duration", type=float, default=200.0, help="simulated seconds per run")
     ap.add_argument("--plot-only", action="store_true", help="redraw the PNG from the JSON")
+    ap.add_argument("--parts", default="loss,cut",
+                    help=f"comma-separated parts of {','.join(PARTS)} (netns needs root); "
+                    "rows of other parts are kept from the last JSON")
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     if a.plot_only:
         plot(json.loads((RESULTS / "faults.json").read_text()), RESULTS / "faults.png")
     else:
-        main(a.formation, a.seeds, a.duration)
+        main(a.formation, a.seeds, a.duration, tuple(a.parts.split(",")))

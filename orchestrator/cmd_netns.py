@@ -78,6 +78,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--stale-after", type=float, default=None,
                    help="async agents drop a neighbour not heard for this many s (agent "
                    "default 0.5); TCP turns packet loss into stalls, so lossy links want more")
+    p.add_argument("--proto", choices=("tcp", "udp"), default="tcp",
+                   help="Zenoh link between the processes: tcp (default; loss becomes "
+                   "retransmission stalls) or udp (measured with zenoh 1.10: sessions close "
+                   "within a second under 30 %% packet loss, whatever the lease)")
     p.add_argument("--subnet", default="10.77.0.0/24", help="addresses of the namespaces")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--inside", default=None, help=argparse.SUPPRESS)  # the re-executed half
@@ -109,7 +113,8 @@ def _outside(args: argparse.Namespace, scenario: object, out: Path) -> int:
     with NetnsLab(n + 1, subnet=args.subnet) as lab:
         inner = [sys.executable, "-m", "orchestrator.cli", NAME, str(args.scenario.resolve()),
                  "--out", str(out), "--lease-ms", str(args.lease_ms), "--subnet", args.subnet,
-                 "--inside", lab.prefix, *(f"--net={f}" for f in args.net)]
+                 "--inside", lab.prefix, "--proto", args.proto,
+                 *(f"--net={f}" for f in args.net)]
         if args.no_progress:
             inner.append("--no-progress")
         if args.stale_after is not None:
@@ -165,5 +170,5 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
             event("netns", f"{what} on {who} (t = {f.t:g})", "WARN")  # type: ignore[operator]
 
     cfg = RunConfig(scenario, out, port=7447, progress=not args.no_progress, host=hub.address,
-                    wrap=wrap, on_tick=on_tick)
+                    proto=args.proto, wrap=wrap, on_tick=on_tick)
     return main(cfg)

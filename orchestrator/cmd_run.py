@@ -48,6 +48,7 @@ class RunConfig:
     # (name, argv) -> argv places each spawned process (e.g. in its network namespace);
     # ``on_tick`` (t, event) is called every loop turn with the simulated time.
     host: str = "127.0.0.1"
+    proto: str = "tcp"  # Zenoh link of the hosted router: tcp, or udp (no retransmission stalls)
     wrap: Any = None
     on_tick: Any = None
     attach: str | None = None  # join this router; the designer and agents run elsewhere
@@ -150,7 +151,7 @@ def main(cfg: RunConfig) -> int:
     (out / "agents").mkdir(parents=True, exist_ok=True)
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
-    endpoint = f"tcp/{cfg.host}:{cfg.port or free_port()}"
+    endpoint = f"{cfg.proto}/{cfg.host}:{cfg.port or free_port()}"
     history = RunHistory(dt=r.dt, duration=r.duration)
     if sc.maneuver_points:
         history.maneuver = (sc.maneuver_points[0]["t"], sc.maneuver_points[-1]["t"])
