@@ -41,10 +41,11 @@ CERT_TOL = 1e-7  # certificate: relative dual infeasibility and gap below this �
 ROW_RANK_TOL = 1e-10
 INITIAL_NEAR = 4  # the first candidate set: 4·D nearest ...
 INITIAL_FAR = 3  # ... and 2 farthest candidate neighbours of every agent
-ROUND_TOL = 1e-6  # accuracy of the intermediate master solves (enough to rank the links)
-FINAL_TOL = 1e-10  # accuracy of the last master solve
-DROP_WEIGHT = 1e-6  # a link with |ω_e| below this fraction of max|ω| ...
-DROP_SLACK = 0.1  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+ROUND_TOL = 1e-5  # accuracy of the intermediate master solves (enough to rank the links)
+FINAL_TOL = 1e-9  # accuracy of the last master solve
+FEW_ENTERING = 0.05  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
+DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
+DROP_SLACK = 0.005  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
 
@@ -200,6 +201,8 @@ def solve_p1_fast(
         # the most violated first, at most as many as are in S already (keeps S small)
         limit = max(int(ENTER_FRACTION * mask.sum()), 2 * data.n)
         mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
+        if enter.size <= FEW_ENTERING * mask.sum():
+            tol = FINAL_TOL  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)
     w[solved] = res.w
     cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s)
