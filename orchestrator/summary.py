@@ -166,13 +166,15 @@ def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
         ax.axvline(e.t, color=EVENT_COLOURS[e.kind], ls="--", lw=0.9, alpha=0.8,
                    label=e.kind if e.kind not in seen else None)
         seen.add(e.kind)
-        ax.annotate(e.text, (e.t, 1.0), xycoords=("data", "axes fraction"), rotation=90,
-                    fontsize=6, va="top", ha="right", color=EVENT_COLOURS[e.kind])
+        top = e.kind == "fault"  # faults labelled from the top, responses from the bottom
+        ax.annotate(e.text, (e.t, 0.99 if top else 0.01), xycoords=("data", "axes fraction"),
+                    rotation=90, fontsize=6, va="top" if top else "bottom", ha="right",
+                    color=EVENT_COLOURS[e.kind])
     ax.set_xlabel("simulated time t (s)")
     ax.set_ylabel("δ")
     ax.set_title(title or "tracking error", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower left")
+    ax.legend(fontsize=7, loc="upper right")
     fig.tight_layout()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
