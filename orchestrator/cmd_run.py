@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import math
 import os
@@ -164,9 +165,10 @@ def main(cfg: RunConfig) -> int:
     with stop_on_signals() as stop, \
             (router_session(endpoint) if hosted else client_session(cfg.attach)) as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
-            RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) as rec:
+            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) if sc.record.rrd
+             else contextlib.nullcontext()) as rec:
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
-                          rec if sc.record.rrd else None)
+                          rec)
         monitor.last_step = steps
         tap = SwarmTap(session, sc.swarm, monitor)
         fault_pub = session.declare_publisher(keys.faults(sc.swarm))
@@ -283,9 +285,11 @@ def main(cfg: RunConfig) -> int:
         plot_error(history, out / "error.png", f"{sc.name}: {sc.formation.name}, {r.mode}")
         plot_epochs(history, out / "epochs.png")
     verdict = "converged" if summary["converged"] else "did NOT converge"
+    wrote = ["summary.json"] + (["run.rrd"] if sc.record.rrd else []) + \
+        (["error.png", "epochs.png"] if sc.record.figures else [])
     print(f"{sc.name}: {verdict}: final tracking error {summary['final_tracking_error']}, "
-          f"{len(history.epochs)} epoch(s); wrote {out}/run.rrd, summary.json, error.png, "
-          f"epochs.png; replay: rerun {rec_path}", file=sys.stderr)
+          f"{len(history.epochs)} epoch(s); wrote {', '.join(wrote)} in {out}"
+          + (f"; replay: rerun {rec_path}" if sc.record.rrd else ""), file=sys.stderr)
     if history.interrupted:
         code = 130
     elif not summary["converged"]:
