@@ -23,11 +23,12 @@ class ReferenceCase:
 
 
 # Paper, Fig. 2: polygon-10 (45 candidates); P1 at α = 0.5 is the sparsest of the compared
-# methods. Lin et al. on the Grünbaum structure uses 20 edges; P1 at α = 0.5 gives 15.
+# methods (Lin et al. on the wheel structure: 18 edges, Yang et al.: 24). 15 is the minimum
+# for any valid stress on the 10-gon (every vertex needs 3 neighbours; the Xiao B&B proves it).
 # xiao-6: 2N−2 = 10 is the generic lower bound, reached at α = 0.8 (the paper's code) with λ4
 # above Xiao et al.'s published 0.385. zhao-7: Zhao's hand-made graph has 12 edges.
 REFERENCE_CASES = (
-    ReferenceCase("polygon-10", 0.5, max_edges=20),
+    ReferenceCase("polygon-10", 0.5, max_edges=15),
     ReferenceCase("polygon-10", None),
     ReferenceCase("polygon-10", 1.5),
     ReferenceCase("polygon-10", 5.0, complete=True),
