@@ -1,4 +1,5 @@
-"""Latency cost of swarm membership: plain vs password login vs password login + access control.
+"""Latency cost of swarm membership: plain vs password login vs password login + access control
+vs mutual TLS + access control.
 
 For each configuration a real router process (``python -m wire.router``) and two real client
 processes play ping-pong with real agent keys: agent-0 puts on ``pos/0``, agent-1 echoes each
@@ -28,7 +29,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "trust_latency.json"
 SWARM = "bench"
-CONFIGS = ("plain", "usrpwd", "usrpwd+acl")
+CONFIGS = ("plain", "usrpwd", "usrpwd+acl", "mtls+acl")
 
 
 def _free_port() -> int:
@@ -45,7 +46,9 @@ def _client(role: str, endpoint: str, pings: int) -> int:
     from wire.session import ZenohOptions, open_session
     from wire.trust import load_credentials
 
-    opts = ZenohOptions(connect=(endpoint,), credentials=load_credentials())
+    tls = os.environ.get("RS_BENCH_ZENOH_CONFIG") or None
+    opts = ZenohOptions(connect=(endpoint,), credentials=load_credentials(),
+                        config_file=None if tls is None else Path(tls))
     with open_session(opts, wait_s=10.0, name=role) as s:
         if role == "echo":
             pub = s.declare_publisher(keys.pos(SWARM, 1))
@@ -90,12 +93,23 @@ def _wait_line(proc: subprocess.Popen, text: str) -> None:
 
 def measure(config: str, trust_dir: Path, pings: int) -> list[float]:
     """Round trips (µs) of ``pings`` messages through a router in ``config``."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    proto = "tls" if config.startswith("mtls") else "tcp"
+    endpoint = f"{proto}/127.0.0.1:{_free_port()}"
     router_args = ["-m", "wire.router", "--listen", endpoint]
-    if config != "plain":
+    none = {"RIGIDSWARM_CREDENTIALS": "", "RS_BENCH_ZENOH_CONFIG": ""}
+
+    def member(user: str) -> dict[str, str]:
+        if config.startswith("usrpwd"):
+            return {**none, "RIGIDSWARM_CREDENTIALS": str(trust_dir / "members" / f"{user}.cred")}
+        if config.startswith("mtls"):
+            return {**none, "RS_BENCH_ZENOH_CONFIG": str(trust_dir / "tls" / "members"
+                                                          / f"{user}.json5")}
+        return none
+
+    if config.startswith("usrpwd"):
         router_args += ["--trust", str(trust_dir)] + (["--no-acl"] if config == "usrpwd" else [])
-    member = (lambda u: {"RIGIDSWARM_CREDENTIALS": str(trust_dir / "members" / f"{u}.cred")}
-              ) if config != "plain" else (lambda u: {"RIGIDSWARM_CREDENTIALS": ""})
+    elif config.startswith("mtls"):
+        router_args += ["--zenoh-config", str(trust_dir / "tls" / "router.json5")]
     me = [str(Path(__file__).resolve())]
     procs = []
     try:
@@ -124,11 +138,13 @@ def measure(config: str, trust_dir: Path, pings: int) -> list[float]:
 
 
 def main(pings: int, rounds: int) -> dict:
+    from wire.tls import write_swarm_tls
     from wire.trust import write_swarm_trust
 
     samples: dict[str, list[float]] = {c: [] for c in CONFIGS}
     with tempfile.TemporaryDirectory() as tmp:
         trust = write_swarm_trust(Path(tmp) / "trust", SWARM, 2)
+        write_swarm_tls(trust.root, SWARM, 2)
         for r in range(rounds):
             for config in CONFIGS if r % 2 == 0 else reversed(CONFIGS):
                 samples[config] += measure(config, trust.root, pings)
