@@ -162,6 +162,33 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
         assert any(row and f"{i}-{j} down" in row for row in failed)
 
 
+def test_cut_with_leaders_diverges_where_the_follower_block_is_indefinite(
+        tmp_path: Path) -> None:
+    """xiao-6 with leaders 0, 1, 2: cutting the positively stressed follower link 3-5 leaves
+    Ω_ff indefinite; without re-design the followers run away from the target."""
+    from designer.formations import load_formation
+    from designer.p1 import design_sparse_stress
+
+    form = load_formation("xiao-6")
+    design = design_sparse_stress(form)
+    w = dict(zip(design.edges, design.weights, strict=True))[(3, 5)]
+    omega = design.omega
+    omega[3, 5] += w
+    omega[5, 3] += w
+    omega[3, 3] -= w
+    omega[5, 5] -= w
+    f = list(form.followers)
+    assert w > 0 and np.linalg.eigvalsh(omega[np.ix_(f, f)])[0] < -1e-2
+    body = POLYGON.replace('"polygon-10"', '"xiao-6"').replace("dt = 0.5", "dt = 1.0")
+    path, _ = write_scenario(tmp_path, body, "[[faults]]\nt = 20\ncut = [3, 5]\n", rate=25,
+                             redesign="false", mode="async", duration=60)
+    code, s, rrd = run_scenario(path, tmp_path / "run")
+    assert code == 1 and not s["converged"] and len(s["epochs"]) == 1
+    after = errors_between(s, rrd, 25, 60)
+    assert after[-1] > 10 * after[0] and after[-1] > 10 * TOL  # exponential growth
+    check_recording(rrd, 6, ["cut link 3-5"])
+
+
 def test_kill_an_agent_redesigns_over_the_others(tmp_path: Path) -> None:
     path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 15\nkill = 3\n", rate=25,
                              redesign="true", mode="async", duration=60)
