@@ -4,7 +4,8 @@ It serves, over Zenoh (keys in `wire.keys`):
 
 - ``design`` (queryable): a `DesignRequest` (configuration, leaders, method, parameters,
   excluded links, optional candidate set) → a `DesignReply` with a StressDesign dict, or an
-  error text. A bad request gets an error reply and is counted; the service never crashes.
+  error text. Methods: P1 (any candidate set) and the baselines of `QUERY_BASELINES`. A bad
+  request gets an error reply and is counted; the service never crashes.
 - ``weights`` (publisher + queryable): the swarm's current `Weights` with an epoch number; late
   joiners query it, running agents receive each new epoch.
 
@@ -41,6 +42,10 @@ from designer.stress import Edge, StressDesign, design_from_weights
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
 PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
+# Other methods a design query may ask for (`designer.compare.run_method`, NAME or NAME:ARG),
+# on the complete graph and without parameters. The exact Xiao branch-and-bound is left out:
+# it can run for many seconds and the service answers queries in its one loop.
+QUERY_BASELINES = ("reweighted", "lin", "zhao", "yang", "xiao-published")
 
 
 @dataclass(frozen=True)
@@ -58,7 +63,8 @@ class DesignParams:
 
 def _method(name: str) -> Callable[..., StressDesign]:
     if name not in METHODS:
-        raise DesignError(f"unknown design method {name!r}; use one of {', '.join(METHODS)}")
+        raise DesignError(f"unknown design method {name!r}; use one of "
+                          f"{', '.join((*METHODS, *QUERY_BASELINES))}")
     return METHODS[name]
 
 
@@ -66,12 +72,19 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
                    excluded: Sequence[Edge] = (), candidates: Sequence[Edge] | None = None,
                    name: str = "request") -> StressDesign:
     """Answer a design query: solve ``method`` on ``positions`` with the candidate links
-    (complete graph by default) minus ``excluded``. Raises FormationError/DesignError with a
-    message for the requester."""
+    (complete graph by default) minus ``excluded``; a baseline of `QUERY_BASELINES` runs on the
+    complete graph. Raises FormationError/DesignError with a message for the requester."""
+    formation = Formation(name or "request", np.asarray(positions, dtype=float), tuple(leaders))
+    if method.partition(":")[0] in QUERY_BASELINES:
+        if params or excluded or candidates is not None:
+            raise DesignError(f"method {method!r} takes no parameters and no candidate links; "
+                              "use method 'p1' for those")
+        from designer.compare import parse_method, run_method
+
+        return run_method(formation, parse_method(method))
     unknown = sorted(set(params) - set(PARAM_KEYS))
     if unknown:
         raise DesignError(f"unknown design parameter(s) {unknown}; allowed: {list(PARAM_KEYS)}")
-    formation = Formation(name or "request", np.asarray(positions, dtype=float), tuple(leaders))
     n = formation.n
     pool = candidates if candidates is not None else itertools.combinations(range(n), 2)
     drop = {(min(i, j), max(i, j)) for i, j in excluded}

@@ -130,6 +130,14 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
         edges = {(i, j) for i, j, _ in reply.design["edges"]}
         assert (3, 5) not in edges and len(edges) >= 2 * 6 - 2
 
+        req = DesignRequest("lin", positions=pos, method="yang")  # a baseline by name
+        reply = DesignReply.decode(_get(s, keys.design(swarm), req.encode())[0])
+        assert reply.ok and reply.design["method"].startswith("yang"), reply.error
+        for bad_req in (DesignRequest("x", positions=pos, method="xiao"),
+                        DesignRequest("y", positions=pos, method="yang", params={"gamma": 1})):
+            reply = DesignReply.decode(_get(s, keys.design(swarm), bad_req.encode())[0])
+            assert not reply.ok and reply.error
+
         i, j, _ = next(e for e in w0.edges if e[2] > 0)
         s.put(keys.faults(swarm), Fault("cut", links=((i, j),)).encode())
         w1 = Weights.decode(sub.recv().payload.to_bytes())
