@@ -50,12 +50,12 @@ from __future__ import annotations
 
 import difflib
 import math
+import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-import tomllib
 
 from designer.formations import Formation, FormationError, load_formation
 from orchestrator.errors import UserError
