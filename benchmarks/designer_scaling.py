@@ -1,7 +1,8 @@
 """How P1 scales: the plain formulation against the fast path, measured in the same run.
 
 For N in {10, 20, 30, 50, 100, 200} (2-D) and {10, 20, 40} (3-D), random generic formations
-(``random:N:D:seed=S``) on the complete candidate graph, default α = 1/‖ψ‖∞, β = 1, γ = 0.1:
+(``random:N:D:seed=S``) and a few symmetric ones (polygon:30, grid:6x6, prism:8, cube: their
+optima are degenerate), on the complete candidate graph, default α = 1/‖ψ‖∞, β = 1, γ = 0.1:
 
 - ``plain``: ``solve_p1_cvxpy(path="plain")`` (the paper's formulation: an explicit spectral
   norm on the N × N stress matrix, through cvxpy + Clarabel), capped by ``--plain-timeout`` and
@@ -41,6 +42,7 @@ sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "designer_scaling.json"
 SIZES_2D = (10, 20, 30, 50, 100, 200)
 SIZES_3D = (10, 20, 40)
+SYMMETRIC = ("polygon:30", "grid:6x6", "prism:8", "cube")  # symmetric: degenerate optima
 QUICK_MAX_N = 30
 SEED = 1
 BETA, GAMMA = 1.0, 0.1
@@ -138,11 +140,15 @@ def load_1min() -> float:
 
 
 def main(config: argparse.Namespace) -> list[dict]:
+    from designer.formations import load_formation
+
     max_n = min(config.max_n, QUICK_MAX_N) if config.quick else config.max_n
-    cases = [(n, 2) for n in SIZES_2D if n <= max_n] + [(n, 3) for n in SIZES_3D if n <= max_n]
+    specs = ([f"random:{n}:2:seed={SEED}" for n in SIZES_2D if n <= max_n]
+             + [f"random:{n}:3:seed={SEED}" for n in SIZES_3D if n <= max_n]
+             + [spec for spec in SYMMETRIC if load_formation(spec).n <= max_n])
     rows = []
-    for n, dim in cases:
-        spec = f"random:{n}:{dim}:seed={SEED}"
+    for spec in specs:
+        n, dim = load_formation(spec).positions.shape
         load = load_1min()
         print(f"{spec}: fast ...", file=sys.stderr, flush=True)
         fast = run_child("fast", spec, config.fast_timeout, config.threads)
@@ -152,6 +158,7 @@ def main(config: argparse.Namespace) -> list[dict]:
         else:
             plain = {"status": f"not run (N > --plain-max-n {config.plain_max_n})"}
         row = {"n": n, "dim": dim, "formation": spec, "candidates": n * (n - 1) // 2,
+               "generic": spec.startswith("random"),
                "load_1min": load,
                "fast": {k: v for k, v in fast.items() if k not in ("weights", "edges")},
                "plain": {k: v for k, v in plain.items() if k not in ("weights", "edges")}}
@@ -194,7 +201,7 @@ def plot(rows: list[dict], path: Path) -> Path:
 
     fig, ax = plt.subplots(figsize=(6.4, 4.4))
     for dim, marker in ((2, "o"), (3, "s")):
-        sel = [r for r in rows if r["dim"] == dim]
+        sel = [r for r in rows if r["dim"] == dim and r["generic"]]
         for key, colour in (("plain", "tab:red"), ("fast", "tab:blue")):
             pts = [(r["n"], r[key]["solve_s"]) for r in sel if "solve_s" in r[key]]
             if pts:
