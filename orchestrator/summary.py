@@ -2,8 +2,9 @@
 
 Convergence: the run has converged when the final tracking error δ is below ``tol`` (1e-3 by
 default). After each event at time t_e, the time to converge is t* − t_e where t* is the first
-sample time ≥ t_e from which δ stays below ``tol`` until the next fault (None if it never
-does); epochs, deaths and joins are responses, they do not end the window.
+sample time ≥ t_e from which δ stays below ``tol`` until the next disturbance — a fault or the
+start of the leaders' maneuver — (None if it never does); epochs, deaths and joins are
+responses, they do not end the window. The end of the maneuver is an event of its own.
 """
 
 from __future__ import annotations
@@ -102,15 +103,20 @@ def summarise(h: RunHistory) -> dict[str, Any]:
     """The content of ``summary.json``."""
     times, errors = np.asarray(h.times), np.asarray(h.errors)
     final = float(errors[-1]) if len(errors) else math.nan
-    marks = [e for e in h.events if e.kind in ("fault", "epoch", "death", "join")]
-    faults = sorted(e.t for e in h.events if e.kind == "fault")
+    marks = [(e.t, e.kind, e.text) for e in h.events
+             if e.kind in ("fault", "epoch", "death", "join")]
+    # Disturbances end a window: faults, and the leaders starting to move (tracking lags then).
+    ends = sorted(e.t for e in h.events if e.kind == "fault")
+    if h.maneuver is not None:
+        ends = sorted([*ends, h.maneuver[0]])
+        marks.append((h.maneuver[1], "maneuver", f"t = {h.maneuver[1]:g}: maneuver ends"))
     after = []
-    for e in marks:
-        # Until the next fault: epochs, deaths and joins are the swarm's responses to faults.
-        end = min((t for t in faults if t > e.t), default=math.inf)
-        ttc = time_to_converge(times, errors, e.t, end, h.tol) if len(times) else None
-        after.append({"t": e.t, "kind": e.kind, "event": e.text, "time_to_converge": ttc})
-    start_ttc = time_to_converge(times, errors, 0.0, faults[0] if faults else math.inf,
+    for t, kind, text in sorted(marks, key=lambda m: m[0]):
+        # Until the next disturbance: epochs, deaths and joins are the swarm's responses.
+        end = min((te for te in ends if te > t), default=math.inf)
+        ttc = time_to_converge(times, errors, t, end, h.tol) if len(times) else None
+        after.append({"t": t, "kind": kind, "event": text, "time_to_converge": ttc})
+    start_ttc = time_to_converge(times, errors, 0.0, ends[0] if ends else math.inf,
                                  h.tol) if len(times) else None
     return {
         "converged": bool(len(errors) > 0 and final < h.tol),

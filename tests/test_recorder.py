@@ -99,3 +99,16 @@ def test_time_to_converge_and_summary() -> None:
     assert s["max_tracking_error"] == pytest.approx(1.0)
     assert s["after_events"][0]["time_to_converge"] == pytest.approx(2.5)
     assert s["time_to_converge_from_start"] == pytest.approx(3.0)
+
+
+def test_maneuver_start_ends_a_window_and_its_end_is_an_event() -> None:
+    t = np.arange(0, 10.0, 0.5)
+    e = np.exp(-t)
+    h = RunHistory(dt=0.5, duration=10.0, tol=0.05, maneuver=(2.0, 5.0))
+    for k, (tk, ek) in enumerate(zip(t, e, strict=True)):
+        h.add_error(k, tk, ek)
+    s = summarise(h)
+    assert s["time_to_converge_from_start"] is None  # e^-1.5 > 0.05 when the leaders start
+    ends = [a for a in s["after_events"] if a["kind"] == "maneuver"]
+    assert len(ends) == 1 and ends[0]["t"] == 5.0
+    assert ends[0]["time_to_converge"] == pytest.approx(0.0)
