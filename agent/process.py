@@ -18,8 +18,11 @@ Modes
   until its neighbours have reached the last step too (bounded), so they can finish.
 - ``async`` (free-running at ``rate`` Hz on its own clock): each tick uses the latest state of
   each neighbour; one older than ``stale_after`` seconds (by receipt time) is dropped from the
-  sum and counted as stale. Before the first tick the agent waits (bounded by ``start_wait``)
-  until it has heard from every neighbour, publishing meanwhile.
+  sum and counted as stale.
+
+Both modes start with a barrier: before the first step the agent waits (bounded by
+``start_wait``) until it has heard from every neighbour (sync: their step-0 state), publishing
+meanwhile, so agents that start early do not count late starters as lost links.
 
 Weights: from a StressDesign JSON file (``weights_file``), or by query on ``rs/<swarm>/weights``
 (retried, bounded by ``wait_weights``) and then by subscription to new epochs. A newer epoch is
@@ -91,7 +94,7 @@ class AgentConfig:
     stale_after: float = 0.5  # async: neighbour older than this is dropped from the sum
     sync_timeout: float = 1.0  # sync: wait this long for a neighbour's step-k state
     resend: float = 0.02  # sync: re-send the current frame this often while waiting
-    start_wait: float = 10.0  # async: wait this long to hear every neighbour before moving
+    start_wait: float = 10.0  # wait this long to hear every neighbour before the first step
     wait_router: float = 30.0
     wait_weights: float = 30.0
     health_period: float = 1.0
@@ -462,7 +465,9 @@ class Agent:
         self.publish()
         last_send = next_step = time.monotonic()
         while not self.done(t0):
-            deadline = time.monotonic() + self.cfg.sync_timeout
+            # Step 0 is the start barrier: neighbours may still be starting up.
+            wait = self.cfg.start_wait if self.ticks == 0 else self.cfg.sync_timeout
+            deadline = time.monotonic() + max(wait, self.cfg.sync_timeout)
             k = self.step
             while True:
                 self.poll_control()
@@ -689,7 +694,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--sync-timeout", type=float, default=1.0,
                    help="sync: treat a neighbour as a lost link for a step after this many s")
     p.add_argument("--start-wait", type=float, default=10.0,
-                   help="async: wait up to this many s to hear every neighbour before moving")
+                   help="wait up to this many s to hear every neighbour before the first step "
+                   "(sync: their step-0 state)")
     p.add_argument("--wait-router", type=float, default=30.0,
                    help="wait up to this many s for the zenoh router")
     p.add_argument("--wait-weights", type=float, default=30.0,
