@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint paper bench clean
+.PHONY: demo test lint paper bench clean sysdeps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -16,7 +16,13 @@ demo: $(STAMP)
 	$(BIN)/rigidswarm run examples/demo.toml --out runs/demo
 	@echo "replay: $(BIN)/rerun runs/demo/run.rrd"
 
-test: $(STAMP)
+# nftables and iproute2 for the network-namespace tests (root only; they skip without them).
+sysdeps:
+	@if ! command -v nft >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nftables iproute2 >/dev/null) \
+	  || echo "nftables not installed: the network-namespace tests will skip"; fi
+
+test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q
 
@@ -28,3 +34,10 @@ lint: $(STAMP)
 
 clean:
 	rm -rf runs .pytest_cache
+
+# Benchmarks (not tests): each prints a table and writes JSON to benchmarks/results/.
+bench: $(STAMP)
+	$(BIN)/python benchmarks/designer_scaling.py
+	$(BIN)/python benchmarks/swarm_scaling.py
+	$(BIN)/python benchmarks/trust_latency.py
+	$(BIN)/python benchmarks/faults.py
