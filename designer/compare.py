@@ -303,13 +303,13 @@ def markdown_table(comp: Comparison) -> str:
 
 def write_outputs(comp: Comparison, out_dir: str | Path, prefix: str = "") -> list[Path]:
     """compare.json plus graphs.png, eigenvalues.png and (if simulated) tracking.png."""
-    from designer.plot import _pyplot, draw_eigenvalues, draw_graph
+    from designer.plot import draw_eigenvalues, draw_graph, pyplot, save_figure
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     written = [out / f"{prefix}compare.json"]
     written[0].write_text(json.dumps(comp.to_dict(), indent=1))
-    plt = _pyplot()
+    plt = pyplot()
     designs = comp.designs
     valid = {r.label: r.valid for r in comp.rows}
     if designs:
@@ -323,17 +323,11 @@ def write_outputs(comp: Comparison, out_dir: str | Path, prefix: str = "") -> li
         for ax in list(axes.flat)[len(designs):]:
             ax.axis("off")
         fig.suptitle(f"{comp.formation.name}: graphs (blue ω > 0, red ω < 0)")
-        fig.tight_layout()
-        written.append(out / f"{prefix}graphs.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        written.append(save_figure(fig, out / f"{prefix}graphs.png", dpi=110))
         fig, ax = plt.subplots(figsize=(5.5, 4.2))
         draw_eigenvalues(ax, [d for _, d in designs], [lab for lab, _ in designs])
         ax.set_title(f"{comp.formation.name}: normalised eigenvalues")
-        fig.tight_layout()
-        written.append(out / f"{prefix}eigenvalues.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        written.append(save_figure(fig, out / f"{prefix}eigenvalues.png", dpi=110))
     if comp.tracking:
         s = comp.simulation
         fig, ax = plt.subplots(figsize=(5.5, 4.2))
@@ -348,8 +342,5 @@ def write_outputs(comp: Comparison, out_dir: str | Path, prefix: str = "") -> li
                      fontsize=9)
         ax.grid(alpha=0.3, which="both")
         ax.legend(fontsize=7)
-        fig.tight_layout()
-        written.append(out / f"{prefix}tracking.png")
-        fig.savefig(written[-1], dpi=110)
-        plt.close(fig)
+        written.append(save_figure(fig, out / f"{prefix}tracking.png", dpi=110))
     return written

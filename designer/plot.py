@@ -14,7 +14,7 @@ POSITIVE = "#1f77b4"  # ω > 0: attracting link
 NEGATIVE = "#d62728"  # ω < 0: repelling link
 
 
-def _pyplot() -> Any:
+def pyplot() -> Any:
     import matplotlib
 
     matplotlib.use("Agg")
@@ -80,16 +80,23 @@ def draw_eigenvalues(ax: Any, designs: Sequence[StressDesign], labels: Sequence[
     ax.legend(fontsize=7)
 
 
+def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
+    """Lay out, write (creating the folder) and close a matplotlib figure."""
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=dpi)
+    import matplotlib.pyplot as plt
+
+    plt.close(fig)
+    return path
+
+
 def plot_design(design: StressDesign, path: str | Path) -> Path:
     """Write a two-panel PNG: the graph and the normalised eigenvalues."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax_g, ax_e) = plt.subplots(1, 2, figsize=(9, 4.2), gridspec_kw={"width_ratios": [1.2, 1]})
     draw_graph(ax_g, design)
     draw_eigenvalues(ax_e, [design], [design.method])
     fig.suptitle(f"{design.formation.name} (N = {design.formation.n}, D = {design.formation.dim})")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)

@@ -114,9 +114,9 @@ def sweep(
 
 def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
     """Left: links vs λ_{D+2}/λ_max with the Pareto front and α* marked. Right: both vs α."""
-    from designer.plot import _pyplot
+    from designer.plot import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.3))
     pa = [p for p in t.points if p.valid and p.sweep == "alpha"]
     pg = [p for p in t.points if p.valid and p.sweep == "gamma"]
@@ -152,12 +152,7 @@ def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
     ax3.set_ylabel("λ$_{D+2}$/λ$_{max}$", color="C1")
     ax2.set_title("links and rate against α (β, γ fixed)", fontsize=10)
     ax2.legend(fontsize=7, loc="upper left")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)
 
 
 def write_tradeoff(t: Tradeoff, out_dir: str | Path) -> list[Path]:

@@ -283,12 +283,10 @@ def main(config: SimulateConfig) -> int:
 def plot_errors(config: SimulateConfig, name: str, times: np.ndarray, errors: np.ndarray,
                 exact: Any, exact_errors: np.ndarray, maneuver: Any) -> Path:
     """δ(t) on a log scale, Euler and exact, with the maneuver interval shaded."""
-    import matplotlib
+    from designer.plot import pyplot, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    fig, ax = pyplot().subplots(figsize=(6.4, 4.0))
 
-    fig, ax = plt.subplots(figsize=(6.4, 4.0))
     def positive(v: np.ndarray) -> np.ndarray:  # exact zeros (nothing to track) are not drawn
         return np.where(v > 0, v, np.nan)
 
@@ -301,12 +299,7 @@ def plot_errors(config: SimulateConfig, name: str, times: np.ndarray, errors: np
     ax.set_title(f"{name}: gain {config.gain:g}")
     ax.legend()
     ax.grid(True, which="both", alpha=0.3)
-    fig.tight_layout()
-    path = Path(config.plot)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, config.plot, dpi=120)
 
 
 def run(args: argparse.Namespace) -> int:

@@ -155,9 +155,9 @@ EVENT_COLOURS = {"fault": "#d62728", "epoch": "#2ca02c", "death": "#000000", "jo
 
 def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
     """Tracking error δ(t) on a log scale with the events as vertical lines."""
-    from designer.plot import _pyplot
+    from designer.plot import pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
     if h.times:
         ax.semilogy(h.times, np.maximum(h.errors, 1e-16), color="#1f77b4", lw=1.4,
@@ -181,20 +181,15 @@ def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
     ax.set_title(title or "tracking error", fontsize=10)
     ax.grid(alpha=0.3, which="both")
     ax.legend(fontsize=7, loc="upper right")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=120)
 
 
 def plot_epochs(h: RunHistory, path: Path) -> Path:
     """The graph of each epoch side by side (sign of ω by colour, |ω| by width; links the
     epoch dropped dashed grey, agents it lost crossed)."""
-    from designer.plot import _pyplot, draw_graph
+    from designer.plot import draw_graph, pyplot, save_figure
 
-    plt = _pyplot()
+    plt = pyplot()
     k = max(1, len(h.designs))
     fig, axes = plt.subplots(1, k, figsize=(3.6 * k, 3.8), squeeze=False)
     for ax, design, rec in zip(axes[0], h.designs, h.epochs, strict=False):
@@ -210,9 +205,4 @@ def plot_epochs(h: RunHistory, path: Path) -> Path:
             ax.scatter(pos[gone, 0], pos[gone, 1], marker="x", s=160, c="black", zorder=4)
     if not h.designs:
         axes[0][0].axis("off")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path, dpi=110)

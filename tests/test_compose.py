@@ -10,12 +10,12 @@ import re
 import subprocess
 import sys
 import time
+import tomllib
 from pathlib import Path
 
 import check_jsonschema
 import jsonschema
 import pytest
-import tomllib
 from ruamel.yaml import YAML
 
 from orchestrator.cli import build_parser
