@@ -159,11 +159,13 @@ class Monitor:
         elif not up and i in self.alive:
             self.alive.discard(i)
             self.gone.add(i)
-            self.steps.pop(i, None)
+            # Log at the swarm's clock before dropping i from it (the last agent to leave
+            # would otherwise be logged at step 0).
             if self.closing:
                 self.event("exit", f"agent {i} left (end of run)")
             else:
                 self.event("death", f"agent {i} liveliness token gone", "WARN")
+            self.steps.pop(i, None)
 
     def on_fault(self, kind: str, links: tuple[Edge, ...]) -> None:
         if kind == "cut":

@@ -94,6 +94,7 @@ class RunRecorder:
         self._points = rr.Points2D if self.dim == 2 else rr.Points3D
         self._strips = rr.LineStrips2D if self.dim == 2 else rr.LineStrips3D
         self._closed = False
+        self._epoch: tuple[float, float, float] | None = None  # number, edges, rate
         self._rec.log("metrics/tracking_error", rr.SeriesLines(names="tracking error"), static=True)
         self._rec.log("metrics/log10_tracking_error", rr.SeriesLines(names="log10 error"),
                       static=True)
@@ -168,16 +169,22 @@ class RunRecorder:
             self._rec.log("metrics/tracking_error", rr.Scalars(float(error)))
             self._rec.log("metrics/log10_tracking_error",
                           rr.Scalars(float(np.log10(max(error, 1e-16)))))
+        self._log_epoch_scalars()
         self.flush()
+
+    def _log_epoch_scalars(self) -> None:
+        # Logged with every frame so that the plots are step functions, not ramps between epochs.
+        if self._epoch is not None:
+            rr = _rr()
+            for name, value in zip(("number", "edges", "rate"), self._epoch, strict=True):
+                self._rec.log(f"epoch/{name}", rr.Scalars(value))
 
     def log_epoch(self, step: int, t: float, epoch: int, n_edges: int, rate: float,
                   text: str) -> None:
         """A new weight epoch: its number, edge count and convergence rate, and an event."""
-        rr = _rr()
         self._time(step, t)
-        self._rec.log("epoch/number", rr.Scalars(float(epoch)))
-        self._rec.log("epoch/edges", rr.Scalars(float(n_edges)))
-        self._rec.log("epoch/rate", rr.Scalars(float(rate)))
+        self._epoch = (float(epoch), float(n_edges), float(rate))
+        self._log_epoch_scalars()
         self.log_event(step, t, text)
 
     def log_event(self, step: int, t: float, text: str, level: str = "INFO") -> None:

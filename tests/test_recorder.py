@@ -52,7 +52,8 @@ def test_recording_reads_back(tmp_path: Path, dim: int) -> None:
     assert c.column("/swarm/agents", "step") == list(range(12))
     assert c.column("/swarm/agents", "sim_time")[3] == 1_500_000_000  # ns
     assert c.events == ["[epoch] epoch 0", "[fault] cut 0-3"]
-    assert c.rows["/epoch/rate"] == 1
+    rates = [row[0] for row in c.column("/epoch/rate", "Scalars:scalars") if row]
+    assert rates == pytest.approx([0.25] * 13)  # at the epoch, then with every frame (a step plot)
 
 
 def test_killed_writer_leaves_a_readable_stream(tmp_path: Path) -> None:
