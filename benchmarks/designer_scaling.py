@@ -70,6 +70,10 @@ def child(path: str, spec: str, out: Path) -> None:
     row = {"status": sol.status, "objective": sol.objective, "solve_s": solve, "setup_s": setup,
            "weights": sol.weights.tolist(), "edges": [list(e) for e in data.edges]}
     if path == "fast":
+        from designer.p1_fast import reduced_costs
+
+        g = reduced_costs(data, alpha, sol.x1, sol.x2, sol.y)
+        row["dual_slack"] = np.abs(g).tolist()  # |g_e| / c_e with c = 1
         row["certificate"] = sol.info["certificate"]
         row["rounds"] = sol.info["round_log"]
         row["master_links"] = sol.info["master_links"]
@@ -132,6 +136,9 @@ def compare(fast: dict, plain: dict) -> dict:
         "differing_links": int(differ.sum()),
         "differing_max_rel_weight_plain": float(rel(wp)[differ].max(initial=0.0)),
         "differing_max_rel_weight_fast": float(rel(wf)[differ].max(initial=0.0)),
+        # |g_e| / c_e < 1 in the fast path's optimal dual: ω_e = 0 in every optimal solution
+        # (complementary slackness), so a link kept only by the reference is its round-off
+        "differing_max_dual_slack": float(np.array(fast["dual_slack"])[differ].max(initial=0.0)),
     }
 
 
@@ -160,7 +167,8 @@ def main(config: argparse.Namespace) -> list[dict]:
         row = {"n": n, "dim": dim, "formation": spec, "candidates": n * (n - 1) // 2,
                "generic": spec.startswith("random"),
                "load_1min": load,
-               "fast": {k: v for k, v in fast.items() if k not in ("weights", "edges")},
+               "fast": {k: v for k, v in fast.items()
+                        if k not in ("weights", "edges", "dual_slack")},
                "plain": {k: v for k, v in plain.items() if k not in ("weights", "edges")}}
         if fast.get("status") == "optimal" and plain.get("status") in ("optimal",
                                                                       "optimal_inaccurate"):
@@ -184,13 +192,21 @@ def print_row(row: dict) -> None:
     speed = f"{row['speedup']:.1f}x" if "speedup" in row else "-"
     rel = f"{a['objective_rel_diff']:.1e}" if a else "-"
     supp = (f"{a['support_fast']}={a['support_plain']}" if a and a["same_support"]
-            else f"{a['support_fast']}/{a['support_plain']}" if a else "-")
+            else f"{a['support_fast']}/{a['support_plain']}*" if a else "-")
     cert = f.get("certificate", {})
     cert_s = (f"{cert['duality_gap']:.1e}, {cert['dual_infeasibility']:.1e} "
               f"{'optimal' if cert['optimal'] else 'NOT certified'}") if cert else "-"
     print(f"{row['formation']:>20} {row['candidates']:>6} {plain_s:>9} {plain_mib:>6} "
           f"{fast_s:>8} {f.get('peak_mib', 0):>6.0f} {speed:>9} {rel:>8} {supp:>11} {cert_s:>34}",
           flush=True)
+    if a and not a["same_support"]:
+        slack = a["differing_max_dual_slack"]
+        verdict = ("< 1: zero in every optimum (complementary slackness)" if slack < 1 - 1e-6
+                   else "= 1: tight, the optimum is not unique on them")
+        print(f"{'':>20} * {a['differing_links']} links differ: largest relative weight "
+              f"{a['differing_max_rel_weight_plain']:.1e} (plain) / "
+              f"{a['differing_max_rel_weight_fast']:.1e} (fast); fast dual |g_e|/c_e <= "
+              f"{slack:.4f} {verdict}", flush=True)
 
 
 def plot(rows: list[dict], path: Path) -> Path:
