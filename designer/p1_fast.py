@@ -46,6 +46,7 @@ FINAL_TOL = 1e-9  # accuracy of the last master solve
 FEW_ENTERING = 0.05  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
 DROP_SLACK = 0.005  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+MAX_DROPS = 3
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
 
@@ -167,7 +168,7 @@ def solve_p1_fast(
     rounds: list[dict[str, Any]] = []
     iterations = 0
     tol = FINAL_TOL if mask.all() else ROUND_TOL
-    dropped = np.zeros(data.m, dtype=bool)  # a link leaves S at most once (no cycling)
+    drops = np.zeros(data.m, dtype=int)  # a link leaves S at most MAX_DROPS times (no cycling)
     for _ in range(max_rounds):
         tr = time.perf_counter()
         solved = mask.copy()
@@ -195,9 +196,10 @@ def solve_p1_fast(
         # links that carry no weight and are far from entering make room
         w_abs = np.zeros(data.m)
         w_abs[mask] = np.abs(res.w)
-        drop = mask & ~dropped & (w_abs <= DROP_WEIGHT * w_abs.max()) & (slack < -DROP_SLACK * c)
+        drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * w_abs.max())
+                & (slack < -DROP_SLACK * c))
         mask &= ~drop
-        dropped |= drop
+        drops += drop
         # the most violated first, at most as many as are in S already (keeps S small)
         limit = max(int(ENTER_FRACTION * mask.sum()), 2 * data.n)
         mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
