@@ -18,6 +18,13 @@ candidate, so the duality gap bounds the sub-optimality: the answer is certified
 complete graph (or the given candidate set). Tight links are added as well as violated ones, so
 S ends up holding every link of the optimal face and the interior-point answer has the same
 (maximal) support as a solve on all candidates.
+
+Practicalities (measured on random and symmetric formations, N ≤ 200): the first S joins every
+agent to its 4·D nearest and 3 farthest candidates (optimal supports are mostly short links plus
+a few of the longest); intermediate masters are solved to 1e-5, the last to 1e-9; after every
+round, links with no weight and |g_e| < 0.995 c_e leave S (at most 3 times each), which keeps S
+near twice the support; at most |S| (and at least 2N) links enter per round, the most violated
+first. Warm-starting a master from an early iterate of the previous one did not save iterations.
 """
 
 from __future__ import annotations
