@@ -22,7 +22,7 @@ S ends up holding every link of the optimal face and the interior-point answer h
 Practicalities (measured on random and symmetric formations, N ≤ 200): the first S joins every
 agent to its 4·D nearest and 3 farthest candidates (optimal supports are mostly short links plus
 a few of the longest); intermediate masters are solved to 1e-5, the last to 1e-9; after every
-round, links with no weight and |g_e| < 0.995 c_e leave S (at most 3 times each), which keeps S
+round, links with no weight and |g_e| < 0.998 c_e leave S (at most 3 times each), which keeps S
 near twice the support; at most |S| (and at least 2N) links enter per round, the most violated
 first. Warm-starting a master from an early iterate of the previous one did not save iterations.
 """
@@ -50,9 +50,9 @@ INITIAL_NEAR = 4  # the first candidate set: 4·D nearest ...
 INITIAL_FAR = 3  # ... and 2 farthest candidate neighbours of every agent
 ROUND_TOL = 1e-5  # accuracy of the intermediate master solves (enough to rank the links)
 FINAL_TOL = 1e-9  # accuracy of the last master solve
-FEW_ENTERING = 0.05  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
+FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
-DROP_SLACK = 0.005  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+DROP_SLACK = 0.002  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
