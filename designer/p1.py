@@ -28,6 +28,7 @@ the support S so that P is an exact equilibrium again (pruning alone breaks eq. 
 from __future__ import annotations
 
 import time
+import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -168,10 +169,14 @@ def _l1(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
 
 
 def _solve_cvxpy(problem: Any, solver: str) -> None:
+    """Solve; an inaccurate answer shows in ``problem.status`` ("optimal_inaccurate"), which
+    every caller checks and every delivered design is verified, so cvxpy's warning is muted."""
     import cvxpy as cp
 
     try:
-        problem.solve(solver=solver)
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message="Solution may be inaccurate")
+            problem.solve(solver=solver)
     except cp.error.SolverError as exc:
         raise DesignError(
             f"the solver {solver} failed ({exc}); try --solver-path plain or SCS"
