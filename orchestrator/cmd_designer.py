@@ -49,12 +49,14 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
+    from dataclasses import replace
+
     from designer.formations import load_formation
-    from designer.service import DesignParams, ServiceConfig, run_service
+    from designer.service import ServiceConfig, run_service
     from designer.stress import StressDesign
     from orchestrator.cmd_design import parse_leaders
     from orchestrator.errors import UserError
-    from orchestrator.scenario import load_scenario
+    from orchestrator.scenario import DesignSpec, load_scenario
     from wire.session import SessionError, log, options_from_args, stop_on_signals
 
     scenario = load_scenario(args.scenario) if args.scenario else None
@@ -68,22 +70,16 @@ def run(args: argparse.Namespace) -> int:
     else:
         formation = scenario.formation if leaders is None else \
             scenario.formation.with_leaders(tuple(leaders))
-    spec = scenario.design if scenario else None
-
-    def pick(value: float | None, attr: str, default: float | None) -> float | None:
-        if value is not None:
-            return value
-        return getattr(spec, attr) if spec is not None else default
-
-    params = DesignParams(
-        method=spec.method if spec else "p1", alpha=pick(args.alpha, "alpha", None),
-        beta=float(pick(args.beta, "beta", 1.0)), gamma=float(pick(args.gamma, "gamma", 0.1)))
+    spec = scenario.design if scenario else DesignSpec()
+    # Command-line values override the scenario's.
+    params = replace(spec.params, **{k: v for k, v in (
+        ("alpha", args.alpha), ("beta", args.beta), ("gamma", args.gamma)) if v is not None})
     initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
     run_spec = scenario.run if scenario else None
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
-        redesign=not args.no_redesign and (spec.redesign if spec else True),
-        stale_after=float(pick(args.stale_after, "stale_after", 0.5)),
+        redesign=not args.no_redesign and spec.redesign,
+        stale_after=float(args.stale_after if args.stale_after is not None else spec.stale_after),
         maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
         sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,

@@ -58,6 +58,7 @@ from typing import Any
 import numpy as np
 
 from designer.formations import Formation, FormationError, load_formation
+from designer.service import DesignParams
 from orchestrator.errors import UserError
 
 MODES = ("sync", "async")
@@ -86,12 +87,10 @@ Link = tuple[int, int]
 
 @dataclass(frozen=True)
 class DesignSpec:
-    """How the designer service designs (and re-designs) the stress: P1 with α, β, γ."""
+    """How the designer service designs (``params``: method, α, β, γ) and whether and when it
+    re-designs (a link silent for ``stale_after`` seconds at both ends is dead)."""
 
-    method: str = "p1"
-    alpha: float | None = None
-    beta: float = 1.0
-    gamma: float = 0.1
+    params: DesignParams = field(default_factory=DesignParams)
     redesign: bool = True
     stale_after: float = 0.5
 
@@ -305,11 +304,14 @@ def _parse_design(table: Any) -> DesignSpec:
     table = _check_keys(table, DESIGN_KEYS, "[design]")
     w = "[design]."
     alpha = table.get("alpha")
-    return DesignSpec(
+    params = DesignParams(
         method=_choice(table.get("method", "p1"), METHODS, w + "method"),
         alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", minimum=0),
         beta=_number(table.get("beta", 1.0), w + "beta", "beta = 1", positive=True),
         gamma=_number(table.get("gamma", 0.1), w + "gamma", "gamma = 0.1", positive=True),
+    )
+    return DesignSpec(
+        params=params,
         redesign=_bool(table.get("redesign", True), w + "redesign"),
         stale_after=_number(table.get("stale_after", 0.5), w + "stale_after", "stale_after = 0.5",
                             positive=True),
