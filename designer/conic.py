@@ -21,8 +21,9 @@ dual residuals are driven to zero. For rank-one constraint matrices the Schur co
 
     M = (Ψᵀ X₁ Ψ) ∘ (Ψᵀ S₁⁻¹ Ψ) + (Ψᵀ X₂ Ψ) ∘ (Ψᵀ S₂⁻¹ Ψ)          (m × m, Hadamard products)
 
-(the structure DSDP exploits), so one iteration costs O(K²m + Km² + m³) with K = N − D − 1 instead
-of the O(K⁶) of a generic conic KKT system with two dense K × K cones.
+(the structure DSDP exploits). Its Gram factors are gathered from N × N matrices (``Links``), so
+one iteration costs O(N²K + m² + m³ + m²r) (r = rank F) with K = N − D − 1 instead of the O(K⁶) of
+a generic conic KKT system with two dense K × K cones.
 """
 
 from __future__ import annotations
@@ -87,18 +88,51 @@ def _sym(a: np.ndarray) -> np.ndarray:
     return (a + a.T) / 2
 
 
-def _quad_diag(psi: np.ndarray, a: np.ndarray) -> np.ndarray:
-    """diag(Ψᵀ A Ψ) = (ψ_kᵀ A ψ_k)_k."""
-    return np.einsum("ik,ik->k", psi, a @ psi)
+@dataclass(frozen=True, eq=False)
+class Links:
+    """The constraint vectors of the links k = (head_k, tail_k) of a candidate subset: column k of
+    Ψ = QᵀB̄ is ψ_k = Q[head_k] − Q[tail_k] (B̄ has column e_i − e_j, Q is N × K).
 
+    Quadratic forms in Ψ go through the N × N matrix M = Q A Qᵀ, since ΨᵀAΨ = B̄ᵀ M B̄:
 
-def _gram(psi: np.ndarray, chol_lower: np.ndarray, inverse: bool) -> np.ndarray:
-    """Ψᵀ A Ψ for A = LLᵀ (inverse False) or A = (LLᵀ)⁻¹ (inverse True)."""
-    if inverse:
-        v = scipy.linalg.solve_triangular(chol_lower, psi, lower=True)
-    else:
-        v = chol_lower.T @ psi
-    return v.T @ v
+        (ΨᵀAΨ)_kl = M[h_k, h_l] − M[h_k, t_l] − M[t_k, h_l] + M[t_k, t_l],
+
+    two row gathers of O(Nm) and O(m²) instead of the O(K m²) of a product with Ψ."""
+
+    q: np.ndarray
+    head: np.ndarray
+    tail: np.ndarray
+
+    @property
+    def m(self) -> int:
+        return int(self.head.size)
+
+    def _m(self, a: np.ndarray) -> np.ndarray:
+        return self.q @ a @ self.q.T
+
+    def gram(self, a: np.ndarray) -> np.ndarray:
+        """ΨᵀAΨ for a symmetric K × K matrix A (m × m)."""
+        mm = self._m(a)
+        rows = np.take(mm, self.head, axis=0)
+        rows -= np.take(mm, self.tail, axis=0)  # B̄ᵀM (m × N); M symmetric: its transpose is MB̄
+        cols = np.ascontiguousarray(rows.T)
+        out = np.take(cols, self.head, axis=0)
+        out -= np.take(cols, self.tail, axis=0)
+        return out
+
+    def quad_diag(self, a: np.ndarray) -> np.ndarray:
+        """diag(ΨᵀAΨ) = (ψ_kᵀ A ψ_k)_k for any K × K matrix A."""
+        mm = self._m(a)
+        h, t = self.head, self.tail
+        return mm[h, h] + mm[t, t] - mm[h, t] - mm[t, h]
+
+    def congruence(self, w: np.ndarray) -> np.ndarray:
+        """Ψ diag(ω) Ψᵀ = Qᵀ Ω(ω) Q with the N × N stress matrix Ω(ω) = B̄ diag(ω) B̄ᵀ (eq. 3)."""
+        n = self.q.shape[0]
+        h, t = self.head, self.tail
+        flat = np.concatenate([h * n + h, t * n + t, h * n + t, t * n + h])
+        omega = np.bincount(flat, np.concatenate([w, w, -w, -w]), minlength=n * n)
+        return _sym(self.q.T @ omega.reshape(n, n) @ self.q)
 
 
 @dataclass(frozen=True, eq=False)
@@ -193,32 +227,37 @@ class _Newton:
     r_s: float
 
     @staticmethod
-    def build(p: _Point, psi: np.ndarray, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
+    def build(p: _Point, links: Links, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
               r_s: float) -> _Newton:
         """Raises LinAlgError when round-off has made the system numerically singular."""
-        eye = np.eye(psi.shape[0])
+        eye = np.eye(p.x1.shape[0])
         c1, c2, cx1, cx2 = (np.linalg.cholesky(a) for a in (p.s1, p.s2, p.x1, p.x2))
         s1inv = scipy.linalg.cho_solve((c1, True), eye)
         s2inv = scipy.linalg.cho_solve((c2, True), eye)
-        h = _gram(psi, cx1, False) * _gram(psi, c1, True)
-        h += _gram(psi, cx2, False) * _gram(psi, c2, True)
-        u1 = np.einsum("ik,ik->k", p.x1 @ psi, s1inv @ psi)
+        h = links.gram(p.x1)
+        h *= links.gram(s1inv)
+        g = links.gram(p.x2)
+        g *= links.gram(s2inv)
+        h += g
+        del g
+        u1 = links.quad_diag(p.x1 @ s1inv)
         tau = float(np.vdot(p.x1, s1inv))
         d1, d2, d3 = p.z1 / p.l1, p.z2 / p.l2, p.z3 / p.s
         h[np.diag_indices(h.shape[0])] += 4 * d1 * d2 / (d1 + d2)
-        h -= np.outer(u1, u1) / (tau + d3)
+        # h −= u uᵀ/(τ + d₃) on the lower triangle, the only one the Cholesky factorisation reads
+        h = scipy.linalg.blas.dsyr(-1.0 / (tau + d3), u1, lower=1, a=h, overwrite_a=1)
         chol = _robust_cholesky(h)[0]
         v_f = scipy.linalg.solve_triangular(chol, f.T, lower=True, check_finite=False)
         schur_f = _robust_cholesky(v_f.T @ v_f) if f.shape[0] else None
         return _Newton(c1, c2, cx1, cx2, s1inv, s2inv, u1, tau, d1, d2, d3, chol, v_f, schur_f,
                        r_w, r_t, r_s)
 
-    def direction(self, p: _Point, psi: np.ndarray, f: np.ndarray, r1: np.ndarray,
+    def direction(self, p: _Point, links: Links, f: np.ndarray, r1: np.ndarray,
                   r2: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: float) -> _Step:
         """Newton direction for the complementarity targets ΔX_j = R_j − sym(X_j ΔS_j S_j⁻¹),
         Δz = q − (z/l) Δl (R_j and q hold the μ-terms and Mehrotra's corrections)."""
         d1, d2, d3, dsum = self.d1, self.d2, self.d3, self.d1 + self.d2
-        rhs_w = -self.r_w + _quad_diag(psi, r1) - _quad_diag(psi, r2) - q1 + q2
+        rhs_w = -self.r_w + links.quad_diag(r1 - r2) - q1 + q2
         rhs_t = -self.r_t + q1 + q2
         rhs_s = -self.r_s + float(np.trace(r1)) + q3
         rhs_w = rhs_w - (d2 - d1) / dsum * rhs_t - self.u1 * rhs_s / (self.tau + d3)
@@ -231,8 +270,8 @@ class _Newton:
                                            check_finite=False)
         dt = (rhs_t - (d2 - d1) * dw) / dsum
         ds = (rhs_s - self.u1 @ dw) / (self.tau + d3)
-        ads = (psi * dw) @ psi.T
-        ds1 = ads + ds * np.eye(psi.shape[0])
+        ads = links.congruence(dw)
+        ds1 = ads + ds * np.eye(ads.shape[0])
         dl1, dl2 = dt - dw, dt + dw
         return _Step(
             w=dw, t=dt, s=float(ds), s1=ds1, s2=-ads, l1=dl1, l2=dl2,
@@ -242,7 +281,7 @@ class _Newton:
 
 
 def solve_restricted(
-    psi: np.ndarray,
+    links: Links,
     psi_vec: np.ndarray,
     f: np.ndarray,
     c: np.ndarray,
@@ -253,9 +292,9 @@ def solve_restricted(
     tol: float = 1e-10,
     max_iter: int = 100,
 ) -> ConicResult:
-    """Solve the restricted problem of the module doc; ``psi`` is Ψ (K × m), ``psi_vec`` ψ (m),
+    """Solve the restricted problem of the module doc; ``links`` gives Ψ (K × m), ``psi_vec`` ψ (m),
     ``f`` is F (r × m, orthonormal rows), ``c`` the L1 weights (m). Pure numpy in/out."""
-    k, m = psi.shape
+    k, m = links.q.shape[1], links.m
     eye = np.eye(k)
     lin = -alpha * psi_vec  # objective coefficient of ω
     scale = 1.0 + max(float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(lin))), rho / 1e3)
@@ -271,7 +310,7 @@ def solve_restricted(
     it = 0
     for it in range(1, max_iter + 1):
         # dual residuals (stationarity in ω, t, s)
-        r_w = lin - _quad_diag(psi, p.x1 - p.x2) + p.z1 - p.z2 + f.T @ p.y
+        r_w = lin - links.quad_diag(p.x1 - p.x2) + p.z1 - p.z2 + f.T @ p.y
         r_t = c - p.z1 - p.z2
         r_s = rho - float(np.trace(p.x1)) - p.z3
         pobj = float(c @ p.t + lin @ p.w + rho * p.s)
@@ -286,16 +325,16 @@ def solve_restricted(
         if merit < tol or stalled >= STALL_ITERATIONS:
             break
         try:
-            newton = _Newton.build(p, psi, f, r_w, r_t, r_s)
+            newton = _Newton.build(p, links, f, r_w, r_t, r_s)
         except np.linalg.LinAlgError:
             break  # round-off has made the Newton system singular: keep the best iterate
         # predictor (affine scaling), then Mehrotra's corrector aiming at σμ
-        aff = newton.direction(p, psi, f, -p.x1, -p.x2, -p.z1, -p.z2, -p.z3)
+        aff = newton.direction(p, links, f, -p.x1, -p.x2, -p.z1, -p.z2, -p.z3)
         ap, ad = aff.lengths(p, newton)
         sigma = float(np.clip(aff.take(p, ap, ad).complementarity() / nu / mu, 0.0, 1.0)) ** 3
         smu = sigma * mu
         step = newton.direction(
-            p, psi, f,
+            p, links, f,
             smu * newton.s1inv - p.x1 - _sym(aff.x1 @ aff.s1 @ newton.s1inv),
             smu * newton.s2inv - p.x2 - _sym(aff.x2 @ aff.s2 @ newton.s2inv),
             smu / p.l1 - p.z1 - aff.z1 * aff.l1 / p.l1,

@@ -36,7 +36,7 @@ from typing import Any
 
 import numpy as np
 
-from designer.conic import ConicResult, solve_restricted
+from designer.conic import ConicResult, Links, solve_restricted
 from designer.p1 import P1Data, P1Solution, _l1
 
 SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
@@ -95,15 +95,22 @@ class FastP1Solution(P1Solution):
 def reduced_costs(data: P1Data, alpha: float, x1: np.ndarray, x2: np.ndarray,
                   y: np.ndarray) -> np.ndarray:
     """g_e = α ψ_e + ψ_eᵀ (X₁ − X₂) ψ_e − (Eᵀ y)_e for every candidate e of ``data``."""
-    psi = data.psi_matrix
-    return alpha * data.psi + np.einsum("ik,ik->k", psi, (x1 - x2) @ psi) - data.e.T @ y
+    return alpha * data.psi + _links(data).quad_diag(x1 - x2) - data.e.T @ y
+
+
+def _links(data: P1Data, idx: np.ndarray | None = None) -> Links:
+    """The candidates of ``data`` (those in ``idx``) as ψ_e = Q[i] − Q[j] for e = (i, j)."""
+    ends = np.array(data.edges, dtype=int).reshape(-1, 2)
+    if idx is not None:
+        ends = ends[idx]
+    return Links(data.q, ends[:, 0], ends[:, 1])
 
 
 def certify(data: P1Data, alpha: float, beta: float, gamma: float, c: np.ndarray,
             w: np.ndarray, x1: np.ndarray, x2: np.ndarray, y: np.ndarray,
             elastic: float = 0.0) -> Certificate:
     """Primal feasibility, dual feasibility on every candidate and the duality gap of (ω; X, y)."""
-    gram = (data.psi_matrix * w) @ data.psi_matrix.T
+    gram = _links(data).congruence(w)
     eig = np.linalg.eigvalsh(gram)
     g = reduced_costs(data, alpha, x1, x2, y)
     primal = float(c @ np.abs(w) - alpha * data.psi @ w)
@@ -144,7 +151,7 @@ def _solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gam
     e_sub = data.e[:, idx]
     u, sv, vt = np.linalg.svd(e_sub, full_matrices=False)
     rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)))
-    res = solve_restricted(data.psi_matrix[:, idx], data.psi[idx], vt[:rank], c[idx],
+    res = solve_restricted(_links(data, idx), data.psi[idx], vt[:rank], c[idx],
                            alpha, beta, gamma, rho, tol)
     # F = Σ⁻¹Uᵀ E_S on the kept rows, so Fᵀy = E_Sᵀ (U Σ⁻¹ y): the multiplier of E ω = 0 itself
     y_full = u[:, :rank] @ (res.y / sv[:rank])
