@@ -20,11 +20,15 @@ S ends up holding every link of the optimal face and the interior-point answer h
 (maximal) support as a solve on all candidates.
 
 Practicalities (measured on random and symmetric formations, N ≤ 200): the first S joins every
-agent to its 4·D nearest and 3 farthest candidates (optimal supports are mostly short links plus
-a few of the longest); intermediate masters are solved to 1e-5, the last to 1e-9; after every
-round, links with no weight and |g_e| < 0.998 c_e leave S (at most 3 times each), which keeps S
-near twice the support; at most |S| (and at least 2N) links enter per round, the most violated
-first. Warm-starting a master from an early iterate of the previous one did not save iterations.
+agent to its 6·D nearest and 3 farthest candidates (optimal supports are mostly short links plus
+a few of the longest; at N = 200 the support holds links up to the ~37th nearest); intermediate
+masters are solved to 1e-5, the last to 1e-9; after every round, links with no weight and
+|g_e| < (1 − 1e-5) c_e leave S (at most 3 times each). Many zero-weight links are nearly tight
+(at N = 200, ~1000 with 0.998 ≤ |g_e| < 1): keeping them (a 0.998 threshold) made S 1.8× the
+support and each late iteration about 2× slower, while dropping them cost no extra rounds. At
+most |S| (and at least 2N) links enter per round, the most violated first. Warm-starting a master
+from an early iterate of the previous one did not save iterations, nor did solving the early
+masters (many links entering) to 1e-3.
 """
 
 from __future__ import annotations
@@ -46,13 +50,13 @@ ELASTIC_PENALTY_MAX = 1e7  # s > 0 at this price (with no link entering): P1 is 
 TIGHT_TOL = 1e-6  # a link with |g_e| ≥ (1 − TIGHT_TOL) c_e joins S
 CERT_TOL = 1e-7  # certificate: relative dual infeasibility and gap below this → "optimal"
 ROW_RANK_TOL = 1e-10
-INITIAL_NEAR = 4  # the first candidate set: 4·D nearest ...
-INITIAL_FAR = 3  # ... and 2 farthest candidate neighbours of every agent
+INITIAL_NEAR = 6  # the first candidate set: 6·D nearest ...
+INITIAL_FAR = 3  # ... and 3 farthest candidate neighbours of every agent
 ROUND_TOL = 1e-5  # accuracy of the intermediate master solves (enough to rank the links)
 FINAL_TOL = 1e-9  # accuracy of the last master solve
 FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
-DROP_SLACK = 0.002  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
