@@ -28,10 +28,12 @@ a generic conic KKT system with two dense K × K cones.
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
+import scipy.sparse
 
 STEP_FRACTION = 0.98
 STALL_ITERATIONS = 4  # stop when the merit has not improved for this many iterations
@@ -97,7 +99,8 @@ class Links:
 
         (ΨᵀAΨ)_kl = M[h_k, h_l] − M[h_k, t_l] − M[t_k, h_l] + M[t_k, t_l],
 
-    two row gathers of O(Nm) and O(m²) instead of the O(K m²) of a product with Ψ."""
+    products with the sparse B̄ (two entries a column) of O(Nm) and O(m²) instead of the O(K m²)
+    of a product with Ψ."""
 
     q: np.ndarray
     head: np.ndarray
@@ -107,18 +110,21 @@ class Links:
     def m(self) -> int:
         return int(self.head.size)
 
+    @functools.cached_property
+    def _incidence_t(self) -> scipy.sparse.csr_array:
+        """B̄ᵀ (m × N, sparse)."""
+        k = np.arange(self.m)
+        return scipy.sparse.csr_array(
+            (np.r_[np.ones(self.m), -np.ones(self.m)], (np.r_[k, k], np.r_[self.head, self.tail])),
+            shape=(self.m, self.q.shape[0]))
+
     def _m(self, a: np.ndarray) -> np.ndarray:
         return self.q @ a @ self.q.T
 
     def gram(self, a: np.ndarray) -> np.ndarray:
-        """ΨᵀAΨ for a symmetric K × K matrix A (m × m)."""
-        mm = self._m(a)
-        rows = np.take(mm, self.head, axis=0)
-        rows -= np.take(mm, self.tail, axis=0)  # B̄ᵀM (m × N); M symmetric: its transpose is MB̄
-        cols = np.ascontiguousarray(rows.T)
-        out = np.take(cols, self.head, axis=0)
-        out -= np.take(cols, self.tail, axis=0)
-        return out
+        """ΨᵀAΨ = B̄ᵀ (Q A Qᵀ) B̄ for a symmetric K × K matrix A (m × m)."""
+        bt = self._incidence_t
+        return np.asarray(bt @ (bt @ self._m(a)).T)
 
     def quad_diag(self, a: np.ndarray) -> np.ndarray:
         """diag(ΨᵀAΨ) = (ψ_kᵀ A ψ_k)_k for any K × K matrix A."""
