@@ -142,10 +142,9 @@ class Links:
 
 
 @dataclass(frozen=True, eq=False)
-class _Point:
-    """An interior iterate: primal ω, t, s with slacks S₁, S₂, l₁ = t − ω, l₂ = t + ω (carried
-    along rather than recomputed, so that cancellation cannot put them on their cone's boundary)
-    and dual X₁, X₂, z₁, z₂, z₃ (of l₁, l₂, s), y (of F ω = 0)."""
+class _Variables:
+    """Primal ω, t, s with slacks S₁, S₂, l₁ = t − ω, l₂ = t + ω and dual X₁, X₂, z₁, z₂, z₃
+    (of l₁, l₂, s), y (of F ω = 0): an iterate, or a direction in the same space."""
 
     w: np.ndarray
     t: np.ndarray
@@ -160,6 +159,12 @@ class _Point:
     z2: np.ndarray
     z3: float
     y: np.ndarray
+
+
+@dataclass(frozen=True, eq=False)
+class _Point(_Variables):
+    """An interior iterate (slacks carried along rather than recomputed, so that cancellation
+    cannot put them on their cone's boundary)."""
 
     def complementarity(self) -> float:
         return float(np.vdot(self.x1, self.s1) + np.vdot(self.x2, self.s2) + self.z1 @ self.l1
@@ -167,22 +172,8 @@ class _Point:
 
 
 @dataclass(frozen=True, eq=False)
-class _Step:
+class _Step(_Variables):
     """A search direction; the slack directions follow from dω, dt, ds."""
-
-    w: np.ndarray
-    t: np.ndarray
-    s: float
-    s1: np.ndarray
-    s2: np.ndarray
-    l1: np.ndarray
-    l2: np.ndarray
-    x1: np.ndarray
-    x2: np.ndarray
-    z1: np.ndarray
-    z2: np.ndarray
-    z3: float
-    y: np.ndarray
 
     def lengths(self, p: _Point, n: _Newton) -> tuple[float, float]:
         """Largest primal and dual step lengths ≤ 1 that stay in the cones."""
