@@ -381,6 +381,7 @@ def design_sparse_stress(
         raise DesignError("the candidate set has no links; allow some links")
     alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
     validate_hyperparameters(alpha_used, beta, gamma)
+    keep = {(min(i, j), max(i, j)) for i, j in keep_edges or ()}
     if solver_path == "fast":
         from designer.p1_fast import solve_p1_fast
 
@@ -406,4 +407,5 @@ def design_sparse_stress(
         prune_tol,
         beta,
         elapsed=time.perf_counter() - t0,
+        keep_mask=None if keep_edges is None else np.array([e in keep for e in data.edges]),
     )

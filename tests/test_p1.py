@@ -165,3 +165,14 @@ def test_infeasible_candidate_set_is_reported():
     with pytest.raises(DesignError) as info:
         design_sparse_stress(f, candidates=path)
     assert "allowed links" in str(info.value) or "no valid stress" in str(info.value)
+
+
+def test_keep_edges_survive_pruning():
+    """A kept link stays in the support even where P1 puts (numerically) zero weight on it."""
+    f = load_formation("polygon-10")
+    plain = design_sparse_stress(f, alpha=0.5)
+    absent = next(e for e in complete_graph_edges(f.n) if e not in plain.edges)
+    kept = design_sparse_stress(f, alpha=0.5, keep_edges=[absent[::-1]])
+    assert absent in kept.edges
+    assert set(plain.edges) <= set(kept.edges)
+    assert_valid_afc_stress(kept)
