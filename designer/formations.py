@@ -298,18 +298,6 @@ def grid(rows: int, cols: int, spacing: float = 1.0) -> Formation:
     return Formation(f"grid-{rows}x{cols}", pos, source=f"{rows}x{cols} lattice")
 
 
-BUILTIN_HELP = """\
-Built-in formations:
-  polygon:N[:RADIUS]        regular N-gon (2-D), e.g. polygon:10:2
-  random:N:D[:seed=S]       N uniform random points in [-1,1]^D, e.g. random:8:2:seed=3
-  grid:RxC                  R-by-C lattice (2-D), e.g. grid:3x4
-  cube                      cube with centre (3-D, 9 agents)
-  prism[:K]                 prism over a regular K-gon (3-D, 2K agents)
-  octahedron                regular octahedron (3-D, 6 agents)
-  polygon-10 xiao-6 zhao-7  the paper's reference configurations
-Or a path to a JSON file {"positions": [[x, y], ...], "leaders": [...]}."""
-
-
 def reference_names() -> list[str]:
     root = resources.files("designer") / "reference"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".json"))
@@ -341,8 +329,9 @@ def _num(spec: str, text: str, kind: type = int) -> Any:
 def load_formation(
     spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None
 ) -> Formation:
-    """Resolve a formation from a file path, a reference name or a built-in spec (see
-    ``BUILTIN_HELP``); ``leaders`` overrides the file's leaders."""
+    """Resolve a formation from a file path, a reference name (`reference_names`) or a built-in
+    spec: ``polygon:N[:RADIUS]``, ``random:N:D[:seed=S]``, ``grid:RxC``, ``cube``, ``prism[:K]``,
+    ``octahedron``; ``leaders`` overrides the file's leaders."""
     text = str(spec)
     path = Path(text)
     if path.suffix == ".json" or path.exists():

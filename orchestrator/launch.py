@@ -144,10 +144,6 @@ class ProcessGroup:
             with contextlib.suppress(OSError):
                 f.close()
 
-    def log_text(self, name: str) -> str:
-        path = self.logdir / f"{name}.log"
-        return path.read_text(errors="replace") if path.exists() else ""
-
 
 @contextlib.contextmanager
 def _deferred_signals() -> Iterator[None]:
