@@ -13,12 +13,14 @@ COPY agent agent
 COPY designer designer
 COPY orchestrator orchestrator
 COPY wire wire
+COPY model model
+COPY rigidswarm rigidswarm
 COPY examples examples
-RUN pip install . \
+RUN pip install ".[all]" \
  && useradd --create-home --uid 1000 swarm \
  && mkdir -p /runs && chown swarm /runs
 USER swarm
 VOLUME ["/runs"]
-# the Zenoh router's port (python -m wire.router --listen tcp/0.0.0.0:7447)
+# the Zenoh router's port (python -m rigidswarm.wire.router --listen tcp/0.0.0.0:7447)
 EXPOSE 7447
 CMD ["rigidswarm", "--help"]

@@ -6,7 +6,7 @@ services:
     build:
       context: "."
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["python", "-m", "wire.router", "--listen", "tcp/0.0.0.0:7447"]
+    command: ["python", "-m", "rigidswarm.wire.router", "--listen", "tcp/0.0.0.0:7447"]
     init: true
     restart: "no"
     stop_grace_period: "5s"

@@ -1,16 +1,16 @@
-"""``python -m agent --swarm NAME --id I [--connect ENDPOINT] ...``: one agent process."""
+"""``python -m rigidswarm.agent --swarm NAME --id I [--connect ENDPOINT] ...``: one agent process."""
 
 from __future__ import annotations
 
 import argparse
 import sys
 
-from agent.process import add_arguments, config_from_args, main
-from wire.session import log
+from rigidswarm.agent.process import add_arguments, config_from_args, main
+from rigidswarm.wire.session import log
 
 
 def cli(argv: list[str] | None = None) -> int:
-    p = argparse.ArgumentParser(prog="python -m agent", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m rigidswarm.agent", description=__doc__)
     add_arguments(p)
     args = p.parse_args(argv)
     try:

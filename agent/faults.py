@@ -21,8 +21,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import numpy as np
-
-from wire.messages import Fault
+from rigidswarm.wire.messages import Fault
 
 
 @dataclass

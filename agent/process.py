@@ -54,16 +54,15 @@ from typing import Any
 
 import numpy as np
 import zenoh
-
-from agent.control import control_input, euler_step
-from agent.faults import FaultFilter
-from agent.maneuver import Maneuver
-from wire import keys
-from wire.codec import WireError
-from wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
-from wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
-from wire.session import add_arguments as session_arguments
-from wire.session import options_from_args as zenoh_options
+from rigidswarm.agent.faults import FaultFilter
+from rigidswarm.model.control import control_input, euler_step
+from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.wire import keys
+from rigidswarm.wire.codec import WireError
+from rigidswarm.wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
+from rigidswarm.wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
+from rigidswarm.wire.session import add_arguments as session_arguments
+from rigidswarm.wire.session import options_from_args as zenoh_options
 
 RING = 64  # samples kept per neighbour subscription between two polls
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
@@ -653,7 +652,7 @@ def main(config: AgentConfig) -> int:
     return 0
 
 
-# ---- command line (shared by `python -m agent` and `rigidswarm agent`) -------------------------
+# ---- command line (shared by `python -m rigidswarm.agent` and `rigidswarm agent`) -------------------------
 
 
 def _floats(text: str) -> tuple[float, ...]:

@@ -51,9 +51,9 @@ THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RA
 
 def child(path: str, spec: str, out: Path) -> None:
     """Solve P1 for ``spec`` on ``path`` and write the answer as JSON to ``out``."""
-    from designer.formations import load_formation
-    from designer.p1 import finish_design, p1_data, recommended_alpha, solve_p1_cvxpy
-    from designer.p1_fast import solve_p1_fast
+    from rigidswarm.designer.p1 import finish_design, p1_data, recommended_alpha, solve_p1_cvxpy
+    from rigidswarm.designer.p1_fast import solve_p1_fast
+    from rigidswarm.model.formations import load_formation
 
     formation = load_formation(spec)
     t0 = time.perf_counter()
@@ -70,7 +70,7 @@ def child(path: str, spec: str, out: Path) -> None:
     row = {"status": sol.status, "objective": sol.objective, "solve_s": solve, "setup_s": setup,
            "weights": sol.weights.tolist(), "edges": [list(e) for e in data.edges]}
     if path == "fast":
-        from designer.p1_fast import reduced_costs
+        from rigidswarm.designer.p1_fast import reduced_costs
 
         g = reduced_costs(data, alpha, sol.x1, sol.x2, sol.y)
         row["dual_slack"] = np.abs(g).tolist()  # |g_e| / c_e with c = 1
@@ -120,7 +120,7 @@ def run_child(path: str, spec: str, timeout: float, threads: int) -> dict:
 
 def compare(fast: dict, plain: dict) -> dict:
     """Objective and support agreement of two raw P1 answers on the same candidates."""
-    from designer.p1 import prune_mask
+    from rigidswarm.designer.p1 import prune_mask
 
     wf, wp = np.array(fast["weights"]), np.array(plain["weights"])
     mf, mp = prune_mask(wf), prune_mask(wp)
@@ -147,7 +147,7 @@ def load_1min() -> float:
 
 
 def main(config: argparse.Namespace) -> list[dict]:
-    from designer.formations import load_formation
+    from rigidswarm.model.formations import load_formation
 
     max_n = min(config.max_n, QUICK_MAX_N) if config.quick else config.max_n
     specs = ([f"random:{n}:2:seed={SEED}" for n in SIZES_2D if n <= max_n]

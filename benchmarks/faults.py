@@ -68,7 +68,7 @@ def run_case(tmp: Path, name: str, formation: str, seed: int, faults: str,
     out = tmp / name
     t0 = time.monotonic()
     command = ["run"] if netns is None else ["netns", *netns]
-    proc = subprocess.run([sys.executable, "-m", "orchestrator.cli", command[0], str(sc),
+    proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", command[0], str(sc),
                            "--out", str(out), "--no-progress", *command[1:]], cwd=ROOT,
                           capture_output=True, text=True, timeout=600)
     summary_file = out / "summary.json"
@@ -110,8 +110,8 @@ def _row(case: str, p: float, seed: int, summary: dict, link: list[int] | None,
 
 def design_edges(formation: str) -> list[tuple[int, int, float]]:
     """The links of the epoch-0 design (what the designer service will publish)."""
-    from designer.formations import load_formation
-    from designer.p1 import design_sparse_stress
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
 
     d = design_sparse_stress(load_formation(formation))
     return [(int(i), int(j), float(w)) for (i, j), w in zip(d.edges, d.weights, strict=True)]
@@ -148,7 +148,7 @@ def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...]) ->
                 rows.append(_row("cut", p, seed, s, [i, j]))
                 print(_fmt(rows[-1]), flush=True)
         if "netns" in parts:
-            from orchestrator.netns import netns_unavailable_reason
+            from rigidswarm.orchestrator.netns import netns_unavailable_reason
 
             reason = netns_unavailable_reason()
             if reason is not None:

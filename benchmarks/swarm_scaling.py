@@ -1,7 +1,7 @@
 """How many agent processes fit on this machine: N in {10, 30, 50, 100} at a given rate.
 
-For each N: a real router process (``python -m wire.router``) and N real agent processes
-(``python -m agent --mode async``) on a random generic 2-D formation with the Yang et al. banded
+For each N: a real router process (``python -m rigidswarm.wire.router``) and N real agent processes
+(``python -m rigidswarm.agent --mode async``) on a random generic 2-D formation with the Yang et al. banded
 stress (no solver needed; max degree 6, so each agent listens to up to 6 neighbours). After
 all agents publish and a warm-up, a measurement window of ``--window`` seconds gives
 
@@ -62,8 +62,8 @@ def rss_mib(pid: int) -> float:
 
 
 def write_design(n: int, path: Path) -> None:
-    from designer.baselines.yang import yang_design
-    from designer.formations import load_formation
+    from rigidswarm.designer.baselines.yang import yang_design
+    from rigidswarm.model.formations import load_formation
 
     design = yang_design(load_formation(f"random:{n}:2:seed=1"))
     if not design.check().valid:
@@ -72,9 +72,9 @@ def write_design(n: int, path: Path) -> None:
 
 
 def run_size(n: int, rate: float, window: float, warmup: float, tmp: Path) -> dict:
-    from wire import keys
-    from wire.messages import Control, Health, Position
-    from wire.session import ZenohOptions, open_session
+    from rigidswarm.wire import keys
+    from rigidswarm.wire.messages import Control, Health, Position
+    from rigidswarm.wire.session import ZenohOptions, open_session
 
     swarm = f"scale{n}"
     design = tmp / f"design-{n}.json"
@@ -82,12 +82,12 @@ def run_size(n: int, rate: float, window: float, warmup: float, tmp: Path) -> di
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     logs = open(tmp / f"scale-{n}.log", "wb")  # noqa: SIM115 - closed below
     env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    router = subprocess.Popen([sys.executable, "-m", "wire.router", "--listen", endpoint],
+    router = subprocess.Popen([sys.executable, "-m", "rigidswarm.wire.router", "--listen", endpoint],
                               cwd=ROOT, stdout=subprocess.PIPE, stderr=logs, env=env)
     assert "router ready" in router.stdout.readline().decode()
     load = os.getloadavg()[0]
     agents = [subprocess.Popen(
-        [sys.executable, "-m", "agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
+        [sys.executable, "-m", "rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
          "--weights", str(design), "--mode", "async", "--rate", str(rate), "--gain", "1",
          "--health-period", "1", "--start-wait", "60", "--seed", str(i)],
         cwd=ROOT, stdout=logs, stderr=logs, env=env) for i in range(n)]

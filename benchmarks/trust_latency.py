@@ -1,7 +1,7 @@
 """Latency cost of swarm membership: plain vs password login vs password login + access control
 vs mutual TLS + access control.
 
-For each configuration a real router process (``python -m wire.router``) and two real client
+For each configuration a real router process (``python -m rigidswarm.wire.router``) and two real client
 processes play ping-pong with real agent keys: agent-0 puts on ``pos/0``, agent-1 echoes each
 sample on ``pos/1``, agent-0 times the round trip. Configurations are interleaved over several
 rounds in the same run so that machine load affects them alike; the result is each one's median
@@ -41,10 +41,9 @@ def _free_port() -> int:
 def _client(role: str, endpoint: str, pings: int) -> int:
     """Child process: ``echo`` (agent-1) or ``ping`` (agent-0, prints round trips in µs)."""
     import zenoh
-
-    from wire import keys
-    from wire.session import ZenohOptions, open_session
-    from wire.trust import load_credentials
+    from rigidswarm.wire import keys
+    from rigidswarm.wire.session import ZenohOptions, open_session
+    from rigidswarm.wire.trust import load_credentials
 
     tls = os.environ.get("RS_BENCH_ZENOH_CONFIG") or None
     opts = ZenohOptions(connect=(endpoint,), credentials=load_credentials(),
@@ -95,7 +94,7 @@ def measure(config: str, trust_dir: Path, pings: int) -> list[float]:
     """Round trips (µs) of ``pings`` messages through a router in ``config``."""
     proto = "tls" if config.startswith("mtls") else "tcp"
     endpoint = f"{proto}/127.0.0.1:{_free_port()}"
-    router_args = ["-m", "wire.router", "--listen", endpoint]
+    router_args = ["-m", "rigidswarm.wire.router", "--listen", endpoint]
     none = {"RIGIDSWARM_CREDENTIALS": "", "RS_BENCH_ZENOH_CONFIG": ""}
 
     def member(user: str) -> dict[str, str]:
@@ -138,8 +137,8 @@ def measure(config: str, trust_dir: Path, pings: int) -> list[float]:
 
 
 def main(pings: int, rounds: int) -> dict:
-    from wire.tls import write_swarm_tls
-    from wire.trust import write_swarm_trust
+    from rigidswarm.wire.tls import write_swarm_tls
+    from rigidswarm.wire.trust import write_swarm_trust
 
     samples: dict[str, list[float]] = {c: [] for c in CONFIGS}
     with tempfile.TemporaryDirectory() as tmp:

@@ -26,16 +26,15 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-
-from designer.formations import Formation, augmented_configuration
-from designer.p1 import (
+from rigidswarm.designer.p1 import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
     DEFAULT_PRUNE_TOL,
     DesignError,
     design_sparse_stress,
 )
-from designer.stress import Edge, StressDesign, complete_graph_edges
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.stress import Edge, StressDesign, complete_graph_edges
 
 
 @dataclass(frozen=True)

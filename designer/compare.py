@@ -28,10 +28,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from designer.formations import Formation
-from designer.p1 import DesignError
-from designer.stress import StressDesign
+from rigidswarm.designer.p1 import DesignError
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import StressDesign
 
 XIAO_MAX_LINKS = 21  # exact B&B by default up to N = 7 (21 candidate links); see baselines.xiao
 DEFAULT_XIAO_TIME_LIMIT_S = 30.0
@@ -117,13 +116,13 @@ def run_method(formation: Formation, spec: MethodSpec, restrictions: Restriction
     ``graph``: the user's graph for the given-graph methods (lin, zhao) unless they name a
     structure."""
     edges = graph if spec.arg is None else None
-    from designer.baselines.lin import lin_design
-    from designer.baselines.xiao import published_xiao6_design, xiao_design
-    from designer.baselines.yang import yang_design
-    from designer.baselines.zhao import zhao_design
-    from designer.candidates import design_restricted
-    from designer.p1 import design_sparse_stress
-    from designer.reweighted import reweighted_l1
+    from rigidswarm.designer.baselines.lin import lin_design
+    from rigidswarm.designer.baselines.xiao import published_xiao6_design, xiao_design
+    from rigidswarm.designer.baselines.yang import yang_design
+    from rigidswarm.designer.baselines.zhao import zhao_design
+    from rigidswarm.designer.candidates import design_restricted
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.designer.reweighted import reweighted_l1
 
     runners: dict[str, Callable[[], StressDesign]] = {
         "p1": lambda: design_sparse_stress(
@@ -210,7 +209,7 @@ def evaluate(formation: Formation, spec: MethodSpec, **kw: Any) -> CompareRow:
 def tracking_curves(formation: Formation, designs: Sequence[tuple[str, StressDesign]],
                     settings: SimulationSettings) -> dict[str, dict[str, list[float]]]:
     """δ(t) per design from the same z0 (module doc). A diverging run is cut at δ > 1e6."""
-    from agent.simulator import simulate_discrete, tracking_errors
+    from rigidswarm.model.simulator import simulate_discrete, tracking_errors
 
     pos = formation.positions
     rng = np.random.default_rng(settings.seed)
@@ -303,7 +302,7 @@ def markdown_table(comp: Comparison) -> str:
 
 def write_outputs(comp: Comparison, out_dir: str | Path, prefix: str = "") -> list[Path]:
     """compare.json plus graphs.png, eigenvalues.png and (if simulated) tracking.png."""
-    from designer.plot import draw_eigenvalues, draw_graph, pyplot, save_figure
+    from rigidswarm.designer.plot import draw_eigenvalues, draw_graph, pyplot, save_figure
 
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

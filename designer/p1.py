@@ -35,9 +35,8 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
-
-from designer.formations import Formation, augmented_configuration
-from designer.stress import (
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.stress import (
     Edge,
     StressDesign,
     check_stress,
@@ -383,7 +382,7 @@ def design_sparse_stress(
     validate_hyperparameters(alpha_used, beta, gamma)
     keep = {(min(i, j), max(i, j)) for i, j in keep_edges or ()}
     if solver_path == "fast":
-        from designer.p1_fast import solve_p1_fast
+        from rigidswarm.designer.p1_fast import solve_p1_fast
 
         sol = solve_p1_fast(data, alpha_used, beta, gamma, l1_weights, progress=progress)
     else:

@@ -39,9 +39,8 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from designer.conic import ConicResult, Links, solve_restricted
-from designer.p1 import P1Data, P1Solution, _l1
+from rigidswarm.designer.conic import ConicResult, Links, solve_restricted
+from rigidswarm.designer.p1 import P1Data, P1Solution, _l1
 
 SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
 FULL_SOLVE_MAX_EDGES = 300  # up to this many candidates solve on all at once

@@ -20,8 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-
-from designer.compare import (
+from rigidswarm.designer.compare import (
     DEFAULT_SIMULATION,
     CompareRow,
     Comparison,
@@ -30,8 +29,8 @@ from designer.compare import (
     markdown_table,
     write_outputs,
 )
-from designer.formations import load_formation
-from designer.stress import StressDesign
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.stress import StressDesign
 
 POLYGON_METHODS = ("yang", "lin", "lin:chords", "p1:0.5", "p1:1.5", "p1:5", "p1", "reweighted",
                    "xiao")

@@ -25,9 +25,7 @@ import dataclasses
 import time
 
 import numpy as np
-
-from designer.formations import Formation
-from designer.p1 import (
+from rigidswarm.designer.p1 import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
     DesignError,
@@ -35,7 +33,8 @@ from designer.p1 import (
     p1_data,
     recommended_alpha,
 )
-from designer.stress import Edge, StressDesign, complete_graph_edges
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import Edge, StressDesign, complete_graph_edges
 
 DEFAULT_EPS_REL = 1e-2
 DEFAULT_MAX_ITER = 8

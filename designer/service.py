@@ -35,10 +35,9 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-
-from designer.formations import Formation, FormationError
-from designer.p1 import DesignError, design_sparse_stress
-from designer.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.designer.p1 import DesignError, design_sparse_stress
+from rigidswarm.model.formations import Formation, FormationError
+from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
 PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
@@ -79,7 +78,7 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
         if params or excluded or candidates is not None:
             raise DesignError(f"method {method!r} takes no parameters and no candidate links; "
                               "use method 'p1' for those")
-        from designer.compare import parse_method, run_method
+        from rigidswarm.designer.compare import parse_method, run_method
 
         return run_method(formation, parse_method(method))
     unknown = sorted(set(params) - set(PARAM_KEYS))
@@ -259,13 +258,13 @@ class ServiceConfig:
 
 
 def _log(text: str) -> None:
-    from wire.session import log
+    from rigidswarm.wire.session import log
 
     log("designer", text)
 
 
 def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -> Any:
-    from wire.messages import Weights
+    from rigidswarm.wire.messages import Weights
 
     d = epoch.design
     return Weights(
@@ -282,8 +281,8 @@ def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], i
     """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` the design
     becomes the swarm's next epoch: ``adopt`` takes it and returns the epoch number (or raises
     DesignError when it does not fit the swarm)."""
-    from wire.codec import WireError
-    from wire.messages import DesignReply, DesignRequest
+    from rigidswarm.wire.codec import WireError
+    from rigidswarm.wire.messages import DesignReply, DesignRequest
 
     try:
         req = DesignRequest.decode(payload or b"")
@@ -305,11 +304,10 @@ def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], i
 def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     """Serve until ``stop`` (a threading.Event) is set. Returns 0."""
     import zenoh
-
-    from wire import keys
-    from wire.codec import WireError
-    from wire.messages import Fault, Health
-    from wire.session import open_session
+    from rigidswarm.wire import keys
+    from rigidswarm.wire.codec import WireError
+    from rigidswarm.wire.messages import Fault, Health
+    from rigidswarm.wire.session import open_session
 
     state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign)
     epoch = state.start(cfg.initial, cfg.first_epoch)

@@ -17,9 +17,7 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-
-from designer.formations import Formation
-from designer.p1 import (
+from rigidswarm.designer.p1 import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
     DesignError,
@@ -27,6 +25,7 @@ from designer.p1 import (
     p1_data,
     recommended_alpha,
 )
+from rigidswarm.model.formations import Formation
 
 DEFAULT_GAMMAS = (0.02, 0.05, 0.1, 0.2, 0.4)
 
@@ -114,7 +113,7 @@ def sweep(
 
 def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
     """Left: links vs λ_{D+2}/λ_max with the Pareto front and α* marked. Right: both vs α."""
-    from designer.plot import pyplot, save_figure
+    from rigidswarm.designer.plot import pyplot, save_figure
 
     plt = pyplot()
     fig, (ax, ax2) = plt.subplots(1, 2, figsize=(11, 4.3))

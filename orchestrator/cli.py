@@ -11,12 +11,10 @@ import importlib
 import sys
 from collections.abc import Sequence
 
-from orchestrator.errors import UserError
+from rigidswarm.orchestrator.errors import UserError
 
-COMMANDS = ("orchestrator.cmd_design", "orchestrator.cmd_designer", "orchestrator.cmd_trust",
-            "orchestrator.cmd_agent", "orchestrator.cmd_simulate", "orchestrator.cmd_run",
-            "orchestrator.cmd_compose", "orchestrator.cmd_netns", "orchestrator.cmd_compare",
-            "orchestrator.cmd_tradeoff", "orchestrator.cmd_paper")
+COMMANDS = ("design", "designer", "trust", "agent", "simulate", "run", "compose", "netns",
+            "compare", "tradeoff", "paper")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -27,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     for name in COMMANDS:
-        module = importlib.import_module(name)
+        module = importlib.import_module(f"rigidswarm.orchestrator.cmd_{name}")
         p = sub.add_parser(
             module.NAME,
             help=module.HELP,
@@ -42,10 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """Errors that mean "your input is wrong": imported only when something failed, so that a
     light command (``rigidswarm agent``) does not load scipy/cvxpy for its error handling."""
-    from agent.maneuver import ManeuverError
-    from designer.formations import FormationError
-    from designer.p1 import DesignError
-    from wire.trust import TrustError
+    from rigidswarm.designer.p1 import DesignError
+    from rigidswarm.model.formations import FormationError
+    from rigidswarm.model.maneuver import ManeuverError
+    from rigidswarm.wire.trust import TrustError
 
     return (UserError, FormationError, DesignError, ManeuverError, TrustError)
 

@@ -1,4 +1,4 @@
-"""``rigidswarm agent``: run one agent process of a swarm (same as ``python -m agent``)."""
+"""``rigidswarm agent``: run one agent process of a swarm (same as ``python -m rigidswarm.agent``)."""
 
 from __future__ import annotations
 
@@ -11,19 +11,19 @@ Run agent I of swarm NAME: publish its position on rs/NAME/pos/I, read its neigh
 positions, apply u_i = -g sum_j w_ij (z_i - z_j) (leaders follow their maneuver), report link
 health on rs/NAME/health/I. Weights come from the designer (query on rs/NAME/weights, then new
 epochs) or from a design JSON (--weights FILE, standalone). Needs a Zenoh router
-(python -m wire.router --listen tcp/127.0.0.1:7447).
+(python -m rigidswarm.wire.router --listen tcp/127.0.0.1:7447).
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from agent.process import add_arguments as agent_arguments
+    from rigidswarm.agent.process import add_arguments as agent_arguments
 
     agent_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
-    from agent.process import config_from_args, main
-    from orchestrator.errors import UserError
+    from rigidswarm.agent.process import config_from_args, main
+    from rigidswarm.orchestrator.errors import UserError
 
     try:
         config = config_from_args(args)

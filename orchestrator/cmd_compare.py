@@ -25,7 +25,7 @@ Exit status 0 if every row is valid, 1 otherwise.
 
 
 def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
-    from orchestrator.cli import UserError
+    from rigidswarm.orchestrator.cli import UserError
 
     if not text:
         return ()
@@ -40,7 +40,7 @@ def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
 
 
 def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
-    from orchestrator.cli import UserError
+    from rigidswarm.orchestrator.cli import UserError
 
     if not text:
         return ()
@@ -76,16 +76,16 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.compare import (
+    from rigidswarm.designer.compare import (
         Restrictions,
         SimulationSettings,
         compare,
         format_table,
         write_outputs,
     )
-    from designer.formations import load_formation
-    from orchestrator.cli import UserError
-    from orchestrator.cmd_design import parse_leaders
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.orchestrator.cli import UserError
+    from rigidswarm.orchestrator.cmd_design import parse_leaders
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     if args.steps < 0 or not args.dt > 0 or not args.gain > 0:

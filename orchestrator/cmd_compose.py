@@ -35,10 +35,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from orchestrator.compose import IMAGE, ComposeOptions, compose_spec, to_yaml
-    from orchestrator.errors import UserError
-    from orchestrator.scenario import load_scenario
-    from wire.trust import TrustError, read_swarm_trust
+    from rigidswarm.orchestrator.compose import IMAGE, ComposeOptions, compose_spec, to_yaml
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.scenario import load_scenario
+    from rigidswarm.wire.trust import TrustError, read_swarm_trust
 
     scenario = load_scenario(args.scenario)
     if args.trust is not None:

@@ -25,7 +25,7 @@ FORMATION is a JSON file or a built-in:
 def parse_leaders(text: str | None) -> list[int] | None:
     if text is None:
         return None
-    from orchestrator.errors import UserError
+    from rigidswarm.orchestrator.errors import UserError
 
     try:
         return [int(v) for v in text.split(",") if v.strip()]
@@ -132,8 +132,8 @@ def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.formations import load_formation
-    from designer.p1 import design_sparse_stress
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     design = design_sparse_stress(
@@ -152,7 +152,7 @@ def run(args: argparse.Namespace) -> int:
         args.out.write_text(design.to_json())
         print(f"wrote       {args.out}")
     if args.plot:
-        from designer.plot import plot_design
+        from rigidswarm.designer.plot import plot_design
 
         print(f"wrote       {plot_design(design, args.plot)}")
     return 0 if design.check().valid else 1

@@ -22,7 +22,7 @@ Stops cleanly on SIGINT/SIGTERM.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    from wire.session import add_arguments as zenoh_arguments
+    from rigidswarm.wire.session import add_arguments as zenoh_arguments
 
     p.add_argument("--swarm", default=None, help="swarm name (default: the scenario's)")
     p.add_argument("--scenario", type=Path, default=None, help="a scenario TOML file")
@@ -51,13 +51,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from designer.formations import load_formation
-    from designer.service import ServiceConfig, run_service
-    from designer.stress import StressDesign
-    from orchestrator.cmd_design import parse_leaders
-    from orchestrator.errors import UserError
-    from orchestrator.scenario import DesignSpec, load_scenario
-    from wire.session import SessionError, log, options_from_args, stop_on_signals
+    from rigidswarm.designer.service import ServiceConfig, run_service
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.stress import StressDesign
+    from rigidswarm.orchestrator.cmd_design import parse_leaders
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.scenario import DesignSpec, load_scenario
+    from rigidswarm.wire.session import SessionError, log, options_from_args, stop_on_signals
 
     scenario = load_scenario(args.scenario) if args.scenario else None
     if scenario is None and args.formation is None:

@@ -43,7 +43,7 @@ class NetFault:
 
 def parse_net_fault(text: str, n_agents: int) -> NetFault:
     """``T:loss:P[:I]``, ``T:cut:I``, ``T:down:I``, ``T:restore:I`` (see the command's help)."""
-    from orchestrator.errors import UserError
+    from rigidswarm.orchestrator.errors import UserError
 
     parts = text.split(":")
     usage = "write T:loss:P[:I], T:cut:I, T:down:I or T:restore:I, e.g. 120:cut:4"
@@ -88,9 +88,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from orchestrator.errors import UserError
-    from orchestrator.netns import netns_unavailable_reason
-    from orchestrator.scenario import load_scenario
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.netns import netns_unavailable_reason
+    from rigidswarm.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     faults = [parse_net_fault(f, scenario.formation.n) for f in args.net]
@@ -106,12 +106,12 @@ def run(args: argparse.Namespace) -> int:
 def _outside(args: argparse.Namespace, scenario: object, out: Path) -> int:
     """Build the namespaces, re-run this command inside the first one, clean up whatever
     happens."""
-    from orchestrator.netns import NetnsLab, remove_stale_namespaces
+    from rigidswarm.orchestrator.netns import NetnsLab, remove_stale_namespaces
 
     remove_stale_namespaces()
     n = scenario.formation.n  # type: ignore[attr-defined]
     with NetnsLab(n + 1, subnet=args.subnet) as lab:
-        inner = [sys.executable, "-m", "orchestrator.cli", NAME, str(args.scenario.resolve()),
+        inner = [sys.executable, "-m", "rigidswarm.orchestrator.cli", NAME, str(args.scenario.resolve()),
                  "--out", str(out), "--lease-ms", str(args.lease_ms), "--subnet", args.subnet,
                  "--inside", lab.prefix, "--proto", args.proto,
                  *(f"--net={f}" for f in args.net)]
@@ -136,8 +136,8 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
             out: Path) -> int:
     """In the orchestrator's namespace: ``rigidswarm run`` with agents placed in theirs and the
     link faults applied at their simulated times."""
-    from orchestrator.cmd_run import RunConfig, main
-    from orchestrator.netns import NetnsLab
+    from rigidswarm.orchestrator.cmd_run import RunConfig, main
+    from rigidswarm.orchestrator.netns import NetnsLab
 
     n = scenario.formation.n  # type: ignore[attr-defined]
     lab = NetnsLab.attach(args.inside, n + 1, subnet=args.subnet)

@@ -23,8 +23,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.compare import format_table
-    from designer.paper import claims, run_paper, write_report
+    from rigidswarm.designer.compare import format_table
+    from rigidswarm.designer.paper import claims, run_paper, write_report
 
     result = run_paper(args.xiao_time_limit, progress=lambda line: print(f"  {line}"))
     for comp in (result.polygon, result.xiao):

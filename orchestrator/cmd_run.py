@@ -56,13 +56,13 @@ class RunConfig:
 
 
 def run(args: argparse.Namespace) -> int:
-    from orchestrator.scenario import load_scenario
+    from rigidswarm.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
     out = args.out if args.out is not None else scenario.record.out
     attach = args.attach
     if attach == "":
-        from wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
+        from rigidswarm.wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
 
         attach = os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0].strip()
     return main(RunConfig(scenario, Path(out), args.port, not args.no_progress, attach=attach))
@@ -72,7 +72,7 @@ def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> l
     sc = cfg.scenario
     r = sc.run
     argv = [
-        sys.executable, "-m", "agent", "--swarm", sc.swarm, "--id", str(i), "--connect", endpoint,
+        sys.executable, "-m", "rigidswarm.agent", "--swarm", sc.swarm, "--id", str(i), "--connect", endpoint,
         "--mode", r.mode, "--rate", f"{r.rate:g}", "--dt", repr(r.dt), "--gain", repr(r.gain),
         "--initial=" + ",".join(repr(float(v)) for v in z0), "--steps", str(steps),
         "--health-period", f"{cfg.health_period:g}",
@@ -85,7 +85,7 @@ def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> l
 
 def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0) -> list[str]:
     sc = cfg.scenario
-    return [sys.executable, "-m", "orchestrator.cli", "designer", "--scenario",
+    return [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
             str(Path(sc.source).resolve()), "--swarm", sc.swarm, "--connect", endpoint,
             "--first-epoch", str(first_epoch), "--parent-pid", str(os.getpid())]
 
@@ -135,15 +135,20 @@ def _counts_from_reports(out: Path, n: int) -> dict[tuple[int, int], tuple[int, 
 def main(cfg: RunConfig) -> int:
     """Run one scenario to the end (or to a signal) and write the run folder; returns 0 when the
     swarm converged, 1 when it did not, 130 when interrupted."""
-    from orchestrator.errors import UserError
-    from orchestrator.faults import FaultInjector, FaultSchedule, process_name
-    from orchestrator.launch import ProcessGroup, client_session, free_port, router_session
-    from orchestrator.monitor import Monitor, SwarmTap, wait_for
-    from orchestrator.recorder import RunRecorder
-    from orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
-    from wire import keys
-    from wire.messages import Control
-    from wire.session import stop_on_signals
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.faults import FaultInjector, FaultSchedule, process_name
+    from rigidswarm.orchestrator.launch import (
+        ProcessGroup,
+        client_session,
+        free_port,
+        router_session,
+    )
+    from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
+    from rigidswarm.orchestrator.recorder import RunRecorder
+    from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
+    from rigidswarm.wire import keys
+    from rigidswarm.wire.messages import Control
+    from rigidswarm.wire.session import stop_on_signals
 
     sc = cfg.scenario
     r = sc.run

@@ -10,8 +10,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from orchestrator.errors import UserError
+from rigidswarm.orchestrator.errors import UserError
 
 NAME = "simulate"
 HELP = "simulate the AFC closed loop (reference simulator) and print the tracking error"
@@ -112,9 +111,9 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
 def load_design(config: SimulateConfig) -> Any:
     """A StressDesign: read from a design JSON (one with "edges"), else designed by P1; the
     leaders are checked before any solve."""
-    from designer.formations import load_formation
-    from designer.p1 import design_sparse_stress
-    from designer.stress import StressDesign
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.stress import StressDesign
 
     path = Path(config.spec)
     if path.suffix == ".json" and path.is_file():
@@ -147,7 +146,7 @@ def check_leaders(formation: Any, maneuver: bool) -> None:
 
 def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: float) -> Any:
     """The named maneuver about the centroid c of P (radius r = max ‖p_i − c‖)."""
-    from agent.maneuver import Maneuver
+    from rigidswarm.model.maneuver import Maneuver
 
     dim = positions.shape[1]
     c = positions.mean(axis=0)
@@ -177,7 +176,7 @@ def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: fl
 
 
 def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
-    from agent.maneuver import Maneuver, ManeuverError
+    from rigidswarm.model.maneuver import Maneuver, ManeuverError
 
     if config.maneuver is None:
         return None
@@ -203,7 +202,7 @@ def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
 
 
 def main(config: SimulateConfig) -> int:
-    from agent import simulator as sim
+    from rigidswarm.model import simulator as sim
 
     design = load_design(config)
     form = design.formation
@@ -283,7 +282,7 @@ def main(config: SimulateConfig) -> int:
 def plot_errors(config: SimulateConfig, name: str, times: np.ndarray, errors: np.ndarray,
                 exact: Any, exact_errors: np.ndarray, maneuver: Any) -> Path:
     """δ(t) on a log scale, Euler and exact, with the maneuver interval shaded."""
-    from designer.plot import pyplot, save_figure
+    from rigidswarm.designer.plot import pyplot, save_figure
 
     fig, ax = pyplot().subplots(figsize=(6.4, 4.0))
 

@@ -30,9 +30,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from designer.formations import load_formation
-    from designer.tradeoff import format_tradeoff, sweep, write_tradeoff
-    from orchestrator.cmd_compare import parse_floats
+    from rigidswarm.designer.tradeoff import format_tradeoff, sweep, write_tradeoff
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.orchestrator.cmd_compare import parse_floats
 
     formation = load_formation(args.formation)
     alphas = parse_floats(args.alphas, "--alphas") or None

@@ -14,13 +14,13 @@ and its access-control rules (default deny; agent i may publish only pos/<i> and
 the designer publishes weights; only the orchestrator publishes faults) in router/. All files are
 mode 0600.
 
-Then start the router with `python -m wire.router --trust DIR` and give each process its own
+Then start the router with `python -m rigidswarm.wire.router --trust DIR` and give each process its own
 file through the environment: RIGIDSWARM_CREDENTIALS=DIR/members/agent-3.cred (never on the
 command line, where `ps` would show the password).
 
 With --tls it also makes a private CA and certificates (router, and one per member with the
 member's name as common name) in DIR/tls for mutual TLS, which encrypts as well:
-  python -m wire.router --zenoh-config DIR/tls/router.json5 --listen tls/0.0.0.0:7447
+  python -m rigidswarm.wire.router --zenoh-config DIR/tls/router.json5 --listen tls/0.0.0.0:7447
   rigidswarm agent ... --zenoh-config DIR/tls/members/agent-3.json5 --connect tls/HOST:7447
 """
 
@@ -42,13 +42,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from orchestrator.errors import UserError
-    from wire.keys import KeySpaceError, check_swarm
-    from wire.trust import TrustError, member_users, write_swarm_trust
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.wire.keys import KeySpaceError, check_swarm
+    from rigidswarm.wire.trust import TrustError, member_users, write_swarm_trust
 
     swarm, n = args.swarm, args.agents
     if args.scenario is not None:
-        from orchestrator.scenario import load_scenario
+        from rigidswarm.orchestrator.scenario import load_scenario
 
         sc = load_scenario(args.scenario)
         swarm = swarm or sc.swarm
@@ -59,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
         check_swarm(swarm)
         trust = write_swarm_trust(args.out, swarm, n, router_root=args.router_path)
         if args.tls:
-            from wire.tls import ROUTER_NAMES, write_swarm_tls
+            from rigidswarm.wire.tls import ROUTER_NAMES, write_swarm_tls
 
             tls = write_swarm_tls(args.out, swarm, n, args.router_name or ROUTER_NAMES,
                                   seen_from=args.router_path)
@@ -67,8 +67,8 @@ def run(args: argparse.Namespace) -> int:
         raise UserError(str(exc)) from None
     print(f"trust folder {trust.root}: swarm {swarm!r}, {len(member_users(n))} members")
     if args.tls:
-        print(f"  tls:    python -m wire.router --zenoh-config {tls.router_config_file} "
+        print(f"  tls:    python -m rigidswarm.wire.router --zenoh-config {tls.router_config_file} "
               "--listen tls/0.0.0.0:7447")
-    print(f"  router: python -m wire.router --trust {args.router_path or trust.root}")
+    print(f"  router: python -m rigidswarm.wire.router --trust {args.router_path or trust.root}")
     print(f"  member: RIGIDSWARM_CREDENTIALS={trust.member_file('agent-0')} rigidswarm agent ...")
     return 0

@@ -2,7 +2,7 @@
 
 Services (all from the project's image, built from the top-level ``Dockerfile``):
 
-- ``router``: ``python -m wire.router`` listening on ``tcp/0.0.0.0:PORT`` (published on the host,
+- ``router``: ``python -m rigidswarm.wire.router`` listening on ``tcp/0.0.0.0:PORT`` (published on the host,
   so agents on other hosts can join), with a healthcheck that its port accepts connections;
   with a trust folder it also requires member logins and applies the swarm's access control;
 - ``designer``: ``rigidswarm designer --scenario ...``;
@@ -29,8 +29,8 @@ from dataclasses import dataclass
 from pathlib import PurePosixPath
 from typing import Any
 
-from orchestrator.scenario import Scenario
-from wire import trust
+from rigidswarm.orchestrator.scenario import Scenario
+from rigidswarm.wire import trust
 
 IMAGE = "rigidswarm:latest"
 ROUTER = "router"
@@ -107,7 +107,7 @@ def orchestrator_argv(scenario: Scenario, opts: ComposeOptions) -> list[str]:
 
 
 def router_argv(opts: ComposeOptions) -> list[str]:
-    argv = ["python", "-m", "wire.router", "--listen", f"tcp/0.0.0.0:{opts.port}"]
+    argv = ["python", "-m", "rigidswarm.wire.router", "--listen", f"tcp/0.0.0.0:{opts.port}"]
     if opts.trust_dir is not None:
         argv += ["--trust", TRUST_MOUNT]
     return argv + _lease(opts)

@@ -11,12 +11,12 @@ from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
 
-from orchestrator.scenario import DESIGNER, Fault
+from rigidswarm.orchestrator.scenario import DESIGNER, Fault
 
 
 def fault_message(f: Fault, seed: int, seq: int) -> Any:
     """The wire message for a link fault (cut/restore/loss/burst); ``link`` None = every link."""
-    from wire.messages import Fault as WireFault
+    from rigidswarm.wire.messages import Fault as WireFault
 
     links = () if f.link is None else (f.link,)
     if f.kind in ("cut", "restore"):

@@ -167,7 +167,7 @@ def _deferred_signals() -> Iterator[None]:
 def router_session(endpoint: str) -> Iterator[Any]:
     """Host the Zenoh router in this process (mode "router" listening on ``endpoint``); the
     session is also the orchestrator's own, for the recorder and the fault publisher."""
-    from wire.session import ZenohOptions, open_session
+    from rigidswarm.wire.session import ZenohOptions, open_session
 
     with open_session(ZenohOptions(mode="router", listen=(endpoint,)), wait_s=0.0,
                       name="router") as session:
@@ -178,8 +178,8 @@ def router_session(endpoint: str) -> Iterator[Any]:
 def client_session(endpoint: str, wait_s: float = 30.0) -> Iterator[Any]:
     """A client session to a router run elsewhere (``rigidswarm run --attach``); credentials
     from the environment (`wire.trust.load_credentials`)."""
-    from wire.session import ZenohOptions, open_session
-    from wire.trust import load_credentials
+    from rigidswarm.wire.session import ZenohOptions, open_session
+    from rigidswarm.wire.trust import load_credentials
 
     opts = ZenohOptions(mode="client", connect=(endpoint,), credentials=load_credentials())
     with open_session(opts, wait_s=wait_s, name="orchestrator") as session:

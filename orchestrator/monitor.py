@@ -16,13 +16,12 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-
-from agent.maneuver import Maneuver
-from agent.simulator import tracking_error
-from designer.formations import Formation, augmented_configuration
-from designer.stress import design_from_weights
-from orchestrator.recorder import RunRecorder
-from orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.model.simulator import tracking_error
+from rigidswarm.model.stress import design_from_weights
+from rigidswarm.orchestrator.recorder import RunRecorder
+from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
 
 Edge = tuple[int, int]
 
@@ -248,8 +247,7 @@ class SwarmTap:
 
     def __init__(self, session: Any, swarm: str, monitor: Monitor) -> None:
         import zenoh
-
-        from wire import keys
+        from rigidswarm.wire import keys
 
         self.monitor = monitor
         self.swarm = swarm
@@ -268,9 +266,9 @@ class SwarmTap:
         self._kind_delete = zenoh.SampleKind.DELETE
 
     def query_weights(self, timeout: float = 2.0) -> None:
-        from wire import keys
-        from wire.codec import WireError
-        from wire.messages import Weights
+        from rigidswarm.wire import keys
+        from rigidswarm.wire.codec import WireError
+        from rigidswarm.wire.messages import Weights
 
         for reply in self._session.get(keys.weights(self.swarm), timeout=timeout):
             if reply.ok is not None:
@@ -282,9 +280,9 @@ class SwarmTap:
 
     def poll(self) -> int:
         """Drain every channel; returns the number of samples handled."""
-        from wire import keys
-        from wire.codec import WireError
-        from wire.messages import Health, Position, Weights
+        from rigidswarm.wire import keys
+        from rigidswarm.wire.codec import WireError
+        from rigidswarm.wire.messages import Health, Position, Weights
 
         m, n, dim = self.monitor, self.monitor.formation.n, self.monitor.formation.dim
         count = 0

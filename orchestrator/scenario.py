@@ -56,10 +56,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from designer.formations import Formation, FormationError, load_formation
-from designer.service import DesignParams
-from orchestrator.errors import UserError
+from rigidswarm.designer.service import DesignParams
+from rigidswarm.model.formations import Formation, FormationError, load_formation
+from rigidswarm.orchestrator.errors import UserError
 
 MODES = ("sync", "async")
 METHODS = ("p1",)
@@ -182,7 +181,7 @@ class Scenario:
     def maneuver(self) -> Any:
         """The leaders' maneuver as an ``agent.maneuver.Maneuver`` (hold at identity when the
         scenario gives none)."""
-        from agent.maneuver import Maneuver
+        from rigidswarm.model.maneuver import Maneuver
 
         if not self.maneuver_points:
             return Maneuver.hold(self.formation.dim)
@@ -379,7 +378,7 @@ def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, An
         b = [_number(x, where + ".b", f"b = {[0.0] * dim}") for x in b]
         points.append({"t": t, "A": a, "b": b})
     if points:
-        from agent.maneuver import Maneuver, ManeuverError
+        from rigidswarm.model.maneuver import Maneuver, ManeuverError
 
         try:
             Maneuver.from_dict({"via_points": points})

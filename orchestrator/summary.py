@@ -16,8 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-
-from designer.stress import StressDesign
+from rigidswarm.model.stress import StressDesign
 
 TOL = 1e-3
 
@@ -155,7 +154,7 @@ EVENT_COLOURS = {"fault": "#d62728", "epoch": "#2ca02c", "death": "#000000", "jo
 
 def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
     """Tracking error δ(t) on a log scale with the events as vertical lines."""
-    from designer.plot import pyplot, save_figure
+    from rigidswarm.designer.plot import pyplot, save_figure
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(8, 4))
@@ -187,7 +186,7 @@ def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
 def plot_epochs(h: RunHistory, path: Path) -> Path:
     """The graph of each epoch side by side (sign of ω by colour, |ω| by width; links the
     epoch dropped dashed grey, agents it lost crossed)."""
-    from designer.plot import draw_graph, pyplot, save_figure
+    from rigidswarm.designer.plot import draw_graph, pyplot, save_figure
 
     plt = pyplot()
     k = max(1, len(h.designs))

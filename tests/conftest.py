@@ -107,10 +107,10 @@ def procs(tmp_path: Path) -> Iterator[Processes]:
 
 def start_router(group: Processes, port: int | None = None, *extra: str,
                  timeout: float = 15.0) -> str:
-    """Start ``python -m wire.router`` on a free port; returns its endpoint once it printed
+    """Start ``python -m rigidswarm.wire.router`` on a free port; returns its endpoint once it printed
     ``router ready``."""
     endpoint = f"tcp/127.0.0.1:{port or free_port()}"
-    proc = group.spawn("wire.router", "--listen", endpoint, *extra, name="router")
+    proc = group.spawn("rigidswarm.wire.router", "--listen", endpoint, *extra, name="router")
     deadline = time.monotonic() + timeout
     while time.monotonic() < deadline:
         if "router ready" in group.log("router", "out"):

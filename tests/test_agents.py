@@ -25,23 +25,23 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
-
-from agent.faults import FaultFilter
-from agent.maneuver import Maneuver
-from agent.simulator import (
+from rigidswarm.agent.faults import FaultFilter
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.model.simulator import (
     fit_convergence_rate,
     simulate_discrete,
     theoretical_rate,
     tracking_errors,
 )
-from designer.formations import load_formation
-from designer.p1 import design_sparse_stress
-from designer.stress import StressDesign
+from rigidswarm.model.stress import StressDesign
+from rigidswarm.wire import keys
+from rigidswarm.wire.codec import SCHEMA_VERSION, pack
+from rigidswarm.wire.messages import Fault, Position, Weights
+from rigidswarm.wire.session import ZenohOptions, open_session
+
 from tests.conftest import ROOT, Processes, free_port, start_router
-from wire import keys
-from wire.codec import SCHEMA_VERSION, pack
-from wire.messages import Fault, Position, Weights
-from wire.session import ZenohOptions, open_session
 
 ASYNC_RATE = 100.0  # Hz
 ASYNC_GAIN = 6.5  # g λ_{D+2} ≈ 2.5 /s on polygon-10 (λ_{D+2} = 0.382): 1e-3 in ≈ 3 s
@@ -69,7 +69,7 @@ def initial_states(design: StressDesign, seed: int, spread: float = 0.5) -> np.n
 
 def spawn_agents(procs: Processes, endpoint: str, n: int, swarm: str, tmp: Path,
                  *args: str) -> list[subprocess.Popen]:
-    return [procs.spawn("agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
+    return [procs.spawn("rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
                         "--report", str(tmp / f"report-{i}.json"), *args, name=f"agent-{i}")
             for i in range(n)]
 
@@ -423,7 +423,7 @@ def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, ro
 ])
 def test_bad_agent_arguments_fail_with_a_clear_message(designs, args, message) -> None:
     args = [a.replace("{polygon}", str(designs["polygon-10"][1])) for a in args]
-    out = subprocess.run([sys.executable, "-m", "orchestrator.cli", "agent", *args,
+    out = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "agent", *args,
                           "--connect", f"tcp/127.0.0.1:{free_port()}", "--wait-router", "0"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert out.returncode == 2, out.stderr

@@ -6,10 +6,9 @@ import sys
 
 import numpy as np
 import pytest
+from rigidswarm.model.formations import augmented_configuration
 
-from designer.formations import augmented_configuration
-
-CLI = [sys.executable, "-m", "orchestrator.cli"]
+CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
 
 
 def run_cli(*args, cwd=None):

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-CLI = [sys.executable, "-m", "orchestrator.cli"]
+CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
 
 
 def run_cli(*args, cwd=None):

@@ -8,14 +8,13 @@ import sys
 import numpy as np
 import pytest
 from PIL import Image
+from rigidswarm.designer.compare import SimulationSettings, compare, format_table, write_outputs
+from rigidswarm.designer.paper import dihedral_symmetries, run_paper, write_report
+from rigidswarm.designer.tradeoff import sweep, write_tradeoff
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.stress import check_stress
 
-from designer.compare import SimulationSettings, compare, format_table, write_outputs
-from designer.formations import load_formation
-from designer.paper import dihedral_symmetries, run_paper, write_report
-from designer.stress import check_stress
-from designer.tradeoff import sweep, write_tradeoff
-
-CLI = [sys.executable, "-m", "orchestrator.cli"]
+CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
 FAST_SIM = SimulationSettings(steps=400, dt=0.05, gain=10.0, record_every=4)
 
 
@@ -97,7 +96,7 @@ def test_compare_cli(tmp_path):
 
 def test_restricted_row_in_compare():
     form = load_formation("polygon-10")
-    from designer.compare import Restrictions
+    from rigidswarm.designer.compare import Restrictions
 
     comp = compare(form, ["restricted"], restrictions=Restrictions(max_range=3.3),
                    simulation=None)

@@ -16,13 +16,12 @@ from pathlib import Path
 import check_jsonschema
 import jsonschema
 import pytest
+from rigidswarm.orchestrator.cli import build_parser
+from rigidswarm.orchestrator.compose import ComposeOptions, compose_spec, to_yaml
+from rigidswarm.orchestrator.scenario import load_scenario
+from rigidswarm.wire import router as wire_router
+from rigidswarm.wire.trust import ENV_CREDENTIALS, agent_user, write_swarm_trust
 from ruamel.yaml import YAML
-
-from orchestrator.cli import build_parser
-from orchestrator.compose import ComposeOptions, compose_spec, to_yaml
-from orchestrator.scenario import load_scenario
-from wire import router as wire_router
-from wire.trust import ENV_CREDENTIALS, agent_user, write_swarm_trust
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = (Path(check_jsonschema.__file__).parent / "builtin_schemas" / "vendor"
@@ -60,7 +59,7 @@ def check_compose(doc: dict, base: Path) -> dict:
         mapped = [str(_host_path(a, volumes, base)) if a.startswith(("/scenario", "/trust"))
                   else a for a in cmd]
         if name == "router":
-            assert cmd[:3] == ["python", "-m", "wire.router"]
+            assert cmd[:3] == ["python", "-m", "rigidswarm.wire.router"]
             opts = wire_router.parse_args(mapped[3:])  # reads the trust folder if any
             assert opts.mode == "router"
             continue
@@ -74,7 +73,7 @@ def check_compose(doc: dict, base: Path) -> dict:
             assert env[ENV_CREDENTIALS] == f"/run/secrets/{user}"
             assert (base / doc["secrets"][user]["file"]).is_file()
         if args.command == "agent":
-            from agent.process import config_from_args
+            from rigidswarm.agent.process import config_from_args
 
             cfg = config_from_args(args)
             assert name == f"agent-{cfg.id}"
@@ -123,7 +122,7 @@ def test_compose_cli_prints_the_same_document_and_rejects_a_foreign_trust_folder
     sc_file = _scenario(tmp_path, "xiao-6", "hexa")
     write_swarm_trust(tmp_path / "trust", "hexa", 6)
     write_swarm_trust(tmp_path / "other", "other", 6)
-    cli = [sys.executable, "-m", "orchestrator.cli", "compose", "scenarios/hexa.toml"]
+    cli = [sys.executable, "-m", "rigidswarm.orchestrator.cli", "compose", "scenarios/hexa.toml"]
     out = subprocess.run([*cli, "--trust", "./trust"], cwd=tmp_path, capture_output=True,
                          text=True, env={"PYTHONPATH": str(ROOT)}, check=True).stdout
     opts = ComposeOptions(scenario_file="scenarios/hexa.toml", trust_dir="./trust")
@@ -169,7 +168,7 @@ def _local_argv(svc: dict, base: Path, host_port: int) -> list[str]:
     """A service's command as a process on this machine: the image's ``python``/``rigidswarm``
     become ours, container paths their bind-mounted host paths, 0.0.0.0 loopback."""
     cmd = list(svc["command"])
-    head = [sys.executable] if cmd[0] == "python" else [sys.executable, "-m", "orchestrator.cli"]
+    head = [sys.executable] if cmd[0] == "python" else [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
     volumes = svc.get("volumes", [])
     out = []
     for a in cmd[1:]:

@@ -2,8 +2,7 @@ import json
 
 import numpy as np
 import pytest
-
-from designer.formations import Formation, FormationError, load_formation, reference_names
+from rigidswarm.model.formations import Formation, FormationError, load_formation, reference_names
 
 
 def test_reference_formations_ship_with_the_package():

@@ -5,9 +5,8 @@ import math
 
 import numpy as np
 import pytest
-
-from agent.maneuver import Maneuver, ManeuverError, ViaPoint
-from designer.formations import load_formation
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.maneuver import Maneuver, ManeuverError, ViaPoint
 
 
 def _vp(t, a, b):

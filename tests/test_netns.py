@@ -12,8 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from orchestrator.netns import (
+from rigidswarm.orchestrator.netns import (
     NETNS_DIR,
     NetnsError,
     NetnsLab,
@@ -131,14 +130,14 @@ spread = 0.8
 
 def test_swarm_flies_across_namespaces_survives_loss_and_heals_a_downed_link(
         tmp_path: Path) -> None:
-    from orchestrator.recorder import rrd_contents
+    from rigidswarm.orchestrator.recorder import rrd_contents
 
     scenario = tmp_path / "across.toml"
     scenario.write_text(SCENARIO)
     before = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "orchestrator.cli", "netns", str(scenario), "--out", str(out),
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario), "--out", str(out),
          "--no-progress", "--lease-ms", "1000", "--stale-after", "2",
          "--net", "130:loss:20", "--net", "200:loss:0", "--net", "230:down:4"],
         cwd=ROOT, capture_output=True, text=True, timeout=150)

@@ -2,16 +2,16 @@
 
 import numpy as np
 import pytest
-
-from designer.formations import load_formation
-from designer.p1 import (
+from rigidswarm.designer.p1 import (
     DesignError,
     design_sparse_stress,
     p1_data,
     recommended_alpha,
     solve_p1_cvxpy,
 )
-from designer.stress import complete_graph_edges
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.stress import complete_graph_edges
+
 from tests.cases import REFERENCE_CASES, assert_valid_afc_stress
 
 

@@ -3,9 +3,7 @@ optimality certificate recomputed here from the returned weights and duals."""
 
 import numpy as np
 import pytest
-
-from designer.formations import augmented_configuration, load_formation
-from designer.p1 import (
+from rigidswarm.designer.p1 import (
     DesignError,
     design_sparse_stress,
     p1_data,
@@ -13,8 +11,10 @@ from designer.p1 import (
     recommended_alpha,
     solve_p1_cvxpy,
 )
-from designer.p1_fast import solve_p1_fast
-from designer.stress import stress_matrix
+from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.model.formations import augmented_configuration, load_formation
+from rigidswarm.model.stress import stress_matrix
+
 from tests.cases import assert_valid_afc_stress
 
 BETA, GAMMA = 1.0, 0.1

@@ -11,9 +11,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from orchestrator.recorder import RunRecorder, rrd_contents, verify_rrd
-from orchestrator.summary import Event, RunHistory, summarise, time_to_converge
+from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents, verify_rrd
+from rigidswarm.orchestrator.summary import Event, RunHistory, summarise, time_to_converge
 
 ROOT = Path(__file__).resolve().parents[1]
 

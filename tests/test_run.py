@@ -18,8 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
-
-from orchestrator.recorder import rrd_contents, verify_rrd
+from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
 
 ROOT = Path(__file__).resolve().parents[1]
 TOL = 1e-3
@@ -70,7 +69,7 @@ def write_scenario(tmp: Path, body: str, faults: str = "", rate: float = 50,
 
 def run_scenario(path: Path, out: Path, timeout: float = 150.0) -> tuple[int, dict, Any]:
     proc = subprocess.run(
-        [sys.executable, "-m", "orchestrator.cli", "run", str(path), "--out", str(out),
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
          "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert not processes_of(path.stem), "processes left behind"
     assert (out / "summary.json").exists(), proc.stderr[-3000:]
@@ -121,8 +120,8 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     re-design the error grows and stays above 1e-3; with re-design it re-converges. ``silent``:
     the link loses every sample (loss p = 1) and nobody reports a cut; the designer finds it
     from both ends' health reports (stale for longer than stale_after)."""
-    from designer.formations import load_formation
-    from designer.p1 import design_sparse_stress
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
 
     design = design_sparse_stress(load_formation("polygon-10"))
     (i, j), w = max(zip(design.edges, design.weights, strict=True), key=lambda e: e[1])
@@ -166,8 +165,8 @@ def test_cut_with_leaders_diverges_where_the_follower_block_is_indefinite(
         tmp_path: Path) -> None:
     """xiao-6 with leaders 0, 1, 2: cutting the positively stressed follower link 3-5 leaves
     Ω_ff indefinite; without re-design the followers run away from the target."""
-    from designer.formations import load_formation
-    from designer.p1 import design_sparse_stress
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
 
     form = load_formation("xiao-6")
     design = design_sparse_stress(form)
@@ -242,7 +241,7 @@ def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> N
     rrd_path = out / "run.rrd"
     with open(tmp_path / "stderr.txt", "w+") as err:
         proc = subprocess.Popen(
-            [sys.executable, "-m", "orchestrator.cli", "run", str(path), "--out", str(out)],
+            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out)],
             cwd=ROOT, stdout=subprocess.DEVNULL, stderr=err)
         try:
             deadline = time.monotonic() + 90

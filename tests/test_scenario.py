@@ -6,8 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-
-from orchestrator.scenario import (
+from rigidswarm.orchestrator.scenario import (
     ScenarioError,
     load_scenario,
     parse_scenario_text,

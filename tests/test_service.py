@@ -10,12 +10,11 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import Processes
-
-from designer.formations import load_formation
-from designer.service import DesignParams, LinkWatch, SwarmDesigner, design_over
-from wire import keys
-from wire.messages import DesignReply, DesignRequest, Fault, Weights
-from wire.session import ZenohOptions, open_session
+from rigidswarm.designer.service import DesignParams, LinkWatch, SwarmDesigner, design_over
+from rigidswarm.model.formations import load_formation
+from rigidswarm.wire import keys
+from rigidswarm.wire.messages import DesignReply, DesignRequest, Fault, Weights
+from rigidswarm.wire.session import ZenohOptions, open_session
 
 
 def test_link_watch_needs_both_ends_for_long_enough() -> None:
@@ -97,7 +96,7 @@ def _get(session: zenoh.Session, key: str, payload: bytes | None = None,
 
 def test_service_process_answers_and_heals(procs: Processes, router: str) -> None:
     swarm = f"svc{int(time.time() * 1000) % 100000}"
-    designer = procs.spawn("orchestrator.cli", "designer", "--swarm", swarm, "--formation",
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation",
                            "polygon-10", "--connect", router, name="designer")
     with open_session(ZenohOptions(connect=(router,))) as s:
         sub = s.declare_subscriber(keys.weights(swarm), zenoh.handlers.FifoChannel(16))

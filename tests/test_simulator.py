@@ -7,10 +7,11 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
-
-from agent.control import control_input, euler_step
-from agent.maneuver import Maneuver
-from agent.simulator import (
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model.control import control_input, euler_step
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.model.simulator import (
     SimulationError,
     Trajectory,
     fit_convergence_rate,
@@ -23,8 +24,6 @@ from agent.simulator import (
     tracking_errors,
     tracking_lag_bound,
 )
-from designer.formations import load_formation
-from designer.p1 import design_sparse_stress
 
 # polygon-10 has no leaders of its own; (0, 3, 7) spread round the polygon pin it well.
 POLYGON_LEADERS = (0, 3, 7)

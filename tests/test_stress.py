@@ -1,8 +1,7 @@
 import numpy as np
 import pytest
-
-from designer.formations import load_formation
-from designer.stress import (
+from rigidswarm.model.formations import load_formation
+from rigidswarm.model.stress import (
     StressDesign,
     check_stress,
     complete_graph_edges,

@@ -13,9 +13,8 @@ from typing import Any
 
 import pytest
 from conftest import Processes, start_router
-
-from wire import keys
-from wire.trust import (
+from rigidswarm.wire import keys
+from rigidswarm.wire.trust import (
     DESIGNER,
     ENV_CREDENTIALS,
     ENV_PASSWORD,
@@ -215,13 +214,12 @@ def test_without_access_control_a_member_can_forge(procs: Processes, tmp_path: P
 def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Processes,
                                                                       tmp_path: Path) -> None:
     from conftest import free_port
-
-    from wire.tls import write_swarm_tls
+    from rigidswarm.wire.tls import write_swarm_tls
 
     tls = write_swarm_tls(tmp_path / "trust", SWARM, N)
     other = write_swarm_tls(tmp_path / "other", SWARM, N)  # a foreign CA, same member names
     endpoint = f"tls/127.0.0.1:{free_port()}"
-    router = procs.spawn("wire.router", "--listen", endpoint, "--zenoh-config",
+    router = procs.spawn("rigidswarm.wire.router", "--listen", endpoint, "--zenoh-config",
                          str(tls.router_config_file), name="router")
     deadline = time.monotonic() + 15
     while "router ready" not in procs.log("router", "out"):
@@ -244,8 +242,7 @@ def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Pro
 
 def test_a_client_without_credentials_is_told_nothing_listens_when_nothing_does() -> None:
     from conftest import free_port
-
-    from wire.trust import diagnose_open_failure
+    from rigidswarm.wire.trust import diagnose_open_failure
 
     reason = diagnose_open_failure([f"tcp/127.0.0.1:{free_port()}"], None)
     assert reason.startswith("no Zenoh router listens")
@@ -261,9 +258,8 @@ def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes
     well-formed hostile messages: agent 3 thrown away, a bogus weights epoch, cuts of every
     link, a swarm-wide stop."""
     import numpy as np
-
-    from agent.simulator import tracking_error
-    from designer.formations import load_formation
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.simulator import tracking_error
 
     swarm, n, steps = "guarded", 6, 300
     trust = write_swarm_trust(tmp_path / "trust", swarm, n)
@@ -277,10 +273,10 @@ def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes
         "rogue": _member(procs, "rogue", None, *attack),
         "wrongpw": _member(procs, "wrongpw", wrong, *attack),
     }
-    procs.spawn("orchestrator.cli", "designer", "--swarm", swarm, "--formation", "xiao-6",
+    procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation", "xiao-6",
                 "--leaders", "0,1,2", "--connect", endpoint, name="designer",
                 env={ENV_CREDENTIALS: str(m(DESIGNER))})
-    agents = [procs.spawn("agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
+    agents = [procs.spawn("rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
                           "--mode", "async", "--rate", "50", "--dt", "1.0", "--gain", "1.5",
                           "--steps", str(steps), "--report", str(tmp_path / f"agent-{i}.json"),
                           name=f"agent-{i}", env={ENV_CREDENTIALS: str(m(agent_user(i)))})

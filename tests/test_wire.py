@@ -11,10 +11,9 @@ import textwrap
 
 import msgpack
 import pytest
-
-from wire import keys
-from wire.codec import MAX_MESSAGE_BYTES, SCHEMA_VERSION, WireError, pack
-from wire.messages import (
+from rigidswarm.wire import keys
+from rigidswarm.wire.codec import MAX_MESSAGE_BYTES, SCHEMA_VERSION, WireError, pack
+from rigidswarm.wire.messages import (
     Control,
     DesignReply,
     DesignRequest,
@@ -24,7 +23,7 @@ from wire.messages import (
     Position,
     Weights,
 )
-from wire.session import SessionError, ZenohOptions, make_config, open_session
+from rigidswarm.wire.session import SessionError, ZenohOptions, make_config, open_session
 
 POS = Position(id=3, seq=7, t=1.25, epoch=2, position=(0.1 + 0.2, -1e-300), step=5,
                prev=(math.pi, 2.0 / 3.0))
@@ -163,9 +162,9 @@ def test_router_process_carries_frames_between_processes(procs, router) -> None:
     """A subscriber process receives a Position put by this process through the router."""
     script = textwrap.dedent(f"""
         import time, zenoh
-        from wire import keys
-        from wire.messages import Position
-        from wire.session import ZenohOptions, open_session
+        from rigidswarm.wire import keys
+        from rigidswarm.wire.messages import Position
+        from rigidswarm.wire.session import ZenohOptions, open_session
         with open_session(ZenohOptions(connect=({router!r},))) as s:
             sub = s.declare_subscriber(keys.pos("t", 3), zenoh.handlers.RingChannel(4))
             print("subscribed", flush=True)

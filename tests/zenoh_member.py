@@ -25,13 +25,13 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from wire.session import SessionError, ZenohOptions, open_session
-from wire.trust import diagnose_open_failure, load_credentials
+from rigidswarm.wire.session import SessionError, ZenohOptions, open_session
+from rigidswarm.wire.trust import diagnose_open_failure, load_credentials
 
 
 def _hostile(swarm: str, victim: int, seq: int) -> list[tuple[str, bytes]]:
-    from wire import keys
-    from wire.messages import Control, Fault, Position, Weights
+    from rigidswarm.wire import keys
+    from rigidswarm.wire.messages import Control, Fault, Position, Weights
 
     links = tuple((i, j) for i in range(6) for j in range(i + 1, 6))
     return [

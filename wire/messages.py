@@ -23,7 +23,7 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
-from wire.codec import (
+from rigidswarm.wire.codec import (
     MAX_AGENTS,
     MAX_DIM,
     WireError,
@@ -41,7 +41,7 @@ from wire.codec import (
     seq_of_floats,
     unpack,
 )
-from wire.codec import field as get
+from rigidswarm.wire.codec import field as get
 
 MAX_EDGES = 65536
 MAX_POS_BYTES = 1024

@@ -1,4 +1,4 @@
-"""A Zenoh router as a Python process: ``python -m wire.router --listen tcp/127.0.0.1:PORT``.
+"""A Zenoh router as a Python process: ``python -m rigidswarm.wire.router --listen tcp/127.0.0.1:PORT``.
 
 Prints ``router ready <endpoints>`` on stdout once listening (launchers wait for that line),
 runs until SIGINT/SIGTERM, then closes the session and exits 0. ``--trust DIR`` (or
@@ -14,8 +14,8 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from wire import trust
-from wire.session import (
+from rigidswarm.wire import trust
+from rigidswarm.wire.session import (
     SessionError,
     ZenohOptions,
     add_arguments,
@@ -23,7 +23,7 @@ from wire.session import (
     open_session,
     stop_on_signals,
 )
-from wire.session import options_from_args as zenoh_options
+from rigidswarm.wire.session import options_from_args as zenoh_options
 
 
 def main(opts: ZenohOptions) -> int:
@@ -41,7 +41,7 @@ def main(opts: ZenohOptions) -> int:
 
 
 def parse_args(argv: Sequence[str] | None = None) -> ZenohOptions:
-    p = argparse.ArgumentParser(prog="python -m wire.router", description=__doc__)
+    p = argparse.ArgumentParser(prog="python -m rigidswarm.wire.router", description=__doc__)
     add_arguments(p, mode="router")
     p.add_argument("--trust", type=Path, default=os.environ.get(trust.ENV_TRUST_DIR) or None,
                    metavar="DIR", help="trust folder: member logins and access control")

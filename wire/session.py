@@ -2,7 +2,7 @@
 signal helper.
 
 Every process uses explicit TCP endpoints (``tcp/127.0.0.1:7447`` by default) with multicast
-scouting off: agents and services are clients of one router (``python -m wire.router``), which
+scouting off: agents and services are clients of one router (``python -m rigidswarm.wire.router``), which
 enforces authentication and access control when configured (see ``wire/trust.py``).
 """
 
@@ -22,8 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
-
-from wire import trust
+from rigidswarm.wire import trust
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ENV_CONNECT = "RIGIDSWARM_CONNECT"  # comma-separated endpoints when no --connect is given

@@ -10,7 +10,7 @@ Files (under ``<root>/tls``, keys mode 0600)::
     router.pem router.key router.json5 the router's certificate and Zenoh config (TLS + ACL)
     members/<user>.pem .key .json5     each member's certificate and Zenoh config
 
-Use: ``python -m wire.router --zenoh-config ROOT/tls/router.json5 --listen tls/0.0.0.0:7447``
+Use: ``python -m rigidswarm.wire.router --zenoh-config ROOT/tls/router.json5 --listen tls/0.0.0.0:7447``
 and ``rigidswarm agent ... --zenoh-config ROOT/tls/members/agent-3.json5 --connect
 tls/ROUTER:7447``. Certificates are X.509 v3 with the router's names and addresses as subject
 alternative names (an IP address needs an ``IP:`` entry to verify).
@@ -27,7 +27,7 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from wire.trust import TrustError, member_users, swarm_access_control
+from rigidswarm.wire.trust import TrustError, member_users, swarm_access_control
 
 TLS_DIR = "tls"
 ROUTER_NAMES = ("127.0.0.1", "localhost", "router")

@@ -35,7 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from wire import keys
+from rigidswarm.wire import keys
 
 ENV_CREDENTIALS = "RIGIDSWARM_CREDENTIALS"
 """Environment variable naming a credentials file (one line ``user:password``)."""
@@ -275,7 +275,7 @@ class SwarmTrust:
 
     @property
     def router_config_file(self) -> Path:
-        """Zenoh JSON5 config for the router (``python -m wire.router --zenoh-config FILE``)."""
+        """Zenoh JSON5 config for the router (``python -m rigidswarm.wire.router --zenoh-config FILE``)."""
         return self.root / ROUTER_CONFIG_FILE
 
     def member_file(self, user: str) -> Path:

@@ -19,16 +19,16 @@ from __future__ import annotations
 
 import time
 
-from designer.baselines.structures import default_structure, structure_edges
-from designer.formations import Formation
-from designer.p1 import (
+from rigidswarm.designer.baselines.structures import default_structure, structure_edges
+from rigidswarm.designer.p1 import (
     DEFAULT_BETA,
     DesignError,
     maximise_rate_on_support,
     p1_data,
     project_to_equilibrium,
 )
-from designer.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
 
 
 def graph_edges(formation: Formation, edges: list[Edge] | tuple[Edge, ...] | None,

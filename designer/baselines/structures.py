@@ -33,10 +33,9 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-
-from designer.formations import Formation, augmented_configuration
-from designer.p1 import DesignError
-from designer.stress import Edge, check_stress, stress_matrix
+from rigidswarm.designer.p1 import DesignError
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.stress import Edge, check_stress, stress_matrix
 
 STRUCTURES = ("wheel", "chords", "connelly-xiao6", "henneberg", "zhao-7")
 

@@ -37,10 +37,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from designer.candidates import min_degrees
-from designer.formations import Formation
-from designer.p1 import (
+from rigidswarm.designer.candidates import min_degrees
+from rigidswarm.designer.p1 import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
     DesignError,
@@ -50,8 +48,9 @@ from designer.p1 import (
     p1_data,
     project_to_equilibrium,
 )
-from designer.reweighted import generic_lower_bound
-from designer.stress import Edge, StressDesign, design_from_weights, edges_from_matrix
+from rigidswarm.designer.reweighted import generic_lower_bound
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import Edge, StressDesign, design_from_weights, edges_from_matrix
 
 # Xiao et al.'s published stress for xiao-6 (two decimals, as printed in the paper's code):
 # 10 links, λ4/λ_max = 0.384. Rounding breaks the equilibrium, so as printed it fails `check`.

@@ -25,9 +25,8 @@ import time
 
 import numpy as np
 import scipy.linalg
-
-from designer.formations import Formation
-from designer.stress import StressDesign, design_from_weights, edges_from_matrix
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import StressDesign, design_from_weights, edges_from_matrix
 
 
 def banded_factor(positions: np.ndarray) -> tuple[np.ndarray, list[int]]:

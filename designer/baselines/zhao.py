@@ -19,11 +19,10 @@ import time
 
 import numpy as np
 import scipy.linalg
-
-from designer.baselines.lin import graph_edges
-from designer.formations import Formation
-from designer.p1 import DesignError, p1_data, project_to_equilibrium
-from designer.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.designer.baselines.lin import graph_edges
+from rigidswarm.designer.p1 import DesignError, p1_data, project_to_equilibrium
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
 
 
 def zhao_design(

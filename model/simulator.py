@@ -39,10 +39,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-
-from agent.control import euler_step, swarm_velocity
-from agent.maneuver import Maneuver
-from designer.formations import augmented_configuration
+from rigidswarm.model.control import euler_step, swarm_velocity
+from rigidswarm.model.formations import augmented_configuration
+from rigidswarm.model.maneuver import Maneuver
 
 
 class SimulationError(ValueError):

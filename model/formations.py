@@ -299,7 +299,7 @@ def grid(rows: int, cols: int, spacing: float = 1.0) -> Formation:
 
 
 def reference_names() -> list[str]:
-    root = resources.files("designer") / "reference"
+    root = resources.files("rigidswarm.model") / "reference"
     return sorted(p.name[:-5] for p in root.iterdir() if p.name.endswith(".json"))
 
 
@@ -337,7 +337,7 @@ def load_formation(
     if path.suffix == ".json" or path.exists():
         form = load_formation_file(path)
     elif text in reference_names():
-        data = (resources.files("designer") / "reference" / f"{text}.json").read_text()
+        data = (resources.files("rigidswarm.model") / "reference" / f"{text}.json").read_text()
         form = formation_from_dict(json.loads(data), text)
     else:
         kind, *rest = text.split(":")

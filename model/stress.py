@@ -16,8 +16,7 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-
-from designer.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import Formation, augmented_configuration
 
 Edge = tuple[int, int]
 
