@@ -54,6 +54,7 @@ from typing import Any
 
 import numpy as np
 import zenoh
+
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.model.control import control_input, euler_step
 from rigidswarm.model.maneuver import Maneuver

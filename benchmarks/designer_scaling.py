@@ -51,8 +51,9 @@ THREAD_VARS = ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS", "MKL_NUM_THREADS", "RA
 
 def child(path: str, spec: str, out: Path) -> None:
     """Solve P1 for ``spec`` on ``path`` and write the answer as JSON to ``out``."""
-    from rigidswarm.designer.p1 import finish_design, p1_data, recommended_alpha, solve_p1_cvxpy
+    from rigidswarm.designer.p1 import finish_design, solve_p1_cvxpy
     from rigidswarm.designer.p1_fast import solve_p1_fast
+    from rigidswarm.designer.problem import p1_data, recommended_alpha
     from rigidswarm.model.formations import load_formation
 
     formation = load_formation(spec)

@@ -41,6 +41,7 @@ def _free_port() -> int:
 def _client(role: str, endpoint: str, pings: int) -> int:
     """Child process: ``echo`` (agent-1) or ``ping`` (agent-0, prints round trips in µs)."""
     import zenoh
+
     from rigidswarm.wire import keys
     from rigidswarm.wire.session import ZenohOptions, open_session
     from rigidswarm.wire.trust import load_credentials

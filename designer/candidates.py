@@ -26,15 +26,12 @@ import itertools
 from dataclasses import dataclass
 
 import numpy as np
-from rigidswarm.designer.p1 import (
-    DEFAULT_BETA,
-    DEFAULT_GAMMA,
-    DEFAULT_PRUNE_TOL,
-    DesignError,
-    design_sparse_stress,
-)
+
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DEFAULT_PRUNE_TOL, DesignError
 from rigidswarm.model.formations import Formation, augmented_configuration
-from rigidswarm.model.stress import Edge, StressDesign, complete_graph_edges
+from rigidswarm.model.stress import StressDesign, complete_graph_edges
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 
 @dataclass(frozen=True)
@@ -63,7 +60,7 @@ def _edge_list(edges: list | tuple, n: int, what: str) -> tuple[Edge, ...]:
                               ) from None
         if i == j or not (0 <= i < n and 0 <= j < n):
             raise DesignError(f"{what} link ({i}, {j}) must join two of the agents 0..{n - 1}")
-        out.add((min(i, j), max(i, j)))
+        out.add(normalise_edge(i, j))
     return tuple(sorted(out))
 
 

@@ -28,7 +28,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rigidswarm.designer.p1 import DesignError
+
+from rigidswarm.designer.problem import DesignError
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.stress import StressDesign
 

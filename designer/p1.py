@@ -30,141 +30,35 @@ from __future__ import annotations
 import time
 import warnings
 from collections.abc import Callable
-from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 import scipy.linalg
-from rigidswarm.model.formations import Formation, augmented_configuration
+
+from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.designer.problem import (
+    DEFAULT_BETA,
+    DEFAULT_GAMMA,
+    DEFAULT_PRUNE_TOL,
+    POLISH_MODES,
+    SOLVER_PATHS,
+    DesignError,
+    P1Data,
+    P1Solution,
+    l1_costs,
+    p1_data,
+    recommended_alpha,
+    validate_hyperparameters,
+)
+from rigidswarm.model.formations import Formation
 from rigidswarm.model.stress import (
-    Edge,
     StressDesign,
     check_stress,
-    complete_graph_edges,
     design_from_weights,
-    incidence_matrix,
     null_residual,
     stress_matrix,
 )
-
-SOLVER_PATHS = ("fast", "lmi", "plain")
-POLISH_MODES = ("project", "rate", "none")
-DEFAULT_BETA = 1.0
-DEFAULT_GAMMA = 0.1
-DEFAULT_PRUNE_TOL = 1e-6
-
-
-class DesignError(ValueError):
-    """The design problem cannot be solved as posed; the message says what to change."""
-
-
-@dataclass(frozen=True, eq=False)
-class P1Data:
-    """The constant matrices of P1 for a configuration and a candidate edge set."""
-
-    positions: np.ndarray
-    edges: tuple[Edge, ...]
-    q: np.ndarray  # N × (N−D−1), orthonormal basis of ker P̄
-    incidence: np.ndarray  # B̄, N × M
-    psi_matrix: np.ndarray  # Ψ = QᵀB̄, (N−D−1) × M
-    psi: np.ndarray  # ψ = diag(ΨᵀΨ), M
-    e: np.ndarray  # E of eq. (8), N(D+1) × M
-
-    @property
-    def n(self) -> int:
-        return int(self.positions.shape[0])
-
-    @property
-    def dim(self) -> int:
-        return int(self.positions.shape[1])
-
-    @property
-    def m(self) -> int:
-        return len(self.edges)
-
-    def restrict(self, mask: np.ndarray) -> P1Data:
-        """The same data on the candidate subset ``mask`` (Q does not depend on the edges)."""
-        idx = np.flatnonzero(mask)
-        return P1Data(
-            self.positions,
-            tuple(self.edges[k] for k in idx),
-            self.q,
-            self.incidence[:, idx],
-            self.psi_matrix[:, idx],
-            self.psi[idx],
-            self.e[:, idx],
-        )
-
-
-def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edge]) -> np.ndarray:
-    """E ∈ ℝ^{N(D+1)×M} of eq. (8): block row i is P̄ B̄ diag(b̄_i), so E ω = vec((Ω P̄ᵀ)ᵀ)."""
-    pbar = augmented_configuration(positions)
-    n, d1 = positions.shape[0], pbar.shape[0]
-    e = np.zeros((n * d1, len(edges)))
-    for k, (i, j) in enumerate(edges):
-        diff = pbar[:, i] - pbar[:, j]
-        e[i * d1 : (i + 1) * d1, k] += diff
-        e[j * d1 : (j + 1) * d1, k] -= diff
-    return e
-
-
-def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None = None) -> P1Data:
-    positions = np.asarray(positions, dtype=float)
-    n = positions.shape[0]
-    edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
-    q = scipy.linalg.null_space(augmented_configuration(positions))
-    b = incidence_matrix(n, edges)
-    psi_m = q.T @ b
-    return P1Data(
-        positions,
-        edges,
-        q,
-        b,
-        psi_m,
-        np.einsum("km,km->m", psi_m, psi_m),
-        equilibrium_matrix(positions, edges),
-    )
-
-
-def recommended_alpha(data: P1Data) -> float:
-    """α = 1/‖ψ‖∞, the upper bound of the sparse range 0 < α < 1/‖ψ‖∞ (eq. 11)."""
-    return 1.0 / float(np.max(data.psi))
-
-
-def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
-    for name, v in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
-        if not np.isfinite(v):
-            raise DesignError(f"{name} = {v} is not a finite number")
-    if alpha <= 0:
-        raise DesignError(f"alpha = {alpha:g} must be > 0 (the weight of the convergence term)")
-    if gamma <= 0:
-        raise DesignError(
-            f"gamma = {gamma:g} must be > 0: it bounds λ_{{D+2}} from below and excludes ω = 0"
-        )
-    if beta <= gamma:
-        raise DesignError(
-            f"beta = {beta:g} must be larger than gamma = {gamma:g}: they bound λ_max and "
-            "λ_{D+2}, so beta <= gamma is infeasible; e.g. beta = 1, gamma = 0.1"
-        )
-
-
-@dataclass(frozen=True, eq=False)
-class P1Solution:
-    """A solver's raw answer to P1 on ``P1Data.edges`` (before pruning)."""
-
-    weights: np.ndarray
-    objective: float
-    status: str
-    solver: str
-    solve_time_s: float
-    info: dict[str, Any] = field(default_factory=dict)
-
-
-def _l1(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
-    c = np.ones(m) if l1_weights is None else np.asarray(l1_weights, dtype=float)
-    if c.shape != (m,) or np.any(c < 0) or not np.all(np.isfinite(c)):
-        raise DesignError("l1_weights must be one finite, non-negative number per candidate edge")
-    return c
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 
 def _solve_cvxpy(problem: Any, solver: str) -> None:
@@ -194,7 +88,7 @@ def solve_p1_cvxpy(
     """Solve P1 with cvxpy; ``path`` selects the spectral-norm constraint (see module doc)."""
     import cvxpy as cp
 
-    c = _l1(l1_weights, data.m)
+    c = l1_costs(l1_weights, data.m)
     w = cp.Variable(data.m)
     k = data.q.shape[1]
     gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
@@ -380,9 +274,8 @@ def design_sparse_stress(
         raise DesignError("the candidate set has no links; allow some links")
     alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
     validate_hyperparameters(alpha_used, beta, gamma)
-    keep = {(min(i, j), max(i, j)) for i, j in keep_edges or ()}
+    keep = {normalise_edge(i, j) for i, j in keep_edges or ()}
     if solver_path == "fast":
-        from rigidswarm.designer.p1_fast import solve_p1_fast
 
         sol = solve_p1_fast(data, alpha_used, beta, gamma, l1_weights, progress=progress)
     else:

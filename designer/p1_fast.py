@@ -39,8 +39,9 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.designer.conic import ConicResult, Links, solve_restricted
-from rigidswarm.designer.p1 import P1Data, P1Solution, _l1
+from rigidswarm.designer.problem import P1Data, P1Solution, l1_costs
 
 SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
 FULL_SOLVE_MAX_EDGES = 300  # up to this many candidates solve on all at once
@@ -175,7 +176,7 @@ def solve_p1_fast(
     carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
     ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round."""
     t0 = time.perf_counter()
-    c = _l1(l1_weights, data.m)
+    c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
         mask = np.ones(data.m, dtype=bool)
     else:

@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+
 from rigidswarm.designer.compare import (
     DEFAULT_SIMULATION,
     CompareRow,
@@ -31,6 +32,7 @@ from rigidswarm.designer.compare import (
 )
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.stress import StressDesign
+from rigidswarm.wire.edges import normalise_edge
 
 POLYGON_METHODS = ("yang", "lin", "lin:chords", "p1:0.5", "p1:1.5", "p1:5", "p1", "reweighted",
                    "xiao")
@@ -47,7 +49,7 @@ def dihedral_symmetries(design: StressDesign, rel_tol: float = 1e-6) -> int:
         for r in range(n):
             def image(e: tuple[int, int], s: int = s, r: int = r) -> tuple[int, int]:
                 a, b = (s * e[0] + r) % n, (s * e[1] + r) % n
-                return (min(a, b), max(a, b))
+                return normalise_edge(a, b)
             if all(abs(w.get(image(e), np.inf) - x) <= tol for e, x in w.items()):
                 count += 1
     return count

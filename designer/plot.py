@@ -7,6 +7,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.model.stress import StressDesign
 
 POSITIVE = "#1f77b4"  # ω > 0: attracting link

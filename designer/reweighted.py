@@ -25,16 +25,12 @@ import dataclasses
 import time
 
 import numpy as np
-from rigidswarm.designer.p1 import (
-    DEFAULT_BETA,
-    DEFAULT_GAMMA,
-    DesignError,
-    design_sparse_stress,
-    p1_data,
-    recommended_alpha,
-)
+
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError, p1_data, recommended_alpha
 from rigidswarm.model.formations import Formation
-from rigidswarm.model.stress import Edge, StressDesign, complete_graph_edges
+from rigidswarm.model.stress import StressDesign, complete_graph_edges
+from rigidswarm.wire.edges import Edge
 
 DEFAULT_EPS_REL = 1e-2
 DEFAULT_MAX_ITER = 8

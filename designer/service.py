@@ -35,9 +35,12 @@ from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
-from rigidswarm.designer.p1 import DesignError, design_sparse_stress
+
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.problem import DesignError, DesignParams
 from rigidswarm.model.formations import Formation, FormationError
-from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.model.stress import StressDesign, design_from_weights
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
 PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
@@ -45,19 +48,6 @@ PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
 # on the complete graph and without parameters. The exact Xiao branch-and-bound is left out:
 # it can run for many seconds and the service answers queries in its one loop.
 QUERY_BASELINES = ("reweighted", "lin", "zhao", "yang", "xiao-published")
-
-
-@dataclass(frozen=True)
-class DesignParams:
-    """P1 hyper-parameters (see `designer.p1.design_sparse_stress`)."""
-
-    method: str = "p1"
-    alpha: float | None = None
-    beta: float = 1.0
-    gamma: float = 0.1
-
-    def kwargs(self) -> dict[str, Any]:
-        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}
 
 
 def _method(name: str) -> Callable[..., StressDesign]:
@@ -86,8 +76,8 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
         raise DesignError(f"unknown design parameter(s) {unknown}; allowed: {list(PARAM_KEYS)}")
     n = formation.n
     pool = candidates if candidates is not None else itertools.combinations(range(n), 2)
-    drop = {(min(i, j), max(i, j)) for i, j in excluded}
-    cand = [(min(i, j), max(i, j)) for i, j in pool if (min(i, j), max(i, j)) not in drop]
+    drop = {normalise_edge(i, j) for i, j in excluded}
+    cand = [normalise_edge(i, j) for i, j in pool if normalise_edge(i, j) not in drop]
     restricted = candidates is not None or bool(drop)
     return _method(method)(formation, candidates=cand if restricted else None, **params)
 
@@ -141,7 +131,7 @@ class LinkWatch:
 
     def report(self, reporter: int, stale: dict[int, bool], now: float) -> None:
         for j, is_stale in stale.items():
-            link = (min(reporter, j), max(reporter, j))
+            link = normalise_edge(reporter, j)
             ends = self.since.setdefault(link, {})
             if is_stale:
                 ends.setdefault(reporter, now)
@@ -244,7 +234,7 @@ class SwarmDesigner:
 class ServiceConfig:
     swarm: str
     formation: Formation
-    params: DesignParams = DesignParams()
+    params: DesignParams = field(default_factory=DesignParams)
     redesign: bool = True
     stale_after: float = 0.5
     maneuver: dict[str, Any] | None = None
@@ -304,6 +294,7 @@ def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], i
 def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     """Serve until ``stop`` (a threading.Event) is set. Returns 0."""
     import zenoh
+
     from rigidswarm.wire import keys
     from rigidswarm.wire.codec import WireError
     from rigidswarm.wire.messages import Fault, Health

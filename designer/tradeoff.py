@@ -17,14 +17,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 
 import numpy as np
-from rigidswarm.designer.p1 import (
-    DEFAULT_BETA,
-    DEFAULT_GAMMA,
-    DesignError,
-    design_sparse_stress,
-    p1_data,
-    recommended_alpha,
-)
+
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError, p1_data, recommended_alpha
 from rigidswarm.model.formations import Formation
 
 DEFAULT_GAMMAS = (0.02, 0.05, 0.1, 0.2, 0.4)

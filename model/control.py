@@ -39,3 +39,20 @@ def swarm_velocity(omega: np.ndarray, z: np.ndarray, gain: float = 1.0) -> np.nd
 def euler_step(z_i: np.ndarray, u_i: np.ndarray, dt: float) -> np.ndarray:
     """One forward-Euler step z_i ← z_i + dt·u_i: the discretisation every agent runs."""
     return np.asarray(z_i, dtype=float) + dt * np.asarray(u_i, dtype=float)
+
+
+def euler_stability_problem(gain: float, dt: float, lambda_max: float = 1.0) -> str | None:
+    """Why the Euler scheme z ← z − dt·g·(Ω ⊗ I)z is unstable, or None when it is stable.
+
+    Its iteration matrix I − dt·g·Ω has eigenvalues 1 − dt·g·λ_k, inside the unit disc for every
+    λ_k ∈ (0, λ_max] iff g·dt·λ_max < 2 (designs are normalised to λ_max = 1).
+
+    >>> euler_stability_problem(gain=1.0, dt=0.5) is None
+    True
+    >>> print(euler_stability_problem(gain=2.0, dt=1.0))
+    gain * dt = 2 makes the Euler step unstable: it needs gain * dt * lambda_max < 2 (lambda_max = 1)
+    """
+    if gain * dt * lambda_max >= 2.0:
+        return (f"gain * dt = {gain * dt:g} makes the Euler step unstable: it needs "
+                f"gain * dt * lambda_max < 2 (lambda_max = {lambda_max:g})")
+    return None

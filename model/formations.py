@@ -198,6 +198,26 @@ def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
     return tuple(out)
 
 
+def parse_leaders(text: str | None) -> tuple[int, ...] | None:
+    """Leader indices from a command-line text: ``"0,1,2"`` → (0, 1, 2), ``"none"`` → () (no
+    leaders), None → None (keep the formation's own).
+
+    >>> parse_leaders("0, 1,2")
+    (0, 1, 2)
+    >>> parse_leaders("none")
+    ()
+    """
+    if text is None:
+        return None
+    if text.strip().lower() == "none":
+        return ()
+    try:
+        return tuple(int(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise FormationError(f"leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2, "
+                             "or 'none'") from None
+
+
 def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     if not isinstance(data, dict):
         raise FormationError(

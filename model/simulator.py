@@ -39,6 +39,7 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.model.control import euler_step, swarm_velocity
 from rigidswarm.model.formations import augmented_configuration
 from rigidswarm.model.maneuver import Maneuver

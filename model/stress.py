@@ -16,9 +16,9 @@ from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
-from rigidswarm.model.formations import Formation, augmented_configuration
 
-Edge = tuple[int, int]
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.wire.edges import Edge
 
 # Relative tolerances of `check_stress` (relative to λ_max of Ω).
 PSD_TOL = 1e-9

@@ -40,7 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
 def _user_error_types() -> tuple[type[BaseException], ...]:
     """Errors that mean "your input is wrong": imported only when something failed, so that a
     light command (``rigidswarm agent``) does not load scipy/cvxpy for its error handling."""
-    from rigidswarm.designer.p1 import DesignError
+    from rigidswarm.designer.problem import DesignError
     from rigidswarm.model.formations import FormationError
     from rigidswarm.model.maneuver import ManeuverError
     from rigidswarm.wire.trust import TrustError

@@ -83,16 +83,16 @@ def run(args: argparse.Namespace) -> int:
         format_table,
         write_outputs,
     )
-    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.control import euler_stability_problem
+    from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.cli import UserError
-    from rigidswarm.orchestrator.cmd_design import parse_leaders
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     if args.steps < 0 or not args.dt > 0 or not args.gain > 0:
         raise UserError("--steps must be >= 0, --dt and --gain > 0")
-    if args.dt * args.gain >= 2.0:
-        raise UserError(f"--dt {args.dt:g} x --gain {args.gain:g} >= 2: the Euler scheme is "
-                        "unstable for lambda_max = 1; lower --dt")
+    unstable = euler_stability_problem(args.gain, args.dt)
+    if unstable:
+        raise UserError(f"{unstable}; lower --dt or --gain")
     restrictions = Restrictions(args.max_range, parse_links(args.forbid, "--forbid"),
                                 parse_links(args.require, "--require"))
     methods = [m for m in args.methods.split(",") if m.strip()] if args.methods else None

@@ -8,6 +8,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA
+
 NAME = "design"
 HELP = "design a sparse stress matrix for a formation (problem P1)"
 DESCRIPTION = """\
@@ -22,19 +24,6 @@ FORMATION is a JSON file or a built-in:
 """
 
 
-def parse_leaders(text: str | None) -> list[int] | None:
-    if text is None:
-        return None
-    from rigidswarm.orchestrator.errors import UserError
-
-    try:
-        return [int(v) for v in text.split(",") if v.strip()]
-    except ValueError:
-        raise UserError(
-            f"--leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2"
-        ) from None
-
-
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name (see above)")
     p.add_argument(
@@ -43,12 +32,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default=None,
         help="weight of the convergence term; default 1/||psi||_inf (printed)",
     )
-    p.add_argument("--beta", type=float, default=1.0, help="bound on ||Omega||_2 (default 1)")
+    p.add_argument("--beta", type=float, default=DEFAULT_BETA,
+                   help="bound on ||Omega||_2 (default %(default)g)")
     p.add_argument(
         "--gamma",
         type=float,
-        default=0.1,
-        help="lower bound on the nonzero eigenvalues (default 0.1)",
+        default=DEFAULT_GAMMA,
+        help="lower bound on the nonzero eigenvalues (default %(default)g)",
     )
     p.add_argument(
         "--leaders",
@@ -133,7 +123,7 @@ def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
 
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.p1 import design_sparse_stress
-    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.formations import load_formation, parse_leaders
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     design = design_sparse_stress(

@@ -52,9 +52,8 @@ def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
     from rigidswarm.designer.service import ServiceConfig, run_service
-    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.model.stress import StressDesign
-    from rigidswarm.orchestrator.cmd_design import parse_leaders
     from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.scenario import DesignSpec, load_scenario
     from rigidswarm.wire.session import SessionError, log, options_from_args, stop_on_signals

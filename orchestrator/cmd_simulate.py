@@ -10,6 +10,8 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from rigidswarm.model.formations import parse_leaders
 from rigidswarm.orchestrator.errors import UserError
 
 NAME = "simulate"
@@ -73,18 +75,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--plot", type=Path, default=None, help="write delta(t) (log scale) as a PNG")
     p.add_argument("--out", type=Path, default=None,
                    help="write times, errors and rates as JSON")
-
-
-def parse_leaders(text: str | None) -> tuple[int, ...] | None:
-    if text is None:
-        return None
-    if text.strip().lower() == "none":
-        return ()
-    try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
-    except ValueError:
-        raise UserError(f"--leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2, "
-                        "or 'none'") from None
 
 
 def config_from_args(args: argparse.Namespace) -> SimulateConfig:

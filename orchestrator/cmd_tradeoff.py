@@ -5,6 +5,8 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA
+
 NAME = "tradeoff"
 HELP = "sweep alpha and gamma of P1: Pareto front of links vs lambda_{D+2}/lambda_max"
 DESCRIPTION = """\
@@ -23,8 +25,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--alphas", default=None, help="comma-separated alpha values")
     p.add_argument("--gammas", default="0.02,0.05,0.1,0.2,0.4",
                    help="comma-separated gamma values swept at alpha* ('' for none)")
-    p.add_argument("--beta", type=float, default=1.0, help="bound on ||Omega||_2 (default 1)")
-    p.add_argument("--gamma", type=float, default=0.1, help="gamma of the alpha sweep (0.1)")
+    p.add_argument("--beta", type=float, default=DEFAULT_BETA,
+                   help="bound on ||Omega||_2 (default %(default)g)")
+    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA,
+                   help="gamma of the alpha sweep (default %(default)g)")
     p.add_argument("--out", type=Path, default=Path("runs/tradeoff"),
                    help="output directory (default runs/tradeoff/FORMATION)")
 

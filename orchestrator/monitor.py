@@ -16,14 +16,14 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.model.simulator import tracking_error
 from rigidswarm.model.stress import design_from_weights
 from rigidswarm.orchestrator.recorder import RunRecorder
 from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
-
-Edge = tuple[int, int]
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 
 def nearest_affine_image(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
@@ -226,7 +226,7 @@ class Monitor:
                 j = lk.neighbour
                 other = self.health.get(j)
                 if lk.stale and other is not None and j in other.stale:
-                    out.add((min(i, j), max(i, j)))
+                    out.add(normalise_edge(i, j))
         return out
 
     def finish_links(self) -> None:
@@ -235,7 +235,7 @@ class Monitor:
         agents' exit reports when given."""
         links: dict[Edge, LinkStats] = {}
         for (i, j), (sent, received, dropped) in sorted(self.link_counts.items()):
-            s = links.setdefault((min(i, j), max(i, j)), LinkStats())
+            s = links.setdefault(normalise_edge(i, j), LinkStats())
             s.sent += sent
             s.received += received
             s.dropped += dropped
@@ -247,6 +247,7 @@ class SwarmTap:
 
     def __init__(self, session: Any, swarm: str, monitor: Monitor) -> None:
         import zenoh
+
         from rigidswarm.wire import keys
 
         self.monitor = monitor

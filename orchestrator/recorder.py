@@ -37,6 +37,8 @@ from typing import Any
 
 import numpy as np
 
+from rigidswarm.wire.edges import Edge
+
 APPLICATION_ID = "rigidswarm"
 LEADER = (230, 170, 20)
 FOLLOWER = (40, 110, 200)
@@ -46,7 +48,6 @@ NEGATIVE = (214, 39, 40)
 FAILED = (90, 90, 90)
 LEVELS = ("INFO", "WARN", "ERROR", "DEBUG")
 
-Edge = tuple[int, int]
 
 
 def _rr() -> Any:

@@ -56,9 +56,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from rigidswarm.designer.service import DesignParams
+
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignParams
+from rigidswarm.model.control import euler_stability_problem
 from rigidswarm.model.formations import Formation, FormationError, load_formation
 from rigidswarm.orchestrator.errors import UserError
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 MODES = ("sync", "async")
 METHODS = ("p1",)
@@ -81,7 +84,6 @@ class ScenarioError(UserError, ValueError):
     """A scenario that cannot be run; the message names the file, the field and the fix."""
 
 
-Link = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -129,7 +131,7 @@ class Fault:
 
     t: float
     kind: str
-    link: Link | None = None
+    link: Edge | None = None
     p: float | None = None
     length: int | None = None
     target: int | str | None = None
@@ -249,13 +251,13 @@ def _bool(value: Any, where: str) -> bool:
     return value
 
 
-def _link(value: Any, where: str, n: int) -> Link:
+def _link(value: Any, where: str, n: int) -> Edge:
     if not (isinstance(value, list) and len(value) == 2):
         raise _fail(where, f"a link is two agent ids, got {value!r}", "e.g. [0, 3]")
     i, j = (_integer(v, where, "[0, 3]", n) for v in value)
     if i == j:
         raise _fail(where, f"a link joins two different agents, got [{i}, {j}]", "e.g. [0, 3]")
-    return (min(i, j), max(i, j))
+    return normalise_edge(i, j)
 
 
 def _matrix(value: Any, rows: int, cols: int, where: str, example: str) -> list[list[float]]:
@@ -306,8 +308,8 @@ def _parse_design(table: Any) -> DesignSpec:
     params = DesignParams(
         method=_choice(table.get("method", "p1"), METHODS, w + "method"),
         alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", minimum=0),
-        beta=_number(table.get("beta", 1.0), w + "beta", "beta = 1", positive=True),
-        gamma=_number(table.get("gamma", 0.1), w + "gamma", "gamma = 0.1", positive=True),
+        beta=_number(table.get("beta", DEFAULT_BETA), w + "beta", "beta = 1", positive=True),
+        gamma=_number(table.get("gamma", DEFAULT_GAMMA), w + "gamma", "gamma = 0.1", positive=True),
     )
     return DesignSpec(
         params=params,
@@ -322,11 +324,9 @@ def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
     w = "[run]."
     gain = _number(table.get("gain", 1.0), w + "gain", "gain = 1", positive=True)
     dt = _number(table.get("dt", 0.5), w + "dt", "dt = 0.5", positive=True)
-    if gain * dt >= 2.0:
-        # Euler on ż = −gΩz with λ_max(Ω) = 1 is stable iff g·dt < 2.
-        raise _fail(w + "dt", f"gain * dt = {gain * dt:g} makes the Euler step unstable "
-                    "(the stress is normalised to lambda_max = 1, stability needs gain * dt < 2)",
-                    "use e.g. dt = 0.5 with gain = 1")
+    unstable = euler_stability_problem(gain, dt)
+    if unstable:
+        raise _fail(w + "dt", unstable, "use e.g. dt = 0.5 with gain = 1")
     rate = _number(table.get("rate", 50.0), w + "rate", "rate = 50", positive=True, maximum=1000)
     duration = _number(table.get("duration", 60.0), w + "duration", "duration = 60", positive=True)
     seed = _integer(table.get("seed", 0), w + "seed", "seed = 1")

@@ -16,6 +16,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.model.stress import StressDesign
 
 TOL = 1e-3

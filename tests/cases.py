@@ -6,6 +6,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+
 from rigidswarm.model.stress import StressDesign
 
 PSD_TOL = 1e-9

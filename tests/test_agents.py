@@ -25,6 +25,7 @@ import msgpack
 import numpy as np
 import pytest
 import zenoh
+
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.formations import load_formation
@@ -40,7 +41,6 @@ from rigidswarm.wire import keys
 from rigidswarm.wire.codec import SCHEMA_VERSION, pack
 from rigidswarm.wire.messages import Fault, Position, Weights
 from rigidswarm.wire.session import ZenohOptions, open_session
-
 from tests.conftest import ROOT, Processes, free_port, start_router
 
 ASYNC_RATE = 100.0  # Hz

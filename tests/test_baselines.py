@@ -3,6 +3,7 @@ result through the same `check` as P1, graph structures verified by a certificat
 
 import numpy as np
 import pytest
+
 from rigidswarm.designer.baselines.lin import lin_design
 from rigidswarm.designer.baselines.structures import (
     ZHAO7_EDGES,
@@ -15,9 +16,8 @@ from rigidswarm.designer.baselines.structures import (
 from rigidswarm.designer.baselines.xiao import published_xiao6_design, xiao_design
 from rigidswarm.designer.baselines.yang import yang_design
 from rigidswarm.designer.baselines.zhao import zhao_design
-from rigidswarm.designer.p1 import DesignError
+from rigidswarm.designer.problem import DesignError
 from rigidswarm.model.formations import load_formation
-
 from tests.cases import assert_valid_afc_stress
 
 REFERENCE = ("polygon-10", "xiao-6", "zhao-7")

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
-from rigidswarm.designer.candidates import candidate_set, design_restricted, min_degrees
-from rigidswarm.designer.p1 import DesignError
-from rigidswarm.model.formations import load_formation
 
+from rigidswarm.designer.candidates import candidate_set, design_restricted, min_degrees
+from rigidswarm.designer.problem import DesignError
+from rigidswarm.model.formations import load_formation
 from tests.cases import assert_valid_afc_stress
 
 

@@ -6,6 +6,7 @@ import sys
 
 import numpy as np
 import pytest
+
 from rigidswarm.model.formations import augmented_configuration
 
 CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]

@@ -8,6 +8,7 @@ import sys
 import numpy as np
 import pytest
 from PIL import Image
+
 from rigidswarm.designer.compare import SimulationSettings, compare, format_table, write_outputs
 from rigidswarm.designer.paper import dihedral_symmetries, run_paper, write_report
 from rigidswarm.designer.tradeoff import sweep, write_tradeoff

@@ -16,12 +16,13 @@ from pathlib import Path
 import check_jsonschema
 import jsonschema
 import pytest
+from ruamel.yaml import YAML
+
 from rigidswarm.orchestrator.cli import build_parser
 from rigidswarm.orchestrator.compose import ComposeOptions, compose_spec, to_yaml
 from rigidswarm.orchestrator.scenario import load_scenario
 from rigidswarm.wire import router as wire_router
 from rigidswarm.wire.trust import ENV_CREDENTIALS, agent_user, write_swarm_trust
-from ruamel.yaml import YAML
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMA = (Path(check_jsonschema.__file__).parent / "builtin_schemas" / "vendor"
@@ -154,10 +155,10 @@ def test_dockerfile_copies_every_package_and_what_the_services_need() -> None:
     for src in copied:
         assert (ROOT / src).exists(), f"Dockerfile copies {src}, which is not in the repo"
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
-    packages = {p.split(".")[0] for p in pyproject["tool"]["setuptools"]["packages"]}
-    assert packages <= copied, f"packages not copied: {packages - copied}"
+    folders = set(pyproject["tool"]["setuptools"]["package-dir"].values())
+    assert folders <= copied, f"package folders not copied: {folders - copied}"
     assert {"pyproject.toml", "examples"} <= copied
-    assert any(ln.startswith("RUN pip install .") for ln in lines)
+    assert any(ln.startswith("RUN pip install") for ln in lines)
     assert any(ln.startswith("EXPOSE 7447") for ln in lines)
 
 

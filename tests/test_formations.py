@@ -2,6 +2,7 @@ import json
 
 import numpy as np
 import pytest
+
 from rigidswarm.model.formations import Formation, FormationError, load_formation, reference_names
 
 

@@ -5,6 +5,7 @@ import math
 
 import numpy as np
 import pytest
+
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.maneuver import Maneuver, ManeuverError, ViaPoint
 

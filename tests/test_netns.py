@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rigidswarm.orchestrator.netns import (
     NETNS_DIR,
     NetnsError,

@@ -2,16 +2,11 @@
 
 import numpy as np
 import pytest
-from rigidswarm.designer.p1 import (
-    DesignError,
-    design_sparse_stress,
-    p1_data,
-    recommended_alpha,
-    solve_p1_cvxpy,
-)
+
+from rigidswarm.designer.p1 import design_sparse_stress, solve_p1_cvxpy
+from rigidswarm.designer.problem import DesignError, p1_data, recommended_alpha
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.stress import complete_graph_edges
-
 from tests.cases import REFERENCE_CASES, assert_valid_afc_stress
 
 

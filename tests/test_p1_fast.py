@@ -3,18 +3,12 @@ optimality certificate recomputed here from the returned weights and duals."""
 
 import numpy as np
 import pytest
-from rigidswarm.designer.p1 import (
-    DesignError,
-    design_sparse_stress,
-    p1_data,
-    prune_mask,
-    recommended_alpha,
-    solve_p1_cvxpy,
-)
+
+from rigidswarm.designer.p1 import design_sparse_stress, prune_mask, solve_p1_cvxpy
 from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.designer.problem import DesignError, p1_data, recommended_alpha
 from rigidswarm.model.formations import augmented_configuration, load_formation
 from rigidswarm.model.stress import stress_matrix
-
 from tests.cases import assert_valid_afc_stress
 
 BETA, GAMMA = 1.0, 0.1

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents, verify_rrd
 from rigidswarm.orchestrator.summary import Event, RunHistory, summarise, time_to_converge
 

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.reweighted import generic_lower_bound, next_l1_weights, reweighted_l1
 from rigidswarm.model.formations import load_formation
-
 from tests.cases import assert_valid_afc_stress
 
 

@@ -18,6 +18,7 @@ from typing import Any
 
 import numpy as np
 import pytest
+
 from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
 
 ROOT = Path(__file__).resolve().parents[1]

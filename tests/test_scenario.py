@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
 from rigidswarm.orchestrator.scenario import (
     ScenarioError,
     load_scenario,

@@ -10,7 +10,9 @@ import numpy as np
 import pytest
 import zenoh
 from conftest import Processes
-from rigidswarm.designer.service import DesignParams, LinkWatch, SwarmDesigner, design_over
+
+from rigidswarm.designer.problem import DesignParams
+from rigidswarm.designer.service import LinkWatch, SwarmDesigner, design_over
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire import keys
 from rigidswarm.wire.messages import DesignReply, DesignRequest, Fault, Weights

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 import scipy.linalg
+
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.control import control_input, euler_step
 from rigidswarm.model.formations import load_formation

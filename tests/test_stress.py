@@ -1,5 +1,6 @@
 import numpy as np
 import pytest
+
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.stress import (
     StressDesign,

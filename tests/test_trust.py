@@ -13,6 +13,7 @@ from typing import Any
 
 import pytest
 from conftest import Processes, start_router
+
 from rigidswarm.wire import keys
 from rigidswarm.wire.trust import (
     DESIGNER,
@@ -214,6 +215,7 @@ def test_without_access_control_a_member_can_forge(procs: Processes, tmp_path: P
 def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Processes,
                                                                       tmp_path: Path) -> None:
     from conftest import free_port
+
     from rigidswarm.wire.tls import write_swarm_tls
 
     tls = write_swarm_tls(tmp_path / "trust", SWARM, N)
@@ -242,6 +244,7 @@ def test_mutual_tls_admits_only_certified_members_with_the_same_rules(procs: Pro
 
 def test_a_client_without_credentials_is_told_nothing_listens_when_nothing_does() -> None:
     from conftest import free_port
+
     from rigidswarm.wire.trust import diagnose_open_failure
 
     reason = diagnose_open_failure([f"tcp/127.0.0.1:{free_port()}"], None)
@@ -258,6 +261,7 @@ def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes
     well-formed hostile messages: agent 3 thrown away, a bogus weights epoch, cuts of every
     link, a swarm-wide stop."""
     import numpy as np
+
     from rigidswarm.model.formations import load_formation
     from rigidswarm.model.simulator import tracking_error
 

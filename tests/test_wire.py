@@ -11,6 +11,7 @@ import textwrap
 
 import msgpack
 import pytest
+
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import MAX_MESSAGE_BYTES, SCHEMA_VERSION, WireError, pack
 from rigidswarm.wire.messages import (

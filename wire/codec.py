@@ -15,6 +15,8 @@ from typing import Any
 
 import msgpack
 
+from rigidswarm.wire.edges import normalise_edge
+
 SCHEMA_VERSION = 1
 
 # Upper bounds: a frame larger than this is rejected before it is parsed.
@@ -154,7 +156,7 @@ def as_pairs(
         i, j = (as_agent(x, f"{name}[{k}]", n_agents) for x in p)
         if i == j:
             raise WireError("schema", f"{name}[{k}] = ({i}, {j}) is a self-loop")
-        out.append((min(i, j), max(i, j)))
+        out.append(normalise_edge(i, j))
     return tuple(out)
 
 

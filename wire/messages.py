@@ -42,13 +42,13 @@ from rigidswarm.wire.codec import (
     unpack,
 )
 from rigidswarm.wire.codec import field as get
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 MAX_EDGES = 65536
 MAX_POS_BYTES = 1024
 MAX_HEALTH_BYTES = 256 * 1024
 MAX_SMALL_BYTES = 64 * 1024
 
-Edge = tuple[int, int]
 
 
 @dataclass(frozen=True)
@@ -147,9 +147,9 @@ class Weights:
             if len(e) != 3:
                 raise WireError("schema", f"edges[{k}] must be [i, j, w]")
             i, j = as_agent(e[0], f"edges[{k}].i", n), as_agent(e[1], f"edges[{k}].j", n)
-            if i == j or (min(i, j), max(i, j)) in seen:
+            if i == j or normalise_edge(i, j) in seen:
                 raise WireError("schema", f"edges[{k}] = ({i}, {j}) is a self-loop or a duplicate")
-            seen.add((min(i, j), max(i, j)))
+            seen.add(normalise_edge(i, j))
             edges.append((min(i, j), max(i, j), as_float(e[2], f"edges[{k}].w")))
         leaders = tuple(as_agent(v, "leaders", n) for v in as_list(get(b, "leaders"), "leaders", n))
         if len(set(leaders)) != len(leaders):

@@ -22,6 +22,7 @@ from pathlib import Path
 from typing import Any
 
 import zenoh
+
 from rigidswarm.wire import trust
 
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"

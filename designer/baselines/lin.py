@@ -20,15 +20,11 @@ from __future__ import annotations
 import time
 
 from rigidswarm.designer.baselines.structures import default_structure, structure_edges
-from rigidswarm.designer.p1 import (
-    DEFAULT_BETA,
-    DesignError,
-    maximise_rate_on_support,
-    p1_data,
-    project_to_equilibrium,
-)
+from rigidswarm.designer.p1 import maximise_rate_on_support, project_to_equilibrium
+from rigidswarm.designer.problem import DEFAULT_BETA, DesignError, p1_data
 from rigidswarm.model.formations import Formation
-from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.model.stress import StressDesign, design_from_weights
+from rigidswarm.wire.edges import Edge
 
 
 def graph_edges(formation: Formation, edges: list[Edge] | tuple[Edge, ...] | None,

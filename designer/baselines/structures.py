@@ -33,9 +33,11 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.linalg
-from rigidswarm.designer.p1 import DesignError
+
+from rigidswarm.designer.problem import DesignError
 from rigidswarm.model.formations import Formation, augmented_configuration
-from rigidswarm.model.stress import Edge, check_stress, stress_matrix
+from rigidswarm.model.stress import check_stress, stress_matrix
+from rigidswarm.wire.edges import Edge, normalise_edge
 
 STRUCTURES = ("wheel", "chords", "connelly-xiao6", "henneberg", "zhao-7")
 
@@ -54,7 +56,7 @@ class StructureError(DesignError):
 
 
 def _norm(edges: list[Edge] | tuple[Edge, ...]) -> tuple[Edge, ...]:
-    return tuple(sorted({(min(i, j), max(i, j)) for i, j in edges}))
+    return tuple(sorted({normalise_edge(i, j) for i, j in edges}))
 
 
 def wheel_edges(positions: np.ndarray, hub: int = 0) -> tuple[Edge, ...]:

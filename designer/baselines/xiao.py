@@ -37,20 +37,14 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+
 from rigidswarm.designer.candidates import min_degrees
-from rigidswarm.designer.p1 import (
-    DEFAULT_BETA,
-    DEFAULT_GAMMA,
-    DesignError,
-    P1Data,
-    design_sparse_stress,
-    maximise_rate_on_support,
-    p1_data,
-    project_to_equilibrium,
-)
+from rigidswarm.designer.p1 import design_sparse_stress, maximise_rate_on_support, project_to_equilibrium
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError, P1Data, p1_data
 from rigidswarm.designer.reweighted import generic_lower_bound
 from rigidswarm.model.formations import Formation
-from rigidswarm.model.stress import Edge, StressDesign, design_from_weights, edges_from_matrix
+from rigidswarm.model.stress import StressDesign, design_from_weights, edges_from_matrix
+from rigidswarm.wire.edges import Edge
 
 # Xiao et al.'s published stress for xiao-6 (two decimals, as printed in the paper's code):
 # 10 links, λ4/λ_max = 0.384. Rounding breaks the equilibrium, so as printed it fails `check`.

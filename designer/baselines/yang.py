@@ -25,6 +25,7 @@ import time
 
 import numpy as np
 import scipy.linalg
+
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.stress import StressDesign, design_from_weights, edges_from_matrix
 

@@ -19,10 +19,13 @@ import time
 
 import numpy as np
 import scipy.linalg
+
 from rigidswarm.designer.baselines.lin import graph_edges
-from rigidswarm.designer.p1 import DesignError, p1_data, project_to_equilibrium
+from rigidswarm.designer.p1 import project_to_equilibrium
+from rigidswarm.designer.problem import DesignError, p1_data
 from rigidswarm.model.formations import Formation
-from rigidswarm.model.stress import Edge, StressDesign, design_from_weights
+from rigidswarm.model.stress import StressDesign, design_from_weights
+from rigidswarm.wire.edges import Edge
 
 
 def zhao_design(

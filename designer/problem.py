@@ -1,0 +1,158 @@
+"""Problem P1 of Li, Leus & Rajan (Section III, eq. 10) as data: its constant matrices, its
+hyper-parameters and their defaults, and the errors it raises. The solvers (`designer.p1`, the
+fast path `designer.p1_fast`) and the baselines import it; it imports no solver.
+
+    minimise_ω   Σ_e c_e |ω_e| − α ψᵀω                   (10a; c = 1: the L1 norm)
+    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (10b)
+                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (10c)
+                 E ω = 0                                  (10d, eq. 8)
+
+with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 9), B̄ the incidence matrix
+of the candidate graph (complete by default) and E as in eq. (8).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from rigidswarm.model.formations import augmented_configuration
+from rigidswarm.model.stress import Edge, complete_graph_edges, incidence_matrix
+
+SOLVER_PATHS = ("fast", "lmi", "plain")
+POLISH_MODES = ("project", "rate", "none")
+DEFAULT_BETA = 1.0
+DEFAULT_GAMMA = 0.1
+DEFAULT_PRUNE_TOL = 1e-6
+
+
+class DesignError(ValueError):
+    """The design problem cannot be solved as posed; the message says what to change."""
+
+
+@dataclass(frozen=True, eq=False)
+class P1Data:
+    """The constant matrices of P1 for a configuration and a candidate edge set."""
+
+    positions: np.ndarray
+    edges: tuple[Edge, ...]
+    q: np.ndarray  # N × (N−D−1), orthonormal basis of ker P̄
+    incidence: np.ndarray  # B̄, N × M
+    psi_matrix: np.ndarray  # Ψ = QᵀB̄, (N−D−1) × M
+    psi: np.ndarray  # ψ = diag(ΨᵀΨ), M
+    e: np.ndarray  # E of eq. (8), N(D+1) × M
+
+    @property
+    def n(self) -> int:
+        return int(self.positions.shape[0])
+
+    @property
+    def dim(self) -> int:
+        return int(self.positions.shape[1])
+
+    @property
+    def m(self) -> int:
+        return len(self.edges)
+
+    def restrict(self, mask: np.ndarray) -> P1Data:
+        """The same data on the candidate subset ``mask`` (Q does not depend on the edges)."""
+        idx = np.flatnonzero(mask)
+        return P1Data(
+            self.positions,
+            tuple(self.edges[k] for k in idx),
+            self.q,
+            self.incidence[:, idx],
+            self.psi_matrix[:, idx],
+            self.psi[idx],
+            self.e[:, idx],
+        )
+
+
+def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edge]) -> np.ndarray:
+    """E ∈ ℝ^{N(D+1)×M} of eq. (8): block row i is P̄ B̄ diag(b̄_i), so E ω = vec((Ω P̄ᵀ)ᵀ)."""
+    pbar = augmented_configuration(positions)
+    n, d1 = positions.shape[0], pbar.shape[0]
+    e = np.zeros((n * d1, len(edges)))
+    for k, (i, j) in enumerate(edges):
+        diff = pbar[:, i] - pbar[:, j]
+        e[i * d1 : (i + 1) * d1, k] += diff
+        e[j * d1 : (j + 1) * d1, k] -= diff
+    return e
+
+
+def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None = None) -> P1Data:
+    positions = np.asarray(positions, dtype=float)
+    n = positions.shape[0]
+    edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
+    import scipy.linalg  # here, so that the defaults above load without scipy (slim installs)
+
+    q = scipy.linalg.null_space(augmented_configuration(positions))
+    b = incidence_matrix(n, edges)
+    psi_m = q.T @ b
+    return P1Data(
+        positions,
+        edges,
+        q,
+        b,
+        psi_m,
+        np.einsum("km,km->m", psi_m, psi_m),
+        equilibrium_matrix(positions, edges),
+    )
+
+
+def recommended_alpha(data: P1Data) -> float:
+    """α = 1/‖ψ‖∞, the upper bound of the sparse range 0 < α < 1/‖ψ‖∞ (eq. 11)."""
+    return 1.0 / float(np.max(data.psi))
+
+
+def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
+    for name, v in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
+        if not np.isfinite(v):
+            raise DesignError(f"{name} = {v} is not a finite number")
+    if alpha <= 0:
+        raise DesignError(f"alpha = {alpha:g} must be > 0 (the weight of the convergence term)")
+    if gamma <= 0:
+        raise DesignError(
+            f"gamma = {gamma:g} must be > 0: it bounds λ_{{D+2}} from below and excludes ω = 0"
+        )
+    if beta <= gamma:
+        raise DesignError(
+            f"beta = {beta:g} must be larger than gamma = {gamma:g}: they bound λ_max and "
+            "λ_{D+2}, so beta <= gamma is infeasible; e.g. beta = 1, gamma = 0.1"
+        )
+
+
+@dataclass(frozen=True, eq=False)
+class P1Solution:
+    """A solver's raw answer to P1 on ``P1Data.edges`` (before pruning)."""
+
+    weights: np.ndarray
+    objective: float
+    status: str
+    solver: str
+    solve_time_s: float
+    info: dict[str, Any] = field(default_factory=dict)
+
+
+def l1_costs(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
+    """The per-link costs c of the sparsity term Σ c_e |ω_e| (eq. 10a); c = 1 by default."""
+    c = np.ones(m) if l1_weights is None else np.asarray(l1_weights, dtype=float)
+    if c.shape != (m,) or np.any(c < 0) or not np.all(np.isfinite(c)):
+        raise DesignError("l1_weights must be one finite, non-negative number per candidate edge")
+    return c
+
+
+@dataclass(frozen=True)
+class DesignParams:
+    """The hyper-parameters of a P1 design as a scenario or the designer service holds them
+    (see `designer.p1.design_sparse_stress`); α = None means 1/‖ψ‖∞ (eq. 11)."""
+
+    method: str = "p1"
+    alpha: float | None = None
+    beta: float = DEFAULT_BETA
+    gamma: float = DEFAULT_GAMMA
+
+    def kwargs(self) -> dict[str, Any]:
+        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}
