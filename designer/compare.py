@@ -239,7 +239,38 @@ def compare(
     progress: Callable[[str], None] | None = None,
     graph: tuple[tuple[int, int], ...] | None = None,
 ) -> Comparison:
-    """Run ``methods`` (default: `default_methods`) and simulate δ(t) for every design."""
+    """Design ``formation`` with several methods and compare them side by side.
+
+    Parameters
+    ----------
+    formation : Formation
+        The target configuration.
+    methods : sequence of str or MethodSpec, optional
+        E.g. ``["p1", "lin", "zhao", "yang", "xiao"]`` (default: `default_methods`).
+    alphas : sequence of float
+        Extra P1 rows, one per α.
+    restrictions : Restrictions
+        Range limit, forbidden and required links for the restricted-P1 row.
+    xiao_time_limit_s : float
+        Budget of the exact Xiao branch and bound.
+    simulation : SimulationSettings or None
+        Simulate δ(t) of every design (None: no simulation).
+    graph : tuple of (i, j), optional
+        The user's graph for ``lin`` and ``zhao``.
+
+    Returns
+    -------
+    Comparison
+        One `CompareRow` per method (links, λ's, validity, δ(t)); a failing method is a row
+        with its error.
+
+    Examples
+    --------
+    >>> from rigidswarm.model.formations import load_formation
+    >>> comp = compare(load_formation("polygon-10"), ["p1", "lin"], simulation=None)
+    >>> [(r.label, r.design.n_edges, r.valid) for r in comp.rows]
+    [('P1 α=default', 15, True), ('lin', 18, True)]
+    """
     specs = ([m if isinstance(m, MethodSpec) else parse_method(m) for m in methods]
              if methods else default_methods(formation, alphas, bool(restrictions)))
     if methods and alphas:

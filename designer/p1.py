@@ -260,11 +260,51 @@ def design_sparse_stress(
     keep_edges: list[Edge] | tuple[Edge, ...] | None = None,
     progress: Callable[[str], None] | None = None,
 ) -> StressDesign:
-    """Solve P1 for ``formation`` and return a verified, normalised sparse stress design.
+    """Solve P1 (eq. 10) for ``formation`` and return a verified, normalised sparse stress.
 
-    alpha None → 1/‖ψ‖∞ (eq. 11). ``candidates`` restricts the links (default: complete graph);
-    ``keep_edges`` (among the candidates) are never pruned. ``progress`` receives one line per
-    column-generation round of the fast path.
+    minimise Σ c_e|ω_e| − α ψᵀω  s.t.  γI ⪯ Ψ diag(ω) Ψᵀ,  ‖Ω‖₂ ≤ β,  Eω = 0, over the
+    candidate links, then prune, polish on the support and check (PSD, rank N − D − 1,
+    Ω P̄ᵀ = 0).
+
+    Parameters
+    ----------
+    formation : Formation
+        The target configuration P (and its leaders, for the metrics).
+    alpha : float, optional
+        Weight of the convergence term; None → 1/‖ψ‖∞, the top of the sparse range (eq. 11).
+    beta, gamma : float
+        Bounds on λ_max and λ_{D+2} (defaults 1 and 0.1; β > γ > 0).
+    candidates : list of (i, j), optional
+        Allowed links (default: the complete graph).
+    polish : {"project", "rate", "none"}
+        How the pruned support is made an exact equilibrium again.
+    prune_tol : float
+        Weights below this fraction of max|ω| are dropped.
+    solver_path : {"fast", "lmi", "plain"}
+        Our certified interior-point path (default) or the cvxpy + Clarabel references.
+    l1_weights : (M,) array, optional
+        Per-candidate costs c (reweighted L1).
+    keep_edges : list of (i, j), optional
+        Links (among the candidates) that are never pruned.
+    progress : callable, optional
+        Receives one line per column-generation round of the fast path.
+
+    Returns
+    -------
+    StressDesign
+        Weights, edges, Ω (normalised to λ_max = 1), metrics, solve time and solver status.
+
+    Raises
+    ------
+    DesignError
+        When the problem is infeasible or ill-posed, saying what to change.
+
+    Examples
+    --------
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d = design_sparse_stress(load_formation("xiao-6"), alpha=0.8)
+    >>> d.n_edges, d.metrics.rank, round(d.metrics.convergence_ratio, 2)
+    (10, 3, 0.61)
     """
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:

@@ -103,7 +103,12 @@ def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None =
 
 
 def recommended_alpha(data: P1Data) -> float:
-    """α = 1/‖ψ‖∞, the upper bound of the sparse range 0 < α < 1/‖ψ‖∞ (eq. 11)."""
+    """α = 1/‖ψ‖∞, the upper bound of the sparse range 0 < α < 1/‖ψ‖∞ (eq. 11).
+
+    >>> from rigidswarm.model.formations import load_formation
+    >>> round(recommended_alpha(p1_data(load_formation("polygon-10").positions)), 3)
+    0.52
+    """
     return 1.0 / float(np.max(data.psi))
 
 

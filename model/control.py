@@ -18,10 +18,29 @@ import numpy as np
 def control_input(
     z_i: np.ndarray, z_neighbours: np.ndarray, weights: np.ndarray, gain: float = 1.0
 ) -> np.ndarray:
-    """u_i = −g Σ_j ω_ij (z_i − z_j) for one agent.
+    """The AFC control input of one agent, u_i = −g Σ_j ω_ij (z_i − z_j) (eq. 5).
 
-    z_i: (D,), z_neighbours: (K, D) positions of the K neighbours used this step, weights: (K,)
-    their stresses ω_ij. An agent with no usable neighbour gets u_i = 0.
+    Parameters
+    ----------
+    z_i : (D,) array
+        The agent's own position.
+    z_neighbours : (K, D) array
+        The positions of the K neighbours used this step.
+    weights : (K,) array
+        Their stresses ω_ij.
+    gain : float
+        The gain g.
+
+    Returns
+    -------
+    (D,) array
+        u_i; an agent with no usable neighbour gets u_i = 0.
+
+    Examples
+    --------
+    >>> control_input(np.array([1.0, 0.0]), np.array([[0.0, 0.0], [2.0, 2.0]]),
+    ...               np.array([1.0, -0.5])).tolist()
+    [-1.5, -1.0]
     """
     z_i = np.asarray(z_i, dtype=float)
     if len(weights) == 0:

@@ -349,9 +349,33 @@ def _num(spec: str, text: str, kind: type = int) -> Any:
 def load_formation(
     spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None
 ) -> Formation:
-    """Resolve a formation from a file path, a reference name (`reference_names`) or a built-in
-    spec: ``polygon:N[:RADIUS]``, ``random:N:D[:seed=S]``, ``grid:RxC``, ``cube``, ``prism[:K]``,
-    ``octahedron``; ``leaders`` overrides the file's leaders."""
+    """Resolve a formation P from a file, a reference name or a built-in spec.
+
+    Parameters
+    ----------
+    spec : str or Path
+        A formation JSON file, a reference name (`reference_names`: ``polygon-10``,
+        ``xiao-6``, ``zhao-7``) or a built-in: ``polygon:N[:RADIUS]``,
+        ``random:N:D[:seed=S]``, ``grid:RxC``, ``cube``, ``prism[:K]``, ``octahedron``.
+    leaders : sequence of int, optional
+        Leader indices, overriding the file's.
+
+    Returns
+    -------
+    Formation
+        Validated: N ≥ D + 2 distinct finite points that affinely span ℝ^D, D ∈ {2, 3}.
+
+    Raises
+    ------
+    FormationError
+        Naming the problem and the fix (bad JSON, NaN, collinear points, bad leaders, …).
+
+    Examples
+    --------
+    >>> f = load_formation("polygon:6", leaders=[0, 2, 4])
+    >>> f.n, f.dim, f.leaders, f.leaders_span()
+    (6, 2, (0, 2, 4), True)
+    """
     text = str(spec)
     path = Path(text)
     if path.suffix == ".json" or path.exists():

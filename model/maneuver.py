@@ -37,6 +37,7 @@ from typing import Any
 
 import numpy as np
 
+MANEUVER_PRESETS = ("hold", "translate", "rotate", "scale", "shear", "tour")
 SINGULAR_TOL = 1e-9  # |det A| / ‖A‖₂^D below this counts as singular
 
 
@@ -439,3 +440,40 @@ def _rotation_matrix(theta: float, axis: Sequence[float] | None) -> np.ndarray:
     u = u / np.linalg.norm(u)
     k = np.array([[0.0, -u[2], u[1]], [u[2], 0.0, -u[0]], [-u[1], u[0], 0.0]])
     return np.eye(3) + s * k + (1 - c) * (k @ k)
+
+
+def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: float) -> Maneuver:
+    """The named maneuver of `MANEUVER_PRESETS` about the centroid c of P (radius
+    r = max ‖p_i − c‖): ``translate`` by 2r along x, ``rotate`` by π/2 (about z in 3-D),
+    ``scale`` by 1.5, ``shear`` by 0.5, ``tour`` (translate, rotate, shrink to 0.7), ``hold``.
+
+    >>> import numpy as np
+    >>> m = preset_maneuver("translate", np.array([[0., 0.], [1., 0.], [0., 1.]]), 0.0, 2.0)
+    >>> m.transform(2.0)[1].round(3).tolist()
+    [1.491, 0.0]
+    """
+    dim = positions.shape[1]
+    c = positions.mean(axis=0)
+    r = float(np.max(np.linalg.norm(positions - c, axis=1)))
+    axis = None if dim == 2 else [0.0, 0.0, 1.0]
+    shift = np.zeros(dim)
+    shift[0] = 2 * r
+    if name == "hold":
+        return Maneuver.hold(dim)
+    if name == "translate":
+        return Maneuver.translation(shift, duration, start)
+    if name == "rotate":
+        return Maneuver.rotation(math.pi / 2, duration, start, centre=c, axis=axis)
+    if name == "scale":
+        return Maneuver.scaling(1.5, duration, start, centre=c)
+    if name == "shear":
+        return Maneuver.shear(0.5, duration, start, centre=c)
+    if name == "tour":
+        third = duration / 3
+        return Maneuver.sequence([
+            Maneuver.translation(shift, third, start),
+            Maneuver.rotation(math.pi / 2, third, centre=c + shift, axis=axis),
+            Maneuver.scaling(0.7, third, centre=c + shift),
+        ])
+    raise ManeuverError(f"maneuver {name!r}: choose a preset of {', '.join(MANEUVER_PRESETS)} "
+                        "or give via-points")

@@ -434,3 +434,80 @@ def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
     resid = lw - (slope * tw + intercept)
     return RateFit(float(-slope), float(intercept), float(tw[0]), float(tw[-1]), int(mask.sum()),
                    float(np.sqrt(np.mean(resid**2))))
+
+
+# ---- one call: Euler (what the agents run) beside the exact solution -------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class SimulationReport:
+    """`simulate`'s answer: δ(t) of the Euler scheme and of the exact solution, the rates.
+
+    ``rate_theory_continuous`` = g·λ (λ = λ_min(Ω_ff) with leaders, λ_{D+2} without),
+    ``rate_theory_euler`` = −log max|1 − dt g λ_k| / dt, ``fit`` the rate fitted to δ after
+    the maneuver (None with ``no_fit`` saying why), ``lag_bound`` speed/(g λ_min(Ω_ff)) while
+    the leaders move.
+    """
+
+    euler: Trajectory
+    errors: np.ndarray
+    exact: Trajectory
+    exact_errors: np.ndarray
+    rate_theory_continuous: float
+    rate_theory_euler: float
+    max_stable_dt: float
+    fit: RateFit | None
+    no_fit: str
+    lag_bound: float | None
+    max_error_while_moving: float | None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"times": self.euler.times.tolist(), "errors": self.errors.tolist(),
+                "exact_times": self.exact.times.tolist(),
+                "exact_errors": self.exact_errors.tolist(),
+                "rate_theory_continuous": self.rate_theory_continuous,
+                "rate_theory_euler": self.rate_theory_euler,
+                "rate_fitted": self.fit.rate if self.fit else None, "lag_bound": self.lag_bound}
+
+
+def simulate(omega: np.ndarray, positions: np.ndarray, z0: np.ndarray, steps: int, dt: float,
+             gain: float = 1.0, leaders: Sequence[int] = (), maneuver: Maneuver | None = None,
+             exact_samples: int = 400) -> SimulationReport:
+    """Simulate ż = −g (Ω ⊗ I) z from ``z0`` for ``steps`` Euler steps of ``dt`` (what the
+    agents run, `simulate_discrete`) beside the exact solution (`simulate_exact`, at up to
+    ``exact_samples`` times), and report δ(t), the theoretical and fitted rates.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> square = np.array([[0., 0.], [1., 0.], [1., 1.], [0., 1.]])
+    >>> omega = np.array([[1, -1, 1, -1], [-1, 1, -1, 1], [1, -1, 1, -1], [-1, 1, -1, 1]]) / 4.
+    >>> z0 = square + np.array([[0.1, 0.], [0., 0.], [0., 0.], [0., 0.]])
+    >>> report = simulate(omega, square, z0, steps=200, dt=0.5)
+    >>> bool(report.errors[-1] < 1e-12 * report.errors[0]), round(report.rate_theory_continuous, 3)
+    (True, 1.0)
+    """
+    pos = np.asarray(positions, dtype=float)
+    om = np.asarray(omega, dtype=float)
+    lead = list(leaders)
+    dim = pos.shape[1]
+    euler = simulate_discrete(om, z0, steps, dt, gain, lead, maneuver, pos)
+    errors = tracking_errors(euler, pos, lead, maneuver)
+    sample = np.unique(np.linspace(0, steps, min(steps + 1, exact_samples)).astype(int))
+    exact = simulate_exact(om, z0, euler.times[sample], gain, lead, maneuver, pos)
+    exact_errors = tracking_errors(exact, pos, lead, maneuver)
+    settle = euler.times > (maneuver.t_end if maneuver is not None else -math.inf)
+    try:
+        fit, no_fit = fit_convergence_rate(euler.times[settle], errors[settle]), ""
+    except SimulationError:
+        fit, no_fit = None, ("delta did not fall 100x after the transient"
+                             + (" and the maneuver" if maneuver is not None else ""))
+    lag = moving_max = None
+    if maneuver is not None and maneuver.max_speed(pos) > 0:
+        lag = tracking_lag_bound(om, lead, maneuver.max_speed(pos), gain, dt=dt)
+        moving = (euler.times >= maneuver.t_start) & (euler.times <= maneuver.t_end)
+        moving_max = float(errors[moving].max()) if moving.any() else None
+    return SimulationReport(
+        euler, errors, exact, exact_errors, theoretical_rate(om, dim, gain, lead),
+        theoretical_rate(om, dim, gain, lead, dt=dt), max_stable_dt(om, dim, gain, lead), fit,
+        no_fit, lag, moving_max)

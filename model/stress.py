@@ -41,7 +41,13 @@ def incidence_matrix(n: int, edges: list[Edge] | tuple[Edge, ...]) -> np.ndarray
 
 
 def stress_matrix(n: int, edges: list[Edge] | tuple[Edge, ...], weights: np.ndarray) -> np.ndarray:
-    """Ω = B diag(ω) Bᵀ (eq. 3): Ω_ij = −ω_ij on edges, Ω_ii = Σ_k ω_ik."""
+    """The stress matrix Ω = B̄ diag(ω) B̄ᵀ (eq. 3): Ω_ij = −ω_ij on edges, Ω_ii = Σ_k ω_ik.
+
+    Examples
+    --------
+    >>> stress_matrix(3, [(0, 1), (1, 2)], np.array([2.0, 1.0])).tolist()
+    [[2.0, -2.0, 0.0], [-2.0, 3.0, -1.0], [0.0, -1.0, 1.0]]
+    """
     omega = np.zeros((n, n))
     for (i, j), w in zip(edges, np.asarray(weights, dtype=float), strict=True):
         omega[i, j] -= w
@@ -177,8 +183,38 @@ def check_stress(
     rank_tol: float = RANK_TOL,
     null_tol: float = NULL_TOL,
 ) -> StressCheck:
-    """Is Ω a valid stress matrix for AFC of P? Symmetric, Ω1 = 0, ΩP̄ᵀ = 0 (eq. 4), Ω ⪰ 0 and
-    rank Ω = N − D − 1 (Theorem 1); with leaders, also Ω_ff ≻ 0 (leader–follower stability)."""
+    """Is Ω a valid stress matrix for AFC of P?
+
+    Valid means: symmetric, Ω1 = 0 and ΩPᵀ = 0, i.e. Ω P̄ᵀ = 0 (eq. 4), Ω ⪰ 0 and
+    rank Ω = N − D − 1 (Theorem 1); with leaders, also Ω_ff ≻ 0 (leader–follower stability).
+
+    Parameters
+    ----------
+    omega : (N, N) array
+        The candidate stress matrix.
+    positions : (N, D) array
+        The target configuration P.
+    edges : list of (i, j), optional
+        The links Ω may use; a nonzero off-diagonal entry elsewhere is a reason.
+    leaders : sequence of int
+        Leader indices (adds the Ω_ff ≻ 0 check).
+
+    Returns
+    -------
+    StressCheck
+        ``valid`` (also its truth value), ``reasons`` in plain words, and the metrics.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> square = np.array([[0., 0.], [1., 0.], [1., 1.], [0., 1.]])
+    >>> omega = stress_matrix(4, [(0, 1), (1, 2), (2, 3), (0, 3), (0, 2), (1, 3)],
+    ...                       np.array([1., 1., 1., 1., -1., -1.]))
+    >>> bool(check_stress(omega, square))
+    True
+    >>> check_stress(-omega, square).explain()[:7]
+    'not PSD'
+    """
     omega = np.asarray(omega, dtype=float)
     m = stress_metrics(omega, positions, edges, leaders, rank_tol)
     reasons = []

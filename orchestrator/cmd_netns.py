@@ -136,7 +136,7 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
             out: Path) -> int:
     """In the orchestrator's namespace: ``rigidswarm run`` with agents placed in theirs and the
     link faults applied at their simulated times."""
-    from rigidswarm.orchestrator.cmd_run import RunConfig, main
+    from rigidswarm.orchestrator.engine import RunConfig, run_scenario
     from rigidswarm.orchestrator.netns import NetnsLab
 
     n = scenario.formation.n  # type: ignore[attr-defined]
@@ -171,4 +171,4 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
 
     cfg = RunConfig(scenario, out, port=7447, progress=not args.no_progress, host=hub.address,
                     proto=args.proto, wrap=wrap, on_tick=on_tick)
-    return main(cfg)
+    return run_scenario(cfg).exit_code

@@ -3,15 +3,12 @@
 from __future__ import annotations
 
 import argparse
-import contextlib
-import json
-import math
 import os
 import sys
-import time
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
+
+from rigidswarm.orchestrator.engine import RunConfig, RunResult, run_scenario
 
 NAME = "run"
 HELP = "run a scenario: router, designer and N agent processes, faults, Rerun recording"
@@ -37,24 +34,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "inject link faults, record; kill/restart faults are skipped")
 
 
-@dataclass(frozen=True)
-class RunConfig:
-    scenario: Any  # orchestrator.scenario.Scenario (loaded from a file)
-    out: Path
-    port: int | None = None
-    progress: bool = True
-    health_period: float = 0.25
-    start_timeout: float = 60.0
-    # across hosts (orchestrator/cmd_netns.py): the hosted router listens on ``host``; ``wrap``
-    # (name, argv) -> argv places each spawned process (e.g. in its network namespace);
-    # ``on_tick`` (t, event) is called every loop turn with the simulated time.
-    host: str = "127.0.0.1"
-    proto: str = "tcp"  # Zenoh link of the hosted router: tcp, or udp (no retransmission stalls)
-    wrap: Any = None
-    on_tick: Any = None
-    attach: str | None = None  # join this router; the designer and agents run elsewhere
-
-
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.orchestrator.scenario import load_scenario
 
@@ -65,238 +44,20 @@ def run(args: argparse.Namespace) -> int:
         from rigidswarm.wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
 
         attach = os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0].strip()
-    return main(RunConfig(scenario, Path(out), args.port, not args.no_progress, attach=attach))
+    result = run_scenario(RunConfig(scenario, Path(out), args.port, not args.no_progress,
+                                    attach=attach))
+    print(report(result, scenario), file=sys.stderr)
+    return result.exit_code
 
 
-def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> list[str]:
-    sc = cfg.scenario
-    r = sc.run
-    argv = [
-        sys.executable, "-m", "rigidswarm.agent", "--swarm", sc.swarm, "--id", str(i), "--connect", endpoint,
-        "--mode", r.mode, "--rate", f"{r.rate:g}", "--dt", repr(r.dt), "--gain", repr(r.gain),
-        "--initial=" + ",".join(repr(float(v)) for v in z0), "--steps", str(steps),
-        "--health-period", f"{cfg.health_period:g}",
-        "--report", str(cfg.out / "agents" / f"agent-{i}.json"),
-    ]
-    if r.timeout is not None:
-        argv += ["--sync-timeout", f"{r.timeout:g}"]
-    return argv
 
 
-def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0) -> list[str]:
-    sc = cfg.scenario
-    return [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
-            str(Path(sc.source).resolve()), "--swarm", sc.swarm, "--connect", endpoint,
-            "--first-epoch", str(first_epoch), "--parent-pid", str(os.getpid())]
-
-
-class Progress:
-    """A one-line progress bar on stderr: simulated time, tracking error, epoch, agents."""
-
-    def __init__(self, total: float, enabled: bool, every: float = 0.25) -> None:
-        self.total, self.enabled, self.every = total, enabled, every
-        self._last = 0.0
-
-    def show(self, t: float, error: float, epoch: int | None, alive: int, n: int,
-             force: bool = False) -> None:
-        now = time.monotonic()
-        if not self.enabled or (not force and now - self._last < self.every):
-            return
-        self._last = now
-        frac = min(max(t / self.total, 0.0), 1.0) if self.total > 0 else 1.0
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
-        err = f"{error:.2e}" if math.isfinite(error) else "   -    "
-        sys.stderr.write(f"\r[{bar}] {100 * frac:5.1f}%  t = {t:7.2f}/{self.total:g} s  "
-                         f"error {err}  epoch {epoch if epoch is not None else '-'}  "
-                         f"agents {alive}/{n} ")
-        sys.stderr.flush()
-
-    def end(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
-
-
-def _counts_from_reports(out: Path, n: int) -> dict[tuple[int, int], tuple[int, int, int]]:
-    """(receiver, sender) → (expected, received, dropped) from the agents' exit reports."""
-    counts: dict[tuple[int, int], tuple[int, int, int]] = {}
-    for i in range(n):
-        path = out / "agents" / f"agent-{i}.json"
-        try:
-            rep = json.loads(path.read_text())
-        except (OSError, ValueError):
-            continue
-        for j, got in rep.get("received", {}).items():
-            counts[(i, int(j))] = (int(rep.get("expected", {}).get(j, 0)), int(got),
-                                   int(rep.get("dropped", {}).get(j, 0)))
-    return counts
-
-
-def main(cfg: RunConfig) -> int:
-    """Run one scenario to the end (or to a signal) and write the run folder; returns 0 when the
-    swarm converged, 1 when it did not, 130 when interrupted."""
-    from rigidswarm.orchestrator.errors import UserError
-    from rigidswarm.orchestrator.faults import FaultInjector, FaultSchedule, process_name
-    from rigidswarm.orchestrator.launch import (
-        ProcessGroup,
-        client_session,
-        free_port,
-        router_session,
-    )
-    from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
-    from rigidswarm.orchestrator.recorder import RunRecorder
-    from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
-    from rigidswarm.wire import keys
-    from rigidswarm.wire.messages import Control
-    from rigidswarm.wire.session import stop_on_signals
-
-    sc = cfg.scenario
-    r = sc.run
-    n = sc.formation.n
-    out = cfg.out
-    (out / "agents").mkdir(parents=True, exist_ok=True)
-    for old in (out / "agents").glob("agent-*.json"):
-        old.unlink()
-    endpoint = f"{cfg.proto}/{cfg.host}:{cfg.port or free_port()}"
-    history = RunHistory(dt=r.dt, duration=r.duration)
-    if sc.maneuver_points:
-        history.maneuver = (sc.maneuver_points[0]["t"], sc.maneuver_points[-1]["t"])
-    steps = r.steps
-    progress = Progress(r.duration, cfg.progress)
-    t_wall = time.monotonic()
-    code = 0
-    rec_path = out / "run.rrd"
-    hosted = cfg.attach is None
-    with stop_on_signals() as stop, \
-            (router_session(endpoint) if hosted else client_session(cfg.attach)) as session, \
-            ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
-            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) if sc.record.rrd
-             else contextlib.nullcontext()) as rec:
-        monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
-                          rec)
-        monitor.last_step = steps
-        tap = SwarmTap(session, sc.swarm, monitor)
-        fault_pub = session.declare_publisher(keys.faults(sc.swarm))
-        monitor.event("start", f"scenario {sc.name}: {sc.formation.name}, N = {n}, "
-                      f"{r.mode} at {r.rate:g} Hz, dt = {r.dt:g}, gain = {r.gain:g}", t=0.0)
-        if hosted:
-            group.spawn("designer", _designer_argv(cfg, endpoint))
-        else:  # the designer may have published epoch 0 before we subscribed
-            tap.query_weights()
-        if not wait_for(lambda: monitor.weights is not None, tap, cfg.start_timeout, stop) and \
-                not stop.is_set():
-            # The designer publishes epoch 0 once; ask for it in case it came before us.
-            tap.query_weights()
-        if monitor.weights is None and not stop.is_set():
-            group.close()
-            raise UserError("the designer published no weights within "
-                               f"{cfg.start_timeout:g} s; see {out / 'logs' / 'designer.log'}")
-
-        def restart(name: str) -> bool:
-            if not hosted:
-                return False
-            if name == "designer":
-                epoch = monitor.weights.epoch + 1 if monitor.weights is not None else 0
-                group.spawn(name, _designer_argv(cfg, endpoint, epoch))
-                return True
-            i = int(name.split("-")[1])
-            z = monitor.latest.get(i, sc.initial_positions[i])
-            group.spawn(name, _agent_argv(cfg, endpoint, i, z,
-                                          max(1, steps - monitor.next_step) + spare))
-            return True
-
-        def kill(name: str) -> bool:
-            return group.kill(name) is not None
-
-        injector = FaultInjector(
-            publish=fault_pub.put, kill=kill, restart=restart,
-            note=lambda kind, text, level, t: monitor.event(kind, text, level, t),
-            on_link_fault=monitor.on_fault, seed=r.seed,
-        )
-        schedule = FaultSchedule(list(sc.faults))
-        # Agents get a few seconds of spare steps: the orchestrator ends the run at ``steps``
-        # (designer first, then a ctl stop), so no agent finishes while the others still fly.
-        spare = math.ceil(3.0 * r.rate)
-        for i in range(n if hosted else 0):
-            group.spawn(f"agent-{i}", _agent_argv(cfg, endpoint, i, sc.initial_positions[i],
-                                                  steps + spare))
-        t_spawn = time.monotonic()
-        wall_cap = cfg.start_timeout + 3.0 * r.wall_seconds + 30.0
-        try:
-            while not stop.is_set():
-                tap.poll()
-                flying = len(monitor.moving) == n or time.monotonic() - t_spawn > 30.0
-                if flying and monitor.next_step > 0:  # every agent flies (and hears faults)
-                    # Faults run on the agents' clock (the newest step heard), not on the
-                    # frames recorded so far, which can lag behind on a busy machine.
-                    t_agents = monitor.t_agents
-                    for f in schedule.due(t_agents):
-                        injector.apply(f, t_agents)
-                if monitor.rejoined:
-                    monitor.rejoined.clear()
-                    injector.replay()
-                if cfg.on_tick is not None:
-                    cfg.on_tick(monitor.t, monitor.event)
-                progress.show(monitor.t, monitor.last_error,
-                              None if monitor.weights is None else monitor.weights.epoch,
-                              len(monitor.alive), n)
-                if monitor.next_step > steps:
-                    break
-                agents_up = [c for name, c in group.children.items() if name.startswith("agent")]
-                if agents_up and not any(c.running() for c in agents_up):
-                    monitor.event("stop", "every agent process has exited", "WARN")
-                    break
-                if time.monotonic() - t_wall > wall_cap:
-                    monitor.event("stop", f"wall-clock cap of {wall_cap:.0f} s reached", "ERROR")
-                    break
-                time.sleep(0.005)
-        except KeyboardInterrupt:
-            stop.set()
-        monitor.closing = True
-        history.interrupted = stop.is_set()
-        if history.interrupted:
-            monitor.event("stop", "interrupted: stopping every process", "WARN")
-        progress.show(monitor.t, monitor.last_error,
-                      None if monitor.weights is None else monitor.weights.epoch,
-                      len(monitor.alive), n, force=True)
-        progress.end()
-        # The designer goes first (agents finishing are not failures to heal); agents stop by
-        # themselves after their steps, a ctl stop makes the rest finish now.
-        group.stop("designer")
-        session.put(keys.ctl(sc.swarm), Control("stop", time.time()).encode())
-        deadline = time.monotonic() + 3.0
-        while time.monotonic() < deadline and any(
-                c.running() for name, c in group.children.items() if name.startswith("agent")):
-            tap.poll()
-            time.sleep(0.02)
-        tap.poll()
-        group.close()
-        for name, codes in group.history().items():
-            history.exits[name] = codes[-1] if len(codes) == 1 else codes
-            if name.startswith("agent") and codes[-1] not in (0, None):
-                monitor.event("exit", f"{name} exited with {codes[-1]}", "WARN")
-        monitor.link_counts.update(_counts_from_reports(out, n))
-        monitor.finish_links()
-        tap.close()
-        fault_pub.undeclare()
-    summary_path = write_summary(history, out)
-    summary = json.loads(summary_path.read_text())
-    summary.update({"scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
-                    "faults": [f.to_dict() for f in sc.faults],
-                    "wall_seconds": time.monotonic() - t_wall, "bad_messages": monitor.bad,
-                    "process_names": [process_name(i) for i in range(n)] + ["designer"]})
-    summary_path.write_text(json.dumps(summary, indent=1))
-    if sc.record.figures:
-        plot_error(history, out / "error.png", f"{sc.name}: {sc.formation.name}, {r.mode}")
-        plot_epochs(history, out / "epochs.png")
-    verdict = "converged" if summary["converged"] else "did NOT converge"
-    wrote = ["summary.json"] + (["run.rrd"] if sc.record.rrd else []) + \
-        (["error.png", "epochs.png"] if sc.record.figures else [])
-    print(f"{sc.name}: {verdict}: final tracking error {summary['final_tracking_error']}, "
-          f"{len(history.epochs)} epoch(s); wrote {', '.join(wrote)} in {out}"
-          + (f"; replay: rerun {rec_path}" if sc.record.rrd else ""), file=sys.stderr)
-    if history.interrupted:
-        code = 130
-    elif not summary["converged"]:
-        code = 1
-    return code
+def report(result: RunResult, scenario: Any) -> str:
+    """The one line ``rigidswarm run`` prints at the end."""
+    verdict = "converged" if result.converged else "did NOT converge"
+    rec = scenario.record
+    wrote = ["summary.json"] + (["run.rrd"] if rec.rrd else []) + \
+        (["error.png", "epochs.png"] if rec.figures else [])
+    return (f"{scenario.name}: {verdict}: final tracking error {result.final_tracking_error}, "
+            f"{result.epochs} epoch(s); wrote {', '.join(wrote)} in {result.out}"
+            + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))

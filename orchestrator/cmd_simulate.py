@@ -12,11 +12,11 @@ from typing import Any
 import numpy as np
 
 from rigidswarm.model.formations import parse_leaders
+from rigidswarm.model.maneuver import MANEUVER_PRESETS
 from rigidswarm.orchestrator.errors import UserError
 
 NAME = "simulate"
 HELP = "simulate the AFC closed loop (reference simulator) and print the tracking error"
-PRESETS = ("hold", "translate", "rotate", "scale", "shear", "tour")
 DESCRIPTION = f"""\
 Run the reference simulator of the swarm z' = -g (Omega x I) z: the forward-Euler scheme the
 agent processes run (leaders on the maneuver target A(t) p* + b(t) at every step, followers
@@ -27,7 +27,7 @@ bound on the tracking lag.
 
 FORMATION is a built-in or formation JSON (designed here by P1, see `rigidswarm design`) or a
 design JSON written by `rigidswarm design --out`.
---maneuver: one of {", ".join(PRESETS)} (about the formation's centroid; 'tour' is translate,
+--maneuver: one of {", ".join(MANEUVER_PRESETS)} (about the formation's centroid; 'tour' is translate,
 then rotate, then shrink) or a JSON file {{"via_points": [{{"t": .., "A": [[..]], "b": [..]}}]}}
 with absolute times (the simulation starts at t = 0).
 """
@@ -62,7 +62,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dt", type=float, default=0.05, help="step in seconds (default 0.05)")
     p.add_argument("--gain", type=float, default=1.0, help="control gain g (default 1)")
     p.add_argument("--maneuver", default=None,
-                   help=f"leaders' maneuver: {', '.join(PRESETS)} or a via-point JSON file")
+                   help=f"leaders' maneuver: {', '.join(MANEUVER_PRESETS)} or a via-point JSON file")
     p.add_argument("--maneuver-start", type=float, default=None,
                    help="preset start time in s (default: 1/4 of the run)")
     p.add_argument("--maneuver-duration", type=float, default=None,
@@ -86,10 +86,10 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
         raise UserError(f"--gain {args.gain}: give a positive gain")
     if args.rows < 2:
         raise UserError(f"--rows {args.rows}: give at least 2")
-    if args.maneuver is not None and args.maneuver not in PRESETS and not Path(
+    if args.maneuver is not None and args.maneuver not in MANEUVER_PRESETS and not Path(
             args.maneuver).is_file():
         raise UserError(f"--maneuver {args.maneuver!r}: neither a preset "
-                        f"({', '.join(PRESETS)}) nor an existing JSON file")
+                        f"({', '.join(MANEUVER_PRESETS)}) nor an existing JSON file")
     return SimulateConfig(
         spec=args.formation, alpha=args.alpha, leaders=parse_leaders(args.leaders),
         steps=args.steps, dt=args.dt, gain=args.gain, maneuver=args.maneuver,
@@ -99,29 +99,12 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
 
 
 def load_design(config: SimulateConfig) -> Any:
-    """A StressDesign: read from a design JSON (one with "edges"), else designed by P1; the
-    leaders are checked before any solve."""
-    from rigidswarm.designer.p1 import design_sparse_stress
-    from rigidswarm.model.formations import load_formation
-    from rigidswarm.model.stress import StressDesign
+    """The design to simulate (`rigidswarm.designer.api.load_design`), leaders checked."""
+    from rigidswarm.designer.api import load_design as load
 
-    path = Path(config.spec)
-    if path.suffix == ".json" and path.is_file():
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise UserError(f"{config.spec}: not readable JSON ({exc})") from None
-        if isinstance(data, dict) and "edges" in data:
-            if config.leaders is not None:
-                form = StressDesign.from_dict(data).formation.with_leaders(config.leaders)
-                data = {**data, "formation": form.to_dict()}
-            design = StressDesign.from_dict(data)
-            check_leaders(design.formation, config.maneuver is not None)
-            return design
-    formation = load_formation(config.spec, None if config.leaders is None else
-                               list(config.leaders))
-    check_leaders(formation, config.maneuver is not None)
-    return design_sparse_stress(formation, alpha=config.alpha)
+    design = load(config.spec, leaders=config.leaders, alpha=config.alpha)
+    check_leaders(design.formation, config.maneuver is not None)
+    return design
 
 
 def check_leaders(formation: Any, maneuver: bool) -> None:
@@ -134,44 +117,13 @@ def check_leaders(formation: Any, maneuver: bool) -> None:
                         "leaders")
 
 
-def preset_maneuver(name: str, positions: np.ndarray, start: float, duration: float) -> Any:
-    """The named maneuver about the centroid c of P (radius r = max ‖p_i − c‖)."""
-    from rigidswarm.model.maneuver import Maneuver
-
-    dim = positions.shape[1]
-    c = positions.mean(axis=0)
-    r = float(np.max(np.linalg.norm(positions - c, axis=1)))
-    axis = None if dim == 2 else [0.0, 0.0, 1.0]
-    shift = np.zeros(dim)
-    shift[0] = 2 * r
-    if name == "hold":
-        return Maneuver.hold(dim)
-    if name == "translate":
-        return Maneuver.translation(shift, duration, start)
-    if name == "rotate":
-        return Maneuver.rotation(math.pi / 2, duration, start, centre=c, axis=axis)
-    if name == "scale":
-        return Maneuver.scaling(1.5, duration, start, centre=c)
-    if name == "shear":
-        return Maneuver.shear(0.5, duration, start, centre=c)
-    if name == "tour":
-        third = duration / 3
-        return Maneuver.sequence([
-            Maneuver.translation(shift, third, start),
-            Maneuver.rotation(math.pi / 2, third, centre=c + shift, axis=axis),
-            Maneuver.scaling(0.7, third, centre=c + shift),
-        ])
-    raise UserError(f"--maneuver {name!r}: choose one of {', '.join(PRESETS)} or give a JSON "
-                    "file of via-points")
-
-
 def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:
-    from rigidswarm.model.maneuver import Maneuver, ManeuverError
+    from rigidswarm.model.maneuver import Maneuver, ManeuverError, preset_maneuver
 
     if config.maneuver is None:
         return None
     t_total = config.steps * config.dt
-    if config.maneuver in PRESETS:
+    if config.maneuver in MANEUVER_PRESETS:
         start = 0.25 * t_total if config.maneuver_start is None else config.maneuver_start
         dur = 0.4 * t_total if config.maneuver_duration is None else config.maneuver_duration
         try:
@@ -196,44 +148,27 @@ def main(config: SimulateConfig) -> int:
 
     design = load_design(config)
     form = design.formation
-    pos, lead, om = form.positions, list(form.leaders), design.omega
+    pos, lead = form.positions, list(form.leaders)
     maneuver = load_maneuver(config, pos)
     radius = float(np.max(np.linalg.norm(pos - pos.mean(axis=0), axis=1)))
     rng = np.random.default_rng(config.seed)
     z0 = pos + config.noise * radius * rng.normal(size=pos.shape)
     g, dt = config.gain, config.dt
-
     try:
-        euler = sim.simulate_discrete(om, z0, config.steps, dt, g, lead, maneuver, pos)
-        errors = sim.tracking_errors(euler, pos, lead, maneuver)
-        sample = np.unique(np.linspace(0, config.steps, min(config.steps + 1, 400)).astype(int))
-        exact = sim.simulate_exact(om, z0, euler.times[sample], g, lead, maneuver, pos)
-        exact_errors = sim.tracking_errors(exact, pos, lead, maneuver)
+        rep = sim.simulate(design.omega, pos, z0, config.steps, dt, g, lead, maneuver)
     except sim.SimulationError as exc:
         raise UserError(str(exc)) from None
-
-    rate_cont = sim.theoretical_rate(om, form.dim, g, lead)
-    rate_disc = sim.theoretical_rate(om, form.dim, g, lead, dt=dt)
-    dt_max = sim.max_stable_dt(om, form.dim, g, lead)
-    settle = euler.times > (maneuver.t_end if maneuver is not None else -math.inf)
-    try:
-        fit, no_fit = sim.fit_convergence_rate(euler.times[settle], errors[settle]), ""
-    except sim.SimulationError:
-        fit, no_fit = None, ("delta did not fall 100x after the transient"
-                             + (" and the maneuver" if maneuver is not None else "")
-                             + "; raise --steps")
-    lag = None
-    if maneuver is not None and maneuver.max_speed(pos) > 0:
-        lag = sim.tracking_lag_bound(om, lead, maneuver.max_speed(pos), g, dt=dt)
+    euler, errors, exact_errors = rep.euler, rep.errors, rep.exact_errors
+    sample = np.searchsorted(euler.times, rep.exact.times)
 
     print(f"design      {form.name}: N = {form.n}, D = {form.dim}, {design.n_edges} edges "
           f"({design.method}), leaders {lead if lead else 'none'}")
     print(f"run         {config.steps} Euler steps of dt = {dt:g} s (T = {config.steps * dt:g} s),"
           f" gain {g:g}, maneuver {config.maneuver or 'none'}"
           + (f" ({maneuver.t_start:g}-{maneuver.t_end:g} s)" if maneuver is not None else ""))
-    if dt >= dt_max:
-        print(f"warning     dt = {dt:g} >= 2/(g lambda_max) = {dt_max:.4g}: the Euler step (and "
-              "an agent running it) diverges")
+    if dt >= rep.max_stable_dt:
+        print(f"warning     dt = {dt:g} >= 2/(g lambda_max) = {rep.max_stable_dt:.4g}: the Euler "
+              "step (and an agent running it) diverges")
     print(f"\n{'t [s]':>10}  {'delta euler':>12}  {'delta exact':>12}")
     rows = np.unique(np.linspace(0, len(sample) - 1, config.rows).astype(int))
     for r in rows:
@@ -242,29 +177,27 @@ def main(config: SimulateConfig) -> int:
     print(f"\nfinal       delta = {errors[-1]:.4e} (euler), {exact_errors[-1]:.4e} (exact); "
           f"delta(0) = {errors[0]:.4e}")
     which = "lambda_min(Omega_ff)" if lead else f"lambda_{form.dim + 2}"
-    print(f"rate        theory g*{which} = {rate_cont:.4f}/s (continuous), {rate_disc:.4f}/s "
-          f"(Euler, dt = {dt:g})" + (f"; fitted {fit.rate:.4f}/s on {fit.t_start:.1f}-"
-                                     f"{fit.t_end:.1f} s ({fit.rate / rate_disc:.3f} x theory)"
-                                     if fit else f"; fitted: n/a, {no_fit}"))
-    if lag is not None:
-        moving = (euler.times >= maneuver.t_start) & (euler.times <= maneuver.t_end)
-        print(f"maneuver    max delta while moving {errors[moving].max():.4e}, lag bound "
-              f"speed/(g lambda_min) = {lag:.4e}")
+    fit, rate_disc = rep.fit, rep.rate_theory_euler
+    print(f"rate        theory g*{which} = {rep.rate_theory_continuous:.4f}/s (continuous), "
+          f"{rate_disc:.4f}/s (Euler, dt = {dt:g})"
+          + (f"; fitted {fit.rate:.4f}/s on {fit.t_start:.1f}-{fit.t_end:.1f} s "
+             f"({fit.rate / rate_disc:.3f} x theory)" if fit else
+             f"; fitted: n/a, {rep.no_fit}; raise --steps"))
+    if rep.lag_bound is not None:
+        print(f"maneuver    max delta while moving {rep.max_error_while_moving:.4e}, lag bound "
+              f"speed/(g lambda_min) = {rep.lag_bound:.4e}")
     if config.out:
         report = {
             "formation": form.name, "leaders": lead, "edges": design.n_edges, "dt": dt,
             "gain": g, "steps": config.steps,
-            "maneuver": maneuver.to_dict() if maneuver is not None else None,
-            "times": euler.times.tolist(), "errors": errors.tolist(),
-            "exact_times": exact.times.tolist(), "exact_errors": exact_errors.tolist(),
-            "rate_theory_continuous": rate_cont, "rate_theory_euler": rate_disc,
-            "rate_fitted": fit.rate if fit else None, "lag_bound": lag,
+            "maneuver": maneuver.to_dict() if maneuver is not None else None, **rep.to_dict(),
         }
         config.out.parent.mkdir(parents=True, exist_ok=True)
         config.out.write_text(json.dumps(report))
         print(f"wrote       {config.out}")
     if config.plot:
-        path = plot_errors(config, form.name, euler.times, errors, exact, exact_errors, maneuver)
+        path = plot_errors(config, form.name, euler.times, errors, rep.exact, exact_errors,
+                           maneuver)
         print(f"wrote       {path}")
     return 0
 

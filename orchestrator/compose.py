@@ -29,6 +29,7 @@ from dataclasses import dataclass
 from pathlib import PurePosixPath
 from typing import Any
 
+from rigidswarm.orchestrator.commandlines import agent_argv
 from rigidswarm.orchestrator.scenario import Scenario
 from rigidswarm.wire import trust
 
@@ -74,23 +75,11 @@ def _lease(opts: ComposeOptions) -> list[str]:
     return [] if opts.lease_ms is None else ["--lease-ms", str(opts.lease_ms)]
 
 
-def _fmt(x: float) -> str:
-    return repr(float(x))
-
-
-def agent_argv(scenario: Scenario, i: int, opts: ComposeOptions) -> list[str]:
-    """The agent's command line (the stress, leaders, target and maneuver come with the
-    designer's weights epochs). No step limit: agents fly until the orchestrator's ``stop``."""
-    run = scenario.run
+def compose_agent_argv(scenario: Scenario, i: int, opts: ComposeOptions) -> list[str]:
+    """The agent's command line in its container. No step limit: agents fly until the
+    orchestrator's ``stop``."""
     report = PurePosixPath(RUNS_MOUNT) / scenario.name / "agents" / f"agent-{i}.json"
-    argv = ["rigidswarm", "agent", "--swarm", scenario.swarm, "--id", str(i),
-            "--mode", run.mode, "--rate", _fmt(run.rate), "--dt", _fmt(run.dt),
-            "--gain", _fmt(run.gain),
-            "--initial=" + ",".join(_fmt(v) for v in scenario.initial_positions[i]),
-            "--report", str(report)]
-    if run.timeout is not None:
-        argv += ["--sync-timeout", _fmt(run.timeout)]
-    return argv + _lease(opts)
+    return agent_argv(scenario, i, report=report, extra=_lease(opts))
 
 
 def _scenario_in_container(opts: ComposeOptions) -> str:
@@ -164,7 +153,7 @@ def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
     services[ORCHESTRATOR] = orch
 
     for i in range(n):
-        agent = base(agent_argv(scenario, i, opts), trust.agent_user(i))
+        agent = base(compose_agent_argv(scenario, i, opts), trust.agent_user(i))
         agent["volumes"] = [f"{opts.runs_dir}:{RUNS_MOUNT}"]
         agent["depends_on"][ORCHESTRATOR] = {"condition": "service_healthy"}
         services[agent_service(i)] = agent

@@ -501,7 +501,29 @@ def parse_scenario_text(text: str, name: str = "scenario", base: Path | None = N
 
 
 def load_scenario(path: str | Path) -> Scenario:
-    """Read and validate a scenario file; raise ScenarioError naming the problem."""
+    """Read and validate a scenario TOML file (see ``examples/`` and docs/running.md).
+
+    Parameters
+    ----------
+    path : str or Path
+        The scenario file.
+
+    Returns
+    -------
+    Scenario
+        The formation, design parameters, run settings, maneuver, faults and record options.
+
+    Raises
+    ------
+    ScenarioError
+        Naming the key (with line and column for TOML syntax errors) and the fix.
+
+    Examples
+    --------
+    >>> sc = load_scenario("examples/demo.toml")
+    >>> sc.formation.name, sc.formation.n, sc.run.mode
+    ('xiao-6', 6, 'async')
+    """
     path = Path(path)
     if not path.is_file():
         raise ScenarioError(f"{path}: no such scenario file; see examples/*.toml")

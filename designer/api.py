@@ -1,0 +1,88 @@
+"""The designer's public entry points: `design` (any method, any formation spec) and
+`load_design` (a design JSON, or a fresh P1 design of a formation)."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+from rigidswarm.designer.problem import DesignError
+from rigidswarm.model.formations import Formation, load_formation
+from rigidswarm.model.stress import StressDesign
+
+
+def _formation(formation: Formation | str | Path, leaders: Sequence[int] | None) -> Formation:
+    if isinstance(formation, Formation):
+        return formation if leaders is None else formation.with_leaders(tuple(leaders))
+    return load_formation(str(formation), None if leaders is None else list(leaders))
+
+
+def design(formation: Formation | str | Path, *, method: str = "p1",
+           leaders: Sequence[int] | None = None, **params: Any) -> StressDesign:
+    """Design a stress matrix for ``formation`` with ``method``.
+
+    Parameters
+    ----------
+    formation : Formation, str or Path
+        A `Formation`, a formation JSON file, a reference name (``"xiao-6"``) or a built-in
+        (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`).
+    method : str
+        ``"p1"`` (the paper's sparse SDP, eq. 10; default) or a baseline of
+        `rigidswarm.designer.compare` (``"lin"``, ``"zhao"``, ``"yang"``, ``"xiao"``,
+        ``"reweighted"``, …).
+    leaders : sequence of int, optional
+        Leader indices, overriding the formation's own.
+    **params
+        Keyword arguments of the method, e.g. ``alpha``, ``beta``, ``gamma``, ``polish``,
+        ``candidates`` for P1 (`rigidswarm.designer.p1.design_sparse_stress`).
+
+    Returns
+    -------
+    StressDesign
+        Weights, edges, Ω (normalised to λ_max = 1), metrics, solve time and solver status.
+
+    Examples
+    --------
+    >>> from rigidswarm import design
+    >>> d = design("polygon-10", alpha=0.5)
+    >>> d.n_edges, d.metrics.rank, d.metrics.null_residual < 1e-9
+    (15, 7, True)
+    """
+    form = _formation(formation, leaders)
+    if method == "p1":
+        from rigidswarm.designer.p1 import design_sparse_stress
+
+        return design_sparse_stress(form, **params)
+    from rigidswarm.designer.compare import parse_method, run_method
+
+    if params:
+        raise DesignError(f"method {method!r} takes no keyword parameters here; use "
+                          "rigidswarm.designer.compare.run_method for its options")
+    return run_method(form, parse_method(method))
+
+
+def load_design(spec: str | Path, leaders: Sequence[int] | None = None,
+                alpha: float | None = None) -> StressDesign:
+    """A design JSON written by ``rigidswarm design --out`` (one with ``"edges"``), or else a
+    P1 design of the formation ``spec`` names; ``leaders`` overrides the formation's.
+
+    Examples
+    --------
+    >>> load_design("xiao-6", alpha=0.8).n_edges
+    10
+    """
+    path = Path(spec)
+    if path.suffix == ".json" and path.is_file():
+        try:
+            data = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError) as exc:
+            raise DesignError(f"{spec}: not readable JSON ({exc}); give a design or formation "
+                              "JSON") from None
+        if isinstance(data, dict) and "edges" in data:
+            if leaders is not None:
+                form = StressDesign.from_dict(data).formation.with_leaders(tuple(leaders))
+                data = {**data, "formation": form.to_dict()}
+            return StressDesign.from_dict(data)
+    return design(spec, leaders=leaders, alpha=alpha)
