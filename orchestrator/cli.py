@@ -48,10 +48,31 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     return (UserError, FormationError, DesignError, ManeuverError, TrustError)
 
 
+# The extra that brings each optional package (pyproject.toml [project.optional-dependencies]).
+EXTRAS = {"cvxpy": "designer", "clarabel": "designer", "scipy": "designer",
+          "threadpoolctl": "designer", "rerun": "record", "matplotlib": "record"}
+
+
+def missing_extra(exc: ModuleNotFoundError) -> str | None:
+    """The one line that says which extra to install, when ``exc`` is an optional package."""
+    top = (exc.name or "").split(".")[0]
+    extra = EXTRAS.get(top)
+    if extra is None:
+        return None
+    return f"this command needs {top}, which the core install leaves out: " \
+           f"pip install 'rigidswarm[{extra}]' (or 'rigidswarm[all]')"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return int(args._run(args) or 0)
+    except ModuleNotFoundError as exc:
+        hint = missing_extra(exc)
+        if hint is None:
+            raise
+        print(f"rigidswarm {args.command}: error: {hint}", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"rigidswarm {args.command}: interrupted", file=sys.stderr)
         return 130

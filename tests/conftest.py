@@ -54,12 +54,13 @@ class Processes:
         self.procs: list[tuple[subprocess.Popen, str]] = []
 
     def spawn(self, module: str, *args: str, name: str | None = None,
-              env: dict[str, str] | None = None) -> subprocess.Popen:
+              env: dict[str, str] | None = None, python: str = sys.executable,
+              cwd: Path = ROOT) -> subprocess.Popen:
         name = name or f"{module}-{len(self.procs)}"
         out = open(self.logdir / f"{name}.out", "wb")  # noqa: SIM115 - closed in close()
         err = open(self.logdir / f"{name}.err", "wb")  # noqa: SIM115
         proc = subprocess.Popen(
-            [sys.executable, "-m", module, *args], cwd=ROOT, stdout=out, stderr=err,
+            [python, "-m", module, *args], cwd=cwd, stdout=out, stderr=err,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
         )
         proc._log_files = (out, err)  # type: ignore[attr-defined]
