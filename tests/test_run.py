@@ -43,6 +43,24 @@ timeout = 0.05
 """
 
 
+def polygon(mode: str = "async", rate: float = 50, duration: float = 40,
+            redesign: bool = True) -> dict[str, Any]:
+    """The POLYGON scenario as a dict, for the `swarm` fixture (rigidswarm.testing)."""
+    return {"formation": {"shape": "polygon-10"},
+            "design": {"redesign": redesign, "stale_after": 0.3},
+            "run": {"mode": mode, "rate": rate, "dt": 0.5, "gain": 1.0, "duration": duration,
+                    "seed": 4, "spread": 0.5, "timeout": 0.05}}
+
+
+def recorded(result: Any) -> tuple[dict, Any]:
+    """summary.json and the verified .rrd of a `swarm.run`; nothing of it is left running."""
+    summary = result.summary
+    assert not processes_of(summary["swarm"]), "processes left behind"
+    ok, text = verify_rrd(result.rrd_path)
+    assert ok, text
+    return summary, rrd_contents(result.rrd_path)
+
+
 def processes_of(swarm: str) -> list[int]:
     """PIDs of live processes whose command line mentions ``swarm`` (orphans would show)."""
     out = []
@@ -99,11 +117,11 @@ def errors_between(summary: dict, rrd: Any, t0: float, t1: float) -> np.ndarray:
     return e[(t >= t0) & (t <= t1)]
 
 
-def test_converges_with_30_percent_loss_on_every_link(tmp_path: Path) -> None:
-    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 0\nloss = {p = 0.3}\n",
-                             redesign="true", mode="async", duration=40)
-    code, s, rrd = run_scenario(path, tmp_path / "run")
-    assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
+def test_converges_with_30_percent_loss_on_every_link(swarm: Any) -> None:
+    result = swarm.run(polygon(duration=40), faults=[{"t": 0, "loss": {"p": 0.3}}])
+    s, rrd = recorded(result)
+    assert result.exit_code == 0 and result.converged and s["converged"]
+    assert s["final_tracking_error"] < TOL
     assert len(s["epochs"]) == 1
     links = s["links"]
     assert links and all(v["sent"] > 0 for v in links.values())
@@ -189,10 +207,10 @@ def test_cut_with_leaders_diverges_where_the_follower_block_is_indefinite(
     check_recording(rrd, 6, ["cut link 3-5"])
 
 
-def test_kill_an_agent_redesigns_over_the_others(tmp_path: Path) -> None:
-    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 15\nkill = 3\n", rate=25,
-                             redesign="true", mode="async", duration=60)
-    code, s, rrd = run_scenario(path, tmp_path / "run")
+def test_kill_an_agent_redesigns_over_the_others(swarm: Any) -> None:
+    result = swarm.run(polygon(rate=25, duration=60), faults=[{"t": 15, "kill": 3}])
+    s, rrd = recorded(result)
+    code = result.exit_code
     assert len(s["epochs"]) == 2
     e1 = s["epochs"][1]
     assert 3 not in e1["agents"] and len(e1["agents"]) == 9 and e1["valid"]
