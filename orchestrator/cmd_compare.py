@@ -25,7 +25,7 @@ Exit status 0 if every row is valid, 1 otherwise.
 
 
 def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
-    from rigidswarm.orchestrator.cli import UserError
+    from rigidswarm.orchestrator.errors import UserError
 
     if not text:
         return ()
@@ -40,7 +40,7 @@ def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
 
 
 def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
-    from rigidswarm.orchestrator.cli import UserError
+    from rigidswarm.orchestrator.errors import UserError
 
     if not text:
         return ()
@@ -85,7 +85,7 @@ def run(args: argparse.Namespace) -> int:
     )
     from rigidswarm.model.control import euler_stability_problem
     from rigidswarm.model.formations import load_formation, parse_leaders
-    from rigidswarm.orchestrator.cli import UserError
+    from rigidswarm.orchestrator.errors import UserError
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     if args.steps < 0 or not args.dt > 0 or not args.gain > 0:
