@@ -13,8 +13,8 @@ from collections.abc import Sequence
 
 from rigidswarm.orchestrator.errors import UserError
 
-COMMANDS = ("design", "designer", "trust", "agent", "simulate", "run", "compose", "netns",
-            "compare", "tradeoff", "paper")
+COMMANDS = ("design", "designer", "trust", "agent", "simulate", "run", "watch", "compose",
+            "netns", "compare", "tradeoff", "paper")
 
 
 def build_parser() -> argparse.ArgumentParser:

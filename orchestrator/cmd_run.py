@@ -9,6 +9,8 @@ from pathlib import Path
 from typing import Any
 
 from rigidswarm.orchestrator.engine import RunConfig, RunResult, run_scenario
+from rigidswarm.orchestrator.live import add_arguments as live_arguments
+from rigidswarm.orchestrator.live import from_args as live_from_args
 
 NAME = "run"
 HELP = "run a scenario: router, designer and N agent processes, faults, Rerun recording"
@@ -18,6 +20,8 @@ designer service and the N agents as separate processes, apply the fault schedul
 on rs/<swarm>/faults, kills and restarts by signal), show a progress bar with the live tracking
 error, and stop everything cleanly at the end or on Ctrl-C. The run folder gets run.rrd
 (replay with `rerun DIR/run.rrd`), summary.json, error.png, epochs.png and the process logs.
+With --serve the run is also shown live in Rerun's web viewer (the URL to open is printed);
+with --connect URL it streams to a viewer that is already running (see docs/live-view.md).
 """
 
 
@@ -32,6 +36,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="join a running router (default $RIGIDSWARM_CONNECT) whose designer and "
                    "agents run elsewhere (e.g. docker compose): spawn nothing, host no router, "
                    "inject link faults, record; kill/restart faults are skipped")
+    live_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -45,7 +50,7 @@ def run(args: argparse.Namespace) -> int:
 
         attach = os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0].strip()
     result = run_scenario(RunConfig(scenario, Path(out), args.port, not args.no_progress,
-                                    attach=attach))
+                                    attach=attach, live=live_from_args(args)))
     print(report(result, scenario), file=sys.stderr)
     return result.exit_code
 

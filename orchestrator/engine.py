@@ -38,6 +38,7 @@ class RunConfig:
     wrap: Any = None
     on_tick: Any = None
     attach: str | None = None  # join this router; the designer and agents run elsewhere
+    live: Any = None  # orchestrator.live.LiveView: also serve the recording, or stream it to a viewer
 
 
 
@@ -91,30 +92,46 @@ def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0) -> list[
 
 
 class Progress:
-    """A one-line progress bar on stderr: simulated time, tracking error, epoch, agents."""
+    """Progress on ``stream`` (stderr): simulated time, tracking error, epoch, agents.
 
-    def __init__(self, total: float, enabled: bool, every: float = 0.25) -> None:
+    On a terminal, one bar redrawn in place (``\\r``) at most every ``every`` seconds; elsewhere
+    (CI, compose logs, a file) one plain line at each tenth of the run, so a long run writes 11
+    lines instead of thousands of carriage returns.
+    """
+
+    def __init__(self, total: float, enabled: bool, every: float = 0.25,
+                 stream: Any = None) -> None:
         self.total, self.enabled, self.every = total, enabled, every
+        self.stream = sys.stderr if stream is None else stream
+        self.tty = bool(getattr(self.stream, "isatty", lambda: False)())
         self._last = 0.0
+        self._tenths = -1  # the last tenth written as a plain line
 
     def show(self, t: float, error: float, epoch: int | None, alive: int, n: int,
              force: bool = False) -> None:
         now = time.monotonic()
-        if not self.enabled or (not force and now - self._last < self.every):
+        if not self.enabled or (self.tty and not force and now - self._last < self.every):
             return
-        self._last = now
         frac = min(max(t / self.total, 0.0), 1.0) if self.total > 0 else 1.0
-        bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
         err = f"{error:.2e}" if math.isfinite(error) else "   -    "
-        sys.stderr.write(f"\r[{bar}] {100 * frac:5.1f}%  t = {t:7.2f}/{self.total:g} s  "
-                         f"error {err}  epoch {epoch if epoch is not None else '-'}  "
-                         f"agents {alive}/{n} ")
-        sys.stderr.flush()
+        status = (f"{100 * frac:5.1f}%  t = {t:7.2f}/{self.total:g} s  error {err}  "
+                  f"epoch {epoch if epoch is not None else '-'}  agents {alive}/{n}")
+        if self.tty:
+            bar = "#" * int(30 * frac) + "." * (30 - int(30 * frac))
+            self.stream.write(f"\r[{bar}] {status} ")
+        else:
+            tenths = int(10 * frac + 1e-9)
+            if tenths <= self._tenths and not (force and tenths < 10):  # a final line if cut short
+                return
+            self._tenths = tenths
+            self.stream.write(status + "\n")
+        self._last = now
+        self.stream.flush()
 
     def end(self) -> None:
-        if self.enabled:
-            sys.stderr.write("\n")
-            sys.stderr.flush()
+        if self.enabled and self.tty:
+            self.stream.write("\n")
+            self.stream.flush()
 
 
 def _counts_from_reports(out: Path, n: int) -> dict[tuple[int, int], tuple[int, int, int]]:
@@ -171,6 +188,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     r = sc.run
     n = sc.formation.n
     out = cfg.out
+    if cfg.live is not None and cfg.live.enabled and not sc.record.rrd:
+        raise UserError(f"{sc.source}: a live view needs the recording: set [record] rrd = true")
     (out / "agents").mkdir(parents=True, exist_ok=True)
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
@@ -186,8 +205,10 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     with stop_on_signals() as stop, \
             (router_session(endpoint) if hosted else client_session(cfg.attach)) as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
-            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders) if sc.record.rrd
-             else contextlib.nullcontext()) as rec:
+            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live)
+             if sc.record.rrd else contextlib.nullcontext()) as rec:
+        if rec is not None and rec.url:
+            print(f"live view: {rec.url}", file=sys.stderr, flush=True)
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
                           rec)
         monitor.last_step = steps
@@ -295,13 +316,12 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         monitor.finish_links()
         tap.close()
         fault_pub.undeclare()
-    summary_path = write_summary(history, out)
+    summary_path = write_summary(history, out, {
+        "scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
+        "faults": [f.to_dict() for f in sc.faults], "wall_seconds": time.monotonic() - t_wall,
+        "bad_messages": monitor.bad,
+        "process_names": [process_name(i) for i in range(n)] + ["designer"]})
     summary = json.loads(summary_path.read_text())
-    summary.update({"scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
-                    "faults": [f.to_dict() for f in sc.faults],
-                    "wall_seconds": time.monotonic() - t_wall, "bad_messages": monitor.bad,
-                    "process_names": [process_name(i) for i in range(n)] + ["designer"]})
-    summary_path.write_text(json.dumps(summary, indent=1))
     if sc.record.figures:
         plot_error(history, out / "error.png", f"{sc.name}: {sc.formation.name}, {r.mode}")
         plot_epochs(history, out / "epochs.png")

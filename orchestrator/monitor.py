@@ -26,11 +26,13 @@ from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHi
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 
-def nearest_affine_image(z: np.ndarray, positions: np.ndarray) -> np.ndarray:
-    """argmin over A, b of ‖Z − (P Aᵀ + 1 bᵀ)‖_F: the least-squares fit P̄ᵀ X ≈ Z."""
+def nearest_affine_image(z: np.ndarray, positions: np.ndarray,
+                         onto: np.ndarray | None = None) -> np.ndarray:
+    """argmin over A, b of ‖Z − (P Aᵀ + 1 bᵀ)‖_F: the least-squares fit P̄ᵀ X ≈ Z, evaluated at
+    ``onto`` (default ``positions``): the image of ``onto`` under the fitted map."""
     basis = augmented_configuration(positions).T  # (N, D+1)
     coef, *_ = np.linalg.lstsq(basis, z, rcond=None)
-    return basis @ coef
+    return (basis if onto is None else augmented_configuration(onto).T) @ coef
 
 
 def epoch_agents(edges: Any, leaders: Any) -> tuple[int, ...]:
@@ -66,6 +68,9 @@ class Monitor:
     gone: set[int] = field(default_factory=set)
     rejoined: list[int] = field(default_factory=list)  # agents back after a death (drained)
     closing: bool = False  # the run is over: tokens that vanish now are exits, not deaths
+    # With leaders, target the affine image the leaders are at now instead of the maneuver's
+    # (a watcher knows neither the maneuver's clock nor whether the agents run in sync).
+    fit_leaders: bool = False
 
     @property
     def dt(self) -> float:
@@ -205,12 +210,16 @@ class Monitor:
         leaders = [index[g] for g in self.weights.leaders if g in index]
         pos = self.formation.positions[agents]
         target = np.full((n, d), np.nan)
-        if leaders:
-            m = self.maneuver or Maneuver.hold(d)
-            target[agents] = m.target(pos, t)
+        if leaders and self.fit_leaders:
+            target[agents] = nearest_affine_image(z[agents][leaders], pos[leaders], pos)
+            error = float(np.linalg.norm(z[agents] - target[agents]))
         else:
-            target[agents] = nearest_affine_image(z[agents], pos)
-        error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
+            if leaders:
+                m = self.maneuver or Maneuver.hold(d)
+                target[agents] = m.target(pos, t)
+            else:
+                target[agents] = nearest_affine_image(z[agents], pos)
+            error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
         self.last_error = error
         self.history.add_error(step, t, error)
         if self.recorder is not None:

@@ -7,19 +7,27 @@ Entities (2-D formations use Points2D/LineStrips2D, 3-D ones the 3-D archetypes)
 | ``swarm/agents``        | Points         | positions z_i, labels "i" (leaders "L i"), leaders  |
 |                         |                | gold and larger, followers blue                     |
 | ``swarm/target``        | Points         | the target: A(t)P + b(t), or the nearest affine     |
-|                         |                | image of P (leaderless)                             |
+|                         |                | image of P (leaderless); small grey points, so that |
+|                         |                | they hide neither the agents nor their labels       |
 | ``swarm/edges/positive``| LineStrips     | active links with ω_ij > 0 (blue)                   |
 | ``swarm/edges/negative``| LineStrips     | active links with ω_ij < 0 (red)                    |
 | ``swarm/edges/failed``  | LineStrips     | links that are cut, dead or removed (grey, labelled)|
 | ``metrics/tracking_error``, ``metrics/log10_tracking_error`` | Scalars                  |
 | ``epoch/number``, ``epoch/edges``, ``epoch/rate`` | Scalars: the rate is λ_{D+2}, or        |
-|                         |                | λ_min(Ω_ff) with leaders                            |
+|                         |                | λ_min(Ω_ff) with leaders (edges and rate each have  |
+|                         |                | their own panel: ≈ 13 and ≈ 0.03 share no axis)     |
 | ``events``              | TextLog        | faults, epochs, deaths, exits                       |
 
 Timelines: ``step`` (control step k) and ``sim_time`` (t_k = k·dt, seconds). The file is written
 incrementally (`rr.RecordingStream.save`) and flushed about once a second, so a killed run still
 leaves a stream-readable file; closing the recorder writes the footer that ``rerun rrd verify``
 wants. `rrd_contents` reads a file back with ``rerun.chunk.RrdReader``.
+
+Live view (`LiveView`): the same stream is teed (``RecordingStream.set_sinks``) to the file and
+to a gRPC server hosted in this process (``rr.GrpcServerSink``, what ``rr.serve_grpc`` starts)
+with Rerun's web viewer served next to it (``rr.serve_web_viewer``), or to a viewer that is
+already running (``rr.GrpcSink``, as ``rr.connect_grpc``). The server keeps what was logged, so
+a viewer opened late still gets the whole run.
 """
 
 from __future__ import annotations
@@ -37,6 +45,8 @@ from typing import Any
 
 import numpy as np
 
+from rigidswarm.orchestrator.errors import UserError
+from rigidswarm.orchestrator.live import LiveView, viewer_url
 from rigidswarm.wire.edges import Edge
 
 APPLICATION_ID = "rigidswarm"
@@ -47,7 +57,6 @@ POSITIVE = (31, 119, 180)
 NEGATIVE = (214, 39, 40)
 FAILED = (90, 90, 90)
 LEVELS = ("INFO", "WARN", "ERROR", "DEBUG")
-
 
 
 def _rr() -> Any:
@@ -65,8 +74,10 @@ def _blueprint(dim: int) -> Any:
             spatial(origin="/swarm", name="swarm"),
             rrb.Vertical(
                 rrb.TimeSeriesView(origin="/metrics", name="tracking error"),
-                rrb.TimeSeriesView(origin="/epoch", name="epochs"),
+                rrb.TimeSeriesView(origin="/epoch/edges", name="links per epoch"),
+                rrb.TimeSeriesView(origin="/epoch/rate", name="convergence rate"),
                 rrb.TextLogView(origin="/events", name="events"),
+                row_shares=[3, 2, 2, 3],
             ),
             column_shares=[3, 2],
         ),
@@ -78,11 +89,13 @@ class RunRecorder:
     """Write one run to ``path`` (an .rrd). Use as a context manager; ``close`` writes the footer.
 
     dim: 2 or 3; leaders: indices drawn as leaders; flush_every: seconds of wall time between
-    flushes to disk.
+    flushes to disk; live: also stream to a served or running viewer (``url`` is then where to
+    look).
     """
 
     def __init__(self, path: str | Path, dim: int, leaders: Sequence[int] = (),
-                 recording_id: str | None = None, flush_every: float = 1.0) -> None:
+                 recording_id: str | None = None, flush_every: float = 1.0,
+                 live: LiveView | None = None) -> None:
         rr = _rr()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -91,7 +104,8 @@ class RunRecorder:
         self.flush_every = flush_every
         self._last_flush = time.monotonic()
         self._rec = rr.RecordingStream(APPLICATION_ID, recording_id=recording_id)
-        self._rec.save(str(self.path), default_blueprint=_blueprint(self.dim))
+        self.url: str | None = None
+        self._open_sinks(live or LiveView())
         self._points = rr.Points2D if self.dim == 2 else rr.Points3D
         self._strips = rr.LineStrips2D if self.dim == 2 else rr.LineStrips3D
         self._closed = False
@@ -99,6 +113,32 @@ class RunRecorder:
         self._rec.log("metrics/tracking_error", rr.SeriesLines(names="tracking error"), static=True)
         self._rec.log("metrics/log10_tracking_error", rr.SeriesLines(names="log10 error"),
                       static=True)
+
+    def _open_sinks(self, live: LiveView) -> None:
+        rr = _rr()
+        sinks: list[Any] = [rr.FileSink(str(self.path))]
+        if live.serve:
+            from rigidswarm.orchestrator.launch import free_port
+
+            grpc_port = live.grpc_port or free_port()
+            web_port = live.web_port or free_port()
+            try:
+                sinks.append(rr.GrpcServerSink(port=grpc_port))
+            except Exception as exc:
+                raise UserError(f"cannot serve gRPC on port {grpc_port} ({exc}): choose another "
+                                "--grpc-port, or leave it out for a free one") from None
+            self.url = viewer_url(live.host, web_port, grpc_port)
+        elif live.connect is not None:
+            sinks.append(rr.GrpcSink(live.connect))
+            self.url = live.connect
+        self._rec.set_sinks(*sinks, default_blueprint=_blueprint(self.dim))
+        if live.serve:
+            try:
+                rr.serve_web_viewer(web_port=web_port, open_browser=False)
+            except Exception as exc:
+                self._rec.disconnect()
+                raise UserError(f"cannot serve the web viewer on port {web_port} ({exc}): choose "
+                                "another --web-port, or leave it out for a free one") from None
 
     # --- context manager ---
     def __enter__(self) -> RunRecorder:
@@ -146,12 +186,13 @@ class RunRecorder:
             labels=[f"L{i}" if lead else str(i) for i, lead in zip(agents, is_leader, strict=True)],
             colors=[LEADER if lead else FOLLOWER for lead in is_leader],
             radii=[0.09 if lead else 0.06 for lead in is_leader],
+            show_labels=True,
         ))
         if target is not None:
             tgt = np.asarray(target, dtype=float)
             self._rec.log("swarm/target", self._points(
                 tgt[agents] if agents else np.zeros((0, self.dim)), colors=[TARGET] * len(agents),
-                radii=[0.12] * len(agents),
+                radii=[0.04] * len(agents),
             ))
         shown = set(agents)
         for name, keep in (("positive", lambda w: w > 0), ("negative", lambda w: w < 0)):

@@ -135,10 +135,11 @@ def summarise(h: RunHistory) -> dict[str, Any]:
     }
 
 
-def write_summary(h: RunHistory, out: Path) -> Path:
+def write_summary(h: RunHistory, out: Path, extra: dict[str, Any] | None = None) -> Path:
+    """``out/summary.json``: `summarise` of ``h`` with the entries of ``extra`` added."""
     path = Path(out) / "summary.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(summarise(h), indent=1, default=_json_default))
+    path.write_text(json.dumps({**summarise(h), **(extra or {})}, indent=1, default=_json_default))
     return path
 
 
