@@ -23,35 +23,50 @@ def pyplot() -> Any:
     return plt
 
 
+def is_3d(ax: Any) -> bool:
+    """Whether ``ax`` is a matplotlib 3-D axes (``projection="3d"``)."""
+    return getattr(ax, "name", "") == "3d"
+
+
+def coords(ax: Any, points: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The columns of ``points`` (K, D) that ``ax`` draws: (x, y, z) on 3-D axes, else (x, y)."""
+    pts = np.asarray(points, dtype=float)
+    return tuple(pts[:, k] for k in range(3 if is_3d(ax) and pts.shape[1] == 3 else 2))
+
+
 def draw_graph(ax: Any, design: StressDesign, title: str | None = None) -> None:
     """The formation with its links: colour by sign of ω, width by |ω|, leaders as squares.
-    3-D formations are drawn in the (x, y) plane with z as marker shade."""
+    3-D formations are drawn in 3-D on 3-D axes (``projection="3d"``), otherwise in the (x, y)
+    plane with z as marker shade."""
     pos = design.formation.positions
     w = np.abs(design.weights)
     wmax = float(w.max(initial=1.0)) or 1.0
     for (i, j), wij in zip(design.edges, design.weights, strict=True):
         ax.plot(
-            [pos[i, 0], pos[j, 0]],
-            [pos[i, 1], pos[j, 1]],
+            *coords(ax, pos[[i, j]]),
             color=POSITIVE if wij > 0 else NEGATIVE,
             linewidth=0.5 + 3.0 * abs(wij) / wmax,
             alpha=0.8,
             zorder=1,
         )
     leaders = set(design.formation.leaders)
-    shade = pos[:, 2] if pos.shape[1] == 3 else np.zeros(len(pos))
+    shade = pos[:, 2] if pos.shape[1] == 3 and not is_3d(ax) else np.zeros(len(pos))
     for k, p in enumerate(pos):
         ax.scatter(
-            p[0],
-            p[1],
+            *coords(ax, p[None]),
             s=140 if k in leaders else 90,
             marker="s" if k in leaders else "o",
             c=[[0.15 + 0.3 * (shade[k] - shade.min()) / (np.ptp(shade) or 1.0)] * 3],
             edgecolors="gold" if k in leaders else "white",
             linewidths=2,
             zorder=2,
+            **({"depthshade": False} if is_3d(ax) else {}),
         )
-        ax.annotate(str(k), p[:2], color="white", fontsize=7, ha="center", va="center", zorder=3)
+        if is_3d(ax):
+            ax.text(*p, f"   {k}", color="#1a1a6e", fontsize=8, zorder=5)
+        else:
+            ax.annotate(str(k), p[:2], color="white", fontsize=7, ha="center", va="center",
+                        zorder=3)
     m = design.metrics
     ax.set_title(
         title
@@ -59,8 +74,12 @@ def draw_graph(ax: Any, design: StressDesign, title: str | None = None) -> None:
         f"{m.convergence_ratio:.3f}",
         fontsize=9,
     )
-    ax.set_aspect("equal")
-    ax.axis("off")
+    if is_3d(ax):
+        ax.set_box_aspect(tuple(np.ptp(pos, axis=0) + 1e-9))
+        ax.set_axis_off()
+    else:
+        ax.set_aspect("equal")
+        ax.axis("off")
 
 
 def draw_eigenvalues(ax: Any, designs: Sequence[StressDesign], labels: Sequence[str]) -> None:

@@ -152,58 +152,127 @@ def _json_default(value: Any) -> Any:
 
 
 EVENT_COLOURS = {"fault": "#d62728", "epoch": "#2ca02c", "death": "#000000", "join": "#9467bd"}
+TABLE_ROWS = 30  # events listed under error.png; the rest are in summary.json
+
+
+def _shorten(text: str, width: int) -> str:
+    return text if len(text) <= width else text[:width - 1] + "…"
+
+
+def event_label(e: Event, epochs: list[EpochRecord], width: int = 34) -> str:
+    """A short label for an event: "epoch 1: −9 links, rate 0.008" (links removed and added
+    against the previous epoch), a fault without its "t = …:" prefix, other texts cut to
+    ``width`` characters."""
+    if e.kind == "epoch":
+        rec = next((r for r in epochs if r.step == e.step and r.t == e.t), None)
+        if rec is not None:
+            diff = " ".join(([f"−{len(rec.removed_links)}"] if rec.removed_links else []) +
+                            ([f"+{len(rec.added_links)}"] if rec.added_links else []))
+            return f"epoch {rec.epoch}: {diff or rec.n_edges} links, rate {rec.rate:.3g}"
+    text = e.text.split(": ", 1)[1] if e.kind == "fault" and e.text.startswith("t = ") else e.text
+    return _shorten(text, width)
 
 
 def plot_error(h: RunHistory, path: Path, title: str = "") -> Path:
-    """Tracking error δ(t) on a log scale with the events as vertical lines."""
-    from rigidswarm.designer.plot import pyplot, save_figure
+    """Write `error_figure` to ``path``."""
+    from rigidswarm.designer.plot import save_figure
+
+    return save_figure(error_figure(h, title), path, dpi=120)
+
+
+def error_figure(h: RunHistory, title: str = "") -> Any:
+    """Tracking error δ(t) on a log scale with the events as numbered vertical lines, each with
+    a short label inside the axes (faults from the top, responses from the bottom; a label that
+    would overlap the previous one on its side shows only its number), and a table of the
+    numbered events under the plot."""
+    from rigidswarm.designer.plot import pyplot
 
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(8, 4))
+    marked = sorted((e for e in h.events if e.kind in EVENT_COLOURS), key=lambda e: e.t)
+    listed = marked[:TABLE_ROWS]
+    table_h = 0.2 * (len(listed) + 1 + (len(marked) > TABLE_ROWS)) + 0.2 if marked else 0.0
+    fig = plt.figure(figsize=(8, 4 + table_h))
+    grid = fig.add_gridspec(2 if marked else 1, 1, height_ratios=[4, table_h] if marked else [1])
+    ax = fig.add_subplot(grid[0])
     if h.times:
         ax.semilogy(h.times, np.maximum(h.errors, 1e-16), color="#1f77b4", lw=1.4,
                     label="tracking error δ")
     ax.axhline(h.tol, color="grey", ls=":", lw=1, label=f"tolerance {h.tol:g}")
     if h.maneuver is not None:
         ax.axvspan(*h.maneuver, color="#ff7f0e", alpha=0.12, label="leaders' maneuver")
+    t_end = max([*h.times, *(e.t for e in marked), h.duration if math.isfinite(h.duration) else 0.0,
+                 1e-9])
+    ax.set_xlim(0.0, 1.02 * t_end)
+    gap = 0.02 * t_end  # closer than this, two labels on one side would overlap
+    last = {True: -math.inf, False: -math.inf}
+    crowd = {True: 0, False: 0}  # numbers stacked since the last full label
+    rows = []
     seen = set()
-    for e in h.events:
-        if e.kind not in EVENT_COLOURS:
-            continue
-        ax.axvline(e.t, color=EVENT_COLOURS[e.kind], ls="--", lw=0.9, alpha=0.8,
+    for k, e in enumerate(marked, start=1):
+        colour = EVENT_COLOURS[e.kind]
+        ax.axvline(e.t, color=colour, ls="--", lw=0.9, alpha=0.8,
                    label=e.kind if e.kind not in seen else None)
         seen.add(e.kind)
         top = e.kind == "fault"  # faults labelled from the top, responses from the bottom
-        ax.annotate(e.text, (e.t, 0.99 if top else 0.01), xycoords=("data", "axes fraction"),
-                    rotation=90, fontsize=6, va="top" if top else "bottom", ha="right",
-                    color=EVENT_COLOURS[e.kind])
+        if e.t - last[top] >= gap:
+            last[top], crowd[top] = e.t, 0
+            ax.text(e.t, 0.98 if top else 0.02, f"{k}  {event_label(e, h.epochs)}",
+                    transform=ax.get_xaxis_transform(), rotation=90, fontsize=6,
+                    va="top" if top else "bottom", ha="left" if e.t < gap else "right",
+                    color=colour, clip_on=True)
+        else:  # crowded: only the number, stacked mid-height clear of the long labels
+            crowd[top] += 1
+            ax.text(e.t, 0.5 + (0.08 if top else -0.08) * crowd[top], str(k), fontsize=6,
+                    transform=ax.get_xaxis_transform(), ha="left", va="center", color=colour,
+                    clip_on=True, bbox={"boxstyle": "round,pad=0.15", "fc": "white",
+                                        "ec": colour, "lw": 0.5})
+        if k <= TABLE_ROWS:
+            rows.append([str(k), f"{e.t:.1f}", e.kind, _shorten(e.text, 80)])
     ax.set_xlabel("simulated time t (s)")
     ax.set_ylabel("δ")
     ax.set_title(title or "tracking error", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="upper right")
-    return save_figure(fig, path, dpi=120)
+    ax.legend(fontsize=7, loc="lower left", framealpha=0.85)
+    if marked:
+        tab = fig.add_subplot(grid[1])
+        tab.axis("off")
+        if len(marked) > TABLE_ROWS:
+            rows.append(["…", "", "", f"{len(marked) - TABLE_ROWS} more events in summary.json"])
+        table = tab.table(cellText=rows, colLabels=["#", "t (s)", "kind", "event"],
+                          colWidths=[0.05, 0.09, 0.08, 0.78], cellLoc="left", loc="upper center")
+        table.auto_set_font_size(False)
+        table.set_fontsize(7)
+    return fig
 
 
 def plot_epochs(h: RunHistory, path: Path) -> Path:
-    """The graph of each epoch side by side (sign of ω by colour, |ω| by width; links the
-    epoch dropped dashed grey, agents it lost crossed)."""
-    from rigidswarm.designer.plot import draw_graph, pyplot, save_figure
+    """Write `epochs_figure` to ``path``."""
+    from rigidswarm.designer.plot import save_figure
+
+    return save_figure(epochs_figure(h), path, dpi=110)
+
+
+def epochs_figure(h: RunHistory) -> Any:
+    """The graph of each epoch side by side, in 3-D for 3-D formations (sign of ω by colour,
+    |ω| by width; links the epoch dropped dashed grey, agents it lost crossed)."""
+    from rigidswarm.designer.plot import coords, draw_graph, pyplot
 
     plt = pyplot()
     k = max(1, len(h.designs))
-    fig, axes = plt.subplots(1, k, figsize=(3.6 * k, 3.8), squeeze=False)
+    dim = h.designs[0].formation.dim if h.designs else 2
+    fig, axes = plt.subplots(1, k, figsize=(3.6 * k, 3.8), squeeze=False,
+                             subplot_kw={"projection": "3d"} if dim == 3 else None)
     for ax, design, rec in zip(axes[0], h.designs, h.epochs, strict=False):
-        removed = ", ".join(f"{i}-{j}" for i, j in rec.removed_links)
+        changes = ", ".join(([f"−{len(rec.removed_links)} links"] if rec.removed_links else []) +
+                            ([f"+{len(rec.added_links)}"] if rec.added_links else []))
         draw_graph(ax, design, title=f"epoch {rec.epoch} (t = {rec.t:.1f} s): {rec.n_edges} "
-                   f"edges, rate {rec.rate:.3f}" + (f"\nremoved {removed}" if removed else ""))
+                   f"links, rate {rec.rate:.3g}" + (f"\n{changes}" if changes else ""))
         pos = design.formation.positions
         for i, j in rec.removed_links:  # links this epoch dropped: dashed grey
-            ax.plot([pos[i, 0], pos[j, 0]], [pos[i, 1], pos[j, 1]], color="grey", ls="--",
-                    lw=1.2, zorder=0)
+            ax.plot(*coords(ax, pos[[i, j]]), color="grey", ls="--", lw=1.2, zorder=0)
         gone = [i for i in range(design.formation.n) if i not in rec.agents]
         if gone:
-            ax.scatter(pos[gone, 0], pos[gone, 1], marker="x", s=160, c="black", zorder=4)
+            ax.scatter(*coords(ax, pos[gone]), marker="x", s=160, c="black", zorder=4)
     if not h.designs:
         axes[0][0].axis("off")
-    return save_figure(fig, path, dpi=110)
+    return fig
