@@ -16,11 +16,15 @@ demo: $(STAMP)
 	$(BIN)/rigidswarm run examples/demo.toml --out runs/demo
 	@echo "replay: $(BIN)/rerun runs/demo/run.rrd"
 
-# nftables and iproute2 for the network-namespace tests (root only; they skip without them).
+# nftables and iproute2 for the network-namespace tests, Debian's chromium for the live-view
+# browser test (root only; the tests skip without them).
 sysdeps:
 	@if ! command -v nft >/dev/null 2>&1 && [ "$$(id -u)" = 0 ]; then \
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq nftables iproute2 >/dev/null) \
 	  || echo "nftables not installed: the network-namespace tests will skip"; fi
+	@if [ ! -x /usr/bin/chromium ] && [ "$$(id -u)" = 0 ]; then \
+	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
+	  || echo "chromium not installed: the headless-browser test of the live view will skip"; fi
 
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .

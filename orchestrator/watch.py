@@ -141,7 +141,7 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
             echo(line)
 
     t_wall = time.monotonic()
-    with open_session(cfg.zenoh, name="watch", stop=stop) as session:
+    with open_session(cfg.zenoh, cfg.weights_timeout, name="watch", stop=stop) as session:
         w0 = first_weights(session, cfg.swarm, cfg.weights_timeout, stop)
         if w0 is None:
             raise KeyboardInterrupt

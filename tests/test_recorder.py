@@ -1,9 +1,10 @@
-"""The Rerun recorder: what it writes reads back; an interrupted writer leaves a readable file;
-the summary's convergence arithmetic."""
+"""The Rerun recorder: what it writes reads back (also while serving it live); an interrupted
+writer leaves a readable file; the summary's convergence arithmetic; the figures' layout."""
 
 from __future__ import annotations
 
 import signal
+import socket
 import subprocess
 import sys
 import time
@@ -12,16 +13,27 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from rigidswarm.orchestrator.errors import UserError
+from rigidswarm.orchestrator.live import LiveView
 from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents, verify_rrd
-from rigidswarm.orchestrator.summary import Event, RunHistory, summarise, time_to_converge
+from rigidswarm.orchestrator.summary import (
+    EpochRecord,
+    Event,
+    RunHistory,
+    epochs_figure,
+    error_figure,
+    event_label,
+    summarise,
+    time_to_converge,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def _record(path: Path, frames: int, dim: int = 2) -> np.ndarray:
+def _record(path: Path, frames: int, dim: int = 2, live: LiveView | None = None) -> np.ndarray:
     rng = np.random.default_rng(0)
     z = rng.standard_normal((frames, 4, dim))
-    with RunRecorder(path, dim, leaders=[0]) as rec:
+    with RunRecorder(path, dim, leaders=[0], live=live) as rec:
         rec.log_epoch(0, 0.0, 0, 3, 0.25, "[epoch] epoch 0")
         for k in range(frames):
             rec.log_frame(k, 0.5 * k, z[k], [0, 1, 2, 3],
@@ -44,6 +56,7 @@ def test_recording_reads_back(tmp_path: Path, dim: int) -> None:
     positions = c.column("/swarm/agents", f"{kind}:positions")
     np.testing.assert_allclose(np.array(positions[-1]), z[-1], rtol=1e-6)  # float32 on disk
     assert c.column("/swarm/agents", f"{kind}:labels")[0] == ["L0", "1", "2", "3"]
+    assert c.column("/swarm/agents", f"{kind}:show_labels")[0] == [True]
     assert len(c.column("/swarm/edges/positive", f"{strips}:strips")[0]) == 2
     assert len(c.column("/swarm/edges/negative", f"{strips}:strips")[0]) == 1
     assert c.column("/swarm/edges/failed", f"{strips}:labels")[0] == ["0-3 down"]
@@ -54,6 +67,96 @@ def test_recording_reads_back(tmp_path: Path, dim: int) -> None:
     assert c.events == ["[epoch] epoch 0", "[fault] cut 0-3"]
     rates = [row[0] for row in c.column("/epoch/rate", "Scalars:scalars") if row]
     assert rates == pytest.approx([0.25] * 13)  # at the epoch, then with every frame (a step plot)
+
+
+def test_served_recording_is_also_written_to_its_file(tmp_path: Path) -> None:
+    """--serve tees the stream: the web viewer and gRPC ports accept connections while the
+    .rrd gets every row, as without serving."""
+    path = tmp_path / "live.rrd"
+    live = LiveView(serve=True)
+    with RunRecorder(path, 2, live=live) as rec:
+        url = rec.url
+        assert url is not None and url.startswith("http://127.0.0.1:")
+        web = int(url.split(":")[2].split("/")[0])
+        grpc = int(url.rsplit(":", 1)[1].split("/")[0])
+        for port in (web, grpc):
+            with socket.create_connection(("127.0.0.1", port), timeout=10):
+                pass
+        for k in range(5):
+            rec.log_frame(k, 0.5 * k, np.ones((3, 2)) * k, [0, 1, 2], error=1.0)
+    ok, text = verify_rrd(path)
+    assert ok, text
+    assert rrd_contents(path).rows["/swarm/agents"] == 5
+
+
+@pytest.mark.parametrize("kwargs", [
+    {"serve": True, "connect": "rerun+http://127.0.0.1:9876/proxy"},
+    {"connect": "http://127.0.0.1:9876"},
+    {"serve": True, "web_port": 70000},
+    {"grpc_port": 9876},
+])
+def test_bad_live_view_options_say_what_to_do(kwargs: dict) -> None:
+    with pytest.raises(UserError, match=r"--serve|rerun\+http|port"):
+        LiveView(**kwargs)
+
+
+def _crowded_history() -> RunHistory:
+    """A run whose epoch removes nine links right after a fault and a death (the labels of the
+    old error.png ran out of the figure and over each other)."""
+    h = RunHistory(dt=0.5, duration=40.0, maneuver=(10.0, 20.0))
+    for k in range(80):
+        h.add_error(k, 0.5 * k, 10.0 * 2.0 ** (-k / 5))
+    removed = tuple((i, i + 5) for i in range(9))
+    h.epochs += [EpochRecord(0, 0.0, 0, tuple(range(14)), 30, 20, 10, 0.03, 0.1, True, (), ()),
+                 EpochRecord(1, 25.6, 51, tuple(range(14)), 21, 14, 7, 0.008, 0.1, True,
+                             removed, ())]
+    h.events += [
+        Event(0.0, 0, "epoch", "epoch 0: 30 edges (20+/10-), rate 0.0300, 14 agents"),
+        Event(25.0, 50, "fault", "t = 25: cut link 0-5"),
+        Event(25.3, 51, "death", "agent 3 liveliness token gone"),
+        Event(25.6, 51, "epoch", "epoch 1: 21 edges (14+/7-), rate 0.0080, 14 agents, removed "
+              + " ".join(f"{i}-{j}" for i, j in removed)),
+    ]
+    return h
+
+
+def test_error_figure_labels_are_short_inside_the_axes_and_tabled() -> None:
+    h = _crowded_history()
+    fig = error_figure(h, "crowded")
+    fig.canvas.draw()
+    ax, table_ax = fig.axes
+    box = ax.get_window_extent()
+    labels = [t for t in ax.texts if t.get_text()]
+    assert len(labels) == len(h.events)  # every event numbered
+    for t in labels:
+        ext = t.get_window_extent()
+        assert box.x0 - 1 <= ext.x0 and ext.x1 <= box.x1 + 1, t.get_text()
+        assert box.y0 - 1 <= ext.y0 and ext.y1 <= box.y1 + 1, t.get_text()
+        assert len(t.get_text()) <= 40, t.get_text()
+    texts = [t.get_text() for t in labels]
+    assert event_label(h.events[3], h.epochs) == "epoch 1: −9 links, rate 0.008"
+    assert "4" in texts  # 0.3 s after the death: its number only, clear of the death's label
+    assert "1  epoch 0: 30 links, rate 0.03" in texts
+    cells = table_ax.tables[0].get_celld()
+    assert max(r for r, _ in cells) == len(h.events)  # a header and one row per event
+    assert cells[(4, 3)].get_text().get_text().startswith("epoch 1: 21 edges")
+
+
+@pytest.mark.parametrize("shape, projection", [("cube", "3d"), ("xiao-6", "rectilinear")])
+def test_epochs_figure_draws_3d_formations_in_3d(shape: str, projection: str) -> None:
+    from rigidswarm import design
+
+    d = design(shape)
+    h = RunHistory(dt=0.5, duration=10.0)
+    h.designs = [d, d]
+    h.epochs = [EpochRecord(k, 5.0 * k, 10 * k, tuple(range(d.formation.n)), d.metrics.n_edges,
+                            d.metrics.n_positive, d.metrics.n_negative, 0.1, 0.1, True,
+                            tuple(d.edges[:k]), ()) for k in range(2)]
+    fig = epochs_figure(h)
+    assert [ax.name for ax in fig.axes] == [projection] * 2
+    assert "−1 links" in fig.axes[1].get_title()
+    lines = fig.axes[1].get_lines()
+    assert len(lines) == d.metrics.n_edges + 1  # the links and the one this epoch dropped
 
 
 def test_killed_writer_leaves_a_readable_stream(tmp_path: Path) -> None:

@@ -1,0 +1,197 @@
+"""Watching swarms: `rigidswarm watch` joins a swarm another process started, `rigidswarm run
+--serve` shows a run live in Rerun's web viewer, opened here by a real headless Chromium
+(Debian's package, driven by Playwright; no browser is downloaded), and the progress of a run
+without a terminal is one plain line per tenth."""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+import uuid
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from rigidswarm.orchestrator.engine import Progress
+from rigidswarm.orchestrator.recorder import POSITIVE, rrd_contents, verify_rrd
+
+ROOT = Path(__file__).resolve().parents[1]
+CHROMIUM = Path("/usr/bin/chromium")
+CHROMIUM_ARGS = ["--headless", "--no-sandbox", "--use-angle=swiftshader",
+                 "--enable-unsafe-swiftshader", "--disable-background-networking",
+                 "--disable-component-update", "--disable-sync", "--no-first-run"]
+ARTIFACTS = Path(os.environ.get("RIGIDSWARM_ARTIFACTS", ROOT / "runs" / "test-artifacts"))
+
+
+def test_progress_off_a_terminal_is_one_line_per_tenth() -> None:
+    out = io.StringIO()  # not a TTY, like a CI log or `docker compose logs`
+    p = Progress(100.0, True, stream=out)
+    for k in range(0, 1001):
+        p.show(0.1 * k, 1.0 / (k + 1), 0, 6, 6)
+    p.show(100.0, 1e-6, 0, 6, 6, force=True)  # the final call of a run adds nothing
+    p.end()
+    lines = out.getvalue().splitlines()
+    assert "\r" not in out.getvalue()
+    assert [line.split("%")[0].strip() for line in lines] == [f"{10.0 * k:.1f}" for k in range(11)]
+    cut = io.StringIO()
+    q = Progress(100.0, True, stream=cut)
+    q.show(0.0, 1.0, 0, 6, 6)
+    q.show(43.0, 1.0, 0, 6, 6)
+    q.show(43.5, 1.0, 0, 5, 6, force=True)  # interrupted at 43.5 %: a last line says so
+    assert [line.split("%")[0].strip() for line in cut.getvalue().splitlines()] == \
+        ["0.0", "43.0", "43.5"]  # the first status past 40 %, then the last one
+
+
+def _scenario(tmp: Path, body: str) -> tuple[Path, str]:
+    name = f"t{uuid.uuid4().hex[:10]}"
+    path = tmp / f"{name}.toml"
+    path.write_text(f'name = "{name}"\n' + body)
+    return path, name
+
+
+POLYGON = """
+[formation]
+shape = "polygon-10"
+[design]
+redesign = true
+stale_after = 0.3
+[run]
+mode = "async"
+rate = 20
+dt = 0.5
+gain = 1.0
+duration = 200
+seed = 4
+spread = 0.5
+[[faults]]
+t = 60
+cut = [0, 1]
+"""
+
+
+def _wait_line(path: Path, pattern: str, timeout: float, proc: subprocess.Popen) -> re.Match:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        m = re.search(pattern, path.read_text(errors="replace")) if path.exists() else None
+        if m:
+            return m
+        if proc.poll() is not None:
+            break
+        time.sleep(0.2)
+    raise AssertionError(f"no {pattern!r} in {path}: {path.read_text(errors='replace')[-2000:]}")
+
+
+def test_watch_records_a_swarm_that_another_process_runs(tmp_path: Path, procs) -> None:
+    """`rigidswarm run` hosts the router and flies polygon-10 with a cut; `rigidswarm watch`
+    joins it knowing only the swarm's name and endpoint, and stops at the run's `stop`."""
+    from conftest import free_port
+
+    scenario, swarm = _scenario(tmp_path, POLYGON)
+    port = free_port()
+    run = procs.spawn("rigidswarm.orchestrator.cli", "run", str(scenario), "--port", str(port),
+                      "--out", str(tmp_path / "run"), "--no-progress", name="run")
+    watch = procs.spawn("rigidswarm.orchestrator.cli", "watch", "--swarm", swarm, "--connect",
+                        f"tcp/127.0.0.1:{port}", "--out", str(tmp_path / "watch"), "--timeout",
+                        "90", name="watch")
+    codes = procs.wait_all([run, watch], timeout=240)
+    assert codes == [0, 0], procs.log("run")[-2000:] + procs.log("watch")[-2000:]
+    ran = json.loads((tmp_path / "run" / "summary.json").read_text())
+    seen = json.loads((tmp_path / "watch" / "summary.json").read_text())
+    assert seen["watched"] and seen["n_agents"] == 10 and seen["converged"] and ran["converged"]
+    assert len(seen["epochs"]) == len(ran["epochs"]) >= 2  # the cut was healed by a new epoch
+    assert [e["n_edges"] for e in seen["epochs"]] == [e["n_edges"] for e in ran["epochs"]]
+    kinds = [e["kind"] for e in seen["events"]]
+    assert "fault" in kinds and "stop" in kinds and "death" not in kinds
+    log = procs.log("watch")
+    assert "[fault] cut on 0-1" in log and "converged" in log
+    rrd = tmp_path / "watch" / "run.rrd"
+    ok, text = verify_rrd(rrd)
+    assert ok, text
+    c = rrd_contents(rrd)
+    rows = c.column("/swarm/agents", "Points2D:positions")
+    assert max(len(r) for r in rows) == 10 and np.isfinite(np.array(rows[-1])).all()
+    assert any("[fault] cut on 0-1" in e for e in c.events)
+    assert (tmp_path / "watch" / "error.png").stat().st_size > 0
+
+
+def test_watch_refuses_credentials_of_another_member(tmp_path: Path) -> None:
+    env = {**os.environ, "RIGIDSWARM_USER": "agent-0", "RIGIDSWARM_PASSWORD": "x"}
+    proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "watch", "--swarm",
+                           "s1", "--out", str(tmp_path / "w")], cwd=ROOT, env=env,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 2 and "'recorder'" in proc.stderr
+    assert len(proc.stderr.strip().splitlines()) == 1 and not (tmp_path / "w").exists()
+
+
+CUBE = """
+[formation]
+shape = "cube"
+[run]
+mode = "async"
+rate = 20
+dt = 0.05
+gain = 1.0
+duration = 3000
+seed = 2
+spread = 0.5
+"""
+
+
+def _link_pixels(png: Path) -> int:
+    """Pixels of the view region (left 60 % below the top bar) in the colour of ω > 0 links."""
+    from PIL import Image
+
+    a = np.asarray(Image.open(png).convert("RGB")).astype(int)
+    view = a[40:-40, : int(0.6 * a.shape[1])]
+    return int((np.abs(view - np.array(POSITIVE)).sum(axis=2) < 60).sum())
+
+
+def test_served_run_shows_live_in_headless_chromium(tmp_path: Path, procs) -> None:
+    """The web viewer printed by `run --serve` renders the swarm (3-D, 9 agents) while it flies;
+    Ctrl-C then stops the run, and its .rrd is complete."""
+    if not CHROMIUM.exists():
+        pytest.skip(f"{CHROMIUM} is missing: Debian's chromium is not installed (`make sysdeps` "
+                    "as root installs it)")
+    playwright = pytest.importorskip("playwright.sync_api",
+                                     reason="playwright is not installed (pip install -e '.[dev]')")
+    scenario, _ = _scenario(tmp_path, CUBE)
+    out = tmp_path / "run"
+    run = procs.spawn("rigidswarm.orchestrator.cli", "run", str(scenario), "--serve", "--out",
+                      str(out), "--no-progress", name="run")
+    url = _wait_line(tmp_path / "run.err", r"live view: (http://\S+)", 120, run).group(1)
+    shot = tmp_path / "live-view.png"
+    pixels = 0
+    with playwright.sync_playwright() as pw:
+        browser = pw.chromium.launch(executable_path=str(CHROMIUM), args=CHROMIUM_ARGS,
+                                     headless=True)
+        try:
+            page = browser.new_page(viewport={"width": 1280, "height": 720})
+            page.goto(url, timeout=90_000)
+            deadline = time.monotonic() + 150
+            while time.monotonic() < deadline and run.poll() is None:
+                page.wait_for_timeout(3000)
+                page.screenshot(path=str(shot))
+                pixels = _link_pixels(shot)
+                if pixels > 2000:  # the welcome page has < 100 such pixels
+                    page.wait_for_timeout(3000)  # a few more frames for the artifact
+                    page.screenshot(path=str(shot))
+                    break
+        finally:
+            browser.close()
+    ARTIFACTS.mkdir(parents=True, exist_ok=True)
+    shutil.copy(shot, ARTIFACTS / "live-view.png")
+    assert run.poll() is None, procs.log("run")[-2000:]
+    assert pixels > 2000, f"the viewer shows no swarm (see {ARTIFACTS / 'live-view.png'})"
+    run.send_signal(signal.SIGINT)
+    assert procs.wait_all([run], timeout=60) == [130], procs.log("run")[-2000:]
+    ok, text = verify_rrd(out / "run.rrd")
+    assert ok, text
+    assert rrd_contents(out / "run.rrd").rows["/swarm/agents"] > 10
