@@ -65,14 +65,14 @@ redesign = true
 stale_after = 0.3
 [run]
 mode = "async"
-rate = 20
-dt = 0.5
+rate = 25
+dt = 0.25
 gain = 1.0
-duration = 200
+duration = 150
 seed = 4
 spread = 0.5
 [[faults]]
-t = 60
+t = 20
 cut = [0, 1]
 """
 
@@ -174,6 +174,7 @@ def test_served_run_shows_live_in_headless_chromium(tmp_path: Path, procs) -> No
                                      headless=True)
         try:
             page = browser.new_page(viewport={"width": 1280, "height": 720})
+            t_open = time.monotonic()
             page.goto(url, timeout=90_000)
             deadline = time.monotonic() + 150
             while time.monotonic() < deadline and run.poll() is None:
@@ -181,6 +182,8 @@ def test_served_run_shows_live_in_headless_chromium(tmp_path: Path, procs) -> No
                 page.screenshot(path=str(shot))
                 pixels = _link_pixels(shot)
                 if pixels > 2000:  # the welcome page has < 100 such pixels
+                    print(f"live stream shown {time.monotonic() - t_open:.0f} s after opening "
+                          f"the page ({pixels} link pixels)")
                     page.wait_for_timeout(3000)  # a few more frames for the artifact
                     page.screenshot(path=str(shot))
                     break
