@@ -122,6 +122,30 @@ def test_watch_records_a_swarm_that_another_process_runs(tmp_path: Path, procs) 
     assert (tmp_path / "watch" / "error.png").stat().st_size > 0
 
 
+def test_run_streams_to_a_viewer_that_is_already_running(tmp_path: Path, procs) -> None:
+    """`run --connect URL` sends the stream to a running Rerun (here `rerun --port P --save F`,
+    which keeps what it receives) and still writes its own .rrd: both hold the same frames."""
+    from conftest import free_port
+
+    grpc = free_port()
+    viewer = procs.spawn("rerun_cli", "--port", str(grpc), "--save", str(tmp_path / "got.rrd"),
+                         name="viewer")
+    scenario, _ = _scenario(tmp_path, POLYGON.replace("duration = 150", "duration = 40")
+                            .replace("t = 20\ncut = [0, 1]", "t = 5\nloss = {p = 0.1}"))
+    _wait_line(tmp_path / "viewer.err", "Listening for gRPC", 60, viewer)
+    run = procs.spawn("rigidswarm.orchestrator.cli", "run", str(scenario), "--connect",
+                      f"rerun+http://127.0.0.1:{grpc}/proxy", "--out", str(tmp_path / "run"),
+                      "--no-progress", name="run")
+    assert procs.wait_all([run], timeout=180) != [None], procs.log("run")[-2000:]
+    assert f"live view: rerun+http://127.0.0.1:{grpc}/proxy" in procs.log("run")
+    viewer.send_signal(signal.SIGINT)
+    procs.wait_all([viewer], timeout=30)
+    own, got = rrd_contents(tmp_path / "run" / "run.rrd"), rrd_contents(tmp_path / "got.rrd")
+    assert own.rows["/swarm/agents"] > 20
+    assert got.rows.get("/swarm/agents") == own.rows["/swarm/agents"]
+    assert got.events == own.events
+
+
 def test_watch_refuses_credentials_of_another_member(tmp_path: Path) -> None:
     env = {**os.environ, "RIGIDSWARM_USER": "agent-0", "RIGIDSWARM_PASSWORD": "x"}
     proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "watch", "--swarm",
