@@ -146,6 +146,42 @@ def test_run_streams_to_a_viewer_that_is_already_running(tmp_path: Path, procs) 
     assert got.events == own.events
 
 
+def test_watch_joins_a_guarded_swarm_as_the_recorder(tmp_path: Path, procs) -> None:
+    """A swarm started by hand behind a router with logins and access control (xiao-6 with
+    leaders): `watch` logs in as `recorder`, records it to convergence, and Ctrl-C ends it with
+    a complete recording."""
+    from conftest import start_router
+
+    from rigidswarm.wire.trust import DESIGNER, ENV_CREDENTIALS, RECORDER, agent_user, write_swarm_trust
+
+    swarm, n = "guarded", 6
+    trust = write_swarm_trust(tmp_path / "trust", swarm, n)
+    endpoint = start_router(procs, None, "--trust", str(trust.root))
+    watch = procs.spawn("rigidswarm.orchestrator.cli", "watch", "--swarm", swarm, "--connect",
+                        endpoint, "--out", str(tmp_path / "watch"), "--no-figures", name="watch",
+                        env={ENV_CREDENTIALS: str(trust.member_file(RECORDER))})
+    procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation",
+                "xiao-6", "--leaders", "0,1,2", "--connect", endpoint, name="designer",
+                env={ENV_CREDENTIALS: str(trust.member_file(DESIGNER))})
+    agents = [procs.spawn("rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect",
+                          endpoint, "--mode", "async", "--rate", "50", "--dt", "1.0", "--gain",
+                          "1.5", "--steps", "400", name=f"agent-{i}",
+                          env={ENV_CREDENTIALS: str(trust.member_file(agent_user(i)))})
+              for i in range(n)]
+    assert procs.wait_all(agents, timeout=120) == [0] * n, procs.log("agent-0")[-2000:]
+    _wait_line(tmp_path / "watch.err", r"\[exit\]|\[death\] agent 5", 30, watch)
+    watch.send_signal(signal.SIGINT)
+    assert procs.wait_all([watch], timeout=60) == [130], procs.log("watch")[-2000:]
+    seen = json.loads((tmp_path / "watch" / "summary.json").read_text())
+    assert seen["interrupted"] and seen["n_agents"] == n and seen["bad_messages"] == 0
+    assert seen["final_tracking_error"] < 1e-3  # the leaders hold still: the target is P itself
+    ok, text = verify_rrd(tmp_path / "watch" / "run.rrd")
+    assert ok, text
+    rows = rrd_contents(tmp_path / "watch" / "run.rrd").column("/swarm/agents",
+                                                               "Points2D:labels")
+    assert max(len(r) for r in rows) == n and rows[-1][:3] == ["L0", "L1", "L2"]
+
+
 def test_watch_refuses_credentials_of_another_member(tmp_path: Path) -> None:
     env = {**os.environ, "RIGIDSWARM_USER": "agent-0", "RIGIDSWARM_PASSWORD": "x"}
     proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "watch", "--swarm",
