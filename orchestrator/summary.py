@@ -191,7 +191,7 @@ def error_figure(h: RunHistory, title: str = "") -> Any:
     marked = sorted((e for e in h.events if e.kind in EVENT_COLOURS), key=lambda e: e.t)
     listed = marked[:TABLE_ROWS]
     table_h = 0.2 * (len(listed) + 1 + (len(marked) > TABLE_ROWS)) + 0.2 if marked else 0.0
-    fig = plt.figure(figsize=(8, 4 + table_h))
+    fig = plt.figure(figsize=(9.5, 4 + table_h))
     grid = fig.add_gridspec(2 if marked else 1, 1, height_ratios=[4, table_h] if marked else [1])
     ax = fig.add_subplot(grid[0])
     if h.times:
@@ -232,7 +232,7 @@ def error_figure(h: RunHistory, title: str = "") -> Any:
     ax.set_ylabel("δ")
     ax.set_title(title or "tracking error", fontsize=10)
     ax.grid(alpha=0.3, which="both")
-    ax.legend(fontsize=7, loc="lower left", framealpha=0.85)
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))  # clear of the labels
     if marked:
         tab = fig.add_subplot(grid[1])
         tab.axis("off")

@@ -89,6 +89,7 @@ def _wait_line(path: Path, pattern: str, timeout: float, proc: subprocess.Popen)
     raise AssertionError(f"no {pattern!r} in {path}: {path.read_text(errors='replace')[-2000:]}")
 
 
+@pytest.mark.slow
 def test_watch_records_a_swarm_that_another_process_runs(tmp_path: Path, procs) -> None:
     """`rigidswarm run` hosts the router and flies polygon-10 with a cut; `rigidswarm watch`
     joins it knowing only the swarm's name and endpoint, and stops at the run's `stop`."""
@@ -214,6 +215,7 @@ def _link_pixels(png: Path) -> int:
     return int((np.abs(view - np.array(POSITIVE)).sum(axis=2) < 60).sum())
 
 
+@pytest.mark.slow
 def test_served_run_shows_live_in_headless_chromium(tmp_path: Path, procs) -> None:
     """The web viewer printed by `run --serve` renders the swarm (3-D, 9 agents) while it flies;
     Ctrl-C then stops the run, and its .rrd is complete."""
