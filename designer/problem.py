@@ -26,6 +26,8 @@ POLISH_MODES = ("project", "rate", "none")
 DEFAULT_BETA = 1.0
 DEFAULT_GAMMA = 0.1
 DEFAULT_PRUNE_TOL = 1e-6
+GAMMA_AUTO = "auto"  # γ = DEFAULT_GAMMA_FRACTION · γ_max of the allowed links (designer.range)
+DEFAULT_GAMMA_FRACTION = 0.5  # measured trade-off: docs/radio-range.md
 
 
 class DesignError(ValueError):

@@ -30,15 +30,18 @@ def test_too_short_range_names_the_agent():
         design_restricted(load_formation("polygon-10"), max_range=1.3)
 
 
-def test_infeasible_sdp_on_allowed_set_is_a_clear_error():
+def test_gamma_above_gamma_max_names_gamma_max_and_auto_designs():
     """R = 2.4 keeps the cycle and the span-2 chords: a valid stress exists there (λ ratio
-    0.095, the chords structure) but not with beta/gamma = 10, so P1 is infeasible."""
+    0.095, the chords structure) but not with beta/gamma = 10; gamma auto designs at half of
+    γ_max, and the error for gamma = 0.1 gives γ_max."""
     form = load_formation("polygon-10")
-    with pytest.raises(DesignError, match=r"allowed set .*lower gamma"):
-        design_restricted(form, max_range=2.4)
-    d = design_restricted(form, max_range=2.4, gamma=0.05)
+    with pytest.raises(DesignError, match=r"gamma = 0.1 is more than .*gamma_max = 0.09549"):
+        design_restricted(form, max_range=2.4, gamma=0.1)
+    d = design_restricted(form, max_range=2.4)
     assert_valid_afc_stress(d)
     assert d.n_edges == 20
+    assert d.extra["gamma_max"] == pytest.approx(0.0954915, abs=1e-6)
+    assert d.params["gamma"] == pytest.approx(0.5 * d.extra["gamma_max"])
 
 
 def test_required_and_forbidden_links():
