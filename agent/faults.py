@@ -14,6 +14,11 @@ receiver), one uniform draw per received sample, so a fault schedule replays ide
 two links never share a random stream. ``restore`` clears the faults of the given links,
 ``clear`` (or ``restore`` without links) clears every fault. A fault without links applies to
 every link of the receiver, including neighbours gained in later epochs.
+
+Radio range (``comm_range`` R, the scenario's ``[run].comm_range``): a sample whose sender's
+position (carried in the frame) is farther than R from the receiver's own current position is
+dropped, as a real radio would not have heard it (`FaultFilter.out_of_range`). A formation that
+a maneuver stretches thus loses its long links, which the designer then sees die.
 """
 
 from __future__ import annotations
@@ -65,6 +70,16 @@ class FaultFilter:
     receiver: int
     links: dict[int, LinkFault] = field(default_factory=dict)
     everywhere: Fault | None = None  # the last fault without links (applies to every sender)
+    comm_range: float | None = None
+    out_of_range_dropped: int = 0
+
+    def out_of_range(self, own: np.ndarray | None, sender_position: tuple[float, ...]) -> bool:
+        """True (and counted) when ‖z_sender − z_own‖ > comm_range: the radio cannot hear it."""
+        if self.comm_range is None or own is None:
+            return False
+        far = float(np.linalg.norm(np.asarray(sender_position) - own)) > self.comm_range
+        self.out_of_range_dropped += far
+        return far
 
     def _fresh(self, sender: int, fault: Fault) -> LinkFault:
         a, b = min(sender, self.receiver), max(sender, self.receiver)

@@ -100,6 +100,7 @@ class AgentConfig:
     health_period: float = 1.0
     report: Path | None = None
     history: bool = False  # keep (t, step, z) of every step in the report
+    comm_range: float | None = None  # drop frames from agents farther than this (agent.faults)
 
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
@@ -118,6 +119,8 @@ class AgentConfig:
             problems.append(f"steps {self.steps}: use a non-negative number")
         if self.initial is not None and not all(math.isfinite(v) for v in self.initial):
             problems.append("initial position must be finite")
+        if self.comm_range is not None and not self.comm_range > 0:
+            problems.append(f"comm range {self.comm_range}: use a positive distance")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -150,7 +153,7 @@ class Agent:
         self.stop = stop
         self.name = f"agent {config.id}"
         self.drops: Counter[str] = Counter()
-        self.faults = FaultFilter(config.id)
+        self.faults = FaultFilter(config.id, comm_range=config.comm_range)
         self.neighbours: dict[int, Neighbour] = {}
         self.weights: Weights | None = None
         self.pending: Weights | None = None
@@ -337,6 +340,10 @@ class Agent:
                     continue
                 if self.faults.drops(m.id):
                     self.drops["fault"] += 1
+                    nb.dropped += 1
+                    continue
+                if self.faults.out_of_range(self.z, m.position):
+                    self.drops["out_of_range"] += 1
                     nb.dropped += 1
                     continue
                 self._store(nb, m, now, wall)
@@ -704,6 +711,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="publish link health every this many s")
     p.add_argument("--report", type=Path, default=None, metavar="FILE",
                    help="write a JSON report (counts, final position) here at exit")
+    p.add_argument("--comm-range", type=float, default=None, metavar="R",
+                   help="radio range: drop frames from agents farther than R from this one")
     p.add_argument("--history", action="store_true",
                    help="include (wall time, step, position) of every step in the report")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
@@ -717,5 +726,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         steps=args.steps, duration=args.duration, stale_after=args.stale_after,
         sync_timeout=args.sync_timeout, start_wait=args.start_wait, wait_router=args.wait_router,
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
-        history=args.history,
+        history=args.history, comm_range=args.comm_range,
     )

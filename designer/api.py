@@ -8,9 +8,11 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
-from rigidswarm.designer.problem import DesignError
+from rigidswarm.designer.problem import GAMMA_AUTO, DesignError
 from rigidswarm.model.formations import Formation, load_formation
 from rigidswarm.model.stress import StressDesign
+
+RESTRICTION_KEYS = ("max_range", "forbidden", "required", "gamma_fraction")
 
 
 def _formation(formation: Formation | str | Path, leaders: Sequence[int] | None) -> Formation:
@@ -36,7 +38,10 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
         Leader indices, overriding the formation's own.
     **params
         Keyword arguments of the method, e.g. ``alpha``, ``beta``, ``gamma``, ``polish``,
-        ``candidates`` for P1 (`rigidswarm.designer.p1.design_sparse_stress`).
+        ``candidates`` for P1 (`rigidswarm.designer.p1.design_sparse_stress`). Restrictions
+        ``max_range``, ``forbidden``, ``required`` (and ``candidates``), ``gamma="auto"`` or
+        ``gamma_fraction`` design on the allowed links with γ chosen from γ_max
+        (`rigidswarm.designer.candidates.design_restricted`, docs/radio-range.md).
 
     Returns
     -------
@@ -49,8 +54,16 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
     >>> d = design("polygon-10", alpha=0.5)
     >>> d.n_edges, d.metrics.rank, d.metrics.null_residual < 1e-9
     (15, 7, True)
+    >>> r = design("polygon-10", max_range=2.4)   # links of length <= 2.4 only, gamma auto
+    >>> r.n_edges, round(r.extra["gamma_max"], 4), r.params["gamma"] < r.extra["gamma_max"]
+    (20, 0.0955, True)
     """
     form = _formation(formation, leaders)
+    if method == "p1" and (params.get("gamma") == GAMMA_AUTO
+                           or any(k in params for k in RESTRICTION_KEYS)):
+        from rigidswarm.designer.candidates import design_restricted
+
+        return design_restricted(form, **params)
     if method == "p1":
         from rigidswarm.designer.p1 import design_sparse_stress
 

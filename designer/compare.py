@@ -29,7 +29,12 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.designer.problem import DesignError
+from rigidswarm.designer.problem import (
+    DEFAULT_GAMMA,
+    DEFAULT_GAMMA_FRACTION,
+    GAMMA_AUTO,
+    DesignError,
+)
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.stress import StressDesign
 
@@ -102,20 +107,28 @@ def default_methods(formation: Formation, alphas: Sequence[float] = (),
 
 @dataclass(frozen=True)
 class Restrictions:
+    """The allowed links of the restricted row (`designer.candidates.candidate_set`) and its γ:
+    a number, or ``"auto"`` (default) for ``gamma_fraction`` · γ_max."""
+
     max_range: float | None = None
     forbidden: tuple = ()
     required: tuple = ()
+    candidates: tuple | None = None
+    gamma: float | str = GAMMA_AUTO
+    gamma_fraction: float = DEFAULT_GAMMA_FRACTION
 
     def __bool__(self) -> bool:
-        return self.max_range is not None or bool(self.forbidden) or bool(self.required)
+        return (self.max_range is not None or bool(self.forbidden) or bool(self.required)
+                or self.candidates is not None)
 
 
 def run_method(formation: Formation, spec: MethodSpec, restrictions: Restrictions = Restrictions(),
                xiao_time_limit_s: float = DEFAULT_XIAO_TIME_LIMIT_S,
-               graph: tuple[tuple[int, int], ...] | None = None) -> StressDesign:
+               graph: tuple[tuple[int, int], ...] | None = None,
+               gamma: float = DEFAULT_GAMMA) -> StressDesign:
     """One method on ``formation``; raises DesignError when it cannot produce a design.
     ``graph``: the user's graph for the given-graph methods (lin, zhao) unless they name a
-    structure."""
+    structure; ``gamma``: γ of the P1 rows (the restricted row takes ``restrictions.gamma``)."""
     edges = graph if spec.arg is None else None
     from rigidswarm.designer.baselines.lin import lin_design
     from rigidswarm.designer.baselines.xiao import published_xiao6_design, xiao_design
@@ -127,10 +140,12 @@ def run_method(formation: Formation, spec: MethodSpec, restrictions: Restriction
 
     runners: dict[str, Callable[[], StressDesign]] = {
         "p1": lambda: design_sparse_stress(
-            formation, alpha=None if spec.arg is None else float(spec.arg)),
+            formation, alpha=None if spec.arg is None else float(spec.arg), gamma=gamma),
         "reweighted": lambda: reweighted_l1(formation),
         "restricted": lambda: design_restricted(
-            formation, restrictions.max_range, restrictions.forbidden, restrictions.required),
+            formation, restrictions.max_range, restrictions.forbidden, restrictions.required,
+            restrictions.candidates, gamma=restrictions.gamma,
+            gamma_fraction=restrictions.gamma_fraction),
         "lin": lambda: lin_design(formation, edges=edges, structure=spec.arg),
         "zhao": lambda: zhao_design(formation, edges=edges, structure=spec.arg),
         "yang": lambda: yang_design(formation),
@@ -138,7 +153,8 @@ def run_method(formation: Formation, spec: MethodSpec, restrictions: Restriction
         "xiao-published": lambda: published_xiao6_design(formation),
     }
     if spec.name == "restricted" and not restrictions:
-        raise DesignError("the restricted method needs --max-range, --forbid or --require")
+        raise DesignError("the restricted method needs --max-range, --forbid, --require or "
+                          "--candidates")
     return runners[spec.name]()
 
 
@@ -238,6 +254,7 @@ def compare(
     simulation: SimulationSettings | None = DEFAULT_SIMULATION,
     progress: Callable[[str], None] | None = None,
     graph: tuple[tuple[int, int], ...] | None = None,
+    gamma: float = DEFAULT_GAMMA,
 ) -> Comparison:
     """Design ``formation`` with several methods and compare them side by side.
 
@@ -250,13 +267,16 @@ def compare(
     alphas : sequence of float
         Extra P1 rows, one per α.
     restrictions : Restrictions
-        Range limit, forbidden and required links for the restricted-P1 row.
+        Range limit, forbidden, required and candidate links, and γ (default auto) for the
+        restricted-P1 row.
     xiao_time_limit_s : float
         Budget of the exact Xiao branch and bound.
     simulation : SimulationSettings or None
         Simulate δ(t) of every design (None: no simulation).
     graph : tuple of (i, j), optional
         The user's graph for ``lin`` and ``zhao``.
+    gamma : float
+        γ of the P1 rows (eq. 10b).
 
     Returns
     -------
@@ -278,7 +298,7 @@ def compare(
     rows = []
     for spec in specs:
         row = evaluate(formation, spec, restrictions=restrictions,
-                       xiao_time_limit_s=xiao_time_limit_s, graph=graph)
+                       xiao_time_limit_s=xiao_time_limit_s, graph=graph, gamma=gamma)
         if progress:
             progress(f"{row.label}: " + (row.error or f"{row.design.n_edges} edges, "
                                          f"{'valid' if row.valid else 'INVALID'}"))

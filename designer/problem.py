@@ -154,12 +154,14 @@ def l1_costs(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
 @dataclass(frozen=True)
 class DesignParams:
     """The hyper-parameters of a P1 design as a scenario or the designer service holds them
-    (see `designer.p1.design_sparse_stress`); α = None means 1/‖ψ‖∞ (eq. 11)."""
+    (see `designer.p1.design_sparse_stress`); α = None means 1/‖ψ‖∞ (eq. 11). ``kwargs`` are
+    those of a numeric γ; the service designs γ = "auto" through `designer.candidates`."""
 
     method: str = "p1"
     alpha: float | None = None
     beta: float = DEFAULT_BETA
-    gamma: float = DEFAULT_GAMMA
+    gamma: float | str = DEFAULT_GAMMA  # or GAMMA_AUTO: gamma_fraction · γ_max (designer.range)
+    gamma_fraction: float = DEFAULT_GAMMA_FRACTION
 
     def kwargs(self) -> dict[str, Any]:
         return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}

@@ -37,7 +37,7 @@ from typing import Any
 import numpy as np
 
 from rigidswarm.designer.p1 import design_sparse_stress
-from rigidswarm.designer.problem import DesignError, DesignParams
+from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
 from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import StressDesign, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
@@ -82,13 +82,30 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
     return _method(method)(formation, candidates=cand if restricted else None, **params)
 
 
+def current_configuration(target: np.ndarray, reported: dict[int, Any]) -> np.ndarray | None:
+    """The affine image A P + b of the target P that best fits the reported positions z_i
+    (least squares of [p_i 1] X ≈ z_i over the reporters): where the formation is now, for every
+    agent. None unless the reporters affinely span ℝ^D. A stress of P is one of A P + b, so
+    this frame only decides which links are within radio range."""
+    ids = sorted(reported)
+    pbar = np.c_[target[ids], np.ones(len(ids))] if ids else np.zeros((0, target.shape[1] + 1))
+    if np.linalg.matrix_rank(pbar) < target.shape[1] + 1:
+        return None
+    x, *_ = np.linalg.lstsq(pbar, np.array([reported[i] for i in ids], dtype=float), rcond=None)
+    return np.c_[target, np.ones(len(target))] @ x
+
+
 def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edge],
-                params: DesignParams) -> StressDesign:
+                params: DesignParams, max_range: float | None = None,
+                current: np.ndarray | None = None) -> StressDesign:
     """P1 on the sub-formation of ``agents`` (global ids kept) without ``dead_links``.
 
     The sub-configuration P_S (rows ``agents``) with the leaders that remain is designed on
-    K_S minus the dead links; its edges are mapped back to global ids, so the result is an N×N
-    stress with zero rows for absent agents. Raises DesignError/FormationError saying why not.
+    K_S minus the dead links (and, with ``max_range``, minus the links longer than it in the
+    ``current`` configuration, default P); its edges are mapped back to global ids, so the
+    result is an N×N stress with zero rows for absent agents. γ = "auto" (or a range) designs
+    at a fraction of γ_max (`designer.candidates.design_restricted`). Raises
+    DesignError/FormationError saying why not.
     """
     agents = sorted(int(i) for i in agents)
     index = {g: k for k, g in enumerate(agents)}
@@ -105,9 +122,15 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
             f"the remaining leaders {[agents[k] for k in leaders]} no longer affinely span "
             f"R^{sub.dim}, so the followers' target is not unique (needs {sub.dim + 1} leaders "
             "in general position)")
-    cand = [(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
-            if (agents[a], agents[b]) not in dead_links]
-    design = _method(params.method)(sub, candidates=cand, **params.kwargs())
+    if max_range is None and params.gamma != GAMMA_AUTO:
+        cand = [(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
+                if (agents[a], agents[b]) not in dead_links]
+        design = _method(params.method)(sub, candidates=cand, **params.kwargs())
+    else:
+        frame = formation.positions if current is None else np.asarray(current, dtype=float)
+        dead = {(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
+                if (agents[a], agents[b]) in dead_links}
+        design = design_in_range(sub, frame[agents], dead, max_range, params)
     edges = [(agents[a], agents[b]) for a, b in design.edges]
     return design_from_weights(
         formation, edges, design.weights, method=design.method, params=design.params,
@@ -115,6 +138,29 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
         extra={**design.extra, "agents": agents, "excluded": sorted(dead_links),
                "sub_metrics": design.metrics.to_dict()},
     )
+
+
+def design_in_range(sub: Formation, frame: np.ndarray, dead: set[Edge], max_range: float | None,
+                    params: DesignParams) -> StressDesign:
+    """`design_restricted` on the links of ``sub`` not ``dead`` and, with ``max_range``, no
+    longer than it in the configuration ``frame`` (rows as ``sub``); when no valid stress
+    exists there, the error gives the smallest range that would admit one in ``frame``."""
+    from rigidswarm.designer.candidates import design_restricted
+    from rigidswarm.designer.range import smallest_range
+
+    cand = [(a, b) for a, b in itertools.combinations(range(sub.n), 2) if (a, b) not in dead
+            and (max_range is None or np.linalg.norm(frame[a] - frame[b]) <= max_range)]
+    try:
+        return design_restricted(sub, candidates=cand, alpha=params.alpha, beta=params.beta,
+                                 gamma=params.gamma, gamma_fraction=params.gamma_fraction)
+    except DesignError as exc:
+        if max_range is None or "no valid stress" not in str(exc):
+            raise
+        v = smallest_range(frame, sorted(dead), beta=params.beta)
+        hint = ("no range admits one without the dead links" if v.smallest_range is None else
+                f"the smallest range that admits one now is {v.smallest_range:.4g}")
+        raise DesignError(f"no valid stress within R = {max_range:g} in the current "
+                          f"configuration ({exc}); {hint}") from None
 
 
 @dataclass
@@ -163,10 +209,13 @@ class SwarmDesigner:
     for what is left) keeps the current epoch and returns the reason in ``self.refusal``.
     """
 
-    def __init__(self, formation: Formation, params: DesignParams, redesign: bool = True) -> None:
+    def __init__(self, formation: Formation, params: DesignParams, redesign: bool = True,
+                 max_range: float | None = None) -> None:
         self.formation = formation
         self.params = params
         self.redesign = redesign
+        self.max_range = max_range  # radio range: re-designs use no link longer, where it is now
+        self.reported: dict[int, Any] = {}  # latest position each agent reported in health
         self.agents: set[int] = set(range(formation.n))
         self.dead_links: set[Edge] = set()
         self.epoch: Epoch | None = None
@@ -176,7 +225,8 @@ class SwarmDesigner:
     def start(self, design: StressDesign | None = None, number: int = 0) -> Epoch:
         """The first epoch (0 unless continuing a count): the given design, or P1 on the full
         formation."""
-        design = design or design_over(self.formation, sorted(self.agents), set(), self.params)
+        design = design or design_over(self.formation, sorted(self.agents), set(), self.params,
+                                       self.max_range)
         self.epoch = Epoch(number, design, tuple(sorted(self.agents)), (), "initial design")
         return self.epoch
 
@@ -217,7 +267,12 @@ class SwarmDesigner:
             self.refusal = f"{reason}: re-design disabled, keeping epoch {self.epoch.number}"
             return None
         try:
-            design = design_over(self.formation, sorted(self.agents), self.dead_links, self.params)
+            current = None
+            if self.max_range is not None:
+                current = current_configuration(self.formation.positions, {
+                    i: z for i, z in self.reported.items() if i in self.agents})
+            design = design_over(self.formation, sorted(self.agents), self.dead_links,
+                                 self.params, self.max_range, current)
         except (DesignError, FormationError) as exc:
             self.refusal = f"{reason}: cannot re-design ({exc}); keeping epoch {self.epoch.number}"
             return None
@@ -237,6 +292,7 @@ class ServiceConfig:
     params: DesignParams = field(default_factory=DesignParams)
     redesign: bool = True
     stale_after: float = 0.5
+    max_range: float | None = None  # every design uses links no longer (where the swarm is)
     maneuver: dict[str, Any] | None = None
     gain: float | None = None
     dt: float | None = None
@@ -300,7 +356,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     from rigidswarm.wire.messages import Fault, Health
     from rigidswarm.wire.session import open_session
 
-    state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign)
+    state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign, cfg.max_range)
     epoch = state.start(cfg.initial, cfg.first_epoch)
     m = epoch.design.metrics
     _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design):.4f} "
@@ -370,6 +426,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     bad += 1
                     continue
                 latest_step = max(latest_step, h.step)
+                state.reported[h.id] = h.position
                 watch.report(h.id, {lk.neighbour: lk.stale for lk in h.links}, now)
             while (s := faults.try_recv()) is not None:
                 busy = True

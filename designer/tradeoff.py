@@ -18,11 +18,27 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidswarm.designer.candidates import (
+    candidate_set,
+    design_restricted,
+    no_stress_message,
+    resolve_gamma,
+)
 from rigidswarm.designer.p1 import design_sparse_stress
-from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError, p1_data, recommended_alpha
+from rigidswarm.designer.problem import (
+    DEFAULT_BETA,
+    DEFAULT_GAMMA,
+    DEFAULT_GAMMA_FRACTION,
+    GAMMA_AUTO,
+    DesignError,
+    p1_data,
+    recommended_alpha,
+)
+from rigidswarm.designer.range import gamma_max
 from rigidswarm.model.formations import Formation
 
 DEFAULT_GAMMAS = (0.02, 0.05, 0.1, 0.2, 0.4)
+DEFAULT_GAMMA_FRACTIONS = (0.1, 0.25, 0.5, 0.75, 0.9)  # of γ_max, the γ sweep on restricted links
 
 
 @dataclass(frozen=True)
@@ -45,11 +61,14 @@ class Tradeoff:
     points: tuple[TradeoffPoint, ...]
     pareto: tuple[int, ...]  # indices into points, by increasing edge count
     recommended: int  # index of the α = 1/‖ψ‖∞, γ = default point
+    gamma_max: float | None = None  # of the allowed links, when restricted (designer.range)
+    restriction: dict | None = None
 
     def to_dict(self) -> dict:
         return {"formation": self.formation, "alpha_recommended": self.alpha_recommended,
                 "points": [asdict(p) for p in self.points], "pareto": list(self.pareto),
-                "recommended": self.recommended}
+                "recommended": self.recommended, "gamma_max": self.gamma_max,
+                "restriction": self.restriction}
 
 
 def default_alphas(alpha_rec: float, count: int = 13) -> list[float]:
@@ -76,10 +95,13 @@ def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
     return out
 
 
-def _point(formation: Formation, sweep: str, alpha: float, beta: float, gamma: float
-           ) -> TradeoffPoint:
+def _point(formation: Formation, sweep: str, alpha: float, beta: float, gamma: float,
+           allowed: dict) -> TradeoffPoint:
     try:
-        d = design_sparse_stress(formation, alpha=alpha, beta=beta, gamma=gamma)
+        if allowed:
+            d = design_restricted(formation, alpha=alpha, beta=beta, gamma=gamma, **allowed)
+        else:
+            d = design_sparse_stress(formation, alpha=alpha, beta=beta, gamma=gamma)
     except DesignError as exc:
         return TradeoffPoint(sweep, alpha, beta, gamma, None, None, None, False, str(exc))
     m = d.metrics
@@ -92,18 +114,38 @@ def sweep(
     alphas: Sequence[float] | None = None,
     gammas: Sequence[float] | None = DEFAULT_GAMMAS,
     beta: float = DEFAULT_BETA,
-    gamma: float = DEFAULT_GAMMA,
+    gamma: float | str = DEFAULT_GAMMA,
+    restrictions: dict | None = None,
+    gamma_fraction: float = DEFAULT_GAMMA_FRACTION,
 ) -> Tradeoff:
-    """P1 over ``alphas`` at (β, γ), and over ``gammas`` at α = 1/‖ψ‖∞ and β."""
-    a_rec = recommended_alpha(p1_data(formation.positions))
+    """P1 over ``alphas`` at (β, γ), and over ``gammas`` at α = 1/‖ψ‖∞ and β.
+
+    With ``restrictions`` (keywords of `designer.candidates.candidate_set`: ``max_range``,
+    ``forbidden``, ``required``, ``candidates``) every design runs on the allowed links, γ_max
+    of them is solved once, ``gamma = "auto"`` is ``gamma_fraction`` · γ_max and ``gammas =
+    None`` sweeps the fractions DEFAULT_GAMMA_FRACTIONS of γ_max."""
+    allowed = dict(restrictions or {})
+    cs = candidate_set(formation, **allowed)
+    gm = None
+    if allowed or gamma == GAMMA_AUTO:
+        gm = gamma_max(formation.positions, cs.edges, beta)
+        if not gm.admits_stress:
+            raise DesignError(no_stress_message(formation, cs, gm))
+        gamma = resolve_gamma(gamma, gamma_fraction, gm)
+        if gammas is None:
+            gammas = [f * gm.gamma_max for f in DEFAULT_GAMMA_FRACTIONS]
+    a_rec = recommended_alpha(p1_data(formation.positions, cs.edges))
     alist = default_alphas(a_rec) if alphas is None else sorted({float(a) for a in alphas})
-    points = [_point(formation, "alpha", a, beta, gamma) for a in alist]
+    points = [_point(formation, "alpha", a, beta, gamma, allowed) for a in alist]
     rec = next((k for k, a in enumerate(alist) if abs(a - a_rec) <= 1e-12 * a_rec), None)
     if rec is None:
-        points.append(_point(formation, "alpha", a_rec, beta, gamma))
+        points.append(_point(formation, "alpha", a_rec, beta, gamma, allowed))
         rec = len(points) - 1
-    points += [_point(formation, "gamma", a_rec, beta, g) for g in (gammas or ()) if g != gamma]
-    return Tradeoff(formation.name, a_rec, tuple(points), tuple(pareto_front(points)), rec)
+    points += [_point(formation, "gamma", a_rec, beta, g, allowed) for g in (gammas or ())
+               if g != gamma]
+    return Tradeoff(formation.name, a_rec, tuple(points), tuple(pareto_front(points)), rec,
+                    None if gm is None else gm.gamma_max,
+                    cs.to_dict() if allowed else None)
 
 
 def plot_tradeoff(t: Tradeoff, path: str | Path) -> Path:
@@ -157,8 +199,13 @@ def write_tradeoff(t: Tradeoff, out_dir: str | Path) -> list[Path]:
 
 
 def format_tradeoff(t: Tradeoff) -> str:
+    """One line a design; with restricted links also γ/γ_max."""
     lines = [f"{'sweep':6} {'alpha':>9} {'gamma':>6} {'links':>5} {'ratio':>7} {'maxdeg':>6}  "
              "note"]
+    if t.gamma_max is not None:
+        r = t.restriction or {}
+        lines.insert(0, f"gamma_max {t.gamma_max:.4g} on {r.get('n_allowed', '?')} allowed of "
+                     f"{r.get('n_complete', '?')} links; gamma notes give gamma/gamma_max")
     front = set(t.pareto)
     for k, p in enumerate(t.points):
         if p.error:
@@ -167,6 +214,8 @@ def format_tradeoff(t: Tradeoff) -> str:
             continue
         note = ", ".join(n for n, on in (("Pareto", k in front), ("recommended α*",
                                           k == t.recommended), ("INVALID", not p.valid)) if on)
+        if t.gamma_max:
+            note = f"γ = {p.gamma / t.gamma_max:.2f} γ_max" + (f", {note}" if note else "")
         lines.append(f"{p.sweep:6} {p.alpha:9.4g} {p.gamma:6.3g} {p.n_edges:5d} "
                      f"{p.convergence_ratio:7.4f} {p.max_degree:6d}  {note}")
     return "\n".join(lines)

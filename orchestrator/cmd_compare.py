@@ -5,6 +5,14 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
+from rigidswarm.designer.problem import DEFAULT_GAMMA, GAMMA_AUTO
+from rigidswarm.orchestrator.restrictions import (
+    add_restriction_arguments,
+    gamma_from_args,
+    parse_links,
+    restrictions_from_args,
+)
+
 NAME = "compare"
 HELP = "compare P1 with the baselines (Lin, Zhao, Yang, Xiao) on a formation"
 DESCRIPTION = """\
@@ -19,24 +27,11 @@ Methods: p1 | p1:ALPHA | reweighted | restricted | lin[:STRUCTURE] | zhao[:STRUC
          xiao | xiao-published     (STRUCTURE: wheel chords connelly-xiao6 zhao-7 henneberg;
          without one, lin and zhao use --graph, else the paper's structure for the formation)
 Default: yang lin zhao [xiao if N <= 7] [xiao-published on xiao-6] p1 (each --alpha) reweighted
-         [restricted if --max-range/--forbid/--require].
+         [restricted if --max-range/--forbid/--require/--candidates].
+--gamma applies to the P1 rows and the restricted row; the restricted row defaults to auto
+(--gamma-fraction of gamma_max of its allowed links).
 Exit status 0 if every row is valid, 1 otherwise.
 """
-
-
-def parse_links(text: str | None, flag: str) -> tuple[tuple[int, int], ...]:
-    from rigidswarm.orchestrator.errors import UserError
-
-    if not text:
-        return ()
-    out = []
-    for part in text.split(","):
-        try:
-            i, j = (int(v) for v in part.strip().split("-"))
-        except ValueError:
-            raise UserError(f"{flag} {text!r}: give links as I-J pairs, e.g. 0-5,2-7") from None
-        out.append((i, j))
-    return tuple(out)
 
 
 def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
@@ -60,11 +55,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--graph", default=None,
                    help="your graph for lin and zhao (unless they name a STRUCTURE), e.g. "
                    "0-1,1-2,2-0,...")
-    p.add_argument("--max-range", type=float, default=None,
-                   help="restricted design: longest allowed link")
-    p.add_argument("--forbid", default=None,
-                   help="restricted design: forbidden links, e.g. 0-1,4-5")
-    p.add_argument("--require", default=None, help="restricted design: required links, e.g. 0-5")
     p.add_argument("--xiao-time-limit", type=float, default=30.0,
                    help="seconds for the exact Xiao branch and bound (default 30)")
     p.add_argument("--steps", type=int, default=4000, help="simulation steps (default 4000)")
@@ -73,6 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, default=0, help="seed of the initial positions")
     p.add_argument("--out", type=Path, default=Path("runs/compare"),
                    help="output directory (default runs/compare/FORMATION)")
+    add_restriction_arguments(p)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -93,14 +84,17 @@ def run(args: argparse.Namespace) -> int:
     unstable = euler_stability_problem(args.gain, args.dt)
     if unstable:
         raise UserError(f"{unstable}; lower --dt or --gain")
-    restrictions = Restrictions(args.max_range, parse_links(args.forbid, "--forbid"),
-                                parse_links(args.require, "--require"))
+    restrictions = Restrictions(**restrictions_from_args(args), gamma=args.gamma or GAMMA_AUTO,
+                                gamma_fraction=args.gamma_fraction)
+    # the P1 rows run on the complete graph: a given number, else P1's default
+    p1_gamma = gamma_from_args(args, restricted=False)
+    p1_gamma = DEFAULT_GAMMA if p1_gamma == GAMMA_AUTO else p1_gamma
     methods = [m for m in args.methods.split(",") if m.strip()] if args.methods else None
     sim = SimulationSettings(steps=args.steps, dt=args.dt, gain=args.gain, seed=args.seed,
                              record_every=max(1, args.steps // 1000))
     comp = compare(formation, methods, parse_floats(args.alpha, "--alpha"), restrictions,
                    args.xiao_time_limit, sim if args.steps > 0 else None,
-                   graph=parse_links(args.graph, "--graph") or None)
+                   graph=parse_links(args.graph, "--graph") or None, gamma=p1_gamma)
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}"
           + (f", leaders {list(formation.leaders)}" if formation.leaders else ", leaderless"))
     print(format_table(comp))

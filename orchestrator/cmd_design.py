@@ -8,7 +8,12 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA
+from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO
+from rigidswarm.orchestrator.restrictions import (
+    add_restriction_arguments,
+    gamma_from_args,
+    restrictions_from_args,
+)
 
 NAME = "design"
 HELP = "design a sparse stress matrix for a formation (problem P1)"
@@ -21,6 +26,11 @@ Omega [P' 1] = 0) and normalised to lambda_max = 1.
 FORMATION is a JSON file or a built-in:
   polygon:N[:RADIUS]  random:N:D[:seed=S]  grid:RxC  cube  prism[:K]  octahedron
   polygon-10  xiao-6  zhao-7   (the paper's reference configurations)
+
+With --max-range/--forbid/--require/--candidates only the allowed links are candidates, and gamma
+defaults to auto: gamma_max, the largest gamma any valid stress on them reaches, is solved first
+(printed), and P1 runs at --gamma-fraction of it. When gamma_max is 0 no valid stress exists
+there; the error gives the smallest range that admits one.
 """
 
 
@@ -34,12 +44,6 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--beta", type=float, default=DEFAULT_BETA,
                    help="bound on ||Omega||_2 (default %(default)g)")
-    p.add_argument(
-        "--gamma",
-        type=float,
-        default=DEFAULT_GAMMA,
-        help="lower bound on the nonzero eigenvalues (default %(default)g)",
-    )
     p.add_argument(
         "--leaders",
         default=None,
@@ -67,6 +71,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     )
     p.add_argument("--out", type=Path, default=None, help="write the design as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of graph and eigenvalues")
+    add_restriction_arguments(p)
 
 
 def summary(design) -> str:
@@ -83,6 +88,16 @@ def summary(design) -> str:
             else f" (recommended 1/||psi||_inf = {p['alpha_recommended']:.4g})"
         ),
         f"beta/gamma  {p['beta']:g} / {p['gamma']:g}",
+    ]
+    if "gamma_max" in design.extra:
+        frac = design.extra.get("gamma_fraction")
+        r = design.extra["restriction"]
+        lines.append(
+            f"gamma_max   {design.extra['gamma_max']:.4g} on {r['n_allowed']} of "
+            f"{r['n_complete']} allowed links"
+            + (f" (range R = {r['max_range']:g})" if r["max_range"] is not None else "")
+            + (f"; gamma = {frac:g} gamma_max" if frac is not None else ""))
+    lines += [
         f"edges       {m.n_edges} of {n_candidates} candidates ({m.n_positive} positive, "
         f"{m.n_negative} negative), max degree {m.max_degree}",
         f"lambda      lambda_{m.dimension + 2}/lambda_max = {m.convergence_ratio:.4f}, "
@@ -122,19 +137,24 @@ def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.designer.api import design as design_p1
     from rigidswarm.model.formations import load_formation, parse_leaders
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
-    design = design_sparse_stress(
+    restrictions = restrictions_from_args(args)
+    gamma = gamma_from_args(args, bool(restrictions))
+    if gamma == GAMMA_AUTO:
+        restrictions["gamma_fraction"] = args.gamma_fraction
+    design = design_p1(
         formation,
         alpha=args.alpha,
         beta=args.beta,
-        gamma=args.gamma,
+        gamma=gamma,
         polish=args.polish,
         prune_tol=args.prune_tol,
         solver_path=args.solver_path,
         progress=progress_printer(),
+        **restrictions,
     )
     print(summary(design))
     if args.out:

@@ -22,6 +22,7 @@ Stops cleanly on SIGINT/SIGTERM.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
+    from rigidswarm.orchestrator.restrictions import gamma_value
     from rigidswarm.wire.session import add_arguments as zenoh_arguments
 
     p.add_argument("--swarm", default=None, help="swarm name (default: the scenario's)")
@@ -30,7 +31,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--leaders", default=None, help="comma-separated leader ids (override)")
     p.add_argument("--alpha", type=float, default=None)
     p.add_argument("--beta", type=float, default=None)
-    p.add_argument("--gamma", type=float, default=None)
+    p.add_argument("--gamma", type=gamma_value, default=None, help="a number or auto")
+    p.add_argument("--max-range", type=float, default=None, metavar="R",
+                   help="no designed link longer than R where the swarm is (default: the "
+                   "scenario's [design].max_range, else its [run].comm_range)")
     p.add_argument("--stale-after", type=float, default=None,
                    help="seconds both ends must report a link stale before it counts as dead "
                    "(default 0.5)")
@@ -73,12 +77,14 @@ def run(args: argparse.Namespace) -> int:
     # Command-line values override the scenario's.
     params = replace(spec.params, **{k: v for k, v in (
         ("alpha", args.alpha), ("beta", args.beta), ("gamma", args.gamma)) if v is not None})
+    max_range = args.max_range if args.max_range is not None else spec.max_range
     initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
     run_spec = scenario.run if scenario else None
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
         redesign=not args.no_redesign and spec.redesign,
         stale_after=float(args.stale_after if args.stale_after is not None else spec.stale_after),
+        max_range=max_range,
         maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
         sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,

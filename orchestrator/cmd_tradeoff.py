@@ -5,7 +5,12 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA
+from rigidswarm.designer.problem import DEFAULT_BETA
+from rigidswarm.orchestrator.restrictions import (
+    add_restriction_arguments,
+    gamma_from_args,
+    restrictions_from_args,
+)
 
 NAME = "tradeoff"
 HELP = "sweep alpha and gamma of P1: Pareto front of links vs lambda_{D+2}/lambda_max"
@@ -17,30 +22,39 @@ design, marks the Pareto front (no other design has fewer links and a higher
 lambda_{D+2}/lambda_max) and the recommended alpha*, and writes DIR/tradeoff.json and
 DIR/tradeoff.png. The edge count is not monotone in alpha: the sweep is what tells you which
 alpha to use.
+
+With --max-range/--forbid/--require/--candidates every design runs on the allowed links: gamma_max
+of them is solved first, gamma defaults to auto (--gamma-fraction of gamma_max) and the gamma
+sweep defaults to 0.1, 0.25, 0.5, 0.75 and 0.9 of gamma_max: the trade-off behind the default
+fraction (docs/radio-range.md).
 """
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name")
     p.add_argument("--alphas", default=None, help="comma-separated alpha values")
-    p.add_argument("--gammas", default="0.02,0.05,0.1,0.2,0.4",
-                   help="comma-separated gamma values swept at alpha* ('' for none)")
+    p.add_argument("--gammas", default=None,
+                   help="comma-separated gamma values swept at alpha* ('' for none; default "
+                   "0.02,0.05,0.1,0.2,0.4, or fractions of gamma_max with restrictions)")
     p.add_argument("--beta", type=float, default=DEFAULT_BETA,
                    help="bound on ||Omega||_2 (default %(default)g)")
-    p.add_argument("--gamma", type=float, default=DEFAULT_GAMMA,
-                   help="gamma of the alpha sweep (default %(default)g)")
+    add_restriction_arguments(p)
     p.add_argument("--out", type=Path, default=Path("runs/tradeoff"),
                    help="output directory (default runs/tradeoff/FORMATION)")
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigidswarm.designer.tradeoff import format_tradeoff, sweep, write_tradeoff
+    from rigidswarm.designer.tradeoff import DEFAULT_GAMMAS, format_tradeoff, sweep, write_tradeoff
     from rigidswarm.model.formations import load_formation
     from rigidswarm.orchestrator.cmd_compare import parse_floats
 
     formation = load_formation(args.formation)
     alphas = parse_floats(args.alphas, "--alphas") or None
-    t = sweep(formation, alphas, parse_floats(args.gammas, "--gammas"), args.beta, args.gamma)
+    restrictions = restrictions_from_args(args)
+    gammas = (parse_floats(args.gammas, "--gammas") if args.gammas is not None
+              else None if restrictions else DEFAULT_GAMMAS)
+    t = sweep(formation, alphas, gammas, args.beta, gamma_from_args(args, bool(restrictions)),
+              restrictions, args.gamma_fraction)
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}, "
           f"recommended alpha* = 1/||psi||_inf = {t.alpha_recommended:.4g}")
     print(format_tradeoff(t))

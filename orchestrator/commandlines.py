@@ -35,4 +35,6 @@ def agent_argv(scenario: Any, i: int, *, launcher: Sequence[str] = ("rigidswarm"
         argv += ["--report", str(report)]
     if run.timeout is not None:
         argv += ["--sync-timeout", _fmt(run.timeout)]
+    if run.comm_range is not None:
+        argv += ["--comm-range", _fmt(run.comm_range)]
     return argv + list(extra)

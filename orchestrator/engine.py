@@ -228,6 +228,15 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             group.close()
             raise UserError("the designer published no weights within "
                                f"{cfg.start_timeout:g} s; see {out / 'logs' / 'designer.log'}")
+        if r.comm_range is not None and sc.maneuver_points and monitor.weights is not None:
+            from rigidswarm.orchestrator.radio import range_warning
+
+            warning = range_warning(sc.formation.positions,
+                                    [(i, j) for i, j, _ in monitor.weights.edges],
+                                    sc.maneuver(), r.comm_range)
+            if warning:
+                monitor.event("range", warning, "WARN", t=0.0)
+                print(f"warning: {warning}", file=sys.stderr, flush=True)
 
         def restart(name: str) -> bool:
             if not hosted:

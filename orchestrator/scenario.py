@@ -14,6 +14,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     gamma = 0.1               # alpha (default 1/||psi||_inf), beta = 1, gamma = 0.1
     redesign = true           # re-design around dead links and dead agents
     stale_after = 0.5         # s of wall time both ends must report a link stale
+    max_range = 1.2           # optional: no designed link longer, where the swarm is now
+                              # (gamma then defaults to "auto" = gamma_fraction * gamma_max)
 
     [run]
     mode = "async"            # "sync" (lockstep) or "async" (free-running)
@@ -24,6 +26,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     seed = 1
     initial = "random"        # target + spread * N(0, I), or a list of N positions
     spread = 1.0
+    comm_range = 1.2          # optional radio range: messages between agents farther apart
+                              # are dropped on receipt ([design].max_range defaults to it)
 
     [[maneuver.via]]          # leader via-points (t, A, b): z*_l(t) = A(t) p_l + b(t)
     t = 0
@@ -57,7 +61,13 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignParams
+from rigidswarm.designer.problem import (
+    DEFAULT_BETA,
+    DEFAULT_GAMMA,
+    DEFAULT_GAMMA_FRACTION,
+    GAMMA_AUTO,
+    DesignParams,
+)
 from rigidswarm.model.control import euler_stability_problem
 from rigidswarm.model.formations import Formation, FormationError, load_formation
 from rigidswarm.orchestrator.errors import UserError
@@ -70,8 +80,10 @@ DESIGNER = "designer"
 
 TOP_KEYS = ("name", "swarm", "formation", "design", "run", "maneuver", "faults", "record")
 FORMATION_KEYS = ("shape", "leaders")
-DESIGN_KEYS = ("method", "alpha", "beta", "gamma", "redesign", "stale_after")
-RUN_KEYS = ("mode", "rate", "dt", "gain", "duration", "seed", "initial", "spread", "timeout")
+DESIGN_KEYS = ("method", "alpha", "beta", "gamma", "redesign", "stale_after", "max_range",
+               "gamma_fraction")
+RUN_KEYS = ("mode", "rate", "dt", "gain", "duration", "seed", "initial", "spread", "timeout",
+            "comm_range")
 MANEUVER_KEYS = ("via",)
 VIA_KEYS = ("t", "A", "b")
 FAULT_KEYS = ("t", *FAULT_KINDS)
@@ -94,6 +106,7 @@ class DesignSpec:
     params: DesignParams = field(default_factory=DesignParams)
     redesign: bool = True
     stale_after: float = 0.5
+    max_range: float | None = None  # radio range of every design (docs/radio-range.md)
 
 
 @dataclass(frozen=True)
@@ -109,6 +122,7 @@ class RunSpec:
     initial: str | tuple[tuple[float, ...], ...] = "random"
     spread: float = 1.0
     timeout: float | None = None  # sync mode: wall seconds to wait for a neighbour's step
+    comm_range: float | None = None  # messages between agents farther apart are dropped
 
     @property
     def steps(self) -> int:
@@ -301,21 +315,32 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
     return formation, spec
 
 
-def _parse_design(table: Any) -> DesignSpec:
+def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
+    """[design]; ``max_range`` defaults to [run].comm_range, and with a range γ to "auto"."""
     table = _check_keys(table, DESIGN_KEYS, "[design]")
     w = "[design]."
     alpha = table.get("alpha")
+    max_range = table.get("max_range", comm_range)
+    if max_range is not None:
+        max_range = _number(max_range, w + "max_range", "max_range = 1.2", positive=True)
+    gamma = table.get("gamma", DEFAULT_GAMMA if max_range is None else GAMMA_AUTO)
+    if gamma != GAMMA_AUTO:
+        gamma = _number(gamma, w + "gamma", 'gamma = 0.1 or gamma = "auto"', positive=True)
     params = DesignParams(
         method=_choice(table.get("method", "p1"), METHODS, w + "method"),
         alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", minimum=0),
         beta=_number(table.get("beta", DEFAULT_BETA), w + "beta", "beta = 1", positive=True),
-        gamma=_number(table.get("gamma", DEFAULT_GAMMA), w + "gamma", "gamma = 0.1", positive=True),
+        gamma=gamma,
+        gamma_fraction=_number(table.get("gamma_fraction", DEFAULT_GAMMA_FRACTION),
+                               w + "gamma_fraction", "gamma_fraction = 0.5", positive=True,
+                               maximum=0.99),
     )
     return DesignSpec(
         params=params,
         redesign=_bool(table.get("redesign", True), w + "redesign"),
         stale_after=_number(table.get("stale_after", 0.5), w + "stale_after", "stale_after = 0.5",
                             positive=True),
+        max_range=max_range,
     )
 
 
@@ -334,6 +359,9 @@ def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
     timeout = table.get("timeout")
     if timeout is not None:
         timeout = _number(timeout, w + "timeout", "timeout = 0.2", positive=True)
+    comm_range = table.get("comm_range")
+    if comm_range is not None:
+        comm_range = _number(comm_range, w + "comm_range", "comm_range = 1.2", positive=True)
     raw = table.get("initial", "random")
     n, d = formation.positions.shape
     if raw == "random":
@@ -348,6 +376,7 @@ def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
     spec = RunSpec(
         mode=_choice(table.get("mode", "async"), MODES, w + "mode"), rate=rate, dt=dt, gain=gain,
         duration=duration, seed=seed, initial=initial, spread=spread, timeout=timeout,
+        comm_range=comm_range,
     )
     return spec, z0
 
@@ -464,8 +493,8 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
     if "formation" not in data:
         raise _fail("scenario", "missing [formation]", 'add [formation] with shape = "xiao-6"')
     formation, spec = _parse_formation(data["formation"], base)
-    design = _parse_design(data.get("design", {}))
     run, z0 = _parse_run(data.get("run", {}), formation)
+    design = _parse_design(data.get("design", {}), run.comm_range)
     maneuver = _parse_maneuver(data.get("maneuver", {}), formation.dim, run.duration)
     if maneuver and not formation.leaders:
         raise _fail("[maneuver]", "a maneuver needs leaders, and this formation has none",
