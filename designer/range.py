@@ -125,14 +125,15 @@ def poor_agents(positions: np.ndarray, edges: Sequence[Edge]) -> list[int]:
     return [i for i in range(n) if not holds(positions, i, nbrs[i])]
 
 
-def local_holders(positions: np.ndarray, allowed: Sequence[Edge]) -> float:
-    """The shortest range at which every agent's allowed links within it can hold it (`holds`):
-    a lower bound of R*; inf when some agent cannot be held by all its allowed links."""
+def local_holders(positions: np.ndarray, allowed: Sequence[Edge],
+                  length: dict[Edge, float]) -> float:
+    """The shortest range at which every agent's allowed links within it (by ``length``) can
+    hold it (`holds`): a lower bound of R*; inf when some agent cannot be held by all its
+    allowed links."""
     pos = np.asarray(positions, dtype=float)
     need = 0.0
     for i in range(pos.shape[0]):
-        mine = sorted((float(np.linalg.norm(pos[i] - pos[j])), j) for a, b in allowed
-                      if i in (a, b) for j in [b if a == i else a])
+        mine = sorted((length[(a, b)], b if a == i else a) for a, b in allowed if i in (a, b))
         for k in range(1, len(mine) + 1):
             if holds(pos, i, [j for _, j in mine[:k]]):
                 need = max(need, mine[k - 1][0])
@@ -157,10 +158,12 @@ class RangeVerdict:
 
 
 def smallest_range(positions: np.ndarray, forbidden: Sequence[Edge] = (),
-                   candidates: Sequence[Edge] | None = None,
-                   beta: float = DEFAULT_BETA) -> RangeVerdict:
+                   candidates: Sequence[Edge] | None = None, beta: float = DEFAULT_BETA,
+                   frames: Sequence[np.ndarray] = ()) -> RangeVerdict:
     """R* of the module doc: bisection over the sorted lengths of the candidate links (all
-    pairs by default) minus ``forbidden``, one `gamma_max` a step.
+    pairs by default) minus ``forbidden``, one `gamma_max` a step. With ``frames`` (affine
+    images of ``positions``, e.g. where a maneuver takes the swarm) a link's length is its
+    longest in any of them: the range that admits a stress in all of them.
 
     Examples
     --------
@@ -170,12 +173,14 @@ def smallest_range(positions: np.ndarray, forbidden: Sequence[Edge] = (),
     (2.3511, True)
     """
     pairs, lengths = pair_lengths(positions)
+    if frames:
+        lengths = np.max([pair_lengths(f)[1] for f in frames], axis=0)
     pool = set(pairs if candidates is None else candidates) - set(forbidden)
     keep = [k for k, e in enumerate(pairs) if e in pool]
     order = sorted(keep, key=lambda k: lengths[k])
     sorted_edges = [pairs[k] for k in order]
     sorted_len = np.array([lengths[k] for k in order])
-    floor = local_holders(positions, sorted_edges)
+    floor = local_holders(positions, sorted_edges, dict(zip(pairs, lengths, strict=True)))
     if not np.isfinite(floor):
         return RangeVerdict(None, None, 0)
 

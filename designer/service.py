@@ -97,12 +97,12 @@ def current_configuration(target: np.ndarray, reported: dict[int, Any]) -> np.nd
 
 def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edge],
                 params: DesignParams, max_range: float | None = None,
-                current: np.ndarray | None = None) -> StressDesign:
+                frames: Sequence[np.ndarray] = ()) -> StressDesign:
     """P1 on the sub-formation of ``agents`` (global ids kept) without ``dead_links``.
 
     The sub-configuration P_S (rows ``agents``) with the leaders that remain is designed on
-    K_S minus the dead links (and, with ``max_range``, minus the links longer than it in the
-    ``current`` configuration, default P); its edges are mapped back to global ids, so the
+    K_S minus the dead links (and, with ``max_range``, minus the links longer than it in any
+    of the configurations ``frames``, default P); its edges are mapped back to global ids, so the
     result is an N×N stress with zero rows for absent agents. γ = "auto" (or a range) designs
     at a fraction of γ_max (`designer.candidates.design_restricted`). Raises
     DesignError/FormationError saying why not.
@@ -127,10 +127,10 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
                 if (agents[a], agents[b]) not in dead_links]
         design = _method(params.method)(sub, candidates=cand, **params.kwargs())
     else:
-        frame = formation.positions if current is None else np.asarray(current, dtype=float)
         dead = {(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
                 if (agents[a], agents[b]) in dead_links}
-        design = design_in_range(sub, frame[agents], dead, max_range, params)
+        design = design_in_range(sub, [np.asarray(f)[agents] for f in frames or
+                                       [formation.positions]], dead, max_range, params)
     edges = [(agents[a], agents[b]) for a, b in design.edges]
     return design_from_weights(
         formation, edges, design.weights, method=design.method, params=design.params,
@@ -140,27 +140,28 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     )
 
 
-def design_in_range(sub: Formation, frame: np.ndarray, dead: set[Edge], max_range: float | None,
-                    params: DesignParams) -> StressDesign:
+def design_in_range(sub: Formation, frames: Sequence[np.ndarray], dead: set[Edge],
+                    max_range: float | None, params: DesignParams) -> StressDesign:
     """`design_restricted` on the links of ``sub`` not ``dead`` and, with ``max_range``, no
-    longer than it in the configuration ``frame`` (rows as ``sub``); when no valid stress
-    exists there, the error gives the smallest range that would admit one in ``frame``."""
+    longer than it in any configuration of ``frames`` (rows as ``sub``); when no valid stress
+    exists there, the error gives the smallest range that would admit one in them."""
     from rigidswarm.designer.candidates import design_restricted
-    from rigidswarm.designer.range import smallest_range
+    from rigidswarm.designer.range import pair_lengths, smallest_range
 
-    cand = [(a, b) for a, b in itertools.combinations(range(sub.n), 2) if (a, b) not in dead
-            and (max_range is None or np.linalg.norm(frame[a] - frame[b]) <= max_range)]
+    pairs, _ = pair_lengths(sub.positions)
+    longest = dict(zip(pairs, np.max([pair_lengths(f)[1] for f in frames], axis=0), strict=True))
+    cand = [e for e in pairs if e not in dead and (max_range is None or longest[e] <= max_range)]
     try:
         return design_restricted(sub, candidates=cand, alpha=params.alpha, beta=params.beta,
                                  gamma=params.gamma, gamma_fraction=params.gamma_fraction)
     except DesignError as exc:
         if max_range is None or "no valid stress" not in str(exc):
             raise
-        v = smallest_range(frame, sorted(dead), beta=params.beta)
+        v = smallest_range(sub.positions, sorted(dead), beta=params.beta, frames=frames)
         hint = ("no range admits one without the dead links" if v.smallest_range is None else
                 f"the smallest range that admits one now is {v.smallest_range:.4g}")
-        raise DesignError(f"no valid stress within R = {max_range:g} in the current "
-                          f"configuration ({exc}); {hint}") from None
+        raise DesignError(f"no valid stress within R = {max_range:g} where the swarm is and "
+                          f"is going ({exc}); {hint}") from None
 
 
 @dataclass
@@ -216,6 +217,7 @@ class SwarmDesigner:
         self.redesign = redesign
         self.max_range = max_range  # radio range: re-designs use no link longer, where it is now
         self.reported: dict[int, Any] = {}  # latest position each agent reported in health
+        self.destination: np.ndarray | None = None  # where the maneuver ends: A_K P + b_K
         self.agents: set[int] = set(range(formation.n))
         self.dead_links: set[Edge] = set()
         self.epoch: Epoch | None = None
@@ -250,6 +252,14 @@ class SwarmDesigner:
             self.agents.add(i)
             self._pending.append(f"agent {i} back")
 
+    def range_frames(self) -> list[np.ndarray]:
+        """Where link lengths count for the range: the configuration the swarm is in now
+        (`current_configuration` of the reports, else P) and where the maneuver ends."""
+        now = current_configuration(self.formation.positions, {
+            i: z for i, z in self.reported.items() if i in self.agents})
+        frames = [self.formation.positions if now is None else now]
+        return frames + ([] if self.destination is None else [self.destination])
+
     def _uses(self, epoch: Epoch) -> bool:
         """Does the current epoch depend on something that changed?"""
         edges = set(epoch.design.edges)
@@ -267,12 +277,8 @@ class SwarmDesigner:
             self.refusal = f"{reason}: re-design disabled, keeping epoch {self.epoch.number}"
             return None
         try:
-            current = None
-            if self.max_range is not None:
-                current = current_configuration(self.formation.positions, {
-                    i: z for i, z in self.reported.items() if i in self.agents})
             design = design_over(self.formation, sorted(self.agents), self.dead_links,
-                                 self.params, self.max_range, current)
+                                 self.params, self.max_range, self.range_frames())
         except (DesignError, FormationError) as exc:
             self.refusal = f"{reason}: cannot re-design ({exc}); keeping epoch {self.epoch.number}"
             return None
@@ -357,6 +363,11 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     from rigidswarm.wire.session import open_session
 
     state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign, cfg.max_range)
+    if cfg.maneuver and cfg.max_range is not None:
+        from rigidswarm.model.maneuver import Maneuver
+
+        state.destination = Maneuver.from_dict(cfg.maneuver).target(cfg.formation.positions,
+                                                                    float("inf"))
     epoch = state.start(cfg.initial, cfg.first_epoch)
     m = epoch.design.metrics
     _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design):.4f} "

@@ -61,4 +61,4 @@ def range_warning(positions: np.ndarray, edges: Sequence[Edge], maneuver: Maneuv
                       for s in bad[:6])
     return (f"the maneuver stretches {len(bad)} designed link(s) beyond comm_range = "
             f"{comm_range:g}: {named}{', …' if len(bad) > 6 else ''}; they will break and the "
-            "designer re-design within range")
+            "designer will re-design within range")
