@@ -12,7 +12,7 @@ from rigidswarm.designer.problem import GAMMA_AUTO, DesignError
 from rigidswarm.model.formations import Formation, load_formation
 from rigidswarm.model.stress import StressDesign
 
-RESTRICTION_KEYS = ("max_range", "forbidden", "required", "gamma_fraction")
+RESTRICTION_KEYS = ("max_range", "forbidden", "required", "candidates", "gamma_fraction")
 
 
 def _formation(formation: Formation | str | Path, leaders: Sequence[int] | None) -> Formation:

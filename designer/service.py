@@ -260,6 +260,21 @@ class SwarmDesigner:
         frames = [self.formation.positions if now is None else now]
         return frames + ([] if self.destination is None else [self.destination])
 
+    def check_range(self) -> None:
+        """Mark dead the designed links longer than the range where the swarm is now: the
+        radios are about to drop them (they flicker near R before both ends go stale)."""
+        if self.max_range is None or self.epoch is None:
+            return
+        now = current_configuration(self.formation.positions, {
+            i: z for i, z in self.reported.items() if i in self.agents})
+        if now is None:
+            return
+        for i, j in self.epoch.design.edges:
+            length = float(np.linalg.norm(now[i] - now[j]))
+            if length > self.max_range and (i, j) not in self.dead_links:
+                self.link_dead((i, j), f"{length:.3g} long where the swarm is, beyond the range "
+                               f"R = {self.max_range:g}")
+
     def _uses(self, epoch: Epoch) -> bool:
         """Does the current epoch depend on something that changed?"""
         edges = set(epoch.design.edges)
@@ -468,6 +483,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             for link in watch.dead(now):
                 if link[0] in state.agents and link[1] in state.agents:
                     state.link_dead(link, f"stale on both ends for {cfg.stale_after:g} s")
+            state.check_range()
             watch.forget(state.dead_links)
             new = state.update()
             if new is not None:
