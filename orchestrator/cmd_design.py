@@ -94,7 +94,7 @@ def summary(design) -> str:
         r = design.extra["restriction"]
         lines.append(
             f"gamma_max   {design.extra['gamma_max']:.4g} on {r['n_allowed']} of "
-            f"{r['n_complete']} allowed links"
+            f"{r['n_complete']} links allowed"
             + (f" (range R = {r['max_range']:g})" if r["max_range"] is not None else "")
             + (f"; gamma = {frac:g} gamma_max" if frac is not None else ""))
     lines += [

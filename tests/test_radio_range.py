@@ -57,7 +57,7 @@ def test_design_cli_candidate_file_forbid_and_fixed_gamma(tmp_path):
     path.write_text("# sides and span-2 chords\n" + "\n".join(f"{i}-{j}" for i, j in links))
     res = run_cli("design", OCTAGON, "--candidates", str(path))
     assert res.returncode == 0, res.stderr
-    assert "gamma_max   0.2071 on 16 of 28 allowed links" in res.stdout
+    assert "gamma_max   0.2071 on 16 of 28 links allowed" in res.stdout
     high = run_cli("design", OCTAGON, "--candidates", str(path), "--gamma", "0.3")
     assert high.returncode == 2 and "gamma_max = 0.2071" in high.stderr
     poor = run_cli("design", OCTAGON, "--candidates", str(path), "--forbid", "0-2,2-4")
