@@ -252,11 +252,15 @@ class SwarmDesigner:
             self.agents.add(i)
             self._pending.append(f"agent {i} back")
 
+    def configuration_now(self) -> np.ndarray | None:
+        """`current_configuration` of the present agents' reports (None: not enough yet)."""
+        return current_configuration(self.formation.positions, {
+            i: z for i, z in self.reported.items() if i in self.agents})
+
     def range_frames(self) -> list[np.ndarray]:
         """Where link lengths count for the range: the configuration the swarm is in now
-        (`current_configuration` of the reports, else P) and where the maneuver ends."""
-        now = current_configuration(self.formation.positions, {
-            i: z for i, z in self.reported.items() if i in self.agents})
+        (else P) and where the maneuver ends."""
+        now = self.configuration_now()
         frames = [self.formation.positions if now is None else now]
         return frames + ([] if self.destination is None else [self.destination])
 
@@ -265,8 +269,7 @@ class SwarmDesigner:
         radios are about to drop them (they flicker near R before both ends go stale)."""
         if self.max_range is None or self.epoch is None:
             return
-        now = current_configuration(self.formation.positions, {
-            i: z for i, z in self.reported.items() if i in self.agents})
+        now = self.configuration_now()
         if now is None:
             return
         for i, j in self.epoch.design.edges:
