@@ -5,6 +5,10 @@ services:
     image: "rigidswarm:latest"
     build:
       context: "."
+      target: "full"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
     command: ["python", "-m", "rigidswarm.wire.router", "--listen", "tcp/0.0.0.0:7447"]
     init: true
@@ -14,7 +18,7 @@ services:
       PYTHONUNBUFFERED: "1"
     ports: ["7447:7447"]
     healthcheck:
-      test: ["CMD", "python", "-c", "import socket; socket.create_connection(('127.0.0.1', 7447), 1)"]
+      test: ["CMD", "python", "-m", "rigidswarm.wire.probe", "tcp/127.0.0.1:7447"]
       interval: "2s"
       timeout: "2s"
       retries: 15
@@ -23,6 +27,10 @@ services:
     image: "rigidswarm:latest"
     build:
       context: "."
+      target: "full"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
     command: ["rigidswarm", "designer", "--scenario", "/scenario/demo.toml"]
     init: true
@@ -39,6 +47,10 @@ services:
     image: "rigidswarm:latest"
     build:
       context: "."
+      target: "full"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
     command: ["rigidswarm", "run", "/scenario/demo.toml", "--out", "/runs/demo", "--attach"]
     init: true
@@ -60,11 +72,15 @@ services:
       retries: 60
       start_period: "5s"
   agent-0:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "0", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=2.000984122685986,0.23899643000677592", "--report", "/runs/demo/agents/agent-0.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "0", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=2.000984122685986,0.23899643000677592", "--report", "/runs/demo/agents/agent-0.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -78,11 +94,15 @@ services:
       RIGIDSWARM_CONNECT: "tcp/router:7447"
     volumes: ["./runs:/runs"]
   agent-1:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "1", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.7806897157102259,0.28752652899418063", "--report", "/runs/demo/agents/agent-1.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "1", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.7806897157102259,0.28752652899418063", "--report", "/runs/demo/agents/agent-1.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -96,11 +116,15 @@ services:
       RIGIDSWARM_CONNECT: "tcp/router:7447"
     volumes: ["./runs:/runs"]
   agent-2:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "2", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=1.136263371862622,-1.79331724399717", "--report", "/runs/demo/agents/agent-2.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "2", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=1.136263371862622,-1.79331724399717", "--report", "/runs/demo/agents/agent-2.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -114,11 +138,15 @@ services:
       RIGIDSWARM_CONNECT: "tcp/router:7447"
     volumes: ["./runs:/runs"]
   agent-3:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "3", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.04811488207795079,2.572172196443627", "--report", "/runs/demo/agents/agent-3.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "3", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.04811488207795079,2.572172196443627", "--report", "/runs/demo/agents/agent-3.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -132,11 +160,15 @@ services:
       RIGIDSWARM_CONNECT: "tcp/router:7447"
     volumes: ["./runs:/runs"]
   agent-4:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "4", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.10623478515893625,-1.4963799198559524", "--report", "/runs/demo/agents/agent-4.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "4", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.10623478515893625,-1.4963799198559524", "--report", "/runs/demo/agents/agent-4.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -150,11 +182,15 @@ services:
       RIGIDSWARM_CONNECT: "tcp/router:7447"
     volumes: ["./runs:/runs"]
   agent-5:
-    image: "rigidswarm:latest"
+    image: "rigidswarm-agent:latest"
     build:
       context: "."
+      target: "agent"
+      args:
+        BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
+        INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "5", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=-0.6081263598518414,0.7855096065280487", "--report", "/runs/demo/agents/agent-5.json"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "5", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=-0.6081263598518414,0.7855096065280487", "--report", "/runs/demo/agents/agent-5.json", "--hold", "120"]
     init: true
     restart: "no"
     stop_grace_period: "5s"

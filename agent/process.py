@@ -101,6 +101,7 @@ class AgentConfig:
     report: Path | None = None
     history: bool = False  # keep (t, step, z) of every step in the report
     comm_range: float | None = None  # drop frames from agents farther than this (agent.faults)
+    hold: float = 0.0  # after a ctl stop, stay up (idle) this long or until SIGINT/SIGTERM
 
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
@@ -657,6 +658,11 @@ def main(config: AgentConfig) -> int:
         Path(config.report).write_text(json.dumps(rep) + "\n")
     log(name, f"stopped ({rep['stopped_by']}) at step {rep['step']}, sent {rep['sent']}, "
               f"dropped {sum(rep['drops'].values())}")
+    if config.hold > 0 and rep["stopped_by"] == "ctl stop":
+        # Under docker compose `--exit-code-from orchestrator` stops every container as soon as
+        # one exits: the orchestrator, still writing its run folder, must be the first to go.
+        with stop_on_signals() as gone:
+            gone.wait(config.hold)
     return 0
 
 
@@ -715,6 +721,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="radio range: drop frames from agents farther than R from this one")
     p.add_argument("--history", action="store_true",
                    help="include (wall time, step, position) of every step in the report")
+    p.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="after the orchestrator's stop, stay up (idle, report written) up to S "
+                   "seconds or until SIGINT/SIGTERM, so the orchestrator exits first (compose)")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
 
 
@@ -726,5 +735,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         steps=args.steps, duration=args.duration, stale_after=args.stale_after,
         sync_timeout=args.sync_timeout, start_wait=args.start_wait, wait_router=args.wait_router,
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
-        history=args.history, comm_range=args.comm_range,
+        history=args.history, comm_range=args.comm_range, hold=args.hold,
     )

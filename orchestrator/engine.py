@@ -309,12 +309,16 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         # The designer goes first (agents finishing are not failures to heal); agents stop by
         # themselves after their steps, a ctl stop makes the rest finish now.
         group.stop("designer")
+        flying = set(monitor.alive)
         session.put(keys.ctl(sc.swarm), Control("stop", time.time()).encode())
         deadline = time.monotonic() + 3.0
         while time.monotonic() < deadline and any(
                 c.running() for name, c in group.children.items() if name.startswith("agent")):
             tap.poll()
             time.sleep(0.02)
+        if not hosted:  # agents elsewhere write their reports into the run folder after the stop
+            wait_for(lambda: all((out / "agents" / f"agent-{i}.json").exists() for i in flying),
+                     tap, 10.0)
         tap.poll()
         group.close()
         for name, codes in group.history().items():

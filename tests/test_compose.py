@@ -22,6 +22,7 @@ from rigidswarm.orchestrator.cli import build_parser
 from rigidswarm.orchestrator.compose import ComposeOptions, compose_spec, to_yaml
 from rigidswarm.orchestrator.scenario import load_scenario
 from rigidswarm.wire import router as wire_router
+from rigidswarm.wire.probe import tcp_address
 from rigidswarm.wire.trust import ENV_CREDENTIALS, agent_user, write_swarm_trust
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,15 +44,19 @@ def _host_path(container_path: str, volumes: list[str], base: Path) -> Path:
     raise AssertionError(f"{container_path} is not under any volume of {volumes}")
 
 
-def check_compose(doc: dict, base: Path) -> dict:
+def check_compose(doc: dict, base: Path, connect: str | None = None) -> dict:
     """Every check a compose file of ours must pass; returns facts for further asserts."""
     jsonschema.validate(doc, json.loads(SCHEMA.read_text()))
     services = doc["services"]
-    router = services["router"]
-    listen = router["command"][router["command"].index("--listen") + 1]
-    port = int(PORT_RE.match(listen).group(2))
-    assert str(port) in " ".join(router["healthcheck"]["test"])
-    assert router["ports"] == [f"{port}:{port}"]
+    if "router" in services:
+        router = services["router"]
+        listen = router["command"][router["command"].index("--listen") + 1]
+        port = int(PORT_RE.match(listen).group(2))
+        assert str(port) in " ".join(router["healthcheck"]["test"])
+        assert router["ports"] == [f"{port}:{port}"]
+        router_host = "router"
+    else:  # agents only, joining a router elsewhere through its published port
+        router_host, port = tcp_address(connect)
     parsers = build_parser()
     agent_ids: list[int] = []
     swarms = set()
@@ -66,9 +71,10 @@ def check_compose(doc: dict, base: Path) -> dict:
             continue
         assert cmd[0] == "rigidswarm"
         args = parsers.parse_args(mapped[1:])
-        assert svc["depends_on"]["router"] == {"condition": "service_healthy"}
+        if router_host == "router":
+            assert svc["depends_on"]["router"] == {"condition": "service_healthy"}
         host, p = PORT_RE.match(env["RIGIDSWARM_CONNECT"]).groups()
-        assert (host, int(p)) == ("router", port), f"{name} connects elsewhere"
+        assert (host, int(p)) == (router_host, port), f"{name} connects elsewhere"
         if "secrets" in svc:
             (user,) = svc["secrets"]
             assert env[ENV_CREDENTIALS] == f"/run/secrets/{user}"
@@ -94,28 +100,31 @@ def _scenario(tmp_path: Path, shape: str, swarm: str) -> Path:
     return f
 
 
-@pytest.mark.parametrize(("shape", "with_trust"), [("polygon-10", False), ("zhao-7", True),
-                                                   ("cube", True)])
-def test_generated_compose_is_valid_and_consistent(tmp_path: Path, shape: str,
-                                                   with_trust: bool) -> None:
+@pytest.mark.parametrize(("shape", "with_trust", "connect"), [
+    ("polygon-10", False, None), ("zhao-7", True, None), ("cube", True, None),
+    ("xiao-6", True, "tcp/host.docker.internal:17447")])
+def test_generated_compose_is_valid_and_consistent(tmp_path: Path, shape: str, with_trust: bool,
+                                                   connect: str | None) -> None:
     swarm = shape.replace(":", "-")
     sc_file = _scenario(tmp_path, shape, swarm)
     sc = load_scenario(sc_file)
     n = sc.formation.positions.shape[0]
     trust = write_swarm_trust(tmp_path / "trust", swarm, n) if with_trust else None
     opts = ComposeOptions(scenario_file="./scenarios/" + sc_file.name, port=17447,
-                          trust_dir="./trust" if trust else None, lease_ms=2000)
+                          trust_dir="./trust" if trust else None, lease_ms=2000, connect=connect)
     text = to_yaml(compose_spec(sc, opts), header="test")
     doc = _yaml(text)
     assert doc == compose_spec(sc, opts)  # the YAML says exactly what the dict says
-    facts = check_compose(doc, tmp_path)
+    facts = check_compose(doc, tmp_path, connect)
+    if connect is not None:  # agents only: the router, designer and orchestrator run elsewhere
+        assert set(doc["services"]) == {f"agent-{i}" for i in range(n)}
     assert sorted(facts["agent_ids"]) == list(range(n))  # every agent exactly once
     assert facts["swarms"] == {swarm}
     if trust is not None:
         passwords = [ln.split(":", 1)[1] for ln in trust.dictionary_file.read_text().split()]
         assert not any(pw in text for pw in passwords)  # secrets stay in files
-        assert set(doc["secrets"]) == {*(agent_user(i) for i in range(n)), "designer",
-                                       "orchestrator"}
+        assert set(doc["secrets"]) == {*(agent_user(i) for i in range(n)),
+                                       *(() if connect else ("designer", "orchestrator"))}
 
 
 def test_compose_cli_prints_the_same_document_and_rejects_a_foreign_trust_folder(
@@ -149,17 +158,50 @@ def test_top_level_compose_file_is_the_generated_one_for_the_demo() -> None:
     assert sorted(facts["agent_ids"]) == list(range(n))
 
 
-def test_dockerfile_copies_every_package_and_what_the_services_need() -> None:
+def _dockerfile_stages() -> tuple[list[str], dict[str, tuple[str, list[str]]]]:
+    """(lines before the first FROM, {stage: (its FROM image or stage, its lines)})."""
     lines = [ln.split("#")[0].strip() for ln in (ROOT / "Dockerfile").read_text().splitlines()]
-    copied = {ln.split()[1] for ln in lines if ln.startswith("COPY ")}
-    for src in copied:
-        assert (ROOT / src).exists(), f"Dockerfile copies {src}, which is not in the repo"
+    joined = " ".join(lines).replace("\\ ", "")  # continuation lines
+    head, *rest = re.split(r"\bFROM ", joined)
+    stages = {}
+    for body in rest:
+        image, _, name = body.split(" ", 3)[:3]
+        stages[name] = (image, re.findall(r"\b(?:COPY|RUN|USER|HEALTHCHECK|ARG|ENV|CMD)\b.*?(?= "
+                                          r"(?:COPY|RUN|USER|HEALTHCHECK|ARG|ENV|CMD|WORKDIR|EXPOSE)"
+                                          r"\b|$)", body))
+    return head.split(), stages
+
+
+def test_dockerfile_targets_agent_slim_and_full_non_root_with_healthchecks() -> None:
+    head, stages = _dockerfile_stages()
+    assert {"agent", "full"} <= set(stages)
+    assert "BASE=python:3.11-slim" in head, "the base image is a build argument"
+    assert any(image == "${BASE}" for image, _ in stages.values())
+
+    def chain(stage: str) -> list[str]:
+        out = [stage]
+        while stages[out[-1]][0] in stages:
+            out.append(stages[out[-1]][0])
+        return out
+
     pyproject = tomllib.loads((ROOT / "pyproject.toml").read_text())
     folders = set(pyproject["tool"]["setuptools"]["package-dir"].values())
+    copied = {ins.split()[1] for _, body in stages.values() for ins in body
+              if ins.startswith("COPY ") and "--from=" not in ins}
+    for src in copied:
+        assert (ROOT / src).exists(), f"Dockerfile copies {src}, which is not in the repo"
     assert folders <= copied, f"package folders not copied: {folders - copied}"
     assert {"pyproject.toml", "examples"} <= copied
-    assert any(ln.startswith("RUN pip install") for ln in lines)
-    assert any(ln.startswith("EXPOSE 7447") for ln in lines)
+    assert "EXPOSE 7447" in (ROOT / "Dockerfile").read_text()
+    for target in ("agent", "full"):
+        body = [ins for s in chain(target) for ins in stages[s][1]]
+        installs = " ".join(ins for ins in body if ins.startswith("RUN") and "pip install" in ins)
+        assert "pip install" in installs
+        assert any(ins.startswith("HEALTHCHECK") for ins in stages[target][1])
+        users = [ins.split()[1] for ins in stages[target][1] if ins.startswith("USER")]
+        assert users and users[-1] not in ("root", "0"), f"{target} runs as root"
+        extras = "designer" in installs and "record" in installs
+        assert extras == (target == "full"), f"{target}: extras installed: {extras}"
 
 
 # --- the compose file's services as real local processes ----------------------------------------
@@ -240,6 +282,11 @@ def test_the_compose_services_fly_the_swarm_when_run_as_local_processes(tmp_path
             assert time.monotonic() < deadline, f"never started: {pending}"
             time.sleep(0.2)
         orch = procs["orchestrator"].wait(timeout=120)
+        # the orchestrator exits first, its run folder written; the agents hold until compose
+        # (`--exit-code-from orchestrator`) stops them
+        holding = [procs[f"agent-{i}"].poll() is None for i in range(6)]
+        for i in range(6):
+            procs[f"agent-{i}"].terminate()
         agent_codes = [procs[f"agent-{i}"].wait(timeout=15) for i in range(6)]
     finally:
         for p in procs.values():
@@ -253,6 +300,7 @@ def test_the_compose_services_fly_the_swarm_when_run_as_local_processes(tmp_path
                 p.wait()
     log = {n: (logs / f"{n}.log").read_text(errors="replace")[-1500:] for n in procs}
     assert orch == 0, log["orchestrator"]
+    assert holding == [True] * 6, log
     assert agent_codes == [0] * 6, log
     summary = json.loads((tmp_path / "runs" / "hexa" / "summary.json").read_text())
     assert summary["converged"] is True
