@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test lint paper bench clean sysdeps
+.PHONY: demo test test-compose lint paper bench clean sysdeps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -28,7 +28,18 @@ sysdeps:
 
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q --ignore=tests/test_docker.py
+	@if reason=$$(docker/engine.sh check); then $(MAKE) --no-print-directory test-compose; \
+	  else echo "compose tests skipped: $$reason"; fi
+
+# The compose files in real containers (tests/test_docker.py): installs Docker and compose v2
+# where it can (root with apt), starts dockerd if none runs (and stops it after), builds the
+# images (base from Debian packages when no registry can be reached).
+test-compose: $(STAMP)
+	@reason=$$(docker/engine.sh ensure) || { echo "test-compose: $$reason" >&2; exit 1; }; \
+	trap 'docker/engine.sh stop' EXIT; \
+	base=$$(docker/engine.sh base) && index=$$(PYTHON=$(BIN)/python docker/engine.sh index) && \
+	RIGIDSWARM_BASE=$$base RIGIDSWARM_INDEX_URL=$$index $(BIN)/python -m pytest -q tests/test_docker.py
 
 paper: $(STAMP)
 	$(BIN)/rigidswarm paper --out runs/paper

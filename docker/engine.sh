@@ -5,8 +5,10 @@
 # which rejects the top-level `name`), and a base image is built from Debian packages when the
 # registry's cannot be pulled.
 #
-#   docker/engine.sh ensure     # prints one line and exits 3 when Docker cannot run here
-#   docker/engine.sh base       # prints the base image to build from
+#   docker/engine.sh check      # exits 0 when Docker can run here, else prints why and exits 3
+#   docker/engine.sh ensure     # installs/starts what is missing; prints why and exits 3 if it can't
+#   docker/engine.sh base       # prints the base image to build from (building it if need be)
+#   docker/engine.sh index      # prints the host pip's index URL (empty: pip's default)
 #   docker/engine.sh stop       # stops the dockerd that `ensure` started, if any
 set -eu
 
@@ -65,6 +67,12 @@ start_dockerd() {
   say "started dockerd (pid $(cat "$STATE/dockerd.pid"))"
 }
 
+check() {
+  engine_up && return 0
+  if [ "$(id -u)" != 0 ]; then echo "no Docker engine runs and starting one needs root"; exit 3; fi
+  command -v dockerd >/dev/null 2>&1 || can_apt || { echo "no dockerd and no apt to install it"; exit 3; }
+}
+
 ensure() {
   if ! command -v docker >/dev/null 2>&1 || ! command -v dockerd >/dev/null 2>&1; then
     if ! engine_up; then
@@ -116,9 +124,17 @@ stop() {
   say "stopped dockerd (pid $pid)"
 }
 
+# The package index pip uses on this host (its config or environment), passed to the image build.
+index() {
+  if [ -n "${PIP_INDEX_URL:-}" ]; then echo "$PIP_INDEX_URL"; return; fi
+  "${PYTHON:-python3}" -m pip config get global.index-url 2>/dev/null || true
+}
+
 case "${1:-}" in
+  check) check ;;
   ensure) ensure ;;
+  index) index ;;
   base) base ;;
   stop) stop ;;
-  *) echo "usage: $0 ensure|base|stop" >&2; exit 2 ;;
+  *) echo "usage: $0 check|ensure|base|index|stop" >&2; exit 2 ;;
 esac
