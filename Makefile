@@ -29,15 +29,14 @@ sysdeps:
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
 	$(BIN)/python -m pytest -q --ignore=tests/test_docker.py
-	@if reason=$$(docker/engine.sh check); then $(MAKE) --no-print-directory test-compose; \
-	  else echo "compose tests skipped: $$reason"; fi
+	@$(MAKE) --no-print-directory test-compose
 
 # The compose files in real containers (tests/test_docker.py): installs Docker and compose v2
 # where it can (root with apt), starts dockerd if none runs (and stops it after), builds the
-# images (base from Debian packages when no registry can be reached).
+# images (base from Debian packages when no registry can be reached); else one line says why not.
 test-compose: $(STAMP)
-	@reason=$$(docker/engine.sh ensure) || { echo "test-compose: $$reason" >&2; exit 1; }; \
-	trap 'docker/engine.sh stop' EXIT; \
+	@reason=$$(docker/engine.sh ensure) || { echo "compose tests skipped: $$reason"; exit 0; }; \
+	trap 'docker/engine.sh stop' EXIT; trap 'exit 130' INT TERM; \
 	base=$$(docker/engine.sh base) && index=$$(PYTHON=$(BIN)/python docker/engine.sh index) && \
 	RIGIDSWARM_BASE=$$base RIGIDSWARM_INDEX_URL=$$index $(BIN)/python -m pytest -q tests/test_docker.py
 

@@ -5,7 +5,6 @@
 # which rejects the top-level `name`), and a base image is built from Debian packages when the
 # registry's cannot be pulled.
 #
-#   docker/engine.sh check      # exits 0 when Docker can run here, else prints why and exits 3
 #   docker/engine.sh ensure     # installs/starts what is missing; prints why and exits 3 if it can't
 #   docker/engine.sh base       # prints the base image to build from (building it if need be)
 #   docker/engine.sh index      # prints the host pip's index URL (empty: pip's default)
@@ -31,7 +30,7 @@ mirror() {
 
 apt_install() {
   can_apt || return 1
-  if [ ! -f "$STATE/apt-updated" ]; then apt-get update -qq && touch "$STATE/apt-updated"; fi
+  apt-get update -qq
   DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "$@" >/dev/null
 }
 
@@ -65,12 +64,6 @@ start_dockerd() {
     sleep 1
   done
   say "started dockerd (pid $(cat "$STATE/dockerd.pid"))"
-}
-
-check() {
-  engine_up && return 0
-  if [ "$(id -u)" != 0 ]; then echo "no Docker engine runs and starting one needs root"; exit 3; fi
-  command -v dockerd >/dev/null 2>&1 || can_apt || { echo "no dockerd and no apt to install it"; exit 3; }
 }
 
 ensure() {
@@ -131,10 +124,9 @@ index() {
 }
 
 case "${1:-}" in
-  check) check ;;
   ensure) ensure ;;
   index) index ;;
   base) base ;;
   stop) stop ;;
-  *) echo "usage: $0 check|ensure|base|index|stop" >&2; exit 2 ;;
+  *) echo "usage: $0 ensure|base|index|stop" >&2; exit 2 ;;
 esac
