@@ -21,6 +21,13 @@ shared: the 1-minute load average before each row is recorded.
         [--plain-max-n 50] [--threads 1]
 
 Prints a table, writes benchmarks/results/designer_scaling.json and designer_scaling.png.
+
+``--clusters`` adds the multicluster rows (designer/cluster.py) up to N = 1000 (2-D) and
+N = 500 (3-D), each in its own child: the hierarchical cover beside equal tiles of the same size
+summed (λ_{D+2}/λ_max side by side), with D + 1 spread leaders (Ω_ff ≻ 0 checked); at N = 100
+and 200 monolithic fast P1 runs in the same benchmark. ``--cli`` times ``rigidswarm design`` as
+a user runs it (a fresh process, no thread variables set) beside the in-process solve.
+Heavy (N = 1000): run it once, never from tests.
 """
 
 from __future__ import annotations
@@ -88,6 +95,120 @@ def child(path: str, spec: str, out: Path) -> None:
     out.write_text(json.dumps(row))
 
 
+CLUSTER_SPECS = ("random:100:2:seed=1", "random:200:2:seed=1", "random:500:2:seed=1",
+                 "random:1000:2:seed=1", "random:200:3:seed=1", "random:500:3:seed=1")
+P1_BESIDE_MAX_N = 200  # monolithic P1 beside the cluster design up to this N
+CLI_SPECS = (("random:50:2:seed=1", "p1"), ("random:100:2:seed=1", "p1"),
+             ("random:1000:2:seed=1", "cluster"))
+
+
+def with_leaders(spec: str):
+    """The formation of ``spec`` with D + 1 leaders spread over it (affinely independent)."""
+    from rigidswarm.designer.cluster import spread_points
+    from rigidswarm.model.formations import load_formation
+
+    f = load_formation(spec)
+    return f.with_leaders(tuple(sorted(spread_points(f.positions, range(f.n), f.dim + 1))))
+
+
+def cluster_child(method: str, spec: str, out: Path) -> None:
+    """A multicluster design (``cluster``: hierarchical; ``tiles``: equal tiles only) with
+    spread leaders; writes its figures as JSON to ``out``."""
+    from rigidswarm.designer.cluster import design_multicluster
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    formation = with_leaders(spec)
+    t0 = time.perf_counter()
+    if method == "p1":
+        design = design_sparse_stress(formation)
+    else:
+        design = design_multicluster(formation, hierarchy=method == "cluster")
+    solve = time.perf_counter() - t0
+    m = design.metrics
+    clusters = design.extra.get("clusters", [])
+    out.write_text(json.dumps({
+        "status": "valid" if design.check().valid else "INVALID", "solve_s": solve,
+        "n_edges": m.n_edges, "links_per_agent": m.n_edges / m.n_agents,
+        "max_degree": m.max_degree, "convergence_ratio": m.convergence_ratio,
+        "follower_lambda_min": m.follower_lambda_min, "leaders": m.leaders,
+        "null_residual": m.null_residual, "rank": m.rank, "expected_rank": m.expected_rank,
+        "clusters": len(clusters), "levels": 1 + max((c["level"] for c in clusters), default=0),
+        "cluster_sizes": sorted({len(c["members"]) for c in clusters}),
+        "overlap": design.extra.get("cluster_options", {}).get("overlap")}))
+
+
+def cluster_rows(config: argparse.Namespace) -> list[dict]:
+    rows = []
+    for spec in CLUSTER_SPECS:
+        n, dim = (int(v) for v in spec.split(":")[1:3])
+        if n > config.max_cluster_n:
+            continue
+        row = {"formation": spec, "n": n, "dim": dim, "load_1min": load_1min()}
+        methods = (("cluster", "tiles", "p1") if n <= P1_BESIDE_MAX_N and dim == 2
+                   else ("cluster", "tiles"))
+        for method in methods:
+            print(f"{spec}: {method} ...", file=sys.stderr, flush=True)
+            row[method] = run_child(method, spec, config.fast_timeout, config.threads)
+        c, t = row["cluster"], row["tiles"]
+        if "convergence_ratio" in c and "convergence_ratio" in t:
+            row["rate_gain_vs_tiles"] = c["convergence_ratio"] / t["convergence_ratio"]
+        row["load_1min_after"] = load_1min()
+        rows.append(row)
+        print_cluster_row(row)
+    return rows
+
+
+CLUSTER_HEADER = (f"{'formation':>20} {'method':>8} {'s':>7} {'cpu s':>7} {'MiB':>6} {'links/N':>8} "
+                  f"{'deg':>4} {'l_D+2/l_max':>11} {'l_min(ff)':>9} {'clusters':>8} "
+                  f"{'check':>7} {'load':>10}")
+
+
+def print_cluster_row(row: dict) -> None:
+    for method in ("cluster", "tiles", "p1"):
+        r = row.get(method)
+        if r is None:
+            continue
+        if "solve_s" not in r:
+            print(f"{row['formation']:>20} {method:>8} {r['status']}", flush=True)
+            continue
+        ff = r["follower_lambda_min"]
+        print(f"{row['formation']:>20} {method:>8} {r['solve_s']:>7.1f} {r['cpu_s']:>7.1f} "
+              f"{r['peak_mib']:>6.0f} "
+              f"{r['links_per_agent']:>8.2f} {r['max_degree']:>4} {r['convergence_ratio']:>11.2e} "
+              f"{ff if ff is not None else float('nan'):>9.1e} {r['clusters']:>8} "
+              f"{r['status']:>7} {row['load_1min']:>4.1f}-{row['load_1min_after']:<4.1f}",
+              flush=True)
+    if "rate_gain_vs_tiles" in row:
+        print(f"{'':>20} hierarchy / equal tiles: lambda_D+2/lambda_max x"
+              f"{row['rate_gain_vs_tiles']:.1f}", flush=True)
+
+
+def cli_rows() -> list[dict]:
+    """``rigidswarm design`` as a user runs it (fresh process, no thread variables) beside the
+    same design in a child that pins one BLAS thread by environment."""
+    rows = []
+    env = {k: v for k, v in os.environ.items() if k not in THREAD_VARS}
+    for spec, method in CLI_SPECS:
+        load = load_1min()
+        t0 = time.perf_counter()
+        proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "design",
+                               spec, "--method", method], cwd=ROOT, env=env, capture_output=True,
+                              text=True, timeout=1800)
+        wall = time.perf_counter() - t0
+        solve = next((float(line.split()[1]) for line in proc.stdout.splitlines()
+                      if line.startswith("solve ")), float("nan"))
+        pinned = run_child("p1" if method == "p1" else "cluster", spec, 1800.0, 1)
+        row = {"formation": spec, "method": method, "cli_wall_s": wall, "cli_solve_s": solve,
+               "cli_exit": proc.returncode, "in_process_1_thread_s": pinned.get("solve_s"),
+               "load_1min": load, "load_1min_after": load_1min()}
+        rows.append(row)
+        print(f"{spec:>20} {method:>8}: CLI {wall:.1f} s wall ({solve:.2f} s solve, exit "
+              f"{proc.returncode}) vs in-process with OPENBLAS_NUM_THREADS=1 "
+              f"{row['in_process_1_thread_s']:.2f} s; load {load:.1f}-{row['load_1min_after']:.1f}",
+              flush=True)
+    return rows
+
+
 def run_child(path: str, spec: str, timeout: float, threads: int) -> dict:
     """One solve in a child process (BLAS limited to ``threads``): its JSON answer plus wall
     time and peak memory."""
@@ -112,8 +233,9 @@ def run_child(path: str, spec: str, timeout: float, threads: int) -> dict:
                 time.sleep(0.05)
         proc.returncode = code if isinstance(code, int) else -9  # reaped here, not by Popen
         row = json.loads(out.read_text()) if code == 0 and out.exists() else {}
+    # CPU of the child and the workers it waited for (the cluster design forks up to 2)
     row.update(wall_s=time.perf_counter() - t0, peak_mib=rusage.ru_maxrss / 1024.0,
-               exit=code)
+               cpu_s=rusage.ru_utime + rusage.ru_stime, exit=code)
     if code != 0:
         row["status"] = "timeout" if code == "timeout" else f"failed (exit {code})"
     return row
@@ -248,6 +370,12 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--threads", type=int, default=1,
                    help="BLAS/OpenMP threads per solve (default 1: the machine is shared, and "
                    "multi-threaded BLAS on small matrices under load is slower)")
+    p.add_argument("--clusters", action="store_true",
+                   help="add the multicluster rows (N up to --max-cluster-n; heavy)")
+    p.add_argument("--max-cluster-n", type=int, default=1000)
+    p.add_argument("--cli", action="store_true",
+                   help="time 'rigidswarm design' as a user runs it beside the in-process solve")
+    p.add_argument("--no-p1", action="store_true", help="skip the plain-vs-fast P1 rows")
     p.add_argument("--out", type=Path, default=RESULTS, help="JSON output (PNG next to it)")
     p.add_argument("--child", nargs=3, metavar=("PATH", "SPEC", "OUT"), help=argparse.SUPPRESS)
     return p.parse_args(argv)
@@ -256,12 +384,23 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 if __name__ == "__main__":
     args = parse_args()
     if args.child:
-        child(args.child[0], args.child[1], Path(args.child[2]))
+        path, spec, out = args.child
+        (cluster_child if path in ("cluster", "tiles", "p1") else child)(path, spec, Path(out))
         sys.exit(0)
-    print(HEADER, flush=True)
-    result = main(args)
+    report = {"beta": BETA, "gamma": GAMMA, "seed": SEED, "cpu_count": os.cpu_count(),
+              "threads": args.threads}
+    if args.cli:
+        report["cli"] = cli_rows()
+    if args.clusters:
+        print(CLUSTER_HEADER, flush=True)
+        report["cluster_rows"] = cluster_rows(args)
+    if not args.no_p1:
+        print(HEADER, flush=True)
+        report["rows"] = main(args)
     args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps({"beta": BETA, "gamma": GAMMA, "seed": SEED,
-                                    "cpu_count": os.cpu_count(), "threads": args.threads,
-                                    "rows": result}, indent=1))
-    print(f"wrote {args.out} and {plot(result, args.out.with_suffix('.png'))}")
+    if args.out.exists():  # keep the sections this run did not measure
+        report = {**json.loads(args.out.read_text()), **report}
+    args.out.write_text(json.dumps(report, indent=1))
+    print(f"wrote {args.out}")
+    if not args.no_p1:
+        print(f"wrote {plot(report['rows'], args.out.with_suffix('.png'))}")

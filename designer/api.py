@@ -31,7 +31,9 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
         A `Formation`, a formation JSON file, a reference name (``"xiao-6"``) or a built-in
         (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`).
     method : str
-        ``"p1"`` (the paper's sparse SDP, eq. 10; default) or a baseline of
+        ``"p1"`` (the paper's sparse SDP, eq. 10; default), ``"cluster"`` (overlapping
+        clusters, each designed by P1, summed: large swarms; see
+        `rigidswarm.designer.cluster.design_multicluster`) or a baseline of
         `rigidswarm.designer.compare` (``"lin"``, ``"zhao"``, ``"yang"``, ``"xiao"``,
         ``"reweighted"``, …).
     leaders : sequence of int, optional
@@ -68,6 +70,10 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
         from rigidswarm.designer.p1 import design_sparse_stress
 
         return design_sparse_stress(form, **params)
+    if method == "cluster":
+        from rigidswarm.designer.cluster import design_multicluster
+
+        return design_multicluster(form, **params)
     from rigidswarm.designer.compare import parse_method, run_method
 
     if params:

@@ -27,9 +27,10 @@ the support S so that P is an exact equilibrium again (pruning alone breaks eq. 
 
 from __future__ import annotations
 
+import contextlib
 import time
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import numpy as np
@@ -59,6 +60,22 @@ from rigidswarm.model.stress import (
     stress_matrix,
 )
 from rigidswarm.wire.edges import Edge, normalise_edge
+
+# BLAS threads for a design of N agents. One thread was faster at every size measured: the
+# default (2 on these machines) took 4.0x, 6.0x and 2.1x as long at N = 50, 100, 200 on a quiet
+# machine (issue 14) and 14x, 15x at N = 30, 50 under load 9.7 (OpenBLAS threads spin-wait
+# for a core; the fast path's matrices are at most N x N). Cluster designs solve N <= 100.
+BLAS_THREADS = 1
+
+
+@contextlib.contextmanager
+def designer_threads() -> Iterator[None]:
+    """Limit BLAS/OpenMP to `BLAS_THREADS` for the duration (threadpoolctl), so that the CLI,
+    the Python API and the service run at the benchmark's speed without environment variables."""
+    from threadpoolctl import threadpool_limits
+
+    with threadpool_limits(limits=BLAS_THREADS):
+        yield
 
 
 def _solve_cvxpy(problem: Any, solver: str) -> None:
@@ -306,6 +323,24 @@ def design_sparse_stress(
     >>> d.n_edges, d.metrics.rank, round(d.metrics.convergence_ratio, 2)
     (10, 3, 0.61)
     """
+    with designer_threads():
+        return _design_sparse_stress(formation, alpha, beta, gamma, candidates, polish, prune_tol,
+                                     solver_path, l1_weights, keep_edges, progress)
+
+
+def _design_sparse_stress(
+    formation: Formation,
+    alpha: float | None,
+    beta: float,
+    gamma: float,
+    candidates: list[Edge] | tuple[Edge, ...] | None,
+    polish: str,
+    prune_tol: float,
+    solver_path: str,
+    l1_weights: np.ndarray | None,
+    keep_edges: list[Edge] | tuple[Edge, ...] | None,
+    progress: Callable[[str], None] | None,
+) -> StressDesign:
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
         raise DesignError(f"unknown polish mode {polish!r}; choose one of {POLISH_MODES}")

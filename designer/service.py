@@ -227,10 +227,46 @@ class SwarmDesigner:
     def start(self, design: StressDesign | None = None, number: int = 0) -> Epoch:
         """The first epoch (0 unless continuing a count): the given design, or P1 on the full
         formation."""
-        design = design or design_over(self.formation, sorted(self.agents), set(), self.params,
-                                       self.max_range)
+        design = design or self._design_afresh()
         self.epoch = Epoch(number, design, tuple(sorted(self.agents)), (), "initial design")
         return self.epoch
+
+    @property
+    def clustered(self) -> bool:
+        """Cluster design (`designer.cluster`): asked for, or P1 asked for a large swarm; not
+        with a radio range or γ = "auto" (those need the restricted P1 of the whole swarm)."""
+        from rigidswarm.designer.cluster import AUTO_CLUSTER_N
+
+        plain = self.max_range is None and self.params.gamma != GAMMA_AUTO
+        return plain and (self.params.method == "cluster" or (
+            self.params.method == "p1" and self.formation.n > AUTO_CLUSTER_N))
+
+    def _design_afresh(self) -> StressDesign:
+        if not self.clustered:
+            frames = self.range_frames() if self.epoch is not None else ()
+            params = (replace(self.params, method="p1") if self.params.method == "cluster"
+                      else self.params)  # with a range: P1 restricted to it (module doc)
+            return design_over(self.formation, sorted(self.agents), self.dead_links, params,
+                               self.max_range, frames)
+        from rigidswarm.designer.cluster import design_multicluster
+
+        # one process: forking beside the service's open Zenoh session would hang
+        return design_multicluster(self.formation, agents=sorted(self.agents),
+                                   excluded=self.dead_links, workers=1, **self.params.kwargs())
+
+    def _redesign(self) -> StressDesign:
+        """Cluster designs heal locally (only the clusters a change touches); a cover that no
+        longer holds, and P1, design afresh."""
+        assert self.epoch is not None
+        if self.clustered and "clusters" in self.epoch.design.extra:
+            from rigidswarm.designer.cluster import heal
+
+            try:
+                return heal(self.formation, self.epoch.design, sorted(self.agents),
+                            self.dead_links)
+            except DesignError:
+                pass
+        return self._design_afresh()
 
     def link_dead(self, link: Edge, why: str) -> None:
         link = (min(link), max(link))
@@ -295,12 +331,17 @@ class SwarmDesigner:
             self.refusal = f"{reason}: re-design disabled, keeping epoch {self.epoch.number}"
             return None
         try:
-            design = design_over(self.formation, sorted(self.agents), self.dead_links,
-                                 self.params, self.max_range, self.range_frames())
+            design = self._redesign()
         except (DesignError, FormationError) as exc:
             self.refusal = f"{reason}: cannot re-design ({exc}); keeping epoch {self.epoch.number}"
             return None
         self.refusal = ""
+        healing = design.extra.get("healing")
+        if healing:
+            reason += (f" [healed {len(healing['clusters'])} cluster(s), "
+                       f"{healing['agents_redesigned']} agents, {healing['redesign_s']:.2f} s; "
+                       f"links +{healing['links_added']} -{healing['links_removed']} "
+                       f"~{healing['links_reweighted']}]")
         self.epoch = Epoch(self.epoch.number + 1, design, tuple(sorted(self.agents)),
                            tuple(sorted(self.dead_links)), reason)
         return self.epoch

@@ -8,12 +8,14 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO
+from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO, DesignError
 from rigidswarm.orchestrator.restrictions import (
     add_restriction_arguments,
     gamma_from_args,
     restrictions_from_args,
 )
+
+AUTO_CLUSTER_N = 150  # = designer.cluster.AUTO_CLUSTER_N (not imported: --help stays light)
 
 NAME = "design"
 HELP = "design a sparse stress matrix for a formation (problem P1)"
@@ -68,6 +70,13 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
         default="fast",
         help="fast: column generation with a certified optimum (default); lmi: two small LMIs "
         "via cvxpy; plain: explicit spectral norm (reference)",
+    )
+    p.add_argument(
+        "--method",
+        choices=("auto", "p1", "cluster"),
+        default="auto",
+        help="p1: one P1 over all agents; cluster: overlapping clusters, each designed by P1, "
+        f"summed (large swarms); auto (default): cluster above N = {AUTO_CLUSTER_N}",
     )
     p.add_argument("--out", type=Path, default=None, help="write the design as JSON here")
     p.add_argument("--plot", type=Path, default=None, help="write a PNG of graph and eigenvalues")
@@ -125,6 +134,30 @@ def summary(design) -> str:
     return "\n".join(lines)
 
 
+def cluster_summary(design, verdict) -> str:
+    """The summary of a multicluster design (`designer.cluster.design_multicluster`)."""
+    m = design.metrics
+    clusters = design.extra["clusters"]
+    sizes = [len(c["members"]) for c in clusters]
+    lines = [
+        f"formation   {design.formation.name}: N = {m.n_agents}, D = {m.dimension}"
+        + (f", leaders {m.leaders}" if m.leaders else ""),
+        f"clusters    {len(clusters)} ({max(c['level'] for c in clusters) + 1} levels), "
+        f"{min(sizes)}-{max(sizes)} agents each, each designed by P1 (fast path)",
+        f"edges       {m.n_edges} ({m.n_edges / m.n_agents:.2f} per agent; {m.n_positive} "
+        f"positive, {m.n_negative} negative), max degree {m.max_degree}",
+        f"lambda      lambda_{m.dimension + 2}/lambda_max = {m.convergence_ratio:.2e}, "
+        f"lambda_min = {m.lambda_min:.1e}, rank {m.rank} (N-D-1 = {m.expected_rank})",
+        f"residual    ||Omega Pbar'|| / (||Omega|| ||Pbar||) = {m.null_residual:.1e}",
+    ]
+    if m.follower_lambda_min is not None:
+        lines.append(f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.2e}, "
+                     f"leaders span R^D: {m.leaders_span}")
+    lines.append(f"solve       {design.solve_time_s:.2f} s")
+    lines.append(f"check       {verdict.explain()}")
+    return "\n".join(lines)
+
+
 def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
     """A progress callback that prints to stderr once the solve has run for ``after_s``."""
     start = time.perf_counter()
@@ -137,26 +170,51 @@ def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rigidswarm.designer.p1 import designer_threads
+
+    with designer_threads():  # also the checks and metrics (dense N x N eigenvalues)
+        return _run(args)
+
+
+def _run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.api import design as design_p1
     from rigidswarm.model.formations import load_formation, parse_leaders
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     restrictions = restrictions_from_args(args)
     gamma = gamma_from_args(args, bool(restrictions))
-    if gamma == GAMMA_AUTO:
-        restrictions["gamma_fraction"] = args.gamma_fraction
-    design = design_p1(
-        formation,
-        alpha=args.alpha,
-        beta=args.beta,
-        gamma=gamma,
-        polish=args.polish,
-        prune_tol=args.prune_tol,
-        solver_path=args.solver_path,
-        progress=progress_printer(),
-        **restrictions,
-    )
-    print(summary(design))
+    plain = not restrictions and gamma != GAMMA_AUTO  # the cluster design takes neither
+    method = args.method
+    if method == "auto":
+        method = "cluster" if formation.n > AUTO_CLUSTER_N and plain else "p1"
+        print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without "
+              "restrictions; --method forces p1 or cluster)")
+    if method == "cluster":
+        if not plain:
+            raise DesignError("--method cluster takes no range, forbidden or required links and "
+                              "no --gamma auto; use --method p1 for those")
+        from rigidswarm.designer.cluster import design_multicluster
+
+        design = design_multicluster(formation, alpha=args.alpha, beta=args.beta, gamma=gamma,
+                                     progress=progress_printer())
+        verdict = design.check()
+        print(cluster_summary(design, verdict))
+    else:
+        if gamma == GAMMA_AUTO:
+            restrictions["gamma_fraction"] = args.gamma_fraction
+        design = design_p1(
+            formation,
+            alpha=args.alpha,
+            beta=args.beta,
+            gamma=gamma,
+            polish=args.polish,
+            prune_tol=args.prune_tol,
+            solver_path=args.solver_path,
+            progress=progress_printer(),
+            **restrictions,
+        )
+        print(summary(design))
+        verdict = design.check()
     if args.out:
         args.out.parent.mkdir(parents=True, exist_ok=True)
         args.out.write_text(design.to_json())
@@ -165,4 +223,4 @@ def run(args: argparse.Namespace) -> int:
         from rigidswarm.designer.plot import plot_design
 
         print(f"wrote       {plot_design(design, args.plot)}")
-    return 0 if design.check().valid else 1
+    return 0 if verdict.valid else 1

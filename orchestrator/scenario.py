@@ -74,7 +74,7 @@ from rigidswarm.orchestrator.errors import UserError
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 MODES = ("sync", "async")
-METHODS = ("p1",)
+METHODS = ("p1", "cluster")
 FAULT_KINDS = ("cut", "restore", "loss", "burst", "kill", "restart")
 DESIGNER = "designer"
 

@@ -1,0 +1,488 @@
+"""Multicluster stress design for large swarms (after Li, Leus & Rajan, "Multicluster design and
+control of large-scale affine formations", 2026): cover the formation with overlapping clusters,
+design each cluster's stress with the fast P1 (designer/p1.py, eq. 10) and sum them.
+
+Why the sum is valid. Let Ω_c (N × N, zero outside cluster c) be a valid stress of the
+sub-configuration P_c: Ω_c ⪰ 0, rank n_c − D − 1, Ω_c [P_cᵀ 1] = 0. Then Ω = Σ_c s_c Ω_c (s_c > 0)
+is PSD and P is an equilibrium, and x ∈ ker Ω iff x ∈ ker Ω_c for every c, i.e. x restricted to
+each cluster is an affine image of P_c. Two clusters sharing D + 1 affinely independent agents
+must use the same affine map; if the graph of such overlaps is connected, one map serves all, so
+ker Ω = span [Pᵀ 1] and rank Ω = N − D − 1. Every result is checked anyway (`check_stress`).
+
+Which clusters (the cover). Equal tiles summed are valid but slow: λ_{D+2} of a chain of tiles
+falls like the square of the number of tiles across the formation, because nothing links
+far-apart agents (P1 on the complete graph picks long links for that reason). So the cover is a
+hierarchy:
+
+- level 0: *tiles*: recursive coordinate bisection into ⌈N / tile_size⌉ equal parts, each
+  optionally grown by its ``overlap`` nearest outside agents (default 0: measured at N = 1000,
+  bands of 2–4 agents added 8–14 % links and lowered λ_{D+2}/λ_max; the hierarchy glues);
+- level ℓ + 1: every cluster of level ℓ sends ``reps`` representatives (2·D by default, ≥ D + 1:
+  the first D + 1 span the largest simplex, the rest farthest-point) up; they are tiled
+  again in the same way until at most ``coarse_max`` remain, which form the top cluster. Each
+  coarse cluster spans a large part of the formation, so its P1 design holds long links; its
+  overlap with each child is the child's representatives (D + 1 affinely independent agents), so
+  the cover is connected by construction.
+
+Coarse clusters are weighted by ``coarse_weight`` (each Ω_c normalised to λ_max = 1 first): they
+carry the slow, formation-wide modes.
+
+Local healing (`heal`): a dead link or agent touches only the clusters that use it; those are
+re-designed (a representative that died is replaced by another member of its cluster, which then
+joins the parent) and the sum is re-formed, so re-design time and changed links grow with the
+cluster size, not with N.
+"""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable, Iterable, Sequence
+from concurrent import futures
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from rigidswarm.designer.p1 import design_sparse_stress, designer_threads
+from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights
+from rigidswarm.wire.edges import Edge, normalise_edge
+
+DEFAULT_TILE_SIZE = 20
+DEFAULT_OVERLAP = 0  # measured: tile-tile bands added links but no rate (the hierarchy glues)
+REPS_PER_DIM = 2  # representatives per cluster, sent to the parent: 2·D (≥ D + 1)
+DEFAULT_COARSE_MAX = 48
+DEFAULT_COARSE_WEIGHT = 2.0
+MAX_WORKERS = 2  # these machines have 2 cores
+PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
+AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
+
+
+@dataclass(frozen=True)
+class Cluster:
+    """One cluster of the cover: its agents (global ids), its level (0 = tile), the members it
+    sends up as representatives and the index of the cluster they join (None at the top)."""
+
+    members: tuple[int, ...]
+    level: int
+    reps: tuple[int, ...] = ()
+    parent: int | None = None
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"members": list(self.members), "level": self.level, "reps": list(self.reps),
+                "parent": self.parent}
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> Cluster:
+        return cls(tuple(int(i) for i in data["members"]), int(data["level"]),
+                   tuple(int(i) for i in data.get("reps", ())), data.get("parent"))
+
+
+def bisect(positions: np.ndarray, agents: np.ndarray, parts: int) -> list[np.ndarray]:
+    """Recursive coordinate bisection of ``agents`` into ``parts`` sets of nearly equal size:
+    split along the axis of largest extent, in proportion to the parts on each side."""
+    if parts <= 1 or agents.size <= 1:
+        return [agents]
+    pts = positions[agents]
+    axis = int(np.argmax(np.ptp(pts, axis=0)))
+    order = agents[np.argsort(pts[:, axis], kind="stable")]
+    left = parts // 2
+    cut = round(agents.size * left / parts)
+    return bisect(positions, order[:cut], left) + bisect(positions, order[cut:], parts - left)
+
+
+def spread_points(positions: np.ndarray, agents: Sequence[int], k: int,
+                  chosen: Sequence[int] = ()) -> list[int]:
+    """``k`` of ``agents`` spread over their hull (besides ``chosen``, which are kept): the first
+    D + 1 greedily span the largest simplex (each the farthest from the affine hull of those
+    before it: a well-conditioned affine frame, so a cluster's affine motion is firmly pinned by
+    them), the rest by farthest-point selection."""
+    agents = list(agents)
+    pts = positions[agents]
+    dim = positions.shape[1]
+    picked = [agents.index(c) for c in chosen if c in agents]
+    if not picked:
+        picked = [int(np.argmax(np.linalg.norm(pts - pts.mean(axis=0), axis=1)))]
+    while len(picked) < min(k, len(agents)):
+        if len(picked) <= dim:
+            base = pts[picked[1:]] - pts[picked[0]]
+            rel = pts - pts[picked[0]]
+            if base.size:
+                q, _ = np.linalg.qr(base.T)
+                rel = rel - (rel @ q) @ q.T
+            dist = np.linalg.norm(rel, axis=1)
+        else:
+            dist = np.min(np.linalg.norm(pts[:, None, :] - pts[picked][None, :, :], axis=2),
+                          axis=1)
+        dist[picked] = -1.0
+        picked.append(int(np.argmax(dist)))
+    return [agents[i] for i in picked]
+
+
+def affine_rank(points: np.ndarray) -> int:
+    """Rank of [Pᵀ; 1ᵀ] for the rows of ``points`` (D + 1: they affinely span ℝ^D)."""
+    pbar = augmented_configuration(np.asarray(points, dtype=float))
+    return int(np.linalg.matrix_rank(pbar, tol=1e-9 * max(1.0, float(np.abs(pbar).max()))))
+
+
+def grow(positions: np.ndarray, core: np.ndarray, pool: np.ndarray, extra: int) -> np.ndarray:
+    """``core`` plus its ``extra`` nearest agents of ``pool`` outside it (distance to the
+    nearest core agent): a band across the cluster's border."""
+    outside = np.setdiff1d(pool, core)
+    if extra <= 0 or outside.size == 0:
+        return np.sort(core)
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(positions[core]).query(positions[outside])
+    band = outside[np.argsort(dist, kind="stable")[:extra]]
+    return np.sort(np.concatenate([core, band]))
+
+
+def tiles(positions: np.ndarray, agents: np.ndarray, tile_size: int,
+          overlap: int) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(core, members) of equal tiles of at most ``tile_size`` agents grown by ``overlap``."""
+    parts = max(1, -(-agents.size // tile_size))
+    return [(core, grow(positions, core, agents, overlap))
+            for core in bisect(positions, agents, parts)]
+
+
+def tile_cover(positions: np.ndarray, agents: Iterable[int] | None = None,
+               tile_size: int = DEFAULT_TILE_SIZE, overlap: int = DEFAULT_OVERLAP
+               ) -> tuple[Cluster, ...]:
+    """Equal tiles only (no coarse level): the reference the hierarchy is compared with. The
+    overlap grows by 2 until the tiles connect (`check_cover`): the least that makes them valid."""
+    pool = _agents(positions, agents)
+    while True:
+        cover = tuple(Cluster(tuple(int(i) for i in m), 0) for _, m in
+                      tiles(positions, pool, tile_size, overlap))
+        try:
+            check_cover(positions, cover, pool)
+            return cover
+        except DesignError:
+            if overlap >= tile_size:
+                raise
+            overlap += 2
+
+
+def hierarchical_cover(positions: np.ndarray, agents: Iterable[int] | None = None,
+                       tile_size: int = DEFAULT_TILE_SIZE, overlap: int = DEFAULT_OVERLAP,
+                       reps: int | None = None, coarse_max: int = DEFAULT_COARSE_MAX,
+                       coarse_overlap: int = 0) -> tuple[Cluster, ...]:
+    """Tiles, then tiles of their representatives, … up to one top cluster (module doc)."""
+    dim = positions.shape[1]
+    reps = REPS_PER_DIM * dim if reps is None else reps
+    if reps < dim + 1:
+        raise DesignError(f"reps = {reps}: each cluster must send at least D + 1 = {dim + 1} "
+                          "representatives up (they make the overlap with the parent)")
+    if tile_size < dim + 2 + overlap or coarse_max < dim + 2:
+        raise DesignError(f"tile size {tile_size} / coarse max {coarse_max} too small for D = "
+                          f"{dim}: a cluster needs at least D + 2 agents")
+    pool = _agents(positions, agents)
+    clusters: list[dict[str, Any]] = []
+    level, level_pool = 0, pool
+    children: list[int] = []  # clusters of the level below, waiting for a parent
+    while True:
+        top = level_pool.size <= (coarse_max if level else tile_size)
+        parts = [(level_pool, level_pool)] if top else (
+            tiles(positions, level_pool, tile_size, overlap) if level == 0
+            else tiles(positions, level_pool, coarse_max - coarse_overlap, coarse_overlap))
+        first = len(clusters)
+        for core, members in parts:
+            clusters.append({"members": members, "level": level, "core": core})
+        # children join the new cluster that holds their representatives
+        for c in children:
+            rep_set = set(clusters[c]["reps"])
+            parent = max(range(first, len(clusters)),
+                         key=lambda k: len(rep_set & set(clusters[k]["members"].tolist())))
+            clusters[c]["parent"] = parent
+            missing = sorted(rep_set - set(clusters[parent]["members"].tolist()))
+            if missing:
+                clusters[parent]["members"] = np.union1d(clusters[parent]["members"], missing)
+        if top:
+            break
+        children = list(range(first, len(clusters)))
+        for c in children:
+            clusters[c]["reps"] = spread_points(positions, clusters[c]["core"], reps)
+        level_pool = np.unique(np.concatenate([clusters[c]["reps"] for c in children]))
+        level += 1
+    return tuple(Cluster(tuple(int(i) for i in c["members"]), c["level"],
+                         tuple(int(i) for i in c.get("reps", ())), c.get("parent"))
+                 for c in clusters)
+
+
+def _agents(positions: np.ndarray, agents: Iterable[int] | None) -> np.ndarray:
+    return (np.arange(positions.shape[0]) if agents is None
+            else np.array(sorted(int(i) for i in agents), dtype=int))
+
+
+def check_cover(positions: np.ndarray, clusters: Sequence[Cluster],
+                agents: Iterable[int] | None = None) -> None:
+    """Raise DesignError unless every agent is covered, every cluster has ≥ D + 2 agents that
+    affinely span ℝ^D, and the graph of overlaps of ≥ D + 1 affinely independent agents is
+    connected (the module doc's sufficient condition for rank N − D − 1)."""
+    dim = positions.shape[1]
+    pool = set(_agents(positions, agents).tolist())
+    covered = set().union(*(c.members for c in clusters)) if clusters else set()
+    if pool - covered:
+        raise DesignError(f"agents {sorted(pool - covered)[:5]} are in no cluster")
+    for k, c in enumerate(clusters):
+        if len(c.members) < dim + 2 or affine_rank(positions[list(c.members)]) < dim + 1:
+            raise DesignError(f"cluster {k} ({len(c.members)} agents) does not affinely span "
+                              f"R^{dim}; use larger clusters")
+    sets = [set(c.members) for c in clusters]
+    reached, frontier = {0}, [0]
+    while frontier:
+        a = frontier.pop()
+        for b in range(len(clusters)):
+            if b not in reached:
+                shared = sorted(sets[a] & sets[b])
+                if len(shared) > dim and affine_rank(positions[shared]) == dim + 1:
+                    reached.add(b)
+                    frontier.append(b)
+    if len(reached) < len(clusters):
+        raise DesignError(f"the clusters are not connected by overlaps of {dim + 1} affinely "
+                          f"independent agents ({len(reached)} of {len(clusters)} reached); "
+                          "raise the overlap")
+
+
+def design_cluster(formation: Formation, members: Sequence[int], excluded: set[Edge],
+                   p1: dict[str, Any]) -> tuple[list[Edge], np.ndarray, float]:
+    """P1 (fast path) on the sub-configuration of ``members`` without the ``excluded`` links:
+    its edges in global ids, weights (λ_max = 1) and solve time."""
+    members = list(members)
+    sub = Formation(f"{formation.name}[cluster]", formation.positions[members])
+    n = len(members)
+    cand = [(a, b) for a in range(n) for b in range(a + 1, n)
+            if normalise_edge(members[a], members[b]) not in excluded]
+    design = design_sparse_stress(sub, candidates=cand if len(cand) < n * (n - 1) // 2 else None,
+                                  solver_path="fast", **p1)
+    edges = [normalise_edge(members[a], members[b]) for a, b in design.edges]
+    return edges, np.asarray(design.weights), design.solve_time_s
+
+
+def _scale(cluster: Cluster, coarse_weight: float) -> float:
+    return 1.0 if cluster.level == 0 else coarse_weight
+
+
+def _sum(parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float]
+         ) -> tuple[list[Edge], np.ndarray]:
+    total: dict[Edge, float] = {}
+    for (edges, weights), s in zip(parts, scales, strict=True):
+        for e, w in zip(edges, weights, strict=True):
+            total[e] = total.get(e, 0.0) + s * float(w)
+    edges = sorted(e for e, w in total.items() if w != 0.0)
+    return edges, np.array([total[e] for e in edges])
+
+
+def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Cluster],
+              parts: Sequence[tuple[list[Edge], np.ndarray]], options: dict[str, Any],
+              elapsed: float, excluded: set[Edge], extra: dict[str, Any]) -> StressDesign:
+    """Sum the cluster stresses, check the result on the agents' sub-configuration and package
+    it (λ_max = 1). With every agent present the design is over ``formation``; otherwise, as
+    `designer.service.design_over` does, over the global ids with the sub-metrics in ``extra``."""
+    edges, weights = _sum(parts, [_scale(c, options["coarse_weight"]) for c in clusters])
+    index = {int(g): k for k, g in enumerate(agents)}
+    leaders = tuple(index[g] for g in formation.leaders if g in index)
+    full = agents.size == formation.n
+    sub = formation if full else Formation(f"{formation.name}[{agents.size}]",
+                                           formation.positions[agents], leaders)
+    local = [(index[i], index[j]) for i, j in edges]
+    info = {"clusters": [{**c.to_dict(), "edges": [[i, j, float(w)] for (i, j), w in
+                                                   zip(p[0], p[1], strict=True)]}
+                         for c, p in zip(clusters, parts, strict=True)],
+            "cluster_options": options, "excluded": sorted(excluded), **extra}
+    params = {"method": "cluster", **options}
+    # λ_max by Lanczos on the sparse Ω (a dense eigvalsh of N = 1000 costs seconds; the metrics
+    # and the check below each need one anyway)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.linalg import eigsh
+
+    ij = np.array(local, dtype=int).reshape(-1, 2)
+    rows = np.concatenate([ij[:, 0], ij[:, 1], ij[:, 0], ij[:, 1]])
+    cols = np.concatenate([ij[:, 1], ij[:, 0], ij[:, 0], ij[:, 1]])
+    vals = np.concatenate([-weights, -weights, weights, weights])
+    omega = coo_matrix((vals, (rows, cols)), shape=(sub.n, sub.n)).tocsr()
+    lmax = float(eigsh(omega, k=1, which="LA", return_eigenvectors=False, tol=1e-10)[0])
+    design = design_from_weights(sub, local, weights / lmax, method="cluster", params=params,
+                                 solve_time_s=elapsed, solver={"name": "multicluster P1 (fast)",
+                                                               "status": "optimal"},
+                                 normalise=False, extra=info)
+    verdict = check_stress(design.omega, sub.positions, design.edges, sub.leaders)
+    if not verdict.valid:
+        raise DesignError(f"the summed cluster stress is not valid ({verdict.explain()}); "
+                          "raise the overlap or the cluster size")
+    if full:
+        return design
+    return design_from_weights(formation, edges, design.weights, method="cluster", params=params,
+                               solve_time_s=elapsed, solver=design.solver, normalise=False,
+                               extra={**info, "agents": agents.tolist(),
+                                      "sub_metrics": design.metrics.to_dict()})
+
+
+def design_multicluster(
+    formation: Formation,
+    tile_size: int = DEFAULT_TILE_SIZE,
+    overlap: int = DEFAULT_OVERLAP,
+    reps: int | None = None,
+    coarse_max: int = DEFAULT_COARSE_MAX,
+    coarse_weight: float = DEFAULT_COARSE_WEIGHT,
+    hierarchy: bool = True,
+    workers: int | None = None,
+    agents: Iterable[int] | None = None,
+    excluded: Iterable[Edge] = (),
+    alpha: float | None = None,
+    beta: float = DEFAULT_BETA,
+    gamma: float = DEFAULT_GAMMA,
+    progress: Callable[[str], None] | None = None,
+) -> StressDesign:
+    """A valid sparse stress for a large formation: Ω = Σ_c s_c Ω_c over a cover of
+    overlapping clusters, each Ω_c a fast-P1 design of its cluster (module doc).
+
+    Parameters
+    ----------
+    formation : Formation
+        Target configuration P (and leaders: Ω_ff ≻ 0 is checked).
+    tile_size, overlap : int
+        Agents per tile before growing, and the nearest outside agents each tile adds.
+    reps, coarse_max : int
+        Representatives each cluster sends up (None: 2·D; measured at N = 500 in 3-D, 6
+        instead of 4 doubled λ_{D+2}/λ_max for 10 % more links), and the most agents of the
+        top cluster.
+    coarse_weight : float
+        s_c of the coarse clusters (tiles have s_c = 1; each Ω_c has λ_max = 1).
+    hierarchy : bool
+        False: equal tiles only (the slower reference the benchmark compares with).
+    workers : int, optional
+        Processes designing clusters in parallel (forked: never with an open Zenoh session);
+        None: up to `MAX_WORKERS` (the cores) when there are at least `PARALLEL_MIN` clusters,
+        else this process alone.
+    agents : iterable of int, optional
+        Design over these agents only (global ids kept; the others get no links).
+    excluded : iterable of (i, j)
+        Links no cluster may use (dead links).
+    alpha, beta, gamma : float
+        P1's hyper-parameters for every cluster (`design_sparse_stress`).
+    progress : callable, optional
+        Receives one line per designed cluster.
+
+    Returns
+    -------
+    StressDesign
+        method "cluster", normalised to λ_max = 1, checked; ``extra["clusters"]`` holds the
+        cover and every cluster's weights (what `heal` needs).
+
+    Examples
+    --------
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d = design_multicluster(load_formation("random:80:2:seed=1"), tile_size=25)
+    >>> d.check().valid, d.metrics.rank, len(d.extra["clusters"]) > 3
+    (True, 77, True)
+    """
+    t0 = time.perf_counter()
+    pool = _agents(formation.positions, agents)
+    options = {"tile_size": tile_size, "overlap": overlap, "reps": reps, "coarse_max": coarse_max,
+               "coarse_weight": coarse_weight, "hierarchy": hierarchy, "alpha": alpha,
+               "beta": beta, "gamma": gamma}
+    clusters = (hierarchical_cover(formation.positions, pool, tile_size, overlap, reps, coarse_max)
+                if hierarchy else tile_cover(formation.positions, pool, tile_size, overlap))
+    check_cover(formation.positions, clusters, pool)
+    dead = {normalise_edge(i, j) for i, j in excluded}
+    p1 = {"alpha": alpha, "beta": beta, "gamma": gamma}
+    if workers is None:
+        workers = min(os.cpu_count() or 1, MAX_WORKERS) if len(clusters) >= PARALLEL_MIN else 1
+    parts: list[tuple[list[Edge], np.ndarray]] = [([], np.zeros(0))] * len(clusters)
+    with designer_threads(), _pool(workers) as executor:
+        jobs = {executor.submit(design_cluster, formation, c.members, dead, p1): k
+                for k, c in enumerate(clusters)}
+        for done, job in enumerate(futures.as_completed(jobs)):
+            k = jobs[job]
+            edges, weights, _ = job.result()
+            parts[k] = (edges, weights)
+            if progress is not None:
+                progress(f"cluster {done + 1}/{len(clusters)} (level {clusters[k].level}, "
+                         f"{len(clusters[k].members)} agents): {len(edges)} links "
+                         f"({time.perf_counter() - t0:.1f} s)")
+        return _assemble(formation, pool, clusters, parts, options, time.perf_counter() - t0,
+                         dead, {})
+
+
+class _InProcess(futures.Executor):
+    """The Executor interface run in this process (one worker: no start-up cost)."""
+
+    def submit(self, fn: Callable[..., Any], /, *args: Any, **kwargs: Any) -> futures.Future:
+        job: futures.Future = futures.Future()
+        try:
+            job.set_result(fn(*args, **kwargs))
+        except Exception as exc:  # re-raised by .result(), as a process pool would
+            job.set_exception(exc)
+        return job
+
+
+def _pool(workers: int) -> futures.Executor:
+    """Forked worker processes (spawned ones would leave multiprocessing's resource tracker
+    behind and pay ~1 s of imports each). A process with an open Zenoh session must not fork
+    (the child hangs): the designer service designs with ``workers=1``."""
+    if workers <= 1:
+        return _InProcess()
+    import multiprocessing
+
+    return futures.ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("fork"))
+
+
+def heal(formation: Formation, previous: StressDesign, agents: Iterable[int],
+         dead_links: Iterable[Edge]) -> StressDesign:
+    """Re-design only the clusters of ``previous`` (a `design_multicluster` result) that use a
+    dead link or lost an agent, keep the others, and sum again.
+
+    A lost representative is replaced by the member of its cluster farthest from the remaining
+    representatives, which joins the parent cluster (so the overlap keeps D + 1 affinely
+    independent agents). ``extra["healing"]`` reports the clusters re-designed, the re-design
+    time and the links added, removed and re-weighted. Raises DesignError when the cover no
+    longer holds (the caller then designs afresh).
+    """
+    t0 = time.perf_counter()
+    info = previous.extra
+    options = dict(info["cluster_options"])
+    pool = _agents(formation.positions, agents)
+    alive = set(pool.tolist())
+    dead = {normalise_edge(i, j) for i, j in dead_links}
+    records = info["clusters"]
+    clusters = [Cluster.from_dict(r) for r in records]
+    parts = [([normalise_edge(int(i), int(j)) for i, j, _ in r["edges"]],
+              np.array([float(w) for *_, w in r["edges"]])) for r in records]
+    touched = {k for k, (edges, _) in enumerate(parts) if dead & set(edges)}
+    new_members = [set(c.members) & alive for c in clusters]
+    new_reps = [list(c.reps) for c in clusters]
+    for k, c in enumerate(clusters):
+        if new_members[k] != set(c.members):
+            touched.add(k)
+        lost = [r for r in c.reps if r not in alive]
+        if lost and c.parent is not None:
+            kept = [r for r in c.reps if r in alive]
+            new_reps[k] = spread_points(formation.positions, sorted(new_members[k]),
+                                        len(c.reps), chosen=kept)
+            new_members[c.parent] |= set(new_reps[k])
+            touched.add(c.parent)
+    clusters = [Cluster(tuple(sorted(new_members[k])), c.level, tuple(new_reps[k]), c.parent)
+                for k, c in enumerate(clusters)]
+    check_cover(formation.positions, clusters, pool)
+    p1 = {key: options[key] for key in ("alpha", "beta", "gamma")}
+    before = dict(zip(previous.edges, previous.weights, strict=True))
+    with designer_threads():
+        for k in sorted(touched):
+            edges, weights, _ = design_cluster(formation, clusters[k].members, dead, p1)
+            parts[k] = (edges, weights)
+        redesign_s = time.perf_counter() - t0
+        touched_links = {e for k in touched for e in parts[k][0]}
+        design = _assemble(formation, pool, clusters, parts, options,
+                           time.perf_counter() - t0, dead, {})
+    after = set(design.edges)
+    healing = {"clusters": sorted(touched), "agents_redesigned": sum(len(clusters[k].members)
+                                                                     for k in touched),
+               "redesign_s": redesign_s, "total_s": time.perf_counter() - t0,
+               "links_added": len(after - set(before)), "links_removed": len(set(before) - after),
+               "links_reweighted": len(touched_links & set(before))}
+    design.extra["healing"] = healing
+    return design
