@@ -12,6 +12,10 @@ def _fmt(x: float) -> str:
     return repr(float(x))
 
 
+AGENT_STALE_AFTER = 0.5  # the agent's own default (agent/process.py --stale-after)
+STALE_PERIODS = 3.0  # async: a neighbour is stale after this many missed publication periods
+
+
 def agent_argv(scenario: Any, i: int, *, launcher: Sequence[str] = ("rigidswarm", "agent"),
                connect: str | None = None, initial: Any = None, steps: int | None = None,
                report: PurePath | str | None = None, extra: Sequence[str] = ()) -> list[str]:
@@ -37,4 +41,8 @@ def agent_argv(scenario: Any, i: int, *, launcher: Sequence[str] = ("rigidswarm"
         argv += ["--sync-timeout", _fmt(run.timeout)]
     if run.comm_range is not None:
         argv += ["--comm-range", _fmt(run.comm_range)]
+    if run.mode == "async" and STALE_PERIODS / run.rate > AGENT_STALE_AFTER:
+        # at low rates the agent's 0.5 s default is about one publication period: neighbours
+        # would drop in and out of every sum (swarm-200 at 2 Hz: 11 % of terms missed, δ ≈ 0.35)
+        argv += ["--stale-after", _fmt(STALE_PERIODS / run.rate)]
     return argv + list(extra)
