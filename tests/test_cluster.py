@@ -137,12 +137,14 @@ def test_docstring_examples_run():
 def test_swarm_200_example_flies_a_cluster_design_with_a_period_aware_stale_bound():
     from pathlib import Path
 
-    from rigidswarm.orchestrator.commandlines import agent_argv
+    from rigidswarm.orchestrator.commandlines import STALE_PERIODS, agent_argv
     from rigidswarm.orchestrator.scenario import load_scenario
 
     sc = load_scenario(Path(__file__).resolve().parents[1] / "examples" / "swarm-200.toml")
     assert sc.formation.n == 200 and sc.design.params.method == "cluster"
     assert {f.kind for f in sc.faults} >= {"loss", "cut"}
     argv = agent_argv(sc, 0)
-    # three publication periods: at 2 Hz the agent's 0.5 s default is a single period
-    assert float(argv[argv.index("--stale-after") + 1]) == pytest.approx(3 / sc.run.rate)
+    # several publication periods: at 2 Hz the agent's 0.5 s default is a single period
+    bound = float(argv[argv.index("--stale-after") + 1])
+    assert bound == pytest.approx(STALE_PERIODS / sc.run.rate) and bound > 2 / sc.run.rate
+    assert bound < sc.design.stale_after  # the designer declares links dead only after it
