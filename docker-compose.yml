@@ -80,7 +80,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "0", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=2.000984122685986,0.23899643000677592", "--report", "/runs/demo/agents/agent-0.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "0", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=2.000984122685986,0.23899643000677592", "--report", "/runs/demo/agents/agent-0.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -102,7 +102,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "1", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.7806897157102259,0.28752652899418063", "--report", "/runs/demo/agents/agent-1.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "1", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.7806897157102259,0.28752652899418063", "--report", "/runs/demo/agents/agent-1.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -124,7 +124,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "2", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=1.136263371862622,-1.79331724399717", "--report", "/runs/demo/agents/agent-2.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "2", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=1.136263371862622,-1.79331724399717", "--report", "/runs/demo/agents/agent-2.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -146,7 +146,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "3", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.04811488207795079,2.572172196443627", "--report", "/runs/demo/agents/agent-3.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "3", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.04811488207795079,2.572172196443627", "--report", "/runs/demo/agents/agent-3.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -168,7 +168,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "4", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.10623478515893625,-1.4963799198559524", "--report", "/runs/demo/agents/agent-4.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "4", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=0.10623478515893625,-1.4963799198559524", "--report", "/runs/demo/agents/agent-4.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"
@@ -190,7 +190,7 @@ services:
         BASE: "${RIGIDSWARM_BASE:-python:3.11-slim}"
         INDEX_URL: "${RIGIDSWARM_INDEX_URL:-}"
     user: "${RIGIDSWARM_UID:-1000}:${RIGIDSWARM_GID:-1000}"
-    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "5", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=-0.6081263598518414,0.7855096065280487", "--report", "/runs/demo/agents/agent-5.json", "--hold", "120"]
+    command: ["rigidswarm", "agent", "--swarm", "demo", "--id", "5", "--mode", "async", "--rate", "25.0", "--dt", "1.0", "--gain", "1.5", "--initial=-0.6081263598518414,0.7855096065280487", "--report", "/runs/demo/agents/agent-5.json", "--hold", "120", "--watch-orchestrator"]
     init: true
     restart: "no"
     stop_grace_period: "5s"

@@ -61,11 +61,20 @@ from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import WireError
 from rigidswarm.wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
+from rigidswarm.wire.ordering import (
+    SenderOrder,
+    epoch_plausible,
+    new_incarnation,
+    sync_step_plausible,
+)
 from rigidswarm.wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
 from rigidswarm.wire.session import add_arguments as session_arguments
 from rigidswarm.wire.session import options_from_args as zenoh_options
+from rigidswarm.wire.supervise import ORCHESTRATOR, LivelinessWatchdog, die_with_parent, peak_rss_mib
 
 RING = 64  # samples kept per neighbour subscription between two polls
+REQUERY_S = 1.0  # an agent behind the swarm's epoch asks for the weights at most this often
+MAX_FORMER = 16  # former neighbours still listened to (their links' health, for a come-back)
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
 LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
 # One worker per zenoh runtime pool (zenoh reads ZENOH_RUNTIME when the first session opens):
@@ -102,6 +111,7 @@ class AgentConfig:
     history: bool = False  # keep (t, step, z) of every step in the report
     comm_range: float | None = None  # drop frames from agents farther than this (agent.faults)
     hold: float = 0.0  # after a ctl stop, stay up (idle) this long or until SIGINT/SIGTERM
+    watch_orchestrator: bool = False  # stop once the orchestrator's liveliness token is gone
 
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
@@ -129,7 +139,7 @@ class AgentConfig:
 class Neighbour:
     """What agent i knows about neighbour j: subscription, received states, counters."""
 
-    def __init__(self, j: int, weight: float, subscriber: Any) -> None:
+    def __init__(self, j: int, weight: float, subscriber: Any, rate: float) -> None:
         self.j = j
         self.weight = weight
         self.subscriber = subscriber
@@ -137,8 +147,10 @@ class Neighbour:
         self.latest: tuple[float, ...] | None = None
         self.latest_step = -1
         self.latest_rx = -math.inf  # monotonic receipt time of the latest sample
-        self.first_seq: int | None = None
+        self.order = SenderOrder(rate)  # async: inc/seq plausibility (wire.ordering)
+        self.first_seq: int | None = None  # of the sender's current incarnation
         self.last_seq = -1
+        self.expected_before = 0  # frames expected from earlier incarnations
         self.received = 0
         self.dropped = 0
         self.used = 0  # steps/ticks in which z_j entered the sum
@@ -156,6 +168,9 @@ class Agent:
         self.drops: Counter[str] = Counter()
         self.faults = FaultFilter(config.id, comm_range=config.comm_range)
         self.neighbours: dict[int, Neighbour] = {}
+        # Neighbours of earlier epochs: still heard and reported in health (never used in the
+        # law), so the designer can tell when a link it declared dead works again.
+        self.former: dict[int, Neighbour] = {}
         self.weights: Weights | None = None
         self.pending: Weights | None = None
         self.z: np.ndarray | None = None
@@ -172,6 +187,10 @@ class Agent:
         self.t_start_wall = time.time()
         self.maneuver: Maneuver | None = None
         self.stopped_by = ""
+        self.inc = new_incarnation()
+        self.behind_since: float | None = None  # a neighbour runs a newer epoch than ours
+        self.last_query = -math.inf
+        self.replies: Any = None  # a weights query in flight (non-blocking)
         sw = config.swarm
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.pub = session.declare_publisher(keys.pos(sw, config.id))
@@ -181,6 +200,8 @@ class Agent:
         self.faults_sub = session.declare_subscriber(keys.faults(sw),
                                                      zenoh.handlers.FifoChannel(256))
         self.ctl_sub = session.declare_subscriber(keys.ctl(sw), zenoh.handlers.RingChannel(4))
+        self.watchdog = LivelinessWatchdog(session, keys.alive(sw, ORCHESTRATOR), stop) \
+            if config.watch_orchestrator else None
 
     # ---- parameters of the current epoch --------------------------------------------------
 
@@ -234,11 +255,38 @@ class Agent:
                 return None
         return w
 
+    @property
+    def newest_epoch(self) -> int | None:
+        return max((x.epoch for x in (self.weights, self.pending) if x is not None), default=None)
+
     def _offer(self, w: Weights) -> None:
-        """A newer epoch becomes pending (switched to at a step boundary)."""
-        newest = max((x.epoch for x in (self.weights, self.pending) if x is not None), default=-1)
-        if w.epoch > newest:
+        """A newer (plausible) epoch becomes pending (switched to at a step boundary)."""
+        if epoch_plausible(w.epoch, self.newest_epoch):
             self.pending = w
+        elif self.newest_epoch is not None and w.epoch > self.newest_epoch:
+            self.drops["implausible"] += 1
+
+    def requery_weights(self) -> None:
+        """Behind the swarm (a neighbour runs a newer epoch: we missed one): ask the designer's
+        queryable again, without blocking the loop, at most every `REQUERY_S` seconds."""
+        now = time.monotonic()
+        while self.replies is not None:
+            try:
+                r = self.replies.try_recv()
+            except zenoh.ZError:  # every reply is in: the query is over
+                self.replies = None
+                break
+            if r is None:
+                break
+            if r.ok is not None:
+                w = self._decode_weights(r.ok.payload.to_bytes())
+                if w is not None:
+                    self._offer(w)
+        if self.behind_since is not None and now - self.last_query >= REQUERY_S:
+            self.behind_since = None
+            self.last_query = now
+            self.replies = self.session.get(keys.weights(self.cfg.swarm),
+                                            handler=zenoh.handlers.FifoChannel(8), timeout=1.0)
 
     def query_weights(self) -> None:
         """Ask the designer's queryable, retrying until ``wait_weights`` (bounded)."""
@@ -265,10 +313,13 @@ class Agent:
 
     def switch_epoch(self, w: Weights) -> None:
         """Make ``w`` current: new neighbour set, weights, leaders, maneuver."""
-        old = self.neighbours
+        old = {**self.former, **self.neighbours}
         new = w.neighbours(self.cfg.id)
-        for j in set(old) - set(new):
-            old[j].subscriber.undeclare()
+        self.former = {j: old[j] for j in old if j not in new}
+        for j in list(self.former)[: max(0, len(self.former) - MAX_FORMER)]:
+            self.former.pop(j).subscriber.undeclare()
+        for nb in self.former.values():
+            nb.states.clear()
         self.neighbours = {}
         for j, wij in sorted(new.items()):
             if j in old:
@@ -277,7 +328,7 @@ class Agent:
             else:
                 sub = self.session.declare_subscriber(keys.pos(self.cfg.swarm, j),
                                                       zenoh.handlers.RingChannel(RING))
-                nb = Neighbour(j, wij, sub)
+                nb = Neighbour(j, wij, sub, self.cfg.rate)
             self.neighbours[j] = nb
         self.weights = w
         self.maneuver = Maneuver.from_dict(w.maneuver) if w.maneuver else self.maneuver
@@ -311,6 +362,9 @@ class Agent:
                 self.faults.apply(Fault.decode(s.payload.to_bytes(), n_agents=n))
             except WireError as exc:
                 self.drops[exc.reason] += 1
+        self.requery_weights()
+        if self.watchdog is not None and self.watchdog.poll() and not self.stopped_by:
+            self.stopped_by = "orchestrator gone"
         while (s := self.ctl_sub.try_recv()) is not None:
             try:
                 if Control.decode(s.payload.to_bytes()).command == "stop":
@@ -323,7 +377,7 @@ class Agent:
         """Drain every neighbour subscription: validate, filter faults, store."""
         w = self.weights
         now, wall = time.monotonic(), time.time()
-        for nb in self.neighbours.values():
+        for nb in (*self.neighbours.values(), *self.former.values()):
             while (s := nb.subscriber.try_recv()) is not None:
                 try:
                     m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim)
@@ -331,7 +385,7 @@ class Agent:
                     self.drops[exc.reason] += 1
                     nb.dropped += 1
                     continue
-                if m.id not in self.neighbours:  # forged, or a sample from an old epoch
+                if m.id not in self.neighbours and m.id not in self.former:  # forged
                     self.drops["not_neighbour"] += 1
                     nb.dropped += 1
                     continue
@@ -350,10 +404,27 @@ class Agent:
                 self._store(nb, m, now, wall)
 
     def _store(self, nb: Neighbour, m: Position, now: float, wall: float) -> None:
+        if self.cfg.mode == "sync":
+            why = "" if sync_step_plausible(m.step, self.step) else "implausible"
+        else:
+            restarts = nb.order.restarts
+            why = nb.order.accept(m.inc, m.seq, now)
+            if not why and (restarts != nb.order.restarts or nb.first_seq is None):
+                if nb.first_seq is not None:  # the sender restarted: a new count begins
+                    nb.expected_before += nb.last_seq - nb.first_seq + 1
+                nb.first_seq = nb.last_seq = m.seq
+        if why:
+            self.drops[why] += 1
+            nb.dropped += 1
+            return
         nb.received += 1
-        if nb.first_seq is None:
-            nb.first_seq = m.seq
         nb.last_seq = max(nb.last_seq, m.seq)
+        if nb.j in self.former:  # heard for its link's health only
+            nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
+            return
+        newest = self.newest_epoch
+        if newest is not None and m.epoch > newest and self.behind_since is None:
+            self.behind_since = now
         if len(self.latencies) >= LATENCY_SAMPLES:
             del self.latencies[: LATENCY_SAMPLES // 2]
         self.latencies.append(wall - m.t)
@@ -361,7 +432,7 @@ class Agent:
             nb.states.setdefault(m.step, m.position)
             if m.prev is not None and m.step > 0:
                 nb.states.setdefault(m.step - 1, m.prev)
-        if m.step >= nb.latest_step:
+        if self.cfg.mode == "async" or m.step >= nb.latest_step:
             nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
 
     # ---- sending ------------------------------------------------------------------------------
@@ -372,7 +443,7 @@ class Agent:
             prev = tuple(float(v) for v in self.z_prev)
         msg = Position(id=self.cfg.id, seq=self.seq, t=time.time(),
                        epoch=self.weights.epoch, position=tuple(float(v) for v in self.z),
-                       step=self.step, prev=prev)
+                       step=self.step, prev=prev, inc=self.inc)
         self.pub.put(msg.encode())
         self.seq += 1
         self.sent += 1
@@ -380,13 +451,14 @@ class Agent:
     def link_health(self) -> tuple[LinkHealth, ...]:
         now = time.monotonic()
         out = []
-        for nb in self.neighbours.values():
+        for nb in (*self.neighbours.values(), *self.former.values()):
             age = now - nb.latest_rx if math.isfinite(nb.latest_rx) else None
             if self.cfg.mode == "sync":
                 expected = self.step
                 stale = nb.latest_step < self.step - 1
             else:
-                expected = 0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1
+                expected = nb.expected_before + (
+                    0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1)
                 stale = age is None or age > self.cfg.stale_after
             out.append(LinkHealth(nb.j, age, nb.received, expected, nb.dropped, stale))
         return tuple(out)
@@ -589,7 +661,7 @@ class Agent:
                            "p50": float(np.median(lat)) if lat.size else None,
                            "p99": float(np.quantile(lat, 0.99)) if lat.size else None},
             "elapsed_s": elapsed, "cpu_s": ru.ru_utime + ru.ru_stime,
-            "max_rss_mib": ru.ru_maxrss / 1024.0, "stopped_by": self.stopped_by or "done",
+            "max_rss_mib": peak_rss_mib(), "stopped_by": self.stopped_by or "done",
             **({"history": self.history} if self.cfg.history else {}),
         }
 
@@ -637,6 +709,7 @@ def main(config: AgentConfig) -> int:
         return 2
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     with stop_on_signals() as stop:
+        die_with_parent()
         try:
             session = open_session(config.zenoh, wait_s=config.wait_router, name=name, stop=stop)
         except SessionError as exc:
@@ -724,6 +797,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--hold", type=float, default=0.0, metavar="S",
                    help="after the orchestrator's stop, stay up (idle, report written) up to S "
                    "seconds or until SIGINT/SIGTERM, so the orchestrator exits first (compose)")
+    p.add_argument("--watch-orchestrator", action="store_true",
+                   help="stop when the orchestrator's liveliness token (alive/orchestrator) has "
+                   "been seen and is gone for 1 s (processes it did not start, e.g. compose)")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
 
 
@@ -736,4 +812,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         sync_timeout=args.sync_timeout, start_wait=args.start_wait, wait_router=args.wait_router,
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
         history=args.history, comm_range=args.comm_range, hold=args.hold,
+        watch_orchestrator=args.watch_orchestrator,
     )

@@ -16,6 +16,14 @@ and it watches ``alive/*`` (liveliness tokens), ``health/*`` and ``faults``:
   ω_ij (e_i − e_j)(e_i − e_j)ᵀ is missing from every agent's sum, so Ω is no longer the designed
   stress (P stops being an equilibrium and, if ω_ij > 0, Ω can become indefinite). The service
   re-solves P1 on the candidate set K_N minus the dead links and publishes epoch k+1.
+- a link declared dead by staleness comes back (`HoldDown`): agents keep hearing their former
+  neighbours and report those links in their health; once both ends of a dead link have
+  reported it fresh for a hold-down time (which doubles each time the same link
+  dies again, so a link that is really gone does not flap), it is a candidate again and the
+  service re-designs: after any transient fault it returns to the best design it can make.
+- the current epoch is re-announced every ``announce_s`` seconds, so an agent that missed one
+  (a flood on ``weights``) catches up; a foreign epoch seen on ``weights`` (a forged one, or
+  a dead designer's) makes the service continue its count above it.
 - an agent whose token disappears is removed: the formation is re-designed over the remaining
   agents (same ids), provided the remaining leaders still affinely span ℝ^D (leader–follower
   needs Ω_ff ≻ 0) and the remaining points are a valid AFC configuration; otherwise the
@@ -194,6 +202,47 @@ class LinkWatch:
             self.since.pop(link, None)
 
 
+@dataclass
+class HoldDown:
+    """When links declared dead by staleness may come back.
+
+    ``fresh_since[(link, r)]``: since when end r has reported the link fresh (agents keep
+    hearing their former neighbours and report those links too). A dead link (i, j) is due
+    back when it has been dead for its hold-down h and both i and j have heard each other for
+    h; h starts at ``base`` and doubles (up to ``cap``) each time the same link dies again.
+    """
+
+    base: float
+    cap: float = 60.0
+    fresh_since: dict[tuple[Edge, int], float] = field(default_factory=dict)
+    dead_at: dict[Edge, float] = field(default_factory=dict)
+    hold: dict[Edge, float] = field(default_factory=dict)
+
+    def report(self, reporter: int, stale: dict[int, bool], now: float) -> None:
+        for j, is_stale in stale.items():
+            key = (normalise_edge(reporter, j), reporter)
+            if is_stale:
+                self.fresh_since.pop(key, None)
+            else:
+                self.fresh_since.setdefault(key, now)
+
+    def died(self, link: Edge, now: float) -> None:
+        self.hold[link] = min(self.cap, 2.0 * self.hold[link]) if link in self.hold else self.base
+        self.dead_at[link] = now
+
+    def due(self, now: float) -> set[Edge]:
+        """The links whose hold-down is over (and forgets them as dead)."""
+        out = set()
+        for link, t in self.dead_at.items():
+            h = self.hold[link]
+            if now - t >= h and all(now - self.fresh_since.get((link, e), now) >= h
+                                    for e in link):
+                out.add(link)
+        for link in out:
+            del self.dead_at[link]
+        return out
+
+
 @dataclass(frozen=True)
 class Epoch:
     number: int
@@ -224,12 +273,15 @@ class SwarmDesigner:
         self.refusal: str = ""
         self._pending: list[str] = []
 
-    def start(self, design: StressDesign | None = None, number: int = 0) -> Epoch:
-        """The first epoch (0 unless continuing a count): the given design, or P1 on the full
-        formation."""
-        design = design or design_over(self.formation, sorted(self.agents), set(), self.params,
-                                       self.max_range)
-        self.epoch = Epoch(number, design, tuple(sorted(self.agents)), (), "initial design")
+    def start(self, design: StressDesign | None = None, number: int = 0,
+              dead_links: Sequence[Edge] = ()) -> Epoch:
+        """The first epoch (0 unless continuing a count, e.g. a restarted designer): the given
+        design, or P1 on the full formation without ``dead_links`` (links cut meanwhile)."""
+        self.dead_links = {normalise_edge(i, j) for i, j in dead_links}
+        design = design or design_over(self.formation, sorted(self.agents), self.dead_links,
+                                       self.params, self.max_range)
+        self.epoch = Epoch(number, design, tuple(sorted(self.agents)),
+                           tuple(sorted(self.dead_links)), "initial design")
         return self.epoch
 
     def link_dead(self, link: Edge, why: str) -> None:
@@ -238,9 +290,12 @@ class SwarmDesigner:
             self.dead_links.add(link)
             self._pending.append(f"link {link[0]}-{link[1]} dead ({why})")
 
-    def link_restored(self, link: Edge) -> None:
-        """A restored link becomes a candidate again (used at the next re-design)."""
-        self.dead_links.discard((min(link), max(link)))
+    def link_restored(self, link: Edge, why: str = "restored") -> None:
+        """A restored link becomes a candidate again: re-design with it."""
+        link = (min(link), max(link))
+        if link in self.dead_links:
+            self.dead_links.discard(link)
+            self._pending.append(f"link {link[0]}-{link[1]} back ({why})")
 
     def agent_left(self, i: int) -> None:
         if i in self.agents:
@@ -279,9 +334,11 @@ class SwarmDesigner:
                                f"R = {self.max_range:g}")
 
     def _uses(self, epoch: Epoch) -> bool:
-        """Does the current epoch depend on something that changed?"""
+        """Does the current epoch depend on something that changed (a link it uses died, an
+        agent came or went, a link it had to avoid is back)?"""
         edges = set(epoch.design.edges)
-        return bool(edges & self.dead_links) or set(epoch.agents) != self.agents
+        return bool(edges & self.dead_links) or set(epoch.agents) != self.agents \
+            or bool(set(epoch.dead_links) - self.dead_links)
 
     def update(self) -> Epoch | None:
         """Re-design if needed; the new epoch, or None (nothing to do, disabled, or refused)."""
@@ -323,8 +380,11 @@ class ServiceConfig:
     sync_margin_steps: int | None = None  # sync mode: switch this many steps after the latest
     initial: StressDesign | None = None
     first_epoch: int = 0
+    dead_links: tuple[Edge, ...] = ()  # links known to be cut at start (a restarted designer)
     parent_pid: int | None = None  # stop when this process is gone (no orphan designer)
     poll_s: float = 0.005
+    announce_s: float = 1.0  # re-publish the current epoch this often (late or flooded agents)
+    hold_down: float = 3.0  # a stale-dead link is a candidate again after this (doubling)
 
 
 def _log(text: str) -> None:
@@ -377,7 +437,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
 
     from rigidswarm.wire import keys
     from rigidswarm.wire.codec import WireError
-    from rigidswarm.wire.messages import Fault, Health
+    from rigidswarm.wire.messages import Fault, Health, Weights
+    from rigidswarm.wire.ordering import epoch_plausible
     from rigidswarm.wire.session import open_session
 
     state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign, cfg.max_range)
@@ -386,12 +447,13 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
 
         state.destination = Maneuver.from_dict(cfg.maneuver).target(cfg.formation.positions,
                                                                     float("inf"))
-    epoch = state.start(cfg.initial, cfg.first_epoch)
+    epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links)
     m = epoch.design.metrics
     _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design):.4f} "
          f"({cfg.formation.name}, N = {cfg.formation.n})")
     watch = LinkWatch(cfg.stale_after)
-    latest_step = 0
+    hold = HoldDown(cfg.hold_down)
+    steps: dict[int, int] = {}  # the latest step each agent reported in its health
     seen_alive: set[int] = set()
     bad = 0
     current = weights_message(cfg, epoch, None)
@@ -406,16 +468,20 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
         faults = session.declare_subscriber(keys.faults(cfg.swarm), zenoh.handlers.FifoChannel(256))
         alive = session.liveliness().declare_subscriber(
             keys.alive_all(cfg.swarm), zenoh.handlers.FifoChannel(1024), history=True)
+        others = session.declare_subscriber(keys.weights(cfg.swarm), zenoh.handlers.RingChannel(16))
         pub.put(current.encode())
+        announced = time.monotonic()
         _log("ready")
 
         def publish(new: Epoch) -> None:
-            nonlocal current
+            nonlocal current, announced
             switch = None
-            if cfg.sync_margin_steps is not None:
-                switch = latest_step + cfg.sync_margin_steps
+            if cfg.sync_margin_steps is not None and steps:
+                # The median: one forged health report must not move the switch step.
+                switch = int(np.median(list(steps.values()))) + 1 + cfg.sync_margin_steps
             current = weights_message(cfg, new, switch)
             pub.put(current.encode())
+            announced = time.monotonic()
             d = new.design
             _log(f"epoch {new.number}: {d.n_edges} edges, rate {_rate(d):.4f}, agents "
                  f"{list(new.agents)}, dead links {list(new.dead_links)} ({new.reason})")
@@ -454,9 +520,24 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                 except WireError:
                     bad += 1
                     continue
-                latest_step = max(latest_step, h.step)
+                steps[h.id] = h.step
                 state.reported[h.id] = h.position
-                watch.report(h.id, {lk.neighbour: lk.stale for lk in h.links}, now)
+                stale = {lk.neighbour: lk.stale for lk in h.links}
+                watch.report(h.id, stale, now)
+                hold.report(h.id, stale, now)
+            while (s := others.try_recv()) is not None:
+                try:
+                    w = Weights.decode(s.payload.to_bytes(), cfg.formation.n)
+                except WireError:
+                    bad += 1
+                    continue
+                if epoch_plausible(w.epoch, current.epoch) and state.epoch is not None:
+                    # Agents may have switched to it: continue the count above it.
+                    _log(f"foreign epoch {w.epoch} on weights: re-publishing epoch "
+                         f"{state.epoch.number} as {w.epoch + 1}")
+                    state.epoch = replace(state.epoch, number=w.epoch + 1,
+                                          reason=f"continuing above foreign epoch {w.epoch}")
+                    publish(state.epoch)
             while (s := faults.try_recv()) is not None:
                 busy = True
                 try:
@@ -484,22 +565,29 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                         seen_alive.add(i)
                     state.agent_joined(i)
             for link in watch.dead(now):
-                if link[0] in state.agents and link[1] in state.agents:
+                if link[0] in state.agents and link[1] in state.agents \
+                        and link not in state.dead_links:
                     state.link_dead(link, f"stale on both ends for {cfg.stale_after:g} s")
+                    hold.died(link, now)
             state.check_range()
             watch.forget(state.dead_links)
+            for link in hold.due(now):
+                state.link_restored(link, f"both ends fresh for {hold.hold[link]:g} s")
             new = state.update()
             if new is not None:
                 publish(new)
             elif state.refusal:
                 _log(state.refusal)
                 state.refusal = ""
+            if now - announced >= cfg.announce_s:
+                pub.put(current.encode())
+                announced = now
             if cfg.parent_pid is not None and os.getppid() != cfg.parent_pid:
                 _log(f"parent {cfg.parent_pid} is gone: stopping")
                 stop.set()
             if not busy:
                 stop.wait(cfg.poll_s)
-        for ent in (alive, faults, health, dq, wq, pub, token):
+        for ent in (others, alive, faults, health, dq, wq, pub, token):
             ent.undeclare()
     _log(f"stopped at epoch {current.epoch}; {bad} bad messages dropped")
     return 0

@@ -45,21 +45,12 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.orchestrator.compose import IMAGE, ComposeOptions, compose_spec, to_yaml
     from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.launch import scenario_trust
     from rigidswarm.orchestrator.scenario import load_scenario
-    from rigidswarm.wire.trust import TrustError, read_swarm_trust
 
     scenario = load_scenario(args.scenario)
     if args.trust is not None:
-        try:
-            t = read_swarm_trust(args.trust)
-        except TrustError as exc:
-            raise UserError(str(exc)) from None
-        n = scenario.formation.positions.shape[0]
-        if (t.swarm, t.n_agents) != (scenario.swarm, n):
-            raise UserError(f"trust folder {args.trust} is for swarm {t.swarm!r} with "
-                            f"{t.n_agents} agents, the scenario has {scenario.swarm!r} with {n}; "
-                            f"make one with 'rigidswarm trust --scenario {args.scenario} "
-                            f"--out {args.trust}'")
+        scenario_trust(scenario, args.trust, args.scenario)
     if not 0 < args.port < 65536:
         raise UserError(f"--port {args.port}: give a TCP port between 1 and 65535")
     if args.connect is not None:

@@ -139,7 +139,13 @@ def progress_printer(after_s: float = 2.0) -> Callable[[str], None]:
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.api import design as design_p1
     from rigidswarm.model.formations import load_formation, parse_leaders
+    from rigidswarm.orchestrator.errors import UserError, check_output_path
 
+    if not args.prune_tol >= 0:  # also rejects NaN
+        raise UserError(f"--prune-tol {args.prune_tol}: use a fraction >= 0, e.g. 1e-6")
+    for flag, path in (("--out", args.out), ("--plot", args.plot)):
+        if path is not None:
+            check_output_path(path, flag)
     formation = load_formation(args.formation, parse_leaders(args.leaders))
     restrictions = restrictions_from_args(args)
     gamma = gamma_from_args(args, bool(restrictions))

@@ -47,9 +47,25 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="stop when the process PID (the orchestrator) is gone")
     p.add_argument("--first-epoch", type=int, default=0,
                    help="number of the first epoch (a restarted designer continues the count)")
+    p.add_argument("--dead-links", default="", metavar="I-J,...",
+                   help="links cut at start, kept out of the design until restored (a "
+                   "restarted designer)")
     p.add_argument("--weights", type=Path, default=None,
                    help="start from this design JSON (`rigidswarm design --out`) instead of P1")
     zenoh_arguments(p)
+
+
+def _links(text: str, n: int) -> tuple[tuple[int, int], ...]:
+    from rigidswarm.orchestrator.errors import UserError
+
+    out = []
+    for part in filter(None, text.split(",")):
+        a, _, b = part.partition("-")
+        if not (a.isdigit() and b.isdigit() and a != b and int(a) < n and int(b) < n):
+            raise UserError(f"--dead-links {text!r}: write links as I-J,... with agent ids "
+                            f"0..{n - 1}, e.g. 3-5,0-2")
+        out.append((min(int(a), int(b)), max(int(a), int(b))))
+    return tuple(out)
 
 
 def run(args: argparse.Namespace) -> int:
@@ -88,9 +104,12 @@ def run(args: argparse.Namespace) -> int:
         maneuver=scenario.agent_maneuver() if scenario else None,
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
         sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,
-        parent_pid=args.parent_pid,
+        parent_pid=args.parent_pid, dead_links=_links(args.dead_links, formation.n),
     )
+    from rigidswarm.wire.supervise import die_with_parent
+
     with stop_on_signals() as stop:
+        die_with_parent()
         try:
             return run_service(cfg, options_from_args(args), stop)
         except SessionError as exc:

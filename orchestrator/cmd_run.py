@@ -32,6 +32,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--port", type=int, default=None,
                    help="router port on 127.0.0.1 (default: a free one)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
+    p.add_argument("--trust", type=Path, default=None, metavar="DIR",
+                   help="members only: the hosted router requires logins and applies the "
+                   "swarm's access control from DIR (`rigidswarm trust --scenario SCENARIO "
+                   "--out DIR`); every process started gets its own credentials")
     p.add_argument("--attach", nargs="?", const="", default=None, metavar="ENDPOINT",
                    help="join a running router (default $RIGIDSWARM_CONNECT) whose designer and "
                    "agents run elsewhere (e.g. docker compose): spawn nothing, host no router, "
@@ -43,14 +47,22 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
+    from rigidswarm.orchestrator.errors import check_output_path
+
     out = args.out if args.out is not None else scenario.record.out
+    check_output_path(out, "--out" if args.out is not None else "[record].out", folder=True)
     attach = args.attach
     if attach == "":
         from rigidswarm.wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
 
         attach = os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0].strip()
+    if args.trust is not None and attach is not None:
+        from rigidswarm.orchestrator.errors import UserError
+
+        raise UserError("--trust applies to the router `rigidswarm run` hosts; with --attach "
+                        "give the credentials through $RIGIDSWARM_CREDENTIALS instead")
     result = run_scenario(RunConfig(scenario, Path(out), args.port, not args.no_progress,
-                                    attach=attach, live=live_from_args(args)))
+                                    attach=attach, live=live_from_args(args), trust=args.trust))
     print(report(result, scenario), file=sys.stderr)
     return result.exit_code
 

@@ -96,8 +96,9 @@ def compose_agent_argv(scenario: Scenario, i: int, opts: ComposeOptions) -> list
     """The agent's command line in its container. No step limit: agents fly until the
     orchestrator's ``stop``, then hold until compose stops them."""
     report = PurePosixPath(RUNS_MOUNT) / scenario.name / "agents" / f"agent-{i}.json"
+    # Not forked by the orchestrator: stop when its liveliness token is gone (no orphans).
     return agent_argv(scenario, i, report=report,
-                      extra=(*_lease(opts), "--hold", f"{HOLD_S:g}"))
+                      extra=(*_lease(opts), "--hold", f"{HOLD_S:g}", "--watch-orchestrator"))
 
 
 def _scenario_in_container(opts: ComposeOptions) -> str:

@@ -39,6 +39,7 @@ class RunConfig:
     on_tick: Any = None
     attach: str | None = None  # join this router; the designer and agents run elsewhere
     live: Any = None  # orchestrator.live.LiveView: also serve the recording, or stream it to a viewer
+    trust: Path | None = None  # a trust folder: the hosted router admits members only
 
 
 
@@ -84,11 +85,62 @@ def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> l
                       extra=("--health-period", f"{cfg.health_period:g}"))
 
 
-def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0) -> list[str]:
+def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0,
+                   dead_links: Any = ()) -> list[str]:
     sc = cfg.scenario
-    return [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
+    argv = [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
             str(Path(sc.source).resolve()), "--swarm", sc.swarm, "--connect", endpoint,
             "--first-epoch", str(first_epoch), "--parent-pid", str(os.getpid())]
+    if dead_links:
+        argv += ["--dead-links", ",".join(f"{i}-{j}" for i, j in sorted(dead_links))]
+    return argv
+
+
+def _check_fault_links(faults: Any, weights: Any) -> None:
+    """A link fault must name a link of the design (else it would be logged as a real fault
+    and change nothing)."""
+    from rigidswarm.orchestrator.scenario import ScenarioError
+
+    links = {(i, j) for i, j, _ in weights.edges}
+    for f in faults:
+        if f.link is not None and f.link not in links:
+            raise ScenarioError(
+                f"[[faults]] at t = {f.t:g}: {f.kind} of link {f.link[0]}-{f.link[1]}, which is "
+                f"not in the design (epoch {weights.epoch} links: "
+                f"{' '.join(f'{i}-{j}' for i, j in sorted(links))}); name one of those links")
+
+
+@contextlib.contextmanager
+def _removed_on_user_error(folder: Path | None) -> Any:
+    """Remove ``folder`` (the part of the run folder this run created) when the block raises
+    ScenarioError: a rejected scenario leaves nothing behind."""
+    from rigidswarm.orchestrator.scenario import ScenarioError
+
+    try:
+        yield
+    except ScenarioError:
+        if folder is not None:
+            import shutil
+
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
+
+
+def _supervise_designer(group: Any, backoff: Any, monitor: Any, restart: Any) -> None:
+    """Restart a dead designer with backoff (`orchestrator.supervisor.Backoff`); its death and
+    its restart are events of the run."""
+    child = group.children.get("designer")
+    if child is None or child.running():
+        return
+    now = time.monotonic()
+    if backoff.died_at is None:
+        wait = backoff.died(now)
+        monitor.event("death", f"designer exited with {child.proc.returncode}; restarting it in "
+                               f"{wait:g} s", "WARN")
+    elif backoff.due(now):
+        restart("designer")
+        monitor.event("restart", f"designer restarted (restart {backoff.restarts}), resuming "
+                                 f"above epoch {monitor.weights.epoch}", "WARN")
 
 
 class Progress:
@@ -169,20 +221,24 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     >>> result = run_scenario(RunConfig(load_scenario("examples/demo.toml"), Path("runs/demo")))
     ... # doctest: +SKIP
     """
-    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.errors import UserError, check_output_path
     from rigidswarm.orchestrator.faults import FaultInjector, FaultSchedule, process_name
     from rigidswarm.orchestrator.launch import (
         ProcessGroup,
         client_session,
         free_port,
+        member_env,
         router_session,
+        scenario_trust,
     )
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
     from rigidswarm.orchestrator.recorder import RunRecorder
     from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
+    from rigidswarm.orchestrator.supervisor import Backoff
     from rigidswarm.wire import keys
     from rigidswarm.wire.messages import Control
     from rigidswarm.wire.session import stop_on_signals
+    from rigidswarm.wire.supervise import ORCHESTRATOR
 
     sc = cfg.scenario
     r = sc.run
@@ -190,6 +246,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     out = cfg.out
     if cfg.live is not None and cfg.live.enabled and not sc.record.rrd:
         raise UserError(f"{sc.source}: a live view needs the recording: set [record] rrd = true")
+    check_output_path(out, "run folder", folder=True)
+    new_folder = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
     (out / "agents").mkdir(parents=True, exist_ok=True)
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
@@ -202,17 +260,23 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     t_wall = time.monotonic()
     rec_path = out / "run.rrd"
     hosted = cfg.attach is None
-    with stop_on_signals() as stop, \
-            (router_session(endpoint) if hosted else client_session(cfg.attach)) as session, \
-            ProcessGroup(out / "logs", wrap=cfg.wrap) as group, \
+    swarm_trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
+    with _removed_on_user_error(new_folder), stop_on_signals() as stop, \
+            (router_session(endpoint, swarm_trust) if hosted else client_session(cfg.attach)) \
+            as session, \
+            ProcessGroup(out / "logs", wrap=cfg.wrap, env_of=None if swarm_trust is None else
+                         lambda name: member_env(swarm_trust, name)) as group, \
             (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live)
              if sc.record.rrd else contextlib.nullcontext()) as rec:
         if rec is not None and rec.url:
             print(f"live view: {rec.url}", file=sys.stderr, flush=True)
+        # A frame may be 10 s of steps ahead of the others' median (staggered starts).
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
-                          rec)
+                          rec, rate=r.rate, max_ahead=math.ceil(10 * r.rate) + 16)
         monitor.last_step = steps
         tap = SwarmTap(session, sc.swarm, monitor)
+        # Processes we did not fork (compose) stop when this token is gone.
+        token = session.liveliness().declare_token(keys.alive(sc.swarm, ORCHESTRATOR))
         fault_pub = session.declare_publisher(keys.faults(sc.swarm))
         monitor.event("start", f"scenario {sc.name}: {sc.formation.name}, N = {n}, "
                       f"{r.mode} at {r.rate:g} Hz, dt = {r.dt:g}, gain = {r.gain:g}", t=0.0)
@@ -237,13 +301,20 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             if warning:
                 monitor.event("range", warning, "WARN", t=0.0)
                 print(f"warning: {warning}", file=sys.stderr, flush=True)
+        if hosted and monitor.weights is not None:
+            _check_fault_links(sc.faults, monitor.weights)
+        designer_backoff = Backoff()
 
         def restart(name: str) -> bool:
             if not hosted:
                 return False
             if name == "designer":
+                if group.children[name].running():
+                    return True
+                # The new designer resumes above the swarm's epoch, without the cut links.
                 epoch = monitor.weights.epoch + 1 if monitor.weights is not None else 0
-                group.spawn(name, _designer_argv(cfg, endpoint, epoch))
+                group.spawn(name, _designer_argv(cfg, endpoint, epoch, monitor.cut))
+                designer_backoff.started(time.monotonic())
                 return True
             i = int(name.split("-")[1])
             z = monitor.latest.get(i, sc.initial_positions[i])
@@ -281,6 +352,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                 if monitor.rejoined:
                     monitor.rejoined.clear()
                     injector.replay()
+                if hosted:
+                    _supervise_designer(group, designer_backoff, monitor, restart)
                 if cfg.on_tick is not None:
                     cfg.on_tick(monitor.t, monitor.event)
                 progress.show(monitor.t, monitor.last_error,
@@ -328,6 +401,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         monitor.link_counts.update(_counts_from_reports(out, n))
         monitor.finish_links()
         tap.close()
+        token.undeclare()
         fault_pub.undeclare()
     summary_path = write_summary(history, out, {
         "scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,

@@ -1,5 +1,23 @@
 """Errors shared by the CLI commands."""
 
+from __future__ import annotations
+
+from os import PathLike
+
 
 class UserError(Exception):
     """An error caused by the user's input; printed as one line, exit code 2."""
+
+
+def check_output_path(path: str | PathLike[str], what: str, folder: bool = False) -> None:
+    """Raise UserError (naming ``what``, e.g. ``--out``) when ``path`` cannot be written: a
+    component of it is a regular file (``folder``: or the path itself is one)."""
+    from pathlib import Path
+
+    path = Path(path)
+    for parent in ([path] if folder else []) + list(path.parents):
+        if parent.exists():
+            if not parent.is_dir():
+                raise UserError(f"{what} = {path}: {parent} is a file, not a folder; choose a "
+                                f"{'folder' if folder else 'file'} outside it")
+            return

@@ -23,6 +23,8 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
+from rigidswarm.wire.supervise import ENV_PARENT_PID
+
 
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that the OS just reported free."""
@@ -51,14 +53,18 @@ class ProcessGroup:
     """Spawn and stop named child processes; logs go to ``logdir/<name>.log``."""
 
     def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None,
-                 wrap: Any = None) -> None:
+                 wrap: Any = None, env_of: Any = None) -> None:
         """``wrap`` (name, argv) -> argv, if given, rewrites each command before it starts
-        (e.g. ``ip netns exec NS ...`` to place it in a network namespace)."""
+        (e.g. ``ip netns exec NS ...`` to place it in a network namespace); ``env_of`` (name)
+        -> dict adds to a child's environment (e.g. its own credentials)."""
         self.wrap = wrap
+        self.env_of = env_of
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
         self.grace = grace
-        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})}
+        # Children ask the kernel to end them when we die (`wire.supervise.die_with_parent`).
+        self.env = {**os.environ, "PYTHONUNBUFFERED": "1", ENV_PARENT_PID: str(os.getpid()),
+                    **(env or {})}
         self.children: dict[str, Child] = {}
 
     def __enter__(self) -> ProcessGroup:
@@ -77,7 +83,8 @@ class ProcessGroup:
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
         proc = subprocess.Popen(
             argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            env=self.env, start_new_session=True, close_fds=True,
+            env={**self.env, **(self.env_of(name) if self.env_of else {})},
+            start_new_session=True, close_fds=True,
         )
         child = Child(name, list(argv), proc, (log,))
         if old is not None:
@@ -164,14 +171,45 @@ def _deferred_signals() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def router_session(endpoint: str) -> Iterator[Any]:
+def router_session(endpoint: str, swarm_trust: Any = None) -> Iterator[Any]:
     """Host the Zenoh router in this process (mode "router" listening on ``endpoint``); the
-    session is also the orchestrator's own, for the recorder and the fault publisher."""
+    session is also the orchestrator's own, for the recorder and the fault publisher. With a
+    `wire.trust.SwarmTrust` the router admits only members and applies the swarm's access
+    control."""
     from rigidswarm.wire.session import ZenohOptions, open_session
 
-    with open_session(ZenohOptions(mode="router", listen=(endpoint,)), wait_s=0.0,
-                      name="router") as session:
+    fragments = () if swarm_trust is None else (swarm_trust.router_config(),)
+    with open_session(ZenohOptions(mode="router", listen=(endpoint,), fragments=fragments),
+                      wait_s=0.0, name="router") as session:
         yield session
+
+
+def scenario_trust(scenario: Any, trust_dir: Any, source: Any) -> Any:
+    """The trust folder ``trust_dir`` (`wire.trust.read_swarm_trust`) checked against the
+    scenario's swarm name and size; UserError naming the fix otherwise."""
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.wire.trust import TrustError, read_swarm_trust
+
+    try:
+        t = read_swarm_trust(trust_dir)
+    except TrustError as exc:
+        raise UserError(str(exc)) from None
+    n = scenario.formation.positions.shape[0]
+    if (t.swarm, t.n_agents) != (scenario.swarm, n):
+        raise UserError(f"trust folder {trust_dir} is for swarm {t.swarm!r} with "
+                        f"{t.n_agents} agents, the scenario has {scenario.swarm!r} with {n}; "
+                        f"make one with 'rigidswarm trust --scenario {source} "
+                        f"--out {trust_dir}'")
+    return t
+
+
+def member_env(swarm_trust: Any, name: str) -> dict[str, str]:
+    """The environment that gives process ``name`` (``designer``, ``agent-<i>``) its own
+    credentials file of ``swarm_trust``."""
+    from rigidswarm.wire import trust
+
+    user = trust.DESIGNER if name == "designer" else trust.agent_user(int(name.split("-")[1]))
+    return {trust.ENV_CREDENTIALS: str(swarm_trust.member_file(user))}
 
 
 @contextlib.contextmanager

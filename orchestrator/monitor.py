@@ -3,14 +3,19 @@ frames (one per control step), epochs, link statistics and events, fed to the re
 the run history.
 
 Frames: positions are grouped by the step k they carry (t_k = k·dt). Frame k is complete when
-every agent of the current epoch has reported step k, or when some agent is already
-``lag`` steps ahead (then the latest known position of a missing agent is used). The tracking
+every agent of the current epoch has reported step k, or when the swarm's clock (the median
+of the agents' latest steps) is already ``lag`` steps ahead (then the latest known position of
+a missing agent is used). No single frame can drag that clock: a frame is taken only when it is
+newer in its sender's order (`wire.ordering.SenderOrder`: incarnation and sequence) and its
+step is at most ``max_ahead`` steps ahead of the median of the other agents; the rest is
+counted in ``bad``. Likewise a weights epoch is taken only when it is plausible. The tracking
 error of a frame is `agent.simulator.tracking_error` over the epoch's agents: with leaders
 ‖Z − target(t)‖_F, leaderless the distance to the nearest affine image of P.
 """
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass, field
 from typing import Any
@@ -24,6 +29,7 @@ from rigidswarm.model.stress import design_from_weights
 from rigidswarm.orchestrator.recorder import RunRecorder
 from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
 from rigidswarm.wire.edges import Edge, normalise_edge
+from rigidswarm.wire.ordering import SenderOrder, epoch_plausible
 
 
 def nearest_affine_image(z: np.ndarray, positions: np.ndarray,
@@ -49,6 +55,8 @@ class Monitor:
     history: RunHistory
     recorder: RunRecorder | None = None
     lag: int = 3
+    rate: float = math.inf  # the agents' publication rate (Hz): bounds their counters' jumps
+    max_ahead: int = 256  # steps a frame may be ahead of the other agents' median
     weights: Any = None  # current wire.messages.Weights
     agents: tuple[int, ...] = ()
     alive: set[int] = field(default_factory=set)
@@ -71,6 +79,8 @@ class Monitor:
     # With leaders, target the affine image the leaders are at now instead of the maneuver's
     # (a watcher knows neither the maneuver's clock nor whether the agents run in sync).
     fit_leaders: bool = False
+    order: dict[int, SenderOrder] = field(default_factory=dict)
+    last_clock: int = 0  # the clock when the last agent left (exits keep their time)
 
     @property
     def dt(self) -> float:
@@ -84,8 +94,10 @@ class Monitor:
     @property
     def clock_step(self) -> int:
         """The swarm's step: the median of the agents' latest steps (async agents each run on
-        their own clock; frames can lag behind it)."""
-        return int(np.median(list(self.steps.values()))) if self.steps else 0
+        their own clock; frames can lag behind it); after the last agent left, its last value."""
+        if self.steps:
+            self.last_clock = int(np.median(list(self.steps.values())))
+        return self.last_clock
 
     @property
     def t_agents(self) -> float:
@@ -102,8 +114,16 @@ class Monitor:
 
     # --- inputs ---
     def on_weights(self, w: Any) -> None:
-        if self.weights is not None and w.epoch <= self.weights.epoch:
+        if not epoch_plausible(w.epoch, None if self.weights is None else self.weights.epoch):
+            if self.weights is not None and w.epoch > self.weights.epoch:
+                self.bad += 1
             return
+        try:
+            self._take_weights(w)
+        except (ValueError, np.linalg.LinAlgError):  # weights no design can be made of (forged)
+            self.bad += 1
+
+    def _take_weights(self, w: Any) -> None:
         old = set() if self.weights is None else {(i, j) for i, j, _ in self.weights.edges}
         new = {(i, j) for i, j, _ in w.edges}
         agents = epoch_agents(w.edges, w.leaders)
@@ -138,7 +158,18 @@ class Monitor:
             self.recorder.set_leaders(w.leaders)
             self.recorder.log_epoch(step, t, w.epoch, m.n_edges, rate, f"[epoch] {text}")
 
+    def plausible(self, p: Any) -> bool:
+        """A frame newer in its sender's order, whose step is not far ahead of the others."""
+        others = [k for i, k in self.steps.items() if i != p.id]
+        if p.step > (int(np.median(others)) if others else 0) + self.max_ahead:
+            return False
+        order = self.order.setdefault(p.id, SenderOrder(self.rate))
+        return order.accept(p.inc, p.seq, time.monotonic()) == ""
+
     def on_position(self, p: Any) -> None:
+        if not self.plausible(p):
+            self.bad += 1
+            return
         z = np.asarray(p.position, dtype=float)
         self.latest[p.id] = z
         if p.step >= 1:
@@ -182,7 +213,7 @@ class Monitor:
     # --- frames ---
     def _ready(self, step: int) -> bool:
         got = self.pending.get(step, {})
-        return all(i in got for i in self.agents) or self.max_step >= step + self.lag
+        return all(i in got for i in self.agents) or self.clock_step >= step + self.lag
 
     def advance(self) -> int:
         """Emit every complete frame; returns how many."""

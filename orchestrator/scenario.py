@@ -90,6 +90,9 @@ FAULT_KEYS = ("t", *FAULT_KINDS)
 LOSS_KEYS = ("link", "p")
 BURST_KEYS = ("link", "p", "length")
 RECORD_KEYS = ("out", "rrd", "figures")
+MIN_RATE = 1.0  # Hz: below it every neighbour is stale to an async agent (0.5 s)
+MAX_WALL_S = 7 * 24 * 3600.0  # a run longer than a week of wall time is a typo
+MAX_SPREAD = 1e6  # initial noise; far beyond it the tracking error overflows
 
 
 class ScenarioError(UserError, ValueError):
@@ -352,10 +355,19 @@ def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
     unstable = euler_stability_problem(gain, dt)
     if unstable:
         raise _fail(w + "dt", unstable, "use e.g. dt = 0.5 with gain = 1")
-    rate = _number(table.get("rate", 50.0), w + "rate", "rate = 50", positive=True, maximum=1000)
+    rate = _number(table.get("rate", 50.0), w + "rate", "rate = 50", positive=True, minimum=MIN_RATE,
+                   maximum=1000)
     duration = _number(table.get("duration", 60.0), w + "duration", "duration = 60", positive=True)
+    wall = math.ceil(duration / dt - 1e-9) / rate
+    if wall > MAX_WALL_S:
+        raise _fail(w + "duration", f"{duration:g} simulated s at dt = {dt:g} and rate = {rate:g} "
+                    f"would take {wall / 3600:.3g} h of wall time (limit {MAX_WALL_S / 3600:g} h)",
+                    "lower duration, or raise dt or rate")
     seed = _integer(table.get("seed", 0), w + "seed", "seed = 1")
-    spread = _number(table.get("spread", 1.0), w + "spread", "spread = 1", minimum=0)
+    if not 0 <= seed < 2**63:
+        raise _fail(w + "seed", f"must be in 0 .. 2**63 - 1, got {seed}", "e.g. seed = 1")
+    spread = _number(table.get("spread", 1.0), w + "spread", "spread = 1", minimum=0,
+                     maximum=MAX_SPREAD)
     timeout = table.get("timeout")
     if timeout is not None:
         timeout = _number(timeout, w + "timeout", "timeout = 0.2", positive=True)
@@ -477,9 +489,10 @@ def _parse_record(table: Any, name: str, base: Path | None) -> RecordSpec:
 
 
 def _name(value: Any, where: str) -> str:
-    if not isinstance(value, str) or not value or not all(c.isalnum() or c in "-_" for c in value):
+    if not isinstance(value, str) or not 0 < len(value) <= 64 or \
+            not all(c.isascii() and (c.isalnum() or c in "-_") for c in value):
         raise _fail(where, f"{value!r} is not a plain name",
-                    "use letters, digits, '-' and '_' (it becomes a Zenoh key segment)")
+                    "use 1-64 ASCII letters, digits, '-' and '_' (it becomes a Zenoh key segment)")
     return value
 
 

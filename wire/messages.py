@@ -6,7 +6,9 @@ classmethod that validates (types, sizes, finite numbers, agent ids within the s
 
 - `Position`  (``pos/<i>``): agent i's state z_i at step ``step``; in sync mode also the state at
   step−1 (``prev``) so that a neighbour one step behind can still complete its step when the
-  earlier frame was lost (neighbours in lockstep are never more than one step apart).
+  earlier frame was lost (neighbours in lockstep are never more than one step apart). ``inc``
+  (incarnation, random per process start) and ``seq`` order a sender's frames
+  (`wire.ordering`), so a restarted sender is heard at once and no forged frame poisons it.
 - `Weights`   (``weights``): one epoch of the design: N, D, edges (i, j, ω_ij), leaders, the
   target configuration P, optional maneuver / gain / dt, and ``switch_step`` (sync mode: the
   step boundary at which agents switch to this epoch; None = at their next step boundary).
@@ -43,6 +45,7 @@ from rigidswarm.wire.codec import (
 )
 from rigidswarm.wire.codec import field as get
 from rigidswarm.wire.edges import Edge, normalise_edge
+from rigidswarm.wire.ordering import MAX_COUNTER
 
 MAX_EDGES = 65536
 MAX_POS_BYTES = 1024
@@ -60,13 +63,14 @@ class Position:
     position: tuple[float, ...]
     step: int  # sync: the step k of ``position``; async: the sender's tick count
     prev: tuple[float, ...] | None = None  # sync: the sender's state at step − 1
+    inc: int = 0  # the sender's incarnation: random, drawn at each process start (0: unknown)
 
     KIND: ClassVar[str] = "pos"
 
     def encode(self) -> bytes:
         body: dict[str, Any] = {
             "id": self.id, "seq": self.seq, "t": float(self.t), "epoch": self.epoch,
-            "p": seq_of_floats(self.position), "k": self.step,
+            "p": seq_of_floats(self.position), "k": self.step, "inc": self.inc,
         }
         if self.prev is not None:
             body["pp"] = seq_of_floats(self.prev)
@@ -86,12 +90,13 @@ class Position:
         pp = get(b, "pp", None)
         return cls(
             id=i,
-            seq=as_int(get(b, "seq"), "seq"),
+            seq=as_int(get(b, "seq"), "seq", 0, MAX_COUNTER),
             t=as_float(get(b, "t"), "t"),
-            epoch=as_int(get(b, "epoch"), "epoch"),
+            epoch=as_int(get(b, "epoch"), "epoch", 0, MAX_COUNTER),
             position=as_vector(get(b, "p"), "position", dim),
-            step=as_int(get(b, "k"), "step"),
+            step=as_int(get(b, "k"), "step", 0, MAX_COUNTER),
             prev=None if pp is None else as_vector(pp, "prev", dim),
+            inc=as_int(get(b, "inc", 0), "inc", 0, MAX_COUNTER),
         )
 
 
@@ -159,7 +164,7 @@ class Weights:
             raise WireError("schema", "maneuver must be a map (Maneuver.to_dict())")
         gain, dt, sw, t0 = (get(b, k, None) for k in ("gain", "dt", "switch_step", "t_start"))
         return cls(
-            epoch=as_int(get(b, "epoch"), "epoch"), n=n, dim=dim, edges=tuple(edges),
+            epoch=as_int(get(b, "epoch"), "epoch", 0, MAX_COUNTER), n=n, dim=dim, edges=tuple(edges),
             leaders=leaders, positions=as_matrix(get(b, "P"), "P", n, dim), maneuver=man,
             gain=None if gain is None else as_float(gain, "gain", 0.0),
             dt=None if dt is None else as_float(dt, "dt", 0.0),

@@ -24,10 +24,12 @@ from rigidswarm.wire.session import (
     stop_on_signals,
 )
 from rigidswarm.wire.session import options_from_args as zenoh_options
+from rigidswarm.wire.supervise import die_with_parent
 
 
 def main(opts: ZenohOptions) -> int:
     with stop_on_signals() as stop:
+        die_with_parent()
         try:
             session = open_session(opts, wait_s=0.0, name="router")
         except SessionError as exc:
