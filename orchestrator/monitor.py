@@ -283,7 +283,9 @@ class Monitor:
 
 
 class SwarmTap:
-    """Zenoh subscriptions of the orchestrator on ``rs/<swarm>/**`` (FIFO channels, polled)."""
+    """Zenoh subscriptions of the orchestrator on ``rs/<swarm>/**`` (polled). Ring channels:
+    a full FIFO would block the sender, here the router hosted in this very process, so a
+    flood would stall the whole swarm; a ring drops the oldest samples instead."""
 
     def __init__(self, session: Any, swarm: str, monitor: Monitor) -> None:
         import zenoh
@@ -295,11 +297,11 @@ class SwarmTap:
         n = monitor.formation.n
         self._subs = {
             "pos": session.declare_subscriber(keys.pos_all(swarm),
-                                              zenoh.handlers.FifoChannel(64 * n + 1024)),
+                                              zenoh.handlers.RingChannel(64 * n + 1024)),
             "weights": session.declare_subscriber(keys.weights(swarm),
-                                                  zenoh.handlers.FifoChannel(64)),
+                                                  zenoh.handlers.RingChannel(64)),
             "health": session.declare_subscriber(keys.health_all(swarm),
-                                                 zenoh.handlers.FifoChannel(16 * n + 256)),
+                                                 zenoh.handlers.RingChannel(16 * n + 256)),
         }
         self._alive = session.liveliness().declare_subscriber(
             keys.alive_all(swarm), zenoh.handlers.FifoChannel(1024), history=True)
