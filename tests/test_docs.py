@@ -1,0 +1,235 @@
+"""The documents tell the truth: the wire protocol page names every field the codec writes and
+every key expression, the links of README.md and docs/ resolve inside the repository, the README's
+Python example prints what the README says, and every command line shown parses."""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import dataclasses
+import inspect
+import io
+import re
+import shlex
+from pathlib import Path
+from typing import Any
+
+import msgpack
+import pytest
+
+from rigidswarm.wire import codec, keys, messages
+
+ROOT = Path(__file__).resolve().parents[1]
+WIRE_DOC = ROOT / "docs" / "wire-protocol.md"
+DOCS = [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]
+
+
+def _sections(text: str) -> dict[str, str]:
+    """``### `kind`: ...`` sections of the wire page, by kind."""
+    parts = re.split(r"^### `([a-z_]+)`:.*$", text, flags=re.M)
+    return {parts[k]: parts[k + 1].split("\n## ")[0] for k in range(1, len(parts), 2)}
+
+
+def _table_fields(section: str) -> set[str]:
+    """The names in the first cell of each table row, ``| `name` | ...``."""
+    return set(re.findall(r"^\| `([^`]+)` \|", section, flags=re.M))
+
+
+def _keys(value: Any, path: str = "") -> list[tuple[str, str]]:
+    """(path, key) of every map key in a decoded msgpack tree, maps inside lists included."""
+    out = []
+    if isinstance(value, dict):
+        for k, v in value.items():
+            out.append((path, k))
+            out += _keys(v, f"{path}.{k}" if path else k)
+    elif isinstance(value, list):
+        for v in value:
+            out += _keys(v, f"{path}[]")
+    return out
+
+
+def _agent_drop_reasons() -> set[str]:
+    """The reasons the agent process counts besides the decoder's (``self.drops["..."]``)."""
+    source = (ROOT / "agent" / "process.py").read_text()
+    return set(re.findall(r'self\.drops\["([a-z_]+)"\]', source))
+
+
+def _valid_messages() -> list[Any]:
+    """One valid instance of every message type, with every optional field set."""
+    from rigidswarm.designer.service import PARAM_KEYS, design_request
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.maneuver import Maneuver
+
+    form = load_formation("xiao-6")
+    positions = tuple(tuple(map(float, p)) for p in form.positions)
+    design = design_request(form.positions, form.leaders, "p1", {}).to_dict()
+    maneuver = Maneuver.from_dict({"via_points": [
+        {"t": 0.0, "A": [[1.0, 0.0], [0.0, 1.0]], "b": [0.0, 0.0]},
+        {"t": 10.0, "A": [[0.0, -1.0], [1.0, 0.0]], "b": [1.0, 0.0]}],
+        "allow_collapse": True}).to_dict()
+    params = dict(zip(PARAM_KEYS, (0.5, 1.0, 0.1, "project", 1e-6, "fast"), strict=True))
+    drops = dict.fromkeys(sorted({*codec.REASONS, *_agent_drop_reasons()}), 1)
+    return [
+        messages.Position(id=3, seq=7, t=1.5, epoch=1, position=(0.5, -1.0), step=4,
+                          prev=(0.4, -0.9)),
+        messages.Weights.from_design_dict(design, epoch=2, maneuver=maneuver, gain=1.5, dt=0.5,
+                                          switch_step=9, t_start=100.0),
+        messages.DesignRequest(request_id="q1", positions=positions, leaders=(0, 1, 2),
+                               params=params, excluded=((3, 5),),
+                               candidates=((0, 1), (1, 2), (0, 2)), name="xiao-6", publish=True),
+        messages.DesignReply(request_id="q1", ok=True, design=design, error="", epoch=3),
+        messages.Health(id=2, seq=1, t=2.0, epoch=1, step=10, mode="async", position=(1.0, 2.0),
+                        links=(messages.LinkHealth(0, 0.1, 10, 11, 1, False),
+                               messages.LinkHealth(1, None, 0, 0, 0, True)),
+                        drops=drops, ticks=10, late_ticks=1),
+        messages.Fault(action="burst", links=((0, 1),), p=0.05, burst=10, seed=7, seq=1),
+        messages.Control(command="stop", t=3.0),
+    ]
+
+
+def _message_types() -> set[type]:
+    return {obj for _, obj in inspect.getmembers(messages, inspect.isclass)
+            if obj.__module__ == messages.__name__ and hasattr(obj, "KIND")}
+
+
+def test_every_message_and_every_field_the_codec_writes_is_documented() -> None:
+    doc = WIRE_DOC.read_text()
+    sections = _sections(doc)
+    samples = _valid_messages()
+    assert {type(m) for m in samples} == _message_types(), "a message type has no sample here"
+    for msg in samples:
+        data = msg.encode()
+        again = type(msg).decode(data)  # the sample is valid
+        assert again.encode() == data
+        body = msgpack.unpackb(data, raw=False)
+        assert body["v"] == codec.SCHEMA_VERSION and body["type"] == msg.KIND
+        assert msg.KIND in sections, f"no section ### `{msg.KIND}`: in {WIRE_DOC.name}"
+        top = _table_fields(sections[msg.KIND]) | {"v", "type"}
+        for path, key in _keys(body):
+            if not path:
+                assert key in top, f"{msg.KIND}: field {key!r} is not a row of its table"
+            else:
+                assert f"`{key}`" in doc, f"{msg.KIND}: key {path}.{key} is not named in the page"
+    assert {"v", "type"} <= _table_fields(doc)
+    rows = re.findall(r"^\| (\d) \| `([a-z_]+)` \|", sections["health"], flags=re.M)
+    assert [name for _, name in rows] == [f.name for f in dataclasses.fields(messages.LinkHealth)]
+    assert f"Schema version: **{codec.SCHEMA_VERSION}**" in doc
+
+
+def test_every_key_expression_is_documented() -> None:
+    doc = WIRE_DOC.read_text()
+    functions = [(name, f) for name, f in inspect.getmembers(keys, inspect.isfunction)
+                 if f.__module__ == keys.__name__ and not name.startswith("_")]
+    documented = 0
+    for name, f in functions:
+        arity = len(inspect.signature(f).parameters)
+        calls = [("sw",)] if arity == 1 else [("sw", 7)]
+        if name == "alive":
+            calls.append(("sw", "designer"))
+        for args in calls:
+            try:
+                key = f(*args)
+            except (TypeError, keys.KeySpaceError):
+                break
+            if not (isinstance(key, str) and key.startswith(f"{keys.PREFIX}/")):
+                break  # not a key expression (check_swarm, last_id)
+            pattern = key.replace("/sw", "/<swarm>", 1).replace("/7", "/<i>")
+            assert f"`{pattern}`" in doc, f"keys.{name}: {pattern} is not in {WIRE_DOC.name}"
+            assert f"`keys.{name}(" in doc, f"keys.{name} is not named in {WIRE_DOC.name}"
+            documented += 1
+    assert documented >= 11
+
+
+def test_the_encoded_example_frame_is_ours() -> None:
+    doc = WIRE_DOC.read_text()
+    frame = messages.Position(id=3, seq=42, t=1765756800.25, epoch=1, position=(0.5, -1.25),
+                              step=120).encode()
+    hexdump = re.search(r"```text\n([0-9a-f \n]+)```", doc).group(1)
+    assert bytes.fromhex(hexdump.replace("\n", " ")) == frame
+    assert f"{len(frame)} bytes" in doc
+    snippet = re.search(r"```python\n(import msgpack.*?)```", doc, flags=re.S).group(1)
+    scope: dict[str, Any] = {}
+    exec(snippet, scope)
+    assert scope["frame"] == frame
+
+
+_LINK = re.compile(r"\[[^\]]*\]\(([^)\s]+)\)")
+
+
+def _slug(heading: str) -> str:
+    """GitHub's anchor of a heading: lowercase, punctuation dropped, spaces as hyphens."""
+    text = re.sub(r"[^\w\- ]", "", heading.strip().lower())
+    return text.replace(" ", "-")
+
+
+@pytest.mark.parametrize("page", DOCS, ids=lambda p: str(p.relative_to(ROOT)))
+def test_relative_links_resolve_inside_the_repository(page: Path) -> None:
+    text = page.read_text()
+    assert "../shared" not in text, f"{page.name} points outside the repository"
+    for target in _LINK.findall(text):
+        if "://" in target or target.startswith("mailto:"):
+            continue
+        file, _, anchor = target.partition("#")
+        dest = (page.parent / file).resolve() if file else page
+        assert dest.is_relative_to(ROOT), f"{page.name}: {target} leaves the repository"
+        assert dest.exists(), f"{page.name}: {target} does not exist"
+        if anchor and dest.suffix == ".md":
+            slugs = {_slug(h) for h in re.findall(r"^#+ (.+)$", dest.read_text(), flags=re.M)}
+            assert anchor in slugs, f"{page.name}: no heading #{anchor} in {dest.name}"
+
+
+def test_the_readme_python_example_prints_what_the_readme_says(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    readme = (ROOT / "README.md").read_text()
+    match = re.search(r"```python\n(.*?)```\n\nprints\n\n```text\n(.*?)```", readme, flags=re.S)
+    assert match, "README.md needs a ```python example followed by 'prints' and its output"
+    code, expected = match.groups()
+    assert "from rigidswarm import" in code and len(code.strip().splitlines()) <= 12
+    monkeypatch.chdir(ROOT)
+    out = io.StringIO()
+    with contextlib.redirect_stdout(out):
+        exec(compile(code, "README.md", "exec"), {"__name__": "readme"})
+    assert out.getvalue() == expected
+
+
+def _command_lines() -> list[tuple[str, list[str]]]:
+    """Every ``rigidswarm ...`` and ``python -m rigidswarm.agent ...`` line of a fenced code
+    block in README.md and docs/, as argv after the program (shell variables read as 0)."""
+    found = []
+    for page in DOCS:
+        for block in re.findall(r"```[a-z]*\n(.*?)```", page.read_text(), flags=re.S):
+            for line in block.replace("\\\n", " ").splitlines():
+                line = re.sub(r"\$\{?[A-Za-z_]\w*\}?", "0", line)
+                try:
+                    words = shlex.split(line, comments=True)
+                except ValueError:
+                    continue
+                while words and (words[0] in ("sudo", "for", "do") or "=" in words[0]):
+                    words = words[1:]
+                for stop in (">", "|", "&", ";", "&&"):
+                    if stop in words:
+                        words = words[: words.index(stop)]
+                words = [w.rstrip("&;") for w in words]
+                if words and words[0].endswith("rigidswarm"):
+                    found.append((f"{page.name}: {line.strip()}", ["rigidswarm", *words[1:]]))
+                elif words[:3] == ["python", "-m", "rigidswarm.agent"]:
+                    found.append((f"{page.name}: {line.strip()}", ["agent", *words[3:]]))
+    return found
+
+
+def test_every_command_line_shown_parses() -> None:
+    from rigidswarm.agent.process import add_arguments
+    from rigidswarm.orchestrator.cli import build_parser
+
+    cli = build_parser()
+    agent = argparse.ArgumentParser(prog="python -m rigidswarm.agent")
+    add_arguments(agent)
+    lines = _command_lines()
+    assert len(lines) >= 10
+    for where, argv in lines:
+        parser, args = (cli, argv[1:]) if argv[0] == "rigidswarm" else (agent, argv[1:])
+        try:
+            with contextlib.redirect_stderr(io.StringIO()) as err:
+                parser.parse_args(args)
+        except SystemExit as exc:
+            assert exc.code == 0, f"{where}\n  does not parse: {err.getvalue().strip()}"
