@@ -233,3 +233,22 @@ def test_every_command_line_shown_parses() -> None:
                 parser.parse_args(args)
         except SystemExit as exc:
             assert exc.code == 0, f"{where}\n  does not parse: {err.getvalue().strip()}"
+
+
+def test_every_scenario_key_is_documented_and_the_example_is_demo_toml() -> None:
+    import tomllib
+
+    from rigidswarm.orchestrator import scenario
+
+    doc = (ROOT / "docs" / "running.md").read_text()
+    rows = _table_fields(doc.split("## Scenario files", 1)[1])
+    tables = (scenario.TOP_KEYS[:2], scenario.FORMATION_KEYS, scenario.DESIGN_KEYS,
+              scenario.RUN_KEYS, scenario.VIA_KEYS, scenario.FAULT_KEYS, scenario.RECORD_KEYS)
+    for key in (k for table in tables for k in table):
+        assert key in rows, f"scenario key {key!r} has no row in running.md"
+    for section in scenario.TOP_KEYS[2:]:
+        assert f"[{section}" in doc or f"[[{section}" in doc, f"[{section}] is not in running.md"
+    for key in {*scenario.LOSS_KEYS, *scenario.BURST_KEYS}:
+        assert f"{key} = " in doc, f"loss/burst key {key!r} is not in running.md"
+    shown = re.search(r"```toml\n(.*?)```", doc, flags=re.S).group(1)
+    assert tomllib.loads(shown) == tomllib.loads((ROOT / "examples" / "demo.toml").read_text())
