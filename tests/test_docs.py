@@ -116,6 +116,19 @@ def test_every_message_and_every_field_the_codec_writes_is_documented() -> None:
     assert f"Schema version: **{codec.SCHEMA_VERSION}**" in doc
 
 
+@pytest.mark.parametrize("method", ["lin", "zhao", "yang", "xiao-published", "reweighted"])
+def test_every_key_of_a_baseline_design_reply_is_documented(method: str) -> None:
+    from rigidswarm.designer.service import design_request
+    from rigidswarm.model.formations import load_formation
+
+    doc = WIRE_DOC.read_text()
+    form = load_formation("xiao-6")
+    reply = messages.DesignReply(request_id="q", ok=True, design=design_request(
+        form.positions, form.leaders, method, {}).to_dict())
+    for path, key in _keys(msgpack.unpackb(reply.encode(), raw=False)):
+        assert f"`{key}`" in doc, f"{method}: key {path}.{key} is not named in {WIRE_DOC.name}"
+
+
 def test_every_key_expression_is_documented() -> None:
     doc = WIRE_DOC.read_text()
     functions = [(name, f) for name, f in inspect.getmembers(keys, inspect.isfunction)
