@@ -223,6 +223,8 @@ def _command_lines() -> list[tuple[str, list[str]]]:
                     if stop in words:
                         words = words[: words.index(stop)]
                 words = [w.rstrip("&;") for w in words]
+                if len(words) > 1 and words[1].endswith(":"):
+                    continue  # a program's output ("rigidswarm design: error: ..."), not a command
                 if words and words[0].endswith("rigidswarm"):
                     found.append((f"{page.name}: {line.strip()}", ["rigidswarm", *words[1:]]))
                 elif words[:3] == ["python", "-m", "rigidswarm.agent"]:
