@@ -156,7 +156,7 @@ def test_every_key_expression_is_documented() -> None:
 def test_the_encoded_example_frame_is_ours() -> None:
     doc = WIRE_DOC.read_text()
     frame = messages.Position(id=3, seq=42, t=1765756800.25, epoch=1, position=(0.5, -1.25),
-                              step=120).encode()
+                              step=120, inc=7).encode()
     hexdump = re.search(r"```text\n([0-9a-f \n]+)```", doc).group(1)
     assert bytes.fromhex(hexdump.replace("\n", " ")) == frame
     assert f"{len(frame)} bytes" in doc
