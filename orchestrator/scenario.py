@@ -331,7 +331,7 @@ def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
         gamma = _number(gamma, w + "gamma", 'gamma = 0.1 or gamma = "auto"', positive=True)
     params = DesignParams(
         method=_choice(table.get("method", "p1"), METHODS, w + "method"),
-        alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", minimum=0),
+        alpha=None if alpha is None else _number(alpha, w + "alpha", "alpha = 0.5", positive=True),
         beta=_number(table.get("beta", DEFAULT_BETA), w + "beta", "beta = 1", positive=True),
         gamma=gamma,
         gamma_fraction=_number(table.get("gamma_fraction", DEFAULT_GAMMA_FRACTION),

@@ -13,7 +13,7 @@ agent-<i>     publish ``pos/<i>`` and ``health/<i>`` only; subscribe to ``pos/*`
               position: neighbours change with each weight epoch), ``weights`` and ``faults``;
               query ``weights``; liveliness token ``alive/<i>``; watch ``alive/**``
 designer      the only publisher of ``weights`` and the only queryable on ``weights`` and
-              ``design``; subscribes to ``health/*`` and ``pos/*``; watches ``alive/**``
+              ``design``; subscribes to ``health/*``, ``pos/*`` and ``faults``; watches ``alive/**``
 orchestrator  reads everything (subscribe, query, liveliness); the only publisher of ``faults``
 recorder      reads everything; publishes nothing
 ============  ===========================================================================
@@ -202,8 +202,9 @@ def swarm_access_control(swarm: str, n_agents: int,
         _rule("designer-publish", ["put", "delete"], "ingress", [weights]),
         _rule("designer-serve", ["declare_queryable", "reply"], "ingress", [weights, design]),
         _rule("designer-queried", ["query"], "egress", [weights, design]),
-        _rule("designer-read", ["declare_subscriber"], "ingress", [pos, health, ctl]),
-        _rule("designer-recv", ["put", "delete"], "egress", [pos, health, ctl]),
+        # (faults too: a reported cut is re-designed at once, not after the staleness bound)
+        _rule("designer-read", ["declare_subscriber"], "ingress", [pos, health, faults, ctl]),
+        _rule("designer-recv", ["put", "delete"], "egress", [pos, health, faults, ctl]),
         _rule("designer-token", ["liveliness_token"], "ingress", [keys.alive(swarm, DESIGNER)]),
         # orchestrator and recorder: read everything
         _rule("observe", ["declare_subscriber", "query"], "ingress", all_keys),
