@@ -1,0 +1,133 @@
+"""How well does a re-design heal? Minimal-change healing (`designer.healing`) against the
+from-scratch P1 re-design, over every single-link cut of each formation's P1 design.
+
+Per formation and cut: the links changed besides the cut one (added + removed), the rate
+λ_{D+2}/λ_max of the heal over that of the from-scratch re-design, and both re-design times
+(same process, one after the other). For the symmetric formations (N ≤ 12) an exhaustive
+search with the fixed-support SDP proves how far the heal is from the exact minimum: no set of
+``added − 2`` new links heals (so the heal is within one link of the minimum), and the exact
+minimum is searched up to ``added − 1`` when that is cheap (≤ 500 sets).
+
+Prints a table, writes benchmarks/results/healing.json.
+
+    .venv/bin/python benchmarks/healing.py [--formations xiao-6 zhao-7 ...] [--max-cuts 40]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+
+from rigidswarm.designer.healing import fewest_additions_exhaustive, heal_design
+from rigidswarm.designer.problem import DesignParams
+from rigidswarm.designer.service import design_over
+from rigidswarm.model.formations import load_formation
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "benchmarks" / "results"
+GENERIC = ("xiao-6", "zhao-7", "random:12:2", "random:20:2", "random:30:2", "random:50:2",
+           "random:12:3")
+SYMMETRIC = ("polygon-10", "cube")
+EXHAUSTIVE_MAX_SETS = 500
+
+
+def _changed(before: set, after: set, cut: tuple) -> int:
+    return len((before - {cut}) ^ after)
+
+
+def _rate(design) -> float:
+    return float(design.extra.get("sub_metrics", design.metrics.to_dict())["convergence_ratio"])
+
+
+def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
+    n = formation.n
+    t0 = time.perf_counter()
+    scratch = design_over(formation, range(n), {cut}, params)
+    t_scratch = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    heal = heal_design(formation, range(n), {cut}, base.edges, params)
+    t_heal = time.perf_counter() - t0
+    before = set(base.edges)
+    row = {
+        "cut": list(cut), "strategy": heal.extra["strategy"],
+        "added": len(heal.extra["added"]), "removed": len(heal.extra["removed"]),
+        "changed_heal": _changed(before, set(heal.edges), cut),
+        "changed_scratch": _changed(before, set(scratch.edges), cut),
+        "rate_heal": _rate(heal), "rate_scratch": _rate(scratch),
+        "rate_ratio": _rate(heal) / _rate(scratch),
+        "time_heal_s": t_heal, "time_scratch_s": t_scratch, "valid": bool(heal.check().valid),
+    }
+    if oracle and row["added"] >= 2:
+        kept = sorted(before - {cut})
+        cands = [e for e in (tuple(sorted(p)) for p in np.ndindex(n, n) if p[0] < p[1])
+                 if e != cut and e not in before]
+        floor = params.gamma / params.beta
+        k = row["added"]
+        proof = fewest_additions_exhaustive(formation.positions, kept, cands, floor, k - 2)
+        row["within_one_proved"] = proof is None
+        if math.comb(len(cands), k - 1) <= EXHAUSTIVE_MAX_SETS:
+            exact = fewest_additions_exhaustive(formation.positions, kept, cands, floor, k - 1)
+            row["exact_minimum"] = k if exact is None else exact
+    elif oracle:
+        row["within_one_proved"] = True
+        row["exact_minimum"] = row["added"]
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    changed = [r["changed_heal"] for r in rows]
+    return {
+        "cuts": len(rows),
+        "changed_median": float(np.median(changed)), "changed_max": int(max(changed)),
+        "changed_scratch_median": float(np.median([r["changed_scratch"] for r in rows])),
+        "changed_scratch_max": int(max(r["changed_scratch"] for r in rows)),
+        "rate_ratio_median": float(np.median([r["rate_ratio"] for r in rows])),
+        "rate_ratio_min": float(min(r["rate_ratio"] for r in rows)),
+        "time_heal_median_s": float(np.median([r["time_heal_s"] for r in rows])),
+        "time_scratch_median_s": float(np.median([r["time_scratch_s"] for r in rows])),
+        "time_ratio_median": float(np.median([r["time_heal_s"] / r["time_scratch_s"] for r in rows])),
+        "all_valid": all(r["valid"] for r in rows),
+        "within_one_of_minimum": (all(r.get("within_one_proved", False) for r in rows)
+                                  if any("within_one_proved" in r for r in rows) else None),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--formations", nargs="+", default=[*GENERIC, *SYMMETRIC])
+    ap.add_argument("--max-cuts", type=int, default=40, help="cuts per formation (evenly spaced)")
+    ap.add_argument("--out", type=Path, default=RESULTS / "healing.json")
+    args = ap.parse_args()
+    params = DesignParams()
+    out = {"params": {"gamma": params.gamma, "beta": params.beta}, "formations": {}}
+    print(f"{'formation':<13}{'cuts':>5}{'chg med':>8}{'max':>5}{'scratch med':>12}{'max':>5}"
+          f"{'rate med':>9}{'min':>6}{'t heal':>8}{'t scr':>7}  within-1")
+    for spec in args.formations:
+        formation = load_formation(spec)
+        base = design_over(formation, range(formation.n), set(), params)
+        cuts = list(base.edges)
+        if len(cuts) > args.max_cuts:
+            cuts = [cuts[k] for k in np.linspace(0, len(cuts) - 1, args.max_cuts).astype(int)]
+        oracle = spec in SYMMETRIC and formation.n <= 12
+        rows = [cut_row(formation, base, cut, params, oracle) for cut in cuts]
+        s = summarise(rows)
+        out["formations"][spec] = {"n": formation.n, "dim": formation.dim,
+                                   "design_edges": base.n_edges, "summary": s, "cuts": rows}
+        print(f"{spec:<13}{s['cuts']:>5}{s['changed_median']:>8.1f}{s['changed_max']:>5}"
+              f"{s['changed_scratch_median']:>12.1f}{s['changed_scratch_max']:>5}"
+              f"{s['rate_ratio_median']:>9.2f}{s['rate_ratio_min']:>6.2f}"
+              f"{s['time_heal_median_s']:>8.2f}{s['time_scratch_median_s']:>7.2f}"
+              f"{s['time_ratio_median']:>8.2f}  "
+              f"{s['within_one_of_minimum']}", flush=True)
+    args.out.parent.mkdir(parents=True, exist_ok=True)
+    args.out.write_text(json.dumps(out, indent=1))
+    print(f"wrote {args.out}")
+
+
+if __name__ == "__main__":
+    main()
