@@ -55,7 +55,7 @@ def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
     before = set(base.edges)
     row = {
         "cut": list(cut), "strategy": heal.extra["strategy"],
-        "added": len(heal.extra["added"]), "removed": len(heal.extra["removed"]),
+        "added": len(heal.extra["added"]),
         "changed_heal": _changed(before, set(heal.edges), cut),
         "changed_scratch": _changed(before, set(scratch.edges), cut),
         "rate_heal": _rate(heal), "rate_scratch": _rate(scratch),

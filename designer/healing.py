@@ -14,8 +14,8 @@ ends present, not dead), the heal is, in order:
 2. **Add the fewest links.** Otherwise P1 (eq. 10) on S ∪ C (C: the other allowed pairs) with
    the sparsity costs c_e = 0 on S (surviving links are free) and c_e = 1 on C (one solve:
    re-weighting the costs as in `designer.reweighted` found no smaller sets on polygon-10 and
-   cube and took 3× as long); then every added link whose removal keeps the fixed-support SDP above γ/β is dropped again
-   (weakest first), and the rate SDP on the final support gives the weights.
+   cube and took 3× as long); then every added link whose removal keeps the fixed-support
+   SDP above γ/β is dropped again (weakest first), and the rate SDP on the final support gives the weights.
 
 Feasibility on a support only grows with the support (a new link may carry ω_e = 0), so an
 exhaustive search over added sets of growing size (`fewest_additions_exhaustive`) gives the
@@ -73,12 +73,11 @@ def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
 
 @dataclass(frozen=True)
 class HealPlan:
-    """A healed support on the (sub-)formation's own indices: which links were kept, added and
-    removed (besides the lost ones), its weights and rate, and how it was found."""
+    """A healed support on the (sub-)formation's own indices: the surviving links (all kept),
+    the added ones, its weights and rate, and how it was found."""
 
     kept: tuple[Edge, ...]
     added: tuple[Edge, ...]
-    removed: tuple[Edge, ...]
     weights: np.ndarray
     ratio: float
     strategy: str  # "re-weight" | "add links"
@@ -104,7 +103,7 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
     sr = support_rate(formation.positions, kept)
     if sr.ratio >= floor:
-        return HealPlan(kept, (), (), _weights_on(sr, kept), sr.ratio, "re-weight",
+        return HealPlan(kept, (), _weights_on(sr, kept), sr.ratio, "re-weight",
                         time.perf_counter() - t0)
     new = tuple(sorted({normalise_edge(i, j) for i, j in candidates} - set(kept)))
     pool = (*kept, *new)
@@ -125,7 +124,7 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
         if sr.ratio >= floor:
             added, best = trial, sr
     edges = tuple(sorted((*kept, *added)))
-    return HealPlan(kept, tuple(sorted(added)), (), _weights_on(best, edges), best.ratio,
+    return HealPlan(kept, tuple(sorted(added)), _weights_on(best, edges), best.ratio,
                     "add links", time.perf_counter() - t0)
 
 
@@ -176,17 +175,18 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
                 previous: Sequence[Edge], params: DesignParams) -> StressDesign:
     """Minimal-change re-design over ``agents`` (global ids) without ``dead_links``, keeping the
     links of ``previous`` that survive (module doc). ``extra`` of the result holds ``added``,
-    ``removed`` (besides the lost links), ``lost`` and ``strategy``.
+    ``removed`` (the links of ``previous`` lost with a dead link or a gone agent; no surviving
+    link is removed) and ``strategy``.
 
     Examples
     --------
     >>> from rigidswarm.model.formations import load_formation
     >>> from rigidswarm.designer.p1 import design_sparse_stress
     >>> f = load_formation("xiao-6")
-    >>> d = design_sparse_stress(f, alpha=0.8)
-    >>> healed = heal_design(f, range(6), {d.edges[0]}, d.edges, DesignParams())
+    >>> d = design_sparse_stress(f)
+    >>> healed = heal_design(f, range(6), {(0, 2)}, d.edges, DesignParams())
     >>> healed.check().valid, healed.extra["added"], healed.extra["removed"]
-    (True, [], [])
+    (True, [], [[0, 2]])
     """
     agents = sorted(int(i) for i in agents)
     index = {g: k for k, g in enumerate(agents)}
@@ -204,7 +204,6 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
                                  solve_time_s=plan.time_s,
                                  solver={"name": "fixed-support rate SDP via cvxpy"})
     return lift_design(formation, agents, design, {
-        "strategy": plan.strategy, "lost": [list(e) for e in lost],
+        "strategy": plan.strategy, "removed": [list(e) for e in lost],
         "added": [[agents[a], agents[b]] for a, b in plan.added],
-        "removed": [[agents[a], agents[b]] for a, b in plan.removed],
         "excluded": sorted(dead)})
