@@ -37,8 +37,6 @@ from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights, stress_matrix
 from rigidswarm.wire.edges import Edge, normalise_edge
 
-REDESIGN_MODES = ("minimal", "scratch")
-
 
 @dataclass(frozen=True)
 class SupportRate:
@@ -118,7 +116,8 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
     if best.ratio < floor:
         raise DesignError(f"no valid stress with rate >= {floor:g} on the surviving and allowed "
                           "links; allow more links")
-    for e in sorted(added, key=lambda e: strength.get(e, 0.0)):
+    # (One added link is needed: S alone failed.)
+    for e in sorted(added, key=lambda e: strength.get(e, 0.0)) if len(added) > 1 else ():
         trial = tuple(a for a in added if a != e)
         sr = support_rate(formation.positions, (*kept, *trial))
         if sr.ratio >= floor:
@@ -207,3 +206,41 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
         "strategy": plan.strategy, "removed": [list(e) for e in lost],
         "added": [[agents[a], agents[b]] for a, b in plan.added],
         "excluded": sorted(dead)})
+
+
+def promote_leader(omega: np.ndarray, positions: np.ndarray,
+                   leaders: Sequence[int]) -> int | None:
+    """The follower to promote when ``leaders`` no longer affinely span ℝ^D: among the followers
+    whose promotion raises the affine rank of the leaders, the one that leaves the largest
+    λ_min(Ω_ff) (the leader–follower rate) for the remaining followers. None when the leaders
+    already span ℝ^D or no follower raises the rank. Call it again until they span.
+
+    >>> import numpy as np
+    >>> from rigidswarm.model.formations import load_formation
+    >>> from rigidswarm.designer.p1 import design_sparse_stress
+    >>> d = design_sparse_stress(load_formation("xiao-6"))
+    >>> promote_leader(d.omega, d.formation.positions, [0, 1]) in (2, 3, 4, 5)
+    True
+    """
+    positions = np.asarray(positions, dtype=float)
+    n, dim = positions.shape
+
+    def affine_rank(idx: Sequence[int]) -> int:
+        if not idx:
+            return 0
+        pbar = np.vstack([positions[list(idx)].T, np.ones(len(idx))])
+        return int(np.linalg.matrix_rank(pbar, tol=1e-9 * max(1.0, float(np.abs(pbar).max()))))
+
+    leaders = list(leaders)
+    rank = affine_rank(leaders)
+    if rank == dim + 1:
+        return None
+    best, best_rate = None, -np.inf
+    for f in range(n):
+        if f in leaders or affine_rank([*leaders, f]) <= rank:
+            continue
+        rest = [i for i in range(n) if i not in leaders and i != f]
+        rate = float(np.linalg.eigvalsh(omega[np.ix_(rest, rest)])[0]) if rest else 0.0
+        if rate > best_rate:
+            best, best_rate = f, rate
+    return best

@@ -175,8 +175,10 @@ def maximise_rate_on_support(
     z = cp.Variable(basis.shape[1])
     t = cp.Variable()
     k = data.q.shape[1]
-    w = basis @ z
-    gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
+    # Ψ diag(basis z) Ψᵀ = Σ_r z_r G_r with constant G_r: far cheaper for cvxpy to canonicalise
+    # than a diag() of an affine expression.
+    grams = np.einsum("ke,er,le->rkl", data.psi_matrix, basis, data.psi_matrix)
+    gram = cp.reshape(grams.reshape(len(grams), -1).T @ z, (k, k), order="C")
     prob = cp.Problem(cp.Maximize(t), [gram >> t * np.eye(k), gram << beta * np.eye(k)])
     _solve_cvxpy(prob, solver)
     if z.value is None or prob.status not in ("optimal", "optimal_inaccurate") or t.value <= 0:

@@ -28,6 +28,9 @@ DEFAULT_GAMMA = 0.1
 DEFAULT_PRUNE_TOL = 1e-6
 GAMMA_AUTO = "auto"  # γ = DEFAULT_GAMMA_FRACTION · γ_max of the allowed links (designer.range)
 DEFAULT_GAMMA_FRACTION = 0.5  # measured trade-off: docs/radio-range.md
+# How the designer service re-designs after a loss: keep the surviving links and change as few
+# as it must (`designer.healing`), or solve P1 again from scratch.
+REDESIGN_MODES = ("minimal", "scratch")
 
 
 class DesignError(ValueError):

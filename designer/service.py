@@ -15,7 +15,9 @@ and it watches ``alive/*`` (liveliness tokens), ``health/*`` and ``faults``:
   seconds, or when a ``cut`` of it is reported on ``faults``. A dead link's term
   ω_ij (e_i − e_j)(e_i − e_j)ᵀ is missing from every agent's sum, so Ω is no longer the designed
   stress (P stops being an equilibrium and, if ω_ij > 0, Ω can become indefinite). The service
-  re-solves P1 on the candidate set K_N minus the dead links and publishes epoch k+1.
+  re-designs without the dead links and publishes epoch k+1: by default with the fewest
+  changes (`designer.healing`: keep every surviving link, re-weight them, add links only when
+  they must), or by P1 from scratch on K_N minus the dead links (``redesign_mode = "scratch"``).
 - a link declared dead by staleness comes back (`HoldDown`): agents keep hearing their former
   neighbours and report those links in their health; once both ends of a dead link have
   reported it fresh for a hold-down time (which doubles each time the same link
@@ -25,10 +27,11 @@ and it watches ``alive/*`` (liveliness tokens), ``health/*`` and ``faults``:
   (a flood on ``weights``) catches up; a foreign epoch seen on ``weights`` (a forged one, or
   a dead designer's) makes the service continue its count above it.
 - an agent whose token disappears is removed: the formation is re-designed over the remaining
-  agents (same ids), provided the remaining leaders still affinely span ℝ^D (leader–follower
-  needs Ω_ff ≻ 0) and the remaining points are a valid AFC configuration; otherwise the
-  service logs exactly why it cannot and keeps the last epoch. A token that comes back
-  re-joins its agent.
+  agents (same ids). When the remaining leaders no longer affinely span ℝ^D (leader–follower
+  needs Ω_ff ≻ 0), followers are promoted to leader (`designer.healing.promote_leader`: the one
+  leaving the largest λ_min(Ω_ff)); they fly the maneuver from the new epoch. When too few
+  agents remain for a stress (N < D + 2), the service logs so and keeps the last epoch. A
+  token that comes back re-joins its agent.
 
 The healing logic (`SwarmDesigner`, `LinkWatch`) is pure; `run_service` is the Zenoh shell.
 """
@@ -44,6 +47,7 @@ from typing import Any
 
 import numpy as np
 
+from rigidswarm.designer.healing import heal_design, lift_design, promote_leader, sub_formation
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
 from rigidswarm.model.formations import Formation, FormationError
@@ -116,18 +120,10 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     DesignError/FormationError saying why not.
     """
     agents = sorted(int(i) for i in agents)
-    index = {g: k for k, g in enumerate(agents)}
-    leaders = tuple(index[g] for g in formation.leaders if g in index)
-    if formation.leaders and not leaders:
-        raise DesignError("every leader is gone: the maneuver has nobody to carry it")
-    try:
-        sub = Formation(f"{formation.name}[{len(agents)}]", formation.positions[agents], leaders)
-    except FormationError as exc:
-        raise DesignError(f"the remaining agents {agents} are not a valid formation: {exc}") \
-            from None
-    if leaders and not sub.leaders_span():
+    sub = sub_formation(formation, agents)
+    if sub.leaders and not sub.leaders_span():
         raise DesignError(
-            f"the remaining leaders {[agents[k] for k in leaders]} no longer affinely span "
+            f"the remaining leaders {[agents[k] for k in sub.leaders]} no longer affinely span "
             f"R^{sub.dim}, so the followers' target is not unique (needs {sub.dim + 1} leaders "
             "in general position)")
     if max_range is None and params.gamma != GAMMA_AUTO:
@@ -139,13 +135,7 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
                 if (agents[a], agents[b]) in dead_links}
         design = design_in_range(sub, [np.asarray(f)[agents] for f in frames or
                                        [formation.positions]], dead, max_range, params)
-    edges = [(agents[a], agents[b]) for a, b in design.edges]
-    return design_from_weights(
-        formation, edges, design.weights, method=design.method, params=design.params,
-        solve_time_s=design.solve_time_s, solver=design.solver, normalise=False,
-        extra={**design.extra, "agents": agents, "excluded": sorted(dead_links),
-               "sub_metrics": design.metrics.to_dict()},
-    )
+    return lift_design(formation, agents, design, {"excluded": sorted(dead_links)})
 
 
 def design_in_range(sub: Formation, frames: Sequence[np.ndarray], dead: set[Edge],
@@ -260,13 +250,15 @@ class SwarmDesigner:
     """
 
     def __init__(self, formation: Formation, params: DesignParams, redesign: bool = True,
-                 max_range: float | None = None) -> None:
+                 max_range: float | None = None, mode: str = "minimal") -> None:
         self.formation = formation
         self.params = params
         self.redesign = redesign
         self.max_range = max_range  # radio range: re-designs use no link longer, where it is now
         self.reported: dict[int, Any] = {}  # latest position each agent reported in health
         self.destination: np.ndarray | None = None  # where the maneuver ends: A_K P + b_K
+        self.mode = mode  # `designer.problem.REDESIGN_MODES`
+        self.leaders: list[int] = list(formation.leaders)  # the original ones, then promotions
         self.agents: set[int] = set(range(formation.n))
         self.dead_links: set[Edge] = set()
         self.epoch: Epoch | None = None
@@ -294,32 +286,32 @@ class SwarmDesigner:
         return plain and (self.params.method == "cluster" or (
             self.params.method == "p1" and self.formation.n > AUTO_CLUSTER_N))
 
-    def _design_afresh(self) -> StressDesign:
+    def _design_afresh(self, formation: Formation | None = None) -> StressDesign:
+        formation = formation or self.formation
         if not self.clustered:
             frames = self.range_frames() if self.epoch is not None else ()
             params = (replace(self.params, method="p1") if self.params.method == "cluster"
                       else self.params)  # with a range: P1 restricted to it (module doc)
-            return design_over(self.formation, sorted(self.agents), self.dead_links, params,
+            return design_over(formation, sorted(self.agents), self.dead_links, params,
                                self.max_range, frames)
         from rigidswarm.designer.cluster import design_multicluster
 
         # one process: forking beside the service's open Zenoh session would hang
-        return design_multicluster(self.formation, agents=sorted(self.agents),
+        return design_multicluster(formation, agents=sorted(self.agents),
                                    excluded=self.dead_links, workers=1, **self.params.kwargs())
 
-    def _redesign(self) -> StressDesign:
+    def _stress(self, formation: Formation) -> StressDesign:
         """Cluster designs heal locally (only the clusters a change touches); a cover that no
-        longer holds, and P1, design afresh."""
+        longer holds, and P1, design afresh (on ``formation``)."""
         assert self.epoch is not None
         if self.clustered and "clusters" in self.epoch.design.extra:
             from rigidswarm.designer.cluster import heal
 
             try:
-                return heal(self.formation, self.epoch.design, sorted(self.agents),
-                            self.dead_links)
+                return heal(formation, self.epoch.design, sorted(self.agents), self.dead_links)
             except DesignError:
                 pass
-        return self._design_afresh()
+        return self._design_afresh(formation)
 
     def link_dead(self, link: Edge, why: str) -> None:
         link = (min(link), max(link))
@@ -389,7 +381,7 @@ class SwarmDesigner:
             self.refusal = f"{reason}: re-design disabled, keeping epoch {self.epoch.number}"
             return None
         try:
-            design = self._redesign()
+            design, promoted = self._redesign()
         except (DesignError, FormationError) as exc:
             self.refusal = f"{reason}: cannot re-design ({exc}); keeping epoch {self.epoch.number}"
             return None
@@ -400,9 +392,60 @@ class SwarmDesigner:
                        f"{healing['agents_redesigned']} agents, {healing['redesign_s']:.2f} s; "
                        f"links +{healing['links_added']} -{healing['links_removed']} "
                        f"~{healing['links_reweighted']}]")
+        if promoted:
+            reason += f"; promoted {', '.join(map(str, promoted))} to leader"
         self.epoch = Epoch(self.epoch.number + 1, design, tuple(sorted(self.agents)),
                            tuple(sorted(self.dead_links)), reason)
         return self.epoch
+
+    def _redesign(self) -> tuple[StressDesign, list[int]]:
+        """The stress over the present agents (minimal change or from scratch, as ``mode``
+        says) and the followers promoted to leader so that the leaders span ℝ^D again."""
+        agents = sorted(self.agents)
+        dim = self.formation.dim
+        if len(agents) < dim + 2:
+            raise DesignError(
+                f"only {len(agents)} agents remain: a stress for affine formation control in "
+                f"R^{dim} needs at least {dim + 2} agents ({dim + 1} of them leaders to carry a "
+                "maneuver)")
+        leaderless = self.formation.with_leaders(())
+        design = None
+        # From scratch when only dead links came back (return to the best design), within a
+        # radio range or with γ = "auto" (the heal's new links and its floor γ/β are those of
+        # the plain P1), and for cluster designs (they heal by cluster).
+        assert self.epoch is not None
+        changed = bool(set(self.epoch.design.edges) & self.dead_links) \
+            or set(self.epoch.agents) != self.agents
+        if self.mode == "minimal" and changed and self.max_range is None \
+                and self.params.gamma != GAMMA_AUTO and not self.clustered:
+            try:
+                design = heal_design(leaderless, agents, self.dead_links,
+                                     self.epoch.design.edges, self.params)
+            except DesignError as exc:
+                _log(f"minimal-change re-design failed ({exc}); re-designing from scratch")
+        if design is None:
+            design = self._stress(leaderless)
+        promoted = []
+        if self.formation.leaders:
+            index = {g: k for k, g in enumerate(agents)}
+            omega = design.omega[np.ix_(agents, agents)]
+            local = [index[g] for g in self.leaders if g in index]
+            while (f := promote_leader(omega, leaderless.positions[agents], local)) is not None:
+                local.append(f)
+                promoted.append(agents[f])
+            self.leaders += promoted
+        final = self.formation.with_leaders(tuple(g for g in self.leaders if g in set(agents)))
+        if final.leaders and not final.leaders_span():
+            raise DesignError(f"the remaining agents {agents} cannot hold leaders that affinely "
+                              f"span R^{dim}")
+        # Re-package with the leaders, so that the metrics hold λ_min(Ω_ff).
+        index = {g: k for k, g in enumerate(agents)}
+        local = design_from_weights(
+            sub_formation(final, agents), [(index[i], index[j]) for i, j in design.edges],
+            design.weights, method=design.method, params=design.params,
+            solve_time_s=design.solve_time_s, solver=design.solver, normalise=False,
+            extra=design.extra)
+        return lift_design(final, agents, local, {"promoted": promoted}), promoted
 
 
 # --- the Zenoh shell ---------------------------------------------------------------------------
@@ -414,6 +457,7 @@ class ServiceConfig:
     formation: Formation
     params: DesignParams = field(default_factory=DesignParams)
     redesign: bool = True
+    redesign_mode: str = "minimal"  # `designer.problem.REDESIGN_MODES`
     stale_after: float = 0.5
     max_range: float | None = None  # every design uses links no longer (where the swarm is)
     maneuver: dict[str, Any] | None = None
@@ -442,7 +486,7 @@ def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -
     return Weights(
         epoch=epoch.number, n=cfg.formation.n, dim=cfg.formation.dim,
         edges=tuple((i, j, float(w)) for (i, j), w in zip(d.edges, d.weights, strict=True)),
-        leaders=tuple(i for i in cfg.formation.leaders if i in epoch.agents),
+        leaders=tuple(i for i in d.formation.leaders if i in epoch.agents),
         positions=tuple(tuple(float(x) for x in p) for p in cfg.formation.positions),
         maneuver=cfg.maneuver, gain=cfg.gain, dt=cfg.dt, switch_step=switch_step,
         name=cfg.formation.name, method=d.method,
@@ -483,7 +527,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     from rigidswarm.wire.ordering import epoch_plausible
     from rigidswarm.wire.session import open_session
 
-    state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign, cfg.max_range)
+    state = SwarmDesigner(cfg.formation, cfg.params, cfg.redesign, cfg.max_range,
+                          cfg.redesign_mode)
     if cfg.maneuver and cfg.max_range is not None:
         from rigidswarm.model.maneuver import Maneuver
 
@@ -491,7 +536,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                                                                     float("inf"))
     epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links)
     m = epoch.design.metrics
-    _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design):.4f} "
+    _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design, epoch.agents):.4f} "
          f"({cfg.formation.name}, N = {cfg.formation.n})")
     watch = LinkWatch(cfg.stale_after)
     hold = HoldDown(cfg.hold_down)
@@ -499,6 +544,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     seen_alive: set[int] = set()
     bad = 0
     current = weights_message(cfg, epoch, None)
+    last_edges, last_rate = epoch.design.edges, _rate(epoch.design, epoch.agents)
 
     with open_session(zopts, name="designer", stop=stop) as session:
         token = session.liveliness().declare_token(keys.alive(cfg.swarm, "designer"))
@@ -516,7 +562,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
         _log("ready")
 
         def publish(new: Epoch) -> None:
-            nonlocal current, announced
+            nonlocal current, announced, last_edges, last_rate
             switch = None
             if cfg.sync_margin_steps is not None and steps:
                 # The median: one forged health report must not move the switch step.
@@ -525,8 +571,13 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             pub.put(current.encode())
             announced = time.monotonic()
             d = new.design
-            _log(f"epoch {new.number}: {d.n_edges} edges, rate {_rate(d):.4f}, agents "
-                 f"{list(new.agents)}, dead links {list(new.dead_links)} ({new.reason})")
+            rate = _rate(d, new.agents)
+            added = sorted(set(d.edges) - set(last_edges))
+            removed = sorted(set(last_edges) - set(d.edges))
+            _log(f"epoch {new.number}: {d.n_edges} edges (removed {removed}, added {added}), rate "
+                 f"{last_rate:.4f} -> {rate:.4f}, agents {list(new.agents)}, leaders "
+                 f"{list(d.formation.leaders)}, dead links {list(new.dead_links)} ({new.reason})")
+            last_edges, last_rate = d.edges, rate
 
         def adopt(design: StressDesign) -> int:
             """A published design query for this swarm's full configuration."""
@@ -635,9 +686,12 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     return 0
 
 
-def _rate(design: StressDesign) -> float:
-    """The convergence rate of a design: λ_min(Ω_ff) with leaders, λ_{D+2} without (of the
-    designed sub-formation when agents were removed)."""
-    m = design.extra.get("sub_metrics") or design.metrics.to_dict()
-    follower = m.get("follower_lambda_min")
-    return float(follower if follower is not None else m["lambda_d2"])
+def _rate(design: StressDesign, agents: Sequence[int]) -> float:
+    """The convergence rate of a design over ``agents``: λ_min(Ω_ff) with leaders, λ_{D+2}
+    without."""
+    agents = sorted(agents)
+    omega = design.omega[np.ix_(agents, agents)]
+    followers = [k for k, g in enumerate(agents) if g not in set(design.formation.leaders)]
+    if len(followers) < len(agents):
+        return float(np.linalg.eigvalsh(omega[np.ix_(followers, followers)])[0])
+    return float(np.linalg.eigvalsh(omega)[design.formation.dim + 1])

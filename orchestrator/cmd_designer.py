@@ -98,7 +98,7 @@ def run(args: argparse.Namespace) -> int:
     run_spec = scenario.run if scenario else None
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,
-        redesign=not args.no_redesign and spec.redesign,
+        redesign=not args.no_redesign and spec.redesign, redesign_mode=spec.redesign_mode,
         stale_after=float(args.stale_after if args.stale_after is not None else spec.stale_after),
         max_range=max_range,
         maneuver=scenario.agent_maneuver() if scenario else None,

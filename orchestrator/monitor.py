@@ -145,14 +145,17 @@ class Monitor:
             convergence_ratio=float(m.convergence_ratio), valid=bool(sub.check().valid),
             removed_links=tuple(sorted(old - new)) if self.weights is not None else (),
             added_links=tuple(sorted(new - old)) if self.weights is not None else (),
+            rate_before=self.history.epochs[-1].rate if self.history.epochs else None,
         )
         self.weights, self.agents = w, agents
         self.history.epochs.append(rec)
         self.history.designs.append(full)
         text = (f"epoch {w.epoch}: {m.n_edges} edges ({m.n_positive}+/{m.n_negative}-), rate "
                 f"{rate:.4f}, {len(agents)} agents")
-        if rec.removed_links:
-            text += ", removed " + " ".join(f"{i}-{j}" for i, j in rec.removed_links)
+        if rec.rate_before is not None:
+            text += (f" (was {rec.rate_before:.4f}); links removed "
+                     f"{' '.join(f'{i}-{j}' for i, j in rec.removed_links) or 'none'}, added "
+                     f"{' '.join(f'{i}-{j}' for i, j in rec.added_links) or 'none'}")
         self.history.events.append(Event(t, step, "epoch", text))
         if self.recorder is not None:
             self.recorder.set_leaders(w.leaders)

@@ -12,7 +12,9 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     [design]
     method = "p1"
     gamma = 0.1               # alpha (default 1/||psi||_inf), beta = 1, gamma = 0.1
-    redesign = true           # re-design around dead links and dead agents
+    redesign = "minimal"      # re-design around dead links and dead agents, keeping the
+                              # surviving links ("minimal", = true), from scratch ("scratch")
+                              # or not at all (false)
     stale_after = 0.5         # s of wall time both ends must report a link stale
     max_range = 1.2           # optional: no designed link longer, where the swarm is now
                               # (gamma then defaults to "auto" = gamma_fraction * gamma_max)
@@ -66,6 +68,7 @@ from rigidswarm.designer.problem import (
     DEFAULT_GAMMA,
     DEFAULT_GAMMA_FRACTION,
     GAMMA_AUTO,
+    REDESIGN_MODES,
     DesignParams,
 )
 from rigidswarm.model.control import euler_stability_problem
@@ -110,6 +113,7 @@ class DesignSpec:
     redesign: bool = True
     stale_after: float = 0.5
     max_range: float | None = None  # radio range of every design (docs/radio-range.md)
+    redesign_mode: str = "minimal"  # `designer.problem.REDESIGN_MODES`
 
 
 @dataclass(frozen=True)
@@ -318,6 +322,13 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
     return formation, spec
 
 
+def _redesign(value: Any, where: str) -> str | None:
+    """``redesign``: a mode of REDESIGN_MODES, true (= "minimal") or false (None)."""
+    if isinstance(value, str):
+        return _choice(value, REDESIGN_MODES, where)
+    return "minimal" if _bool(value, where) else None
+
+
 def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
     """[design]; ``max_range`` defaults to [run].comm_range, and with a range γ to "auto"."""
     table = _check_keys(table, DESIGN_KEYS, "[design]")
@@ -340,7 +351,8 @@ def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
     )
     return DesignSpec(
         params=params,
-        redesign=_bool(table.get("redesign", True), w + "redesign"),
+        redesign=_redesign(table.get("redesign", True), w + "redesign") is not None,
+        redesign_mode=_redesign(table.get("redesign", True), w + "redesign") or "minimal",
         stale_after=_number(table.get("stale_after", 0.5), w + "stale_after", "stale_after = 0.5",
                             positive=True),
         max_range=max_range,

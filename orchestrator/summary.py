@@ -47,6 +47,7 @@ class EpochRecord:
     valid: bool
     removed_links: tuple[tuple[int, int], ...]
     added_links: tuple[tuple[int, int], ...]
+    rate_before: float | None = None  # the previous epoch's rate (None for the first)
 
 
 @dataclass
