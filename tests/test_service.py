@@ -64,13 +64,17 @@ def test_agent_loss_redesigns_over_the_rest_or_refuses_clearly() -> None:
     assert all(4 not in e for e in e1.design.edges)
     sub = e1.design.extra["sub_metrics"]
     assert sub["follower_lambda_min"] > 0 and sub["rank"] == sub["expected_rank"]
-    state.agent_left(0)  # a leader: 1 and 2 alone do not span the plane
-    assert state.update() is None
-    assert "no longer affinely span" in state.refusal and "keeping epoch 1" in state.refusal
-    state.agent_joined(0)
-    state.agent_joined(4)
+    state.agent_left(0)  # a leader: 1 and 2 alone do not span the plane, 3 or 5 is promoted
     e2 = state.update()
-    assert e2 is not None and e2.agents == tuple(range(6))
+    assert e2 is not None and len(e2.design.extra["promoted"]) == 1
+    for i in (0, 1, 2):
+        state.agent_left(i)
+    assert state.update() is None
+    assert "only 2 agents remain" in state.refusal and "keeping epoch 2" in state.refusal
+    for i in range(6):
+        state.agent_joined(i)
+    e3 = state.update()
+    assert e3 is not None and e3.agents == tuple(range(6)) and e3.design.check().valid
 
 
 def test_disabled_redesign_keeps_the_epoch() -> None:

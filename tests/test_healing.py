@@ -1,0 +1,92 @@
+"""Minimal-change healing on real SDPs: a cut keeps every surviving link and changes few, the
+exhaustive oracle bounds the symmetric case, lost leaders are replaced by promoted followers,
+and the scenario chooses the re-design mode."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from rigidswarm.designer.healing import fewest_additions_exhaustive, heal_design, support_rate
+from rigidswarm.designer.problem import DesignParams
+from rigidswarm.designer.service import SwarmDesigner, design_over
+from rigidswarm.model.formations import load_formation
+from rigidswarm.orchestrator.scenario import ScenarioError, parse_scenario_text
+
+PARAMS = DesignParams()
+
+
+def test_generic_cuts_keep_every_surviving_link_and_change_few() -> None:
+    form = load_formation("random:12:2")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    changed = []
+    for cut in base.edges[::4]:
+        healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS)
+        assert healed.check().valid, cut
+        assert set(base.edges) - {cut} <= set(healed.edges)  # nothing surviving is removed
+        assert cut not in healed.edges and healed.extra["removed"] == [list(cut)]
+        changed.append(len(set(healed.edges) ^ (set(base.edges) - {cut})))
+        assert healed.metrics.convergence_ratio >= PARAMS.gamma / PARAMS.beta - 1e-6
+    assert np.median(changed) == 0 and max(changed) <= 6
+
+
+def test_symmetric_cut_adds_links_the_oracle_says_are_needed() -> None:
+    form = load_formation("polygon-10")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    cut = (0, 1)  # a perimeter link of the regular polygon
+    assert cut in base.edges
+    kept = sorted(set(base.edges) - {cut})
+    assert support_rate(form.positions, kept).ratio == 0.0  # re-weighting alone cannot heal
+    healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS)
+    added = [tuple(e) for e in healed.extra["added"]]
+    assert healed.check().valid and healed.extra["strategy"] == "add links"
+    assert set(kept) <= set(healed.edges) and 2 <= len(added) <= 4
+    others = [(i, j) for i in range(10) for j in range(i + 1, 10)
+              if (i, j) not in base.edges]
+    floor = PARAMS.gamma / PARAMS.beta
+    # No single added link heals, so the heal is within len(added) - 2 <= 2 of the minimum;
+    # the full proof (no set of len(added) - 2 links) is in benchmarks/healing.py.
+    assert fewest_additions_exhaustive(form.positions, kept, others, floor, 1) is None
+    assert support_rate(form.positions, healed.edges).ratio >= floor
+
+
+@pytest.mark.parametrize(("spec", "leaders"), [("xiao-6", (0, 1, 2)), ("cube", (0, 1, 2, 4))])
+def test_lost_leader_is_replaced_by_a_promoted_follower(spec: str, leaders: tuple) -> None:
+    form = load_formation(spec, leaders)
+    state = SwarmDesigner(form, PARAMS)
+    state.start()
+    state.agent_left(leaders[0])
+    e1 = state.update()
+    assert e1 is not None, state.refusal
+    new_leaders = e1.design.formation.leaders
+    promoted = e1.design.extra["promoted"]
+    assert len(promoted) == 1 and promoted[0] in form.followers and "promoted" in e1.reason
+    assert set(new_leaders) == set(leaders[1:]) | set(promoted)
+    assert e1.design.formation.with_leaders(new_leaders).leaders_span()
+    sub = e1.design.extra["sub_metrics"]
+    assert sub["follower_lambda_min"] > 1e-3 and sub["rank"] == sub["expected_rank"]
+
+
+def test_too_few_agents_left_is_said_so() -> None:
+    state = SwarmDesigner(load_formation("polygon:5"), PARAMS)
+    state.start()
+    state.agent_left(0)
+    state.agent_left(1)
+    assert state.update() is None
+    assert "only 3 agents remain" in state.refusal and "needs at least 4" in state.refusal
+
+
+def test_scratch_mode_and_scenario_option() -> None:
+    base = '[formation]\nshape = "xiao-6"\n[design]\n'
+    assert parse_scenario_text(base + 'redesign = "scratch"\n').design.redesign_mode == "scratch"
+    sc = parse_scenario_text(base + "redesign = true\n")
+    assert sc.design.redesign and sc.design.redesign_mode == "minimal"
+    assert not parse_scenario_text(base + "redesign = false\n").design.redesign
+    with pytest.raises(ScenarioError, match="redesign"):
+        parse_scenario_text(base + 'redesign = "fast"\n')
+    form = load_formation("xiao-6")
+    state = SwarmDesigner(form, PARAMS, mode="scratch")
+    e0 = state.start()
+    state.link_dead(e0.design.edges[0], "test")
+    e1 = state.update()
+    assert e1 is not None and e1.design.method == "p1" and e1.design.check().valid
