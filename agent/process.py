@@ -17,8 +17,11 @@ Modes
   sum, counted as ``sync_timeout``) — never a deadlock. After the last step an agent lingers
   until its neighbours have reached the last step too (bounded), so they can finish.
 - ``async`` (free-running at ``rate`` Hz on its own clock): each tick uses the latest state of
-  each neighbour; one older than ``stale_after`` seconds (by receipt time) is dropped from the
-  sum and counted as stale.
+  each neighbour. One older than ``stale_after`` seconds (by receipt time) is counted as stale
+  and reported so in health (the designer declares a link dead when both ends do); its last
+  value is still used (``hold_stale``, the default): a delayed z_j keeps P an equilibrium of
+  the sum, a missing term does not (Ω without ω_ij is no longer a stress). With
+  ``hold_stale = False`` (``--drop-stale``) it is dropped from the sum, as before.
 
 Both modes start with a barrier: before the first step the agent waits (bounded by
 ``start_wait``) until it has heard from every neighbour (sync: their step-0 state), publishing
@@ -100,7 +103,8 @@ class AgentConfig:
     maneuver_file: Path | None = None  # standalone: a Maneuver JSON for the leaders
     steps: int | None = None  # stop after this many steps/ticks
     duration: float | None = None  # stop after this many seconds of running
-    stale_after: float = 0.5  # async: neighbour older than this is dropped from the sum
+    stale_after: float = 0.5  # async: neighbour older than this is stale (health, and dropped
+    hold_stale: bool = True  # from the sum unless held: see the module doc)
     sync_timeout: float = 1.0  # sync: wait this long for a neighbour's step-k state
     resend: float = 0.02  # sync: re-send the current frame this often while waiting
     start_wait: float = 10.0  # wait this long to hear every neighbour before the first step
@@ -619,12 +623,13 @@ class Agent:
             now = time.monotonic()
             states = {}
             for j, nb in self.neighbours.items():
-                if nb.latest is not None and now - nb.latest_rx <= self.cfg.stale_after:
-                    states[j] = nb.latest
-                    nb.used += 1
-                else:
+                fresh = nb.latest is not None and now - nb.latest_rx <= self.cfg.stale_after
+                if not fresh:
                     nb.missed += 1
                     self.drops["stale"] += 1
+                if fresh or (self.cfg.hold_stale and nb.latest is not None):
+                    states[j] = nb.latest
+                    nb.used += 1
             self.advance(states)
             self.ticks += 1
             self.publish()
@@ -776,7 +781,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     stop.add_argument("--steps", type=int, default=None, help="stop after K steps/ticks")
     stop.add_argument("--duration", type=float, default=None, help="stop after S seconds")
     p.add_argument("--stale-after", type=float, default=0.5,
-                   help="async: drop a neighbour not heard for this many s (default 0.5)")
+                   help="async: a neighbour not heard for this many s is stale (default 0.5)")
+    p.add_argument("--drop-stale", action="store_true",
+                   help="async: drop a stale neighbour from the sum (default: use its last value)")
     p.add_argument("--sync-timeout", type=float, default=1.0,
                    help="sync: treat a neighbour as a lost link for a step after this many s")
     p.add_argument("--start-wait", type=float, default=10.0,
@@ -809,7 +816,8 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         rate=args.rate, dt=args.dt, gain=args.gain, initial=args.initial, spread=args.spread,
         seed=args.seed, weights_file=args.weights, maneuver_file=args.maneuver,
         steps=args.steps, duration=args.duration, stale_after=args.stale_after,
-        sync_timeout=args.sync_timeout, start_wait=args.start_wait, wait_router=args.wait_router,
+        hold_stale=not args.drop_stale, sync_timeout=args.sync_timeout,
+        start_wait=args.start_wait, wait_router=args.wait_router,
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
         history=args.history, comm_range=args.comm_range, hold=args.hold,
         watch_orchestrator=args.watch_orchestrator,
