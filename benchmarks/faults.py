@@ -34,6 +34,7 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 LOSSES = (0.0, 0.1, 0.2, 0.3, 0.4, 0.5)
+STALE_POLICY = "hold"  # what the agents do with a stale neighbour (agent.process, hold_stale)
 T_CUT = 40.0
 BASE = """
 name = "{name}"
@@ -120,14 +121,18 @@ def design_edges(formation: str) -> list[tuple[int, int, float]]:
 PARTS = ("loss", "cut", "netns")
 
 
-def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...]) -> dict:
+def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...],
+         netns_losses: tuple[float, ...] = LOSSES) -> dict:
     """Run the sweep's ``parts``; rows of parts not run are kept from an earlier JSON."""
     rng = np.random.default_rng(2026)
     edges = design_edges(formation)
     case_part = {"loss": "loss", "cut": "cut", "netns-loss": "netns"}
     old = RESULTS / "faults.json"
+    # Real-loss rows measured with the agents' older policy (a stale neighbour dropped from the
+    # sum) are kept as the "before" of the current one (its last value held).
     rows = [] if not old.exists() else [
-        r for r in json.loads(old.read_text())["rows"] if case_part[r["case"]] not in parts]
+        r for r in json.loads(old.read_text())["rows"]
+        if case_part[r["case"]] not in parts or r.get("stale_policy", "drop") != STALE_POLICY]
     with tempfile.TemporaryDirectory() as tmpdir:
         tmp = Path(tmpdir)
         for p in LOSSES if "loss" in parts else ():
@@ -153,14 +158,15 @@ def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...]) ->
             reason = netns_unavailable_reason()
             if reason is not None:
                 print(f"skipping the real-network sweep: {reason}")
-            for p in LOSSES if reason is None else ():
+            for p in netns_losses if reason is None else ():
                 for stale in (0.5, 2.0):
                     args = ["--stale-after", str(stale)]
                     if p > 0:
                         args.append(f"--net=1:loss:{100 * p:g}")
                     s = run_case(tmp, f"net{int(p * 100)}-st{int(stale * 10)}", formation, 0, "",
                                  duration, netns=args)
-                    rows.append(_row("netns-loss", p, 0, s, None, stale))
+                    rows.append({**_row("netns-loss", p, 0, s, None, stale),
+                                 "stale_policy": STALE_POLICY})
                     print(_fmt(rows[-1]), flush=True)
     result = {"benchmark": "faults", "formation": formation, "mode": "async", "rate_hz": 50,
               "dt": 0.5, "gain": 1.0, "duration": duration, "t_cut": T_CUT,
@@ -237,9 +243,12 @@ if __name__ == "__main__":
     ap.add_argument("--parts", default="loss,cut",
                     help=f"comma-separated parts of {','.join(PARTS)} (netns needs root); "
                     "rows of other parts are kept from the last JSON")
+    ap.add_argument("--netns-losses", default=",".join(map(str, LOSSES)),
+                    help="comma-separated loss fractions of the real-network part")
     a = ap.parse_args()
     sys.path.insert(0, str(ROOT))
     if a.plot_only:
         plot(json.loads((RESULTS / "faults.json").read_text()), RESULTS / "faults.png")
     else:
-        main(a.formation, a.seeds, a.duration, tuple(a.parts.split(",")))
+        main(a.formation, a.seeds, a.duration, tuple(a.parts.split(",")),
+             tuple(float(x) for x in a.netns_losses.split(",")))

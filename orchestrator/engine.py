@@ -317,7 +317,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                 designer_backoff.started(time.monotonic())
                 return True
             i = int(name.split("-")[1])
-            z = monitor.latest.get(i, sc.initial_positions[i])
+            z = monitor.latest.get(i, sc.initial_positions[i])  # rejoin where it was
+            monitor.restarted(i, z)
             group.spawn(name, _agent_argv(cfg, endpoint, i, z,
                                           max(1, steps - monitor.next_step) + spare))
             return True

@@ -81,6 +81,8 @@ class Monitor:
     fit_leaders: bool = False
     order: dict[int, SenderOrder] = field(default_factory=dict)
     last_clock: int = 0  # the clock when the last agent left (exits keep their time)
+    # restarted agents not heard from yet: id → (monotonic time of the restart, its z(0))
+    restarting: dict[int, tuple[float, np.ndarray]] = field(default_factory=dict)
 
     @property
     def dt(self) -> float:
@@ -169,11 +171,21 @@ class Monitor:
         order = self.order.setdefault(p.id, SenderOrder(self.rate))
         return order.accept(p.inc, p.seq, time.monotonic()) == ""
 
+    def restarted(self, i: int, z0: np.ndarray) -> None:
+        """Agent i was restarted from ``z0`` (its last reported position)."""
+        self.restarting[i] = (time.monotonic(), np.asarray(z0, dtype=float))
+
     def on_position(self, p: Any) -> None:
         if not self.plausible(p):
             self.bad += 1
             return
         z = np.asarray(p.position, dtype=float)
+        if p.id in self.restarting:
+            t0, z0 = self.restarting.pop(p.id)
+            current = None if self.weights is None else self.weights.epoch
+            self.event("join", f"agent {p.id} publishing again {time.monotonic() - t0:.2f} s (wall) "
+                       f"after its restart, on epoch {p.epoch} (current {current}), from "
+                       f"{np.round(z0, 4).tolist()} (its last reported position)")
         self.latest[p.id] = z
         if p.step >= 1:
             self.moving.add(p.id)
