@@ -47,7 +47,13 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.designer.healing import heal_design, lift_design, promote_leader, sub_formation
+from rigidswarm.designer.healing import (
+    heal_design,
+    lift_design,
+    promote_leader,
+    sub_formation,
+    support_rate,
+)
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
 from rigidswarm.model.formations import Formation, FormationError
@@ -558,6 +564,9 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             keys.alive_all(cfg.swarm), zenoh.handlers.FifoChannel(1024), history=True)
         others = session.declare_subscriber(keys.weights(cfg.swarm), zenoh.handlers.RingChannel(16))
         pub.put(current.encode())
+        if cfg.redesign and cfg.redesign_mode == "minimal":
+            # Load cvxpy now (seconds on a busy machine), not at the first heal.
+            support_rate(cfg.formation.positions, epoch.design.edges)
         announced = time.monotonic()
         _log("ready")
 
