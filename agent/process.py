@@ -455,7 +455,13 @@ class Agent:
     def link_health(self) -> tuple[LinkHealth, ...]:
         now = time.monotonic()
         out = []
-        for nb in (*self.neighbours.values(), *self.former.values()):
+        links = (*self.neighbours.values(), *self.former.values())
+        # Async: a neighbour is stale only while some other one is fresh. When every neighbour
+        # is silent at once, it is this agent's own connection that stalls (TCP under loss), not
+        # a link; a dead agent or host is found by its liveliness token instead.
+        hearing = any(now - nb.latest_rx <= self.cfg.stale_after
+                      for nb in links if math.isfinite(nb.latest_rx))
+        for nb in links:
             age = now - nb.latest_rx if math.isfinite(nb.latest_rx) else None
             if self.cfg.mode == "sync":
                 expected = self.step
@@ -463,7 +469,7 @@ class Agent:
             else:
                 expected = nb.expected_before + (
                     0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1)
-                stale = age is None or age > self.cfg.stale_after
+                stale = hearing and (age is None or age > self.cfg.stale_after)
             out.append(LinkHealth(nb.j, age, nb.received, expected, nb.dropped, stale))
         return tuple(out)
 

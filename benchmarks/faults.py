@@ -218,10 +218,14 @@ def plot(result: dict, path: Path) -> None:
     b.set_title("single-link cut, re-designed (red = not converged)")
     if net:
         c = axes[2]
-        for stale, colour in ((0.5, "tab:orange"), (2.0, "tab:blue")):
-            pts = sorted((100 * r["loss"], r["final_error"])
-                         for r in net if r["stale_after"] == stale)
-            c.plot(*zip(*pts, strict=True), "o-", c=colour, label=f"staleness bound {stale:g} s")
+        for (stale, policy), (colour, style) in {
+                (0.5, "drop"): ("tab:orange", "o--"), (2.0, "drop"): ("tab:blue", "o--"),
+                (0.5, "hold"): ("tab:orange", "s-"), (2.0, "hold"): ("tab:blue", "s-")}.items():
+            pts = sorted((100 * r["loss"], r["final_error"]) for r in net
+                         if r["stale_after"] == stale and r.get("stale_policy", "drop") == policy)
+            if pts:
+                c.plot(*zip(*pts, strict=True), style, c=colour,
+                       label=f"stale {stale:g} s, {policy} the stale value")
         c.axhline(1e-3, ls=":", c="grey", label="tolerance 1e-3")
         c.set_yscale("log")
         c.set_xlabel("packets dropped on every real link (%), TCP")

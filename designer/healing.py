@@ -92,6 +92,23 @@ def _weights_on(sr: SupportRate, edges: Sequence[Edge]) -> np.ndarray:
     return np.array([lookup[e] for e in edges])
 
 
+def can_carry_stress(positions: np.ndarray, edges: Sequence[Edge]) -> bool:
+    """A cheap necessary condition for a valid stress on ``edges``: every agent i has a
+    nonzero equilibrium Σ_j ω_ij (p_i − p_j) = 0 (eq. 4 at row i), i.e. its neighbour
+    directions are linearly dependent. (Otherwise ω_ij = 0 on all of i's links: row i of Ω is
+    zero and the rank is short.) In general position this is degree ≥ D + 1."""
+    positions = np.asarray(positions, dtype=float)
+    nbrs: dict[int, list[int]] = {i: [] for i in range(len(positions))}
+    for i, j in edges:
+        nbrs[i].append(j)
+        nbrs[j].append(i)
+    for i, js in nbrs.items():
+        diffs = positions[js] - positions[i]
+        if len(js) == 0 or np.linalg.matrix_rank(diffs, tol=1e-9) == len(js):
+            return False
+    return True
+
+
 def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
               params: DesignParams) -> HealPlan:
     """Heal on ``formation`` keeping ``surviving`` and adding the fewest of ``candidates``
@@ -99,7 +116,8 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
     t0 = time.perf_counter()
     floor = params.gamma / params.beta
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
-    sr = support_rate(formation.positions, kept)
+    sr = support_rate(formation.positions, kept) if can_carry_stress(formation.positions, kept) \
+        else SupportRate(kept, None, 0.0)
     if sr.ratio >= floor:
         return HealPlan(kept, (), _weights_on(sr, kept), sr.ratio, "re-weight",
                         time.perf_counter() - t0)
@@ -119,6 +137,8 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
     # (One added link is needed: S alone failed.)
     for e in sorted(added, key=lambda e: strength.get(e, 0.0)) if len(added) > 1 else ():
         trial = tuple(a for a in added if a != e)
+        if not can_carry_stress(formation.positions, (*kept, *trial)):
+            continue
         sr = support_rate(formation.positions, (*kept, *trial))
         if sr.ratio >= floor:
             added, best = trial, sr

@@ -249,8 +249,12 @@ def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
     assert len(agents) == 3 and 6 not in agents[1] and agents[2] == list(range(10))
     assert s["exits"]["agent-6"] == [-signal.SIGKILL, 0]
     assert any(e["kind"] == "join" and "agent 6" in e["text"] for e in s["events"])
+    # it started where it was last seen, on the current epoch (1: the swarm without it)
+    again = [e["text"] for e in s["events"] if "agent 6 publishing again" in e["text"]]
+    assert len(again) == 1 and "on epoch 1 (current 1)" in again[0], again
+    assert "its last reported position" in again[0]
     assert code == 0 and s["final_tracking_error"] < TOL
-    check_recording(rrd, 10, ["restart agent 6", "agent 6 is back"])
+    check_recording(rrd, 10, ["restart agent 6", "agent 6 is back", "publishing again"])
 
 
 def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> None:
