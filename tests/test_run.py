@@ -243,7 +243,7 @@ def test_kill_the_designer_and_the_swarm_keeps_its_formation(tmp_path: Path) -> 
 def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
     faults = "[[faults]]\nt = 10\nkill = 6\n[[faults]]\nt = 25\nrestart = 6\n"
     path, _ = write_scenario(tmp_path, POLYGON, faults, rate=25, redesign="true",
-                             mode="async", duration=100)
+                             mode="async", duration=140)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     agents = [e["agents"] for e in s["epochs"]]
     assert len(agents) == 3 and 6 not in agents[1] and agents[2] == list(range(10))
@@ -254,7 +254,11 @@ def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
     assert len(again) == 1 and "on epoch 1 (current 1)" in again[0], again
     assert "its last reported position" in again[0]
     assert code == 0 and s["final_tracking_error"] < TOL
-    check_recording(rrd, 10, ["restart agent 6", "agent 6 is back", "publishing again"])
+    # each epoch states its link changes and the rate before and after, in both outputs
+    assert [e["rate_before"] is None for e in s["epochs"]] == [True, False, False]
+    assert all(6 in ln for ln in map(tuple, s["epochs"][2]["added_links"]))
+    check_recording(rrd, 10, ["restart agent 6", "agent 6 is back", "publishing again",
+                              "(was 0.", "links removed"])
 
 
 def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> None:
