@@ -163,8 +163,13 @@ def main(formation: str, seeds: int, duration: float, parts: tuple[str, ...],
                     args = ["--stale-after", str(stale)]
                     if p > 0:
                         args.append(f"--net=1:loss:{100 * p:g}")
-                    s = run_case(tmp, f"net{int(p * 100)}-st{int(stale * 10)}", formation, 0, "",
-                                 duration, netns=args)
+                    try:
+                        s = run_case(tmp, f"net{int(p * 100)}-st{int(stale * 10)}", formation,
+                                     0, "", duration, netns=args)
+                    except RuntimeError as exc:  # a run that left no summary: say so, go on
+                        print(f"netns loss {100 * p:g} % stale {stale:g} s failed: "
+                              f"{str(exc)[-300:]}", flush=True)
+                        continue
                     rows.append({**_row("netns-loss", p, 0, s, None, stale),
                                  "stale_policy": STALE_POLICY})
                     print(_fmt(rows[-1]), flush=True)
