@@ -541,6 +541,10 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
         state.destination = Maneuver.from_dict(cfg.maneuver).target(cfg.formation.positions,
                                                                     float("inf"))
     epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links)
+    if cfg.redesign and cfg.redesign_mode == "minimal":
+        # Load cvxpy now (seconds on a busy machine), not at the first heal; before any
+        # queryable is declared, so that no query waits on it.
+        support_rate(cfg.formation.positions, epoch.design.edges)
     m = epoch.design.metrics
     _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design, epoch.agents):.4f} "
          f"({cfg.formation.name}, N = {cfg.formation.n})")
@@ -564,9 +568,6 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             keys.alive_all(cfg.swarm), zenoh.handlers.FifoChannel(1024), history=True)
         others = session.declare_subscriber(keys.weights(cfg.swarm), zenoh.handlers.RingChannel(16))
         pub.put(current.encode())
-        if cfg.redesign and cfg.redesign_mode == "minimal":
-            # Load cvxpy now (seconds on a busy machine), not at the first heal.
-            support_rate(cfg.formation.positions, epoch.design.edges)
         announced = time.monotonic()
         _log("ready")
 
