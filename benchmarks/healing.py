@@ -99,12 +99,15 @@ def summarise(rows: list[dict]) -> dict:
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--formations", nargs="+", default=[*GENERIC, *SYMMETRIC])
+    ap.add_argument("--formations", nargs="+", default=[*SYMMETRIC, *GENERIC])
     ap.add_argument("--max-cuts", type=int, default=40, help="cuts per formation (evenly spaced)")
     ap.add_argument("--out", type=Path, default=RESULTS / "healing.json")
     args = ap.parse_args()
     params = DesignParams()
+    # Formations measured earlier stay in the file; each one is written as soon as it is done.
     out = {"params": {"gamma": params.gamma, "beta": params.beta}, "formations": {}}
+    if args.out.exists():
+        out["formations"] = json.loads(args.out.read_text()).get("formations", {})
     print(f"{'formation':<13}{'cuts':>5}{'chg med':>8}{'max':>5}{'scratch med':>12}{'max':>5}"
           f"{'rate med':>9}{'min':>6}{'t heal':>8}{'t scr':>7}  within-1")
     for spec in args.formations:
@@ -124,8 +127,8 @@ def main() -> None:
               f"{s['time_heal_median_s']:>8.2f}{s['time_scratch_median_s']:>7.2f}"
               f"{s['time_ratio_median']:>8.2f}  "
               f"{s['within_one_of_minimum']}", flush=True)
-    args.out.parent.mkdir(parents=True, exist_ok=True)
-    args.out.write_text(json.dumps(out, indent=1))
+        args.out.parent.mkdir(parents=True, exist_ok=True)
+        args.out.write_text(json.dumps(out, indent=1))
     print(f"wrote {args.out}")
 
 

@@ -157,7 +157,8 @@ def fewest_additions_exhaustive(positions: np.ndarray, kept: Sequence[Edge],
     new = [e for e in candidates if e not in set(kept)]
     for k in range(max_added + 1):
         for extra in itertools.combinations(new, k):
-            if support_rate(positions, (*kept, *extra)).ratio >= floor:
+            if can_carry_stress(positions, (*kept, *extra)) and \
+                    support_rate(positions, (*kept, *extra)).ratio >= floor:
                 return k
     return None
 
