@@ -151,11 +151,12 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     omega[j, j] -= w
     assert np.linalg.eigvalsh(omega)[0] < -1e-3  # the cut leaves Ω indefinite
     # 25 Hz: on a loaded machine the re-design takes a fraction of a second of wall time,
-    # during which the swarm diverges; at 25 Hz that is fewer simulated seconds.
+    # during which the swarm diverges; at 25 Hz that is fewer simulated seconds. The minimal
+    # heal of a perimeter cut re-converges at λ ≈ 0.22 (P1 from scratch: 0.32), hence the time.
     fault = f"loss = {{link = [{i}, {j}], p = 1.0}}" if silent else f"cut = [{i}, {j}]"
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\n{fault}\n", rate=25,
                              redesign=str(redesign).lower(), mode="async",
-                             duration=110 if silent else 70)
+                             duration=140 if silent else 100)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     before = errors_between(s, rrd, 15, 20)
     assert before.max() < 1e-2  # converging before the cut
