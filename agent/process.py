@@ -20,8 +20,9 @@ Modes
   each neighbour. One older than ``stale_after`` seconds (by receipt time) is counted as stale
   and reported so in health (the designer declares a link dead when both ends do); its last
   value is still used (``hold_stale``, the default): a delayed z_j keeps P an equilibrium of
-  the sum, a missing term does not (Ω without ω_ij is no longer a stress). With
-  ``hold_stale = False`` (``--drop-stale``) it is dropped from the sum, as before.
+  the sum, a missing term does not (Ω without ω_ij is no longer a stress). A link known to be
+  lost (its frames dropped by a cut or the radio range) is not held: that value will not come.
+  With ``hold_stale = False`` (``--drop-stale``) every stale neighbour is dropped, as before.
 
 Both modes start with a barrier: before the first step the agent waits (bounded by
 ``start_wait``) until it has heard from every neighbour (sync: their step-0 state), publishing
@@ -153,6 +154,7 @@ class Neighbour:
         self.latest_rx = -math.inf  # monotonic receipt time of the latest sample
         self.order = SenderOrder(rate)  # async: inc/seq plausibility (wire.ordering)
         self.first_seq: int | None = None  # of the sender's current incarnation
+        self.known_lost = False  # its frames are dropped by a cut or the radio range: no hold
         self.last_seq = -1
         self.expected_before = 0  # frames expected from earlier incarnations
         self.received = 0
@@ -400,11 +402,14 @@ class Agent:
                 if self.faults.drops(m.id):
                     self.drops["fault"] += 1
                     nb.dropped += 1
+                    nb.known_lost = self.faults.links[m.id].cut
                     continue
                 if self.faults.out_of_range(self.z, m.position):
                     self.drops["out_of_range"] += 1
                     nb.dropped += 1
+                    nb.known_lost = True
                     continue
+                nb.known_lost = False
                 self._store(nb, m, now, wall)
 
     def _store(self, nb: Neighbour, m: Position, now: float, wall: float) -> None:
@@ -633,7 +638,7 @@ class Agent:
                 if not fresh:
                     nb.missed += 1
                     self.drops["stale"] += 1
-                if fresh or (self.cfg.hold_stale and nb.latest is not None):
+                if fresh or (self.cfg.hold_stale and nb.latest is not None and not nb.known_lost):
                     states[j] = nb.latest
                     nb.used += 1
             self.advance(states)
