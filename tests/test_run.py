@@ -156,7 +156,7 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     fault = f"loss = {{link = [{i}, {j}], p = 1.0}}" if silent else f"cut = [{i}, {j}]"
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\n{fault}\n", rate=25,
                              redesign=str(redesign).lower(), mode="async",
-                             duration=140 if silent else 100)
+                             duration=150 if silent else 130)
     code, s, rrd = run_scenario(path, tmp_path / "run")
     before = errors_between(s, rrd, 15, 20)
     assert before.max() < 1e-2  # converging before the cut
@@ -174,7 +174,7 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     else:
         assert code == 1 and not s["converged"] and s["final_tracking_error"] > TOL
         assert len(s["epochs"]) == 1
-        after = errors_between(s, rrd, 25, 70)  # (not silent: duration 70)
+        after = errors_between(s, rrd, 25, 70)
         assert after[-1] > 3 * after[0]  # growing: the remaining Ω is indefinite
         assert "re-design disabled" in designer_log
         failed = rrd.column("/swarm/edges/failed", "LineStrips2D:labels")
