@@ -24,12 +24,19 @@ dual residuals are driven to zero. For rank-one constraint matrices the Schur co
 (the structure DSDP exploits). Its Gram factors are gathered from N × N matrices (``Links``), so
 one iteration costs O(N²K + m² + m³ + m²r) (r = rank F) with K = N − D − 1 instead of the O(K⁶) of
 a generic conic KKT system with two dense K × K cones.
+
+Leader-aware variant (``followers``): with leaders L and followers F, the followers converge at
+the rate λ_min(Ω_ff), Ω_ff = Σₖ ωₖ φₖφₖᵀ with φₖ = b̄ₖ restricted to F, again rank one a link. The
+constraint Ω_ff(ω) − (γ_ff − s) I ⪰ 0 joins as a second lower cone (relaxed by the same s), γ
+becomes a floor that keeps Ψ diag(ω) Ψᵀ ≻ 0 (a valid stress), the dual gains X_ff ⪰ 0 with
+γ_ff tr X_ff in the objective, φₖᵀX_ffφₖ in the k-th constraint and tr X₁ + tr X_ff ≤ ρ, and
+M gains (ΦᵀX_ffΦ) ∘ (ΦᵀS_ff⁻¹Φ).
 """
 
 from __future__ import annotations
 
 import functools
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 import scipy.linalg
@@ -53,6 +60,7 @@ class ConicResult:
     dual_residual: float  # ‖stationarity residual‖∞, relative to 1 + ‖(c, αψ)‖∞
     iterations: int
     converged: bool
+    x_ff: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # of Ω_ff ⪰ γ_ff I
 
 
 def _min_step(x: np.ndarray, dx: np.ndarray) -> float:
@@ -141,19 +149,27 @@ class Links:
         return _sym(self.q.T @ omega.reshape(n, n) @ self.q)
 
 
+def follower_links(links: Links, followers: np.ndarray) -> Links:
+    """The same links with φₖ = (e_head − e_tail) restricted to ``followers`` (zero for a link
+    between two leaders): Links over the N × N_f selection matrix, so that Σₖ ωₖ φₖφₖᵀ = Ω_ff."""
+    return Links(np.eye(links.q.shape[0])[:, np.asarray(followers, dtype=int)], links.head,
+                 links.tail)
+
+
 @dataclass(frozen=True, eq=False)
 class _Variables:
-    """Primal ω, t, s with slacks S₁, S₂, l₁ = t − ω, l₂ = t + ω and dual X₁, X₂, z₁, z₂, z₃
-    (of l₁, l₂, s), y (of F ω = 0): an iterate, or a direction in the same space."""
+    """Primal ω, t, s with slacks S₁ (one per lower cone), S₂, l₁ = t − ω, l₂ = t + ω and dual
+    X₁ (one per lower cone), X₂, z₁, z₂, z₃ (of l₁, l₂, s), y (of F ω = 0): an iterate, or a
+    direction in the same space."""
 
     w: np.ndarray
     t: np.ndarray
     s: float
-    s1: np.ndarray
+    s1: tuple[np.ndarray, ...]
     s2: np.ndarray
     l1: np.ndarray
     l2: np.ndarray
-    x1: np.ndarray
+    x1: tuple[np.ndarray, ...]
     x2: np.ndarray
     z1: np.ndarray
     z2: np.ndarray
@@ -167,8 +183,9 @@ class _Point(_Variables):
     cannot put them on their cone's boundary)."""
 
     def complementarity(self) -> float:
-        return float(np.vdot(self.x1, self.s1) + np.vdot(self.x2, self.s2) + self.z1 @ self.l1
-                     + self.z2 @ self.l2 + self.z3 * self.s)
+        return float(sum(np.vdot(x, s) for x, s in zip(self.x1, self.s1, strict=True))
+                     + np.vdot(self.x2, self.s2) + self.z1 @ self.l1 + self.z2 @ self.l2
+                     + self.z3 * self.s)
 
 
 @dataclass(frozen=True, eq=False)
@@ -177,10 +194,12 @@ class _Step(_Variables):
 
     def lengths(self, p: _Point, n: _Newton) -> tuple[float, float]:
         """Largest primal and dual step lengths ≤ 1 that stay in the cones."""
-        ap = min(_min_step_psd(n.c1, self.s1), _min_step_psd(n.c2, self.s2),
+        ap = min(*(_min_step_psd(c, d) for c, d in zip(n.c1, self.s1, strict=True)),
+                 _min_step_psd(n.c2, self.s2),
                  _min_step(p.l1, self.l1), _min_step(p.l2, self.l2),
                  _min_step(np.array([p.s]), np.array([self.s])))
-        ad = min(_min_step_psd(n.cx1, self.x1), _min_step_psd(n.cx2, self.x2),
+        ad = min(*(_min_step_psd(c, d) for c, d in zip(n.cx1, self.x1, strict=True)),
+                 _min_step_psd(n.cx2, self.x2),
                  _min_step(p.z1, self.z1), _min_step(p.z2, self.z2),
                  _min_step(np.array([p.z3]), np.array([self.z3])))
         return ap, ad
@@ -188,12 +207,41 @@ class _Step(_Variables):
     def take(self, p: _Point, ap: float, ad: float) -> _Point:
         return _Point(
             w=p.w + ap * self.w, t=p.t + ap * self.t, s=p.s + ap * self.s,
-            s1=_sym(p.s1 + ap * self.s1), s2=_sym(p.s2 + ap * self.s2),
+            s1=tuple(_sym(a + ap * d) for a, d in zip(p.s1, self.s1, strict=True)),
+            s2=_sym(p.s2 + ap * self.s2),
             l1=p.l1 + ap * self.l1, l2=p.l2 + ap * self.l2,
-            x1=_sym(p.x1 + ad * self.x1), x2=_sym(p.x2 + ad * self.x2),
+            x1=tuple(_sym(a + ad * d) for a, d in zip(p.x1, self.x1, strict=True)),
+            x2=_sym(p.x2 + ad * self.x2),
             z1=p.z1 + ad * self.z1, z2=p.z2 + ad * self.z2, z3=p.z3 + ad * self.z3,
             y=p.y + ad * self.y,
         )
+
+
+@dataclass(frozen=True, eq=False)
+class _Cones:
+    """The constraint vectors of the lower cones S₁ⱼ = Aⱼ(ω) − (γⱼ − s) I ⪰ 0 (``lower``, with
+    ``gammas``) and of the upper cone S₂ = β I − A(ω) ⪰ 0 (``upper``, A = Ψ diag(ω) Ψᵀ).
+    P1 has one lower cone on the upper cone's links; the leader-aware design adds the follower
+    block Ω_ff(ω) as a second."""
+
+    lower: tuple[Links, ...]
+    gammas: tuple[float, ...]
+    upper: Links
+
+    def adjoint(self, x_lower: tuple[np.ndarray, ...], x_upper: np.ndarray) -> np.ndarray:
+        """Σⱼ Aⱼ*(X₁ⱼ) − A*(X₂) as (Σⱼ ψⱼ,ₖᵀX₁ⱼψⱼ,ₖ − ψₖᵀX₂ψₖ)ₖ, one quadratic form per set of links."""
+        total = self.upper.quad_diag(
+            sum((x for lk, x in zip(self.lower, x_lower, strict=True) if lk is self.upper),
+                start=-x_upper))
+        for lk, x in zip(self.lower, x_lower, strict=True):
+            if lk is not self.upper:
+                total += lk.quad_diag(x)
+        return total
+
+    def images(self, w: np.ndarray) -> tuple[tuple[np.ndarray, ...], np.ndarray]:
+        """(Aⱼ(ω))ⱼ and A(ω)."""
+        up = self.upper.congruence(w)
+        return tuple(up if lk is self.upper else lk.congruence(w) for lk in self.lower), up
 
 
 @dataclass(frozen=True, eq=False)
@@ -201,15 +249,16 @@ class _Newton:
     """The factorised Newton system at an iterate (HKM direction, t and s eliminated):
 
         H dω + Fᵀ dy = rhs,  F dω = −F ω,
-        H = (ΨᵀX₁Ψ)∘(ΨᵀS₁⁻¹Ψ) + (ΨᵀX₂Ψ)∘(ΨᵀS₂⁻¹Ψ) + diag(4 d₁d₂/(d₁+d₂)) − u uᵀ/(τ + d₃)
+        H = Σⱼ (ΨⱼᵀX₁ⱼΨⱼ)∘(ΨⱼᵀS₁ⱼ⁻¹Ψⱼ) + (ΨᵀX₂Ψ)∘(ΨᵀS₂⁻¹Ψ) + diag(4 d₁d₂/(d₁+d₂)) − u uᵀ/(τ + d₃)
 
-    with d_i = z_i/l_i, u_k = ψ_kᵀX₁S₁⁻¹ψ_k, τ = tr X₁S₁⁻¹; H = LLᵀ, V = L⁻¹Fᵀ, VᵀV = FH⁻¹Fᵀ."""
+    with d_i = z_i/l_i, u_k = Σⱼ ψⱼ,ₖᵀX₁ⱼS₁ⱼ⁻¹ψⱼ,ₖ, τ = Σⱼ tr X₁ⱼS₁ⱼ⁻¹; H = LLᵀ, V = L⁻¹Fᵀ,
+    VᵀV = FH⁻¹Fᵀ."""
 
-    c1: np.ndarray
+    c1: tuple[np.ndarray, ...]
     c2: np.ndarray
-    cx1: np.ndarray
+    cx1: tuple[np.ndarray, ...]
     cx2: np.ndarray
-    s1inv: np.ndarray
+    s1inv: tuple[np.ndarray, ...]
     s2inv: np.ndarray
     u1: np.ndarray
     tau: float
@@ -224,21 +273,24 @@ class _Newton:
     r_s: float
 
     @staticmethod
-    def build(p: _Point, links: Links, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
+    def build(p: _Point, cones: _Cones, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
               r_s: float) -> _Newton:
         """Raises LinAlgError when round-off has made the system numerically singular."""
-        eye = np.eye(p.x1.shape[0])
-        c1, c2, cx1, cx2 = (np.linalg.cholesky(a) for a in (p.s1, p.s2, p.x1, p.x2))
-        s1inv = scipy.linalg.cho_solve((c1, True), eye)
-        s2inv = scipy.linalg.cho_solve((c2, True), eye)
-        h = links.gram(p.x1)
-        h *= links.gram(s1inv)
-        g = links.gram(p.x2)
-        g *= links.gram(s2inv)
-        h += g
-        del g
-        u1 = links.quad_diag(p.x1 @ s1inv)
-        tau = float(np.vdot(p.x1, s1inv))
+        c1, cx1 = tuple(map(np.linalg.cholesky, p.s1)), tuple(map(np.linalg.cholesky, p.x1))
+        c2, cx2 = np.linalg.cholesky(p.s2), np.linalg.cholesky(p.x2)
+        s1inv = tuple(scipy.linalg.cho_solve((c, True), np.eye(c.shape[0])) for c in c1)
+        s2inv = scipy.linalg.cho_solve((c2, True), np.eye(c2.shape[0]))
+        h = cones.upper.gram(p.x2)
+        h *= cones.upper.gram(s2inv)
+        u1 = np.zeros(cones.upper.m)
+        tau = 0.0
+        for lk, x, sinv in zip(cones.lower, p.x1, s1inv, strict=True):
+            g = lk.gram(x)
+            g *= lk.gram(sinv)
+            h += g
+            del g
+            u1 += lk.quad_diag(x @ sinv)
+            tau += float(np.vdot(x, sinv))
         d1, d2, d3 = p.z1 / p.l1, p.z2 / p.l2, p.z3 / p.s
         h[np.diag_indices(h.shape[0])] += 4 * d1 * d2 / (d1 + d2)
         # h −= u uᵀ/(τ + d₃) on the lower triangle, the only one the Cholesky factorisation reads
@@ -249,14 +301,14 @@ class _Newton:
         return _Newton(c1, c2, cx1, cx2, s1inv, s2inv, u1, tau, d1, d2, d3, chol, v_f, schur_f,
                        r_w, r_t, r_s)
 
-    def direction(self, p: _Point, links: Links, f: np.ndarray, r1: np.ndarray,
+    def direction(self, p: _Point, cones: _Cones, f: np.ndarray, r1: tuple[np.ndarray, ...],
                   r2: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: float) -> _Step:
         """Newton direction for the complementarity targets ΔX_j = R_j − sym(X_j ΔS_j S_j⁻¹),
         Δz = q − (z/l) Δl (R_j and q hold the μ-terms and Mehrotra's corrections)."""
         d1, d2, d3, dsum = self.d1, self.d2, self.d3, self.d1 + self.d2
-        rhs_w = -self.r_w + links.quad_diag(r1 - r2) - q1 + q2
+        rhs_w = -self.r_w + cones.adjoint(r1, r2) - q1 + q2
         rhs_t = -self.r_t + q1 + q2
-        rhs_s = -self.r_s + float(np.trace(r1)) + q3
+        rhs_s = -self.r_s + sum(float(np.trace(r)) for r in r1) + q3
         rhs_w = rhs_w - (d2 - d1) / dsum * rhs_t - self.u1 * rhs_s / (self.tau + d3)
         a = scipy.linalg.solve_triangular(self.chol, rhs_w, lower=True, check_finite=False)
         dy = np.zeros(0)
@@ -267,12 +319,14 @@ class _Newton:
                                            check_finite=False)
         dt = (rhs_t - (d2 - d1) * dw) / dsum
         ds = (rhs_s - self.u1 @ dw) / (self.tau + d3)
-        ads = links.congruence(dw)
-        ds1 = ads + ds * np.eye(ads.shape[0])
+        lower, ads = cones.images(dw)
+        ds1 = tuple(a + ds * np.eye(a.shape[0]) for a in lower)
         dl1, dl2 = dt - dw, dt + dw
         return _Step(
             w=dw, t=dt, s=float(ds), s1=ds1, s2=-ads, l1=dl1, l2=dl2,
-            x1=r1 - _sym(p.x1 @ ds1 @ self.s1inv), x2=r2 + _sym(p.x2 @ ads @ self.s2inv),
+            x1=tuple(r - _sym(x @ d @ si)
+                     for r, x, d, si in zip(r1, p.x1, ds1, self.s1inv, strict=True)),
+            x2=r2 + _sym(p.x2 @ ads @ self.s2inv),
             z1=q1 - d1 * dl1, z2=q2 - d2 * dl2, z3=float(q3 - d3 * ds), y=dy,
         )
 
@@ -288,30 +342,46 @@ def solve_restricted(
     rho: float,
     tol: float = 1e-10,
     max_iter: int = 100,
+    followers: Links | None = None,
+    gamma_ff: float = 0.0,
 ) -> ConicResult:
     """Solve the restricted problem of the module doc; ``links`` gives Ψ (K × m), ``psi_vec`` ψ (m),
-    ``f`` is F (r × m, orthonormal rows), ``c`` the L1 weights (m). Pure numpy in/out."""
+    ``f`` is F (r × m, orthonormal rows), ``c`` the L1 weights (m). With ``followers`` (the
+    links' vectors φₖ = b̄ₖ restricted to the followers, see `follower_links`) the leader-aware
+    constraint Ω_ff(ω) − (γ_ff − s) I ⪰ 0 is a second lower cone, and ``gamma`` is the floor
+    on Ψ diag(ω) Ψᵀ that keeps Ω a valid stress; ``gamma`` = 0 drops that cone (right when
+    there are D + 1 spanning leaders: then Q_ff is square and invertible and λ_min(Ψ diag(ω) Ψᵀ)
+    ≥ λ_min(Ω_ff) > 0 follows). Pure numpy in/out."""
+    if followers is None:
+        cones = _Cones((links,), (gamma,), links)
+    elif gamma > 0:
+        cones = _Cones((links, followers), (gamma, gamma_ff), links)
+    else:
+        cones = _Cones((followers,), (gamma_ff,), links)
     k, m = links.q.shape[1], links.m
-    eye = np.eye(k)
+    sizes = [lk.q.shape[1] for lk in cones.lower]
     lin = -alpha * psi_vec  # objective coefficient of ω
     scale = 1.0 + max(float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(lin))), rho / 1e3)
-    # primal: ω = 0, t = 1, s = γ + 1 is strictly feasible; dual: interior, r_t = r_s = 0
-    s0 = gamma + 1.0
+    # primal: ω = 0, t = 1, s = max γⱼ + 1 is strictly feasible; dual: interior, r_t = r_s = 0
+    s0 = max(cones.gammas) + 1.0
     z0 = np.maximum(c / 2, 1e-3)
-    p = _Point(w=np.zeros(m), t=np.ones(m), s=s0, s1=(s0 - gamma) * eye, s2=beta * eye,
-               l1=np.ones(m), l2=np.ones(m), x1=eye.copy(), x2=eye.copy(), z1=z0, z2=z0.copy(),
-               z3=max(rho - k, 1.0), y=np.zeros(f.shape[0]))
-    nu = 2 * k + 2 * m + 1
+    p = _Point(w=np.zeros(m), t=np.ones(m), s=s0,
+               s1=tuple((s0 - g) * np.eye(n) for g, n in zip(cones.gammas, sizes, strict=True)),
+               s2=beta * np.eye(k), l1=np.ones(m), l2=np.ones(m),
+               x1=tuple(np.eye(n) for n in sizes), x2=np.eye(k), z1=z0, z2=z0.copy(),
+               z3=max(rho - sum(sizes), 1.0), y=np.zeros(f.shape[0]))
+    nu = sum(sizes) + k + 2 * m + 1
     best: tuple[float, _Point, float, float, float] | None = None
     stalled = 0
     it = 0
     for it in range(1, max_iter + 1):
         # dual residuals (stationarity in ω, t, s)
-        r_w = lin - links.quad_diag(p.x1 - p.x2) + p.z1 - p.z2 + f.T @ p.y
+        r_w = lin - cones.adjoint(p.x1, p.x2) + p.z1 - p.z2 + f.T @ p.y
         r_t = c - p.z1 - p.z2
-        r_s = rho - float(np.trace(p.x1)) - p.z3
+        r_s = rho - sum(float(np.trace(x)) for x in p.x1) - p.z3
         pobj = float(c @ p.t + lin @ p.w + rho * p.s)
-        dobj = float(gamma * np.trace(p.x1) - beta * np.trace(p.x2))
+        dobj = float(sum(g * np.trace(x) for g, x in zip(cones.gammas, p.x1, strict=True))
+                     - beta * np.trace(p.x2))
         mu = p.complementarity() / nu
         res = max(float(np.max(np.abs(r_w))), float(np.max(np.abs(r_t))), abs(r_s)) / scale
         merit = max(res, abs(pobj - dobj) / (1.0 + abs(pobj) + abs(dobj)))
@@ -322,17 +392,18 @@ def solve_restricted(
         if merit < tol or stalled >= STALL_ITERATIONS:
             break
         try:
-            newton = _Newton.build(p, links, f, r_w, r_t, r_s)
+            newton = _Newton.build(p, cones, f, r_w, r_t, r_s)
         except np.linalg.LinAlgError:
             break  # round-off has made the Newton system singular: keep the best iterate
         # predictor (affine scaling), then Mehrotra's corrector aiming at σμ
-        aff = newton.direction(p, links, f, -p.x1, -p.x2, -p.z1, -p.z2, -p.z3)
+        aff = newton.direction(p, cones, f, tuple(-x for x in p.x1), -p.x2, -p.z1, -p.z2, -p.z3)
         ap, ad = aff.lengths(p, newton)
         sigma = float(np.clip(aff.take(p, ap, ad).complementarity() / nu / mu, 0.0, 1.0)) ** 3
         smu = sigma * mu
         step = newton.direction(
-            p, links, f,
-            smu * newton.s1inv - p.x1 - _sym(aff.x1 @ aff.s1 @ newton.s1inv),
+            p, cones, f,
+            tuple(smu * si - x - _sym(ax @ asl @ si) for si, x, ax, asl
+                  in zip(newton.s1inv, p.x1, aff.x1, aff.s1, strict=True)),
             smu * newton.s2inv - p.x2 - _sym(aff.x2 @ aff.s2 @ newton.s2inv),
             smu / p.l1 - p.z1 - aff.z1 * aff.l1 / p.l1,
             smu / p.l2 - p.z2 - aff.z2 * aff.l2 / p.l2,
@@ -342,7 +413,9 @@ def solve_restricted(
         p = step.take(p, min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad))
     merit, p, dobj, res, _ = best
     return ConicResult(
-        w=p.w, s=float(p.s), x1=p.x1, x2=p.x2, y=p.y,
+        w=p.w, s=float(p.s), x1=p.x1[0] if cones.lower[0] is links else np.zeros((k, k)),
+        x2=p.x2, y=p.y,
         primal_objective=float(c @ np.abs(p.w) + lin @ p.w + rho * p.s), dual_objective=dobj,
         dual_residual=res, iterations=it, converged=merit < 1e3 * tol,
+        x_ff=p.x1[-1] if followers is not None else np.zeros((0, 0)),
     )

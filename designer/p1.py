@@ -40,10 +40,15 @@ from rigidswarm.designer.p1_fast import solve_p1_fast
 from rigidswarm.designer.problem import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
+    DEFAULT_GAMMA_FF_GAIN,
     DEFAULT_PRUNE_TOL,
+    FALLBACK_REACH,
+    FOLLOWER_FLOOR,
+    OBJECTIVES,
     POLISH_MODES,
     SOLVER_PATHS,
     DesignError,
+    FollowerBlock,
     P1Data,
     P1Solution,
     l1_costs,
@@ -56,6 +61,7 @@ from rigidswarm.model.stress import (
     StressDesign,
     check_stress,
     design_from_weights,
+    follower_lambda_min,
     null_residual,
     stress_matrix,
 )
@@ -101,8 +107,10 @@ def solve_p1_cvxpy(
     path: str = "lmi",
     l1_weights: np.ndarray | None = None,
     solver: str = "CLARABEL",
+    block: FollowerBlock | None = None,
 ) -> P1Solution:
-    """Solve P1 with cvxpy; ``path`` selects the spectral-norm constraint (see module doc)."""
+    """Solve P1 with cvxpy; ``path`` selects the spectral-norm constraint (see module doc).
+    With ``block``, the leader-aware design: γ_ff I ⪯ Ω_ff is added (γ is then a floor)."""
     import cvxpy as cp
 
     c = l1_costs(l1_weights, data.m)
@@ -110,6 +118,9 @@ def solve_p1_cvxpy(
     k = data.q.shape[1]
     gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
     cons = [gram >> gamma * np.eye(k), data.e @ w == 0]
+    if block is not None:
+        b_ff = data.incidence[list(block.followers)]
+        cons.append(b_ff @ cp.diag(w) @ b_ff.T >> block.gamma_ff * np.eye(b_ff.shape[0]))
     if path == "plain":
         cons.append(cp.sigma_max(data.incidence @ cp.diag(w) @ data.incidence.T) <= beta)
     elif path == "lmi":
@@ -133,15 +144,19 @@ def solve_p1_cvxpy(
     )
 
 
-def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: bool) -> None:
+def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: bool,
+                      bound: str = "gamma") -> None:
+    """DesignError unless ``sol`` is usable; ``bound`` names the lower bound (gamma, gamma_ff)."""
+    problem = "P1" if bound == "gamma" else "the leader-aware design"
     if sol.status in ("infeasible", "infeasible_inaccurate"):
         if restricted:
             raise DesignError(
-                f"no valid stress exists on the allowed links with gamma = {gamma:g}, beta = "
-                f"{beta:g}: allow more links (larger range, fewer forbidden pairs) or lower gamma"
+                f"no valid stress exists on the allowed links with {bound} = {gamma:g}, beta = "
+                f"{beta:g}: allow more links (larger range, fewer forbidden pairs) or lower {bound}"
             )
         raise DesignError(
-            f"P1 is infeasible with gamma = {gamma:g}, beta = {beta:g}; lower gamma or raise beta"
+            f"{problem} is infeasible with {bound} = {gamma:g}, beta = {beta:g}; lower {bound} "
+            "or raise beta"
         )
     if sol.status not in ("optimal", "optimal_inaccurate") or not np.all(np.isfinite(sol.weights)):
         raise DesignError(
@@ -163,10 +178,11 @@ def project_to_equilibrium(e_support: np.ndarray, weights: np.ndarray) -> np.nda
 
 
 def maximise_rate_on_support(
-    data: P1Data, beta: float, solver: str = "CLARABEL"
+    data: P1Data, beta: float, solver: str = "CLARABEL", block: FollowerBlock | None = None
 ) -> np.ndarray | None:
     """max t s.t. tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI, ω ∈ ker E_S (all edges of ``data``): the fastest
-    stress on the given links, λ_{D+2}/λ_max ≥ t/β. None when the support carries no stress."""
+    stress on the given links, λ_{D+2}/λ_max ≥ t/β. None when the support carries no stress.
+    With ``block``: max t s.t. tI ⪯ Ω_ff, Ψ_S diag(ω) Ψ_Sᵀ ⪰ 0 (the followers' rate)."""
     import cvxpy as cp
 
     basis = scipy.linalg.null_space(data.e, rcond=1e-10)
@@ -179,7 +195,15 @@ def maximise_rate_on_support(
     # than a diag() of an affine expression.
     grams = np.einsum("ke,er,le->rkl", data.psi_matrix, basis, data.psi_matrix)
     gram = cp.reshape(grams.reshape(len(grams), -1).T @ z, (k, k), order="C")
-    prob = cp.Problem(cp.Maximize(t), [gram >> t * np.eye(k), gram << beta * np.eye(k)])
+    if block is None:
+        cons = [gram >> t * np.eye(k)]
+    else:
+        b_ff = data.incidence[list(block.followers)]
+        nf = b_ff.shape[0]
+        grams_ff = np.einsum("ke,er,le->rkl", b_ff, basis, b_ff)
+        gram_ff = cp.reshape(grams_ff.reshape(len(grams_ff), -1).T @ z, (nf, nf), order="C")
+        cons = [gram >> 0, gram_ff >> t * np.eye(nf)]
+    prob = cp.Problem(cp.Maximize(t), [*cons, gram << beta * np.eye(k)])
     _solve_cvxpy(prob, solver)
     if z.value is None or prob.status not in ("optimal", "optimal_inaccurate") or t.value <= 0:
         return None
@@ -191,6 +215,7 @@ def polish_support(
     weights: np.ndarray,
     mode: str = "project",
     beta: float = DEFAULT_BETA,
+    block: FollowerBlock | None = None,
 ) -> np.ndarray | None:
     """Make ω_S (weights on every edge of ``data``) an exact equilibrium; see module doc."""
     if mode == "none":
@@ -198,7 +223,7 @@ def polish_support(
     if mode == "project":
         return project_to_equilibrium(data.e, weights)
     if mode == "rate":
-        polished = maximise_rate_on_support(data, beta)
+        polished = maximise_rate_on_support(data, beta, block=block)
         return None if polished is None else project_to_equilibrium(data.e, polished)
     raise DesignError(f"unknown polish mode {mode!r}; choose one of {POLISH_MODES}")
 
@@ -215,9 +240,11 @@ def finish_design(
     elapsed: float | None = None,
     extra: dict[str, Any] | None = None,
     keep_mask: np.ndarray | None = None,
+    block: FollowerBlock | None = None,
 ) -> StressDesign:
     """Prune a raw solution, polish it on its support, verify it and package it (λ_max = 1).
-    ``keep_mask`` (over ``data.edges``) marks links that pruning never drops."""
+    ``keep_mask`` (over ``data.edges``) marks links that pruning never drops; ``block`` makes
+    the ``rate`` polish maximise the followers' rate λ_min(Ω_ff)."""
     t0 = time.perf_counter()
     raw = sol.weights
     kept = np.zeros(data.m, dtype=bool) if keep_mask is None else np.asarray(keep_mask, bool)
@@ -234,7 +261,7 @@ def finish_design(
         "convergence_ratio": float(raw_eig[d + 1] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
         "lambda_min_ratio": float(raw_eig[0] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
     }
-    polished = polish_support(sub, raw[mask], polish, beta)
+    polished = polish_support(sub, raw[mask], polish, beta, block)
     if polished is None:
         raise DesignError(
             "after pruning, the remaining links carry no valid stress; lower --prune-tol"
@@ -278,6 +305,8 @@ def design_sparse_stress(
     l1_weights: np.ndarray | None = None,
     keep_edges: list[Edge] | tuple[Edge, ...] | None = None,
     progress: Callable[[str], None] | None = None,
+    objective: str = "formation",
+    gamma_ff: float | None = None,
 ) -> StressDesign:
     """Solve P1 (eq. 10) for ``formation`` and return a verified, normalised sparse stress.
 
@@ -307,6 +336,15 @@ def design_sparse_stress(
         Links (among the candidates) that are never pruned.
     progress : callable, optional
         Receives one line per column-generation round of the fast path.
+    objective : {"formation", "followers", "auto"}
+        ``formation``: P1 as above (the paper). ``followers``: the leader-aware design for the
+        formation's leaders, whose followers converge at the rate λ_min(Ω_ff): the same
+        objective subject to γ_ff I ⪯ Ω_ff, ‖Ω‖₂ ≤ β, Eω = 0, with γ replaced by the floor
+        FOLLOWER_FLOOR·γ_ff on Ψ diag(ω) Ψᵀ. ``auto``: ``followers`` when the leaders
+        affinely span ℝ^D, else ``formation``.
+    gamma_ff : float, optional
+        Lower bound on λ_min(Ω_ff) (``followers``); None → DEFAULT_GAMMA_FF_GAIN × the value
+        that P1's solution has (one P1 solve more; halved towards P1's if infeasible).
 
     Returns
     -------
@@ -327,7 +365,8 @@ def design_sparse_stress(
     """
     with designer_threads():
         return _design_sparse_stress(formation, alpha, beta, gamma, candidates, polish, prune_tol,
-                                     solver_path, l1_weights, keep_edges, progress)
+                                     solver_path, l1_weights, keep_edges, progress, objective,
+                                     gamma_ff)
 
 
 def _design_sparse_stress(
@@ -342,6 +381,8 @@ def _design_sparse_stress(
     l1_weights: np.ndarray | None,
     keep_edges: list[Edge] | tuple[Edge, ...] | None,
     progress: Callable[[str], None] | None,
+    objective: str,
+    gamma_ff: float | None,
 ) -> StressDesign:
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
@@ -352,20 +393,39 @@ def _design_sparse_stress(
     alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
     validate_hyperparameters(alpha_used, beta, gamma)
     keep = {normalise_edge(i, j) for i, j in keep_edges or ()}
-    if solver_path == "fast":
+    objective = resolve_objective(formation, objective)
 
-        sol = solve_p1_fast(data, alpha_used, beta, gamma, l1_weights, progress=progress)
+    def solve(block: FollowerBlock | None) -> P1Solution:
+        floor = gamma if block is None else follower_floor(formation, block.gamma_ff)
+        if solver_path == "fast":
+            return solve_p1_fast(data, alpha_used, beta, floor, l1_weights, progress=progress,
+                                 block=block)
+        return solve_p1_cvxpy(data, alpha_used, beta, floor, solver_path, l1_weights,
+                              block=block)
+
+    block = None
+    if objective == "formation":
+        sol = solve(None)
     else:
-        sol = solve_p1_cvxpy(data, alpha_used, beta, gamma, solver_path, l1_weights)
-    _raise_for_status(sol, gamma, beta, candidates is not None)
+        if gamma_ff is not None and not (np.isfinite(gamma_ff) and 0 < gamma_ff < beta):
+            raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
+                              "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
+        sol, block = _solve_followers(data, formation.leaders, gamma_ff, gamma, beta, solve,
+                                      candidates is not None)
+    _raise_for_status(sol, gamma if block is None else block.gamma_ff, beta,
+                      candidates is not None, "gamma" if block is None else "gamma_ff")
     params = {
         "alpha": alpha_used,
         "alpha_recommended": recommended_alpha(data),
         "alpha_is_default": alpha is None,
         "beta": beta,
-        "gamma": gamma,
+        "gamma": gamma if block is None else follower_floor(formation, block.gamma_ff),
         "solver_path": solver_path,
+        "objective": objective,
     }
+    if block is not None:
+        params["gamma_ff"] = block.gamma_ff
+        params["gamma_ff_is_default"] = gamma_ff is None
     return finish_design(
         formation,
         data,
@@ -377,4 +437,55 @@ def _design_sparse_stress(
         beta,
         elapsed=time.perf_counter() - t0,
         keep_mask=None if keep_edges is None else np.array([e in keep for e in data.edges]),
+        block=block,
     )
+
+
+def follower_floor(formation: Formation, gamma_ff: float) -> float:
+    """The floor on Ψ diag(ω) Ψᵀ of the leader-aware design: none (0) with D + 1 spanning leaders,
+    where Ω_ff ⪰ γ_ff I already gives λ_{D+2}(Ω) ≥ γ_ff (Q_ff square, ‖Q_ff‖ ≤ 1), else
+    FOLLOWER_FLOOR·γ_ff (more leaders leave directions of ker Q_ff that Ω_ff does not see)."""
+    return 0.0 if len(formation.leaders) == formation.dim + 1 else FOLLOWER_FLOOR * gamma_ff
+
+
+def resolve_objective(formation: Formation, objective: str) -> str:
+    """``formation`` or ``followers`` for ``objective`` (``auto``: ``followers`` exactly when the
+    formation's leaders affinely span ℝ^D, the case in which Ω_ff ≻ 0 can be asked for)."""
+    if objective not in OBJECTIVES:
+        raise DesignError(f"unknown objective {objective!r}; choose one of {OBJECTIVES}")
+    if objective == "auto":
+        return "followers" if formation.leaders_span() else "formation"
+    if objective == "followers" and not formation.leaders_span():
+        raise DesignError(
+            f"objective 'followers' needs leaders that affinely span R^{formation.dim} (at least "
+            f"{formation.dim + 1} in general position), got {list(formation.leaders)}; give "
+            "--leaders (or auto:K) or use --objective formation")
+    return objective
+
+
+def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | None,
+                     gamma: float, beta: float,
+                     solve: Callable[[FollowerBlock | None], P1Solution], restricted: bool
+                     ) -> tuple[P1Solution, FollowerBlock]:
+    """The leader-aware design for ``leaders``. γ_ff = None: DEFAULT_GAMMA_FF_GAIN × r β with r
+    = λ_min(Ω_ff)/λ_max of the P1 solution (so the normalised rate is at least that multiple
+    of P1's). If that is infeasible, the fast path's elastic answer s tells how far the followers'
+    rate can go (≈ γ_ff − s), and the next try is FALLBACK_REACH of that (at least r β, where
+    P1's own ω, scaled to λ_max = β, is feasible); the cvxpy paths halve the gain instead."""
+    followers = tuple(i for i in range(data.n) if i not in set(leaders))
+    if gamma_ff is not None:
+        block = FollowerBlock(followers, float(gamma_ff))
+        return solve(block), block
+    p1 = solve(None)
+    _raise_for_status(p1, gamma, beta, restricted)
+    omega = stress_matrix(data.n, list(data.edges), p1.weights)
+    base = beta * follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
+    target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
+    while True:
+        block = FollowerBlock(followers, target)
+        sol = solve(block)
+        if sol.status not in ("infeasible", "infeasible_inaccurate") or target <= base:
+            return sol, block
+        elastic = sol.info.get("certificate", {}).get("elastic")
+        reach = target - elastic if elastic is not None else target / 2 / FALLBACK_REACH
+        target = max(base, min(FALLBACK_REACH * reach, target / 1.5))

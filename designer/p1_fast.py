@@ -15,9 +15,11 @@ method on the rank-one structure, with an elastic variable so that every S is fe
 |g_e| ≥ c_e (violated or tight) to S; repeat. When no link is added, (ω, X₁, X₂, y) is a
 primal–dual pair of the full problem: ω is feasible (zero off S), the dual is feasible on every
 candidate, so the duality gap bounds the sub-optimality: the answer is certified optimal on the
-complete graph (or the given candidate set). Tight links are added as well as violated ones, so
-S ends up holding every link of the optimal face and the interior-point answer has the same
-(maximal) support as a solve on all candidates.
+complete graph (or the given candidate set). The leader-aware design (``FollowerBlock``: γ_ff I ⪯ Ω_ff
+instead of P1's γ, which becomes a floor) has the same structure with one more rank-one cone, so
+the same column generation and certificate apply with g_e gaining φ_eᵀ X_ff φ_e. Tight links
+are added as well as violated ones, so S ends up holding every link of the optimal face and the
+interior-point answer has the same (maximal) support as a solve on all candidates.
 
 Practicalities (measured on random and symmetric formations, N ≤ 200): the first S joins every
 agent to its 6·D nearest and 3 farthest candidates (optimal supports are mostly short links plus
@@ -40,8 +42,8 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.designer.conic import ConicResult, Links, solve_restricted
-from rigidswarm.designer.problem import P1Data, P1Solution, l1_costs
+from rigidswarm.designer.conic import ConicResult, Links, follower_links, solve_restricted
+from rigidswarm.designer.problem import FollowerBlock, P1Data, P1Solution, l1_costs
 
 SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
 FULL_SOLVE_MAX_EDGES = 300  # up to this many candidates solve on all at once
@@ -74,6 +76,7 @@ class Certificate:
     beta_minus_lambda_max: float  # β − λ_max(Ψ diag ω Ψᵀ) (≥ 0: feasible)
     equilibrium_residual: float  # ‖E ω‖ / (‖E‖_F ‖ω‖)
     elastic: float  # s of the relaxation (0: the γ bound holds unrelaxed)
+    follower_lambda_min_minus_gamma_ff: float = 0.0  # λ_min(Ω_ff) − γ_ff (leader-aware design)
 
     @property
     def optimal(self) -> bool:
@@ -81,6 +84,7 @@ class Certificate:
             self.duality_gap <= CERT_TOL and self.dual_infeasibility <= CERT_TOL
             and self.lambda_min_minus_gamma >= -CERT_TOL and self.beta_minus_lambda_max >= -CERT_TOL
             and self.equilibrium_residual <= CERT_TOL and self.elastic <= CERT_TOL
+            and self.follower_lambda_min_minus_gamma_ff >= -CERT_TOL
         )
 
     def to_dict(self) -> dict[str, Any]:
@@ -94,12 +98,19 @@ class FastP1Solution(P1Solution):
     x1: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     x2: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     y: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    x_ff: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # of Ω_ff ⪰ γ_ff I
 
 
 def reduced_costs(data: P1Data, alpha: float, x1: np.ndarray, x2: np.ndarray,
-                  y: np.ndarray) -> np.ndarray:
-    """g_e = α ψ_e + ψ_eᵀ (X₁ − X₂) ψ_e − (Eᵀ y)_e for every candidate e of ``data``."""
-    return alpha * data.psi + _links(data).quad_diag(x1 - x2) - data.e.T @ y
+                  y: np.ndarray, block: FollowerBlock | None = None,
+                  x_ff: np.ndarray | None = None) -> np.ndarray:
+    """g_e = α ψ_e + ψ_eᵀ (X₁ − X₂) ψ_e − (Eᵀ y)_e for every candidate e of ``data``, plus
+    φ_eᵀ X_ff φ_e for the leader-aware design (``block``)."""
+    links = _links(data)
+    g = alpha * data.psi + links.quad_diag(x1 - x2) - data.e.T @ y
+    if block is not None and x_ff is not None:
+        g += follower_links(links, np.array(block.followers)).quad_diag(x_ff)
+    return g
 
 
 def _links(data: P1Data, idx: np.ndarray | None = None) -> Links:
@@ -112,13 +123,21 @@ def _links(data: P1Data, idx: np.ndarray | None = None) -> Links:
 
 def certify(data: P1Data, alpha: float, beta: float, gamma: float, c: np.ndarray,
             w: np.ndarray, x1: np.ndarray, x2: np.ndarray, y: np.ndarray,
-            elastic: float = 0.0) -> Certificate:
-    """Primal feasibility, dual feasibility on every candidate and the duality gap of (ω; X, y)."""
-    gram = _links(data).congruence(w)
+            elastic: float = 0.0, block: FollowerBlock | None = None,
+            x_ff: np.ndarray | None = None) -> Certificate:
+    """Primal feasibility, dual feasibility on every candidate and the duality gap of (ω; X, y)
+    (with ``block``: of the leader-aware design, whose dual adds γ_ff tr X_ff)."""
+    links = _links(data)
+    gram = links.congruence(w)
     eig = np.linalg.eigvalsh(gram)
-    g = reduced_costs(data, alpha, x1, x2, y)
+    g = reduced_costs(data, alpha, x1, x2, y, block, x_ff)
     primal = float(c @ np.abs(w) - alpha * data.psi @ w)
     dual = float(gamma * np.trace(x1) - beta * np.trace(x2))
+    ff_slack = 0.0
+    if block is not None and x_ff is not None:
+        dual += block.gamma_ff * float(np.trace(x_ff))
+        ff = follower_links(links, np.array(block.followers)).congruence(w)
+        ff_slack = float(np.linalg.eigvalsh(ff)[0] - block.gamma_ff)
     e_norm = float(np.linalg.norm(data.e)) * max(float(np.linalg.norm(w)), 1e-300)
     return Certificate(
         primal_objective=primal,
@@ -131,6 +150,7 @@ def certify(data: P1Data, alpha: float, beta: float, gamma: float, c: np.ndarray
         beta_minus_lambda_max=float(beta - eig[-1]),
         equilibrium_residual=float(np.linalg.norm(data.e @ w)) / e_norm,
         elastic=float(elastic),
+        follower_lambda_min_minus_gamma_ff=ff_slack,
     )
 
 
@@ -149,14 +169,18 @@ def initial_links(data: P1Data, near: int, far: int) -> np.ndarray:
 
 
 def _solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
-                  c: np.ndarray, rho: float, tol: float) -> tuple[ConicResult, np.ndarray]:
+                  c: np.ndarray, rho: float, tol: float,
+                  block: FollowerBlock | None = None) -> tuple[ConicResult, np.ndarray]:
     """P1 on the candidates in ``mask``; returns the restricted result and y for the full E."""
     idx = np.flatnonzero(mask)
     e_sub = data.e[:, idx]
     u, sv, vt = np.linalg.svd(e_sub, full_matrices=False)
     rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)))
-    res = solve_restricted(_links(data, idx), data.psi[idx], vt[:rank], c[idx],
-                           alpha, beta, gamma, rho, tol)
+    links = _links(data, idx)
+    res = solve_restricted(
+        links, data.psi[idx], vt[:rank], c[idx], alpha, beta, gamma, rho, tol,
+        followers=None if block is None else follower_links(links, np.array(block.followers)),
+        gamma_ff=0.0 if block is None else block.gamma_ff)
     # F = Σ⁻¹Uᵀ E_S on the kept rows, so Fᵀy = E_Sᵀ (U Σ⁻¹ y): the multiplier of E ω = 0 itself
     y_full = u[:, :rank] @ (res.y / sv[:rank])
     return res, y_full
@@ -171,10 +195,13 @@ def solve_p1_fast(
     progress: Callable[[str], None] | None = None,
     max_rounds: int = 40,
     full_solve_max_edges: int = FULL_SOLVE_MAX_EDGES,
+    block: FollowerBlock | None = None,
 ) -> FastP1Solution:
     """Solve P1 on all candidates of ``data`` by column generation (module doc); the answer
     carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
-    ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round."""
+    ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round.
+    With ``block`` it solves the leader-aware design instead: γ_ff I ⪯ Ω_ff(ω) is added and γ is
+    the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
@@ -190,9 +217,9 @@ def solve_p1_fast(
     for _ in range(max_rounds):
         tr = time.perf_counter()
         solved = mask.copy()
-        res, y = _solve_subset(data, solved, alpha, beta, gamma, c, rho, tol)
+        res, y = _solve_subset(data, solved, alpha, beta, gamma, c, rho, tol, block)
         iterations += res.iterations
-        g = reduced_costs(data, alpha, res.x1, res.x2, y)
+        g = reduced_costs(data, alpha, res.x1, res.x2, y, block, res.x_ff)
         slack = np.abs(g) - (1.0 - TIGHT_TOL) * c
         enter = np.flatnonzero(~mask & (slack >= 0))
         log = {"links": int(mask.sum()), "iterations": res.iterations, "tol": tol,
@@ -225,7 +252,7 @@ def solve_p1_fast(
             tol = FINAL_TOL  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)
     w[solved] = res.w
-    cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s)
+    cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s, block, res.x_ff)
     if res.s > CERT_TOL and enter.size == 0:
         status = "infeasible"  # even the elastic optimum needs λ_min ≥ γ − s with s > 0
     elif cert.optimal:
@@ -240,5 +267,5 @@ def solve_p1_fast(
         solve_time_s=time.perf_counter() - t0,
         info={"iterations": iterations, "rounds": len(rounds), "master_links": int(solved.sum()),
               "certificate": cert.to_dict(), "round_log": rounds},
-        x1=res.x1, x2=res.x2, y=y,
+        x1=res.x1, x2=res.x2, y=y, x_ff=res.x_ff,
     )

@@ -31,6 +31,19 @@ DEFAULT_GAMMA_FRACTION = 0.5  # measured trade-off: docs/radio-range.md
 # How the designer service re-designs after a loss: keep the surviving links and change as few
 # as it must (`designer.healing`), or solve P1 again from scratch.
 REDESIGN_MODES = ("minimal", "scratch")
+# What a design optimises: the paper's λ_{D+2}(Ω) ("formation"), the followers' rate λ_min(Ω_ff)
+# for the given leaders ("followers"), or "followers" when the leaders affinely span and else
+# "formation" ("auto"; the default of `rigidswarm design`, scenarios and the designer service).
+OBJECTIVES = ("formation", "followers", "auto")
+# γ_ff = None: this many times λ_min(Ω_ff) of the P1 design (measured, docs/leaders.md: 3× the
+# followers' rate of P1 with fewer links on random formations of 20-100 agents).
+DEFAULT_GAMMA_FF_GAIN = 3.0
+# ... and when that is infeasible, this fraction of the largest follower rate the elastic
+# relaxation reaches (near that largest rate the design densifies).
+FALLBACK_REACH = 0.75
+# The leader-aware design keeps Ψ diag(ω) Ψᵀ ⪰ FOLLOWER_FLOOR·γ_ff I, so Ω stays a valid stress
+# (PSD, rank N−D−1) when more than D+1 leaders leave directions that Ω_ff does not see.
+FOLLOWER_FLOOR = 0.1
 
 
 class DesignError(ValueError):
@@ -134,6 +147,15 @@ def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
         )
 
 
+@dataclass(frozen=True)
+class FollowerBlock:
+    """The leader-aware constraint γ_ff I ⪯ Ω_ff(ω) on the ``followers`` (sorted indices): the
+    leader-aware design replaces P1's (10b) by it and keeps γ only as a floor on Ψ diag(ω) Ψᵀ."""
+
+    followers: tuple[int, ...]
+    gamma_ff: float
+
+
 @dataclass(frozen=True, eq=False)
 class P1Solution:
     """A solver's raw answer to P1 on ``P1Data.edges`` (before pruning)."""
@@ -165,6 +187,9 @@ class DesignParams:
     beta: float = DEFAULT_BETA
     gamma: float | str = DEFAULT_GAMMA  # or GAMMA_AUTO: gamma_fraction · γ_max (designer.range)
     gamma_fraction: float = DEFAULT_GAMMA_FRACTION
+    objective: str = "auto"  # OBJECTIVES; γ_ff = None: DEFAULT_GAMMA_FF_GAIN × P1's follower rate
+    gamma_ff: float | None = None
 
     def kwargs(self) -> dict[str, Any]:
-        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma}
+        return {"alpha": self.alpha, "beta": self.beta, "gamma": self.gamma,
+                "objective": self.objective, "gamma_ff": self.gamma_ff}

@@ -61,7 +61,8 @@ from rigidswarm.model.stress import StressDesign, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
-PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path")
+PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path", "objective",
+              "gamma_ff")
 # Other methods a design query may ask for (`designer.compare.run_method`, NAME or NAME:ARG),
 # on the complete graph and without parameters. The exact Xiao branch-and-bound is left out:
 # it can run for many seconds and the service answers queries in its one loop.
@@ -157,7 +158,8 @@ def design_in_range(sub: Formation, frames: Sequence[np.ndarray], dead: set[Edge
     cand = [e for e in pairs if e not in dead and (max_range is None or longest[e] <= max_range)]
     try:
         return design_restricted(sub, candidates=cand, alpha=params.alpha, beta=params.beta,
-                                 gamma=params.gamma, gamma_fraction=params.gamma_fraction)
+                                 gamma=params.gamma, gamma_fraction=params.gamma_fraction,
+                                 objective=params.objective, gamma_ff=params.gamma_ff)
     except DesignError as exc:
         if max_range is None or "no valid stress" not in str(exc):
             raise

@@ -7,6 +7,10 @@ term −αψᵀω dominates and the design densifies toward the complete graph w
 eigenvalues equal. The edge count is not monotone in α on every formation, so only the sweep
 tells a user which α to pick: `pareto_front` keeps the designs that no other design beats in
 both fewer links and a higher λ_{D+2}/λ_max; the recommended α = 1/‖ψ‖∞ is marked.
+
+With leaders that span ℝ^D, a third sweep runs the leader-aware design (objective
+``followers``) over γ_ff, the lower bound on the followers' rate λ_min(Ω_ff); every point also
+reports λ_min(Ω_ff), so P1's points and the γ_ff sweep compare on the rate the followers see.
 """
 
 from __future__ import annotations
@@ -39,6 +43,8 @@ from rigidswarm.model.formations import Formation
 
 DEFAULT_GAMMAS = (0.02, 0.05, 0.1, 0.2, 0.4)
 DEFAULT_GAMMA_FRACTIONS = (0.1, 0.25, 0.5, 0.75, 0.9)  # of γ_max, the γ sweep on restricted links
+# γ_ff of the followers sweep, as multiples of λ_min(Ω_ff) of the recommended P1 design
+DEFAULT_GAMMA_FF_GAINS = (1.0, 2.0, 3.0, 4.0, 6.0)
 
 
 @dataclass(frozen=True)
@@ -52,6 +58,8 @@ class TradeoffPoint:
     max_degree: int | None
     valid: bool
     error: str | None = None
+    gamma_ff: float | None = None  # the "gamma_ff" sweep: lower bound on λ_min(Ω_ff)
+    follower_rate: float | None = None  # λ_min(Ω_ff)/λ_max with the formation's leaders
 
 
 @dataclass(frozen=True)
@@ -78,8 +86,9 @@ def default_alphas(alpha_rec: float, count: int = 13) -> list[float]:
 
 
 def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
-    """Valid points not dominated in (fewer links, higher λ_{D+2}/λ_max), by increasing links."""
-    ok = [k for k, p in enumerate(points) if p.valid]
+    """Valid points of the α and γ sweeps not dominated in (fewer links, higher
+    λ_{D+2}/λ_max), by increasing links."""
+    ok = [k for k, p in enumerate(points) if p.valid and p.sweep != "gamma_ff"]
     def dominates(j: int, k: int) -> bool:
         a, b = points[j], points[k]
         return ((a.n_edges <= b.n_edges and a.convergence_ratio >= b.convergence_ratio + 1e-9)
@@ -96,17 +105,20 @@ def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
 
 
 def _point(formation: Formation, sweep: str, alpha: float, beta: float, gamma: float,
-           allowed: dict) -> TradeoffPoint:
+           allowed: dict, gamma_ff: float | None = None) -> TradeoffPoint:
+    goal = {"objective": "formation" if gamma_ff is None else "followers", "gamma_ff": gamma_ff}
     try:
         if allowed:
-            d = design_restricted(formation, alpha=alpha, beta=beta, gamma=gamma, **allowed)
+            d = design_restricted(formation, alpha=alpha, beta=beta, gamma=gamma, **allowed,
+                                  **goal)
         else:
-            d = design_sparse_stress(formation, alpha=alpha, beta=beta, gamma=gamma)
+            d = design_sparse_stress(formation, alpha=alpha, beta=beta, gamma=gamma, **goal)
     except DesignError as exc:
-        return TradeoffPoint(sweep, alpha, beta, gamma, None, None, None, False, str(exc))
+        return TradeoffPoint(sweep, alpha, beta, gamma, None, None, None, False, str(exc),
+                             gamma_ff)
     m = d.metrics
     return TradeoffPoint(sweep, alpha, beta, gamma, m.n_edges, m.convergence_ratio,
-                         m.max_degree, d.check().valid)
+                         m.max_degree, d.check().valid, None, gamma_ff, m.follower_lambda_min)
 
 
 def sweep(
@@ -117,8 +129,11 @@ def sweep(
     gamma: float | str = DEFAULT_GAMMA,
     restrictions: dict | None = None,
     gamma_fraction: float = DEFAULT_GAMMA_FRACTION,
+    gamma_ffs: Sequence[float] | None = None,
 ) -> Tradeoff:
-    """P1 over ``alphas`` at (β, γ), and over ``gammas`` at α = 1/‖ψ‖∞ and β.
+    """P1 over ``alphas`` at (β, γ), and over ``gammas`` at α = 1/‖ψ‖∞ and β; with leaders that
+    span, the leader-aware design over ``gamma_ffs`` at α* (None: DEFAULT_GAMMA_FF_GAINS × the
+    followers' rate of the recommended P1 point).
 
     With ``restrictions`` (keywords of `designer.candidates.candidate_set`: ``max_range``,
     ``forbidden``, ``required``, ``candidates``) every design runs on the allowed links, γ_max
@@ -143,6 +158,10 @@ def sweep(
         rec = len(points) - 1
     points += [_point(formation, "gamma", a_rec, beta, g, allowed) for g in (gammas or ())
                if g != gamma]
+    base = points[rec].follower_rate
+    if formation.leaders_span() and (gamma_ffs is not None or base):
+        values = gamma_ffs if gamma_ffs is not None else [g * base for g in DEFAULT_GAMMA_FF_GAINS]
+        points += [_point(formation, "gamma_ff", a_rec, beta, gamma, allowed, g) for g in values]
     return Tradeoff(formation.name, a_rec, tuple(points), tuple(pareto_front(points)), rec,
                     None if gm is None else gm.gamma_max,
                     cs.to_dict() if allowed else None)
@@ -200,22 +219,24 @@ def write_tradeoff(t: Tradeoff, out_dir: str | Path) -> list[Path]:
 
 def format_tradeoff(t: Tradeoff) -> str:
     """One line a design; with restricted links also γ/γ_max."""
-    lines = [f"{'sweep':6} {'alpha':>9} {'gamma':>6} {'links':>5} {'ratio':>7} {'maxdeg':>6}  "
-             "note"]
+    lines = [f"{'sweep':8} {'alpha':>9} {'gamma':>9} {'links':>5} {'ratio':>7} {'maxdeg':>6} "
+             f"{'follow':>8}  note"]
     if t.gamma_max is not None:
         r = t.restriction or {}
         lines.insert(0, f"gamma_max {t.gamma_max:.4g} on {r.get('n_allowed', '?')} allowed of "
                      f"{r.get('n_complete', '?')} links; gamma notes give gamma/gamma_max")
     front = set(t.pareto)
     for k, p in enumerate(t.points):
+        g = p.gamma if p.gamma_ff is None else p.gamma_ff
         if p.error:
-            lines.append(f"{p.sweep:6} {p.alpha:9.4g} {p.gamma:6.3g}     —       —      —  "
+            lines.append(f"{p.sweep:8} {p.alpha:9.4g} {g:9.3g}     —       —      —        —  "
                          f"error: {p.error}")
             continue
+        rate = "—" if p.follower_rate is None else f"{p.follower_rate:.2e}"
         note = ", ".join(n for n, on in (("Pareto", k in front), ("recommended α*",
                                           k == t.recommended), ("INVALID", not p.valid)) if on)
-        if t.gamma_max:
+        if t.gamma_max and p.gamma_ff is None:
             note = f"γ = {p.gamma / t.gamma_max:.2f} γ_max" + (f", {note}" if note else "")
-        lines.append(f"{p.sweep:6} {p.alpha:9.4g} {p.gamma:6.3g} {p.n_edges:5d} "
-                     f"{p.convergence_ratio:7.4f} {p.max_degree:6d}  {note}")
+        lines.append(f"{p.sweep:8} {p.alpha:9.4g} {g:9.3g} {p.n_edges:5d} "
+                     f"{p.convergence_ratio:7.4f} {p.max_degree:6d} {rate:>8}  {note}")
     return "\n".join(lines)

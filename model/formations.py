@@ -218,6 +218,26 @@ def parse_leaders(text: str | None) -> tuple[int, ...] | None:
                              "or 'none'") from None
 
 
+def parse_auto_leaders(text: Any) -> int | None:
+    """K of a leader-selection request ``"auto:K"`` (choose K leaders, `designer.leaders`), or
+    None when ``text`` is not one (leader indices, "none", None).
+
+    >>> parse_auto_leaders("auto:4"), parse_auto_leaders("0,1,2")
+    (4, None)
+    """
+    if not isinstance(text, str) or not text.strip().lower().startswith("auto"):
+        return None
+    _, sep, k = text.strip().partition(":")
+    try:
+        value = int(k) if sep else -1
+    except ValueError:
+        value = -1
+    if value < 1:
+        raise FormationError(f"leaders {text!r}: write auto:K with K the number of leaders to "
+                             "choose, e.g. auto:3 (at least D+1)")
+    return value
+
+
 def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     if not isinstance(data, dict):
         raise FormationError(

@@ -12,6 +12,7 @@ Everything here is pure numpy: no solver, no network.
 from __future__ import annotations
 
 import json
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
@@ -64,6 +65,17 @@ def edges_from_matrix(omega: np.ndarray, rel_tol: float = 1e-12) -> tuple[list[E
     thresh = rel_tol * max(np.abs(omega).max(), 1e-300)
     edges = [(i, j) for i in range(n) for j in range(i + 1, n) if abs(omega[i, j]) > thresh]
     return edges, np.array([-omega[i, j] for i, j in edges])
+
+
+def follower_lambda_min(omega: np.ndarray, leaders: Sequence[int]) -> float:
+    """λ_min(Ω_ff) of the follower block (rows and columns not in ``leaders``): the rate at which
+    the followers converge to their target under leaders that hold still (ż = −Ω z).
+
+    >>> round(follower_lambda_min(np.array([[1.0, -1.0], [-1.0, 1.0]]), [0]), 3)
+    1.0
+    """
+    keep = np.setdiff1d(np.arange(omega.shape[0]), np.asarray(leaders, dtype=int))
+    return float(np.linalg.eigvalsh(omega[np.ix_(keep, keep)])[0])
 
 
 def null_residual(omega: np.ndarray, positions: np.ndarray) -> float:
@@ -134,9 +146,8 @@ def stress_metrics(
         leaders_span = bool(
             np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, np.abs(sub).max())) == dim + 1
         )
-        followers = [i for i in range(n) if i not in set(leaders)]
-        if followers:
-            follower_min = float(np.linalg.eigvalsh(sym[np.ix_(followers, followers)])[0])
+        if len(leaders) < n:
+            follower_min = follower_lambda_min(sym, leaders)
     return StressMetrics(
         n_agents=n,
         dimension=dim,

@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
-from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO, DesignError
+from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO, OBJECTIVES, DesignError
 from rigidswarm.orchestrator.restrictions import (
     add_restriction_arguments,
     gamma_from_args,
@@ -24,6 +24,10 @@ Design a sparse stress matrix Ω for FORMATION by the convex SDP P1 of Li, Leus 
 minimise ||w||_1 - alpha psi'w  s.t.  gamma I <= Psi diag(w) Psi' <= beta I,  E w = 0.
 The result is pruned, polished to an exact equilibrium, checked (PSD, rank N-D-1,
 Omega [P' 1] = 0) and normalised to lambda_max = 1.
+
+With leaders, the followers converge at lambda_min(Omega_ff): --objective followers (the
+default when the leaders affinely span R^D) designs for that rate instead (gamma_ff I <=
+Omega_ff replaces gamma I <= Psi diag(w) Psi'); --leaders auto:K also chooses the K leaders.
 
 FORMATION is a JSON file or a built-in:
   polygon:N[:RADIUS]  random:N:D[:seed=S]  grid:RxC  cube  prism[:K]  octahedron
@@ -49,7 +53,22 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--leaders",
         default=None,
-        help="comma-separated leader indices (overrides the file's leaders)",
+        help="comma-separated leader indices (overrides the file's leaders), 'none', or "
+        "auto:K to choose K leaders that maximise lambda_min(Omega_ff)",
+    )
+    p.add_argument(
+        "--objective",
+        choices=OBJECTIVES,
+        default="auto",
+        help="formation: the paper's P1 (lambda_{D+2}); followers: the followers' rate "
+        "lambda_min(Omega_ff) for the leaders; auto (default): followers when the leaders span",
+    )
+    p.add_argument(
+        "--gamma-ff",
+        type=float,
+        default=None,
+        help="lower bound on lambda_min(Omega_ff) for --objective followers (default 3x the "
+        "value of the P1 design)",
     )
     p.add_argument(
         "--polish",
@@ -96,7 +115,9 @@ def summary(design) -> str:
             if p.get("alpha_is_default")
             else f" (recommended 1/||psi||_inf = {p['alpha_recommended']:.4g})"
         ),
-        f"beta/gamma  {p['beta']:g} / {p['gamma']:g}",
+        f"beta/gamma  {p['beta']:g} / {p['gamma']:g}"
+        + (f", gamma_ff {p['gamma_ff']:.4g}" if "gamma_ff" in p else ""),
+        f"objective   {p.get('objective', 'formation')}",
     ]
     if "gamma_max" in design.extra:
         frac = design.extra.get("gamma_fraction")
@@ -178,7 +199,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.api import design as design_p1
-    from rigidswarm.model.formations import load_formation, parse_leaders
+    from rigidswarm.model.formations import load_formation, parse_auto_leaders, parse_leaders
     from rigidswarm.orchestrator.errors import UserError, check_output_path
 
     if not args.prune_tol >= 0:  # also rejects NaN
@@ -186,7 +207,8 @@ def _run(args: argparse.Namespace) -> int:
     for flag, path in (("--out", args.out), ("--plot", args.plot)):
         if path is not None:
             check_output_path(path, flag)
-    formation = load_formation(args.formation, parse_leaders(args.leaders))
+    auto_k = parse_auto_leaders(args.leaders)
+    formation = load_formation(args.formation, None if auto_k else parse_leaders(args.leaders))
     restrictions = restrictions_from_args(args)
     gamma = gamma_from_args(args, bool(restrictions))
     plain = not restrictions and gamma != GAMMA_AUTO  # the cluster design takes neither
@@ -196,6 +218,8 @@ def _run(args: argparse.Namespace) -> int:
         print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without "
               "restrictions; --method forces p1 or cluster)")
     if method == "cluster":
+        if auto_k:
+            raise DesignError("--leaders auto:K chooses leaders on a P1 design; add --method p1")
         if not plain:
             raise DesignError("--method cluster takes no range, forbidden or required links and "
                               "no --gamma auto; use --method p1 for those")
@@ -208,17 +232,13 @@ def _run(args: argparse.Namespace) -> int:
     else:
         if gamma == GAMMA_AUTO:
             restrictions["gamma_fraction"] = args.gamma_fraction
-        design = design_p1(
-            formation,
-            alpha=args.alpha,
-            beta=args.beta,
-            gamma=gamma,
-            polish=args.polish,
-            prune_tol=args.prune_tol,
-            solver_path=args.solver_path,
-            progress=progress_printer(),
-            **restrictions,
-        )
+        kwargs = dict(alpha=args.alpha, beta=args.beta, gamma=gamma, polish=args.polish,
+                      prune_tol=args.prune_tol, solver_path=args.solver_path,
+                      progress=progress_printer(), gamma_ff=args.gamma_ff, **restrictions)
+        if auto_k:
+            design = _design_auto_leaders(formation, auto_k, args.objective, kwargs)
+        else:
+            design = design_p1(formation, objective=args.objective, **kwargs)
         print(summary(design))
         verdict = design.check()
     if args.out:
@@ -230,3 +250,27 @@ def _run(args: argparse.Namespace) -> int:
 
         print(f"wrote       {plot_design(design, args.plot)}")
     return 0 if verdict.valid else 1
+
+
+def _design_auto_leaders(formation, k: int, objective: str, kwargs: dict):
+    """``--leaders auto:K``: choose the leaders jointly with the design, print the choice and
+    its rate against the formation file's leaders (designed with the same objective)."""
+    from rigidswarm.designer.api import design as design_p1
+    from rigidswarm.designer.leaders import choose_leaders
+    from rigidswarm.model.stress import follower_lambda_min
+
+    objective = "followers" if objective == "auto" else objective
+    design, choice = choose_leaders(formation, k, objective, **kwargs)
+    rate = design.metrics.follower_lambda_min
+    print(f"leaders     auto:{k} -> {list(choice.leaders)}: lambda_min(Omega_ff) = {rate:.4g} "
+          f"({choice.evaluations} evaluations)")
+    if formation.leaders_span():
+        # P1's Ω does not depend on the leaders: the file's leaders are scored on the same one
+        theirs = design if objective == "formation" else \
+            design_p1(formation, objective=objective, **kwargs)
+        file_rate = follower_lambda_min(theirs.omega, formation.leaders)
+        print(f"            file's leaders {list(formation.leaders)}: {file_rate:.4g} with "
+              f"{theirs.n_edges} links ({rate / file_rate:.1f}x faster with the chosen ones)")
+    elif formation.leaders:
+        print(f"            file's leaders {list(formation.leaders)} do not span R^{formation.dim}")
+    return design

@@ -35,6 +35,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--max-range", type=float, default=None, metavar="R",
                    help="no designed link longer than R where the swarm is (default: the "
                    "scenario's [design].max_range, else its [run].comm_range)")
+    p.add_argument("--objective", choices=("formation", "followers", "auto"), default=None,
+                   help="what the designs optimise (default: the scenario's, else auto: the "
+                   "followers' rate lambda_min(Omega_ff) when the leaders span)")
     p.add_argument("--stale-after", type=float, default=None,
                    help="seconds both ends must report a link stale before it counts as dead "
                    "(default 0.5)")
@@ -92,7 +95,8 @@ def run(args: argparse.Namespace) -> int:
     spec = scenario.design if scenario else DesignSpec()
     # Command-line values override the scenario's.
     params = replace(spec.params, **{k: v for k, v in (
-        ("alpha", args.alpha), ("beta", args.beta), ("gamma", args.gamma)) if v is not None})
+        ("alpha", args.alpha), ("beta", args.beta), ("gamma", args.gamma),
+        ("objective", args.objective)) if v is not None})
     max_range = args.max_range if args.max_range is not None else spec.max_range
     initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
     run_spec = scenario.run if scenario else None

@@ -27,6 +27,9 @@ With --max-range/--forbid/--require/--candidates every design runs on the allowe
 of them is solved first, gamma defaults to auto (--gamma-fraction of gamma_max) and the gamma
 sweep defaults to 0.1, 0.25, 0.5, 0.75 and 0.9 of gamma_max: the trade-off behind the default
 fraction (docs/radio-range.md).
+With leaders that span R^D (the file's or --leaders), a third sweep runs the leader-aware
+design (--objective followers of `rigidswarm design`) over gamma_ff, and every line shows the
+followers' rate lambda_min(Omega_ff)/lambda_max ("follow").
 """
 
 
@@ -36,6 +39,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--gammas", default=None,
                    help="comma-separated gamma values swept at alpha* ('' for none; default "
                    "0.02,0.05,0.1,0.2,0.4, or fractions of gamma_max with restrictions)")
+    p.add_argument("--gamma-ffs", default=None,
+                   help="comma-separated gamma_ff values of the followers sweep (default 1, 2, 3, "
+                   "4, 6 x the followers' rate of P1 at alpha*; '' for none)")
+    p.add_argument("--leaders", default=None,
+                   help="comma-separated leader indices (overrides the file's), or 'none'")
     p.add_argument("--beta", type=float, default=DEFAULT_BETA,
                    help="bound on ||Omega||_2 (default %(default)g)")
     add_restriction_arguments(p)
@@ -45,16 +53,17 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.tradeoff import DEFAULT_GAMMAS, format_tradeoff, sweep, write_tradeoff
-    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.cmd_compare import parse_floats
 
-    formation = load_formation(args.formation)
+    formation = load_formation(args.formation, parse_leaders(args.leaders))
     alphas = parse_floats(args.alphas, "--alphas") or None
     restrictions = restrictions_from_args(args)
     gammas = (parse_floats(args.gammas, "--gammas") if args.gammas is not None
               else None if restrictions else DEFAULT_GAMMAS)
+    gamma_ffs = None if args.gamma_ffs is None else parse_floats(args.gamma_ffs, "--gamma-ffs")
     t = sweep(formation, alphas, gammas, args.beta, gamma_from_args(args, bool(restrictions)),
-              restrictions, args.gamma_fraction)
+              restrictions, args.gamma_fraction, gamma_ffs)
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}, "
           f"recommended alpha* = 1/||psi||_inf = {t.alpha_recommended:.4g}")
     print(format_tradeoff(t))

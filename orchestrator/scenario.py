@@ -7,11 +7,14 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
 
     [formation]
     shape = "xiao-6"          # a built-in (see `rigidswarm design --help`) or a JSON file
-    leaders = [0, 1, 2]       # optional: overrides the formation's leaders ([] = leaderless)
+    leaders = [0, 1, 2]       # optional: overrides the formation's leaders ([] = leaderless;
+                              # "auto:K": choose K leaders, designer/leaders.py)
 
     [design]
     method = "p1"
     gamma = 0.1               # alpha (default 1/||psi||_inf), beta = 1, gamma = 0.1
+    objective = "auto"        # "formation" (P1), "followers" (lambda_min(Omega_ff)), "auto"
+                              # (followers when the leaders span); gamma_ff (default 3x P1's)
     redesign = "minimal"      # re-design around dead links and dead agents, keeping the
                               # surviving links ("minimal", = true), from scratch ("scratch")
                               # or not at all (false)
@@ -68,11 +71,17 @@ from rigidswarm.designer.problem import (
     DEFAULT_GAMMA,
     DEFAULT_GAMMA_FRACTION,
     GAMMA_AUTO,
+    OBJECTIVES,
     REDESIGN_MODES,
     DesignParams,
 )
 from rigidswarm.model.control import euler_stability_problem
-from rigidswarm.model.formations import Formation, FormationError, load_formation
+from rigidswarm.model.formations import (
+    Formation,
+    FormationError,
+    load_formation,
+    parse_auto_leaders,
+)
 from rigidswarm.orchestrator.errors import UserError
 from rigidswarm.wire.edges import Edge, normalise_edge
 
@@ -84,7 +93,7 @@ DESIGNER = "designer"
 TOP_KEYS = ("name", "swarm", "formation", "design", "run", "maneuver", "faults", "record")
 FORMATION_KEYS = ("shape", "leaders")
 DESIGN_KEYS = ("method", "alpha", "beta", "gamma", "redesign", "stale_after", "max_range",
-               "gamma_fraction")
+               "gamma_fraction", "objective", "gamma_ff")
 RUN_KEYS = ("mode", "rate", "dt", "gain", "duration", "seed", "initial", "spread", "timeout",
             "comm_range")
 MANEUVER_KEYS = ("via",)
@@ -305,21 +314,42 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
     if base is not None and shape.endswith(".json") and not Path(shape).is_absolute():
         spec = str(base / shape)
     leaders = None
+    auto_k = None
     if "leaders" in table:
         raw = table["leaders"]
-        if not isinstance(raw, list):
+        try:
+            auto_k = parse_auto_leaders(raw)
+        except FormationError as exc:
+            raise ScenarioError(f"[formation].leaders: {exc}") from None
+        if auto_k is None and not isinstance(raw, list):
             raise _fail("[formation].leaders", f"must be a list of agent ids, got {raw!r}",
                         "e.g. leaders = [0, 1, 2], or [] for a leaderless swarm")
-        leaders = [_integer(v, "[formation].leaders", "leaders = [0, 1, 2]") for v in raw]
+        if auto_k is None:
+            leaders = [_integer(v, "[formation].leaders", "leaders = [0, 1, 2]") for v in raw]
     try:
         formation = load_formation(spec, leaders)
     except FormationError as exc:
         raise ScenarioError(f"[formation]: {exc}") from None
+    if auto_k is not None:
+        formation = _auto_leaders(formation, auto_k)
     if formation.leaders and not formation.leaders_span():
         raise _fail("[formation].leaders", f"leaders {list(formation.leaders)} do not affinely "
                     f"span R^{formation.dim}", f"choose at least {formation.dim + 1} leaders in "
                     "general position, or leaders = [] for a leaderless swarm")
     return formation, spec
+
+
+def _auto_leaders(formation: Formation, k: int) -> Formation:
+    """``leaders = "auto:K"``: the K leaders that maximise λ_min(Ω_ff) on the P1 design (a solve
+    here, so that the agents know their roles before they start)."""
+    from rigidswarm.designer.leaders import choose_leaders
+    from rigidswarm.designer.problem import DesignError
+
+    try:
+        _, choice = choose_leaders(formation, k, "formation")
+    except DesignError as exc:
+        raise ScenarioError(f"[formation].leaders: {exc}") from None
+    return formation.with_leaders(choice.leaders)
 
 
 def _redesign(value: Any, where: str) -> str | None:
@@ -348,6 +378,9 @@ def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
         gamma_fraction=_number(table.get("gamma_fraction", DEFAULT_GAMMA_FRACTION),
                                w + "gamma_fraction", "gamma_fraction = 0.5", positive=True,
                                maximum=0.99),
+        objective=_choice(table.get("objective", "auto"), OBJECTIVES, w + "objective"),
+        gamma_ff=None if table.get("gamma_ff") is None
+        else _number(table["gamma_ff"], w + "gamma_ff", "gamma_ff = 0.01", positive=True),
     )
     return DesignSpec(
         params=params,

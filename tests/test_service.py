@@ -32,7 +32,7 @@ def test_link_watch_needs_both_ends_for_long_enough() -> None:
 
 def test_redesign_without_a_positive_link_restores_a_valid_stress() -> None:
     form = load_formation("xiao-6")
-    state = SwarmDesigner(form, DesignParams())
+    state = SwarmDesigner(form, DesignParams(objective="formation"))  # P1: the cut breaks it
     e0 = state.start()
     assert e0.design.check().valid
     (i, j), w = next(((e, w) for e, w in zip(e0.design.edges, e0.design.weights, strict=True)

@@ -1,0 +1,136 @@
+"""Leaders, first class: the followers' rate λ_min(Ω_ff) and the links of three designs.
+
+For generic random formations (``random:N:D:seed=S``) of N = 20, 50, 100 agents in 2-D and 3-D,
+with the formation's leaders taken as agents 0..D (D + 1 of them):
+
+- ``p1``: the paper's P1 (``objective="formation"``), α = 1/‖ψ‖∞, β = 1, γ = 0.1;
+- ``followers``: the leader-aware design for the same leaders (``objective="followers"``, the
+  default γ_ff = 3 × P1's follower rate, halved if infeasible);
+- ``auto``: K = D + 1 leaders chosen by `select_leaders` on P1's Ω, then the leader-aware design
+  for them (the first round of `choose_leaders`, reusing the P1 design).
+
+Rates are λ_min(Ω_ff)/λ_max (every design is normalised to λ_max = 1). The selection is compared
+with the best of 300 random leader sets on the same P1 Ω (a different random stream from the
+one the selection starts from). Times are wall seconds in this process; the machine is shared,
+so the 1-minute load average is recorded with each row, and the designs' time ratio
+(followers / p1, same process) says more than either time.
+
+    .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
+        [--out benchmarks/results/leaders.json]
+
+Prints a table and writes benchmarks/results/leaders.json (after every formation).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+RESULTS = ROOT / "benchmarks" / "results" / "leaders.json"
+RANDOM_SETS = 300
+
+
+def measure(n: int, dim: int, seed: int) -> dict:
+    from rigidswarm.designer.leaders import choose_leaders, select_leaders
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.model.stress import follower_lambda_min
+
+    spec = f"random:{n}:{dim}:seed={seed}"
+    form = load_formation(spec, list(range(dim + 1)))
+    load = os.getloadavg()[0]
+    t = time.perf_counter()
+    p1 = design_sparse_stress(form, objective="formation")
+    t_p1 = time.perf_counter() - t
+    t = time.perf_counter()
+    ff = design_sparse_stress(form, objective="followers")
+    t_ff = time.perf_counter() - t
+    t = time.perf_counter()
+    choice = select_leaders(p1.omega, form.positions, dim + 1)
+    t_sel = time.perf_counter() - t
+    rng = np.random.default_rng(1000 + seed)
+    best_random = max(follower_lambda_min(p1.omega, rng.choice(n, dim + 1, replace=False))
+                      for _ in range(RANDOM_SETS))
+    t = time.perf_counter()
+    auto, auto_choice = choose_leaders(form, dim + 1, "followers", base=p1, rounds=1)
+    t_auto = time.perf_counter() - t
+    row = {
+        "formation": spec, "n": n, "dim": dim, "leaders": list(form.leaders), "load": load,
+        "p1": {"links": p1.n_edges, "rate": p1.metrics.follower_lambda_min, "time_s": t_p1,
+               "valid": p1.check().valid},
+        "followers": {"links": ff.n_edges, "rate": ff.metrics.follower_lambda_min,
+                      "time_s": t_ff, "valid": ff.check().valid,
+                      "gamma_ff": ff.params.get("gamma_ff"), "status": ff.solver["status"],
+                      "rounds": ff.solver.get("rounds")},
+        "selection_on_p1": {"leaders": list(choice.leaders), "rate": choice.rate,
+                            "best_of_random": best_random, "random_sets": RANDOM_SETS,
+                            "evaluations": choice.evaluations, "time_s": t_sel},
+        "auto": {"leaders": list(auto_choice.leaders), "links": auto.n_edges,
+                 "rate": auto.metrics.follower_lambda_min, "time_s": t_auto,
+                 "valid": auto.check().valid},
+    }
+    row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
+    row["auto_gain"] = row["auto"]["rate"] / row["p1"]["rate"]
+    return row
+
+
+def summarise(rows: list[dict]) -> dict:
+    if not rows:
+        return {}
+    return {
+        "median_followers_gain": statistics.median(r["followers_gain"] for r in rows),
+        "median_links_ratio": statistics.median(r["followers"]["links"] / r["p1"]["links"]
+                                                for r in rows),
+        "selection_at_least_best_random": all(
+            r["selection_on_p1"]["rate"] >= r["selection_on_p1"]["best_of_random"] - 1e-12
+            for r in rows),
+        "median_auto_gain": statistics.median(r["auto_gain"] for r in rows),
+    }
+
+
+def line(r: dict) -> str:
+    s = r["selection_on_p1"]
+    return (f"{r['formation']:22} {r['p1']['links']:5d} {r['p1']['rate']:9.2e} "
+            f"{r['followers']['links']:5d} {r['followers']['rate']:9.2e} {r['followers_gain']:5.1f}x "
+            f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
+            f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
+            f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['load']:5.1f}")
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--sizes", default="20,50,100")
+    ap.add_argument("--dims", default="2,3")
+    ap.add_argument("--seeds", default="1")
+    ap.add_argument("--out", type=Path, default=RESULTS)
+    args = ap.parse_args()
+    sizes = [int(v) for v in args.sizes.split(",")]
+    dims = [int(v) for v in args.dims.split(",")]
+    seeds = [int(v) for v in args.seeds.split(",")]
+    print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
+          f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
+          f"{'P1 s':>6} {'lead s':>6} {'load':>5}", flush=True)
+    rows: list[dict] = []
+    for n in sizes:
+        for dim in dims:
+            for seed in seeds:
+                rows.append(measure(n, dim, seed))
+                print(line(rows[-1]), flush=True)
+                args.out.parent.mkdir(parents=True, exist_ok=True)
+                args.out.write_text(json.dumps({"rows": rows, "summary": summarise(rows)},
+                                               indent=1))
+    print(json.dumps(summarise(rows), indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,260 @@
+"""Leader selection: which K agents to make leaders so that the followers converge fastest.
+
+With leaders L held on their trajectory, the followers F obey ż_F = −Ω_ff (z_F − z*_F) and
+converge at the rate λ_min(Ω_ff) (times the gain). Ω_ff ≻ 0 exactly when L affinely spans ℝ^D
+(for a valid stress Ω, ker Ω = range P̄ᵀ, and its vectors that vanish on L restrict to null
+vectors of Ω_ff: there are D + 1 − r of them, r the affine rank of L). The score of a leader set
+is therefore (r, λ_{D+1−r+1}(Ω_ff)) in lexicographic order: the affine rank first, then the
+smallest eigenvalue that is not structurally zero, which is λ_min(Ω_ff) once r = D + 1.
+
+Search (`select_leaders`): a greedy build (add the agent with the best score, from none to K),
+and the best of ``samples`` random sets, each improved by swaps (replace a leader by a follower
+while the score improves, steepest ascent); the best local optimum wins. Every evaluation is one
+symmetric eigenvalue problem of size N − K; a swap pass costs K (N − K) of them.
+
+`choose_leaders` chooses jointly with the design: design P1 (independent of the leaders), select
+on its Ω, and for the leader-aware objective design for the selection and select again on the
+new Ω (swaps from the current set), keeping the best design. `promote_leader` picks the follower
+that should take over when a leader dies (the designer service's healing uses it).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import scipy.linalg
+
+from rigidswarm.designer.problem import DesignError
+from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.stress import StressDesign, design_from_weights, follower_lambda_min
+
+DEFAULT_SAMPLES = 64  # random starting sets improved by swaps (besides the greedy one)
+SWAP_STARTS = 4  # of which the best this many are improved by swaps
+MAX_SWAP_PASSES = 50
+
+
+@dataclass(frozen=True)
+class LeaderChoice:
+    """A chosen leader set with its rate λ_min(Ω_ff) on the Ω it was chosen for."""
+
+    leaders: tuple[int, ...]
+    rate: float
+    evaluations: int
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"leaders": list(self.leaders), "rate": self.rate, "evaluations": self.evaluations}
+
+
+def _affine_rank(positions: np.ndarray, members: Sequence[int]) -> int:
+    if not members:
+        return 0
+    sub = augmented_configuration(positions[list(members)])
+    return int(np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, float(np.abs(sub).max()))))
+
+
+class _Scorer:
+    """Scores of leader sets (local indices into ``omega``), counting the evaluations."""
+
+    def __init__(self, omega: np.ndarray, positions: np.ndarray) -> None:
+        self.omega = (omega + omega.T) / 2
+        self.positions = positions
+        self.dim = positions.shape[1]
+        self.evaluations = 0
+
+    def __call__(self, leaders: Sequence[int]) -> tuple[int, float]:
+        self.evaluations += 1
+        r = _affine_rank(self.positions, leaders)
+        keep = np.setdiff1d(np.arange(self.omega.shape[0]), np.asarray(leaders, dtype=int))
+        index = min(self.dim + 1 - r, keep.size - 1)
+        lam = scipy.linalg.eigvalsh(self.omega[np.ix_(keep, keep)], subset_by_index=[index, index],
+                                    check_finite=False)
+        return r, float(lam[0])
+
+
+def _greedy(score: _Scorer, k: int, start: Sequence[int] = ()) -> list[int]:
+    chosen = list(start)
+    n = score.omega.shape[0]
+    while len(chosen) < k:
+        rest = [i for i in range(n) if i not in chosen]
+        chosen.append(max(rest, key=lambda i: score([*chosen, i])))
+    return chosen
+
+
+def _swaps(score: _Scorer, leaders: list[int]) -> tuple[list[int], tuple[int, float]]:
+    """Steepest-ascent swaps (one leader for one follower) until no swap improves the score."""
+    n = score.omega.shape[0]
+    best = score(leaders)
+    for _ in range(MAX_SWAP_PASSES):
+        move = None
+        for pos in range(len(leaders)):
+            for f in range(n):
+                if f in leaders:
+                    continue
+                trial = [*leaders[:pos], f, *leaders[pos + 1:]]
+                s = score(trial)
+                if s > best:
+                    best, move = s, trial
+        if move is None:
+            break
+        leaders = move
+    return leaders, best
+
+
+def _check_k(k: int, n: int, dim: int) -> None:
+    if not dim + 1 <= k < n:
+        raise DesignError(f"auto:{k}: choose between D+1 = {dim + 1} (leaders must affinely span "
+                          f"R^{dim}) and N-1 = {n - 1} leaders")
+
+
+def select_leaders(omega: np.ndarray, positions: np.ndarray, k: int,
+                   samples: int = DEFAULT_SAMPLES, seed: int = 0,
+                   start: Sequence[int] | None = None) -> LeaderChoice:
+    """K leaders (affinely spanning ℝ^D) that maximise λ_min(Ω_ff) for a given stress Ω.
+
+    Greedy build plus ``samples`` random sets, the best SWAP_STARTS of them improved by swaps
+    (module doc); ``start`` (a leader set) is improved by swaps too.
+
+    Parameters
+    ----------
+    omega : (N, N) array
+        A valid stress matrix (ker Ω = range P̄ᵀ).
+    positions : (N, D) array
+        The target configuration P.
+    k : int
+        Number of leaders, D + 1 ≤ K < N.
+
+    Returns
+    -------
+    LeaderChoice
+        Sorted leader indices, λ_min(Ω_ff) and the number of eigenvalue evaluations.
+
+    Examples
+    --------
+    >>> from rigidswarm.designer.p1 import design_sparse_stress
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d = design_sparse_stress(load_formation("polygon-10"), alpha=0.5)
+    >>> c = select_leaders(d.omega, d.formation.positions, 3)
+    >>> len(c.leaders), c.rate > 0
+    (3, True)
+    """
+    positions = np.asarray(positions, dtype=float)
+    n, dim = positions.shape
+    _check_k(k, n, dim)
+    score = _Scorer(np.asarray(omega, dtype=float), positions)
+    rng = np.random.default_rng(seed)
+    starts = [_greedy(score, k)]
+    randoms = [list(rng.choice(n, size=k, replace=False)) for _ in range(samples)]
+    randoms.sort(key=score, reverse=True)
+    starts += randoms[:SWAP_STARTS]
+    if start is not None:
+        starts.append(list(start))
+    best: tuple[tuple[int, float], list[int]] | None = None
+    for s in starts:
+        leaders, value = _swaps(score, [int(v) for v in s])
+        if best is None or value > best[0]:
+            best = (value, leaders)
+    assert best is not None
+    (rank, rate), leaders = best
+    if rank < dim + 1:
+        raise DesignError(f"no {k} agents affinely span R^{dim}; the formation is degenerate")
+    return LeaderChoice(tuple(sorted(leaders)), rate, score.evaluations)
+
+
+def promote_leader(omega: np.ndarray, positions: np.ndarray, leaders: Sequence[int],
+                   alive: Sequence[int]) -> int:
+    """The alive follower to promote when leaders have died: the one that, added to the alive
+    leaders, gives the best score (affine rank of the leaders first, then the followers' rate)
+    on Ω restricted to the alive agents.
+
+    Parameters
+    ----------
+    omega : (N, N) array
+        A stress over all N agents (global ids), e.g. the design in force or the re-design over
+        the alive agents embedded in N × N.
+    positions : (N, D) array
+        The target configuration.
+    leaders : sequence of int
+        The leaders before the loss (dead ones are ignored).
+    alive : sequence of int
+        The agents still alive (global ids).
+
+    Returns
+    -------
+    int
+        The global id of the follower to promote; call again while the leaders do not span.
+
+    Examples
+    --------
+    >>> from rigidswarm.designer.p1 import design_sparse_stress
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d = design_sparse_stress(load_formation("polygon-10"), alpha=0.5)
+    >>> new = promote_leader(d.omega, d.formation.positions, [0, 3, 6], alive=range(1, 10))
+    >>> new not in (0, 3, 6) and 1 <= new <= 9
+    True
+    """
+    alive = sorted(int(a) for a in alive)
+    local = {g: k for k, g in enumerate(alive)}
+    kept = [local[g] for g in leaders if g in local]
+    candidates = [k for k in range(len(alive)) if k not in kept]
+    if len(candidates) < 2:
+        raise DesignError("no follower left to promote (at least one must stay a follower)")
+    omega = np.asarray(omega, dtype=float)[np.ix_(alive, alive)]
+    score = _Scorer(omega, np.asarray(positions, dtype=float)[alive])
+    return alive[max(candidates, key=lambda c: score([*kept, c]))]
+
+
+def parse_k(formation: Formation, k: int) -> int:
+    """Validate K of ``auto:K`` for ``formation`` (D + 1 ≤ K < N); returns K."""
+    _check_k(k, formation.n, formation.dim)
+    return k
+
+
+def choose_leaders(formation: Formation, k: int, objective: str = "followers",
+                   base: StressDesign | None = None, rounds: int = 2,
+                   **design_kwargs: Any) -> tuple[StressDesign, LeaderChoice]:
+    """K leaders chosen jointly with the design (module doc) and the design for them.
+
+    ``objective`` is ``followers`` (the leader-aware design for the chosen leaders) or
+    ``formation`` (P1, whose Ω does not depend on the leaders); ``base`` is a P1 design of
+    ``formation`` to start from (else solved here); ``rounds`` bounds the leader-aware designs
+    (select, design, select again, ...); ``design_kwargs`` go to `designer.api.design` (P1
+    keywords and link restrictions). The design's formation carries the chosen leaders.
+
+    Examples
+    --------
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d, c = choose_leaders(load_formation("polygon-10"), 3, "formation", alpha=0.5)
+    >>> d.formation.leaders == c.leaders, d.check().valid
+    (True, True)
+    """
+    from rigidswarm.designer.api import design as design_p1  # routes restricted links too
+
+    parse_k(formation, k)
+    if objective not in ("formation", "followers"):
+        raise DesignError(f"objective {objective!r}: leader selection designs for 'formation' "
+                          "or 'followers'")
+    if base is None:
+        base = design_p1(formation.with_leaders(()), objective="formation", **design_kwargs)
+    choice = select_leaders(base.omega, formation.positions, k)
+    if objective == "formation":
+        relabelled = design_from_weights(
+            formation.with_leaders(choice.leaders), base.edges, base.weights, base.method,
+            base.params, base.solve_time_s, base.solver, normalise=False, extra=base.extra)
+        return relabelled, choice
+    best: tuple[StressDesign, LeaderChoice] | None = None
+    for _ in range(rounds):
+        design = design_p1(formation.with_leaders(choice.leaders), objective="followers",
+                           **design_kwargs)
+        rate = follower_lambda_min(design.omega, choice.leaders)
+        if best is None or rate > best[1].rate:
+            best = (design, LeaderChoice(choice.leaders, rate, choice.evaluations))
+        again = select_leaders(design.omega, formation.positions, k, samples=0,
+                               start=choice.leaders)
+        if again.leaders == choice.leaders:
+            break
+        choice = again
+    assert best is not None
+    return best

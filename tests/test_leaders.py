@@ -1,0 +1,146 @@
+"""Leaders, first class: the leader-aware design (objective "followers") and leader selection."""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from rigidswarm.designer.leaders import choose_leaders, promote_leader, select_leaders
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.designer.problem import DesignError, FollowerBlock, p1_data, recommended_alpha
+from rigidswarm.designer.tradeoff import sweep
+from rigidswarm.model.formations import FormationError, load_formation, parse_auto_leaders
+from rigidswarm.model.stress import follower_lambda_min
+from rigidswarm.orchestrator.scenario import ScenarioError, parse_scenario_text
+
+CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
+
+
+@pytest.fixture(scope="module")
+def ten():
+    return load_formation("random:10:2:seed=3", [0, 1, 2])
+
+
+@pytest.fixture(scope="module")
+def p1_ten(ten):
+    return design_sparse_stress(ten, objective="formation")
+
+
+def assert_valid(design):
+    m = design.metrics
+    assert design.check().valid, design.check().explain()
+    assert m.rank == m.n_agents - m.dimension - 1
+    assert m.null_residual < 1e-9
+    assert m.eigenvalues[0] > -1e-9
+
+
+def test_fast_path_equals_reference_and_is_certified(ten):
+    data = p1_data(ten.positions)
+    alpha, block = recommended_alpha(data), FollowerBlock(ten.followers, 0.01)
+    fast = design_sparse_stress(ten, objective="followers", gamma_ff=0.01)
+    ref = design_sparse_stress(ten, objective="followers", gamma_ff=0.01, solver_path="lmi")
+    assert fast.solver["status"] == "optimal"
+    assert abs(fast.solver["objective"] - ref.solver["objective"]) < 1e-5 * (1 + abs(ref.solver["objective"]))
+    assert_valid(fast)
+    raw = solve_p1_fast(data, alpha, 1.0, 0.001, block=block)
+    cert = raw.info["certificate"]
+    assert cert["optimal"] and cert["follower_lambda_min_minus_gamma_ff"] >= -1e-7
+    assert np.linalg.eigvalsh(raw.x_ff)[0] >= -1e-9  # the dual of Ω_ff ⪰ γ_ff I is PSD
+
+
+def test_followers_design_is_faster_for_the_followers(ten, p1_ten):
+    d = design_sparse_stress(ten, objective="followers")
+    assert_valid(d)
+    assert d.params["objective"] == "followers" and d.params["gamma_ff_is_default"]
+    assert d.metrics.follower_lambda_min >= 2.0 * p1_ten.metrics.follower_lambda_min
+    assert design_sparse_stress(ten, objective="auto").params["objective"] == "followers"
+
+
+def test_more_leaders_than_d_plus_one_still_give_a_valid_stress():
+    form = load_formation("random:10:2:seed=5", [0, 1, 2, 3, 4])
+    d = design_sparse_stress(form, objective="followers", gamma_ff=0.02)
+    assert_valid(d)  # Ω_ff ≻ 0 alone would not make Ω PSD of rank N-D-1: the floor does
+    assert d.metrics.follower_lambda_min > 0
+
+
+def test_followers_objective_needs_spanning_leaders():
+    with pytest.raises(DesignError, match="affinely span"):
+        design_sparse_stress(load_formation("polygon:8"), objective="followers")
+    with pytest.raises(DesignError, match="gamma_ff"):
+        design_sparse_stress(load_formation("xiao-6"), objective="followers", gamma_ff=2.0)
+    assert design_sparse_stress(load_formation("polygon:8"), objective="auto",
+                                alpha=0.5).params["objective"] == "formation"
+
+
+def test_selection_beats_random_leader_sets(p1_ten, ten):
+    omega, rng = p1_ten.omega, np.random.default_rng(7)
+    for k in (3, 5):
+        choice = select_leaders(omega, ten.positions, k)
+        assert len(choice.leaders) == k
+        assert ten.with_leaders(choice.leaders).leaders_span()
+        assert choice.rate == pytest.approx(follower_lambda_min(omega, choice.leaders))
+        best_random = max(follower_lambda_min(omega, rng.choice(ten.n, k, replace=False))
+                          for _ in range(100))
+        assert choice.rate >= best_random - 1e-12
+    with pytest.raises(DesignError, match="D\\+1"):
+        select_leaders(omega, ten.positions, 2)
+
+
+def test_choose_leaders_jointly_with_the_design(ten, p1_ten):
+    design, choice = choose_leaders(ten, 3, "followers")
+    assert design.formation.leaders == choice.leaders
+    assert_valid(design)
+    file_rate = design_sparse_stress(ten, objective="followers").metrics.follower_lambda_min
+    assert design.metrics.follower_lambda_min >= file_rate
+
+
+def test_promote_leader_restores_a_spanning_leader_set(p1_ten, ten):
+    alive = [i for i in range(ten.n) if i != 1]
+    new = promote_leader(p1_ten.omega, ten.positions, [0, 1, 2], alive)
+    assert new in alive and new not in (0, 2)
+    assert ten.with_leaders((0, 2, new)).leaders_span()
+    # the promoted one is the best single choice on the alive agents
+    sub = p1_ten.omega[np.ix_(alive, alive)]
+    local = {g: k for k, g in enumerate(alive)}
+    rates = {c: follower_lambda_min(sub, [local[0], local[2], local[c]])
+             for c in alive if c not in (0, 2)
+             if ten.with_leaders((0, 2, c)).leaders_span()}
+    assert rates[new] == pytest.approx(max(rates.values()))
+
+
+def test_auto_leaders_parse_and_scenario():
+    assert parse_auto_leaders("auto:4") == 4 and parse_auto_leaders([0, 1, 2]) is None
+    for bad in ("auto", "auto:x", "auto:0"):
+        with pytest.raises(FormationError, match="auto:K"):
+            parse_auto_leaders(bad)
+    sc = parse_scenario_text('[formation]\nshape = "xiao-6"\nleaders = "auto:3"\n'
+                             '[design]\nobjective = "followers"\ngamma_ff = 0.05\n')
+    assert len(sc.formation.leaders) == 3 and sc.formation.leaders_span()
+    assert sc.design.params.objective == "followers" and sc.design.params.gamma_ff == 0.05
+    with pytest.raises(ScenarioError, match="objective"):
+        parse_scenario_text('[formation]\nshape = "xiao-6"\n[design]\nobjective = "fast"\n')
+    with pytest.raises(ScenarioError, match="D\\+1 = 3"):
+        parse_scenario_text('[formation]\nshape = "xiao-6"\nleaders = "auto:1"\n')
+
+
+def test_cli_auto_leaders_prints_the_choice_and_bad_k_exits_2():
+    res = subprocess.run([*CLI, "design", "xiao-6", "--leaders", "auto:3"], capture_output=True,
+                         text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "auto:3 ->" in res.stdout and "file's leaders [0, 1, 2]" in res.stdout
+    assert "objective   followers" in res.stdout
+    bad = subprocess.run([*CLI, "design", "xiao-6", "--leaders", "auto:2"], capture_output=True,
+                         text=True, timeout=120)
+    assert bad.returncode == 2 and "D+1 = 3" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_tradeoff_sweeps_gamma_ff(ten):
+    t = sweep(ten, alphas=[0.5], gammas=(), gamma_ffs=[0.005, 0.01])
+    ff = [p for p in t.points if p.sweep == "gamma_ff"]
+    assert [p.gamma_ff for p in ff] == [0.005, 0.01]
+    assert all(p.valid and p.follower_rate >= p.gamma_ff * (1 - 1e-6) for p in ff)
+    assert all(k < len(t.points) and t.points[k].sweep != "gamma_ff" for k in t.pareto)
