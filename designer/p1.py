@@ -43,6 +43,7 @@ from rigidswarm.designer.problem import (
     DEFAULT_GAMMA_FF_GAIN,
     DEFAULT_PRUNE_TOL,
     FALLBACK_REACH,
+    FALLBACK_TRIES,
     FOLLOWER_FLOOR,
     OBJECTIVES,
     POLISH_MODES,
@@ -412,6 +413,7 @@ def _design_sparse_stress(
                               "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
         sol, block = _solve_followers(data, formation.leaders, gamma_ff, gamma, beta, solve,
                                       candidates is not None)
+        objective = objective if block is not None else "formation"
     _raise_for_status(sol, gamma if block is None else block.gamma_ff, beta,
                       candidates is not None, "gamma" if block is None else "gamma_ff")
     params = {
@@ -466,12 +468,13 @@ def resolve_objective(formation: Formation, objective: str) -> str:
 def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | None,
                      gamma: float, beta: float,
                      solve: Callable[[FollowerBlock | None], P1Solution], restricted: bool
-                     ) -> tuple[P1Solution, FollowerBlock]:
+                     ) -> tuple[P1Solution, FollowerBlock | None]:
     """The leader-aware design for ``leaders``. γ_ff = None: DEFAULT_GAMMA_FF_GAIN × r β with r
     = λ_min(Ω_ff)/λ_max of the P1 solution (so the normalised rate is at least that multiple
     of P1's). If that is infeasible, the fast path's elastic answer s tells how far the followers'
-    rate can go (≈ γ_ff − s), and the next try is FALLBACK_REACH of that (at least r β, where
-    P1's own ω, scaled to λ_max = β, is feasible); the cvxpy paths halve the gain instead."""
+    rate can go (≈ γ_ff − s ≥ r β, where P1's own ω scaled to λ_max = β is feasible), and the
+    next try is FALLBACK_REACH of that (the cvxpy paths halve the target instead); after
+    FALLBACK_TRIES the P1 solution is returned with block None."""
     followers = tuple(i for i in range(data.n) if i not in set(leaders))
     if gamma_ff is not None:
         block = FollowerBlock(followers, float(gamma_ff))
@@ -481,11 +484,14 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     omega = stress_matrix(data.n, list(data.edges), p1.weights)
     base = beta * follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
     target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
-    while True:
+    for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
         sol = solve(block)
-        if sol.status not in ("infeasible", "infeasible_inaccurate") or target <= base:
+        if sol.status in ("optimal", "optimal_inaccurate"):
             return sol, block
         elastic = sol.info.get("certificate", {}).get("elastic")
-        reach = target - elastic if elastic is not None else target / 2 / FALLBACK_REACH
-        target = max(base, min(FALLBACK_REACH * reach, target / 1.5))
+        reach = target - elastic if sol.status == "infeasible" and elastic is not None \
+            else target / 2 / FALLBACK_REACH
+        # reach ≥ r β (P1's ω is feasible there), so this target has an interior
+        target = min(FALLBACK_REACH * reach, target / 1.5)
+    return p1, None  # no usable leader-aware answer: deliver P1 (verified like any design)

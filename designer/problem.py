@@ -41,6 +41,7 @@ DEFAULT_GAMMA_FF_GAIN = 3.0
 # ... and when that is infeasible, this fraction of the largest follower rate the elastic
 # relaxation reaches (near that largest rate the design densifies).
 FALLBACK_REACH = 0.75
+FALLBACK_TRIES = 3  # then the design falls back to P1's solution
 # The leader-aware design keeps Ψ diag(ω) Ψᵀ ⪰ FOLLOWER_FLOOR·γ_ff I, so Ω stays a valid stress
 # (PSD, rank N−D−1) when more than D+1 leaders leave directions that Ω_ff does not see.
 FOLLOWER_FLOOR = 0.1
