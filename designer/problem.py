@@ -35,12 +35,13 @@ REDESIGN_MODES = ("minimal", "scratch")
 # for the given leaders ("followers"), or "followers" when the leaders affinely span and else
 # "formation" ("auto"; the default of `rigidswarm design`, scenarios and the designer service).
 OBJECTIVES = ("formation", "followers", "auto")
-# γ_ff = None: this many times λ_min(Ω_ff) of the P1 design (measured, docs/leaders.md: 3× the
-# followers' rate of P1 with fewer links on random formations of 20-100 agents).
+# γ_ff = None: this many times λ_min(Ω_ff)/λ_max of the P1 design, times β (measured,
+# docs/leaders.md: a median 2x P1's follower rate with fewer links at N = 20-100).
 DEFAULT_GAMMA_FF_GAIN = 3.0
 # ... and when that is infeasible, this fraction of the largest follower rate the elastic
-# relaxation reaches (near that largest rate the design densifies).
-FALLBACK_REACH = 0.75
+# relaxation reaches, capped at 2x P1 (measured: 0.75 gave 1.6x at random:100:2, 0.95 2.0x
+# with 301 of P1's 505 links; docs/leaders.md).
+FALLBACK_REACH = 0.95
 FALLBACK_TRIES = 3  # then the design falls back to P1's solution
 # The leader-aware design keeps Ψ diag(ω) Ψᵀ ⪰ FOLLOWER_FLOOR·γ_ff I, so Ω stays a valid stress
 # (PSD, rank N−D−1) when more than D+1 leaders leave directions that Ω_ff does not see.
