@@ -306,7 +306,8 @@ class SwarmDesigner:
 
         # one process: forking beside the service's open Zenoh session would hang
         return design_multicluster(formation, agents=sorted(self.agents),
-                                   excluded=self.dead_links, workers=1, **self.params.kwargs())
+                                   excluded=self.dead_links, workers=1, alpha=self.params.alpha,
+                                   beta=self.params.beta, gamma=self.params.gamma)
 
     def _stress(self, formation: Formation) -> StressDesign:
         """Cluster designs heal locally (only the clusters a change touches); a cover that no
@@ -416,7 +417,11 @@ class SwarmDesigner:
                 f"only {len(agents)} agents remain: a stress for affine formation control in "
                 f"R^{dim} needs at least {dim + 2} agents ({dim + 1} of them leaders to carry a "
                 "maneuver)")
-        leaderless = self.formation.with_leaders(())
+        # Designed with the leaders that remain when they still span ℝ^D (so the objective
+        # "auto" stays leader-aware, as in epoch 0); without leaders when they need a promotion.
+        present = self.formation.with_leaders(tuple(g for g in self.leaders if g in self.agents))
+        base = present if present.leaders and sub_formation(present, agents).leaders_span() \
+            else self.formation.with_leaders(())
         design = None
         # From scratch when only dead links came back (return to the best design), within a
         # radio range or with γ = "auto" (the heal's new links and its floor γ/β are those of
@@ -427,18 +432,18 @@ class SwarmDesigner:
         if self.mode == "minimal" and changed and self.max_range is None \
                 and self.params.gamma != GAMMA_AUTO and not self.clustered:
             try:
-                design = heal_design(leaderless, agents, self.dead_links,
+                design = heal_design(base, agents, self.dead_links,
                                      self.epoch.design.edges, self.params)
             except DesignError as exc:
                 _log(f"minimal-change re-design failed ({exc}); re-designing from scratch")
         if design is None:
-            design = self._stress(leaderless)
+            design = self._stress(base)
         promoted = []
         if self.formation.leaders:
             index = {g: k for k, g in enumerate(agents)}
             omega = design.omega[np.ix_(agents, agents)]
             local = [index[g] for g in self.leaders if g in index]
-            while (f := promote_leader(omega, leaderless.positions[agents], local)) is not None:
+            while (f := promote_leader(omega, base.positions[agents], local)) is not None:
                 local.append(f)
                 promoted.append(agents[f])
             self.leaders += promoted

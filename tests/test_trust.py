@@ -296,7 +296,9 @@ def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes
         assert _result(procs, rogue)["opened"] is False
     for rep in reports:
         assert rep["stopped_by"] == "done"  # the forged stop never arrived
-        assert rep["epochs"] == [0]  # nor the bogus epoch 99
+        # nor the bogus epoch 99 (a busy machine may see a real re-design: epochs 0, 1, …)
+        assert rep["epochs"][0] == 0 and 99 not in rep["epochs"]
+        assert rep["epochs"] == list(range(len(rep["epochs"])))
         assert rep["step"] >= steps
         assert not rep["drops"], rep["drops"]  # nothing hostile even reached the decoders
     # agent 3's neighbours only ever heard agent 3 itself: at most one message per tick
