@@ -338,7 +338,7 @@ class Agent:
             self.neighbours[j] = nb
         self.weights = w
         self.maneuver = Maneuver.from_dict(w.maneuver) if w.maneuver else self.maneuver
-        if w.t_start is not None:
+        if w.t_start is not None and self.ticks == 0:  # flying: keep its clock (no jump)
             self.t_start_wall = w.t_start
         self.epochs_seen.append(w.epoch)
         log(self.name, f"epoch {w.epoch}: {len(new)} neighbours {sorted(new)}"
@@ -482,7 +482,8 @@ class Agent:
         h = Health(id=self.cfg.id, seq=self.health_seq, t=time.time(), epoch=self.weights.epoch,
                    step=self.step, mode=self.cfg.mode, position=tuple(float(v) for v in self.z),
                    links=self.link_health(), drops=dict(self.drops), ticks=self.ticks,
-                   late_ticks=self.late_ticks)
+                   late_ticks=self.late_ticks,
+                   t_start=self.t_start_wall if self.cfg.mode == "async" and self.ticks else None)
         self.health_pub.put(h.encode())
         self.health_seq += 1
 

@@ -8,7 +8,9 @@ search with the fixed-support SDP proves how far the heal is from the exact mini
 ``added − 2`` new links heals (so the heal is within one link of the minimum), and the exact
 minimum is searched up to ``added − 1`` when that is cheap (≤ 500 sets).
 
-Prints a table, writes benchmarks/results/healing.json.
+Prints a table, writes benchmarks/results/healing.json with the load average beside every
+formation and, under ``before``, the summary the file held before this run (the previous
+implementation), so that each formation carries its before/after numbers.
 
     .venv/bin/python benchmarks/healing.py [--formations xiao-6 zhao-7 ...] [--max-cuts 40]
 """
@@ -18,6 +20,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import time
 from pathlib import Path
 
@@ -61,6 +64,7 @@ def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
         "rate_heal": _rate(heal), "rate_scratch": _rate(scratch),
         "rate_ratio": _rate(heal) / _rate(scratch),
         "time_heal_s": t_heal, "time_scratch_s": t_scratch, "valid": bool(heal.check().valid),
+        "sdps": heal.solver.get("sdps"),
     }
     if oracle and row["added"] >= 2:
         kept = sorted(before - {cut})
@@ -91,6 +95,7 @@ def summarise(rows: list[dict]) -> dict:
         "time_heal_median_s": float(np.median([r["time_heal_s"] for r in rows])),
         "time_scratch_median_s": float(np.median([r["time_scratch_s"] for r in rows])),
         "time_ratio_median": float(np.median([r["time_heal_s"] / r["time_scratch_s"] for r in rows])),
+        "sdps_median": float(np.median([r.get("sdps") or 0 for r in rows])),
         "all_valid": all(r["valid"] for r in rows),
         "within_one_of_minimum": (all(r.get("within_one_proved", False) for r in rows)
                                   if any("within_one_proved" in r for r in rows) else None),
@@ -108,6 +113,8 @@ def main() -> None:
     out = {"params": {"gamma": params.gamma, "beta": params.beta}, "formations": {}}
     if args.out.exists():
         out["formations"] = json.loads(args.out.read_text()).get("formations", {})
+    # "before" stays the first recorded summary (the implementation this one replaced)
+    previous = {spec: f.get("before") or f.get("summary") for spec, f in out["formations"].items()}
     print(f"{'formation':<13}{'cuts':>5}{'chg med':>8}{'max':>5}{'scratch med':>12}{'max':>5}"
           f"{'rate med':>9}{'min':>6}{'t heal':>8}{'t scr':>7}  within-1")
     for spec in args.formations:
@@ -117,10 +124,12 @@ def main() -> None:
         if len(cuts) > args.max_cuts:
             cuts = [cuts[k] for k in np.linspace(0, len(cuts) - 1, args.max_cuts).astype(int)]
         oracle = spec in SYMMETRIC and formation.n <= 12
+        load = os.getloadavg()[0]
         rows = [cut_row(formation, base, cut, params, oracle) for cut in cuts]
         s = summarise(rows)
         out["formations"][spec] = {"n": formation.n, "dim": formation.dim,
-                                   "design_edges": base.n_edges, "summary": s, "cuts": rows}
+                                   "design_edges": base.n_edges, "load_average": [load, os.getloadavg()[0]],
+                                   "summary": s, "before": previous.get(spec), "cuts": rows}
         print(f"{spec:<13}{s['cuts']:>5}{s['changed_median']:>8.1f}{s['changed_max']:>5}"
               f"{s['changed_scratch_median']:>12.1f}{s['changed_scratch_max']:>5}"
               f"{s['rate_ratio_median']:>9.2f}{s['rate_ratio_min']:>6.2f}"

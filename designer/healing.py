@@ -31,11 +31,19 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigidswarm.designer.p1 import design_sparse_stress, maximise_rate_on_support
-from rigidswarm.designer.problem import DesignError, DesignParams, p1_data
+from rigidswarm.designer.p1 import design_sparse_stress, designer_threads, project_to_equilibrium
+from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
+from rigidswarm.designer.problem import DesignError, DesignParams, P1Data, p1_data, recommended_alpha
 from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights, stress_matrix
 from rigidswarm.wire.edges import Edge, normalise_edge
+
+
+RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
+RATE_TOL = 1e-9
+HEAL_ALPHA_SHARE = 0.1  # α of the costed P1, as a share of α (fewer new links, module doc)
+EXTRA_LINK_GAIN = 0.25  # one link beyond the fewest is added when it raises the rate by ≥ 25 %
+EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first
 
 
 @dataclass(frozen=True)
@@ -46,6 +54,39 @@ class SupportRate:
     edges: tuple[Edge, ...]
     weights: np.ndarray | None
     ratio: float
+
+
+@dataclass(frozen=True, eq=False)
+class _RateSolve:
+    """The rate SDP on ``mask`` of a candidate pool, with its rate gradient on every candidate."""
+
+    rate: SupportRate
+    gradient: np.ndarray  # |g_e|: the rate gained per unit weight on a link e not in the mask
+
+
+def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
+    """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``, solved
+    by the rank-one interior-point method (designer/conic.py) as the elastic problem
+
+        min s  s.t.  Ψ_S diag(ω) Ψ_Sᵀ ⪰ (1 − s) I,  Ψ_S diag(ω) Ψ_Sᵀ ⪯ I,  E_S ω = 0
+
+    (t = 1 − s, β = 1; P1's restricted problem with α = 0, γ = β, ρ = 1 and a negligible L1
+    cost). Its dual (X₁, X₂, y) prices every other candidate: g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e
+    (the reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`) is ∂t/∂ω_e."""
+    edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
+    none = _RateSolve(SupportRate(edges, None, 0.0), np.zeros(data.m))
+    if not edges or not can_carry_stress(data.positions, edges):
+        return none
+    c = np.full(data.m, RATE_COST)
+    res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, c, 1.0, RATE_TOL)
+    gradient = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
+    if 1.0 - res.s <= RATE_TOL:
+        return _RateSolve(none.rate, gradient)
+    w = project_to_equilibrium(data.e[:, mask], res.w)
+    verdict = check_stress(stress_matrix(data.n, edges, w), data.positions, edges)
+    if not verdict.valid:
+        return _RateSolve(none.rate, gradient)
+    return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), gradient)
 
 
 def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
@@ -59,27 +100,22 @@ def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
     edges = tuple(normalise_edge(i, j) for i, j in edges)
     if not edges:
         return SupportRate(edges, None, 0.0)
-    data = p1_data(positions, list(edges))
-    w = maximise_rate_on_support(data, beta=1.0)
-    if w is None:
-        return SupportRate(edges, None, 0.0)
-    verdict = check_stress(stress_matrix(data.n, edges, w), positions, edges)
-    if not verdict.valid:
-        return SupportRate(edges, None, 0.0)
-    return SupportRate(edges, w, float(verdict.metrics.convergence_ratio))
+    with designer_threads():
+        return _rate_on(p1_data(positions, list(edges)), np.ones(len(edges), dtype=bool)).rate
 
 
 @dataclass(frozen=True)
 class HealPlan:
     """A healed support on the (sub-)formation's own indices: the surviving links (all kept),
-    the added ones, its weights and rate, and how it was found."""
+    the added ones, its weights and rate, how it was found and how many SDPs that took."""
 
     kept: tuple[Edge, ...]
     added: tuple[Edge, ...]
     weights: np.ndarray
     ratio: float
-    strategy: str  # "re-weight" | "add links"
+    strategy: str  # "re-weight" | "add links" | "add links + 1 for rate"
     time_s: float
+    sdps: int  # rate SDPs and P1 solves
 
     @property
     def edges(self) -> tuple[Edge, ...]:
@@ -111,40 +147,74 @@ def can_carry_stress(positions: np.ndarray, edges: Sequence[Edge]) -> bool:
 
 def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
               params: DesignParams) -> HealPlan:
-    """Heal on ``formation`` keeping ``surviving`` and adding the fewest of ``candidates``
-    (module doc). Raises DesignError when even all candidates carry no valid stress."""
+    """Heal on ``formation`` keeping ``surviving`` and adding the fewest of ``candidates``, plus
+    one for rate when it pays (module doc). Raises DesignError when even all candidates carry
+    no valid stress."""
+    with designer_threads():
+        return _plan_heal(formation, surviving, candidates, params)
+
+
+def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
+               params: DesignParams) -> HealPlan:
     t0 = time.perf_counter()
     floor = params.gamma / params.beta
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
-    sr = support_rate(formation.positions, kept) if can_carry_stress(formation.positions, kept) \
-        else SupportRate(kept, None, 0.0)
-    if sr.ratio >= floor:
-        return HealPlan(kept, (), _weights_on(sr, kept), sr.ratio, "re-weight",
-                        time.perf_counter() - t0)
     new = tuple(sorted({normalise_edge(i, j) for i, j in candidates} - set(kept)))
     pool = (*kept, *new)
-    costs = np.array([0.0 if e in set(kept) else 1.0 for e in pool])
-    design = design_sparse_stress(formation, alpha=params.alpha, beta=params.beta,
-                                  gamma=params.gamma, candidates=pool, l1_weights=costs,
-                                  keep_edges=kept)
-    added = tuple(e for e in design.edges if e not in set(kept))
-    # Drop every added link the others do not need (weakest first).
+    data = p1_data(formation.positions, list(pool))
+    mask = np.zeros(len(pool), dtype=bool)
+    mask[:len(kept)] = True
+    sdps = 1
+    best = _rate_on(data, mask)
+
+    def plan(strategy: str) -> HealPlan:
+        edges = tuple(e for e, k in zip(pool, mask, strict=True) if k)
+        return HealPlan(kept, tuple(sorted(edges[len(kept):])), _weights_on(best.rate, sorted(edges)),
+                        best.rate.ratio, strategy, time.perf_counter() - t0, sdps)
+
+    if best.rate.ratio >= floor:
+        return plan("re-weight")
+    costs = np.r_[np.zeros(len(kept)), np.ones(len(new))]
+    alpha = HEAL_ALPHA_SHARE * (recommended_alpha(data) if params.alpha is None else params.alpha)
+    design = design_sparse_stress(formation, alpha=alpha, beta=params.beta, gamma=params.gamma,
+                                  candidates=pool, l1_weights=costs, keep_edges=kept)
+    sdps += 1
     strength = dict(zip(design.edges, np.abs(design.weights), strict=True))
-    best = support_rate(formation.positions, (*kept, *added))
-    if best.ratio < floor:
+    index = {e: k for k, e in enumerate(pool)}
+    added = [index[e] for e in design.edges if e not in set(kept)]
+    mask[added] = True
+    best = _rate_on(data, mask)
+    sdps += 1
+    if best.rate.ratio < floor:
         raise DesignError(f"no valid stress with rate >= {floor:g} on the surviving and allowed "
                           "links; allow more links")
-    # (One added link is needed: S alone failed.)
-    for e in sorted(added, key=lambda e: strength.get(e, 0.0)) if len(added) > 1 else ():
-        trial = tuple(a for a in added if a != e)
-        if not can_carry_stress(formation.positions, (*kept, *trial)):
-            continue
-        sr = support_rate(formation.positions, (*kept, *trial))
-        if sr.ratio >= floor:
-            added, best = trial, sr
-    edges = tuple(sorted((*kept, *added)))
-    return HealPlan(kept, tuple(sorted(added)), _weights_on(best, edges), best.ratio,
-                    "add links", time.perf_counter() - t0)
+    # Drop every added link the others do not need (weakest first; S alone failed, so one stays).
+    for k in sorted(added, key=lambda k: strength[pool[k]]):
+        if mask[len(kept):].sum() == 1:
+            break
+        mask[k] = False
+        trial = _rate_on(data, mask)
+        sdps += 1
+        if trial.rate.ratio >= floor:
+            best = trial
+        else:
+            mask[k] = True
+    # The rate rule: one link more when it buys ≥ EXTRA_LINK_GAIN of rate (module doc).
+    order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
+    gain = None
+    for k in order[:EXTRA_LINK_TRIALS]:
+        mask[k] = True
+        trial = _rate_on(data, mask)
+        sdps += 1
+        mask[k] = False
+        if trial.rate.ratio >= (1.0 + EXTRA_LINK_GAIN) * best.rate.ratio and \
+                (gain is None or trial.rate.ratio > gain[1].rate.ratio):
+            gain = (k, trial)
+    if gain is not None:
+        mask[gain[0]] = True
+        best = gain[1]
+        return plan("add links + 1 for rate")
+    return plan("add links")
 
 
 def fewest_additions_exhaustive(positions: np.ndarray, kept: Sequence[Edge],
@@ -222,7 +292,8 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     design = design_from_weights(sub, plan.edges, plan.weights, method="p1-heal",
                                  params={"gamma": params.gamma, "beta": params.beta},
                                  solve_time_s=plan.time_s,
-                                 solver={"name": "fixed-support rate SDP via cvxpy"})
+                                 solver={"name": "fixed-support rate SDP (rank-one IPM)",
+                                         "sdps": plan.sdps})
     return lift_design(formation, agents, design, {
         "strategy": plan.strategy, "removed": [list(e) for e in lost],
         "added": [[agents[a], agents[b]] for a, b in plan.added],

@@ -168,7 +168,7 @@ def initial_links(data: P1Data, near: int, far: int) -> np.ndarray:
     return mask
 
 
-def _solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
+def solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
                   c: np.ndarray, rho: float, tol: float,
                   block: FollowerBlock | None = None) -> tuple[ConicResult, np.ndarray]:
     """P1 on the candidates in ``mask``; returns the restricted result and y for the full E."""
@@ -217,7 +217,7 @@ def solve_p1_fast(
     for _ in range(max_rounds):
         tr = time.perf_counter()
         solved = mask.copy()
-        res, y = _solve_subset(data, solved, alpha, beta, gamma, c, rho, tol, block)
+        res, y = solve_subset(data, solved, alpha, beta, gamma, c, rho, tol, block)
         iterations += res.iterations
         g = reduced_costs(data, alpha, res.x1, res.x2, y, block, res.x_ff)
         slack = np.abs(g) - (1.0 - TIGHT_TOL) * c

@@ -492,7 +492,8 @@ def _log(text: str) -> None:
     log("designer", text)
 
 
-def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -> Any:
+def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None,
+                    t_start: float | None = None) -> Any:
     from rigidswarm.wire.messages import Weights
 
     d = epoch.design
@@ -502,7 +503,7 @@ def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None) -
         leaders=tuple(i for i in d.formation.leaders if i in epoch.agents),
         positions=tuple(tuple(float(x) for x in p) for p in cfg.formation.positions),
         maneuver=cfg.maneuver, gain=cfg.gain, dt=cfg.dt, switch_step=switch_step,
-        name=cfg.formation.name, method=d.method,
+        t_start=t_start, name=cfg.formation.name, method=d.method,
     )
 
 
@@ -558,6 +559,9 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     watch = LinkWatch(cfg.stale_after)
     hold = HoldDown(cfg.hold_down)
     steps: dict[int, int] = {}  # the latest step each agent reported in its health
+    # Async: each agent's maneuver origin (health.t0); their median is announced as the weights'
+    # t_start, so that an agent restarted mid-run resumes the maneuver where the swarm is.
+    origins: dict[int, float] = {}
     seen_alive: set[int] = set()
     bad = 0
     current = weights_message(cfg, epoch, None)
@@ -584,7 +588,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             if cfg.sync_margin_steps is not None and steps:
                 # The median: one forged health report must not move the switch step.
                 switch = int(np.median(list(steps.values()))) + 1 + cfg.sync_margin_steps
-            current = weights_message(cfg, new, switch)
+            current = weights_message(cfg, new, switch, current.t_start)
             pub.put(current.encode())
             announced = time.monotonic()
             d = new.design
@@ -631,6 +635,9 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     bad += 1
                     continue
                 steps[h.id] = h.step
+                if h.t_start is not None and h.id not in origins:
+                    origins[h.id] = h.t_start
+                    current = replace(current, t_start=float(np.median(list(origins.values()))))
                 state.reported[h.id] = h.position
                 stale = {lk.neighbour: lk.stale for lk in h.links}
                 watch.report(h.id, stale, now)

@@ -112,7 +112,7 @@ class Weights:
     gain: float | None = None  # None: the agent's own --gain
     dt: float | None = None  # None: the agent's own --dt
     switch_step: int | None = None  # sync mode: switch at this step boundary (None: next one)
-    t_start: float | None = None  # wall-clock origin of maneuver time (None: agent's start)
+    t_start: float | None = None  # wall-clock origin of maneuver time (None: agent's own start)
     name: str = ""
     method: str = ""
 
@@ -291,6 +291,7 @@ class Health:
     drops: dict[str, int]  # per reason, over all keys the agent listens to
     ticks: int
     late_ticks: int
+    t_start: float | None = None  # async: wall-clock origin of its maneuver time (None: unknown)
 
     KIND: ClassVar[str] = "health"
 
@@ -305,6 +306,7 @@ class Health:
             "links": [[h.neighbour, h.age_s, h.received, h.expected, h.dropped, h.stale]
                       for h in self.links],
             "drops": dict(self.drops), "ticks": self.ticks, "late": self.late_ticks,
+            "t0": self.t_start,
         })
 
     @classmethod
@@ -332,7 +334,8 @@ class Health:
             mode=as_str(get(b, "mode"), "mode", 16), position=as_vector(get(b, "p"), "position"),
             links=tuple(links),
             drops={as_str(k, "drops key", 32): as_int(v, "drops") for k, v in drops.items()},
-            ticks=as_int(get(b, "ticks"), "ticks"), late_ticks=as_int(get(b, "late"), "late"))
+            ticks=as_int(get(b, "ticks"), "ticks"), late_ticks=as_int(get(b, "late"), "late"),
+            t_start=None if (t0 := get(b, "t0", None)) is None else as_float(t0, "t0"))
 
 
 FAULT_ACTIONS = ("cut", "restore", "loss", "burst", "clear")

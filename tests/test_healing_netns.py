@@ -1,0 +1,61 @@
+"""Real lossy links (issue 15, point 2): every agent in its own network namespace, nftables
+dropping 30 % of the packets on every agent's link, TCP, the agents' default staleness bound.
+The swarm must still converge (docs/healing.md §2: a stale neighbour's last value is held, and a
+neighbour is stale only while another is fresh). Skips, saying why, where namespaces cannot be
+made (not root, no iproute2 or nftables); the namespaces are deleted by `rigidswarm netns`."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from rigidswarm.orchestrator.netns import NETNS_DIR, netns_unavailable_reason
+
+ROOT = Path(__file__).resolve().parents[1]
+REASON = netns_unavailable_reason()
+pytestmark = pytest.mark.skipif(REASON is not None, reason=f"network namespaces: {REASON}")
+
+LOSS_PERCENT = 30
+SCENARIO = """
+name = "lossy"
+[formation]
+shape = "polygon-10"
+[run]
+mode = "async"
+rate = 50
+dt = 0.5
+gain = 1.0
+duration = 100
+seed = 0
+spread = 0.5
+"""
+
+
+def test_converges_under_30_percent_real_loss_on_every_link(tmp_path: Path) -> None:
+    scenario = tmp_path / "lossy.toml"
+    scenario.write_text(SCENARIO)
+    before = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
+    out = tmp_path / "run"
+    # No --stale-after: the agents' default bound. Loss on every link from t = 1 s to the end.
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
+         "--out", str(out), "--no-progress", "--net", f"1:loss:{LOSS_PERCENT}"],
+        cwd=ROOT, capture_output=True, text=True, timeout=420)
+    after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
+    assert after == before, "namespaces left behind"
+    summary_file = out / "summary.json"
+    assert summary_file.exists(), (proc.returncode, proc.stderr[-2000:])
+    summary = json.loads(summary_file.read_text())
+    events = [e["text"] for e in summary["events"]]
+    assert proc.returncode == 0, (proc.stderr[-2000:], events)
+    assert any(f"loss {LOSS_PERCENT}" in e or f"{LOSS_PERCENT} %" in e for e in events), events
+    # converged below 1e-3 with the loss on, and no agent crashed
+    assert summary["final_tracking_error"] < 1e-3, (summary["final_tracking_error"], events)
+    assert summary["converged"] is True
+    assert all(code == 0 for name, code in summary["exits"].items() if name.startswith("agent-"))
+    # a lossy link is not a dead one: the design was never torn down to fewer agents
+    assert all(len(ep["agents"]) == 10 for ep in summary["epochs"]), summary["epochs"]
