@@ -38,12 +38,12 @@ from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights, stress_matrix
 from rigidswarm.wire.edges import Edge, normalise_edge
 
-
 RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
 RATE_TOL = 1e-9
-HEAL_ALPHA_SHARE = 0.1  # α of the costed P1, as a share of α (fewer new links, module doc)
-EXTRA_LINK_GAIN = 0.25  # one link beyond the fewest is added when it raises the rate by ≥ 25 %
-EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first
+HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links, module doc)
+EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
+EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first,
+EXTRA_LINK_MAX_FEWEST = 3  # ... on heals of at most this many links (module doc)
 
 
 @dataclass(frozen=True)
@@ -154,67 +154,90 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
         return _plan_heal(formation, surviving, candidates, params)
 
 
+@dataclass
+class _Search:
+    """The rate SDP on subsets of one candidate pool (the first ``n_kept`` links always in),
+    counting the solves."""
+
+    data: P1Data
+    n_kept: int
+    sdps: int = 0
+
+    def rate(self, mask: np.ndarray) -> _RateSolve:
+        edges = [e for e, k in zip(self.data.edges, mask, strict=True) if k]
+        self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges)
+        return _rate_on(self.data, mask)
+
+    def fewest(self, formation: Formation, params: DesignParams, alpha: float,
+               floor: float) -> tuple[np.ndarray, _RateSolve]:
+        """Step 2 of the module doc at sparsity weight ``alpha``: the costed P1 on the pool, then
+        every added link the others do not need dropped, weakest first."""
+        pool = self.data.edges
+        kept = pool[:self.n_kept]
+        costs = np.r_[np.zeros(self.n_kept), np.ones(len(pool) - self.n_kept)]
+        design = design_sparse_stress(formation, alpha=alpha, beta=params.beta,
+                                      gamma=params.gamma, candidates=pool, l1_weights=costs,
+                                      keep_edges=kept)
+        self.sdps += 1
+        strength = dict(zip(design.edges, np.abs(design.weights), strict=True))
+        index = {e: k for k, e in enumerate(pool)}
+        added = [index[e] for e in design.edges if index[e] >= self.n_kept]
+        mask = np.zeros(len(pool), dtype=bool)
+        mask[:self.n_kept] = True
+        mask[added] = True
+        best = None  # the rate SDP on P1's support, solved only if no link can go
+        for k in sorted(added, key=lambda k: strength[pool[k]]):
+            if mask[self.n_kept:].sum() == 1:
+                break  # S alone failed: one added link stays
+            mask[k] = False
+            trial = self.rate(mask)
+            if trial.rate.ratio >= floor:
+                best = trial
+            else:
+                mask[k] = True
+        best = best or self.rate(mask)
+        if best.rate.ratio < floor:
+            raise DesignError(f"no valid stress with rate >= {floor:g} on the surviving and "
+                              "allowed links; allow more links")
+        return mask, best
+
+    def one_more(self, mask: np.ndarray, best: _RateSolve) -> tuple[np.ndarray, _RateSolve] | None:
+        """The rate rule (module doc, step 3): of the EXTRA_LINK_TRIALS links with the largest
+        rate gradient, the one that raises the rate most, if by ≥ EXTRA_LINK_GAIN."""
+        order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
+        gain = None
+        for k in order[:EXTRA_LINK_TRIALS]:
+            trial_mask = mask.copy()
+            trial_mask[k] = True
+            trial = self.rate(trial_mask)
+            if trial.rate.ratio >= (1.0 + EXTRA_LINK_GAIN) * best.rate.ratio and \
+                    (gain is None or trial.rate.ratio > gain[1].rate.ratio):
+                gain = (trial_mask, trial)
+        return gain
+
+
 def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
                params: DesignParams) -> HealPlan:
     t0 = time.perf_counter()
     floor = params.gamma / params.beta
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
     new = tuple(sorted({normalise_edge(i, j) for i, j in candidates} - set(kept)))
-    pool = (*kept, *new)
-    data = p1_data(formation.positions, list(pool))
-    mask = np.zeros(len(pool), dtype=bool)
+    search = _Search(p1_data(formation.positions, [*kept, *new]), len(kept))
+    mask = np.zeros(len(kept) + len(new), dtype=bool)
     mask[:len(kept)] = True
-    sdps = 1
-    best = _rate_on(data, mask)
-
-    def plan(strategy: str) -> HealPlan:
-        edges = tuple(e for e, k in zip(pool, mask, strict=True) if k)
-        return HealPlan(kept, tuple(sorted(edges[len(kept):])), _weights_on(best.rate, sorted(edges)),
-                        best.rate.ratio, strategy, time.perf_counter() - t0, sdps)
-
-    if best.rate.ratio >= floor:
-        return plan("re-weight")
-    costs = np.r_[np.zeros(len(kept)), np.ones(len(new))]
-    alpha = HEAL_ALPHA_SHARE * (recommended_alpha(data) if params.alpha is None else params.alpha)
-    design = design_sparse_stress(formation, alpha=alpha, beta=params.beta, gamma=params.gamma,
-                                  candidates=pool, l1_weights=costs, keep_edges=kept)
-    sdps += 1
-    strength = dict(zip(design.edges, np.abs(design.weights), strict=True))
-    index = {e: k for k, e in enumerate(pool)}
-    added = [index[e] for e in design.edges if e not in set(kept)]
-    mask[added] = True
-    best = _rate_on(data, mask)
-    sdps += 1
+    best = search.rate(mask)
+    strategy = "re-weight"
     if best.rate.ratio < floor:
-        raise DesignError(f"no valid stress with rate >= {floor:g} on the surviving and allowed "
-                          "links; allow more links")
-    # Drop every added link the others do not need (weakest first; S alone failed, so one stays).
-    for k in sorted(added, key=lambda k: strength[pool[k]]):
-        if mask[len(kept):].sum() == 1:
-            break
-        mask[k] = False
-        trial = _rate_on(data, mask)
-        sdps += 1
-        if trial.rate.ratio >= floor:
-            best = trial
-        else:
-            mask[k] = True
-    # The rate rule: one link more when it buys ≥ EXTRA_LINK_GAIN of rate (module doc).
-    order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
-    gain = None
-    for k in order[:EXTRA_LINK_TRIALS]:
-        mask[k] = True
-        trial = _rate_on(data, mask)
-        sdps += 1
-        mask[k] = False
-        if trial.rate.ratio >= (1.0 + EXTRA_LINK_GAIN) * best.rate.ratio and \
-                (gain is None or trial.rate.ratio > gain[1].rate.ratio):
-            gain = (k, trial)
-    if gain is not None:
-        mask[gain[0]] = True
-        best = gain[1]
-        return plan("add links + 1 for rate")
-    return plan("add links")
+        alpha = recommended_alpha(search.data) if params.alpha is None else params.alpha
+        mask, best = search.fewest(formation, params, HEAL_ALPHA_SHARE * alpha, floor)
+        strategy = "add links"
+        if mask[len(kept):].sum() <= EXTRA_LINK_MAX_FEWEST and \
+                (more := search.one_more(mask, best)) is not None:
+            mask, best = more
+            strategy = "add links + 1 for rate"
+    edges = tuple(e for e, k in zip(search.data.edges, mask, strict=True) if k)
+    return HealPlan(kept, tuple(sorted(edges[len(kept):])), _weights_on(best.rate, sorted(edges)),
+                    best.rate.ratio, strategy, time.perf_counter() - t0, search.sdps)
 
 
 def fewest_additions_exhaustive(positions: np.ndarray, kept: Sequence[Edge],

@@ -7,7 +7,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from rigidswarm.designer.healing import fewest_additions_exhaustive, heal_design, support_rate
+from rigidswarm.designer.healing import (
+    EXTRA_LINK_GAIN,
+    fewest_additions_exhaustive,
+    heal_design,
+    support_rate,
+)
 from rigidswarm.designer.problem import DesignParams
 from rigidswarm.designer.service import SwarmDesigner, design_over
 from rigidswarm.model.formations import load_formation
@@ -39,15 +44,58 @@ def test_symmetric_cut_adds_links_the_oracle_says_are_needed() -> None:
     assert support_rate(form.positions, kept).ratio == 0.0  # re-weighting alone cannot heal
     healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS)
     added = [tuple(e) for e in healed.extra["added"]]
-    assert healed.check().valid and healed.extra["strategy"] == "add links"
-    assert set(kept) <= set(healed.edges) and 2 <= len(added) <= 4
+    assert healed.check().valid and healed.extra["strategy"].startswith("add links")
+    assert set(kept) <= set(healed.edges)
     others = [(i, j) for i in range(10) for j in range(i + 1, 10)
               if (i, j) not in base.edges]
     floor = PARAMS.gamma / PARAMS.beta
-    # No single added link heals, so the heal is within len(added) - 2 <= 2 of the minimum;
-    # the full proof (no set of len(added) - 2 links) is in benchmarks/healing.py.
-    assert fewest_additions_exhaustive(form.positions, kept, others, floor, 1) is None
+    # No set of 2 new links heals (the exhaustive oracle), so at least 3 are needed: the heal,
+    # with its one link for rate, is within one of the minimum.
+    assert fewest_additions_exhaustive(form.positions, kept, others, floor, 2) is None
+    assert 3 <= len(added) <= 4
     assert support_rate(form.positions, healed.edges).ratio >= floor
+    if healed.extra["strategy"] == "add links + 1 for rate":
+        # one added link is extra (the others still heal), and it bought EXTRA_LINK_GAIN of rate
+        # over the fewest found (one of those subsets)
+        subsets = [support_rate(form.positions, [*kept, *(b for b in added if b != a)]).ratio
+                   for a in added]
+        healing = [r for r in subsets if r >= floor]
+        assert healing
+        rate = healed.extra["sub_metrics"]["convergence_ratio"]
+        assert rate >= (1 + EXTRA_LINK_GAIN) * min(healing) - 1e-9
+
+
+def test_the_cut_that_added_seven_links_now_adds_few() -> None:
+    """random:20:2, cut 1-10: re-weighting reaches only λ_{D+2}/λ_max = 0.022; the costed P1 at
+    P1's own α added 7 links after pruning (its ψᵀω term pays for links), at a share of it 2."""
+    form = load_formation("random:20:2")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    assert (1, 10) in base.edges
+    healed = heal_design(form, range(form.n), {(1, 10)}, base.edges, PARAMS)
+    assert healed.check().valid and healed.extra["strategy"].startswith("add links")
+    assert 1 <= len(healed.extra["added"]) <= 3 and healed.extra["removed"] == [[1, 10]]
+    assert healed.extra["sub_metrics"]["convergence_ratio"] >= PARAMS.gamma / PARAMS.beta
+
+
+def test_rate_sdp_on_the_interior_point_path_matches_cvxpy() -> None:
+    """support_rate (rank-one IPM) against `designer.p1.maximise_rate_on_support` (cvxpy +
+    Clarabel) on surviving supports of two formations: the same optimal rate."""
+    from rigidswarm.designer.p1 import maximise_rate_on_support
+    from rigidswarm.designer.problem import p1_data
+    from rigidswarm.model.stress import check_stress, stress_matrix
+
+    for spec in ("xiao-6", "cube"):
+        form = load_formation(spec)
+        base = design_over(form, range(form.n), set(), PARAMS)
+        for cut in base.edges[:3]:
+            kept = [e for e in base.edges if e != cut]
+            ipm = support_rate(form.positions, kept).ratio
+            w = maximise_rate_on_support(p1_data(form.positions, kept), beta=1.0)
+            ref = 0.0
+            if w is not None:
+                v = check_stress(stress_matrix(form.n, kept, w), form.positions, kept)
+                ref = v.metrics.convergence_ratio if v.valid else 0.0
+            assert abs(ipm - ref) <= 1e-4 * max(1.0, ref), (spec, cut, ipm, ref)
 
 
 @pytest.mark.parametrize(("spec", "leaders"), [("xiao-6", (0, 1, 2)), ("cube", (0, 1, 2, 4))])
