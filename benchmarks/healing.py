@@ -53,7 +53,7 @@ def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
     scratch = design_over(formation, range(n), {cut}, params)
     t_scratch = time.perf_counter() - t0
     t0 = time.perf_counter()
-    heal = heal_design(formation, range(n), {cut}, base.edges, params)
+    heal = heal_design(formation, range(n), {cut}, base.edges, params, _rate(base))
     t_heal = time.perf_counter() - t0
     before = set(base.edges)
     row = {
@@ -70,7 +70,7 @@ def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
         kept = sorted(before - {cut})
         cands = [e for e in (tuple(sorted(p)) for p in np.ndindex(n, n) if p[0] < p[1])
                  if e != cut and e not in before]
-        floor = params.gamma / params.beta
+        floor = min(params.gamma / params.beta, _rate(base))
         k = row["added"]
         proof = fewest_additions_exhaustive(formation.positions, kept, cands, floor, k - 2)
         row["within_one_proved"] = proof is None
@@ -107,14 +107,18 @@ def main() -> None:
     ap.add_argument("--formations", nargs="+", default=[*SYMMETRIC, *GENERIC])
     ap.add_argument("--max-cuts", type=int, default=40, help="cuts per formation (evenly spaced)")
     ap.add_argument("--out", type=Path, default=RESULTS / "healing.json")
+    ap.add_argument("--before", type=Path, default=None,
+                    help="a healing.json of the implementation this one replaces (default: --out)")
     args = ap.parse_args()
     params = DesignParams()
     # Formations measured earlier stay in the file; each one is written as soon as it is done.
     out = {"params": {"gamma": params.gamma, "beta": params.beta}, "formations": {}}
     if args.out.exists():
         out["formations"] = json.loads(args.out.read_text()).get("formations", {})
-    # "before" stays the first recorded summary (the implementation this one replaced)
-    previous = {spec: f.get("before") or f.get("summary") for spec, f in out["formations"].items()}
+    # "before": the replaced implementation's summaries (from --before, else those in --out)
+    reference = json.loads(args.before.read_text())["formations"] if args.before else \
+        {spec: {"before": f.get("before") or f.get("summary")} for spec, f in out["formations"].items()}
+    previous = {spec: f.get("before") or f.get("summary") for spec, f in reference.items()}
     print(f"{'formation':<13}{'cuts':>5}{'chg med':>8}{'max':>5}{'scratch med':>12}{'max':>5}"
           f"{'rate med':>9}{'min':>6}{'t heal':>8}{'t scr':>7}  within-1")
     for spec in args.formations:

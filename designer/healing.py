@@ -5,17 +5,26 @@ Every changed link is a new subscription and a transient for the whole swarm, so
 should touch as little as possible. With S the links of the current design that survive (both
 ends present, not dead), the heal is, in order:
 
-1. **Re-weight S.** The fixed-support rate SDP (`designer.p1.maximise_rate_on_support`)
+1. **Re-weight S.** The fixed-support rate SDP
 
        max t   s.t.   tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI,   ω ∈ ker E_S          (eq. 10b–d on S)
 
-   gives the fastest stress on S; S heals alone when t/β ≥ γ/β, the floor P1 itself
-   guarantees (λ_{D+2} ≥ γ with λ_max ≤ β). No link changes.
+   gives the fastest stress on S; S heals alone when its rate reaches the floor: γ/β, the
+   one P1 itself guarantees (λ_{D+2} ≥ γ with λ_max ≤ β), or the rate of the design being
+   replaced when that was lower. It is solved by the rank-one interior-point method of
+   designer/conic.py (`_rate_on`), not cvxpy: 30× faster on the 179 links of random:50:2,
+   and its dual prices every link not in S (the rate gradient of step 3). No link changes.
 2. **Add the fewest links.** Otherwise P1 (eq. 10) on S ∪ C (C: the other allowed pairs) with
-   the sparsity costs c_e = 0 on S (surviving links are free) and c_e = 1 on C (one solve:
-   re-weighting the costs as in `designer.reweighted` found no smaller sets on polygon-10 and
-   cube and took 3× as long); then every added link whose removal keeps the fixed-support
-   SDP above γ/β is dropped again (weakest first), and the rate SDP on the final support gives the weights.
+   the sparsity costs c_e = 0 on S (surviving links are free), c_e = 1 on C and α at
+   HEAL_ALPHA_SHARE of P1's (its −αψᵀω term pays for links: at P1's own α one cut of
+   random:20:2 kept 7 new links, at 0.3 α 2); then P1's new links, strongest first, until the
+   fixed-support SDP reaches the floor, and every one the others do not need dropped again,
+   weakest first.
+3. **One more link for rate** (the trade-off rule): when step 2 added at most
+   EXTRA_LINK_MAX_FEWEST links, the EXTRA_LINK_TRIALS links with the largest rate gradient
+   |g_e| are tried, and the best is added if it raises the rate by at least EXTRA_LINK_GAIN.
+   (On small heals step 2 found the exact minimum on every cut measured, so the extra link
+   stays within one of it; a larger heal may already be one above.)
 
 Feasibility on a support only grows with the support (a new link may carry ω_e = 0), so an
 exhaustive search over added sets of growing size (`fewest_additions_exhaustive`) gives the
@@ -146,12 +155,13 @@ def can_carry_stress(positions: np.ndarray, edges: Sequence[Edge]) -> bool:
 
 
 def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
-              params: DesignParams) -> HealPlan:
+              params: DesignParams, floor: float | None = None) -> HealPlan:
     """Heal on ``formation`` keeping ``surviving`` and adding the fewest of ``candidates``, plus
-    one for rate when it pays (module doc). Raises DesignError when even all candidates carry
-    no valid stress."""
+    one for rate when it pays (module doc). ``floor``: the least rate λ_{D+2}/λ_max a heal must
+    reach (default γ/β). Raises DesignError when even all candidates carry no valid stress."""
     with designer_threads():
-        return _plan_heal(formation, surviving, candidates, params)
+        return _plan_heal(formation, surviving, candidates, params,
+                          params.gamma / params.beta if floor is None else floor)
 
 
 @dataclass
@@ -184,11 +194,18 @@ class _Search:
         added = [index[e] for e in design.edges if index[e] >= self.n_kept]
         mask = np.zeros(len(pool), dtype=bool)
         mask[:self.n_kept] = True
-        mask[added] = True
-        best = None  # the rate SDP on P1's support, solved only if no link can go
-        for k in sorted(added, key=lambda k: strength[pool[k]]):
+        # Forward: P1's new links, strongest first, until they heal; then backward: drop every
+        # one the others do not need, weakest first (S alone failed, so one stays).
+        best = None
+        for count, k in enumerate(sorted(added, key=lambda k: -strength[pool[k]]), start=1):
+            mask[k] = True
+            if count < len(added) and (trial := self.rate(mask)).rate.ratio >= floor:
+                best = trial
+                break
+        chosen = np.flatnonzero(mask[self.n_kept:]) + self.n_kept
+        for k in sorted(chosen, key=lambda k: strength[pool[k]]):
             if mask[self.n_kept:].sum() == 1:
-                break  # S alone failed: one added link stays
+                break
             mask[k] = False
             trial = self.rate(mask)
             if trial.rate.ratio >= floor:
@@ -217,9 +234,8 @@ class _Search:
 
 
 def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
-               params: DesignParams) -> HealPlan:
+               params: DesignParams, floor: float) -> HealPlan:
     t0 = time.perf_counter()
-    floor = params.gamma / params.beta
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
     new = tuple(sorted({normalise_edge(i, j) for i, j in candidates} - set(kept)))
     search = _Search(p1_data(formation.positions, [*kept, *new]), len(kept))
@@ -285,9 +301,12 @@ def lift_design(formation: Formation, agents: Sequence[int], sub: StressDesign,
 
 
 def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edge],
-                previous: Sequence[Edge], params: DesignParams) -> StressDesign:
+                previous: Sequence[Edge], params: DesignParams,
+                previous_rate: float | None = None) -> StressDesign:
     """Minimal-change re-design over ``agents`` (global ids) without ``dead_links``, keeping the
-    links of ``previous`` that survive (module doc). ``extra`` of the result holds ``added``,
+    links of ``previous`` that survive (module doc). The heal reaches λ_{D+2}/λ_max ≥ γ/β, or
+    ``previous_rate`` (that of the design it replaces) when lower: a leader-aware design bounds
+    λ_min(Ω_ff), not λ_{D+2}, and may fly below γ/β. ``extra`` of the result holds ``added``,
     ``removed`` (the links of ``previous`` lost with a dead link or a gone agent; no surviving
     link is removed) and ``strategy``.
 
@@ -311,7 +330,10 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     lost = sorted(e for e in previous if e not in {(agents[a], agents[b]) for a, b in surviving})
     allowed = [(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
                if (agents[a], agents[b]) not in dead]
-    plan = plan_heal(sub, surviving, allowed, params)
+    floor = params.gamma / params.beta
+    if previous_rate is not None and 0 < previous_rate < floor:
+        floor = previous_rate
+    plan = plan_heal(sub, surviving, allowed, params, floor)
     design = design_from_weights(sub, plan.edges, plan.weights, method="p1-heal",
                                  params={"gamma": params.gamma, "beta": params.beta},
                                  solve_time_s=plan.time_s,

@@ -432,8 +432,10 @@ class SwarmDesigner:
         if self.mode == "minimal" and changed and self.max_range is None \
                 and self.params.gamma != GAMMA_AUTO and not self.clustered:
             try:
-                design = heal_design(base, agents, self.dead_links,
-                                     self.epoch.design.edges, self.params)
+                previous = self.epoch.design
+                design = heal_design(base, agents, self.dead_links, previous.edges, self.params,
+                                     previous.extra.get("sub_metrics", previous.metrics.to_dict())
+                                     ["convergence_ratio"])
             except DesignError as exc:
                 _log(f"minimal-change re-design failed ({exc}); re-designing from scratch")
         if design is None:

@@ -138,3 +138,22 @@ def test_scratch_mode_and_scenario_option() -> None:
     state.link_dead(e0.design.edges[0], "test")
     e1 = state.update()
     assert e1 is not None and e1.design.method == "p1" and e1.design.check().valid
+
+
+def test_the_floor_is_the_replaced_designs_rate_when_that_was_lower() -> None:
+    """A heal need not beat γ/β when the design it replaces flew slower (a leader-aware epoch
+    bounds λ_min(Ω_ff), not λ_{D+2}): re-weighting then suffices where γ/β would add links."""
+    form = load_formation("xiao-6")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    strict = DesignParams(gamma=0.2)
+    for cut in base.edges:
+        reweighted = support_rate(form.positions, [e for e in base.edges if e != cut]).ratio
+        if 0.05 < reweighted < 0.2:
+            break
+    else:
+        pytest.fail("no cut of xiao-6 re-weights to a rate between 0.05 and 0.2")
+    assert heal_design(form, range(form.n), {cut}, base.edges, strict).extra["strategy"] \
+        .startswith("add links")
+    slower = heal_design(form, range(form.n), {cut}, base.edges, strict, previous_rate=0.05)
+    assert slower.extra["strategy"] == "re-weight" and slower.extra["added"] == []
+    assert slower.check().valid and slower.extra["sub_metrics"]["convergence_ratio"] >= 0.05
