@@ -116,9 +116,7 @@ def main() -> None:
     if args.out.exists():
         out["formations"] = json.loads(args.out.read_text()).get("formations", {})
     # "before": the replaced implementation's summaries (from --before, else those in --out)
-    reference = json.loads(args.before.read_text())["formations"] if args.before else \
-        {spec: {"before": f.get("before") or f.get("summary")} for spec, f in out["formations"].items()}
-    previous = {spec: f.get("before") or f.get("summary") for spec, f in reference.items()}
+    previous = {spec: f.get("before") or f.get("summary") for spec, f in out["formations"].items()}
     print(f"{'formation':<13}{'cuts':>5}{'chg med':>8}{'max':>5}{'scratch med':>12}{'max':>5}"
           f"{'rate med':>9}{'min':>6}{'t heal':>8}{'t scr':>7}  within-1")
     for spec in args.formations:
@@ -128,6 +126,9 @@ def main() -> None:
         if len(cuts) > args.max_cuts:
             cuts = [cuts[k] for k in np.linspace(0, len(cuts) - 1, args.max_cuts).astype(int)]
         oracle = spec in SYMMETRIC and formation.n <= 12
+        if args.before is not None:  # read per formation: that run may still be writing it
+            previous = {spec: f["summary"] for spec, f in
+                        json.loads(args.before.read_text())["formations"].items()}
         load = os.getloadavg()[0]
         rows = [cut_row(formation, base, cut, params, oracle) for cut in cuts]
         s = summarise(rows)

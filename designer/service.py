@@ -552,8 +552,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                                                                     float("inf"))
     epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links)
     if cfg.redesign and cfg.redesign_mode == "minimal":
-        # Load cvxpy now (seconds on a busy machine), not at the first heal; before any
-        # queryable is declared, so that no query waits on it.
+        # Run the heal's rate SDP once now (its imports take seconds on a busy machine), not at
+        # the first heal; before any queryable is declared, so that no query waits on it.
         support_rate(cfg.formation.positions, epoch.design.edges)
     m = epoch.design.metrics
     _log(f"epoch {epoch.number}: {m.n_edges} edges, rate {_rate(epoch.design, epoch.agents):.4f} "
