@@ -40,7 +40,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigidswarm.designer.p1 import design_sparse_stress, designer_threads, project_to_equilibrium
+from rigidswarm.designer.p1 import (
+    design_sparse_stress,
+    designer_threads,
+    maximise_rate_on_support,
+    project_to_equilibrium,
+)
 from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
 from rigidswarm.designer.problem import DesignError, DesignParams, P1Data, p1_data, recommended_alpha
 from rigidswarm.model.formations import Formation, FormationError
@@ -49,6 +54,9 @@ from rigidswarm.wire.edges import Edge, normalise_edge
 
 RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
 RATE_TOL = 1e-9
+# Up to this K = N − D − 1 cvxpy + Clarabel solve the rate SDP faster than the rank-one IPM (ms,
+# load 14–22: 14 vs 29 at K = 7, 24 vs 66 at K = 8, 53 vs 47 at K = 17; 8–13 s vs 0.3–0.6 s at 47)
+CVXPY_MAX_DIM = 12
 HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links, module doc)
 EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
 EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first,
@@ -73,29 +81,37 @@ class _RateSolve:
     gradient: np.ndarray  # |g_e|: the rate gained per unit weight on a link e not in the mask
 
 
-def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
-    """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``, solved
+def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSolve:
+    """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``. Solved
     by the rank-one interior-point method (designer/conic.py) as the elastic problem
 
         min s  s.t.  Ψ_S diag(ω) Ψ_Sᵀ ⪰ (1 − s) I,  Ψ_S diag(ω) Ψ_Sᵀ ⪯ I,  E_S ω = 0
 
     (t = 1 − s, β = 1; P1's restricted problem with α = 0, γ = β, ρ = 1 and a negligible L1
     cost). Its dual (X₁, X₂, y) prices every other candidate: g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e
-    (the reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`) is ∂t/∂ω_e."""
+    (the reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`) is ∂t/∂ω_e. Up to
+    K = N − D − 1 = CVXPY_MAX_DIM, when no ``gradient`` is asked for, cvxpy + Clarabel
+    (`designer.p1.maximise_rate_on_support`) solves it faster, with a zero gradient."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = _RateSolve(SupportRate(edges, None, 0.0), np.zeros(data.m))
     if not edges or not can_carry_stress(data.positions, edges):
         return none
-    c = np.full(data.m, RATE_COST)
-    res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, c, 1.0, RATE_TOL)
-    gradient = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
-    if 1.0 - res.s <= RATE_TOL:
-        return _RateSolve(none.rate, gradient)
-    w = project_to_equilibrium(data.e[:, mask], res.w)
+    g = np.zeros(data.m)
+    if not gradient and data.q.shape[1] <= CVXPY_MAX_DIM:
+        w = maximise_rate_on_support(data.restrict(mask), beta=1.0)
+        if w is None:
+            return none
+    else:
+        res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, np.full(data.m, RATE_COST), 1.0, RATE_TOL)
+        g = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
+        if 1.0 - res.s <= RATE_TOL:
+            return _RateSolve(none.rate, g)
+        w = res.w
+    w = project_to_equilibrium(data.e[:, mask], w)
     verdict = check_stress(stress_matrix(data.n, edges, w), data.positions, edges)
     if not verdict.valid:
-        return _RateSolve(none.rate, gradient)
-    return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), gradient)
+        return _RateSolve(none.rate, g)
+    return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), g)
 
 
 def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
@@ -173,10 +189,10 @@ class _Search:
     n_kept: int
     sdps: int = 0
 
-    def rate(self, mask: np.ndarray) -> _RateSolve:
+    def rate(self, mask: np.ndarray, gradient: bool = False) -> _RateSolve:
         edges = [e for e, k in zip(self.data.edges, mask, strict=True) if k]
         self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges)
-        return _rate_on(self.data, mask)
+        return _rate_on(self.data, mask, gradient)
 
     def fewest(self, formation: Formation, params: DesignParams, alpha: float,
                floor: float) -> tuple[np.ndarray, _RateSolve]:
@@ -221,6 +237,8 @@ class _Search:
     def one_more(self, mask: np.ndarray, best: _RateSolve) -> tuple[np.ndarray, _RateSolve] | None:
         """The rate rule (module doc, step 3): of the EXTRA_LINK_TRIALS links with the largest
         rate gradient, the one that raises the rate most, if by ≥ EXTRA_LINK_GAIN."""
+        if not best.gradient.any():
+            best = self.rate(mask, gradient=True)
         order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
         gain = None
         for k in order[:EXTRA_LINK_TRIALS]:

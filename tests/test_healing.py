@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 
 from rigidswarm.designer.healing import (
+    CVXPY_MAX_DIM,
     EXTRA_LINK_GAIN,
     fewest_additions_exhaustive,
     heal_design,
@@ -78,14 +79,16 @@ def test_the_cut_that_added_seven_links_now_adds_few() -> None:
 
 
 def test_rate_sdp_on_the_interior_point_path_matches_cvxpy() -> None:
-    """support_rate (rank-one IPM) against `designer.p1.maximise_rate_on_support` (cvxpy +
-    Clarabel) on surviving supports of two formations: the same optimal rate."""
+    """support_rate (rank-one IPM above CVXPY_MAX_DIM) against
+    `designer.p1.maximise_rate_on_support` (cvxpy + Clarabel) on surviving supports of a 2-D
+    and a 3-D formation: the same optimal rate."""
     from rigidswarm.designer.p1 import maximise_rate_on_support
     from rigidswarm.designer.problem import p1_data
     from rigidswarm.model.stress import check_stress, stress_matrix
 
-    for spec in ("xiao-6", "cube"):
+    for spec in ("random:20:2", "random:20:3"):
         form = load_formation(spec)
+        assert form.n - form.dim - 1 > CVXPY_MAX_DIM  # the IPM path
         base = design_over(form, range(form.n), set(), PARAMS)
         for cut in base.edges[:3]:
             kept = [e for e in base.edges if e != cut]
