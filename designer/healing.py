@@ -23,7 +23,7 @@ ends present, not dead), the heal is, in order:
 3. **One more link for rate** (the trade-off rule): when step 2 added at most
    EXTRA_LINK_MAX_FEWEST links, the EXTRA_LINK_TRIALS links with the largest rate gradient
    |g_e| are tried, and the best is added if it raises the rate by at least EXTRA_LINK_GAIN.
-   (On small heals step 2 found the exact minimum on every cut measured, so the extra link
+   (On every cut of polygon-10 and the cube the oracle proves step 2's small heals exact, so the extra link
    stays within one of it; a larger heal may already be one above.)
 
 Feasibility on a support only grows with the support (a new link may carry ω_e = 0), so an
