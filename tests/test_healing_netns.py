@@ -38,20 +38,26 @@ spread = 0.5
 def test_converges_under_30_percent_real_loss_on_every_link(tmp_path: Path) -> None:
     scenario = tmp_path / "lossy.toml"
     scenario.write_text(SCENARIO)
-    before = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
     out = tmp_path / "run"
     # No --stale-after: the agents' default bound. Loss on every link from t = 1 s to the end.
-    proc = subprocess.run(
-        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
-         "--out", str(out), "--no-progress", "--net", f"1:loss:{LOSS_PERCENT}"],
-        cwd=ROOT, capture_output=True, text=True, timeout=420)
-    after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
-    assert after == before, "namespaces left behind"
+    with subprocess.Popen(
+            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
+             "--out", str(out), "--no-progress", "--net", f"1:loss:{LOSS_PERCENT}"],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
+        try:
+            _, stderr = proc.communicate(timeout=420)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    # its namespaces are rsnet<pid>-*; other engineers' labs may exist meanwhile
+    mine = sorted(p.name for p in NETNS_DIR.glob(f"rsnet{proc.pid}-*")) if NETNS_DIR.is_dir() else []
+    assert mine == [], "namespaces left behind"
     summary_file = out / "summary.json"
-    assert summary_file.exists(), (proc.returncode, proc.stderr[-2000:])
+    assert summary_file.exists(), (proc.returncode, stderr[-2000:])
     summary = json.loads(summary_file.read_text())
     events = [e["text"] for e in summary["events"]]
-    assert proc.returncode == 0, (proc.stderr[-2000:], events)
+    assert proc.returncode == 0, (stderr[-2000:], events)
     assert any(f"loss {LOSS_PERCENT}" in e or f"{LOSS_PERCENT} %" in e for e in events), events
     # converged below 1e-3 with the loss on, and no agent crashed
     assert summary["final_tracking_error"] < 1e-3, (summary["final_tracking_error"], events)
