@@ -6,8 +6,10 @@ import argparse
 import signal
 import subprocess
 import sys
-from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
+
+from rigidswarm.orchestrator.sites import TOPOLOGIES
 
 NAME = "netns"
 HELP = "run a scenario with every agent in its own network namespace; break real links (root)"
@@ -23,48 +25,28 @@ real veth links, so real faults apply (--net, repeatable, T in simulated seconds
   T:down:I        take agent I's link down (ip link set down)
   T:restore:I     undo the loss, cut or down on agent I's link
 
+With --sites S (or [netns] sites = S in the scenario) the agents are spread over S sites, each
+with its own Zenoh router on its own LAN (10.77.<s+1>.0/24); the site routers reach the hub
+(10.77.0.1) and each other over a backbone (--topology mesh, the default, or star). Then I can
+also be siteS, site S's uplink: T:cut:site1 cuts site 1 off (its agents keep flying on their
+LAN, the designer re-designs without them), T:restore:site1 reconnects it (they re-join).
+The scenario's [netns] net = ["T:KIND:X", ...] adds to --net. See docs/sites.md.
+
 A cut agent is noticed when its Zenoh lease expires (--lease-ms, default 2000) and the designer
 re-designs the formation without it. Needs root, iproute2 and nftables; every namespace made is
 deleted at the end, also on failure or Ctrl-C. Writes the same run folder as `rigidswarm run`.
 """
 
-NET_KINDS = ("loss", "cut", "down", "restore")
-
-
-@dataclass(frozen=True)
-class NetFault:
-    """A fault on real links at simulated time ``t``: ``agent`` None means every agent's link."""
-
-    t: float
-    kind: str
-    agent: int | None = None
-    percent: float | None = None
-
-
-def parse_net_fault(text: str, n_agents: int) -> NetFault:
-    """``T:loss:P[:I]``, ``T:cut:I``, ``T:down:I``, ``T:restore:I`` (see the command's help)."""
+def parse_net_fault(text: str, n_agents: int, n_sites: int = 0) -> Any:
+    """`orchestrator.sites.parse_net_fault` for a ``--net`` flag: UserError on a bad spec."""
     from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.sites import NetSpecError
+    from rigidswarm.orchestrator.sites import parse_net_fault as parse
 
-    parts = text.split(":")
-    usage = "write T:loss:P[:I], T:cut:I, T:down:I or T:restore:I, e.g. 120:cut:4"
     try:
-        t, kind = float(parts[0]), parts[1]
-        if kind not in NET_KINDS:
-            raise ValueError
-        if kind == "loss":
-            percent = float(parts[2])
-            agent = int(parts[3]) if len(parts) == 4 else None
-            if len(parts) > 4 or not 0 <= percent <= 100:
-                raise ValueError
-        else:
-            percent, agent = None, int(parts[2])
-            if len(parts) != 3:
-                raise ValueError
-    except (ValueError, IndexError):
-        raise UserError(f"--net {text!r}: {usage}") from None
-    if agent is not None and not 0 <= agent < n_agents:
-        raise UserError(f"--net {text!r}: agent {agent} is not in 0..{n_agents - 1}")
-    return NetFault(t, kind, agent, percent)
+        return parse(text, n_agents, n_sites)
+    except NetSpecError as exc:
+        raise UserError(f"--net {text!r}: {exc}") from None
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
@@ -73,6 +55,11 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="run folder (default: the scenario's [record].out)")
     p.add_argument("--net", action="append", default=[], metavar="T:KIND[:ARG]",
                    help="a fault on real links (see above), repeatable")
+    p.add_argument("--sites", type=int, default=None, metavar="S",
+                   help="spread the agents over S sites, a Zenoh router each (default: the "
+                   "scenario's [netns] sites, else none)")
+    p.add_argument("--topology", choices=TOPOLOGIES, default=None,
+                   help="site routers in a full mesh (default) or a star around the hub")
     p.add_argument("--lease-ms", type=int, default=2000,
                    help="zenoh lease of every agent and the designer (default 2000)")
     p.add_argument("--stale-after", type=float, default=None,
@@ -93,28 +80,43 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.orchestrator.scenario import load_scenario
 
     scenario = load_scenario(args.scenario)
-    faults = [parse_net_fault(f, scenario.formation.n) for f in args.net]
+    n = scenario.formation.n
+    spec = scenario.netns
+    sites = spec.sites if args.sites is None else args.sites
+    if not 0 <= sites <= n:
+        raise UserError(f"--sites {sites}: give 0 (no sites) .. {n} (one agent per site)")
+    topology = args.topology or spec.topology
+    faults = [parse_net_fault(f, n, sites) for f in (*spec.net, *args.net)]
     out = Path(args.out if args.out is not None else scenario.record.out).resolve()
     if args.inside is not None:
-        return _inside(args, scenario, faults, out)
+        return _inside(args, scenario, faults, out, sites, topology)
     reason = netns_unavailable_reason()
     if reason is not None:
         raise UserError(f"cannot build network namespaces: {reason}")
-    return _outside(args, scenario, out)
+    return _outside(args, scenario, out, sites, topology)
 
 
-def _outside(args: argparse.Namespace, scenario: object, out: Path) -> int:
+def _site_of(scenario: Any, sites: int) -> list[int | None]:
+    """The lab's hosts: the hub on the backbone, then agent i on its site (or the backbone)."""
+    from rigidswarm.orchestrator.sites import assign_sites
+
+    n = scenario.formation.n
+    return [None, *(assign_sites(scenario.formation.positions, sites) if sites else [None] * n)]
+
+
+def _outside(args: argparse.Namespace, scenario: Any, out: Path, sites: int,
+             topology: str) -> int:
     """Build the namespaces, re-run this command inside the first one, clean up whatever
     happens."""
     from rigidswarm.orchestrator.netns import NetnsLab, remove_stale_namespaces
 
     remove_stale_namespaces()
-    n = scenario.formation.n  # type: ignore[attr-defined]
-    with NetnsLab(n + 1, subnet=args.subnet) as lab:
+    n = scenario.formation.n
+    with NetnsLab(n + 1, subnet=args.subnet, site_of=_site_of(scenario, sites)) as lab:
         inner = [sys.executable, "-m", "rigidswarm.orchestrator.cli", NAME, str(args.scenario.resolve()),
                  "--out", str(out), "--lease-ms", str(args.lease_ms), "--subnet", args.subnet,
-                 "--inside", lab.prefix, "--proto", args.proto,
-                 *(f"--net={f}" for f in args.net)]
+                 "--inside", lab.prefix, "--proto", args.proto, "--sites", str(sites),
+                 "--topology", topology, *(f"--net={f}" for f in args.net)]
         if args.no_progress:
             inner.append("--no-progress")
         if args.stale_after is not None:
@@ -132,30 +134,48 @@ def _outside(args: argparse.Namespace, scenario: object, out: Path) -> int:
                 proc.wait()
 
 
-def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
-            out: Path) -> int:
-    """In the orchestrator's namespace: ``rigidswarm run`` with agents placed in theirs and the
-    link faults applied at their simulated times."""
+def _inside(args: argparse.Namespace, scenario: Any, faults: list[Any], out: Path,
+            sites: int, topology: str) -> int:
+    """In the orchestrator's namespace: ``rigidswarm run`` with agents placed in theirs (as
+    clients of their site's router, if any), the site routers in their gateways, and the link
+    faults applied at their simulated times."""
     from rigidswarm.orchestrator.engine import RunConfig, run_scenario
     from rigidswarm.orchestrator.netns import NetnsLab
+    from rigidswarm.orchestrator.sites import ROUTER_PORT, router_argv, router_peers
 
-    n = scenario.formation.n  # type: ignore[attr-defined]
-    lab = NetnsLab.attach(args.inside, n + 1, subnet=args.subnet)
+    n = scenario.formation.n
+    lab = NetnsLab.attach(args.inside, n + 1, subnet=args.subnet,
+                          site_of=_site_of(scenario, sites))
     hub, agent_hosts = lab.hosts[0], lab.hosts[1:]
     lease = ["--lease-ms", str(args.lease_ms)]
     stale = [] if args.stale_after is None else ["--stale-after", repr(args.stale_after)]
+    routers = {f"router-{s.index}": s for s in lab.sites}
+    services = tuple((name, tuple(router_argv(
+        sys.executable, s.endpoint(ROUTER_PORT, args.proto),
+        s.uplink.endpoint(ROUTER_PORT, args.proto), hub.endpoint(ROUTER_PORT, args.proto),
+        [lab.sites[k].uplink.endpoint(ROUTER_PORT, args.proto)
+         for k in router_peers(s.index, topology)], args.lease_ms)))
+        for name, s in routers.items())
 
     def wrap(name: str, argv: list[str]) -> list[str]:
+        if name in routers:
+            return lab.exec_argv(routers[name].netns, argv)
         if name.startswith("agent-"):
-            return lab.exec_argv(agent_hosts[int(name.split("-")[1])], [*argv, *lease, *stale])
+            host = agent_hosts[int(name.split("-")[1])]
+            if host.site is not None:  # a client of its site's router, not of the hub's
+                argv = list(argv)
+                argv[argv.index("--connect") + 1] = \
+                    lab.sites[host.site].endpoint(ROUTER_PORT, args.proto)
+            return lab.exec_argv(host, [*argv, *lease, *stale])
         return [*argv, *lease]
 
     pending = sorted(faults, key=lambda f: f.t)
 
-    def on_tick(t: float, event: object) -> None:
+    def on_tick(t: float, event: Any) -> None:
         while pending and pending[0].t <= t:
             f = pending.pop(0)
-            targets = agent_hosts if f.agent is None else [agent_hosts[f.agent]]
+            targets = ([lab.sites[f.site].uplink] if f.site is not None else
+                       agent_hosts if f.agent is None else [agent_hosts[f.agent]])
             for h in targets:
                 if f.kind == "loss":
                     lab.set_loss(h, f.percent or 0.0)
@@ -165,10 +185,26 @@ def _inside(args: argparse.Namespace, scenario: object, faults: list[NetFault],
                     lab.link_down(h)
                 else:
                     lab.restore(h)
-            who = "every agent's link" if f.agent is None else f"agent {f.agent}'s link"
-            what = f"{f.percent:g} % loss" if f.kind == "loss" else f.kind
-            event("netns", f"{what} on {who} (t = {f.t:g})", "WARN")  # type: ignore[operator]
+            event("netns", f.describe(), "WARN")
 
-    cfg = RunConfig(scenario, out, port=7447, progress=not args.no_progress, host=hub.address,
-                    proto=args.proto, wrap=wrap, on_tick=on_tick)
+    if lab.sites:
+        members = {s.index: [i for i, h in enumerate(agent_hosts) if h.site == s.index]
+                   for s in lab.sites}
+        print(f"{len(lab.sites)} sites ({topology}): " + "; ".join(
+            f"site {k} agents {_ranges(m)}" for k, m in members.items()), file=sys.stderr,
+            flush=True)
+    cfg = RunConfig(scenario, out, port=ROUTER_PORT, progress=not args.no_progress,
+                    host=hub.address, proto=args.proto, wrap=wrap, on_tick=on_tick,
+                    services=services, lease_ms=args.lease_ms if lab.sites else None)
     return run_scenario(cfg).exit_code
+
+
+def _ranges(ids: list[int]) -> str:
+    """[0, 1, 2, 5] -> '0-2,5'."""
+    out: list[str] = []
+    for i in ids:
+        if out and out[-1].split("-")[-1] == str(i - 1):
+            out[-1] = f"{out[-1].split('-')[0]}-{i}"
+        else:
+            out.append(str(i))
+    return ",".join(out)

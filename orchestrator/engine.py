@@ -40,6 +40,10 @@ class RunConfig:
     attach: str | None = None  # join this router; the designer and agents run elsewhere
     live: Any = None  # orchestrator.live.LiveView: also serve the recording, or stream it to a viewer
     trust: Path | None = None  # a trust folder: the hosted router admits members only
+    # (name, argv) started before the designer and stopped with the rest, e.g. the site
+    # routers of `rigidswarm netns --sites` (placed by ``wrap`` like every other process)
+    services: tuple[tuple[str, tuple[str, ...]], ...] = ()
+    lease_ms: int | None = None  # the hosted router's Zenoh lease (default 10 s)
 
 
 
@@ -262,7 +266,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     hosted = cfg.attach is None
     swarm_trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
     with _removed_on_user_error(new_folder), stop_on_signals() as stop, \
-            (router_session(endpoint, swarm_trust) if hosted else client_session(cfg.attach)) \
+            (router_session(endpoint, swarm_trust, cfg.lease_ms) if hosted
+             else client_session(cfg.attach)) \
             as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap, env_of=None if swarm_trust is None else
                          lambda name: member_env(swarm_trust, name)) as group, \
@@ -280,6 +285,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         fault_pub = session.declare_publisher(keys.faults(sc.swarm))
         monitor.event("start", f"scenario {sc.name}: {sc.formation.name}, N = {n}, "
                       f"{r.mode} at {r.rate:g} Hz, dt = {r.dt:g}, gain = {r.gain:g}", t=0.0)
+        for name, argv in cfg.services:
+            group.spawn(name, argv)
         if hosted:
             group.spawn("designer", _designer_argv(cfg, endpoint))
         else:  # the designer may have published epoch 0 before we subscribed

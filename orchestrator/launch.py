@@ -171,15 +171,18 @@ def _deferred_signals() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def router_session(endpoint: str, swarm_trust: Any = None) -> Iterator[Any]:
+def router_session(endpoint: str, swarm_trust: Any = None,
+                   lease_ms: int | None = None) -> Iterator[Any]:
     """Host the Zenoh router in this process (mode "router" listening on ``endpoint``); the
     session is also the orchestrator's own, for the recorder and the fault publisher. With a
     `wire.trust.SwarmTrust` the router admits only members and applies the swarm's access
-    control."""
+    control. ``lease_ms``: the lease it announces (how soon the routers and clients linked
+    to it notice it is cut off; Zenoh's default 10 s when None)."""
     from rigidswarm.wire.session import ZenohOptions, open_session
 
     fragments = () if swarm_trust is None else (swarm_trust.router_config(),)
-    with open_session(ZenohOptions(mode="router", listen=(endpoint,), fragments=fragments),
+    with open_session(ZenohOptions(mode="router", listen=(endpoint,), fragments=fragments,
+                                   lease_ms=lease_ms),
                       wait_s=0.0, name="router") as session:
         yield session
 

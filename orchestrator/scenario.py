@@ -51,6 +51,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     [record]
     out = "runs/demo"
 
+    [netns]                   # `rigidswarm netns` only: sites, topology, net (docs/sites.md)
+
 Times in [[faults]] and [maneuver] are simulated seconds. Pure parsing: nothing here opens a
 network session or starts a process.
 """
@@ -83,6 +85,7 @@ from rigidswarm.model.formations import (
     parse_auto_leaders,
 )
 from rigidswarm.orchestrator.errors import UserError
+from rigidswarm.orchestrator.sites import NETNS_KEYS, NetnsSpec, NetSpecError, parse_netns_table
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 MODES = ("sync", "async")
@@ -90,7 +93,8 @@ METHODS = ("p1", "cluster")
 FAULT_KINDS = ("cut", "restore", "loss", "burst", "kill", "restart")
 DESIGNER = "designer"
 
-TOP_KEYS = ("name", "swarm", "formation", "design", "run", "maneuver", "faults", "record")
+TOP_KEYS = ("name", "swarm", "formation", "design", "run", "maneuver", "faults", "record",
+            "netns")
 FORMATION_KEYS = ("shape", "leaders")
 DESIGN_KEYS = ("method", "alpha", "beta", "gamma", "redesign", "stale_after", "max_range",
                "gamma_fraction", "objective", "gamma_ff")
@@ -209,6 +213,7 @@ class Scenario:
     record: RecordSpec
     source: Path | None = None
     initial_positions: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
+    netns: NetnsSpec = field(default_factory=NetnsSpec)  # `rigidswarm netns` only
 
     def maneuver(self) -> Any:
         """The leaders' maneuver as an ``agent.maneuver.Maneuver`` (hold at identity when the
@@ -567,10 +572,15 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
                     "restarted agent cannot rejoin a lockstep run at its step)",
                     'set mode = "async" or remove the restart')
     record = _parse_record(data.get("record", {}), name, base)
+    try:
+        netns = parse_netns_table(_check_keys(data.get("netns", {}), NETNS_KEYS, "[netns]"),
+                                  formation.n)
+    except NetSpecError as exc:
+        raise ScenarioError(f"[netns].{exc}") from None
     return Scenario(
         name=name, swarm=swarm, formation=formation, formation_spec=spec, design=design, run=run,
         maneuver_points=maneuver, faults=parsed, record=record, source=source,
-        initial_positions=z0,
+        initial_positions=z0, netns=netns,
     )
 
 
