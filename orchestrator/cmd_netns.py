@@ -70,6 +70,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "retransmission stalls) or udp (measured with zenoh 1.10: sessions close "
                    "within a second under 30 %% packet loss, whatever the lease)")
     p.add_argument("--subnet", default="10.77.0.0/24", help="addresses of the namespaces")
+    p.add_argument("--start-timeout", type=float, default=180.0, metavar="S",
+                   help="wall seconds to wait for the designer's first weights (default 180: "
+                   "a 60-agent design on a busy machine takes a minute)")
     p.add_argument("--no-progress", action="store_true", help="no progress bar on stderr")
     p.add_argument("--inside", default=None, help=argparse.SUPPRESS)  # the re-executed half
 
@@ -116,7 +119,8 @@ def _outside(args: argparse.Namespace, scenario: Any, out: Path, sites: int,
         inner = [sys.executable, "-m", "rigidswarm.orchestrator.cli", NAME, str(args.scenario.resolve()),
                  "--out", str(out), "--lease-ms", str(args.lease_ms), "--subnet", args.subnet,
                  "--inside", lab.prefix, "--proto", args.proto, "--sites", str(sites),
-                 "--topology", topology, *(f"--net={f}" for f in args.net)]
+                 "--topology", topology, "--start-timeout", repr(args.start_timeout),
+                 *(f"--net={f}" for f in args.net)]
         if args.no_progress:
             inner.append("--no-progress")
         if args.stale_after is not None:
@@ -195,6 +199,7 @@ def _inside(args: argparse.Namespace, scenario: Any, faults: list[Any], out: Pat
             flush=True)
     cfg = RunConfig(scenario, out, port=ROUTER_PORT, progress=not args.no_progress,
                     host=hub.address, proto=args.proto, wrap=wrap, on_tick=on_tick,
+                    start_timeout=args.start_timeout,
                     services=services, lease_ms=args.lease_ms if lab.sites else None)
     return run_scenario(cfg).exit_code
 
