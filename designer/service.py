@@ -270,6 +270,7 @@ class SwarmDesigner:
         self.agents: set[int] = set(range(formation.n))
         self.dead_links: set[Edge] = set()
         self.epoch: Epoch | None = None
+        self.first: Epoch | None = None  # the epoch `start` made: the design to return to
         self.refusal: str = ""
         self._pending: list[str] = []
 
@@ -282,6 +283,7 @@ class SwarmDesigner:
         design = design or self._design_afresh()
         self.epoch = Epoch(number, design, tuple(sorted(self.agents)),
                            tuple(sorted(self.dead_links)), "initial design")
+        self.first = self.epoch
         return self.epoch
 
     @property
@@ -422,14 +424,19 @@ class SwarmDesigner:
         present = self.formation.with_leaders(tuple(g for g in self.leaders if g in self.agents))
         base = present if present.leaders and sub_formation(present, agents).leaders_span() \
             else self.formation.with_leaders(())
-        design = None
+        # Everything is back as it was at the start (a cut-off site re-joined): its design,
+        # without a solve (P1 over the whole swarm takes a minute at N = 60 on a busy machine).
+        first = self.first
+        design = first.design if first is not None and self.max_range is None and \
+            self.agents == set(first.agents) and self.dead_links == set(first.dead_links) \
+            else None
         # From scratch when only dead links came back (return to the best design), within a
         # radio range or with γ = "auto" (the heal's new links and its floor γ/β are those of
         # the plain P1), and for cluster designs (they heal by cluster).
         assert self.epoch is not None
         changed = bool(set(self.epoch.design.edges) & self.dead_links) \
             or set(self.epoch.agents) != self.agents
-        if self.mode == "minimal" and changed and self.max_range is None \
+        if design is None and self.mode == "minimal" and changed and self.max_range is None \
                 and self.params.gamma != GAMMA_AUTO and not self.clustered:
             try:
                 previous = self.epoch.design

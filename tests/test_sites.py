@@ -68,6 +68,32 @@ def test_net_specs_name_agents_or_site_uplinks_and_bad_ones_say_why() -> None:
     assert router_peers(2, "mesh") == (0, 1) and router_peers(2, "star") == ()
 
 
+def test_a_site_that_re_joins_gets_the_first_design_back_without_a_solve() -> None:
+    """The designer re-designs around a lost site (promoting a follower: leader 7 is in it) and,
+    when every agent is back, returns epoch 0's design itself rather than healing towards it."""
+    from rigidswarm.designer.service import SwarmDesigner
+
+    sc = parse_scenario_text(BASE)
+    site = assign_sites(sc.formation.positions, 3)
+    state = SwarmDesigner(sc.formation, sc.design.params)
+    first = state.start()
+    for i in (i for i in range(12) if site[i] == 2):
+        state.agent_left(i)
+    around = state.update()
+    assert around is not None and around.agents == tuple(i for i in range(12) if site[i] != 2)
+    keep = list(around.agents)
+    eig = np.linalg.eigvalsh(around.design.omega[np.ix_(keep, keep)])
+    assert eig[0] > -1e-9 and (eig > 1e-9).sum() == len(keep) - 3  # PSD, rank n - D - 1
+    assert "promoted" in around.reason and set(around.design.formation.leaders) - {0, 1, 7}
+    for i in range(12):
+        state.agent_joined(i)
+    back = state.update()
+    assert back is not None and back.number == 2 and back.agents == tuple(range(12))
+    assert back.design.edges == first.design.edges
+    np.testing.assert_allclose(back.design.weights, first.design.weights, rtol=0, atol=1e-12)
+    assert back.design.check().valid
+
+
 BASE = """
 [formation]
 shape = "random:12:2:seed=3"
