@@ -143,7 +143,7 @@ def test_swarm_flies_across_namespaces_survives_loss_and_heals_a_downed_link(
          "--net", "130:loss:20", "--net", "200:loss:0", "--net", "230:down:4"],
         cwd=ROOT, capture_output=True, text=True, timeout=150)
     after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
-    assert after == before, "namespaces left behind"
+    assert not set(after) - set(before), "namespaces left behind"  # others may remove theirs
     summary = json.loads((out / "summary.json").read_text())
     events = [e["text"] for e in summary["events"]]
     assert proc.returncode == 0, (proc.stderr[-2000:], events)

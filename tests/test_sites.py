@@ -226,7 +226,7 @@ def test_a_cut_site_is_designed_around_and_rejoins_when_its_uplink_is_back(
          "--net", "380:restore:site2"],
         cwd=ROOT, capture_output=True, text=True, timeout=240)
     after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
-    assert after == before, "namespaces left behind"
+    assert not set(after) - set(before), "namespaces left behind"  # others may remove theirs
     summary = json.loads((out / "summary.json").read_text())
     events = summary["events"]
     assert proc.returncode == 0, (proc.stderr[-2000:], [e["text"] for e in events])
