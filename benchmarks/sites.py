@@ -12,7 +12,8 @@ Three parts, one process, so the ratios compare runs made minutes apart on the s
    and wall seconds), delivery of neighbour samples within a site and across sites (the agents'
    own counters), the agents' latency p50/p99 (median over agents), CPU per agent.
 3. ``cut``: the scenario as written (a site's uplink cut, then restored): how long until the
-   hub sees the site's agents die, the re-design, the re-join, the final error.
+   hub sees the site's agents die, the re-design, the re-join, the final error; appended to
+   the runs already in the JSON (``cut_runs``).
 
 Every row records the 1-minute load average before and after it.
 
@@ -180,13 +181,13 @@ def swarm_row(name: str, run: dict, site: tuple[int, ...] | None, dt_rate: float
             "load_1min_after": run["load_1min_after"]}
 
 
-def cut_row(run: dict, net: list[str], dt_rate: float) -> dict:
+def cut_row(run: dict, net: list[str], n_sites: int, dt_rate: float) -> dict:
     """When the hub saw the cut site die and come back, and what the designer did."""
     from rigidswarm.orchestrator.sites import parse_net_fault
 
     s = run["summary"]
     n = s["n_agents"]
-    faults = [parse_net_fault(f, n, 32) for f in net]
+    faults = [parse_net_fault(f, n, n_sites) for f in net]
     cut = next(f for f in faults if f.kind == "cut" and f.site is not None)
     back = next((f for f in faults if f.kind == "restore" and f.site == cut.site), None)
     events = s["events"]
@@ -205,6 +206,8 @@ def cut_row(run: dict, net: list[str], dt_rate: float) -> dict:
         "redesign_after_cut_sim_s": (around[0]["t"] - cut.t) if around else None,
         "rejoined": len(joins),
         "rejoined_after_wall_s": (max(joins) - back.t) / dt_rate if joins and back else None,
+        "rejoin_epoch_after_restore_wall_s": (rejoin[0]["t"] - back.t) / dt_rate
+        if rejoin and back else None,
         "final_epoch_agents": len(epochs[-1]["agents"]) if rejoin else None,
         "wall_s": run["wall_s"], "load_1min_before": run["load_1min_before"],
         "load_1min_after": run["load_1min_after"]}
@@ -252,9 +255,11 @@ def main() -> int:
         if "cut" in args.parts:
             run = netns_run(args.scenario, Path(tmp) / "cut", [],
                             600 + 3 * sc.run.duration / dt_rate)
-            result["cut"] = cut_row(run, list(sc.netns.net), dt_rate)
-            result["cut"] |= swarm_row("", run, site, dt_rate) | {"case": "uplink cut"}
-    for part in ("probe", "swarm", "cut"):
+            row = swarm_row("", run, site, dt_rate) | cut_row(run, list(sc.netns.net),
+                                                              sc.netns.sites, dt_rate)
+            # every cut run is kept: on a shared machine one run says little about the next
+            result["cut_runs"] = [*old.get("cut_runs", []), row]
+    for part in ("probe", "swarm", "cut_runs"):
         if part not in result and part in old:
             result[part] = old[part]  # a partial re-run keeps the other parts
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
@@ -268,8 +273,8 @@ def main() -> int:
                 print(" | ".join(f"{r[k]:.3g}" if isinstance(r[k], float) else str(r[k])
                                  for k in keys))
             print()
-    if "cut" in result:
-        print(json.dumps(result["cut"], indent=1))
+    if "cut" in args.parts:
+        print(json.dumps(result["cut_runs"][-1], indent=1))
     print(f"wrote {RESULTS.relative_to(ROOT)}")
     return 0
 
