@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
+from rigidswarm.designer.p1 import designer_threads
 from rigidswarm.designer.problem import DesignError
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.stress import StressDesign, design_from_weights, follower_lambda_min
@@ -34,6 +35,7 @@ from rigidswarm.model.stress import StressDesign, design_from_weights, follower_
 DEFAULT_SAMPLES = 64  # random starting sets improved by swaps (besides the greedy one)
 SWAP_STARTS = 4  # of which the best this many are improved by swaps
 MAX_SWAP_PASSES = 50
+BISECTIONS = 60  # halvings of the interlacing interval (to round-off)
 
 
 @dataclass(frozen=True)
@@ -55,8 +57,45 @@ def _affine_rank(positions: np.ndarray, members: Sequence[int]) -> int:
     return int(np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, float(np.abs(sub).max()))))
 
 
+def interlaced_eigenvalues(values: np.ndarray, vectors: np.ndarray, index: int) -> np.ndarray:
+    """μ_j = λ_index of A with row and column j deleted, for every j, from A = V diag(λ) Vᵀ.
+
+    The eigenvalues μ of the principal submatrix A₋ⱼ are the roots of the secular function
+    f_j(μ) = Σᵢ V_jᵢ² / (λᵢ − μ) = e_jᵀ (A − μI)⁻¹ e_j = det(A₋ⱼ − μI)/det(A − μI), and by
+    interlacing μ_index ∈ [λ_index, λ_index+1], where f_j increases from −∞ to +∞. Vectorised
+    bisection over j (O(N²) a step instead of one eigenvalue problem a j)."""
+    lo = np.full(vectors.shape[0], values[index])
+    hi = np.full(vectors.shape[0], values[min(index + 1, values.size - 1)])
+    weights = vectors ** 2
+    for _ in range(BISECTIONS):
+        mid = (lo + hi) / 2
+        with np.errstate(divide="ignore", invalid="ignore"):
+            f = np.sum(weights / (values[None, :] - mid[:, None]), axis=1)
+        above = f > 0  # the root lies below mid
+        hi = np.where(above, mid, hi)
+        lo = np.where(above, lo, mid)
+    return (lo + hi) / 2
+
+
+def _affine_ranks_with(positions: np.ndarray, base: Sequence[int], extra: np.ndarray) -> np.ndarray:
+    """The affine rank of ``base`` ∪ {j} for every j in ``extra``: that of ``base``, plus one
+    where p̄_j leaves the span of the augmented points of ``base``."""
+    pbar = augmented_configuration(positions).T  # N × (D+1)
+    r = _affine_rank(positions, base)
+    if r == 0:
+        return np.ones(extra.size, dtype=int)
+    basis = np.linalg.svd(pbar[list(base)], full_matrices=False)[2][:r]  # orthonormal rows
+    off = pbar[extra] - (pbar[extra] @ basis.T) @ basis
+    tol = 1e-9 * max(1.0, float(np.abs(pbar).max()))
+    return r + (np.linalg.norm(off, axis=1) > tol).astype(int)
+
+
 class _Scorer:
-    """Scores of leader sets (local indices into ``omega``), counting the evaluations."""
+    """Scores of leader sets (local indices into ``omega``), counting the evaluations.
+
+    ``with_each`` scores every set ``base ∪ {j}`` from one eigen-decomposition of Ω on the
+    complement of ``base`` (`interlaced_eigenvalues`): a greedy step or all swaps of one leader
+    cost one eigenvalue problem instead of N."""
 
     def __init__(self, omega: np.ndarray, positions: np.ndarray) -> None:
         self.omega = (omega + omega.T) / 2
@@ -73,33 +112,46 @@ class _Scorer:
                                     check_finite=False)
         return r, float(lam[0])
 
+    def with_each(self, base: Sequence[int]) -> dict[int, tuple[int, float]]:
+        """{j: score(base ∪ {j})} for every j not in ``base``."""
+        self.evaluations += 1
+        keep = np.setdiff1d(np.arange(self.omega.shape[0]), np.asarray(base, dtype=int))
+        values, vectors = scipy.linalg.eigh(self.omega[np.ix_(keep, keep)], check_finite=False)
+        ranks = _affine_ranks_with(self.positions, base, keep)
+        scores: dict[int, tuple[int, float]] = {}
+        for r in np.unique(ranks):
+            rows = np.flatnonzero(ranks == r)
+            index = min(self.dim + 1 - int(r), keep.size - 2)
+            mu = interlaced_eigenvalues(values, vectors[rows], index)
+            scores.update({int(keep[j]): (int(r), float(v)) for j, v in zip(rows, mu, strict=True)})
+        return scores
+
 
 def _greedy(score: _Scorer, k: int, start: Sequence[int] = ()) -> list[int]:
     chosen = list(start)
-    n = score.omega.shape[0]
     while len(chosen) < k:
-        rest = [i for i in range(n) if i not in chosen]
-        chosen.append(max(rest, key=lambda i: score([*chosen, i])))
+        scores = score.with_each(chosen)
+        chosen.append(max(scores, key=lambda j: scores[j]))
     return chosen
 
 
 def _swaps(score: _Scorer, leaders: list[int]) -> tuple[list[int], tuple[int, float]]:
-    """Steepest-ascent swaps (one leader for one follower) until no swap improves the score."""
-    n = score.omega.shape[0]
+    """Steepest-ascent swaps (one leader for one follower) until no swap improves the score;
+    the best swap is confirmed by a direct evaluation (the interlacing scores are bisections)."""
     best = score(leaders)
     for _ in range(MAX_SWAP_PASSES):
-        move = None
+        move, value = None, best
         for pos in range(len(leaders)):
-            for f in range(n):
-                if f in leaders:
-                    continue
-                trial = [*leaders[:pos], f, *leaders[pos + 1:]]
-                s = score(trial)
-                if s > best:
-                    best, move = s, trial
+            rest = [*leaders[:pos], *leaders[pos + 1:]]
+            for f, s in score.with_each(rest).items():
+                if f not in leaders and s > value:
+                    move, value = [*rest[:pos], f, *rest[pos:]], s
         if move is None:
             break
-        leaders = move
+        exact = score(move)
+        if exact <= best:
+            break
+        leaders, best = move, exact
     return leaders, best
 
 
@@ -143,7 +195,14 @@ def select_leaders(omega: np.ndarray, positions: np.ndarray, k: int,
     positions = np.asarray(positions, dtype=float)
     n, dim = positions.shape
     _check_k(k, n, dim)
-    score = _Scorer(np.asarray(omega, dtype=float), positions)
+    with designer_threads():  # one BLAS thread: on a busy machine 2 threads made eigh 30x slower
+        return _select(_Scorer(np.asarray(omega, dtype=float), positions), k, samples, seed,
+                       start)
+
+
+def _select(score: _Scorer, k: int, samples: int, seed: int,
+            start: Sequence[int] | None) -> LeaderChoice:
+    n, dim = score.positions.shape
     rng = np.random.default_rng(seed)
     starts = [_greedy(score, k)]
     randoms = [list(rng.choice(n, size=k, replace=False)) for _ in range(samples)]
@@ -202,8 +261,9 @@ def promote_leader(omega: np.ndarray, positions: np.ndarray, leaders: Sequence[i
     if len(candidates) < 2:
         raise DesignError("no follower left to promote (at least one must stay a follower)")
     omega = np.asarray(omega, dtype=float)[np.ix_(alive, alive)]
-    score = _Scorer(omega, np.asarray(positions, dtype=float)[alive])
-    return alive[max(candidates, key=lambda c: score([*kept, c]))]
+    with designer_threads():
+        scores = _Scorer(omega, np.asarray(positions, dtype=float)[alive]).with_each(kept)
+    return alive[max(candidates, key=lambda c: scores[c])]
 
 
 def parse_k(formation: Formation, k: int) -> int:

@@ -396,11 +396,12 @@ def _design_sparse_stress(
     keep = {normalise_edge(i, j) for i, j in keep_edges or ()}
     objective = resolve_objective(formation, objective)
 
-    def solve(block: FollowerBlock | None) -> P1Solution:
+    def solve(block: FollowerBlock | None, **fast: Any) -> P1Solution:
+        """``fast``: keywords of `solve_p1_fast` only (the cvxpy paths ignore them)."""
         floor = gamma if block is None else follower_floor(formation, block.gamma_ff)
         if solver_path == "fast":
             return solve_p1_fast(data, alpha_used, beta, floor, l1_weights, progress=progress,
-                                 block=block)
+                                 block=block, **fast)
         return solve_p1_cvxpy(data, alpha_used, beta, floor, solver_path, l1_weights,
                               block=block)
 
@@ -465,15 +466,22 @@ def resolve_objective(formation: Formation, objective: str) -> str:
     return objective
 
 
+def _fallback_target(target: float, reach: float) -> float:
+    """The next γ_ff when ``target`` is out of reach and ``reach`` is a rate some stress attains
+    (≥ r β, P1's own): FALLBACK_REACH of it, capped at target/1.5 (2x P1 from 3x)."""
+    return min(FALLBACK_REACH * reach, target / 1.5)
+
+
 def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | None,
                      gamma: float, beta: float,
-                     solve: Callable[[FollowerBlock | None], P1Solution], restricted: bool
+                     solve: Callable[..., P1Solution], restricted: bool
                      ) -> tuple[P1Solution, FollowerBlock | None]:
     """The leader-aware design for ``leaders``. γ_ff = None: DEFAULT_GAMMA_FF_GAIN × r β with r
     = λ_min(Ω_ff)/λ_max of the P1 solution (so the normalised rate is at least that multiple
     of P1's). If that is infeasible, the fast path's elastic answer s tells how far the followers'
     rate can go (≈ γ_ff − s ≥ r β, where P1's own ω scaled to λ_max = β is feasible), and the
-    next try is FALLBACK_REACH of that (the cvxpy paths halve the target instead); after
+    target becomes FALLBACK_REACH of that within the same column generation (``settle``, which
+    starts from P1's support; the cvxpy paths halve the target and try again instead); after
     FALLBACK_TRIES the P1 solution is returned with block None."""
     followers = tuple(i for i in range(data.n) if i not in set(leaders))
     if gamma_ff is not None:
@@ -484,14 +492,15 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     omega = stress_matrix(data.n, list(data.edges), p1.weights)
     base = beta * follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
     target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
+    # P1's support starts the column generation; where the target is out of reach, the fast
+    # path settles on its elastic answer (the optimum for γ_ff − s) instead of an infeasible try
+    support = prune_mask(p1.weights)
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
-        sol = solve(block)
+        sol = solve(block, initial=support, settle=_fallback_target)
         if sol.status in ("optimal", "optimal_inaccurate"):
-            return sol, block
+            return sol, FollowerBlock(followers, float(sol.info.get("gamma_ff", target)))
         elastic = sol.info.get("certificate", {}).get("elastic")
-        reach = target - elastic if sol.status == "infeasible" and elastic is not None \
-            else target / 2 / FALLBACK_REACH
-        # reach ≥ r β (P1's ω is feasible there), so this target has an interior
-        target = min(FALLBACK_REACH * reach, target / 1.5)
+        target = _fallback_target(target, target - elastic if sol.status == "infeasible"
+                                  and elastic is not None else target / 2 / FALLBACK_REACH)
     return p1, None  # no usable leader-aware answer: deliver P1 (verified like any design)

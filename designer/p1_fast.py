@@ -60,6 +60,7 @@ FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve t
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
 DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
+SETTLE_ELASTIC = 1e-3  # settle: only an elastic s above this fraction of γ_ff (not round-off)
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
 
@@ -196,18 +197,30 @@ def solve_p1_fast(
     max_rounds: int = 40,
     full_solve_max_edges: int = FULL_SOLVE_MAX_EDGES,
     block: FollowerBlock | None = None,
+    initial: np.ndarray | None = None,
+    settle: Callable[[float, float], float] | None = None,
 ) -> FastP1Solution:
     """Solve P1 on all candidates of ``data`` by column generation (module doc); the answer
     carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
     ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round.
     With ``block`` it solves the leader-aware design instead: γ_ff I ⪯ Ω_ff(ω) is added and γ is
-    the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``."""
+    the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``. ``initial``
+    (a mask over the candidates, e.g. the support of a related design) joins the first S.
+
+    ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0 (after
+    the first round, or when no link enters), γ_ff − s is a rate reached on S at the price ρ
+    (tr X_ff = ρ), hence on all candidates; γ_ff (and the floor alike) becomes
+    ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s) and the column generation goes on, instead of raising
+    ρ and repricing every link at the new dual scale. The bounds used are in
+    ``info["gamma_ff"]`` and ``info["gamma"]``; the certificate is that of the final problem."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
         mask = np.ones(data.m, dtype=bool)
     else:
         mask = initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR)
+        if initial is not None:
+            mask |= np.asarray(initial, dtype=bool)
     rho = ELASTIC_PENALTY * max(1.0, float(np.max(c)))
     enter = np.zeros(0, dtype=int)
     rounds: list[dict[str, Any]] = []
@@ -230,6 +243,15 @@ def solve_p1_fast(
             progress(f"P1 round {len(rounds)}: {log['links']} links, {log['iterations']} "
                      f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
                      f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
+        if settle is not None and block is not None and res.s > SETTLE_ELASTIC * block.gamma_ff \
+                and (enter.size == 0 or len(rounds) > 1):
+            # γ_ff − s is reached on S at the price ρ (so also on all candidates): settle below
+            scale = settle(block.gamma_ff, block.gamma_ff - res.s) / block.gamma_ff
+            block = FollowerBlock(block.followers, scale * block.gamma_ff)
+            gamma *= scale
+            settle = None
+            mask[enter] = True  # (at most 2N of them; the usual rule follows)
+            continue
         if enter.size == 0:
             if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
@@ -253,6 +275,7 @@ def solve_p1_fast(
     w = np.zeros(data.m)
     w[solved] = res.w
     cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s, block, res.x_ff)
+    info = {} if block is None else {"gamma": gamma, "gamma_ff": block.gamma_ff}
     if res.s > CERT_TOL and enter.size == 0:
         status = "infeasible"  # even the elastic optimum needs λ_min ≥ γ − s with s > 0
     elif cert.optimal:
@@ -266,6 +289,6 @@ def solve_p1_fast(
         solver=SOLVER_NAME,
         solve_time_s=time.perf_counter() - t0,
         info={"iterations": iterations, "rounds": len(rounds), "master_links": int(solved.sum()),
-              "certificate": cert.to_dict(), "round_log": rounds},
+              "certificate": cert.to_dict(), "round_log": rounds, **info},
         x1=res.x1, x2=res.x2, y=y, x_ff=res.x_ff,
     )
