@@ -5,7 +5,7 @@ with the formation's leaders taken as agents 0..D (D + 1 of them):
 
 - ``p1``: the paper's P1 (``objective="formation"``), α = 1/‖ψ‖∞, β = 1, γ = 0.1;
 - ``followers``: the leader-aware design for the same leaders (``objective="followers"``, the
-  default γ_ff = 3 × P1's follower rate, halved if infeasible);
+  default γ_ff = 3 × P1's follower rate, settled lower where out of reach);
 - ``auto``: K = D + 1 leaders chosen by `select_leaders` on P1's Ω, then the leader-aware design
   for them (the first round of `choose_leaders`, reusing the P1 design).
 
@@ -13,7 +13,8 @@ Rates are λ_min(Ω_ff)/λ_max (every design is normalised to λ_max = 1). The s
 with the best of 300 random leader sets on the same P1 Ω (a different random stream from the
 one the selection starts from). Times are wall seconds in this process; the machine is shared,
 so the 1-minute load average is recorded with each row, and the designs' time ratio
-(followers / p1, same process) says more than either time.
+(``time_ratio`` = followers / p1, same process, the P1 solve behind the default γ_ff included)
+says more than either time.
 
     .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
         [--out benchmarks/results/leaders.json]
@@ -79,6 +80,7 @@ def measure(n: int, dim: int, seed: int) -> dict:
                  "valid": auto.check().valid},
     }
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
+    row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
     row["auto_gain"] = row["auto"]["rate"] / row["p1"]["rate"]
     return row
 
@@ -94,6 +96,10 @@ def summarise(rows: list[dict]) -> dict:
             r["selection_on_p1"]["rate"] >= r["selection_on_p1"]["best_of_random"] - 1e-12
             for r in rows),
         "median_auto_gain": statistics.median(r["auto_gain"] for r in rows),
+        "median_time_ratio": statistics.median(r["time_ratio"] for r in rows),
+        "max_time_ratio": max(r["time_ratio"] for r in rows),
+        "max_selection_s": max(r["selection_on_p1"]["time_s"] for r in rows),
+        "all_followers_certified": all(r["followers"]["status"] == "optimal" for r in rows),
     }
 
 
@@ -103,7 +109,8 @@ def line(r: dict) -> str:
             f"{r['followers']['links']:5d} {r['followers']['rate']:9.2e} {r['followers_gain']:5.1f}x "
             f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
             f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
-            f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['load']:5.1f}")
+            f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['time_ratio']:5.2f} "
+            f"{r['followers']['status'][:9]:9} {r['load']:5.1f}")
 
 
 def main() -> int:
@@ -118,7 +125,7 @@ def main() -> int:
     seeds = [int(v) for v in args.seeds.split(",")]
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
-          f"{'P1 s':>6} {'lead s':>6} {'load':>5}", flush=True)
+          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'status':9} {'load':>5}", flush=True)
     rows: list[dict] = []
     for n in sizes:
         for dim in dims:

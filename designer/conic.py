@@ -361,7 +361,7 @@ def solve_restricted(
     k, m = links.q.shape[1], links.m
     sizes = [lk.q.shape[1] for lk in cones.lower]
     lin = -alpha * psi_vec  # objective coefficient of ω
-    scale = 1.0 + max(float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(lin))), rho / 1e3)
+    scale = 1.0 + max(float(np.max(np.abs(c), initial=0.0)), float(np.max(np.abs(lin))))
     # primal: ω = 0, t = 1, s = max γⱼ + 1 is strictly feasible; dual: interior, r_t = r_s = 0
     s0 = max(cones.gammas) + 1.0
     z0 = np.maximum(c / 2, 1e-3)

@@ -33,6 +33,7 @@ from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.stress import StressDesign, design_from_weights, follower_lambda_min
 
 DEFAULT_SAMPLES = 64  # random starting sets improved by swaps (besides the greedy one)
+CLUSTER_SAMPLES = 8  # random starts on a multicluster design (N ~ 1000: an eigh costs ~1 s)
 SWAP_STARTS = 4  # of which the best this many are improved by swaps
 MAX_SWAP_PASSES = 50
 BISECTIONS = 60  # halvings of the interlacing interval (to round-off)
@@ -298,12 +299,9 @@ def choose_leaders(formation: Formation, k: int, objective: str = "followers",
                           "or 'followers'")
     if base is None:
         base = design_p1(formation.with_leaders(()), objective="formation", **design_kwargs)
-    choice = select_leaders(base.omega, formation.positions, k)
     if objective == "formation":
-        relabelled = design_from_weights(
-            formation.with_leaders(choice.leaders), base.edges, base.weights, base.method,
-            base.params, base.solve_time_s, base.solver, normalise=False, extra=base.extra)
-        return relabelled, choice
+        return select_for_design(base, k)
+    choice = select_leaders(base.omega, formation.positions, k)
     best: tuple[StressDesign, LeaderChoice] | None = None
     for _ in range(rounds):
         design = design_p1(formation.with_leaders(choice.leaders), objective="followers",
@@ -318,3 +316,25 @@ def choose_leaders(formation: Formation, k: int, objective: str = "followers",
         choice = again
     assert best is not None
     return best
+
+
+def select_for_design(design: StressDesign, k: int,
+                      samples: int = DEFAULT_SAMPLES) -> tuple[StressDesign, LeaderChoice]:
+    """K leaders chosen for a given design (its Ω does not change) and the design relabelled
+    with them: for designs whose Ω does not depend on the leaders (P1, the multicluster sum).
+
+    Examples
+    --------
+    >>> from rigidswarm.designer.p1 import design_sparse_stress
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d, c = select_for_design(design_sparse_stress(load_formation("polygon-10"), alpha=0.5), 3)
+    >>> d.formation.leaders == c.leaders
+    True
+    """
+    formation = design.formation
+    parse_k(formation, k)
+    choice = select_leaders(design.omega, formation.positions, k, samples=samples)
+    relabelled = design_from_weights(
+        formation.with_leaders(choice.leaders), design.edges, design.weights, design.method,
+        design.params, design.solve_time_s, design.solver, normalise=False, extra=design.extra)
+    return relabelled, choice

@@ -497,7 +497,8 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     support = prune_mask(p1.weights)
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
-        sol = solve(block, initial=support, settle=_fallback_target)
+        sol = solve(block, initial=support,
+                    settle=lambda goal, reach: _fallback_target(goal, max(reach, base)))
         if sol.status in ("optimal", "optimal_inaccurate"):
             return sol, FollowerBlock(followers, float(sol.info.get("gamma_ff", target)))
         elastic = sol.info.get("certificate", {}).get("elastic")

@@ -49,6 +49,7 @@ SOLVER_NAME = "rigidswarm column generation + rank-one IPM"
 FULL_SOLVE_MAX_EDGES = 300  # up to this many candidates solve on all at once
 ELASTIC_PENALTY = 1e3  # ρ: price of relaxing γ; exact once ρ > tr X₁ at the optimum
 ELASTIC_PENALTY_MAX = 1e7  # s > 0 at this price (with no link entering): P1 is infeasible
+PENALTY_REFERENCE_GAMMA = 0.1  # ρ is for bounds of this size; a smaller γ_ff scales it up
 TIGHT_TOL = 1e-6  # a link with |g_e| ≥ (1 − TIGHT_TOL) c_e joins S
 CERT_TOL = 1e-7  # certificate: relative dual infeasibility and gap below this → "optimal"
 ROW_RANK_TOL = 1e-10
@@ -222,6 +223,8 @@ def solve_p1_fast(
         if initial is not None:
             mask |= np.asarray(initial, dtype=bool)
     rho = ELASTIC_PENALTY * max(1.0, float(np.max(c)))
+    rho_scale = 1.0 if block is None else max(1.0, PENALTY_REFERENCE_GAMMA / block.gamma_ff)
+    rho *= rho_scale  # a unit of a small γ_ff costs more L1: price s alike
     enter = np.zeros(0, dtype=int)
     rounds: list[dict[str, Any]] = []
     iterations = 0
@@ -253,7 +256,7 @@ def solve_p1_fast(
             mask[enter] = True  # (at most 2N of them; the usual rule follows)
             continue
         if enter.size == 0:
-            if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX:
+            if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX * rho_scale:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
                 continue
             if tol > FINAL_TOL:

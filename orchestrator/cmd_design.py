@@ -218,8 +218,6 @@ def _run(args: argparse.Namespace) -> int:
         print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without "
               "restrictions; --method forces p1 or cluster)")
     if method == "cluster":
-        if auto_k:
-            raise DesignError("--leaders auto:K chooses leaders on a P1 design; add --method p1")
         if not plain:
             raise DesignError("--method cluster takes no range, forbidden or required links and "
                               "no --gamma auto; use --method p1 for those")
@@ -227,6 +225,8 @@ def _run(args: argparse.Namespace) -> int:
 
         design = design_multicluster(formation, alpha=args.alpha, beta=args.beta, gamma=gamma,
                                      progress=progress_printer())
+        if auto_k:
+            design = _cluster_auto_leaders(design, formation, auto_k)
         verdict = design.check()
         print(cluster_summary(design, verdict))
     else:
@@ -250,6 +250,23 @@ def _run(args: argparse.Namespace) -> int:
 
         print(f"wrote       {plot_design(design, args.plot)}")
     return 0 if verdict.valid else 1
+
+
+def _cluster_auto_leaders(design, formation, k: int):
+    """``--leaders auto:K --method cluster``: the clusters are designed without leaders (each
+    cluster's P1 does not see them), so the leaders are chosen for the summed Ω, on a few random
+    starts (N is large here)."""
+    from rigidswarm.designer.leaders import CLUSTER_SAMPLES, select_for_design
+    from rigidswarm.model.stress import follower_lambda_min
+
+    design, choice = select_for_design(design, k, samples=CLUSTER_SAMPLES)
+    print(f"leaders     auto:{k} -> {list(choice.leaders)} on the summed cluster stress: "
+          f"lambda_min(Omega_ff) = {choice.rate:.4g} ({choice.evaluations} evaluations)")
+    if formation.leaders_span():
+        file_rate = follower_lambda_min(design.omega, formation.leaders)
+        print(f"            file's leaders {list(formation.leaders)}: {file_rate:.4g} "
+              f"({choice.rate / file_rate:.1f}x faster with the chosen ones)")
+    return design
 
 
 def _design_auto_leaders(formation, k: int, objective: str, kwargs: dict):

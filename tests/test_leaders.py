@@ -144,3 +144,79 @@ def test_tradeoff_sweeps_gamma_ff(ten):
     assert [p.gamma_ff for p in ff] == [0.005, 0.01]
     assert all(p.valid and p.follower_rate >= p.gamma_ff * (1 - 1e-6) for p in ff)
     assert all(k < len(t.points) and t.points[k].sweep != "gamma_ff" for k in t.pareto)
+
+
+def test_interlaced_eigenvalues_match_the_submatrices():
+    from rigidswarm.designer.leaders import interlaced_eigenvalues
+
+    rng = np.random.default_rng(3)
+    a = rng.normal(size=(12, 12))
+    a = a @ a.T
+    values, vectors = np.linalg.eigh(a)
+    for index in (0, 2):
+        mu = interlaced_eigenvalues(values, vectors, index)
+        direct = [np.linalg.eigvalsh(np.delete(np.delete(a, j, 0), j, 1))[index] for j in range(12)]
+        assert np.allclose(mu, direct, rtol=1e-9, atol=1e-12)
+
+
+def test_selection_on_thirty_agents_beats_random_sets():
+    form = load_formation("random:30:3:seed=2")
+    omega = design_sparse_stress(form, objective="formation").omega
+    choice = select_leaders(omega, form.positions, 4)
+    assert choice.rate == pytest.approx(follower_lambda_min(omega, choice.leaders), rel=1e-9)
+    rng = np.random.default_rng(11)
+    best = max(follower_lambda_min(omega, rng.choice(30, 4, replace=False)) for _ in range(300))
+    assert choice.rate >= best - 1e-12
+
+
+def test_default_gamma_ff_settles_below_an_unreachable_target_and_matches_the_reference():
+    # random:20:3 with leaders 0..3: no stress gives the followers 3x P1's rate (docs/leaders.md)
+    form = load_formation("random:20:3:seed=1", [0, 1, 2, 3])
+    p1 = design_sparse_stress(form, objective="formation")
+    d = design_sparse_stress(form, objective="followers")
+    assert_valid(d)
+    # certified to ~1e-7 (the IPM's accuracy with the follower cone; CERT_TOL is 1e-7)
+    cert = d.solver["certificate"]
+    assert d.solver["status"] in ("optimal", "optimal_inaccurate") and d.params["gamma_ff_is_default"]
+    assert cert["duality_gap"] < 1e-6 and cert["dual_infeasibility"] < 1e-6 and cert["elastic"] < 1e-9
+    target = 3 * p1.metrics.follower_lambda_min
+    assert p1.metrics.follower_lambda_min < d.params["gamma_ff"] < target
+    assert d.metrics.follower_lambda_min >= d.params["gamma_ff"] * (1 - 1e-6)
+    ref = design_sparse_stress(form, objective="followers", gamma_ff=d.params["gamma_ff"],
+                               solver_path="lmi")
+    obj = ref.solver["objective"]
+    assert abs(d.solver["objective"] - obj) < 1e-5 * (1 + abs(obj))
+
+
+def test_radio_range_with_the_followers_objective():
+    from rigidswarm.designer.api import design
+
+    form = load_formation("random:12:2:seed=3", [0, 1, 2])
+    radius = 1.5
+    p1 = design(form, max_range=radius, objective="formation")
+    d = design(form, max_range=radius, objective="followers", gamma="auto")
+    assert_valid(d)
+    assert d.solver["status"] == "optimal" and d.params["objective"] == "followers"
+    assert max(np.linalg.norm(form.positions[i] - form.positions[j]) for i, j in d.edges) <= radius
+    assert d.metrics.follower_lambda_min >= 2 * p1.metrics.follower_lambda_min
+    assert d.n_edges <= p1.n_edges + 3  # about as sparse (the same L1 term)
+    allowed = d.params.get("n_allowed")
+    assert allowed is not None and allowed < form.n * (form.n - 1) // 2
+
+
+def test_auto_leaders_on_a_cluster_design(capsys):
+    from rigidswarm.designer.cluster import design_multicluster
+    from rigidswarm.designer.leaders import select_for_design
+
+    form = load_formation("random:60:2:seed=4")
+    clustered = design_multicluster(form, tile_size=20)
+    d, choice = select_for_design(clustered, 3)
+    assert d.formation.leaders == choice.leaders and d.check().valid
+    assert d.extra["clusters"] == clustered.extra["clusters"] and np.allclose(d.omega, clustered.omega)
+    rng = np.random.default_rng(5)
+    best = max(follower_lambda_min(d.omega, rng.choice(60, 3, replace=False)) for _ in range(300))
+    assert choice.rate >= best - 1e-12
+    res = subprocess.run([*CLI, "design", "random:60:2:seed=4", "--method", "cluster",
+                          "--leaders", "auto:3"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "on the summed cluster stress" in res.stdout and "valid stress" in res.stdout
