@@ -253,9 +253,9 @@ def solve_p1_fast(
             block = FollowerBlock(block.followers, scale * block.gamma_ff)
             gamma *= scale
             settle = None
-            mask[enter] = True  # (at most 2N of them; the usual rule follows)
-            continue
-        if enter.size == 0:
+            if enter.size == 0:
+                continue
+        elif enter.size == 0:
             if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX * rho_scale:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
                 continue
