@@ -345,7 +345,8 @@ def design_sparse_stress(
         affinely span ℝ^D, else ``formation``.
     gamma_ff : float, optional
         Lower bound on λ_min(Ω_ff) (``followers``); None → DEFAULT_GAMMA_FF_GAIN × the value
-        that P1's solution has (one P1 solve more; halved towards P1's if infeasible).
+        that P1's solution has (one P1 solve more; where that is out of reach, settled at
+        FALLBACK_REACH of the rate the elastic relaxation reaches, at most 2x P1's).
 
     Returns
     -------
@@ -493,7 +494,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     base = beta * follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
     target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
     # P1's support starts the column generation; where the target is out of reach, the fast
-    # path settles on its elastic answer (the optimum for γ_ff − s) instead of an infeasible try
+    # path settles below the rate its elastic answer reaches instead of an infeasible try
     support = prune_mask(p1.weights)
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)

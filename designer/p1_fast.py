@@ -61,7 +61,7 @@ FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve t
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
 DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
-SETTLE_ELASTIC = 1e-3  # settle: only an elastic s above this fraction of γ_ff (not round-off)
+SETTLE_ELASTIC = 1e-2  # settle only an elastic s above this fraction of γ_ff (else raise ρ)
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
 
 
@@ -208,10 +208,10 @@ def solve_p1_fast(
     the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``. ``initial``
     (a mask over the candidates, e.g. the support of a related design) joins the first S.
 
-    ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0 (after
-    the first round, or when no link enters), γ_ff − s is a rate reached on S at the price ρ
-    (tr X_ff = ρ), hence on all candidates; γ_ff (and the floor alike) becomes
-    ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s) and the column generation goes on, instead of raising
+    ``settle`` (with ``block``, for a default γ_ff): once no link enters and the elastic answer
+    keeps s > 0, γ_ff − s is the rate the followers reach at the price ρ (tr X_ff = ρ) over all
+    candidates; γ_ff (and the floor alike) becomes ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s, where
+    the penalty is exact) and the column generation goes on from the same S, instead of raising
     ρ and repricing every link at the new dual scale. The bounds used are in
     ``info["gamma_ff"]`` and ``info["gamma"]``; the certificate is that of the final problem."""
     t0 = time.perf_counter()
@@ -246,16 +246,19 @@ def solve_p1_fast(
             progress(f"P1 round {len(rounds)}: {log['links']} links, {log['iterations']} "
                      f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
                      f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
-        if settle is not None and block is not None and res.s > SETTLE_ELASTIC * block.gamma_ff \
-                and (enter.size == 0 or len(rounds) > 1):
-            # γ_ff − s is reached on S at the price ρ (so also on all candidates): settle below
+        if settle is not None and block is not None and enter.size == 0 \
+                and res.s > SETTLE_ELASTIC * block.gamma_ff:
+            if tol > FINAL_TOL:
+                tol = FINAL_TOL  # an accurate s first: a rough one may only be round-off
+                continue
+            # no link prices in: γ_ff − s is the reach at the price ρ on all candidates (a subset
+            # S that still lacks links can fall short of a γ_ff that all of them reach)
             scale = settle(block.gamma_ff, block.gamma_ff - res.s) / block.gamma_ff
             block = FollowerBlock(block.followers, scale * block.gamma_ff)
             gamma *= scale
             settle = None
-            if enter.size == 0:
-                continue
-        elif enter.size == 0:
+            continue
+        if enter.size == 0:
             if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX * rho_scale:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
                 continue
