@@ -81,8 +81,16 @@ def measure(n: int, dim: int, seed: int) -> dict:
     }
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
     row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
+    # a load-free proxy of the IPM work: Σ over the master solves of iterations × links³ (the
+    # m × m Cholesky); the leader-aware design's own P1 solve is the same as P1's
+    row["work_ratio"] = (ipm_work(ff) + ipm_work(p1)) / ipm_work(p1)
     row["auto_gain"] = row["auto"]["rate"] / row["p1"]["rate"]
     return row
+
+
+def ipm_work(design) -> float:
+    """Σ iterations × links³ over the column-generation rounds of a fast-path design."""
+    return float(sum(r["iterations"] * r["links"] ** 3 for r in design.solver["round_log"]))
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -98,6 +106,8 @@ def summarise(rows: list[dict]) -> dict:
         "median_auto_gain": statistics.median(r["auto_gain"] for r in rows),
         "median_time_ratio": statistics.median(r["time_ratio"] for r in rows),
         "max_time_ratio": max(r["time_ratio"] for r in rows),
+        "median_work_ratio": statistics.median(r["work_ratio"] for r in rows),
+        "max_work_ratio": max(r["work_ratio"] for r in rows),
         "max_selection_s": max(r["selection_on_p1"]["time_s"] for r in rows),
         "all_followers_certified": all(r["followers"]["status"] == "optimal" for r in rows),
     }
@@ -110,6 +120,7 @@ def line(r: dict) -> str:
             f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
             f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
             f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['time_ratio']:5.2f} "
+            f"{r['work_ratio']:5.2f} "
             f"{r['followers']['status'][:9]:9} {r['load']:5.1f}")
 
 
@@ -125,7 +136,7 @@ def main() -> int:
     seeds = [int(v) for v in args.seeds.split(",")]
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
-          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'status':9} {'load':>5}", flush=True)
+          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'work':>5} {'status':9} {'load':>5}", flush=True)
     rows: list[dict] = []
     for n in sizes:
         for dim in dims:

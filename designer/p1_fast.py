@@ -208,12 +208,13 @@ def solve_p1_fast(
     the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``. ``initial``
     (a mask over the candidates, e.g. the support of a related design) joins the first S.
 
-    ``settle`` (with ``block``, for a default γ_ff): once no link enters and the elastic answer
-    keeps s > 0, γ_ff − s is the rate the followers reach at the price ρ (tr X_ff = ρ) over all
-    candidates; γ_ff (and the floor alike) becomes ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s, where
-    the penalty is exact) and the column generation goes on from the same S, instead of raising
-    ρ and repricing every link at the new dual scale. The bounds used are in
-    ``info["gamma_ff"]`` and ``info["gamma"]``; the certificate is that of the final problem."""
+    ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0 (from
+    the second round, or when no link enters), γ_ff − s is a rate the followers reach on S at the
+    price ρ (tr X_ff = ρ), hence on all candidates; γ_ff (and the floor alike) becomes
+    ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s, where the penalty is exact) and the column
+    generation goes on from the same S, instead of raising ρ and repricing every link at the new
+    dual scale. The bounds used are in ``info["gamma_ff"]`` and ``info["gamma"]``; the
+    certificate is that of the final problem."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
@@ -246,13 +247,10 @@ def solve_p1_fast(
             progress(f"P1 round {len(rounds)}: {log['links']} links, {log['iterations']} "
                      f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
                      f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
-        if settle is not None and block is not None and enter.size == 0 \
+        if settle is not None and block is not None and (enter.size == 0 or len(rounds) > 1) \
                 and res.s > SETTLE_ELASTIC * block.gamma_ff:
-            if tol > FINAL_TOL:
-                tol = FINAL_TOL  # an accurate s first: a rough one may only be round-off
-                continue
-            # no link prices in: γ_ff − s is the reach at the price ρ on all candidates (a subset
-            # S that still lacks links can fall short of a γ_ff that all of them reach)
+            # γ_ff − s is reached on S at the price ρ, so on all candidates too (after the first
+            # round: the initial S alone falls short of what all candidates reach)
             scale = settle(block.gamma_ff, block.gamma_ff - res.s) / block.gamma_ff
             block = FollowerBlock(block.followers, scale * block.gamma_ff)
             gamma *= scale
