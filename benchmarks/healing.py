@@ -26,7 +26,12 @@ from pathlib import Path
 
 import numpy as np
 
-from rigidswarm.designer.healing import fewest_additions_exhaustive, heal_design
+from rigidswarm.designer.healing import (
+    fewest_additions_exhaustive,
+    follower_floor_of,
+    heal_design,
+    support_rate,
+)
 from rigidswarm.designer.problem import DesignParams
 from rigidswarm.designer.service import design_over
 from rigidswarm.model.formations import load_formation
@@ -47,13 +52,20 @@ def _rate(design) -> float:
     return float(design.extra.get("sub_metrics", design.metrics.to_dict())["convergence_ratio"])
 
 
+def _follower_rate(design) -> float | None:
+    """λ_min(Ω_ff)/λ_max: the rate of a leader-aware design (None without leaders)."""
+    m = design.extra.get("sub_metrics", design.metrics.to_dict())
+    return None if m.get("follower_lambda_min") is None else m["follower_lambda_min"] / m["lambda_max"]
+
+
 def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
     n = formation.n
     t0 = time.perf_counter()
     scratch = design_over(formation, range(n), {cut}, params)
     t_scratch = time.perf_counter() - t0
     t0 = time.perf_counter()
-    heal = heal_design(formation, range(n), {cut}, base.edges, params, _rate(base))
+    heal = heal_design(formation, range(n), {cut}, base.edges, params, _rate(base),
+                       follower_floor_of(base))
     t_heal = time.perf_counter() - t0
     before = set(base.edges)
     row = {
@@ -66,6 +78,8 @@ def cut_row(formation, base, cut, params: DesignParams, oracle: bool) -> dict:
         "time_heal_s": t_heal, "time_scratch_s": t_scratch, "valid": bool(heal.check().valid),
         "sdps": heal.solver.get("sdps"),
     }
+    if _follower_rate(base) is not None:  # leader-aware: the rate the design was made for
+        row["follower_rate_ratio"] = _follower_rate(heal) / _follower_rate(scratch)
     if oracle and row["added"] >= 2:
         kept = sorted(before - {cut})
         cands = [e for e in (tuple(sorted(p)) for p in np.ndindex(n, n) if p[0] < p[1])
@@ -96,6 +110,8 @@ def summarise(rows: list[dict]) -> dict:
         "time_scratch_median_s": float(np.median([r["time_scratch_s"] for r in rows])),
         "time_ratio_median": float(np.median([r["time_heal_s"] / r["time_scratch_s"] for r in rows])),
         "sdps_median": float(np.median([r.get("sdps") or 0 for r in rows])),
+        "follower_rate_ratio_median": (float(np.median([r["follower_rate_ratio"] for r in rows]))
+                                       if all("follower_rate_ratio" in r for r in rows) else None),
         "all_valid": all(r["valid"] for r in rows),
         "within_one_of_minimum": (all(r.get("within_one_proved", False) for r in rows)
                                   if any("within_one_proved" in r for r in rows) else None),
@@ -122,6 +138,7 @@ def main() -> None:
     for spec in args.formations:
         formation = load_formation(spec)
         base = design_over(formation, range(formation.n), set(), params)
+        support_rate(formation.positions, base.edges)  # imports, as the service does at start
         cuts = list(base.edges)
         if len(cuts) > args.max_cuts:
             cuts = [cuts[k] for k in np.linspace(0, len(cuts) - 1, args.max_cuts).astype(int)]

@@ -36,9 +36,10 @@ from __future__ import annotations
 import itertools
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
+import scipy.linalg
 
 from rigidswarm.designer.p1 import (
     design_sparse_stress,
@@ -47,9 +48,23 @@ from rigidswarm.designer.p1 import (
     project_to_equilibrium,
 )
 from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
-from rigidswarm.designer.problem import DesignError, DesignParams, P1Data, p1_data, recommended_alpha
+from rigidswarm.designer.problem import (
+    DEFAULT_GAMMA_FF_GAIN,
+    DesignError,
+    DesignParams,
+    FollowerBlock,
+    P1Data,
+    p1_data,
+    recommended_alpha,
+)
 from rigidswarm.model.formations import Formation, FormationError
-from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights, stress_matrix
+from rigidswarm.model.stress import (
+    StressDesign,
+    check_stress,
+    design_from_weights,
+    follower_lambda_min,
+    stress_matrix,
+)
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
@@ -61,6 +76,7 @@ HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links
 EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
 EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first,
 EXTRA_LINK_MAX_FEWEST = 3  # ... on heals of at most this many links (module doc)
+RANK_TOL = 1e-9  # relative eigenvalue tolerance of the generic-rank test (`stress_rank_reachable`)
 
 
 @dataclass(frozen=True)
@@ -94,7 +110,8 @@ def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSol
     (`designer.p1.maximise_rate_on_support`) solves it faster, with a zero gradient."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = _RateSolve(SupportRate(edges, None, 0.0), np.zeros(data.m))
-    if not edges or not can_carry_stress(data.positions, edges):
+    if not edges or not can_carry_stress(data.positions, edges) or \
+            not stress_rank_reachable(data, mask):
         return none
     g = np.zeros(data.m)
     if not gradient and data.q.shape[1] <= CVXPY_MAX_DIM:
@@ -112,6 +129,44 @@ def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSol
     if not verdict.valid:
         return _RateSolve(none.rate, g)
     return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), g)
+
+
+def stress_rank_reachable(data: P1Data, mask: np.ndarray) -> bool:
+    """A cheap necessary condition for a stress of rank N − D − 1 on the links ``mask``: the
+    largest rank of Ψ_S diag(ω) Ψ_Sᵀ over the stress space ω ∈ ker E_S is K = N − D − 1.
+
+    The rank of a matrix pencil Σ_r z_r G_r is, for almost every z, its largest over all z, so
+    one seeded random ω of ker E_S decides it (an eigen-decomposition of size K instead of an
+    SDP). False also when ker E_S = {0} (no equilibrium stress at all)."""
+    basis = scipy.linalg.null_space(data.e[:, mask], rcond=1e-10)
+    if basis.shape[1] == 0:
+        return False
+    omega = basis @ np.random.default_rng(0).standard_normal(basis.shape[1])
+    psi = data.psi_matrix[:, mask]
+    eig = np.abs(np.linalg.eigvalsh((psi * omega) @ psi.T))
+    return bool(eig.min() > RANK_TOL * eig.max())
+
+
+def _follower_rate_on(data: P1Data, mask: np.ndarray, block: FollowerBlock,
+                      leaders: Sequence[int]) -> tuple[SupportRate, float]:
+    """The leader-aware rate SDP on the links ``mask``: max t s.t. tI ⪯ Ω_ff, 0 ⪯ Ψ_S diag(ω) Ψ_Sᵀ
+    ⪯ I, ω ∈ ker E_S (`designer.p1.maximise_rate_on_support` with the follower block), checked
+    as a stress. Returns the support's rate λ_{D+2}/λ_max and its followers' λ_min(Ω_ff)/λ_max
+    (both 0 when no valid stress)."""
+    edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
+    none = SupportRate(edges, None, 0.0), 0.0
+    if not can_carry_stress(data.positions, edges) or not stress_rank_reachable(data, mask):
+        return none
+    w = maximise_rate_on_support(data.restrict(mask), beta=1.0, block=block)
+    if w is None:
+        return none
+    w = project_to_equilibrium(data.e[:, mask], w)
+    omega = stress_matrix(data.n, edges, w)
+    verdict = check_stress(omega, data.positions, edges)
+    if not verdict.valid:
+        return none
+    followers = follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
+    return SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), followers
 
 
 def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
@@ -171,28 +226,38 @@ def can_carry_stress(positions: np.ndarray, edges: Sequence[Edge]) -> bool:
 
 
 def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
-              params: DesignParams, floor: float | None = None) -> HealPlan:
+              params: DesignParams, floor: float | None = None,
+              follower_floor: float | None = None) -> HealPlan:
     """Heal on ``formation`` keeping ``surviving`` and adding the fewest of ``candidates``, plus
     one for rate when it pays (module doc). ``floor``: the least rate λ_{D+2}/λ_max a heal must
-    reach (default γ/β). Raises DesignError when even all candidates carry no valid stress."""
+    reach (default γ/β). ``follower_floor`` (a leader-aware epoch, `follower_floor_of`): a
+    re-weighting of ``surviving`` is accepted first when its followers' λ_min(Ω_ff)/λ_max
+    reaches it. Raises DesignError when even all candidates carry no valid stress."""
     with designer_threads():
         return _plan_heal(formation, surviving, candidates, params,
-                          params.gamma / params.beta if floor is None else floor)
+                          params.gamma / params.beta if floor is None else floor, follower_floor)
 
 
 @dataclass
 class _Search:
     """The rate SDP on subsets of one candidate pool (the first ``n_kept`` links always in),
-    counting the solves."""
+    counting the solves. A subset already solved is not solved again (the backward pruning
+    would otherwise re-try the forward pass's last failing prefix)."""
 
     data: P1Data
     n_kept: int
     sdps: int = 0
+    solved: dict[bytes, _RateSolve] = field(default_factory=dict)
 
     def rate(self, mask: np.ndarray, gradient: bool = False) -> _RateSolve:
+        known = self.solved.get(mask.tobytes())
+        if known is not None and (not gradient or known.gradient.any() or known.rate.weights is None):
+            return known
         edges = [e for e, k in zip(self.data.edges, mask, strict=True) if k]
-        self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges)
-        return _rate_on(self.data, mask, gradient)
+        self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges) and \
+            stress_rank_reachable(self.data, mask)
+        self.solved[mask.tobytes()] = result = _rate_on(self.data, mask, gradient)
+        return result
 
     def fewest(self, formation: Formation, params: DesignParams, alpha: float,
                floor: float) -> tuple[np.ndarray, _RateSolve]:
@@ -252,13 +317,21 @@ class _Search:
 
 
 def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
-               params: DesignParams, floor: float) -> HealPlan:
+               params: DesignParams, floor: float, follower_floor: float | None) -> HealPlan:
     t0 = time.perf_counter()
     kept = tuple(sorted({normalise_edge(i, j) for i, j in surviving}))
     new = tuple(sorted({normalise_edge(i, j) for i, j in candidates} - set(kept)))
     search = _Search(p1_data(formation.positions, [*kept, *new]), len(kept))
     mask = np.zeros(len(kept) + len(new), dtype=bool)
     mask[:len(kept)] = True
+    if follower_floor is not None and formation.leaders_span():
+        followers = tuple(i for i in range(formation.n) if i not in formation.leaders)
+        held, rate_ff = _follower_rate_on(search.data, mask, FollowerBlock(followers, 0.0),
+                                          formation.leaders)
+        search.sdps += 1
+        if held.weights is not None and rate_ff >= follower_floor:
+            return HealPlan(kept, (), _weights_on(held, kept), held.ratio, "re-weight (followers)",
+                            time.perf_counter() - t0, search.sdps)
     best = search.rate(mask)
     strategy = "re-weight"
     if best.rate.ratio < floor:
@@ -318,13 +391,29 @@ def lift_design(formation: Formation, agents: Sequence[int], sub: StressDesign,
     )
 
 
+def follower_floor_of(design: StressDesign) -> float | None:
+    """The followers' floor a heal of the leader-aware ``design`` must hold (None for a design
+    of the formation objective): λ_min(Ω_ff)/λ_max ≥ γ_ff / DEFAULT_GAMMA_FF_GAIN, the followers'
+    rate of the plain P1 that the leader-aware design multiplied by the gain (`designer.p1`,
+    objective "followers"), or the design's own when lower. Carried on by every heal."""
+    if design.params.get("objective") != "followers" or "gamma_ff" not in design.params:
+        return None
+    m = design.extra.get("sub_metrics", design.metrics.to_dict())
+    own = (m.get("follower_lambda_min") or 0.0) / m["lambda_max"]
+    target = float(design.params["gamma_ff"]) / DEFAULT_GAMMA_FF_GAIN
+    return min(target, own) if own > 0 else target
+
+
 def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edge],
                 previous: Sequence[Edge], params: DesignParams,
-                previous_rate: float | None = None) -> StressDesign:
+                previous_rate: float | None = None,
+                follower_floor: float | None = None) -> StressDesign:
     """Minimal-change re-design over ``agents`` (global ids) without ``dead_links``, keeping the
     links of ``previous`` that survive (module doc). The heal reaches λ_{D+2}/λ_max ≥ γ/β, or
     ``previous_rate`` (that of the design it replaces) when lower: a leader-aware design bounds
-    λ_min(Ω_ff), not λ_{D+2}, and may fly below γ/β. ``extra`` of the result holds ``added``,
+    λ_min(Ω_ff), not λ_{D+2}, and may fly below γ/β. With ``follower_floor`` (that of a
+    leader-aware ``previous``, `follower_floor_of`) a re-weighting that holds the followers'
+    rate λ_min(Ω_ff)/λ_max ≥ ``follower_floor`` is accepted first. ``extra`` of the result holds ``added``,
     ``removed`` (the links of ``previous`` lost with a dead link or a gone agent; no surviving
     link is removed) and ``strategy``.
 
@@ -351,9 +440,11 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     floor = params.gamma / params.beta
     if previous_rate is not None and 0 < previous_rate < floor:
         floor = previous_rate
-    plan = plan_heal(sub, surviving, allowed, params, floor)
+    plan = plan_heal(sub, surviving, allowed, params, floor, follower_floor)
+    carried = {} if follower_floor is None else \
+        {"objective": "followers", "gamma_ff": follower_floor * DEFAULT_GAMMA_FF_GAIN}
     design = design_from_weights(sub, plan.edges, plan.weights, method="p1-heal",
-                                 params={"gamma": params.gamma, "beta": params.beta},
+                                 params={"gamma": params.gamma, "beta": params.beta, **carried},
                                  solve_time_s=plan.time_s,
                                  solver={"name": "fixed-support rate SDP (rank-one IPM)",
                                          "sdps": plan.sdps})

@@ -48,6 +48,7 @@ from typing import Any
 import numpy as np
 
 from rigidswarm.designer.healing import (
+    follower_floor_of,
     heal_design,
     lift_design,
     promote_leader,
@@ -442,7 +443,7 @@ class SwarmDesigner:
                 previous = self.epoch.design
                 design = heal_design(base, agents, self.dead_links, previous.edges, self.params,
                                      previous.extra.get("sub_metrics", previous.metrics.to_dict())
-                                     ["convergence_ratio"])
+                                     ["convergence_ratio"], follower_floor_of(previous))
             except DesignError as exc:
                 _log(f"minimal-change re-design failed ({exc}); re-designing from scratch")
         if design is None:
