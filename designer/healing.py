@@ -11,15 +11,19 @@ ends present, not dead), the heal is, in order:
 
    gives the fastest stress on S; S heals alone when its rate reaches the floor: γ/β, the
    one P1 itself guarantees (λ_{D+2} ≥ γ with λ_max ≤ β), or the rate of the design being
-   replaced when that was lower. It is solved by the rank-one interior-point method of
-   designer/conic.py (`_rate_on`), not cvxpy: 30× faster on the 179 links of random:50:2,
-   and its dual prices every link not in S (the rate gradient of step 3). No link changes.
+   replaced when that was lower. Above K = CVXPY_MAX_DIM it is solved by the rank-one
+   interior-point method of designer/conic.py (`_rate_on`), not cvxpy: 30× faster on the 179
+   links of random:50:2. Either way its dual prices every link not in S (the rate gradient of
+   step 3, with no extra solve). No link changes. For a leader-aware epoch, a re-weighting
+   that holds the followers' rate (λ_min(Ω_ff)/λ_max ≥ `follower_floor_of`, the objective the
+   epoch was designed for) is tried first.
 2. **Add the fewest links.** Otherwise P1 (eq. 10) on S ∪ C (C: the other allowed pairs) with
    the sparsity costs c_e = 0 on S (surviving links are free), c_e = 1 on C and α at
    HEAL_ALPHA_SHARE of P1's (its −αψᵀω term pays for links: at P1's own α one cut of
    random:20:2 kept 7 new links, at 0.3 α 2); then P1's new links, strongest first, until the
    fixed-support SDP reaches the floor, and every one the others do not need dropped again,
-   weakest first.
+   weakest first. A subset is solved once, and none that fails the cheap necessary tests
+   (every agent's neighbour directions dependent; the stress space reaching rank N − D − 1).
 3. **One more link for rate** (the trade-off rule): when step 2 added at most
    EXTRA_LINK_MAX_FEWEST links, the EXTRA_LINK_TRIALS links with the largest rate gradient
    |g_e| are tried, and the best is added if it raises the rate by at least EXTRA_LINK_GAIN.
@@ -97,7 +101,7 @@ class _RateSolve:
     gradient: np.ndarray  # |g_e|: the rate gained per unit weight on a link e not in the mask
 
 
-def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSolve:
+def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
     """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``. Solved
     by the rank-one interior-point method (designer/conic.py) as the elastic problem
 
@@ -106,18 +110,21 @@ def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSol
     (t = 1 − s, β = 1; P1's restricted problem with α = 0, γ = β, ρ = 1 and a negligible L1
     cost). Its dual (X₁, X₂, y) prices every other candidate: g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e
     (the reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`) is ∂t/∂ω_e. Up to
-    K = N − D − 1 = CVXPY_MAX_DIM, when no ``gradient`` is asked for, cvxpy + Clarabel
-    (`designer.p1.maximise_rate_on_support`) solves it faster, with a zero gradient."""
+    K = N − D − 1 = CVXPY_MAX_DIM cvxpy + Clarabel (`designer.p1.maximise_rate_on_support`)
+    solve it faster; the same gradient then comes from its LMI multipliers (`rate_gradient`).
+    A support that fails a cheap necessary test (`can_carry_stress`, `stress_rank_reachable`)
+    is not solved."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = _RateSolve(SupportRate(edges, None, 0.0), np.zeros(data.m))
     if not edges or not can_carry_stress(data.positions, edges) or \
             not stress_rank_reachable(data, mask):
         return none
-    g = np.zeros(data.m)
-    if not gradient and data.q.shape[1] <= CVXPY_MAX_DIM:
-        w = maximise_rate_on_support(data.restrict(mask), beta=1.0)
+    if data.q.shape[1] <= CVXPY_MAX_DIM:
+        duals: dict[str, np.ndarray] = {}
+        w = maximise_rate_on_support(data.restrict(mask), beta=1.0, duals=duals)
         if w is None:
             return none
+        g = rate_gradient(data, mask, duals["lower"] - duals["upper"])
     else:
         res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, np.full(data.m, RATE_COST), 1.0, RATE_TOL)
         g = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
@@ -129,6 +136,17 @@ def _rate_on(data: P1Data, mask: np.ndarray, gradient: bool = False) -> _RateSol
     if not verdict.valid:
         return _RateSolve(none.rate, g)
     return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), g)
+
+
+def rate_gradient(data: P1Data, mask: np.ndarray, x: np.ndarray) -> np.ndarray:
+    """|g_e| = |ψ_eᵀ X ψ_e + (Eᵀy)_e| on every candidate, X = X₁ − X₂ the LMI multipliers of the
+    rate SDP on ``mask``: the derivative of its rate t in a new link's weight ω_e. The
+    equilibrium multiplier y is that of stationarity on the support, ψ_eᵀXψ_e + (E_Sᵀy)_e = 0
+    for e ∈ S (it exists: the optimum is stationary over ω ∈ ker E_S, so the left part lies in
+    range E_Sᵀ); least squares finds it."""
+    h = np.einsum("ke,kl,le->e", data.psi_matrix, x, data.psi_matrix)
+    y, *_ = np.linalg.lstsq(data.e[:, mask].T, -h[mask], rcond=None)
+    return np.abs(h + data.e.T @ y)
 
 
 def stress_rank_reachable(data: P1Data, mask: np.ndarray) -> bool:
@@ -249,14 +267,14 @@ class _Search:
     sdps: int = 0
     solved: dict[bytes, _RateSolve] = field(default_factory=dict)
 
-    def rate(self, mask: np.ndarray, gradient: bool = False) -> _RateSolve:
+    def rate(self, mask: np.ndarray) -> _RateSolve:
         known = self.solved.get(mask.tobytes())
-        if known is not None and (not gradient or known.gradient.any() or known.rate.weights is None):
+        if known is not None:
             return known
         edges = [e for e, k in zip(self.data.edges, mask, strict=True) if k]
         self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges) and \
             stress_rank_reachable(self.data, mask)
-        self.solved[mask.tobytes()] = result = _rate_on(self.data, mask, gradient)
+        self.solved[mask.tobytes()] = result = _rate_on(self.data, mask)
         return result
 
     def fewest(self, formation: Formation, params: DesignParams, alpha: float,
@@ -302,8 +320,6 @@ class _Search:
     def one_more(self, mask: np.ndarray, best: _RateSolve) -> tuple[np.ndarray, _RateSolve] | None:
         """The rate rule (module doc, step 3): of the EXTRA_LINK_TRIALS links with the largest
         rate gradient, the one that raises the rate most, if by ≥ EXTRA_LINK_GAIN."""
-        if not best.gradient.any():
-            best = self.rate(mask, gradient=True)
         order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
         gain = None
         for k in order[:EXTRA_LINK_TRIALS]:

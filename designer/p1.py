@@ -179,11 +179,14 @@ def project_to_equilibrium(e_support: np.ndarray, weights: np.ndarray) -> np.nda
 
 
 def maximise_rate_on_support(
-    data: P1Data, beta: float, solver: str = "CLARABEL", block: FollowerBlock | None = None
+    data: P1Data, beta: float, solver: str = "CLARABEL", block: FollowerBlock | None = None,
+    duals: dict[str, np.ndarray] | None = None,
 ) -> np.ndarray | None:
     """max t s.t. tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI, ω ∈ ker E_S (all edges of ``data``): the fastest
     stress on the given links, λ_{D+2}/λ_max ≥ t/β. None when the support carries no stress.
-    With ``block``: max t s.t. tI ⪯ Ω_ff, Ψ_S diag(ω) Ψ_Sᵀ ⪰ 0 (the followers' rate)."""
+    With ``block``: max t s.t. tI ⪯ Ω_ff, Ψ_S diag(ω) Ψ_Sᵀ ⪰ 0 (the followers' rate).
+    ``duals`` (a dict, without ``block``) receives the multipliers X₁ of the lower and X₂ of the
+    upper LMI as ``"lower"`` and ``"upper"`` (K × K)."""
     import cvxpy as cp
 
     basis = scipy.linalg.null_space(data.e, rcond=1e-10)
@@ -204,10 +207,13 @@ def maximise_rate_on_support(
         grams_ff = np.einsum("ke,er,le->rkl", b_ff, basis, b_ff)
         gram_ff = cp.reshape(grams_ff.reshape(len(grams_ff), -1).T @ z, (nf, nf), order="C")
         cons = [gram >> 0, gram_ff >> t * np.eye(nf)]
-    prob = cp.Problem(cp.Maximize(t), [*cons, gram << beta * np.eye(k)])
+    upper = gram << beta * np.eye(k)
+    prob = cp.Problem(cp.Maximize(t), [*cons, upper])
     _solve_cvxpy(prob, solver)
     if z.value is None or prob.status not in ("optimal", "optimal_inaccurate") or t.value <= 0:
         return None
+    if duals is not None and block is None:
+        duals["lower"], duals["upper"] = np.asarray(cons[0].dual_value), np.asarray(upper.dual_value)
     return basis @ np.asarray(z.value)
 
 
