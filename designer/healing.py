@@ -26,7 +26,9 @@ ends present, not dead), the heal is, in order:
    (every agent's neighbour directions dependent; the stress space reaching rank N − D − 1).
 3. **One more link for rate** (the trade-off rule): when step 2 added at most
    EXTRA_LINK_MAX_FEWEST links, the EXTRA_LINK_TRIALS links with the largest rate gradient
-   |g_e| are tried, and the best is added if it raises the rate by at least EXTRA_LINK_GAIN.
+   |g_e| are tried, largest first, and the first that raises the rate by at least
+   EXTRA_LINK_GAIN is added (on every such cut of the benchmark the same link as the best of
+   the three, with up to two SDPs fewer).
    (On every cut of polygon-10 and the cube the oracle proves step 2's small heals exact, so the extra link
    stays within one of it; a larger heal may already be one above.)
 
@@ -78,7 +80,7 @@ RATE_TOL = 1e-9
 CVXPY_MAX_DIM = 12
 HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links, module doc)
 EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
-EXTRA_LINK_TRIALS = 3  # ... tried in the order of the rate gradient |g_e|, largest first,
+EXTRA_LINK_TRIALS = 3  # ... of the first this many in the order of the rate gradient |g_e|,
 EXTRA_LINK_MAX_FEWEST = 3  # ... on heals of at most this many links (module doc)
 RANK_TOL = 1e-9  # relative eigenvalue tolerance of the generic-rank test (`stress_rank_reachable`)
 
@@ -319,17 +321,15 @@ class _Search:
 
     def one_more(self, mask: np.ndarray, best: _RateSolve) -> tuple[np.ndarray, _RateSolve] | None:
         """The rate rule (module doc, step 3): of the EXTRA_LINK_TRIALS links with the largest
-        rate gradient, the one that raises the rate most, if by ≥ EXTRA_LINK_GAIN."""
+        rate gradient, tried largest first, the first that raises the rate by ≥ EXTRA_LINK_GAIN."""
         order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
-        gain = None
         for k in order[:EXTRA_LINK_TRIALS]:
             trial_mask = mask.copy()
             trial_mask[k] = True
             trial = self.rate(trial_mask)
-            if trial.rate.ratio >= (1.0 + EXTRA_LINK_GAIN) * best.rate.ratio and \
-                    (gain is None or trial.rate.ratio > gain[1].rate.ratio):
-                gain = (trial_mask, trial)
-        return gain
+            if trial.rate.ratio >= (1.0 + EXTRA_LINK_GAIN) * best.rate.ratio:
+                return trial_mask, trial
+        return None
 
 
 def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
