@@ -160,3 +160,90 @@ def test_the_floor_is_the_replaced_designs_rate_when_that_was_lower() -> None:
     slower = heal_design(form, range(form.n), {cut}, base.edges, strict, previous_rate=0.05)
     assert slower.extra["strategy"] == "re-weight" and slower.extra["added"] == []
     assert slower.check().valid and slower.extra["sub_metrics"]["convergence_ratio"] >= 0.05
+
+
+def test_the_generic_rank_test_only_skips_supports_without_a_stress() -> None:
+    """`stress_rank_reachable` is a necessary condition: on every support between the surviving
+    links of a polygon-10 perimeter cut and its heal, when it says no, cvxpy's rate SDP (run
+    anyway) finds no valid stress; and it says yes on the heal itself."""
+    import itertools
+
+    from rigidswarm.designer.healing import stress_rank_reachable
+    from rigidswarm.designer.p1 import maximise_rate_on_support
+    from rigidswarm.designer.problem import p1_data
+    from rigidswarm.model.stress import check_stress, stress_matrix
+
+    form = load_formation("polygon-10")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    healed = heal_design(form, range(form.n), {(0, 1)}, base.edges, PARAMS)
+    kept = [e for e in base.edges if e != (0, 1)]
+    added = [tuple(e) for e in healed.extra["added"]]
+    verdicts = []
+    for k in range(len(added) + 1):
+        for extra in itertools.combinations(added, k):
+            data = p1_data(form.positions, [*kept, *extra])
+            reachable = stress_rank_reachable(data, np.ones(data.m, dtype=bool))
+            verdicts.append(reachable)
+            if not reachable:
+                w = maximise_rate_on_support(data, beta=1.0)
+                assert w is None or not check_stress(stress_matrix(form.n, data.edges, w),
+                                                     form.positions, data.edges).valid, extra
+    assert verdicts[-1] and not all(verdicts)  # the heal passes, some subsets are skipped
+
+
+def test_rate_gradient_from_cvxpy_multipliers_matches_the_interior_point_dual() -> None:
+    """`rate_gradient` from cvxpy's LMI multipliers (the path up to CVXPY_MAX_DIM) against the
+    reduced costs of the rank-one IPM's dual on the same rate SDP: the same ∂t/∂ω_e on every
+    link not in the support of a healed polygon-10."""
+    import itertools
+
+    from rigidswarm.designer.healing import RATE_COST, RATE_TOL, rate_gradient
+    from rigidswarm.designer.p1 import maximise_rate_on_support
+    from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
+    from rigidswarm.designer.problem import p1_data
+
+    form = load_formation("polygon-10")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    support = heal_design(form, range(form.n), {(0, 1)}, base.edges, PARAMS).edges
+    pool = [*support, *(e for e in itertools.combinations(range(10), 2) if e not in support)]
+    data = p1_data(form.positions, pool)
+    mask = np.arange(data.m) < len(support)
+    duals: dict = {}
+    assert maximise_rate_on_support(data.restrict(mask), beta=1.0, duals=duals) is not None
+    ours = rate_gradient(data, mask, duals["lower"] - duals["upper"])
+    res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, np.full(data.m, RATE_COST), 1.0, RATE_TOL)
+    ipm = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
+    assert ours[~mask].max() > 0.1  # some new link would raise the rate
+    assert np.allclose(ours[~mask], ipm[~mask], atol=1e-3 * ipm[~mask].max())
+
+
+def test_leader_aware_cuts_reweight_on_the_followers_floor() -> None:
+    """xiao-6 with its leaders: epoch 0 is the leader-aware design, and a cut re-weights the
+    surviving links whenever that holds the followers' rate (`follower_floor_of`), with a valid
+    stress; over every cut the median number of changed links is 0. Through the service too."""
+    from rigidswarm.designer.healing import follower_floor_of
+    from rigidswarm.model.stress import follower_lambda_min
+
+    form = load_formation("xiao-6")
+    assert form.leaders
+    base = design_over(form, range(form.n), set(), PARAMS)
+    floor = follower_floor_of(base)
+    assert base.params["objective"] == "followers" and floor is not None and floor > 0
+    changed = []
+    for cut in base.edges:
+        healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS, None, floor)
+        assert healed.check().valid, cut
+        assert set(base.edges) - {cut} <= set(healed.edges)
+        changed.append(len(healed.extra["added"]))
+        if healed.extra["strategy"] == "re-weight (followers)":
+            omega = healed.omega
+            rate = follower_lambda_min(omega, form.leaders) / np.linalg.eigvalsh(omega)[-1]
+            assert rate >= floor * (1 - 1e-6), cut
+    assert np.median(changed) == 0
+    state = SwarmDesigner(form, PARAMS)
+    state.start()
+    state.link_dead((1, 5), "test")
+    e1 = state.update()
+    assert e1 is not None and e1.design.extra["strategy"] == "re-weight (followers)"
+    assert e1.design.params["objective"] == "followers" and e1.design.check().valid
+    assert follower_floor_of(e1.design) == pytest.approx(floor)  # the next heal holds the same
