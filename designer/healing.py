@@ -411,7 +411,8 @@ def follower_floor_of(design: StressDesign) -> float | None:
     """The followers' floor a heal of the leader-aware ``design`` must hold (None for a design
     of the formation objective): λ_min(Ω_ff)/λ_max ≥ γ_ff / DEFAULT_GAMMA_FF_GAIN, the followers'
     rate of the plain P1 that the leader-aware design multiplied by the gain (`designer.p1`,
-    objective "followers"), or the design's own when lower. Carried on by every heal."""
+    objective "followers"; below it when γ_ff fell back to less), or the design's own when
+    lower. Carried on by every heal."""
     if design.params.get("objective") != "followers" or "gamma_ff" not in design.params:
         return None
     m = design.extra.get("sub_metrics", design.metrics.to_dict())
