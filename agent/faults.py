@@ -9,11 +9,12 @@ j → i the filter holds
 - ``burst p, L``: when not inside a burst, each sample starts a burst with probability p; a burst
   drops that sample and the next L − 1 (so a fraction ≈ pL/(1 + p(L − 1)) is lost, in runs of L).
 
-Each link direction draws from its own generator seeded by (seed, min(i, j), max(i, j),
-receiver), one uniform draw per received sample, so a fault schedule replays identically and
-two links never share a random stream. ``restore`` clears the faults of the given links,
-``clear`` (or ``restore`` without links) clears every fault. A fault without links applies to
-every link of the receiver, including neighbours gained in later epochs.
+Each link direction draws from its own generator (`random.Random`: no numpy in an agent
+process) seeded by (seed, min(i, j), max(i, j), receiver), one uniform draw per received
+sample, so a fault schedule replays identically and two links never share a random stream.
+``restore`` clears the faults of the given links, ``clear`` (or ``restore`` without links)
+clears every fault. A fault without links applies to every link of the receiver, including
+neighbours gained in later epochs.
 
 Radio range (``comm_range`` R, the scenario's ``[run].comm_range``): a sample whose sender's
 position (carried in the frame) is farther than R from the receiver's own current position is
@@ -23,9 +24,10 @@ a maneuver stretches thus loses its long links, which the designer then sees die
 
 from __future__ import annotations
 
+import math
+import random
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-
-import numpy as np
 
 from rigidswarm.wire.messages import Fault
 
@@ -38,7 +40,7 @@ class LinkFault:
     loss: float = 0.0
     burst_p: float = 0.0
     burst_len: int = 0
-    rng: np.random.Generator | None = None
+    rng: random.Random | None = None
     burst_left: int = 0
     dropped: int = 0
 
@@ -52,7 +54,7 @@ class LinkFault:
             return True
         if self.rng is None:
             return False
-        u = float(self.rng.random())
+        u = self.rng.random()
         if self.burst_len > 0 and u < self.burst_p:
             self.burst_left = self.burst_len - 1
             self.dropped += 1
@@ -73,17 +75,17 @@ class FaultFilter:
     comm_range: float | None = None
     out_of_range_dropped: int = 0
 
-    def out_of_range(self, own: np.ndarray | None, sender_position: tuple[float, ...]) -> bool:
+    def out_of_range(self, own: Sequence[float] | None, sender_position: Sequence[float]) -> bool:
         """True (and counted) when ‖z_sender − z_own‖ > comm_range: the radio cannot hear it."""
         if self.comm_range is None or own is None:
             return False
-        far = float(np.linalg.norm(np.asarray(sender_position) - own)) > self.comm_range
+        far = math.dist(sender_position, own) > self.comm_range
         self.out_of_range_dropped += far
         return far
 
     def _fresh(self, sender: int, fault: Fault) -> LinkFault:
         a, b = min(sender, self.receiver), max(sender, self.receiver)
-        rng = np.random.default_rng([fault.seed, a, b, self.receiver])
+        rng = random.Random(f"{fault.seed}:{a}:{b}:{self.receiver}")
         state = self.links.get(sender, LinkFault())
         state.rng = rng
         if fault.action == "cut":

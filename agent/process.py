@@ -51,17 +51,15 @@ import os
 import resource
 import threading
 import time
-from collections import Counter
+from collections import Counter, deque
 from dataclasses import dataclass, field, replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
-import numpy as np
 import zenoh
 
 from rigidswarm.agent.faults import FaultFilter
-from rigidswarm.model.control import control_input, euler_step
-from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.model.control import agent_step
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import WireError
 from rigidswarm.wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
@@ -76,16 +74,23 @@ from rigidswarm.wire.session import add_arguments as session_arguments
 from rigidswarm.wire.session import options_from_args as zenoh_options
 from rigidswarm.wire.supervise import ORCHESTRATOR, LivelinessWatchdog, die_with_parent, peak_rss_mib
 
+if TYPE_CHECKING:  # numpy (~14 MiB) loads only for a maneuver or the default seeded start
+    from rigidswarm.model.maneuver import Maneuver
+
 RING = 64  # samples kept per neighbour subscription between two polls
 REQUERY_S = 1.0  # an agent behind the swarm's epoch asks for the weights at most this often
 MAX_FORMER = 16  # former neighbours still listened to (their links' health, for a come-back)
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
+STOP_POLL_S = 0.1  # async mode: a signal ends the loop within this long
 LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
-# One worker per zenoh runtime pool (zenoh reads ZENOH_RUNTIME when the first session opens):
-# an agent handles ~100 small samples a second, and a single rx worker saved ≈ 20 % of an
-# agent's CPU in benchmarks/swarm_scaling.py. Set ZENOH_RUNTIME yourself to override.
-ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (worker_threads: 1), "
-                 "rx: (worker_threads: 1), tx: (worker_threads: 1), net: (worker_threads: 1))")
+# All zenoh runtime pools handed over to one worker thread (zenoh reads ZENOH_RUNTIME when the
+# first session opens): an agent handles ~100 small samples a second, and every hop between
+# pools is a thread wake-up. One worker per pool saved ≈ 20 % of an agent's CPU, one worker in
+# all ≈ 8 % more (benchmarks/swarm_scaling.py, docs/scale.md). Set ZENOH_RUNTIME to override.
+ZENOH_RUNTIME = ("(app: (worker_threads: 1), acc: (handover: app), rx: (handover: app), "
+                 "tx: (handover: app), net: (handover: app))")
+
+NO_SHM = {"transport": {"shared_memory": {"enabled": False}}}
 
 
 @dataclass(frozen=True)
@@ -141,13 +146,21 @@ class AgentConfig:
             raise ValueError("; ".join(problems))
 
 
+def inbox_handler(inbox: deque[Any]) -> zenoh.handlers.Callback:
+    """A subscriber handler that appends each sample to ``inbox`` in Zenoh's own thread: no
+    Python thread per subscriber (``indirect=False``), no channel call per poll; the loop
+    drains its inboxes once per tick (a full one drops its oldest sample, like a RingChannel)."""
+    return zenoh.handlers.Callback(inbox.append, indirect=False)
+
+
 class Neighbour:
     """What agent i knows about neighbour j: subscription, received states, counters."""
 
-    def __init__(self, j: int, weight: float, subscriber: Any, rate: float) -> None:
+    def __init__(self, j: int, weight: float, session: zenoh.Session, key: str, rate: float) -> None:
         self.j = j
         self.weight = weight
-        self.subscriber = subscriber
+        self.inbox: deque[Any] = deque(maxlen=RING)
+        self.subscriber = session.declare_subscriber(key, inbox_handler(self.inbox))
         self.states: dict[int, tuple[float, ...]] = {}  # sync: step -> z_j(step)
         self.latest: tuple[float, ...] | None = None
         self.latest_step = -1
@@ -179,8 +192,8 @@ class Agent:
         self.former: dict[int, Neighbour] = {}
         self.weights: Weights | None = None
         self.pending: Weights | None = None
-        self.z: np.ndarray | None = None
-        self.z_prev: np.ndarray | None = None
+        self.z: tuple[float, ...] | None = None
+        self.z_prev: tuple[float, ...] | None = None
         self.step = 0
         self.seq = 0
         self.sent = 0
@@ -197,15 +210,18 @@ class Agent:
         self.behind_since: float | None = None  # a neighbour runs a newer epoch than ours
         self.last_query = -math.inf
         self.replies: Any = None  # a weights query in flight (non-blocking)
+        self.startup: dict[str, float] = {}  # phase -> seconds since the process started
         sw = config.swarm
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.pub = session.declare_publisher(keys.pos(sw, config.id))
         self.health_pub = session.declare_publisher(keys.health(sw, config.id))
-        self.weights_sub = session.declare_subscriber(keys.weights(sw),
-                                                      zenoh.handlers.RingChannel(4))
-        self.faults_sub = session.declare_subscriber(keys.faults(sw),
-                                                     zenoh.handlers.FifoChannel(256))
-        self.ctl_sub = session.declare_subscriber(keys.ctl(sw), zenoh.handlers.RingChannel(4))
+        # Rare messages: inboxes like the neighbours' (checked once per tick, no channel calls).
+        self.weights_in: deque[Any] = deque(maxlen=4)
+        self.faults_in: deque[Any] = deque(maxlen=256)
+        self.ctl_in: deque[Any] = deque(maxlen=4)
+        self.subs = [session.declare_subscriber(key, inbox_handler(inbox)) for key, inbox in (
+            (keys.weights(sw), self.weights_in), (keys.faults(sw), self.faults_in),
+            (keys.ctl(sw), self.ctl_in))]
         self.watchdog = LivelinessWatchdog(session, keys.alive(sw, ORCHESTRATOR), stop) \
             if config.watch_orchestrator else None
 
@@ -229,11 +245,12 @@ class Agent:
     def is_leader(self) -> bool:
         return self.weights is not None and self.cfg.id in self.weights.leaders
 
-    def leader_target(self, t: float) -> np.ndarray:
-        """A(t) p*_i + b(t) (`agent.maneuver.Maneuver.target`; hold when no maneuver)."""
-        p = np.asarray(self.weights.positions, dtype=float)[[self.cfg.id]]
-        man = self.maneuver or Maneuver.hold(self.weights.dim)
-        return man.target(p, t)[0]
+    def leader_target(self, t: float) -> tuple[float, ...]:
+        """A(t) p*_i + b(t) (`agent.maneuver.Maneuver.target`; p*_i when no maneuver)."""
+        p = self.weights.positions[self.cfg.id]
+        if self.maneuver is None:
+            return tuple(p)
+        return tuple(float(v) for v in self.maneuver.target([p], t)[0])
 
     # ---- weights ----------------------------------------------------------------------------
 
@@ -332,12 +349,10 @@ class Agent:
                 nb = old[j]
                 nb.weight = wij
             else:
-                sub = self.session.declare_subscriber(keys.pos(self.cfg.swarm, j),
-                                                      zenoh.handlers.RingChannel(RING))
-                nb = Neighbour(j, wij, sub, self.cfg.rate)
+                nb = Neighbour(j, wij, self.session, keys.pos(self.cfg.swarm, j), self.cfg.rate)
             self.neighbours[j] = nb
         self.weights = w
-        self.maneuver = Maneuver.from_dict(w.maneuver) if w.maneuver else self.maneuver
+        self.maneuver = check_maneuver(w.maneuver, w.dim) if w.maneuver else self.maneuver
         if w.t_start is not None and self.ticks == 0:  # flying: keep its clock (no jump)
             self.t_start_wall = w.t_start
         self.epochs_seen.append(w.epoch)
@@ -358,20 +373,23 @@ class Agent:
 
     def poll_control(self) -> None:
         """Drain weights, faults and ctl (never raises on bad input)."""
-        while (s := self.weights_sub.try_recv()) is not None:
-            w = self._decode_weights(s.payload.to_bytes())
+        while self.weights_in:
+            w = self._decode_weights(self.weights_in.popleft().payload.to_bytes())
             if w is not None:
                 self._offer(w)
         n = self.weights.n if self.weights else None
-        while (s := self.faults_sub.try_recv()) is not None:
+        while self.faults_in:
             try:
-                self.faults.apply(Fault.decode(s.payload.to_bytes(), n_agents=n))
+                self.faults.apply(Fault.decode(self.faults_in.popleft().payload.to_bytes(),
+                                               n_agents=n))
             except WireError as exc:
                 self.drops[exc.reason] += 1
-        self.requery_weights()
+        if self.replies is not None or self.behind_since is not None:
+            self.requery_weights()
         if self.watchdog is not None and self.watchdog.poll() and not self.stopped_by:
             self.stopped_by = "orchestrator gone"
-        while (s := self.ctl_sub.try_recv()) is not None:
+        while self.ctl_in:
+            s = self.ctl_in.popleft()
             try:
                 if Control.decode(s.payload.to_bytes()).command == "stop":
                     self.stopped_by = "ctl stop"
@@ -384,7 +402,9 @@ class Agent:
         w = self.weights
         now, wall = time.monotonic(), time.time()
         for nb in (*self.neighbours.values(), *self.former.values()):
-            while (s := nb.subscriber.try_recv()) is not None:
+            inbox = nb.inbox
+            while inbox:
+                s = inbox.popleft()
                 try:
                     m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim)
                 except WireError as exc:
@@ -449,13 +469,26 @@ class Agent:
     def publish(self) -> None:
         prev = None
         if self.cfg.mode == "sync" and self.z_prev is not None:
-            prev = tuple(float(v) for v in self.z_prev)
+            prev = self.z_prev
         msg = Position(id=self.cfg.id, seq=self.seq, t=time.time(),
-                       epoch=self.weights.epoch, position=tuple(float(v) for v in self.z),
+                       epoch=self.weights.epoch, position=self.z,
                        step=self.step, prev=prev, inc=self.inc)
         self.pub.put(msg.encode())
         self.seq += 1
         self.sent += 1
+        if self.sent == 1:
+            self.mark("first_frame")
+            ph = self.startup
+            log(self.name, f"first frame on epoch {self.weights.epoch} {ph['first_frame']:.2f} s after "
+                           "the process started: " + ", ".join(
+                               f"{k} {v - prev:.2f}" for (k, v), prev in zip(
+                                   ph.items(), (0.0, *ph.values()), strict=False)))
+
+    def mark(self, phase: str) -> None:
+        """Record that start-up ``phase`` ended now (`process_age`; for the report and log)."""
+        age = process_age()
+        if age is not None:
+            self.startup[phase] = age
 
     def link_health(self) -> tuple[LinkHealth, ...]:
         now = time.monotonic()
@@ -480,7 +513,7 @@ class Agent:
 
     def publish_health(self) -> None:
         h = Health(id=self.cfg.id, seq=self.health_seq, t=time.time(), epoch=self.weights.epoch,
-                   step=self.step, mode=self.cfg.mode, position=tuple(float(v) for v in self.z),
+                   step=self.step, mode=self.cfg.mode, position=self.z,
                    links=self.link_health(), drops=dict(self.drops), ticks=self.ticks,
                    late_ticks=self.late_ticks,
                    t_start=self.t_start_wall if self.cfg.mode == "async" and self.ticks else None)
@@ -496,27 +529,28 @@ class Agent:
         if self.is_leader:
             self.z = self.leader_target(self._maneuver_time(t_next))
         else:
-            js = sorted(states)
-            zn = np.array([states[j] for j in js], dtype=float).reshape(len(js), len(self.z))
-            wn = np.array([self.neighbours[j].weight for j in js], dtype=float)
-            self.z = euler_step(self.z, control_input(self.z, zn, wn, self.gain), self.dt)
+            self.z = agent_step(self.z, [(self.neighbours[j].weight, states[j]) for j in sorted(states)],
+                                self.gain, self.dt)
         self.step += 1
         if self.cfg.history:
-            self.history.append([time.time(), self.step, *map(float, self.z)])
+            self.history.append([time.time(), self.step, *self.z])
 
     def _maneuver_time(self, t_sync: float) -> float:
         """Maneuver time: t_k = k dt in sync mode, wall time since the start in async mode."""
         return t_sync if self.cfg.mode == "sync" else time.time() - self.t_start_wall
 
-    def initial_state(self) -> np.ndarray:
+    def initial_state(self) -> tuple[float, ...]:
         w = self.weights
         if self.cfg.initial is not None:
             if len(self.cfg.initial) != w.dim:
                 raise ValueError(f"--initial has {len(self.cfg.initial)} coordinates, the swarm "
                                  f"is {w.dim}-D")
-            return np.array(self.cfg.initial, dtype=float)
+            return tuple(float(v) for v in self.cfg.initial)
+        import numpy as np  # the seeded default start (the orchestrator passes --initial)
+
         rng = np.random.default_rng([self.cfg.seed, self.cfg.id])
-        return np.asarray(w.positions[self.cfg.id]) + self.cfg.spread * rng.standard_normal(w.dim)
+        z = np.asarray(w.positions[self.cfg.id]) + self.cfg.spread * rng.standard_normal(w.dim)
+        return tuple(float(v) for v in z)
 
     # ---- loops ------------------------------------------------------------------------------
 
@@ -533,6 +567,7 @@ class Agent:
             self.pending = weights
         else:
             self.query_weights()
+        self.mark("weights")
         if self.stop.is_set():
             return self.report(0.0)
         self.maybe_switch()
@@ -540,7 +575,7 @@ class Agent:
         if self.is_leader:
             self.z = self.leader_target(0.0)
         if self.cfg.history:
-            self.history.append([time.time(), 0, *map(float, self.z)])
+            self.history.append([time.time(), 0, *self.z])
         t0 = time.monotonic()
         if self.cfg.mode == "sync":
             self.run_sync(t0)
@@ -627,7 +662,12 @@ class Agent:
             self.stop.wait(period)
         if self.weights.t_start is None:
             self.t_start_wall = time.time()
-        t0 = next_tick = time.monotonic()
+        # Ticks fall on the wall clock's grid of periods: agents on one host then publish
+        # together and the router hands each its neighbours' frames in one batch, one wake-up
+        # instead of one per neighbour (≈ 20 % of an agent's CPU, docs/scale.md).
+        t0 = time.monotonic()
+        next_tick = t0 + (-time.time()) % period
+        self.sleep_until(next_tick)
         while not self.done(t0):
             self.poll_control()
             self.poll_positions()
@@ -648,16 +688,23 @@ class Agent:
             health_t = self._tick_health(health_t)
             next_tick += period
             now = time.monotonic()
-            if now > next_tick:  # this tick overran into the next one
+            if now > next_tick:  # this tick overran into the next one: catch up one, keep the grid
                 self.late_ticks += 1
-                next_tick = max(next_tick, now - period)
-            self.stop.wait(max(0.0, next_tick - now))
+                next_tick += period * max(0, math.floor((now - next_tick) / period))
+            self.sleep_until(next_tick)
+
+    def sleep_until(self, deadline: float) -> None:
+        """Sleep until ``deadline`` (monotonic) or `stop`. ``time.sleep`` is one system call where
+        ``Event.wait`` runs two locks and a condition in Python every tick; a signal sets `stop`
+        without cutting a sleep short, so the sleep comes in slices of at most `STOP_POLL_S`."""
+        while not self.stop.is_set() and (left := deadline - time.monotonic()) > 0:
+            time.sleep(min(left, STOP_POLL_S))
 
     # ---- report -----------------------------------------------------------------------------
 
     def report(self, elapsed: float) -> dict[str, Any]:
         ru = resource.getrusage(resource.RUSAGE_SELF)
-        lat = np.array(self.latencies) * 1e3
+        lat = [v * 1e3 for v in self.latencies]
         nbs = self.neighbours.values()
         return {
             "swarm": self.cfg.swarm, "id": self.cfg.id, "mode": self.cfg.mode,
@@ -674,17 +721,31 @@ class Agent:
             "used": {str(nb.j): nb.used for nb in nbs},
             "missed": {str(nb.j): nb.missed for nb in nbs},
             "drops": dict(self.drops),
-            "latency_ms": {"n": int(lat.size),
-                           "p50": float(np.median(lat)) if lat.size else None,
-                           "p99": float(np.quantile(lat, 0.99)) if lat.size else None},
+            "latency_ms": {"n": len(lat), "p50": quantile(lat, 0.5) if lat else None,
+                           "p99": quantile(lat, 0.99) if lat else None},
             "elapsed_s": elapsed, "cpu_s": ru.ru_utime + ru.ru_stime,
             "max_rss_mib": peak_rss_mib(), "stopped_by": self.stopped_by or "done",
+            "startup_s": self.startup,
             **({"history": self.history} if self.cfg.history else {}),
         }
 
 
+def quantile(values: list[float], q: float) -> float:
+    """The q-quantile with linear interpolation between order statistics (numpy's default).
+
+    >>> quantile([1.0, 2.0, 3.0, 4.0], 0.5)
+    2.5
+    """
+    xs = sorted(values)
+    h = (len(xs) - 1) * q
+    lo = math.floor(h)
+    return xs[lo] + (h - lo) * (xs[min(lo + 1, len(xs) - 1)] - xs[lo])
+
+
 def check_maneuver(data: dict[str, Any], dim: int) -> Maneuver:
     """A maneuver dict that `Maneuver.from_dict` accepts, of the swarm's dimension."""
+    from rigidswarm.model.maneuver import Maneuver
+
     man = Maneuver.from_dict(data)
     if man.dim != dim:
         raise ValueError(f"the maneuver is {man.dim}-D but the swarm is {dim}-D")
@@ -711,9 +772,21 @@ def weights_from_file(path: Path, maneuver_file: Path | None = None) -> Weights:
     return replace(w, maneuver=man)
 
 
+def process_age() -> float | None:
+    """Seconds since this process started (``starttime`` of /proc/self/stat, 10 ms steps, so
+    the interpreter's own start-up is included), None where there is no /proc."""
+    try:
+        ticks = int(Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()[19])
+        uptime = float(Path("/proc/uptime").read_text().split()[0])
+    except (OSError, ValueError, IndexError):
+        return None
+    return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
+
+
 def main(config: AgentConfig) -> int:
     """Run one agent until done or stopped; returns the exit code (0 ok, 3 no router/weights,
     2 bad input)."""
+    imported = process_age()  # interpreter start-up and imports
     name = f"agent {config.id}"
     try:  # a bad weights file is the user's error: say so before touching the network
         weights = None if config.weights_file is None else weights_from_file(
@@ -725,15 +798,21 @@ def main(config: AgentConfig) -> int:
         log(name, f"error: {exc}")
         return 2
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    # Zenoh's shared memory (on by default) wakes its thread ~30 times a second even when idle;
+    # agents' frames (< 100 bytes) never go through it.
+    zopts = replace(config.zenoh, fragments=(*config.zenoh.fragments, NO_SHM))
     with stop_on_signals() as stop:
         die_with_parent()
         try:
-            session = open_session(config.zenoh, wait_s=config.wait_router, name=name, stop=stop)
+            session = open_session(zopts, wait_s=config.wait_router, name=name, stop=stop)
         except SessionError as exc:
             log(name, f"error: {exc}")
             return 3
         with session:
             agent = Agent(config, session, stop)
+            if imported is not None:
+                agent.startup["imports"] = imported
+            agent.mark("session")
             try:
                 rep = agent.run(weights)
                 if stop.is_set() and not agent.stopped_by:

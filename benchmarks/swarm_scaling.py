@@ -1,24 +1,33 @@
-"""How many agent processes fit on this machine: N in {10, 30, 50, 100} at a given rate.
+"""How many agent processes fit on this machine, and what one agent costs: N agents at a rate.
 
-For each N: a real router process (``python -m rigidswarm.wire.router``) and N real agent processes
-(``python -m rigidswarm.agent --mode async``) on a random generic 2-D formation with the Yang et al. banded
-stress (no solver needed; max degree 6, so each agent listens to up to 6 neighbours). After
-all agents publish and a warm-up, a measurement window of ``--window`` seconds gives
+For each N: a real router process (``python -m rigidswarm.wire.router``) and N real agent
+processes (``python -m rigidswarm.agent --mode async``) on a random generic 2-D formation with
+the Yang et al. banded stress (no solver needed; max degree 6, so each agent listens to up to 6
+neighbours), each started with ``--initial`` as `rigidswarm run` starts them. After all agents
+report and a warm-up, a window of ``--window`` seconds gives
 
-- ``cpu_cores``: CPU seconds of router + agents (/proc/<pid>/stat) per wall second
-  (``router_cores``: the router's share);
-- ``delivered``: accepted / expected neighbour samples over the window (from the agents' own
+- ``cores_per_agent``: CPU seconds of the agents (/proc/<pid>/stat) per wall second, over N
+  (``router_cores``: the router's own);
+- ``delivered``: accepted / expected neighbour samples over the window (the agents' own
   ``health/<i>`` link counters: expected = the neighbour's sequence-number span);
 - ``late_ticks``: fraction of control ticks that overran their period (health counters);
-- ``latency_ms_p50/p99``: one-way publication → delivery latency of ``pos/<i>`` samples, taken
-  by this process with a callback subscriber (sender's ``time.time()`` in the frame);
-- ``rss_mib``: mean resident memory per agent process (VmRSS).
+- ``latency_ms_p50/p99``: one-way publication → delivery latency of ``pos/<i>`` samples of up to
+  ``LATENCY_AGENTS`` agents, taken by this process (sender's ``time.time()`` in the frame);
+- ``rss_mib`` / ``hwm_mib``: mean resident memory per agent (VmRSS) and the largest peak
+  (VmHWM) of any agent.
 
-Then ``ctl stop`` ends the agents. The machine is shared: the 1-minute load average before each
-row is recorded as ``load_1min``.
+The reference row: the agent of ``--reference-rev`` (default: the commit before the light
+agents, whose agent polled one RingChannel per neighbour with numpy arrays per tick) at
+``--reference-n`` agents, run *at the same time* as the same number of current agents, each
+swarm with its own router, so both see the same machine load; ``cores_ratio`` = current /
+reference. The machine is shared: the 1-minute load average before and after each row is
+recorded (``load_1min``, ``load_1min_after``).
 
-    .venv/bin/python benchmarks/swarm_scaling.py [--sizes 10 30 50 100] [--rate 20] [--window 10]
+    .venv/bin/python benchmarks/swarm_scaling.py                      # reference + 50..200
+    .venv/bin/python benchmarks/swarm_scaling.py --sizes 200 --no-reference   # the N=200 row
 
+Every process it starts is stopped on exit, Ctrl-C or SIGTERM (and the agents and routers get
+SIGKILL from the kernel if this process is killed: ``RIGIDSWARM_PARENT_PID``).
 Prints a table and writes benchmarks/results/swarm_scaling.json (a list of rows).
 """
 
@@ -27,6 +36,9 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import random
+import shutil
+import signal
 import socket
 import subprocess
 import sys
@@ -41,6 +53,9 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "swarm_scaling.json"
 CLK_TCK = os.sysconf("SC_CLK_TCK")
+REFERENCE_REV = "ce6e348"  # main before the light agents (agent/process.py of issue 14, point 3)
+LATENCY_AGENTS = 20  # agents whose frames this process timestamps (each costs a callback)
+PACKAGES = ("wire", "model", "agent", "designer", "orchestrator")
 
 
 def free_port() -> int:
@@ -54,14 +69,15 @@ def cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / CLK_TCK  # utime + stime
 
 
-def rss_mib(pid: int) -> float:
+def status_mib(pid: int, key: str) -> float:
     for line in Path(f"/proc/{pid}/status").read_text().splitlines():
-        if line.startswith("VmRSS:"):
+        if line.startswith(key + ":"):
             return int(line.split()[1]) / 1024.0
     return float("nan")
 
 
-def write_design(n: int, path: Path) -> None:
+def write_design(n: int, path: Path) -> list[list[float]]:
+    """The benchmark design for N agents; returns the formation's positions."""
     from rigidswarm.designer.baselines.yang import yang_design
     from rigidswarm.model.formations import load_formation
 
@@ -69,137 +85,284 @@ def write_design(n: int, path: Path) -> None:
     if not design.check().valid:
         raise RuntimeError(f"the benchmark design for N = {n} is invalid: {design.check()}")
     path.write_text(design.to_json())
+    return design.formation.positions.tolist()
 
 
-def run_size(n: int, rate: float, window: float, warmup: float, tmp: Path) -> dict:
-    from rigidswarm.wire import keys
-    from rigidswarm.wire.messages import Control, Health, Position
-    from rigidswarm.wire.session import ZenohOptions, open_session
+def reference_tree(rev: str, tmp: Path) -> Path:
+    """An importable copy of the repository at ``rev`` (for PYTHONPATH): ``git archive`` into
+    tmp, with the layer folders linked under ``rigidswarm/`` as the installed layout has them."""
+    src, pkg = tmp / "ref-src", tmp / "ref-pkg"
+    src.mkdir()
+    archive = subprocess.run(["git", "-C", str(ROOT), "archive", rev], capture_output=True,
+                             check=True).stdout
+    subprocess.run(["tar", "-x", "-C", str(src)], input=archive, check=True)
+    shutil.copytree(src / "rigidswarm", pkg / "rigidswarm")
+    for d in PACKAGES:
+        (pkg / "rigidswarm" / d).symlink_to(src / d)
+    return pkg
 
-    swarm = f"scale{n}"
-    design = tmp / f"design-{n}.json"
-    write_design(n, design)
-    endpoint = f"tcp/127.0.0.1:{free_port()}"
-    logs = open(tmp / f"scale-{n}.log", "wb")  # noqa: SIM115 - closed below
-    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
-    router = subprocess.Popen([sys.executable, "-m", "rigidswarm.wire.router", "--listen", endpoint],
-                              cwd=ROOT, stdout=subprocess.PIPE, stderr=logs, env=env)
-    assert "router ready" in router.stdout.readline().decode()
-    load = os.getloadavg()[0]
-    agents = [subprocess.Popen(
-        [sys.executable, "-m", "rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect", endpoint,
-         "--weights", str(design), "--mode", "async", "--rate", str(rate), "--gain", "1",
-         "--health-period", "1", "--start-wait", "60", "--seed", str(i)],
-        cwd=ROOT, stdout=logs, stderr=logs, env=env) for i in range(n)]
-    pids = [router.pid] + [a.pid for a in agents]
-    latencies: list[float] = []
-    lock = threading.Lock()
 
-    def on_pos(sample) -> None:
+class Swarm:
+    """A router and N agent processes; `stop` ends them all (idempotent)."""
+
+    def __init__(self, n: int, label: str, logs: Path) -> None:
+        self.n, self.label = n, label
+        self.swarm = f"scale{label}{n}"
+        self.endpoint = f"tcp/127.0.0.1:{free_port()}"
+        self.log = open(logs / f"{self.swarm}.log", "wb")  # noqa: SIM115 - closed in stop()
+        self.router: subprocess.Popen | None = None
+        self.agents: list[subprocess.Popen] = []
+
+    def start(self, rate: float, design: Path, positions: list[list[float]],
+              source: Path | None = None) -> None:
+        """The router, then the agents (``source``: an importable tree of another revision)."""
+        from rigidswarm.wire.supervise import ENV_PARENT_PID
+
+        env = {**os.environ, "PYTHONUNBUFFERED": "1", ENV_PARENT_PID: str(os.getpid())}
+        cwd = ROOT
+        if source is not None:  # the reference agent: its own tree first on the path
+            env["PYTHONPATH"] = str(source)
+            cwd = source
+        self.router = subprocess.Popen(
+            [sys.executable, "-m", "rigidswarm.wire.router", "--listen", self.endpoint],
+            cwd=ROOT, stdout=subprocess.PIPE, stderr=self.log, env={**env, "PYTHONPATH": ""})
+        line = self.router.stdout.readline().decode()
+        if "router ready" not in line:
+            raise RuntimeError(f"the router did not start: {line!r}")
+        rng = random.Random(self.n)
+        for i in range(self.n):
+            z0 = ",".join(f"{v + rng.gauss(0.0, 0.5):.6f}" for v in positions[i])
+            self.agents.append(subprocess.Popen(
+                [sys.executable, "-m", "rigidswarm.agent", "--swarm", self.swarm, "--id", str(i),
+                 "--connect", self.endpoint, "--weights", str(design), "--mode", "async",
+                 "--rate", str(rate), "--gain", "1", "--health-period", "1",
+                 "--start-wait", "60", f"--initial={z0}"],
+                cwd=cwd, stdout=self.log, stderr=self.log, env=env))
+
+    def stop(self) -> list[int | None]:
+        codes: list[int | None] = []
+        for a in self.agents:
+            if a.poll() is None:
+                a.terminate()
+        for a in self.agents:
+            try:
+                codes.append(a.wait(15))
+            except subprocess.TimeoutExpired:
+                a.kill()
+                codes.append(a.wait())
+        self.agents = []
+        if self.router is not None and self.router.poll() is None:
+            self.router.terminate()
+            try:
+                self.router.wait(10)
+            except subprocess.TimeoutExpired:
+                self.router.kill()
+                self.router.wait()
+        self.log.close()
+        return codes
+
+
+class Probe:
+    """This process's view of one swarm: health reports and the latency of sampled agents."""
+
+    def __init__(self, swarm: Swarm) -> None:
+        import zenoh
+
+        from rigidswarm.wire import keys
+        from rigidswarm.wire.session import ZenohOptions, open_session
+
+        self.swarm = swarm
+        self.session = open_session(ZenohOptions(connect=(swarm.endpoint,)))
+        self.health: dict[int, list[tuple[float, object]]] = {i: [] for i in range(swarm.n)}
+        self.latencies: list[float] = []
+        self.measuring = False
+        self.lock = threading.Lock()
+        self.hsub = self.session.declare_subscriber(keys.health_all(swarm.swarm),
+                                                    zenoh.handlers.FifoChannel(100000))
+        step = max(1, swarm.n // LATENCY_AGENTS)
+        self.psubs = [self.session.declare_subscriber(keys.pos(swarm.swarm, i), self.on_pos)
+                      for i in range(0, swarm.n, step)][:LATENCY_AGENTS]
+
+    def on_pos(self, sample) -> None:
+        from rigidswarm.wire.messages import Position
+
         now = time.time()
+        if not self.measuring:
+            return
         try:
             m = Position.decode(sample.payload.to_bytes())
         except ValueError:
             return
-        with lock:
-            latencies.append(now - m.t)
+        with self.lock:
+            self.latencies.append(now - m.t)
 
-    import zenoh
+    def drain(self) -> None:
+        from rigidswarm.wire.messages import Health
 
-    health: dict[int, list[tuple[float, Health]]] = {i: [] for i in range(n)}
+        while (smp := self.hsub.try_recv()) is not None:
+            h = Health.decode(smp.payload.to_bytes())
+            self.health[h.id].append((time.monotonic(), h))
+
+    def all_reported(self) -> bool:
+        return all(self.health.values())
+
+    def stop_swarm(self) -> None:
+        from rigidswarm.wire import keys
+        from rigidswarm.wire.messages import Control
+
+        self.session.put(keys.ctl(self.swarm.swarm), Control("stop").encode())
+
+    def close(self) -> None:
+        self.measuring = False
+        for s in self.psubs:
+            s.undeclare()
+        self.session.close()
+
+    def delivery(self, t0: float, t1: float) -> tuple[float, float]:
+        """(delivered, late-tick fraction) over [t0, t1] from the health counters."""
+        rec = acc = ticks = late = 0
+        for snaps in self.health.values():
+            inside = [h for t, h in snaps if t0 <= t <= t1]
+            if len(inside) < 2:
+                continue
+            first, last = inside[0], inside[-1]
+            before = {lk.neighbour: lk for lk in first.links}
+            for lk in last.links:
+                b = before.get(lk.neighbour)
+                if b is not None:
+                    acc += lk.received - b.received
+                    rec += lk.expected - b.expected
+            ticks += last.ticks - first.ticks
+            late += last.late_ticks - first.late_ticks
+        return (acc / rec if rec else float("nan"), late / ticks if ticks else float("nan"))
+
+
+def measure(swarms: list[Swarm], window: float, warmup: float) -> list[dict]:
+    """Run ``swarms`` side by side: wait for every agent's report, warm up, measure."""
+    probes = [Probe(s) for s in swarms]
     try:
-        with open_session(ZenohOptions(connect=(endpoint,))) as s:
-            hsub = s.declare_subscriber(keys.health_all(swarm), zenoh.handlers.FifoChannel(10000))
-
-            def drain_health() -> None:
-                while (smp := hsub.try_recv()) is not None:
-                    h = Health.decode(smp.payload.to_bytes())
-                    health[h.id].append((time.monotonic(), h))
-
-            deadline = time.monotonic() + 120 + n
-            while time.monotonic() < deadline and not all(health.values()):
-                drain_health()
-                time.sleep(0.1)
-            if not all(health.values()):
-                raise RuntimeError(f"only {sum(map(bool, health.values()))}/{n} agents reported")
-            end_warm = time.monotonic() + warmup
-            while time.monotonic() < end_warm:
-                drain_health()
-                time.sleep(0.05)
-            psub = s.declare_subscriber(keys.pos_all(swarm), on_pos)
-            t0, cpu0 = time.monotonic(), sum(cpu_seconds(p) for p in pids)
-            r0 = cpu_seconds(router.pid)
-            while time.monotonic() < t0 + window:
-                drain_health()
-                time.sleep(0.05)
-            t1, cpu1 = time.monotonic(), sum(cpu_seconds(p) for p in pids)
-            r1 = cpu_seconds(router.pid)
-            rss = float(np.mean([rss_mib(a.pid) for a in agents]))
-            psub.undeclare()
-            s.put(keys.ctl(swarm), Control("stop").encode())
-            drain_health()
+        deadline = time.monotonic() + 120 + sum(s.n for s in swarms)
+        while time.monotonic() < deadline and not all(p.all_reported() for p in probes):
+            for p in probes:
+                p.drain()
+            time.sleep(0.1)
+        for p in probes:
+            if not p.all_reported():
+                raise RuntimeError(f"{p.swarm.label or 'current'} N = {p.swarm.n}: only "
+                                   f"{sum(map(bool, p.health.values()))} agents reported")
+        end_warm = time.monotonic() + warmup
+        while time.monotonic() < end_warm:
+            for p in probes:
+                p.drain()
+            time.sleep(0.05)
+        load = os.getloadavg()[0]
+        for p in probes:
+            p.measuring = True
+        pids = {s.label: [a.pid for a in s.agents] for s in swarms}
+        t0 = time.monotonic()
+        c0 = {s.label: (sum(map(cpu_seconds, pids[s.label])), cpu_seconds(s.router.pid))
+              for s in swarms}
+        while time.monotonic() < t0 + window:
+            for p in probes:
+                p.drain()
+            time.sleep(0.05)
+        t1 = time.monotonic()
+        c1 = {s.label: (sum(map(cpu_seconds, pids[s.label])), cpu_seconds(s.router.pid))
+              for s in swarms}
+        rows = []
+        for s, p in zip(swarms, probes, strict=True):
+            p.measuring = False
+            delivered, late = p.delivery(t0, t1)
+            with p.lock:
+                lat = np.array(p.latencies) * 1e3
+            rows.append({
+                "agent": s.label or "current", "n": s.n,
+                "cores_per_agent": (c1[s.label][0] - c0[s.label][0]) / (t1 - t0) / s.n,
+                "agents_cores": (c1[s.label][0] - c0[s.label][0]) / (t1 - t0),
+                "router_cores": (c1[s.label][1] - c0[s.label][1]) / (t1 - t0),
+                "delivered": delivered, "late_ticks": late,
+                "latency_ms_p50": float(np.median(lat)) if lat.size else float("nan"),
+                "latency_ms_p99": float(np.quantile(lat, 0.99)) if lat.size else float("nan"),
+                "rss_mib": float(np.mean([status_mib(pid, "VmRSS") for pid in pids[s.label]])),
+                "hwm_mib": float(max(status_mib(pid, "VmHWM") for pid in pids[s.label])),
+                "window_s": t1 - t0, "samples": int(lat.size), "load_1min": load,
+                "load_1min_after": os.getloadavg()[0],
+            })
+        for p in probes:
+            p.stop_swarm()
+        return rows
     finally:
-        codes = []
-        for a in agents:
-            try:
-                codes.append(a.wait(10))
-            except subprocess.TimeoutExpired:
-                a.kill()
-                codes.append(a.wait())
-        router.terminate()
-        router.wait(10)
-        logs.close()
-    rec = acc = ticks = late = 0
-    for snaps in health.values():
-        inside = [h for t, h in snaps if t0 <= t <= t1]
-        if len(inside) < 2:
-            continue
-        first, last = inside[0], inside[-1]
-        before = {lk.neighbour: lk for lk in first.links}
-        for lk in last.links:
-            b = before.get(lk.neighbour)
-            if b is not None:
-                acc += lk.received - b.received
-                rec += lk.expected - b.expected
-        ticks += last.ticks - first.ticks
-        late += last.late_ticks - first.late_ticks
-    lat = np.array(latencies) * 1e3
-    return {
-        "n": n, "rate_hz": rate, "cpu_cores": (cpu1 - cpu0) / (t1 - t0),
-        "router_cores": (r1 - r0) / (t1 - t0),
-        "delivered": acc / rec if rec else float("nan"),
-        "late_ticks": late / ticks if ticks else float("nan"),
-        "latency_ms_p50": float(np.median(lat)) if lat.size else float("nan"),
-        "latency_ms_p99": float(np.quantile(lat, 0.99)) if lat.size else float("nan"),
-        "rss_mib": rss, "window_s": t1 - t0, "samples": int(lat.size),
-        "load_1min": load, "clean_exits": sum(c == 0 for c in codes),
-    }
+        for p in probes:
+            p.close()
 
 
-def main(sizes: list[int], rate: float, window: float, warmup: float) -> list[dict]:
-    rows = []
+def run_row(n: int, rate: float, window: float, warmup: float, tmp: Path,
+            reference: Path | None = None) -> list[dict]:
+    design = tmp / f"design-{n}.json"
+    positions = write_design(n, design)
+    swarms: list[Swarm] = []
+    try:
+        for label, source in ([("reference", reference)] if reference is not None else []) + [
+                ("", None)]:
+            swarms.append(Swarm(n, label, tmp))
+            swarms[-1].start(rate, design, positions, source)
+        rows = measure(swarms, window, warmup)
+    finally:
+        codes = [s.stop() for s in swarms]
+    for r, c in zip(rows, codes, strict=True):
+        r["rate_hz"], r["clean_exits"] = rate, sum(x == 0 for x in c)
+    if reference is not None:
+        rows[1]["cores_ratio"] = rows[1]["cores_per_agent"] / rows[0]["cores_per_agent"]
+    return rows
+
+
+def main(sizes: list[int], rate: float, window: float, warmup: float,
+         reference_rev: str | None, reference_n: int) -> list[dict]:
+    rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
+        if reference_rev is not None:
+            ref = reference_tree(reference_rev, Path(tmp))
+            rows += run_row(reference_n, rate, window, warmup, Path(tmp), ref)
+            print(f"  reference (agent of {reference_rev}) vs current, N = {reference_n} each, "
+                  "side by side: done", flush=True)
         for n in sizes:
-            rows.append(run_size(n, rate, window, warmup, Path(tmp)))
+            rows += run_row(n, rate, window, warmup, Path(tmp))
             print(f"  N = {n}: done", flush=True)
-    print(f"{'N':>4} {'Hz':>5} {'cores':>6} {'delivered':>10} {'late':>7} {'lat p50 ms':>11} "
-          f"{'lat p99 ms':>11} {'RSS MiB':>8} {'load':>5}")
+    print(f"{'agent':>9} {'N':>4} {'Hz':>4} {'cores/agent':>11} {'router':>6} {'delivered':>9} "
+          f"{'late':>6} {'p50 ms':>7} {'p99 ms':>7} {'RSS':>5} {'HWM':>5} {'load':>5}")
     for r in rows:
-        print(f"{r['n']:>4} {r['rate_hz']:>5g} {r['cpu_cores']:>6.2f} {r['delivered']:>10.4f} "
-              f"{r['late_ticks']:>7.4f} {r['latency_ms_p50']:>11.2f} {r['latency_ms_p99']:>11.2f} "
-              f"{r['rss_mib']:>8.1f} {r['load_1min']:>5.1f}")
+        print(f"{r['agent']:>9} {r['n']:>4} {r['rate_hz']:>4g} {r['cores_per_agent']:>11.5f} "
+              f"{r['router_cores']:>6.2f} {r['delivered']:>9.4f} {r['late_ticks']:>6.3f} "
+              f"{r['latency_ms_p50']:>7.2f} {r['latency_ms_p99']:>7.2f} {r['rss_mib']:>5.1f} "
+              f"{r['hwm_mib']:>5.1f} {r['load_1min']:>5.1f}"
+              + (f"  ratio {r['cores_ratio']:.2f}" if "cores_ratio" in r else ""))
     RESULTS.parent.mkdir(parents=True, exist_ok=True)
     RESULTS.write_text(json.dumps(rows, indent=1) + "\n")
     print(f"wrote {RESULTS.relative_to(ROOT)}")
     return rows
 
 
+def _interrupt(_signum: int, _frame: object) -> None:
+    raise KeyboardInterrupt  # SIGTERM: leave through the same clean-up as Ctrl-C
+
+
 if __name__ == "__main__":
     ap = argparse.ArgumentParser(description=__doc__,
                                  formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--sizes", type=int, nargs="+", default=[10, 30, 50, 100])
+    ap.add_argument("--sizes", type=int, nargs="+", default=[50, 100, 150, 200])
     ap.add_argument("--rate", type=float, default=20.0, help="agent tick rate in Hz")
-    ap.add_argument("--window", type=float, default=10.0, help="measurement window in s")
-    ap.add_argument("--warmup", type=float, default=3.0, help="s after all agents report")
+    ap.add_argument("--window", type=float, default=15.0, help="measurement window in s")
+    ap.add_argument("--warmup", type=float, default=5.0, help="s after all agents report")
+    ap.add_argument("--reference-rev", default=REFERENCE_REV,
+                    help=f"git revision of the reference agent (default {REFERENCE_REV})")
+    ap.add_argument("--reference-n", type=int, default=50,
+                    help="agents in each swarm of the side-by-side reference row")
+    ap.add_argument("--no-reference", action="store_true", help="skip the reference row")
     args = ap.parse_args()
-    main(args.sizes, args.rate, args.window, args.warmup)
+    signal.signal(signal.SIGTERM, _interrupt)
+    try:
+        main(args.sizes, args.rate, args.window, args.warmup,
+             None if args.no_reference else args.reference_rev, args.reference_n)
+    except KeyboardInterrupt:
+        print("interrupted: every process stopped", file=sys.stderr)
+        sys.exit(130)

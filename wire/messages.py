@@ -21,6 +21,7 @@ classmethod that validates (types, sizes, finite numbers, agent ids within the s
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -84,6 +85,15 @@ class Position:
         """Validate a position frame; ``key_id`` is the id in the key it arrived on (a frame
         whose payload id differs is rejected with reason ``key_mismatch``)."""
         b = unpack(data, cls.KIND, MAX_POS_BYTES)
+        return _plain_position(b, n_agents, dim, key_id) or cls.from_fields(b, n_agents, dim, key_id)
+
+    @classmethod
+    def from_fields(
+        cls, b: Mapping[str, Any], n_agents: int | None = None, dim: int | None = None,
+        key_id: int | None = None,
+    ) -> Position:
+        """`decode` after `unpack`: every field through its validator (the reference; the
+        reason of a rejection is the first field that fails)."""
         i = as_agent(get(b, "id"), "id", n_agents)
         if key_id is not None and i != key_id:
             raise WireError("key_mismatch", f"payload id {i} arrived on key of agent {key_id}")
@@ -98,6 +108,31 @@ class Position:
             prev=None if pp is None else as_vector(pp, "prev", dim),
             inc=as_int(get(b, "inc", 0), "inc", 0, MAX_COUNTER),
         )
+
+
+def _plain_position(
+    b: Mapping[str, Any], n_agents: int | None, dim: int | None, key_id: int | None,
+) -> Position | None:
+    """The frame as `Position.encode` writes it (exact int and float types, in range, an async
+    frame without ``pp``), in one pass and no calls per field; None for anything else, which
+    `Position.from_fields` then accepts or rejects with its reason. An agent decodes ~100
+    frames a second and this is most of its decoding cost (tests prove the two agree)."""
+    get, isfinite = b.get, math.isfinite
+    i, seq, t, epoch, p, k, inc = get("id"), get("seq"), get("t"), get("epoch"), get("p"), \
+        get("k"), get("inc")
+    if not (type(i) is int and 0 <= i < MAX_AGENTS and (n_agents is None or i < n_agents)
+            and (key_id is None or i == key_id)
+            and type(seq) is int and 0 <= seq <= MAX_COUNTER
+            and type(epoch) is int and 0 <= epoch <= MAX_COUNTER
+            and type(k) is int and 0 <= k <= MAX_COUNTER
+            and type(inc) is int and 0 <= inc <= MAX_COUNTER
+            and type(t) is float and isfinite(t) and "pp" not in b
+            and type(p) is list and 0 < len(p) <= MAX_DIM and (dim is None or len(p) == dim)):
+        return None
+    for v in p:
+        if type(v) is not float or not isfinite(v):
+            return None
+    return Position(i, seq, t, epoch, tuple(p), k, None, inc)
 
 
 @dataclass(frozen=True)
