@@ -142,6 +142,8 @@ def test_fault_filter_is_seeded_per_link_and_matches_the_requested_loss() -> Non
     burst.apply(Fault("burst", links=((1, 2),), p=0.05, burst=6, seed=1))
     drops = np.array(_pattern(burst, 2, 5000), dtype=int)
     runs = np.diff(np.flatnonzero(np.diff(np.r_[0, drops, 0])))[::2]
+    if drops[-1]:  # the sample ends inside a burst: its last run is cut short
+        runs = runs[:-1]
     assert len(runs) > 20 and np.all(runs % 6 == 0)  # runs of L (or back-to-back bursts)
     burst.apply(Fault("clear"))
     assert not any(_pattern(burst, 2, 100))

@@ -1,0 +1,108 @@
+"""The light agent (issue 14, point 3; issue 15, point 4): its fast paths agree with the
+reference forms, and an agent process stays free of numpy.
+
+- `agent_step` (plain floats, what an agent runs) equals ``euler_step(z, control_input(...))``
+  and row i of `swarm_velocity` (the simulator's matrix form), on random inputs;
+- the plain-frame path of `Position.decode` gives exactly what the field validators give, on
+  valid frames and on every mutation Hypothesis finds (a field replaced, removed, added);
+- `quantile` equals numpy's default (linear) quantile;
+- an agent process flies and exits without importing numpy, and reports its start-up phases.
+"""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import msgpack
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from rigidswarm.agent.process import quantile
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model.control import agent_step, control_input, euler_step, swarm_velocity
+from rigidswarm.model.formations import load_formation
+from rigidswarm.wire.codec import WireError, unpack
+from rigidswarm.wire.messages import Position
+from tests.conftest import ROOT
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(0, 2**32 - 1), st.integers(1, 3), st.integers(0, 8))
+def test_agent_step_equals_euler_step_of_control_input(seed: int, dim: int, k: int) -> None:
+    rng = np.random.default_rng(seed)
+    z, zn, w = rng.normal(size=dim), rng.normal(size=(k, dim)), rng.normal(size=k)
+    gain, dt = float(rng.uniform(0.1, 3)), float(rng.uniform(0.01, 1))
+    fast = agent_step(tuple(z), list(zip(w.tolist(), zn.tolist(), strict=True)), gain, dt)
+    assert fast == tuple(euler_step(z, control_input(z, zn, w, gain), dt).tolist())
+    # the matrix form the simulator uses: row 0 of −g Ω Z with agent 0 linked to the others
+    omega = np.zeros((k + 1, k + 1))
+    omega[0, 1:], omega[1:, 0] = -w, -w
+    omega[0, 0] = w.sum()
+    v = swarm_velocity(omega, np.vstack([z, zn]), gain)[0]
+    assert np.allclose(np.array(fast), z + dt * v, rtol=1e-12, atol=1e-12)
+
+
+FRAME = Position(id=3, seq=17, t=1.5e9, epoch=2, position=(0.5, -1.0), step=40, inc=12345)
+VALUES = st.one_of(st.none(), st.booleans(), st.integers(-2**63, 2**64 - 1), st.floats(),
+                   st.text(max_size=3), st.lists(st.floats(), max_size=4),
+                   st.lists(st.integers(-5, 5), max_size=4))
+
+
+def _both(body: dict, n: int | None, dim: int | None, key_id: int | None) -> tuple:
+    """(decode's answer, the field validators' answer): a message or a WireError reason."""
+    out = []
+    for f in (lambda: Position.decode(msgpack.packb(body), n, dim, key_id),
+              lambda: Position.from_fields(unpack(msgpack.packb(body), "pos"), n, dim, key_id)):
+        try:
+            out.append(f())
+        except WireError as exc:
+            out.append(exc.reason)
+    return tuple(out)
+
+
+@settings(max_examples=400, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.sampled_from(["id", "seq", "t", "epoch", "p", "k", "inc", "pp", "extra"]), VALUES,
+       st.booleans(), st.sampled_from([None, 4, 10]), st.sampled_from([None, 2, 3]),
+       st.sampled_from([None, 3, 4]))
+def test_plain_frame_path_agrees_with_the_field_validators(name, value, remove, n, dim,
+                                                           key_id) -> None:
+    body = unpack(FRAME.encode(), "pos")
+    if remove:
+        body.pop(name, None)
+    else:
+        body[name] = value
+    fast, reference = _both(body, n, dim, key_id)
+    assert fast == reference
+
+
+def test_quantile_is_numpys_linear_quantile() -> None:
+    xs = np.random.default_rng(1).exponential(size=101).tolist()
+    for q in (0.0, 0.5, 0.9, 0.99, 1.0):
+        assert abs(quantile(xs, q) - float(np.quantile(xs, q))) < 1e-12
+    assert quantile([2.0], 0.99) == 2.0
+
+
+def test_agent_process_flies_without_numpy_and_reports_its_start_up(router, tmp_path) -> None:
+    design = design_sparse_stress(load_formation("polygon-10"))
+    path, report = tmp_path / "d.json", tmp_path / "r.json"
+    path.write_text(design.to_json())
+    code = (
+        "import sys\nfrom rigidswarm.agent.__main__ import cli\n"
+        f"rc = cli(['--swarm', 'nonumpy', '--id', '0', '--connect', {router!r}, '--weights', "
+        f"{str(path)!r}, '--steps', '5', '--start-wait', '0.1', '--rate', '50', "
+        f"'--initial=0.5,0.5', '--report', {str(report)!r}])\n"
+        "print('rc', rc, 'numpy', 'numpy' in sys.modules)\n"
+    )
+    out = subprocess.run([sys.executable, "-c", code], cwd=ROOT, capture_output=True, text=True,
+                         timeout=60)
+    assert "rc 0 numpy False" in out.stdout, out.stdout + out.stderr
+    rep = json.loads(report.read_text())
+    phases = rep["startup_s"]
+    assert list(phases) == ["imports", "session", "weights", "first_frame"], phases
+    ages = list(phases.values())
+    assert ages == sorted(ages) and ages[0] > 0, phases
+    assert "first frame on epoch 0" in out.stderr
+    assert rep["step"] == 5 and rep["max_rss_mib"] > 0
