@@ -122,6 +122,7 @@ class AgentConfig:
     comm_range: float | None = None  # drop frames from agents farther than this (agent.faults)
     hold: float = 0.0  # after a ctl stop, stay up (idle) this long or until SIGINT/SIGTERM
     watch_orchestrator: bool = False  # stop once the orchestrator's liveliness token is gone
+    grid_ticks: bool = True  # async: tick on the wall clock's grid of periods (see run_async)
 
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
@@ -665,8 +666,9 @@ class Agent:
         # Ticks fall on the wall clock's grid of periods: agents on one host then publish
         # together and the router hands each its neighbours' frames in one batch, one wake-up
         # instead of one per neighbour (≈ 20 % of an agent's CPU, docs/scale.md).
+        # --own-phase: tick on this agent's own clock (spreads a host's load over the period).
         t0 = time.monotonic()
-        next_tick = t0 + (-time.time()) % period
+        next_tick = t0 + (-time.time()) % period if self.cfg.grid_ticks else t0
         self.sleep_until(next_tick)
         while not self.done(t0):
             self.poll_control()
@@ -898,6 +900,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--watch-orchestrator", action="store_true",
                    help="stop when the orchestrator's liveliness token (alive/orchestrator) has "
                    "been seen and is gone for 1 s (processes it did not start, e.g. compose)")
+    p.add_argument("--own-phase", action="store_true",
+                   help="async: tick on this agent's own clock, not on the wall clock's grid of "
+                   "periods (spreads a host's load over the period, ~20 %% more CPU per agent)")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
 
 
@@ -911,5 +916,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         start_wait=args.start_wait, wait_router=args.wait_router,
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
         history=args.history, comm_range=args.comm_range, hold=args.hold,
-        watch_orchestrator=args.watch_orchestrator,
+        watch_orchestrator=args.watch_orchestrator, grid_ticks=not args.own_phase,
     )

@@ -25,6 +25,7 @@ recorded (``load_1min``, ``load_1min_after``).
 
     .venv/bin/python benchmarks/swarm_scaling.py                      # reference + 50..200
     .venv/bin/python benchmarks/swarm_scaling.py --sizes 200 --no-reference   # the N=200 row
+    .venv/bin/python benchmarks/swarm_scaling.py --agent-args=--own-phase      # ticks unaligned
 
 Every process it starts is stopped on exit, Ctrl-C or SIGTERM (and the agents and routers get
 SIGKILL from the kernel if this process is killed: ``RIGIDSWARM_PARENT_PID``).
@@ -34,6 +35,7 @@ Prints a table and writes benchmarks/results/swarm_scaling.json (a list of rows)
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import os
 import random
@@ -114,7 +116,7 @@ class Swarm:
         self.agents: list[subprocess.Popen] = []
 
     def start(self, rate: float, design: Path, positions: list[list[float]],
-              source: Path | None = None) -> None:
+              source: Path | None = None, extra: tuple[str, ...] = ()) -> None:
         """The router, then the agents (``source``: an importable tree of another revision)."""
         from rigidswarm.wire.supervise import ENV_PARENT_PID
 
@@ -136,11 +138,17 @@ class Swarm:
                 [sys.executable, "-m", "rigidswarm.agent", "--swarm", self.swarm, "--id", str(i),
                  "--connect", self.endpoint, "--weights", str(design), "--mode", "async",
                  "--rate", str(rate), "--gain", "1", "--health-period", "1",
-                 "--start-wait", "60", f"--initial={z0}"],
+                 "--start-wait", "60", f"--initial={z0}", *extra],
                 cwd=cwd, stdout=self.log, stderr=self.log, env=env))
 
-    def stop(self) -> list[int | None]:
+    def stop(self, grace: float = 0.0) -> list[int | None]:
+        """Wait up to ``grace`` s for the agents to exit (after a ctl stop), then SIGTERM,
+        then SIGKILL; then the router."""
         codes: list[int | None] = []
+        deadline = time.monotonic() + grace
+        for a in self.agents:
+            with contextlib.suppress(subprocess.TimeoutExpired):
+                a.wait(max(0.0, deadline - time.monotonic()))
         for a in self.agents:
             if a.poll() is None:
                 a.terminate()
@@ -297,7 +305,7 @@ def measure(swarms: list[Swarm], window: float, warmup: float) -> list[dict]:
 
 
 def run_row(n: int, rate: float, window: float, warmup: float, tmp: Path,
-            reference: Path | None = None) -> list[dict]:
+            reference: Path | None = None, extra: tuple[str, ...] = ()) -> list[dict]:
     design = tmp / f"design-{n}.json"
     positions = write_design(n, design)
     swarms: list[Swarm] = []
@@ -305,28 +313,29 @@ def run_row(n: int, rate: float, window: float, warmup: float, tmp: Path,
         for label, source in ([("reference", reference)] if reference is not None else []) + [
                 ("", None)]:
             swarms.append(Swarm(n, label, tmp))
-            swarms[-1].start(rate, design, positions, source)
-        rows = measure(swarms, window, warmup)
+            swarms[-1].start(rate, design, positions, source, () if source else extra)
+        rows = measure(swarms, window, warmup)  # ends with a ctl stop to every swarm
     finally:
-        codes = [s.stop() for s in swarms]
+        codes = [s.stop(grace=30.0 if sys.exc_info()[0] is None else 0.0) for s in swarms]
     for r, c in zip(rows, codes, strict=True):
         r["rate_hz"], r["clean_exits"] = rate, sum(x == 0 for x in c)
+        r["agent_args"] = list(extra) if r["agent"] == "current" else []
     if reference is not None:
         rows[1]["cores_ratio"] = rows[1]["cores_per_agent"] / rows[0]["cores_per_agent"]
     return rows
 
 
 def main(sizes: list[int], rate: float, window: float, warmup: float,
-         reference_rev: str | None, reference_n: int) -> list[dict]:
+         reference_rev: str | None, reference_n: int, extra: tuple[str, ...] = ()) -> list[dict]:
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         if reference_rev is not None:
             ref = reference_tree(reference_rev, Path(tmp))
-            rows += run_row(reference_n, rate, window, warmup, Path(tmp), ref)
+            rows += run_row(reference_n, rate, window, warmup, Path(tmp), ref, extra)
             print(f"  reference (agent of {reference_rev}) vs current, N = {reference_n} each, "
                   "side by side: done", flush=True)
         for n in sizes:
-            rows += run_row(n, rate, window, warmup, Path(tmp))
+            rows += run_row(n, rate, window, warmup, Path(tmp), extra=extra)
             print(f"  N = {n}: done", flush=True)
     print(f"{'agent':>9} {'N':>4} {'Hz':>4} {'cores/agent':>11} {'router':>6} {'delivered':>9} "
           f"{'late':>6} {'p50 ms':>7} {'p99 ms':>7} {'RSS':>5} {'HWM':>5} {'load':>5}")
@@ -358,11 +367,14 @@ if __name__ == "__main__":
     ap.add_argument("--reference-n", type=int, default=50,
                     help="agents in each swarm of the side-by-side reference row")
     ap.add_argument("--no-reference", action="store_true", help="skip the reference row")
+    ap.add_argument("--agent-args", default="", metavar="ARGS",
+                    help="extra arguments for the current agents, e.g. '--own-phase'")
     args = ap.parse_args()
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         main(args.sizes, args.rate, args.window, args.warmup,
-             None if args.no_reference else args.reference_rev, args.reference_n)
+             None if args.no_reference else args.reference_rev, args.reference_n,
+             tuple(args.agent_args.split()))
     except KeyboardInterrupt:
         print("interrupted: every process stopped", file=sys.stderr)
         sys.exit(130)
