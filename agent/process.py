@@ -32,7 +32,9 @@ Weights: from a StressDesign JSON file (``weights_file``), or by query on ``rs/<
 (retried, bounded by ``wait_weights``) and then by subscription to new epochs. A newer epoch is
 switched to at a step boundary: in sync mode at ``Weights.switch_step`` when it is given (all
 agents then switch at the same step, as the simulator would), otherwise at the next boundary;
-in async mode at the next tick. Neighbour subscriptions are re-declared for the new N_i.
+in async mode at the first tick at which every new neighbour has been heard (they are
+subscribed to as soon as the epoch arrives), at most ``stale_after`` seconds later: a new
+neighbour without a value would leave its term out of the sum. Subscriptions follow the new N_i.
 
 Robustness: every received frame is validated (`wire.messages`); what does not validate, what
 a link fault drops (`agent.faults`), frames from agents that are not neighbours, and frames
@@ -193,6 +195,7 @@ class Agent:
         self.former: dict[int, Neighbour] = {}
         self.weights: Weights | None = None
         self.pending: Weights | None = None
+        self.pending_since = -math.inf  # monotonic time the pending epoch arrived
         self.z: tuple[float, ...] | None = None
         self.z_prev: tuple[float, ...] | None = None
         self.step = 0
@@ -287,6 +290,9 @@ class Agent:
         """A newer (plausible) epoch becomes pending (switched to at a step boundary)."""
         if epoch_plausible(w.epoch, self.newest_epoch):
             self.pending = w
+            self.pending_since = time.monotonic()
+            if self.weights is not None:
+                self.presubscribe(w)
         elif self.newest_epoch is not None and w.epoch > self.newest_epoch:
             self.drops["implausible"] += 1
 
@@ -360,12 +366,31 @@ class Agent:
         log(self.name, f"epoch {w.epoch}: {len(new)} neighbours {sorted(new)}"
                        + (" (leader)" if self.is_leader else "") + f", step {self.step}")
 
+    def presubscribe(self, w: Weights) -> None:
+        """Listen to the new neighbours of a pending epoch before switching to it (as former
+        neighbours: heard, not yet used). A neighbour with no value at the switch would leave
+        its term out of u_i, so Ω's rows would no longer sum to a stress: a jump of δ."""
+        for j, wij in w.neighbours(self.cfg.id).items():
+            if j not in self.neighbours and j not in self.former:
+                self.former[j] = Neighbour(j, wij, self.session, keys.pos(self.cfg.swarm, j),
+                                           self.cfg.rate)
+
+    def heard_all(self, w: Weights) -> bool:
+        """Whether every neighbour of ``w`` has a value (or is known to be cut off)."""
+        heard = {**self.former, **self.neighbours}
+        return all(j in heard and (heard[j].latest is not None or heard[j].known_lost)
+                   for j in w.neighbours(self.cfg.id))
+
     def maybe_switch(self) -> None:
-        """At a step boundary: switch to the pending epoch when it is due."""
+        """At a step boundary: switch to the pending epoch when it is due. Async: once every new
+        neighbour has been heard (see `presubscribe`), or after at most `stale_after`."""
         w = self.pending
         if w is None:
             return
         if self.cfg.mode == "sync" and w.switch_step is not None and self.step < w.switch_step:
+            return
+        if (self.cfg.mode == "async" and self.weights is not None and not self.heard_all(w)
+                and time.monotonic() - self.pending_since < self.cfg.stale_after):
             return
         self.pending = None
         self.switch_epoch(w)

@@ -267,6 +267,33 @@ def test_async_converges_with_20_percent_loss_on_every_link(designs, procs, rout
     assert 0.15 < dropped / (dropped + accepted) < 0.25
 
 
+def test_async_epoch_switch_waits_until_the_new_neighbours_are_heard(designs, procs, router,
+                                                                     tmp_path) -> None:
+    """Epoch 1 (P1 at α = 1.5: 35 links, a superset of epoch 0's 15) gives every agent new
+    neighbours. They are subscribed to on receipt and the switch waits for their first value,
+    so no new neighbour is ever missing from the sum (without the wait each is missing at the
+    switch tick: missed ≥ 1), and the swarm converges on the new stress."""
+    design, path = designs["polygon-10"]
+    dense = design_sparse_stress(design.formation, alpha=1.5)
+    assert set(design.edges) < set(dense.edges)
+    n, swarm = design.formation.n, "rejoin-epoch"
+    agents = spawn_agents(procs, router, n, swarm, tmp_path, "--weights", str(path),
+                          "--mode", "async", "--rate", "20", "--gain", "2", "--duration", "8",
+                          "--seed", "1", "--stale-after", "2")
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        wait_for_positions(s, swarm, n)  # all flying epoch 0 (subscribed to weights)
+        s.put(keys.weights(swarm), Weights.from_design_dict(dense.to_dict(), epoch=1).encode())
+        reports = finish(procs, agents, tmp_path)
+    old = {i: {j for e in design.edges for j in e if i in e and j != i} for i in range(n)}
+    new_links = [(r["id"], j) for r in reports for j in map(int, r["missed"]) if j not in old[r["id"]]]
+    assert all(r["epochs"] == [0, 1] for r in reports), [r["epochs"] for r in reports]
+    assert len(new_links) == 2 * (len(dense.edges) - len(design.edges))
+    missed = [reports[i]["missed"][str(j)] for i, j in new_links]
+    assert missed == [0] * len(missed), dict(zip(new_links, missed, strict=True))
+    final = np.array([r["position"] for r in reports])
+    assert tracking_errors(final[None], design.formation.positions)[0] < 1e-2
+
+
 # ---- (d) liveliness and signals --------------------------------------------------------------
 
 
