@@ -30,7 +30,10 @@ the rate λ_min(Ω_ff), Ω_ff = Σₖ ωₖ φₖφₖᵀ with φₖ = b̄ₖ re
 constraint Ω_ff(ω) − (γ_ff − s) I ⪰ 0 joins as a second lower cone (relaxed by the same s), γ
 becomes a floor that keeps Ψ diag(ω) Ψᵀ ≻ 0 (a valid stress), the dual gains X_ff ⪰ 0 with
 γ_ff tr X_ff in the objective, φₖᵀX_ffφₖ in the k-th constraint and tr X₁ + tr X_ff ≤ ρ, and
-M gains (ΦᵀX_ffΦ) ∘ (ΦᵀS_ff⁻¹Φ).
+M gains (ΦᵀX_ffΦ) ∘ (ΦᵀS_ff⁻¹Φ). Its Newton directions get one step of iterative refinement
+(residual of H dω + Fᵀdy = r, F dω = −Fω with the stored H, solved again with the same factors;
+O(m²) a direction): without it the dual residual stalled at 1e-7–1e-6 and masters ended
+``optimal_inaccurate``. P1 alone reaches its 1e-9 without it and is left bit-for-bit unchanged.
 """
 
 from __future__ import annotations
@@ -271,10 +274,11 @@ class _Newton:
     r_w: np.ndarray
     r_t: np.ndarray
     r_s: float
+    h: np.ndarray | None  # H itself (symmetric) when the directions are refined
 
     @staticmethod
     def build(p: _Point, cones: _Cones, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
-              r_s: float) -> _Newton:
+              r_s: float, refine: bool = False) -> _Newton:
         """Raises LinAlgError when round-off has made the system numerically singular."""
         c1, cx1 = tuple(map(np.linalg.cholesky, p.s1)), tuple(map(np.linalg.cholesky, p.x1))
         c2, cx2 = np.linalg.cholesky(p.s2), np.linalg.cholesky(p.x2)
@@ -296,10 +300,24 @@ class _Newton:
         # h −= u uᵀ/(τ + d₃) on the lower triangle, the only one the Cholesky factorisation reads
         h = scipy.linalg.blas.dsyr(-1.0 / (tau + d3), u1, lower=1, a=h, overwrite_a=1)
         chol = _robust_cholesky(h)[0]
+        h_full = None
+        if refine:
+            h_full = np.tril(h) + np.tril(h, -1).T
         v_f = scipy.linalg.solve_triangular(chol, f.T, lower=True, check_finite=False)
         schur_f = _robust_cholesky(v_f.T @ v_f) if f.shape[0] else None
         return _Newton(c1, c2, cx1, cx2, s1inv, s2inv, u1, tau, d1, d2, d3, chol, v_f, schur_f,
-                       r_w, r_t, r_s)
+                       r_w, r_t, r_s, h_full)
+
+    def _saddle(self, rhs_w: np.ndarray, rhs_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(dω, dy) with H dω + Fᵀ dy = rhs_w, F dω = rhs_f, from H = LLᵀ and V = L⁻¹Fᵀ."""
+        a = scipy.linalg.solve_triangular(self.chol, rhs_w, lower=True, check_finite=False)
+        dy = np.zeros(0)
+        if self.schur_f is not None:
+            dy = scipy.linalg.cho_solve(self.schur_f, self.v_f.T @ a - rhs_f)
+            a = a - self.v_f @ dy
+        dw = scipy.linalg.solve_triangular(self.chol, a, lower=True, trans="T",
+                                           check_finite=False)
+        return dw, dy
 
     def direction(self, p: _Point, cones: _Cones, f: np.ndarray, r1: tuple[np.ndarray, ...],
                   r2: np.ndarray, q1: np.ndarray, q2: np.ndarray, q3: float) -> _Step:
@@ -310,13 +328,12 @@ class _Newton:
         rhs_t = -self.r_t + q1 + q2
         rhs_s = -self.r_s + sum(float(np.trace(r)) for r in r1) + q3
         rhs_w = rhs_w - (d2 - d1) / dsum * rhs_t - self.u1 * rhs_s / (self.tau + d3)
-        a = scipy.linalg.solve_triangular(self.chol, rhs_w, lower=True, check_finite=False)
-        dy = np.zeros(0)
-        if self.schur_f is not None:
-            dy = scipy.linalg.cho_solve(self.schur_f, self.v_f.T @ a + f @ p.w)
-            a = a - self.v_f @ dy
-        dw = scipy.linalg.solve_triangular(self.chol, a, lower=True, trans="T",
-                                           check_finite=False)
+        dw, dy = self._saddle(rhs_w, -(f @ p.w))
+        if self.h is not None:
+            # one step of iterative refinement: round-off in the ill-conditioned H (and the
+            # shifted Cholesky) left the follower cone's dual residual stalled near 1e-7
+            ew, ey = self._saddle(rhs_w - self.h @ dw - f.T @ dy, -(f @ p.w) - f @ dw)
+            dw, dy = dw + ew, dy + ey
         dt = (rhs_t - (d2 - d1) * dw) / dsum
         ds = (rhs_s - self.u1 @ dw) / (self.tau + d3)
         lower, ads = cones.images(dw)
@@ -392,7 +409,7 @@ def solve_restricted(
         if merit < tol or stalled >= STALL_ITERATIONS:
             break
         try:
-            newton = _Newton.build(p, cones, f, r_w, r_t, r_s)
+            newton = _Newton.build(p, cones, f, r_w, r_t, r_s, refine=followers is not None)
         except np.linalg.LinAlgError:
             break  # round-off has made the Newton system singular: keep the best iterate
         # predictor (affine scaling), then Mehrotra's corrector aiming at σμ

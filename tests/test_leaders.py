@@ -175,10 +175,11 @@ def test_default_gamma_ff_settles_below_an_unreachable_target_and_matches_the_re
     p1 = design_sparse_stress(form, objective="formation")
     d = design_sparse_stress(form, objective="followers")
     assert_valid(d)
-    # certified to ~1e-7 (the IPM's accuracy with the follower cone; CERT_TOL is 1e-7)
+    # certified to CERT_TOL = 1e-7 (without the refined Newton directions of the follower cone
+    # the dual residual stalled at ~1e-7 here: "optimal_inaccurate")
     cert = d.solver["certificate"]
-    assert d.solver["status"] in ("optimal", "optimal_inaccurate") and d.params["gamma_ff_is_default"]
-    assert cert["duality_gap"] < 1e-6 and cert["dual_infeasibility"] < 1e-6 and cert["elastic"] < 1e-9
+    assert d.solver["status"] == "optimal" and d.params["gamma_ff_is_default"]
+    assert cert["duality_gap"] < 1e-7 and cert["dual_infeasibility"] < 1e-7 and cert["elastic"] < 1e-9
     target = 3 * p1.metrics.follower_lambda_min
     assert p1.metrics.follower_lambda_min < d.params["gamma_ff"] < target
     assert d.metrics.follower_lambda_min >= d.params["gamma_ff"] * (1 - 1e-6)
