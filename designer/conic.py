@@ -274,7 +274,7 @@ class _Newton:
     r_w: np.ndarray
     r_t: np.ndarray
     r_s: float
-    h: np.ndarray | None  # H itself (symmetric) when the directions are refined
+    h: np.ndarray | None  # H (its lower triangle holds it) when the directions are refined
 
     @staticmethod
     def build(p: _Point, cones: _Cones, f: np.ndarray, r_w: np.ndarray, r_t: np.ndarray,
@@ -300,13 +300,10 @@ class _Newton:
         # h −= u uᵀ/(τ + d₃) on the lower triangle, the only one the Cholesky factorisation reads
         h = scipy.linalg.blas.dsyr(-1.0 / (tau + d3), u1, lower=1, a=h, overwrite_a=1)
         chol = _robust_cholesky(h)[0]
-        h_full = None
-        if refine:
-            h_full = np.tril(h) + np.tril(h, -1).T
         v_f = scipy.linalg.solve_triangular(chol, f.T, lower=True, check_finite=False)
         schur_f = _robust_cholesky(v_f.T @ v_f) if f.shape[0] else None
         return _Newton(c1, c2, cx1, cx2, s1inv, s2inv, u1, tau, d1, d2, d3, chol, v_f, schur_f,
-                       r_w, r_t, r_s, h_full)
+                       r_w, r_t, r_s, h if refine else None)
 
     def _saddle(self, rhs_w: np.ndarray, rhs_f: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(dω, dy) with H dω + Fᵀ dy = rhs_w, F dω = rhs_f, from H = LLᵀ and V = L⁻¹Fᵀ."""
@@ -332,7 +329,8 @@ class _Newton:
         if self.h is not None:
             # one step of iterative refinement: round-off in the ill-conditioned H (and the
             # shifted Cholesky) left the follower cone's dual residual stalled near 1e-7
-            ew, ey = self._saddle(rhs_w - self.h @ dw - f.T @ dy, -(f @ p.w) - f @ dw)
+            h_dw = scipy.linalg.blas.dsymv(1.0, self.h, dw, lower=1)
+            ew, ey = self._saddle(rhs_w - h_dw - f.T @ dy, -(f @ p.w) - f @ dw)
             dw, dy = dw + ew, dy + ey
         dt = (rhs_t - (d2 - d1) * dw) / dsum
         ds = (rhs_s - self.u1 @ dw) / (self.tau + d3)
