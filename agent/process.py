@@ -680,8 +680,11 @@ class Agent:
         # Start barrier (bounded): hear every neighbour once, publishing meanwhile.
         barrier = time.monotonic() + self.cfg.start_wait
         while not self.stop.is_set() and time.monotonic() < barrier:
-            self.publish()
+            # An epoch published since the query (a re-design taking a restarted agent back in)
+            # is switched to before the first frame, so it is not sent on the superseded one.
             self.poll_control()
+            self.maybe_switch()
+            self.publish()
             self.poll_positions()
             if all(nb.latest is not None for nb in self.neighbours.values()):
                 break

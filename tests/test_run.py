@@ -253,9 +253,10 @@ def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
     assert any(e["kind"] == "join" and "agent 6" in e["text"] for e in s["events"])
     # it started where it was last seen, on the current epoch (1: the swarm without it)
     again = [e["text"] for e in s["events"] if "agent 6 publishing again" in e["text"]]
-    # it publishes on the swarm's current epoch at once (the one that designs it back in, or
-    # the one before it when its first frame comes first)
-    assert len(again) == 1 and re.search(r"on epoch (\d+) \(current \1\)", again[0]), again
+    # it publishes on the swarm's current epoch at once: the one that designs it back in, or the
+    # one before it when that re-design crosses its first frame (the query answered just before)
+    found = len(again) == 1 and re.search(r"on epoch (\d+) \(current (\d+)\)", again[0])
+    assert found and 1 <= int(found[1]) <= int(found[2]) <= int(found[1]) + 1, again
     assert "its last reported position" in again[0]
     assert code == 0 and s["final_tracking_error"] < TOL
     # each epoch states its link changes and the rate before and after, in both outputs
