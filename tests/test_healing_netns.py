@@ -29,7 +29,7 @@ mode = "async"
 rate = 50
 dt = 0.5
 gain = 1.0
-duration = 100
+duration = 300
 seed = 0
 spread = 0.5
 """
@@ -59,7 +59,9 @@ def test_converges_under_30_percent_real_loss_on_every_link(tmp_path: Path) -> N
     events = [e["text"] for e in summary["events"]]
     assert proc.returncode == 0, (stderr[-2000:], events)
     assert any(f"loss {LOSS_PERCENT}" in e or f"{LOSS_PERCENT} %" in e for e in events), events
-    # converged below 1e-3 with the loss on, and no agent crashed
+    # converged below 1e-3 with the loss on, and no agent crashed. Not a time bound: at 50 Hz and
+    # dt = 0.5 one second of TCP retransmission backoff is 25 simulated seconds of held values,
+    # so the error at t = 100 ranged 1e-7 … 3e-3 over runs (the time is benchmarks/faults.py's)
     assert summary["final_tracking_error"] < 1e-3, (summary["final_tracking_error"], events)
     assert summary["converged"] is True
     assert all(code == 0 for name, code in summary["exits"].items() if name.startswith("agent-"))
