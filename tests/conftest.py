@@ -20,6 +20,32 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 
 
+# A TCP echo server and a client that prints the reply or the error's type, run inside network
+# namespaces by the netns and sites tests (argv: address; the client also its timeout in s).
+ECHO_SERVER = """
+import socket, sys
+s = socket.create_server((sys.argv[1], 9000))
+print("listening", flush=True)
+s.settimeout(20)
+while True:
+    try:
+        c, _ = s.accept()
+    except TimeoutError:
+        break
+    with c:
+        c.sendall(c.recv(64))
+"""
+ECHO_CLIENT = """
+import socket, sys
+try:
+    with socket.create_connection((sys.argv[1], 9000), timeout=float(sys.argv[2])) as c:
+        c.sendall(b"ping")
+        print(c.recv(64).decode())
+except OSError as exc:
+    print(type(exc).__name__)
+"""
+
+
 def free_port() -> int:
     """A TCP port on 127.0.0.1 that was free a moment ago (the OS picks it)."""
     with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:

@@ -20,33 +20,11 @@ from rigidswarm.orchestrator.netns import (
     loss_ruleset,
     netns_unavailable_reason,
 )
+from tests.conftest import ECHO_CLIENT, ECHO_SERVER
 
 ROOT = Path(__file__).resolve().parents[1]
 REASON = netns_unavailable_reason()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"network namespaces: {REASON}")
-
-ECHO_SERVER = """
-import socket, sys
-s = socket.create_server((sys.argv[1], 9000))
-print("listening", flush=True)
-s.settimeout(20)
-while True:
-    try:
-        c, _ = s.accept()
-    except TimeoutError:
-        break
-    with c:
-        c.sendall(c.recv(64))
-"""
-ECHO_CLIENT = """
-import socket, sys
-try:
-    with socket.create_connection((sys.argv[1], 9000), timeout=float(sys.argv[2])) as c:
-        c.sendall(b"ping")
-        print(c.recv(64).decode())
-except OSError as exc:
-    print(type(exc).__name__)
-"""
 
 
 def _echo(lab: NetnsLab, client: int, server: int, timeout: float = 1.0) -> str:

@@ -24,6 +24,7 @@ from rigidswarm.orchestrator.sites import (
     parse_net_fault,
     router_peers,
 )
+from tests.conftest import ECHO_CLIENT, ECHO_SERVER
 
 ROOT = Path(__file__).resolve().parents[1]
 REASON = netns_unavailable_reason()
@@ -128,30 +129,6 @@ def test_bad_sites_on_the_command_line_exit_2_with_one_line(tmp_path: Path) -> N
     assert not (tmp_path / "run").exists()
 
 
-ECHO = """
-import socket, sys
-s = socket.create_server((sys.argv[1], 9000))
-print("listening", flush=True)
-s.settimeout(20)
-while True:
-    try:
-        c, _ = s.accept()
-    except TimeoutError:
-        break
-    with c:
-        c.sendall(c.recv(64))
-"""
-PING = """
-import socket, sys
-try:
-    with socket.create_connection((sys.argv[1], 9000), timeout=1.0) as c:
-        c.sendall(b"ping")
-        print(c.recv(64).decode())
-except OSError as exc:
-    print(type(exc).__name__)
-"""
-
-
 @needs_netns
 def test_site_lans_reach_only_their_gateway_and_a_cut_uplink_cuts_the_gateway_off() -> None:
     with NetnsLab(3, site_of=[None, 0, 1]) as lab:
@@ -161,7 +138,7 @@ def test_site_lans_reach_only_their_gateway_and_a_cut_uplink_cuts_the_gateway_of
             [("10.77.1.1", "10.77.0.2"), ("10.77.2.1", "10.77.0.3")]
         names = lab.namespaces
         assert len(names) == 6  # backbone, 2 gateways, 3 hosts (the hub is host 0)
-        servers = [lab.popen(where, [sys.executable, "-c", ECHO, address],
+        servers = [lab.popen(where, [sys.executable, "-c", ECHO_SERVER, address],
                              stdout=subprocess.PIPE, text=True)
                    for where, address in ((hub, hub.address), (lab.sites[0].netns,
                                                               lab.sites[0].lan_address))]
@@ -169,7 +146,7 @@ def test_site_lans_reach_only_their_gateway_and_a_cut_uplink_cuts_the_gateway_of
             assert all(s.stdout.readline().strip() == "listening" for s in servers)
 
             def ping(where: object, address: str) -> str:
-                return lab.run(where, [sys.executable, "-c", PING, address]).stdout.strip()
+                return lab.run(where, [sys.executable, "-c", ECHO_CLIENT, address, "1.0"]).stdout.strip()
 
             assert ping(a, lab.sites[0].lan_address) == "ping"  # an agent reaches its gateway
             assert ping(a, hub.address) == "OSError"  # ... but no IP route to the backbone
