@@ -413,7 +413,7 @@ class Agent:
         if self.replies is not None or self.behind_since is not None:
             self.requery_weights()
         if self.watchdog is not None and self.watchdog.poll() and not self.stopped_by:
-            self.stopped_by = "orchestrator gone"
+            self.stopped_by = self.watchdog.why
         while self.ctl_in:
             s = self.ctl_in.popleft()
             try:
@@ -927,7 +927,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "seconds or until SIGINT/SIGTERM, so the orchestrator exits first (compose)")
     p.add_argument("--watch-orchestrator", action="store_true",
                    help="stop when the orchestrator's liveliness token (alive/orchestrator) has "
-                   "been seen and is gone for 1 s (processes it did not start, e.g. compose)")
+                   "been seen and is gone for 1 s while connected (10 s after a reconnect), or no router "
+                   "is reached for 30 s (processes it did not start, e.g. compose)")
     p.add_argument("--own-phase", action="store_true",
                    help="async: tick on this agent's own clock, not on the wall clock's grid of "
                    "periods (spreads a host's load over the period, ~20 %% more CPU per agent)")

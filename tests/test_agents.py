@@ -6,6 +6,7 @@
 (b) async free-running: tracking error < 1e-3 and fitted rate >= 0.9x the theoretical rate;
 (c) 20 % injected loss on every link (async): still converges, the loss is what was asked;
 (d) SIGKILL: another process sees the liveliness token vanish within 1 s; SIGTERM: clean exit;
+    agents watching the orchestrator survive a router restart and stop when it goes;
 (e) malformed / oversized / wrong-version / NaN / forged messages are counted and ignored.
 Plus the pure link-fault filter, and that an agent process imports neither cvxpy nor rerun.
 """
@@ -349,6 +350,33 @@ def test_sigkill_token_vanishes_within_a_second_and_sigterm_exits_cleanly(design
         agents[0].send_signal(signal.SIGINT)
         assert agents[0].wait(10) == 0
         sub.undeclare()
+
+
+def test_watched_agents_survive_a_router_restart_and_stop_when_the_orchestrator_goes(
+        designs, procs, tmp_path) -> None:
+    """--watch-orchestrator: a router restart takes every token away at once (the orchestrator's
+    included) for longer than the 1 s grace; the agents reconnect and fly on. When the
+    orchestrator's token alone goes, they stop ("orchestrator gone")."""
+    _, path = designs["polygon-10"]
+    swarm, n, port = "watched", 3, free_port()
+    endpoint = start_router(procs, port)
+    agents = spawn_agents(procs, endpoint, n, swarm, tmp_path, "--weights", str(path),
+                          "--mode", "async", "--rate", "20", "--start-wait", "0.2",
+                          "--duration", "600", "--watch-orchestrator", "--lease-ms", "1000")
+    with open_session(ZenohOptions(connect=(endpoint,), lease_ms=1000)) as s:
+        token = s.liveliness().declare_token(keys.alive(swarm, "orchestrator"))
+        wait_for_positions(s, swarm, n)
+        time.sleep(0.5)  # the agents have seen the token (history) before it goes
+        router = next(p for p, name in procs.procs if name == "router")
+        router.kill()
+        router.wait(10)
+        time.sleep(3.0)  # three times the grace with no router at all
+        start_router(procs, port)
+        wait_for_positions(s, swarm, n, timeout=60.0)  # heard again, through the new router
+        assert [a.poll() for a in agents] == [None] * n, procs.log("agent-0")
+        token.undeclare()
+        reports = finish(procs, agents, tmp_path, timeout=30.0)
+    assert [r["stopped_by"] for r in reports] == ["orchestrator gone"] * n
 
 
 # ---- (e) hostile input -----------------------------------------------------------------------

@@ -9,7 +9,8 @@
   multi-threaded (Zenoh) parent.
 - `LivelinessWatchdog`: the same for processes the orchestrator did not fork (docker compose):
   once the orchestrator's liveliness token (``alive/orchestrator``) has been seen, its
-  disappearance for longer than ``grace`` seconds stops the process.
+  disappearance for longer than ``grace`` seconds stops the process; a router restart (every
+  token gone at once, the session disconnected) does not.
 - `peak_rss_mib`: the process's own peak RSS (``VmHWM``); ``ru_maxrss`` survives exec and would
   report the parent's peak for a child spawned by a large parent.
 """
@@ -57,34 +58,65 @@ def peak_rss_mib() -> float | None:
 
 
 class LivelinessWatchdog:
-    """Set ``stop`` when the token ``key`` was seen and then stays gone for ``grace`` s.
+    """Set ``stop`` when the token ``key`` was seen and then stays gone for ``grace`` s while this
+    session is connected, or when the session has reached no router or peer for ``outage`` s.
+
+    A router restart takes every token away at once, the orchestrator's included, and clients
+    reconnect one by one (Zenoh's retry backoff), so absence only counts while connected, and
+    after a reconnect the orchestrator gets ``reconnect_grace`` s to come back.
 
     ``poll()`` drains the liveliness subscription (call it from the process's loop); it returns
-    True once the watchdog fired.
+    True once the watchdog fired, with the reason in ``why``.
     """
 
-    def __init__(self, session: Any, key: str, stop: threading.Event, grace: float = 1.0) -> None:
+    def __init__(self, session: Any, key: str, stop: threading.Event, grace: float = 1.0,
+                 reconnect_grace: float = 10.0, outage: float = 30.0) -> None:
         import zenoh
 
-        self.key, self.stop, self.grace = key, stop, grace
-        self.seen = False
-        self.gone_at: float | None = None
-        self.fired = False
+        self.key, self.stop, self.session = key, stop, session
+        self.grace, self.reconnect_grace, self.outage = grace, reconnect_grace, outage
+        self.seen = self.present = False
+        self.deadline: float | None = None  # fire at this time unless the token comes back
+        self.outage_since: float | None = None
+        self.why = ""
         self._delete = zenoh.SampleKind.DELETE
         self._sub = session.liveliness().declare_subscriber(
             key, zenoh.handlers.FifoChannel(64), history=True)
 
+    def connected(self) -> bool:
+        """Does this session reach a router or a peer (where the token would come from)?"""
+        info = self.session.info
+        return any(True for _ in info.routers_zid()) or any(True for _ in info.peers_zid())
+
     def poll(self) -> bool:
+        now = time.monotonic()
         while (s := self._sub.try_recv()) is not None:
-            if s.kind == self._delete:
-                if self.seen:
-                    self.gone_at = time.monotonic()
-            else:
-                self.seen, self.gone_at = True, None
-        if self.gone_at is not None and time.monotonic() - self.gone_at >= self.grace:
-            self.fired = True
-            self.stop.set()
+            self.present = s.kind != self._delete
+            self.seen |= self.present
+            self.deadline = None if self.present else now + self.grace
+        if self.fired or not self.seen or self.present:
+            return self.fired
+        if not self.connected():  # the absence says nothing about the orchestrator
+            self.outage_since = self.outage_since or now
+            self.deadline = None
+            if now - self.outage_since >= self.outage:
+                self._fire(f"no router reached for {self.outage:.0f} s")
+        else:
+            if self.outage_since is not None:  # reconnected: the others reconnect too
+                self.outage_since, self.deadline = None, now + self.reconnect_grace
+            elif self.deadline is None:
+                self.deadline = now + self.grace
+            if now >= self.deadline:
+                self._fire("orchestrator gone")
         return self.fired
+
+    @property
+    def fired(self) -> bool:
+        return bool(self.why)
+
+    def _fire(self, why: str) -> None:
+        self.why = why
+        self.stop.set()
 
     def undeclare(self) -> None:
         self._sub.undeclare()
