@@ -47,22 +47,18 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from rigidswarm.designer.p1 import (
-    design_sparse_stress,
-    designer_threads,
-    maximise_rate_on_support,
-    project_to_equilibrium,
-)
-from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
+from rigidswarm.designer.p1 import designer_threads, project_to_equilibrium, prune_mask
+from rigidswarm.designer.p1_fast import reduced_costs, solve_p1_fast, solve_subset
 from rigidswarm.designer.problem import (
     DEFAULT_GAMMA_FF_GAIN,
     DesignError,
     DesignParams,
-    FollowerBlock,
     P1Data,
     p1_data,
     recommended_alpha,
+    validate_hyperparameters,
 )
+from rigidswarm.designer.rate_sdp import max_rate
 from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import (
     StressDesign,
@@ -75,9 +71,10 @@ from rigidswarm.wire.edges import Edge, normalise_edge
 
 RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
 RATE_TOL = 1e-9
-# Up to this K = N − D − 1 cvxpy + Clarabel solve the rate SDP faster than the rank-one IPM (ms,
-# load 14–22: 14 vs 29 at K = 7, 24 vs 66 at K = 8, 53 vs 47 at K = 17; 8–13 s vs 0.3–0.6 s at 47)
-CVXPY_MAX_DIM = 12
+# Up to this K = N − D − 1 Clarabel on the rate SDP in ker E_S (`designer.rate_sdp`) is faster
+# than the rank-one IPM (ms, load 5–7: 0.7–1.1 vs 6–9 at K = 5–7; 22 vs 27 at K = 17; 133 vs 36
+# at K = 27, 8100 vs 85 at K = 47: its cone data is dense, r × K²)
+DIRECT_MAX_DIM = 12
 HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links, module doc)
 EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
 EXTRA_LINK_TRIALS = 3  # ... of the first this many in the order of the rate gradient |g_e|,
@@ -101,43 +98,67 @@ class _RateSolve:
 
     rate: SupportRate
     gradient: np.ndarray  # |g_e|: the rate gained per unit weight on a link e not in the mask
+    solved: bool = True  # False: a cheap necessary test rejected the support, no SDP was solved
+
+
+def _stress_space(data: P1Data, mask: np.ndarray) -> np.ndarray | None:
+    """An orthonormal basis B of ker E_S (the equilibrium stresses on the links ``mask``), or
+    None when a cheap necessary test (`can_carry_stress`, `stress_rank_reachable`) shows that
+    no valid stress lives there."""
+    edges = [e for e, k in zip(data.edges, mask, strict=True) if k]
+    if not edges or not can_carry_stress(data.positions, edges):
+        return None
+    basis = scipy.linalg.null_space(data.e[:, mask], rcond=1e-10)
+    return basis if stress_rank_reachable(data, mask, basis) else None
+
+
+def _grams(vectors: np.ndarray, basis: np.ndarray) -> np.ndarray:
+    """G_r = V diag(b_r) Vᵀ for every column b_r of ``basis`` (V: the links' vectors ψ_e or φ_e)."""
+    return np.einsum("ke,er,le->rkl", vectors, basis, vectors)
+
+
+def _checked(data: P1Data, mask: np.ndarray, w: np.ndarray) -> tuple[SupportRate, np.ndarray] | None:
+    """The weights ``w`` on ``mask`` as a SupportRate with Ω, when they are a valid stress."""
+    edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
+    omega = stress_matrix(data.n, edges, w)
+    verdict = check_stress(omega, data.positions, edges)
+    if not verdict.valid:
+        return None
+    return SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), omega
 
 
 def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
-    """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``. Solved
-    by the rank-one interior-point method (designer/conic.py) as the elastic problem
+    """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``. Up to
+    K = N − D − 1 = DIRECT_MAX_DIM it is the SDP in ω = B z, B a basis of ker E_S, solved by
+    Clarabel (`designer.rate_sdp.max_rate`); its multipliers X₁, X₂ of the two LMIs price every
+    other candidate (`rate_gradient`). Above, the rank-one interior-point method
+    (designer/conic.py) solves it as the elastic problem
 
         min s  s.t.  Ψ_S diag(ω) Ψ_Sᵀ ⪰ (1 − s) I,  Ψ_S diag(ω) Ψ_Sᵀ ⪯ I,  E_S ω = 0
 
     (t = 1 − s, β = 1; P1's restricted problem with α = 0, γ = β, ρ = 1 and a negligible L1
-    cost). Its dual (X₁, X₂, y) prices every other candidate: g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e
-    (the reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`) is ∂t/∂ω_e. Up to
-    K = N − D − 1 = CVXPY_MAX_DIM cvxpy + Clarabel (`designer.p1.maximise_rate_on_support`)
-    solve it faster; the same gradient then comes from its LMI multipliers (`rate_gradient`).
-    A support that fails a cheap necessary test (`can_carry_stress`, `stress_rank_reachable`)
-    is not solved."""
+    cost), and its dual (X₁, X₂, y) gives the same price g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e (the
+    reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`), ∂t/∂ω_e. A support that
+    fails a cheap necessary test (`_stress_space`) is not solved."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
-    none = _RateSolve(SupportRate(edges, None, 0.0), np.zeros(data.m))
-    if not edges or not can_carry_stress(data.positions, edges) or \
-            not stress_rank_reachable(data, mask):
-        return none
-    if data.q.shape[1] <= CVXPY_MAX_DIM:
-        duals: dict[str, np.ndarray] = {}
-        w = maximise_rate_on_support(data.restrict(mask), beta=1.0, duals=duals)
-        if w is None:
-            return none
-        g = rate_gradient(data, mask, duals["lower"] - duals["upper"])
+    none = SupportRate(edges, None, 0.0)
+    basis = _stress_space(data, mask)
+    if basis is None:
+        return _RateSolve(none, np.zeros(data.m), solved=False)
+    if data.q.shape[1] <= DIRECT_MAX_DIM:
+        sol = max_rate(_grams(data.psi_matrix[:, mask], basis), 1.0)
+        if sol is None:
+            return _RateSolve(none, np.zeros(data.m))
+        g = rate_gradient(data, mask, sol.lower - sol.upper)
+        w = basis @ sol.z  # in ker E_S by construction
     else:
         res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, np.full(data.m, RATE_COST), 1.0, RATE_TOL)
         g = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
         if 1.0 - res.s <= RATE_TOL:
-            return _RateSolve(none.rate, g)
-        w = res.w
-    w = project_to_equilibrium(data.e[:, mask], w)
-    verdict = check_stress(stress_matrix(data.n, edges, w), data.positions, edges)
-    if not verdict.valid:
-        return _RateSolve(none.rate, g)
-    return _RateSolve(SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), g)
+            return _RateSolve(none, g)
+        w = project_to_equilibrium(data.e[:, mask], res.w)
+    checked = _checked(data, mask, w)
+    return _RateSolve(none if checked is None else checked[0], g)
 
 
 def rate_gradient(data: P1Data, mask: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -151,14 +172,16 @@ def rate_gradient(data: P1Data, mask: np.ndarray, x: np.ndarray) -> np.ndarray:
     return np.abs(h + data.e.T @ y)
 
 
-def stress_rank_reachable(data: P1Data, mask: np.ndarray) -> bool:
+def stress_rank_reachable(data: P1Data, mask: np.ndarray, basis: np.ndarray | None = None) -> bool:
     """A cheap necessary condition for a stress of rank N − D − 1 on the links ``mask``: the
     largest rank of Ψ_S diag(ω) Ψ_Sᵀ over the stress space ω ∈ ker E_S is K = N − D − 1.
 
     The rank of a matrix pencil Σ_r z_r G_r is, for almost every z, its largest over all z, so
     one seeded random ω of ker E_S decides it (an eigen-decomposition of size K instead of an
-    SDP). False also when ker E_S = {0} (no equilibrium stress at all)."""
-    basis = scipy.linalg.null_space(data.e[:, mask], rcond=1e-10)
+    SDP). False also when ker E_S = {0} (no equilibrium stress at all). ``basis``: an
+    orthonormal basis of ker E_S, when the caller has one."""
+    if basis is None:
+        basis = scipy.linalg.null_space(data.e[:, mask], rcond=1e-10)
     if basis.shape[1] == 0:
         return False
     omega = basis @ np.random.default_rng(0).standard_normal(basis.shape[1])
@@ -167,26 +190,24 @@ def stress_rank_reachable(data: P1Data, mask: np.ndarray) -> bool:
     return bool(eig.min() > RANK_TOL * eig.max())
 
 
-def _follower_rate_on(data: P1Data, mask: np.ndarray, block: FollowerBlock,
+def _follower_rate_on(data: P1Data, mask: np.ndarray, followers: Sequence[int],
                       leaders: Sequence[int]) -> tuple[SupportRate, float]:
     """The leader-aware rate SDP on the links ``mask``: max t s.t. tI ⪯ Ω_ff, 0 ⪯ Ψ_S diag(ω) Ψ_Sᵀ
-    ⪯ I, ω ∈ ker E_S (`designer.p1.maximise_rate_on_support` with the follower block), checked
+    ⪯ I, ω ∈ ker E_S (`designer.rate_sdp.max_rate` with the followers' rows of B̄), checked
     as a stress. Returns the support's rate λ_{D+2}/λ_max and its followers' λ_min(Ω_ff)/λ_max
     (both 0 when no valid stress)."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = SupportRate(edges, None, 0.0), 0.0
-    if not can_carry_stress(data.positions, edges) or not stress_rank_reachable(data, mask):
+    basis = _stress_space(data, mask)
+    if basis is None:
         return none
-    w = maximise_rate_on_support(data.restrict(mask), beta=1.0, block=block)
-    if w is None:
+    sol = max_rate(_grams(data.psi_matrix[:, mask], basis), 1.0,
+                   _grams(data.incidence[np.ix_(list(followers), np.flatnonzero(mask))], basis))
+    checked = None if sol is None else _checked(data, mask, basis @ sol.z)
+    if checked is None:
         return none
-    w = project_to_equilibrium(data.e[:, mask], w)
-    omega = stress_matrix(data.n, edges, w)
-    verdict = check_stress(omega, data.positions, edges)
-    if not verdict.valid:
-        return none
-    followers = follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
-    return SupportRate(edges, w, float(verdict.metrics.convergence_ratio)), followers
+    rate, omega = checked
+    return rate, follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
 
 
 def support_rate(positions: np.ndarray, edges: Sequence[Edge]) -> SupportRate:
@@ -258,6 +279,32 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
                           params.gamma / params.beta if floor is None else floor, follower_floor)
 
 
+def _costed_strengths(data: P1Data, n_kept: int, alpha: float, params: DesignParams) -> np.ndarray:
+    """|ω_e| of the costed P1 of step 2 on every candidate of ``data`` (0 off its support): P1
+    (eq. 10) at sparsity weight ``alpha`` with c_e = 0 on the first ``n_kept`` links (the
+    surviving ones, never pruned) and 1 on the others, solved on the fast path
+    (`designer.p1_fast.solve_p1_fast`) on the pool's own data; then pruned and projected onto
+    ker E_S as `designer.p1.finish_design` does (the order of the strengths decides the forward
+    pass). Only the support and the order are used, so the rest of a full design (its check
+    and metrics) is not computed: every support tried is solved and checked by the rate SDP."""
+    validate_hyperparameters(alpha, params.beta, params.gamma)
+    costs = np.r_[np.zeros(n_kept), np.ones(data.m - n_kept)]
+    sol = solve_p1_fast(data, alpha, params.beta, params.gamma, costs)
+    if sol.status not in ("optimal", "optimal_inaccurate") or not np.all(np.isfinite(sol.weights)):
+        raise DesignError(f"the heal's costed P1 ended {sol.status!r} with no usable answer; "
+                          "re-design from scratch")
+    kept = np.arange(data.m) < n_kept
+    mask = prune_mask(sol.weights) | kept
+    w = project_to_equilibrium(data.e[:, mask], sol.weights[mask])
+    keep = prune_mask(w) | kept[mask]
+    if not keep.all():  # the projection drove these to zero: not needed
+        mask[np.flatnonzero(mask)[~keep]] = False
+        w = project_to_equilibrium(data.e[:, mask], w[keep])
+    strength = np.zeros(data.m)
+    strength[mask] = np.abs(w)
+    return strength
+
+
 @dataclass
 class _Search:
     """The rate SDP on subsets of one candidate pool (the first ``n_kept`` links always in),
@@ -273,26 +320,19 @@ class _Search:
         known = self.solved.get(mask.tobytes())
         if known is not None:
             return known
-        edges = [e for e, k in zip(self.data.edges, mask, strict=True) if k]
-        self.sdps += bool(edges) and can_carry_stress(self.data.positions, edges) and \
-            stress_rank_reachable(self.data, mask)
         self.solved[mask.tobytes()] = result = _rate_on(self.data, mask)
+        self.sdps += result.solved
         return result
 
-    def fewest(self, formation: Formation, params: DesignParams, alpha: float,
+    def fewest(self, params: DesignParams, alpha: float,
                floor: float) -> tuple[np.ndarray, _RateSolve]:
         """Step 2 of the module doc at sparsity weight ``alpha``: the costed P1 on the pool, then
         every added link the others do not need dropped, weakest first."""
         pool = self.data.edges
-        kept = pool[:self.n_kept]
-        costs = np.r_[np.zeros(self.n_kept), np.ones(len(pool) - self.n_kept)]
-        design = design_sparse_stress(formation, alpha=alpha, beta=params.beta,
-                                      gamma=params.gamma, candidates=pool, l1_weights=costs,
-                                      keep_edges=kept)
+        strength = dict(zip(pool, _costed_strengths(self.data, self.n_kept, alpha, params),
+                            strict=True))
         self.sdps += 1
-        strength = dict(zip(design.edges, np.abs(design.weights), strict=True))
-        index = {e: k for k, e in enumerate(pool)}
-        added = [index[e] for e in design.edges if index[e] >= self.n_kept]
+        added = [k for k in range(self.n_kept, len(pool)) if strength[pool[k]] > 0]
         mask = np.zeros(len(pool), dtype=bool)
         mask[:self.n_kept] = True
         # Forward: P1's new links, strongest first, until they heal; then backward: drop every
@@ -341,8 +381,7 @@ def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequ
     mask = np.zeros(len(kept) + len(new), dtype=bool)
     mask[:len(kept)] = True
     if follower_floor is not None and formation.leaders_span():
-        followers = tuple(i for i in range(formation.n) if i not in formation.leaders)
-        held, rate_ff = _follower_rate_on(search.data, mask, FollowerBlock(followers, 0.0),
+        held, rate_ff = _follower_rate_on(search.data, mask, formation.followers,
                                           formation.leaders)
         search.sdps += 1
         if held.weights is not None and rate_ff >= follower_floor:
@@ -352,7 +391,7 @@ def _plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequ
     strategy = "re-weight"
     if best.rate.ratio < floor:
         alpha = recommended_alpha(search.data) if params.alpha is None else params.alpha
-        mask, best = search.fewest(formation, params, HEAL_ALPHA_SHARE * alpha, floor)
+        mask, best = search.fewest(params, HEAL_ALPHA_SHARE * alpha, floor)
         strategy = "add links"
         if mask[len(kept):].sum() <= EXTRA_LINK_MAX_FEWEST and \
                 (more := search.one_more(mask, best)) is not None:
