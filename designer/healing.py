@@ -79,6 +79,7 @@ HEAL_ALPHA_SHARE = 0.3  # α of the costed P1, as a share of α (fewer new links
 EXTRA_LINK_GAIN = 0.15  # one link beyond the fewest is added when it raises the rate by ≥ 15 %
 EXTRA_LINK_TRIALS = 3  # ... of the first this many in the order of the rate gradient |g_e|,
 EXTRA_LINK_MAX_FEWEST = 3  # ... on heals of at most this many links (module doc)
+STRESS_TOL = 1e-8  # relative residual below which a link's equilibrium column is in range E_S
 RANK_TOL = 1e-9  # relative eigenvalue tolerance of the generic-rank test (`stress_rank_reachable`)
 
 
@@ -159,6 +160,23 @@ def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
         w = project_to_equilibrium(data.e[:, mask], res.w)
     checked = _checked(data, mask, w)
     return _RateSolve(none if checked is None else checked[0], g)
+
+
+def carries_stress(data: P1Data, mask: np.ndarray, k: int) -> bool:
+    """Whether some equilibrium stress on the links ``mask`` ∪ {k} weighs link k: E_k ∈ range E_S
+    (then E_S ω = −E_k ω_k has a solution). Otherwise every stress there has ω_k = 0: the stress
+    space, and so the rate SDP's answer, is that of ``mask`` alone.
+
+    >>> from rigidswarm.model.formations import load_formation
+    >>> p = load_formation("polygon-10").positions
+    >>> cycle = [(i, (i + 1) % 10) for i in range(10)]
+    >>> data = p1_data(p, sorted([*cycle, (0, 5)]))
+    >>> carries_stress(data, np.arange(data.m) != data.edges.index((0, 5)), data.edges.index((0, 5)))
+    False
+    """
+    e_s, e_k = data.e[:, mask], data.e[:, k]
+    x, *_ = np.linalg.lstsq(e_s, e_k, rcond=None)
+    return bool(np.linalg.norm(e_s @ x - e_k) <= STRESS_TOL * np.linalg.norm(e_k))
 
 
 def rate_gradient(data: P1Data, mask: np.ndarray, x: np.ndarray) -> np.ndarray:
@@ -335,12 +353,14 @@ class _Search:
         added = [k for k in range(self.n_kept, len(pool)) if strength[pool[k]] > 0]
         mask = np.zeros(len(pool), dtype=bool)
         mask[:self.n_kept] = True
-        # Forward: P1's new links, strongest first, until they heal; then backward: drop every
-        # one the others do not need, weakest first (S alone failed, so one stays).
+        # Forward: P1's new links, strongest first, until they heal (a link no stress weighs
+        # leaves the failed SDP of the prefix before as it was); then backward: drop every one
+        # the others do not need, weakest first (S alone failed, so one stays).
         best = None
         for count, k in enumerate(sorted(added, key=lambda k: -strength[pool[k]]), start=1):
+            weighed = carries_stress(self.data, mask, k)
             mask[k] = True
-            if count < len(added) and (trial := self.rate(mask)).rate.ratio >= floor:
+            if count < len(added) and weighed and (trial := self.rate(mask)).rate.ratio >= floor:
                 best = trial
                 break
         chosen = np.flatnonzero(mask[self.n_kept:]) + self.n_kept
@@ -361,9 +381,13 @@ class _Search:
 
     def one_more(self, mask: np.ndarray, best: _RateSolve) -> tuple[np.ndarray, _RateSolve] | None:
         """The rate rule (module doc, step 3): of the EXTRA_LINK_TRIALS links with the largest
-        rate gradient, tried largest first, the first that raises the rate by ≥ EXTRA_LINK_GAIN."""
+        rate gradient, tried largest first, the first that raises the rate by ≥ EXTRA_LINK_GAIN.
+        A link that no stress on mask ∪ {e} weighs (`carries_stress`) leaves the rate SDP's answer
+        as it is, so it is not solved."""
         order = np.argsort(-np.where(mask, -np.inf, best.gradient), kind="stable")
         for k in order[:EXTRA_LINK_TRIALS]:
+            if not carries_stress(self.data, mask, k):
+                continue
             trial_mask = mask.copy()
             trial_mask[k] = True
             trial = self.rate(trial_mask)
