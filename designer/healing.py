@@ -58,7 +58,7 @@ from rigidswarm.designer.problem import (
     recommended_alpha,
     validate_hyperparameters,
 )
-from rigidswarm.designer.rate_sdp import max_rate
+from rigidswarm.designer.small_sdp import costed_p1, max_rate
 from rigidswarm.model.formations import Formation, FormationError
 from rigidswarm.model.stress import (
     StressDesign,
@@ -71,7 +71,7 @@ from rigidswarm.wire.edges import Edge, normalise_edge
 
 RATE_COST = 1e-6  # c_e of the rate SDP: keeps |ω| ≤ t bounded, negligible against the rate t
 RATE_TOL = 1e-9
-# Up to this K = N − D − 1 Clarabel on the rate SDP in ker E_S (`designer.rate_sdp`) is faster
+# Up to this K = N − D − 1 Clarabel on the rate SDP in ker E_S (`designer.small_sdp`) is faster
 # than the rank-one IPM (ms, load 5–7: 0.7–1.1 vs 6–9 at K = 5–7; 22 vs 27 at K = 17; 133 vs 36
 # at K = 27, 8100 vs 85 at K = 47: its cone data is dense, r × K²)
 DIRECT_MAX_DIM = 12
@@ -131,7 +131,7 @@ def _checked(data: P1Data, mask: np.ndarray, w: np.ndarray) -> tuple[SupportRate
 def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
     """The fixed-support rate SDP (module doc, step 1) on the links ``mask`` of ``data``. Up to
     K = N − D − 1 = DIRECT_MAX_DIM it is the SDP in ω = B z, B a basis of ker E_S, solved by
-    Clarabel (`designer.rate_sdp.max_rate`); its multipliers X₁, X₂ of the two LMIs price every
+    Clarabel (`designer.small_sdp.max_rate`); its multipliers X₁, X₂ of the two LMIs price every
     other candidate (`rate_gradient`). Above, the rank-one interior-point method
     (designer/conic.py) solves it as the elastic problem
 
@@ -211,7 +211,7 @@ def stress_rank_reachable(data: P1Data, mask: np.ndarray, basis: np.ndarray | No
 def _follower_rate_on(data: P1Data, mask: np.ndarray, followers: Sequence[int],
                       leaders: Sequence[int]) -> tuple[SupportRate, float]:
     """The leader-aware rate SDP on the links ``mask``: max t s.t. tI ⪯ Ω_ff, 0 ⪯ Ψ_S diag(ω) Ψ_Sᵀ
-    ⪯ I, ω ∈ ker E_S (`designer.rate_sdp.max_rate` with the followers' rows of B̄), checked
+    ⪯ I, ω ∈ ker E_S (`designer.small_sdp.max_rate` with the followers' rows of B̄), checked
     as a stress. Returns the support's rate λ_{D+2}/λ_max and its followers' λ_min(Ω_ff)/λ_max
     (both 0 when no valid stress)."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
@@ -307,13 +307,16 @@ def _costed_strengths(data: P1Data, n_kept: int, alpha: float, params: DesignPar
     and metrics) is not computed: every support tried is solved and checked by the rate SDP."""
     validate_hyperparameters(alpha, params.beta, params.gamma)
     costs = np.r_[np.zeros(n_kept), np.ones(data.m - n_kept)]
-    sol = solve_p1_fast(data, alpha, params.beta, params.gamma, costs)
-    if sol.status not in ("optimal", "optimal_inaccurate") or not np.all(np.isfinite(sol.weights)):
-        raise DesignError(f"the heal's costed P1 ended {sol.status!r} with no usable answer; "
-                          "re-design from scratch")
+    raw = costed_p1(data.psi_matrix, data.psi, data.e, alpha, params.beta, params.gamma, costs) \
+        if data.q.shape[1] <= DIRECT_MAX_DIM else None
+    if raw is None:  # above DIRECT_MAX_DIM, or Clarabel ended without a solution
+        sol = solve_p1_fast(data, alpha, params.beta, params.gamma, costs)
+        raw = sol.weights if sol.status in ("optimal", "optimal_inaccurate") else None
+    if raw is None or not np.all(np.isfinite(raw)):
+        raise DesignError("the heal's costed P1 found no usable answer; re-design from scratch")
     kept = np.arange(data.m) < n_kept
-    mask = prune_mask(sol.weights) | kept
-    w = project_to_equilibrium(data.e[:, mask], sol.weights[mask])
+    mask = prune_mask(raw) | kept
+    w = project_to_equilibrium(data.e[:, mask], raw[mask])
     keep = prune_mask(w) | kept[mask]
     if not keep.all():  # the projection drove these to zero: not needed
         mask[np.flatnonzero(mask)[~keep]] = False
