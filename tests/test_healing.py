@@ -4,11 +4,13 @@ and the scenario chooses the re-design mode."""
 
 from __future__ import annotations
 
+import itertools
+
 import numpy as np
 import pytest
 
 from rigidswarm.designer.healing import (
-    CVXPY_MAX_DIM,
+    DIRECT_MAX_DIM,
     EXTRA_LINK_GAIN,
     fewest_additions_exhaustive,
     heal_design,
@@ -79,7 +81,7 @@ def test_the_cut_that_added_seven_links_now_adds_few() -> None:
 
 
 def test_rate_sdp_on_the_interior_point_path_matches_cvxpy() -> None:
-    """support_rate (rank-one IPM above CVXPY_MAX_DIM) against
+    """support_rate (rank-one IPM above DIRECT_MAX_DIM) against
     `designer.p1.maximise_rate_on_support` (cvxpy + Clarabel) on surviving supports of a 2-D
     and a 3-D formation: the same optimal rate."""
     from rigidswarm.designer.p1 import maximise_rate_on_support
@@ -88,7 +90,7 @@ def test_rate_sdp_on_the_interior_point_path_matches_cvxpy() -> None:
 
     for spec in ("random:20:2", "random:20:3"):
         form = load_formation(spec)
-        assert form.n - form.dim - 1 > CVXPY_MAX_DIM  # the IPM path
+        assert form.n - form.dim - 1 > DIRECT_MAX_DIM  # the IPM path
         base = design_over(form, range(form.n), set(), PARAMS)
         for cut in base.edges[:3]:
             kept = [e for e in base.edges if e != cut]
@@ -166,8 +168,6 @@ def test_the_generic_rank_test_only_skips_supports_without_a_stress() -> None:
     """`stress_rank_reachable` is a necessary condition: on every support between the surviving
     links of a polygon-10 perimeter cut and its heal, when it says no, cvxpy's rate SDP (run
     anyway) finds no valid stress; and it says yes on the heal itself."""
-    import itertools
-
     from rigidswarm.designer.healing import stress_rank_reachable
     from rigidswarm.designer.p1 import maximise_rate_on_support
     from rigidswarm.designer.problem import p1_data
@@ -191,16 +191,18 @@ def test_the_generic_rank_test_only_skips_supports_without_a_stress() -> None:
     assert verdicts[-1] and not all(verdicts)  # the heal passes, some subsets are skipped
 
 
-def test_rate_gradient_from_cvxpy_multipliers_matches_the_interior_point_dual() -> None:
-    """`rate_gradient` from cvxpy's LMI multipliers (the path up to CVXPY_MAX_DIM) against the
-    reduced costs of the rank-one IPM's dual on the same rate SDP: the same ∂t/∂ω_e on every
-    link not in the support of a healed polygon-10."""
-    import itertools
+def test_rate_gradient_from_clarabel_multipliers_matches_the_interior_point_dual() -> None:
+    """`rate_gradient` from the LMI multipliers of the rate SDP in ker E_S (Clarabel directly,
+    `designer.small_sdp.max_rate`: the path up to DIRECT_MAX_DIM) against the reduced costs of
+    the rank-one IPM's dual on the same rate SDP: the same ∂t/∂ω_e on every link not in the
+    support of a healed polygon-10; the multipliers are those cvxpy finds."""
+    import scipy.linalg
 
     from rigidswarm.designer.healing import RATE_COST, RATE_TOL, rate_gradient
     from rigidswarm.designer.p1 import maximise_rate_on_support
     from rigidswarm.designer.p1_fast import reduced_costs, solve_subset
     from rigidswarm.designer.problem import p1_data
+    from rigidswarm.designer.small_sdp import max_rate
 
     form = load_formation("polygon-10")
     base = design_over(form, range(form.n), set(), PARAMS)
@@ -208,9 +210,14 @@ def test_rate_gradient_from_cvxpy_multipliers_matches_the_interior_point_dual() 
     pool = [*support, *(e for e in itertools.combinations(range(10), 2) if e not in support)]
     data = p1_data(form.positions, pool)
     mask = np.arange(data.m) < len(support)
+    basis = scipy.linalg.null_space(data.e[:, mask], rcond=1e-10)
+    psi = data.psi_matrix[:, mask]
+    sol = max_rate(np.einsum("ke,er,le->rkl", psi, basis, psi), 1.0)
+    assert sol is not None
+    ours = rate_gradient(data, mask, sol.lower - sol.upper)
     duals: dict = {}
     assert maximise_rate_on_support(data.restrict(mask), beta=1.0, duals=duals) is not None
-    ours = rate_gradient(data, mask, duals["lower"] - duals["upper"])
+    assert np.allclose(sol.lower - sol.upper, duals["lower"] - duals["upper"], atol=1e-5)
     res, y = solve_subset(data, mask, 0.0, 1.0, 1.0, np.full(data.m, RATE_COST), 1.0, RATE_TOL)
     ipm = np.abs(reduced_costs(data, 0.0, res.x1, res.x2, y))
     assert ours[~mask].max() > 0.1  # some new link would raise the rate
@@ -247,3 +254,81 @@ def test_leader_aware_cuts_reweight_on_the_followers_floor() -> None:
     assert e1 is not None and e1.design.extra["strategy"] == "re-weight (followers)"
     assert e1.design.params["objective"] == "followers" and e1.design.check().valid
     assert follower_floor_of(e1.design) == pytest.approx(floor)  # the next heal holds the same
+
+
+def test_small_sdps_by_clarabel_match_the_reference_solvers() -> None:
+    """`designer.small_sdp`: the rate SDP (plain and the followers' block) has the optimum of
+    cvxpy's `maximise_rate_on_support`; the costed P1 of a cube cut has the rank-one IPM's
+    objective and support, and ends near the analytic centre like it (the two links that heal
+    the cut, one per end, are its strongest new links), so the heal adds 2 links, the minimum."""
+    import scipy.linalg
+
+    from rigidswarm.designer.healing import HEAL_ALPHA_SHARE
+    from rigidswarm.designer.p1 import maximise_rate_on_support, prune_mask
+    from rigidswarm.designer.p1_fast import solve_p1_fast
+    from rigidswarm.designer.problem import FollowerBlock, p1_data, recommended_alpha
+    from rigidswarm.designer.small_sdp import costed_p1, max_rate
+
+    form = load_formation("zhao-7")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    followers = form.followers
+    for cut in base.edges[:4]:
+        data = p1_data(form.positions, [e for e in base.edges if e != cut])
+        basis = scipy.linalg.null_space(data.e, rcond=1e-10)
+        grams = np.einsum("ke,er,le->rkl", data.psi_matrix, basis, data.psi_matrix)
+        b_ff = data.incidence[list(followers)]
+        for block, rate_grams in ((None, None),
+                                  (FollowerBlock(followers, 0.0),
+                                   np.einsum("ke,er,le->rkl", b_ff, basis, b_ff))):
+            ours = max_rate(grams, 1.0, rate_grams)
+            ref = maximise_rate_on_support(data, beta=1.0, block=block)
+            assert (ours is None) == (ref is None), cut
+            if ours is not None:
+                lower = (grams if rate_grams is None else rate_grams).T @ ours.z
+                assert np.linalg.eigvalsh(lower)[0] == pytest.approx(ours.t, abs=1e-6)
+                ref_lower = (data.psi_matrix if block is None else b_ff) @ np.diag(ref) @ \
+                    (data.psi_matrix if block is None else b_ff).T
+                assert ours.t == pytest.approx(np.linalg.eigvalsh(ref_lower)[0], abs=1e-5), cut
+
+    form = load_formation("cube")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    cut = (0, 1)
+    kept = sorted(set(base.edges) - {cut})
+    new = sorted(set(itertools.combinations(range(form.n), 2)) - set(kept) - {cut})
+    data = p1_data(form.positions, [*kept, *new])
+    alpha = HEAL_ALPHA_SHARE * recommended_alpha(data)
+    costs = np.r_[np.zeros(len(kept)), np.ones(len(new))]
+    ours = costed_p1(data.psi_matrix, data.psi, data.e, alpha, 1.0, 0.1, costs)
+    ipm = solve_p1_fast(data, alpha, 1.0, 0.1, costs).weights
+    objective = [costs @ np.abs(w) - alpha * data.psi @ w for w in (ours, ipm)]
+    assert objective[0] == pytest.approx(objective[1], abs=1e-6)
+    assert np.array_equal(prune_mask(ours), prune_mask(ipm))
+    strongest = {new[k] for k in np.argsort(-np.abs(ours[len(kept):]))[:2]}
+    assert strongest == {new[k] for k in np.argsort(-np.abs(ipm[len(kept):]))[:2]}
+    healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS)
+    assert {tuple(e) for e in healed.extra["added"]} == strongest and healed.check().valid
+    assert fewest_additions_exhaustive(form.positions, kept, new, PARAMS.gamma / PARAMS.beta,
+                                       1) is None  # no single link heals: 2 is the minimum
+
+
+def test_a_link_no_stress_weighs_leaves_the_rate_as_it_is() -> None:
+    """`carries_stress`: on the heal of the polygon-10 perimeter cut 0-1 plus one candidate, where
+    it says no (24 of the 26), the rate SDP's answer is the one without that link; it says yes
+    on some (the extra-link trials skip only the others). (On the heal of the diameter cut 0-5
+    it says no to every candidate: all its extra-link trials are skipped.)"""
+    from rigidswarm.designer.healing import carries_stress
+    from rigidswarm.designer.problem import p1_data
+
+    form = load_formation("polygon-10")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    healed = heal_design(form, range(form.n), {(0, 1)}, base.edges, PARAMS)
+    support = list(healed.edges)
+    rate = support_rate(form.positions, support).ratio
+    others = [e for e in itertools.combinations(range(10), 2) if e not in support and e != (0, 1)]
+    verdicts = []
+    for e in others:
+        data = p1_data(form.positions, [*support, e])
+        verdicts.append(carries_stress(data, np.arange(data.m) < len(support), len(support)))
+        if not verdicts[-1]:
+            assert support_rate(form.positions, [*support, e]).ratio == pytest.approx(rate, rel=1e-6)
+    assert any(verdicts) and not all(verdicts)
