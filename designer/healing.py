@@ -11,24 +11,31 @@ ends present, not dead), the heal is, in order:
 
    gives the fastest stress on S; S heals alone when its rate reaches the floor: γ/β, the
    one P1 itself guarantees (λ_{D+2} ≥ γ with λ_max ≤ β), or the rate of the design being
-   replaced when that was lower. Above K = CVXPY_MAX_DIM it is solved by the rank-one
-   interior-point method of designer/conic.py (`_rate_on`), not cvxpy: 30× faster on the 179
-   links of random:50:2. Either way its dual prices every link not in S (the rate gradient of
-   step 3, with no extra solve). No link changes. For a leader-aware epoch, a re-weighting
-   that holds the followers' rate (λ_min(Ω_ff)/λ_max ≥ `follower_floor_of`, the objective the
-   epoch was designed for) is tried first.
+   replaced when that was lower. Up to K = N − D − 1 = DIRECT_MAX_DIM it is handed to
+   Clarabel directly as an SDP in ω = B z, B a basis of ker E_S (`designer.small_sdp`, ~1 ms;
+   cvxpy's canonicalisation made it 6–17 ms); above, the rank-one interior-point method of
+   designer/conic.py solves it (`_rate_on`). Either way its dual prices every link not in S
+   (the rate gradient of step 3, with no extra solve). No link changes. For a leader-aware
+   epoch, a re-weighting that holds the followers' rate (λ_min(Ω_ff)/λ_max ≥
+   `follower_floor_of`, the objective the epoch was designed for) is tried first.
 2. **Add the fewest links.** Otherwise P1 (eq. 10) on S ∪ C (C: the other allowed pairs) with
    the sparsity costs c_e = 0 on S (surviving links are free), c_e = 1 on C and α at
    HEAL_ALPHA_SHARE of P1's (its −αψᵀω term pays for links: at P1's own α one cut of
-   random:20:2 kept 7 new links, at 0.3 α 2); then P1's new links, strongest first, until the
-   fixed-support SDP reaches the floor, and every one the others do not need dropped again,
-   weakest first. A subset is solved once, and none that fails the cheap necessary tests
-   (every agent's neighbour directions dependent; the stress space reaching rank N − D − 1).
+   random:20:2 kept 7 new links, at 0.3 α 2), solved by Clarabel directly up to K =
+   DIRECT_MAX_DIM (`designer.small_sdp.costed_p1`, 2–8 ms where the IPM takes 13–30), by the
+   fast path above; then P1's new links, strongest first, until the fixed-support SDP reaches
+   the floor, and every one the others do not need dropped again, weakest first. A subset is
+   solved once, none that fails the cheap necessary tests (every agent's neighbour directions
+   dependent; the stress space reaching rank N − D − 1), and no prefix whose last link no
+   equilibrium stress weighs (`carries_stress`: its stress space, hence its failed rate, is
+   the prefix's before).
 3. **One more link for rate** (the trade-off rule): when step 2 added at most
    EXTRA_LINK_MAX_FEWEST links, the EXTRA_LINK_TRIALS links with the largest rate gradient
    |g_e| are tried, largest first, and the first that raises the rate by at least
    EXTRA_LINK_GAIN is added (on every such cut of the benchmark the same link as the best of
-   the three, with up to two SDPs fewer).
+   the three, with up to two SDPs fewer). A link no stress on S ∪ {e} weighs cannot raise the
+   rate: it is not solved (on every polygon-10 diameter cut and every 2-link cube heal, all
+   three trials).
    (On every cut of polygon-10 and the cube the oracle proves step 2's small heals exact, so the extra link
    stays within one of it; a larger heal may already be one above.)
 
