@@ -67,11 +67,15 @@ def measure(n: int, dim: int, seed: int) -> dict:
     row = {
         "formation": spec, "n": n, "dim": dim, "leaders": list(form.leaders), "load": load,
         "p1": {"links": p1.n_edges, "rate": p1.metrics.follower_lambda_min, "time_s": t_p1,
-               "valid": p1.check().valid},
+               "valid": p1.check().valid, "rounds": p1.solver.get("rounds"),
+               "master_links": [r["links"] for r in p1.solver["round_log"]]},
         "followers": {"links": ff.n_edges, "rate": ff.metrics.follower_lambda_min,
                       "time_s": t_ff, "valid": ff.check().valid,
                       "gamma_ff": ff.params.get("gamma_ff"), "status": ff.solver["status"],
-                      "rounds": ff.solver.get("rounds")},
+                      "rounds": ff.solver.get("rounds"),
+                      "preceding_rounds": len(ff.solver.get("preceding_round_log", [])),
+                      "master_links": [r["links"] for r in ff.solver["round_log"]],
+                      "certificate": ff.solver.get("certificate")},
         "selection_on_p1": {"leaders": list(choice.leaders), "rate": choice.rate,
                             "best_of_random": best_random, "random_sets": RANDOM_SETS,
                             "evaluations": choice.evaluations, "time_s": t_sel},
@@ -82,15 +86,17 @@ def measure(n: int, dim: int, seed: int) -> dict:
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
     row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
     # a load-free proxy of the IPM work: Σ over the master solves of iterations × links³ (the
-    # m × m Cholesky); the leader-aware design's own P1 solve is the same as P1's
-    row["work_ratio"] = (ipm_work(ff) + ipm_work(p1)) / ipm_work(p1)
+    # m × m Cholesky), the leader-aware design's own P1 solve (and any failed try) included
+    row["work_ratio"] = ipm_work(ff) / ipm_work(p1)
     row["auto_gain"] = row["auto"]["rate"] / row["p1"]["rate"]
     return row
 
 
 def ipm_work(design) -> float:
-    """Σ iterations × links³ over the column-generation rounds of a fast-path design."""
-    return float(sum(r["iterations"] * r["links"] ** 3 for r in design.solver["round_log"]))
+    """Σ iterations × links³ over the column-generation rounds of a fast-path design, with those
+    of the solves before its answer's (``preceding_round_log``: the leader-aware design's P1)."""
+    logs = design.solver["round_log"] + design.solver.get("preceding_round_log", [])
+    return float(sum(r["iterations"] * r["links"] ** 3 for r in logs))
 
 
 def summarise(rows: list[dict]) -> dict:
@@ -110,6 +116,9 @@ def summarise(rows: list[dict]) -> dict:
         "max_work_ratio": max(r["work_ratio"] for r in rows),
         "max_selection_s": max(r["selection_on_p1"]["time_s"] for r in rows),
         "all_followers_certified": all(r["followers"]["status"] == "optimal" for r in rows),
+        "median_rounds_p1": statistics.median(r["p1"]["rounds"] for r in rows),
+        "median_rounds_followers": statistics.median(r["followers"]["rounds"] for r in rows),
+        "load_range": [min(r["load"] for r in rows), max(r["load"] for r in rows)],
     }
 
 
@@ -120,7 +129,7 @@ def line(r: dict) -> str:
             f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
             f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
             f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['time_ratio']:5.2f} "
-            f"{r['work_ratio']:5.2f} "
+            f"{r['work_ratio']:5.2f} {r['p1']['rounds']:3d} {r['followers']['rounds']:3d} "
             f"{r['followers']['status'][:9]:9} {r['load']:5.1f}")
 
 
@@ -136,7 +145,8 @@ def main() -> int:
     seeds = [int(v) for v in args.seeds.split(",")]
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
-          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'work':>5} {'status':9} {'load':>5}", flush=True)
+          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
+          f"{'status':9} {'load':>5}", flush=True)
     rows: list[dict] = []
     for n in sizes:
         for dim in dims:

@@ -30,10 +30,12 @@ the rate λ_min(Ω_ff), Ω_ff = Σₖ ωₖ φₖφₖᵀ with φₖ = b̄ₖ re
 constraint Ω_ff(ω) − (γ_ff − s) I ⪰ 0 joins as a second lower cone (relaxed by the same s), γ
 becomes a floor that keeps Ψ diag(ω) Ψᵀ ≻ 0 (a valid stress), the dual gains X_ff ⪰ 0 with
 γ_ff tr X_ff in the objective, φₖᵀX_ffφₖ in the k-th constraint and tr X₁ + tr X_ff ≤ ρ, and
-M gains (ΦᵀX_ffΦ) ∘ (ΦᵀS_ff⁻¹Φ). Its Newton directions get one step of iterative refinement
-(residual of H dω + Fᵀdy = r, F dω = −Fω with the stored H, solved again with the same factors;
-O(m²) a direction): without it the dual residual stalled at 1e-7–1e-6 and masters ended
-``optimal_inaccurate``. P1 alone reaches its 1e-9 without it and is left bit-for-bit unchanged.
+M gains (ΦᵀX_ffΦ) ∘ (ΦᵀS_ff⁻¹Φ). Its Newton directions get FOLLOWER_REFINE_STEPS steps of iterative
+refinement (residual of H dω + Fᵀdy = r, F dω = −Fω with the stored H, solved again with the
+same factors; O(m²) each) and its steps stop at FOLLOWER_STEP_FRACTION of the way to the cones'
+boundaries: without either, the dual residual stalled at 1e-7–1e-6, masters ended
+``optimal_inaccurate`` and some took 3–4× P1's iterations. P1 alone reaches its 1e-9 without
+them and is left bit-for-bit unchanged.
 """
 
 from __future__ import annotations
@@ -46,6 +48,13 @@ import scipy.linalg
 import scipy.sparse
 
 STEP_FRACTION = 0.98
+# The leader-aware design: a shorter step (further from the cones' boundaries) and three steps
+# of iterative refinement. Measured on its masters (random:50–100 agents, 2-D/3-D): at 0.98 the
+# dual step was blocked by the X_ff cone for tens of iterations (a 700-link master at
+# random:100:2 took 92 iterations, 27 at 0.95, 25 at 0.9), and with one refinement step the
+# final masters stalled at a gap or dual residual of 2e-7–6e-7 (random:50:3 now 7e-8).
+FOLLOWER_STEP_FRACTION = 0.9
+FOLLOWER_REFINE_STEPS = 3
 STALL_ITERATIONS = 4  # stop when the merit has not improved for this many iterations
 
 
@@ -326,9 +335,9 @@ class _Newton:
         rhs_s = -self.r_s + sum(float(np.trace(r)) for r in r1) + q3
         rhs_w = rhs_w - (d2 - d1) / dsum * rhs_t - self.u1 * rhs_s / (self.tau + d3)
         dw, dy = self._saddle(rhs_w, -(f @ p.w))
-        if self.h is not None:
-            # one step of iterative refinement: round-off in the ill-conditioned H (and the
-            # shifted Cholesky) left the follower cone's dual residual stalled near 1e-7
+        for _ in range(FOLLOWER_REFINE_STEPS if self.h is not None else 0):
+            # iterative refinement: round-off in the ill-conditioned H (and the shifted
+            # Cholesky) left the follower cone's dual residual stalled near 1e-7
             h_dw = scipy.linalg.blas.dsymv(1.0, self.h, dw, lower=1)
             ew, ey = self._saddle(rhs_w - h_dw - f.T @ dy, -(f @ p.w) - f @ dw)
             dw, dy = dw + ew, dy + ey
@@ -386,6 +395,7 @@ def solve_restricted(
                x1=tuple(np.eye(n) for n in sizes), x2=np.eye(k), z1=z0, z2=z0.copy(),
                z3=max(rho - sum(sizes), 1.0), y=np.zeros(f.shape[0]))
     nu = sum(sizes) + k + 2 * m + 1
+    fraction = STEP_FRACTION if followers is None else FOLLOWER_STEP_FRACTION
     best: tuple[float, _Point, float, float, float] | None = None
     stalled = 0
     it = 0
@@ -425,7 +435,7 @@ def solve_restricted(
             smu / p.s - p.z3 - aff.z3 * aff.s / p.s,
         )
         ap, ad = step.lengths(p, newton)
-        p = step.take(p, min(1.0, STEP_FRACTION * ap), min(1.0, STEP_FRACTION * ad))
+        p = step.take(p, min(1.0, fraction * ap), min(1.0, fraction * ad))
     merit, p, dobj, res, _ = best
     return ConicResult(
         w=p.w, s=float(p.s), x1=p.x1[0] if cones.lower[0] is links else np.zeros((k, k)),

@@ -28,6 +28,7 @@ the support S so that P is an exact equilibrium again (pruning alone breaks eq. 
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -36,7 +37,7 @@ from typing import Any
 import numpy as np
 import scipy.linalg
 
-from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.designer.p1_fast import ROUND_TOL, FastP1Solution, solve_p1_fast
 from rigidswarm.designer.problem import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
@@ -73,6 +74,10 @@ from rigidswarm.wire.edges import Edge, normalise_edge
 # machine (issue 14) and 14x, 15x at N = 30, 50 under load 9.7 (OpenBLAS threads spin-wait
 # for a core; the fast path's matrices are at most N x N). Cluster designs solve N <= 100.
 BLAS_THREADS = 1
+# The P1 solve behind the default γ_ff stops at ROUND_TOL (its 1e-9 polish skipped), so its
+# follower rate is known to ~3e-4 (measured at random:20–100): the base is raised by this much
+# so that the default still gives at least DEFAULT_GAMMA_FF_GAIN / 1.5 times P1's exact rate
+BASE_RATE_MARGIN = 1e-3
 
 
 @contextlib.contextmanager
@@ -494,20 +499,26 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     if gamma_ff is not None:
         block = FollowerBlock(followers, float(gamma_ff))
         return solve(block), block
-    p1 = solve(None)
+    # only P1's rate and final master are needed: its last polish to FINAL_TOL is skipped
+    p1 = solve(None, final_tol=ROUND_TOL)
     _raise_for_status(p1, gamma, beta, restricted)
+    spent = list(p1.info.get("round_log", []))  # every master solved before the answer's
     omega = stress_matrix(data.n, list(data.edges), p1.weights)
-    base = beta * follower_lambda_min(omega, leaders) / float(np.linalg.eigvalsh(omega)[-1])
+    base = (1 + BASE_RATE_MARGIN) * beta * follower_lambda_min(omega, leaders) \
+        / float(np.linalg.eigvalsh(omega)[-1])
     target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
-    # P1's support starts the column generation; where the target is out of reach, the fast
-    # path settles below the rate its elastic answer reaches instead of an infeasible try
-    support = prune_mask(p1.weights)
+    # P1's final master (its support and the links tight at its optimum) starts the column
+    # generation; where the target is out of reach, the fast path settles below the rate its
+    # elastic answer reaches instead of an infeasible try
+    support = p1.master if isinstance(p1, FastP1Solution) else prune_mask(p1.weights)
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
         sol = solve(block, initial=support,
                     settle=lambda goal, reach: _fallback_target(goal, max(reach, base)))
         if sol.status in ("optimal", "optimal_inaccurate"):
+            sol = dataclasses.replace(sol, info={**sol.info, "preceding_round_log": spent})
             return sol, FollowerBlock(followers, float(sol.info.get("gamma_ff", target)))
+        spent += sol.info.get("round_log", [])
         elastic = sol.info.get("certificate", {}).get("elastic")
         target = _fallback_target(target, target - elastic if sol.status == "infeasible"
                                   and elastic is not None else target / 2 / FALLBACK_REACH)

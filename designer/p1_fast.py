@@ -101,6 +101,7 @@ class FastP1Solution(P1Solution):
     x2: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))
     y: np.ndarray = field(default_factory=lambda: np.zeros(0))
     x_ff: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # of Ω_ff ⪰ γ_ff I
+    master: np.ndarray = field(default_factory=lambda: np.zeros(0, dtype=bool))  # the final S
 
 
 def reduced_costs(data: P1Data, alpha: float, x1: np.ndarray, x2: np.ndarray,
@@ -200,13 +201,15 @@ def solve_p1_fast(
     block: FollowerBlock | None = None,
     initial: np.ndarray | None = None,
     settle: Callable[[float, float], float] | None = None,
+    final_tol: float = FINAL_TOL,
 ) -> FastP1Solution:
     """Solve P1 on all candidates of ``data`` by column generation (module doc); the answer
     carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
     ``full_solve_max_edges`` candidates are solved in one go; ``progress`` gets a line a round.
     With ``block`` it solves the leader-aware design instead: γ_ff I ⪯ Ω_ff(ω) is added and γ is
     the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``. ``initial``
-    (a mask over the candidates, e.g. the support of a related design) joins the first S.
+    (a mask over the candidates, e.g. the final S of a related design, ``master``) is the first
+    S instead of the nearest and farthest links.
 
     ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0 (from
     the second round, or when no link enters), γ_ff − s is a rate the followers reach on S at the
@@ -214,22 +217,23 @@ def solve_p1_fast(
     ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s, where the penalty is exact) and the column
     generation goes on from the same S, instead of raising ρ and repricing every link at the new
     dual scale. The bounds used are in ``info["gamma_ff"]`` and ``info["gamma"]``; the
-    certificate is that of the final problem."""
+    certificate is that of the final problem. ``final_tol`` is the accuracy of the last master
+    (ROUND_TOL: an answer good to ~1e-5, status ``optimal_inaccurate``, skipping the polish)."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
         mask = np.ones(data.m, dtype=bool)
+    elif initial is not None:
+        mask = np.asarray(initial, dtype=bool).copy()
     else:
         mask = initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR)
-        if initial is not None:
-            mask |= np.asarray(initial, dtype=bool)
     rho = ELASTIC_PENALTY * max(1.0, float(np.max(c)))
     rho_scale = 1.0 if block is None else max(1.0, PENALTY_REFERENCE_GAMMA / block.gamma_ff)
     rho *= rho_scale  # a unit of a small γ_ff costs more L1: price s alike
     enter = np.zeros(0, dtype=int)
     rounds: list[dict[str, Any]] = []
     iterations = 0
-    tol = FINAL_TOL if mask.all() else ROUND_TOL
+    tol = final_tol if mask.all() else max(ROUND_TOL, final_tol)
     drops = np.zeros(data.m, dtype=int)  # a link leaves S at most MAX_DROPS times (no cycling)
     for _ in range(max_rounds):
         tr = time.perf_counter()
@@ -247,27 +251,33 @@ def solve_p1_fast(
             progress(f"P1 round {len(rounds)}: {log['links']} links, {log['iterations']} "
                      f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
                      f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
-        if settle is not None and block is not None and (enter.size == 0 or len(rounds) > 1) \
-                and res.s > SETTLE_ELASTIC * block.gamma_ff:
-            # γ_ff − s is reached on S at the price ρ, so on all candidates too (after the first
-            # round: the initial S alone falls short of what all candidates reach)
-            scale = settle(block.gamma_ff, block.gamma_ff - res.s) / block.gamma_ff
-            block = FollowerBlock(block.followers, scale * block.gamma_ff)
-            gamma *= scale
-            settle = None
-            continue
+        if settle is not None and block is not None and res.s > SETTLE_ELASTIC * block.gamma_ff:
+            # γ_ff − s is reached on S at the price ρ, so on all candidates too; the target
+            # settles after the first round (the initial S alone falls short of what all
+            # candidates reach), or at once when no reach could settle it higher (the cap of
+            # ``settle``): then the settled target does not depend on S
+            goal = settle(block.gamma_ff, block.gamma_ff - res.s)
+            if enter.size == 0 or len(rounds) > 1 or goal >= settle(block.gamma_ff, np.inf):
+                scale = goal / block.gamma_ff
+                block = FollowerBlock(block.followers, goal)
+                gamma *= scale
+                settle = None
+                continue
         if enter.size == 0:
             if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX * rho_scale:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed
                 continue
-            if tol > FINAL_TOL:
-                tol = FINAL_TOL  # the support is found: now solve to full accuracy on it
+            if tol > final_tol:
+                tol = final_tol  # the support is found: now solve to full accuracy on it
                 continue
             break
-        # links that carry no weight and are far from entering make room
+        # links that carry no weight and are far from entering make room; "no weight" is
+        # relative to the followers' rate too: links with γ_ff/β of the largest weight can carry
+        # all of it (at random:100:3, γ_ff ≈ 2e-4 β, dropping them emptied S of any rate)
         w_abs = np.zeros(data.m)
         w_abs[mask] = np.abs(res.w)
-        drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * w_abs.max())
+        scale = 1.0 if block is None else min(1.0, block.gamma_ff / beta)
+        drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * scale * w_abs.max())
                 & (slack < -DROP_SLACK * c))
         mask &= ~drop
         drops += drop
@@ -275,7 +285,7 @@ def solve_p1_fast(
         limit = max(int(ENTER_FRACTION * mask.sum()), 2 * data.n)
         mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
         if enter.size <= FEW_ENTERING * mask.sum():
-            tol = FINAL_TOL  # S is nearly complete: the next solve is likely the last
+            tol = final_tol  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)
     w[solved] = res.w
     cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s, block, res.x_ff)
@@ -294,5 +304,5 @@ def solve_p1_fast(
         solve_time_s=time.perf_counter() - t0,
         info={"iterations": iterations, "rounds": len(rounds), "master_links": int(solved.sum()),
               "certificate": cert.to_dict(), "round_log": rounds, **info},
-        x1=res.x1, x2=res.x2, y=y, x_ff=res.x_ff,
+        x1=res.x1, x2=res.x2, y=y, x_ff=res.x_ff, master=solved,
     )
