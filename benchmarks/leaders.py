@@ -14,7 +14,8 @@ with the best of 300 random leader sets on the same P1 Ω (a different random st
 one the selection starts from). Times are wall seconds in this process; the machine is shared,
 so the 1-minute load average is recorded with each row, and the designs' time ratio
 (``time_ratio`` = followers / p1, same process, the P1 solve behind the default γ_ff included)
-says more than either time.
+says more than either time; ``cpu_ratio`` is the same in CPU seconds and ``work_ratio`` the
+load-free IPM work (Σ iterations × links³ over every master, that P1 solve's included).
 
     .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
         [--out benchmarks/results/leaders.json]
@@ -49,12 +50,12 @@ def measure(n: int, dim: int, seed: int) -> dict:
     spec = f"random:{n}:{dim}:seed={seed}"
     form = load_formation(spec, list(range(dim + 1)))
     load = os.getloadavg()[0]
-    t = time.perf_counter()
+    t, c = time.perf_counter(), time.process_time()
     p1 = design_sparse_stress(form, objective="formation")
-    t_p1 = time.perf_counter() - t
-    t = time.perf_counter()
+    t_p1, c_p1 = time.perf_counter() - t, time.process_time() - c
+    t, c = time.perf_counter(), time.process_time()
     ff = design_sparse_stress(form, objective="followers")
-    t_ff = time.perf_counter() - t
+    t_ff, c_ff = time.perf_counter() - t, time.process_time() - c
     t = time.perf_counter()
     choice = select_leaders(p1.omega, form.positions, dim + 1)
     t_sel = time.perf_counter() - t
@@ -85,6 +86,7 @@ def measure(n: int, dim: int, seed: int) -> dict:
     }
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
     row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
+    row["cpu_ratio"] = c_ff / c_p1  # the same in CPU seconds (less sensitive to the load)
     # a load-free proxy of the IPM work: Σ over the master solves of iterations × links³ (the
     # m × m Cholesky), the leader-aware design's own P1 solve (and any failed try) included
     row["work_ratio"] = ipm_work(ff) / ipm_work(p1)
@@ -112,6 +114,7 @@ def summarise(rows: list[dict]) -> dict:
         "median_auto_gain": statistics.median(r["auto_gain"] for r in rows),
         "median_time_ratio": statistics.median(r["time_ratio"] for r in rows),
         "max_time_ratio": max(r["time_ratio"] for r in rows),
+        "median_cpu_ratio": statistics.median(r["cpu_ratio"] for r in rows),
         "median_work_ratio": statistics.median(r["work_ratio"] for r in rows),
         "max_work_ratio": max(r["work_ratio"] for r in rows),
         "max_selection_s": max(r["selection_on_p1"]["time_s"] for r in rows),
@@ -129,6 +132,7 @@ def line(r: dict) -> str:
             f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
             f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
             f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['time_ratio']:5.2f} "
+            f"{r['cpu_ratio']:5.2f} "
             f"{r['work_ratio']:5.2f} {r['p1']['rounds']:3d} {r['followers']['rounds']:3d} "
             f"{r['followers']['status'][:9]:9} {r['load']:5.1f}")
 
@@ -145,7 +149,7 @@ def main() -> int:
     seeds = [int(v) for v in args.seeds.split(",")]
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
-          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
+          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'cpu':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
           f"{'status':9} {'load':>5}", flush=True)
     rows: list[dict] = []
     for n in sizes:

@@ -63,6 +63,10 @@ DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
 SETTLE_ELASTIC = 1e-2  # settle only an elastic s above this fraction of γ_ff (else raise ρ)
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
+# ... half of it for the leader-aware design: its early masters price with an elastic dual
+# (s > 0, tr X_ff = ρ) under which thousands of links look violated; taking all the masters
+# grew to ~2x the support (measured: 12–20 % less IPM work at random:50–100 with half)
+FOLLOWER_ENTER_FRACTION = 0.5
 
 
 @dataclass(frozen=True)
@@ -282,7 +286,8 @@ def solve_p1_fast(
         mask &= ~drop
         drops += drop
         # the most violated first, at most as many as are in S already (keeps S small)
-        limit = max(int(ENTER_FRACTION * mask.sum()), 2 * data.n)
+        fraction = ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION
+        limit = max(int(fraction * mask.sum()), 2 * data.n)
         mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
         if enter.size <= FEW_ENTERING * mask.sum():
             tol = final_tol  # S is nearly complete: the next solve is likely the last

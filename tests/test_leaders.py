@@ -10,7 +10,7 @@ import pytest
 
 from rigidswarm.designer.leaders import choose_leaders, promote_leader, select_leaders
 from rigidswarm.designer.p1 import design_sparse_stress
-from rigidswarm.designer.p1_fast import solve_p1_fast
+from rigidswarm.designer.p1_fast import ROUND_TOL, solve_p1_fast
 from rigidswarm.designer.problem import DesignError, FollowerBlock, p1_data, recommended_alpha
 from rigidswarm.designer.tradeoff import sweep
 from rigidswarm.model.formations import FormationError, load_formation, parse_auto_leaders
@@ -187,6 +187,22 @@ def test_default_gamma_ff_settles_below_an_unreachable_target_and_matches_the_re
                                solver_path="lmi")
     obj = ref.solver["objective"]
     assert abs(d.solver["objective"] - obj) < 1e-5 * (1 + abs(obj))
+
+
+def test_followers_column_generation_starts_from_p1s_final_master():
+    # 30 agents in 3-D: 435 candidates, so column generation rather than one solve on all
+    form = load_formation("random:30:3:seed=1", [0, 1, 2, 3])
+    d = design_sparse_stress(form, objective="followers")
+    assert_valid(d)
+    assert d.solver["status"] == "optimal"  # certified on every candidate
+    p1_rounds = d.solver["preceding_round_log"]
+    # the P1 solve behind the default γ_ff stops at ROUND_TOL (no 1e-9 polish) ...
+    assert p1_rounds and all(r["tol"] == ROUND_TOL for r in p1_rounds)
+    # ... and its final master (support and tight links) is the first S of the leader-aware one
+    assert d.solver["round_log"][0]["links"] == p1_rounds[-1]["links"]
+    p1 = design_sparse_stress(form, objective="formation")
+    assert d.metrics.follower_lambda_min >= 2 * p1.metrics.follower_lambda_min
+    assert d.n_edges <= p1.n_edges
 
 
 def test_radio_range_with_the_followers_objective():
