@@ -55,6 +55,8 @@ STEP_FRACTION = 0.98
 # final masters stalled at a gap or dual residual of 2e-7–6e-7 (random:50:3 now 7e-8).
 FOLLOWER_STEP_FRACTION = 0.9
 FOLLOWER_REFINE_STEPS = 3
+REFINE_BELOW_TOL = 1e-7  # ... only in solves to a tolerance below this (3 steps cost as much as
+# the Cholesky at m ~ 300; the intermediate masters, solved to 1e-5, do not need them)
 STALL_ITERATIONS = 4  # stop when the merit has not improved for this many iterations
 
 
@@ -396,6 +398,7 @@ def solve_restricted(
                z3=max(rho - sum(sizes), 1.0), y=np.zeros(f.shape[0]))
     nu = sum(sizes) + k + 2 * m + 1
     fraction = STEP_FRACTION if followers is None else FOLLOWER_STEP_FRACTION
+    refine = followers is not None and tol < REFINE_BELOW_TOL  # the masters that certify
     best: tuple[float, _Point, float, float, float] | None = None
     stalled = 0
     it = 0
@@ -417,7 +420,7 @@ def solve_restricted(
         if merit < tol or stalled >= STALL_ITERATIONS:
             break
         try:
-            newton = _Newton.build(p, cones, f, r_w, r_t, r_s, refine=followers is not None)
+            newton = _Newton.build(p, cones, f, r_w, r_t, r_s, refine=refine)
         except np.linalg.LinAlgError:
             break  # round-off has made the Newton system singular: keep the best iterate
         # predictor (affine scaling), then Mehrotra's corrector aiming at σμ

@@ -31,6 +31,12 @@ support and each late iteration about 2× slower, while dropping them cost no ex
 most |S| (and at least 2N) links enter per round, the most violated first. Warm-starting a master
 from an early iterate of the previous one did not save iterations, nor did solving the early
 masters (many links entering) to 1e-3.
+
+The leader-aware design (docs/leaders.md) starts from the final S of the P1 solve behind its
+default γ_ff (``initial``, P1's ``master``), lets at most half of |S| enter a round, and
+counts a link as carrying no weight below DROP_WEIGHT·γ_ff/β of max|ω|: its rates are
+10⁻⁴–10⁻² of λ_max, so links with 10⁻⁴ of the largest weight can carry the followers' rate;
+dropping them (the P1 rule) emptied S of any rate (ω = 0, s = γ_ff) and 8–23 rounds followed.
 """
 
 from __future__ import annotations
