@@ -39,13 +39,19 @@ import os
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent import futures
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
 
 from rigidswarm.designer.p1 import design_sparse_stress, designer_threads
-from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError
+from rigidswarm.designer.problem import (
+    DEFAULT_BETA,
+    DEFAULT_GAMMA,
+    DEFAULT_GAMMA_FRACTION,
+    GAMMA_AUTO,
+    DesignError,
+)
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
@@ -248,18 +254,78 @@ def check_cover(positions: np.ndarray, clusters: Sequence[Cluster],
 
 
 def design_cluster(formation: Formation, members: Sequence[int], excluded: set[Edge],
-                   p1: dict[str, Any]) -> tuple[list[Edge], np.ndarray, float]:
+                   p1: dict[str, Any], max_range: float | None = None,
+                   frames: Sequence[np.ndarray] = ()) -> tuple[list[int], list[Edge], np.ndarray,
+                                                             float]:
     """P1 (fast path) on the sub-configuration of ``members`` without the ``excluded`` links:
-    its edges in global ids, weights (λ_max = 1) and solve time."""
+    the members it holds, its edges in global ids, weights (λ_max = 1) and solve time.
+
+    With ``max_range`` (links no longer in any of ``frames``, default P) or γ = "auto", the
+    cluster first sheds the members its links cannot hold: those `designer.range.holds`
+    rejects, then, while γ_max of its links is zero (`designer.range.gamma_max`), the agents
+    the unresisted motion moves (each is held deep inside another ball of the range cover);
+    P1 then runs at γ = ``gamma_fraction`` · γ_max of the cluster ("auto", as P1 does on a
+    restricted set), or at the γ given when the links reach it."""
     members = list(members)
-    sub = Formation(f"{formation.name}[cluster]", formation.positions[members])
-    n = len(members)
-    cand = [(a, b) for a in range(n) for b in range(a + 1, n)
-            if normalise_edge(members[a], members[b]) not in excluded]
-    design = design_sparse_stress(sub, candidates=cand if len(cand) < n * (n - 1) // 2 else None,
-                                  solver_path="fast", **p1)
+    if max_range is None and p1.get("gamma") != GAMMA_AUTO:
+        sub = Formation(f"{formation.name}[cluster]", formation.positions[members])
+        n = len(members)
+        cand = [(a, b) for a in range(n) for b in range(a + 1, n)
+                if normalise_edge(members[a], members[b]) not in excluded]
+        design = design_sparse_stress(sub, candidates=cand if len(cand) < n * (n - 1) // 2
+                                      else None, solver_path="fast", alpha=p1["alpha"],
+                                      beta=p1["beta"], gamma=p1["gamma"])
+        edges = [normalise_edge(members[a], members[b]) for a, b in design.edges]
+        return members, edges, np.asarray(design.weights), design.solve_time_s
+    return _design_cluster_restricted(formation, members, excluded, p1, max_range,
+                                      list(frames) or [formation.positions])
+
+
+def _design_cluster_restricted(formation: Formation, members: list[int], excluded: set[Edge],
+                               p1: dict[str, Any], max_range: float | None,
+                               frames: list[np.ndarray]) -> tuple[list[int], list[Edge],
+                                                                  np.ndarray, float]:
+    from rigidswarm.designer.candidates import resolve_gamma
+    from rigidswarm.designer.range import gamma_max, poor_agents
+    from rigidswarm.designer.range_cover import range_edges
+
+    dim = formation.dim
+    t0 = time.perf_counter()
+    members = sorted(members)
+    while True:
+        if max_range is None:
+            edges = [normalise_edge(a, b) for k, a in enumerate(members) for b in members[k + 1:]
+                     if normalise_edge(a, b) not in excluded]
+        else:
+            edges = range_edges(frames, members, max_range, excluded)
+        index = {g: k for k, g in enumerate(members)}
+        local = [(index[i], index[j]) for i, j in edges]
+        pts = formation.positions[members]
+        drop = set(poor_agents(pts, local))
+        if not drop:
+            gm = gamma_max(pts, local, p1["beta"])
+            if gm.admits_stress:
+                break
+            drop = set(gm.weak_agents())
+        if not drop or len(members) - len(drop) < dim + 2:
+            raise DesignError(f"a cluster of {len(members)} agents carries no valid stress on its "
+                              "links" + (f" within R = {max_range:g}" if max_range else "")
+                              + "; raise the range or the cluster size")
+        members = [g for k, g in enumerate(members) if k not in drop]
+    gamma = resolve_gamma(p1["gamma"], p1["gamma_fraction"], gm)
+    if gamma > gm.gamma_max:
+        raise DesignError(f"gamma = {gamma:g} is more than the links of a cluster reach "
+                          f"(gamma_max = {gm.gamma_max:.3g} on {len(local)} links"
+                          + (f" within R = {max_range:g}" if max_range else "")
+                          + "): use gamma auto")
+    sub = Formation(f"{formation.name}[cluster]", pts)
+    kwargs = {"alpha": p1["alpha"], "beta": p1["beta"], "gamma": gamma, "candidates": local}
+    try:
+        design = design_sparse_stress(sub, solver_path="fast", **kwargs)
+    except DesignError:  # measured: the fast path can fail at a tiny γ_max where the LMI does not
+        design = design_sparse_stress(sub, solver_path="lmi", **kwargs)
     edges = [normalise_edge(members[a], members[b]) for a, b in design.edges]
-    return edges, np.asarray(design.weights), design.solve_time_s
+    return members, edges, np.asarray(design.weights), time.perf_counter() - t0
 
 
 def _scale(cluster: Cluster, coarse_weight: float) -> float:
@@ -334,7 +400,10 @@ def design_multicluster(
     excluded: Iterable[Edge] = (),
     alpha: float | None = None,
     beta: float = DEFAULT_BETA,
-    gamma: float = DEFAULT_GAMMA,
+    gamma: float | str | None = None,
+    gamma_fraction: float = DEFAULT_GAMMA_FRACTION,
+    max_range: float | None = None,
+    frames: Sequence[np.ndarray] = (),
     progress: Callable[[str], None] | None = None,
 ) -> StressDesign:
     """A valid sparse stress for a large formation: Ω = Σ_c s_c Ω_c over a cover of
@@ -363,7 +432,16 @@ def design_multicluster(
     excluded : iterable of (i, j)
         Links no cluster may use (dead links).
     alpha, beta, gamma : float
-        P1's hyper-parameters for every cluster (`design_sparse_stress`).
+        P1's hyper-parameters for every cluster (`design_sparse_stress`); γ = "auto" designs
+        each cluster at ``gamma_fraction`` · its own γ_max (`designer.range.gamma_max`), the
+        default with a range (else γ = 0.1).
+    max_range : float, optional
+        Radio range R: no cluster uses a link longer, in any of ``frames`` (default: P only;
+        the designer service adds where the swarm is and where it is going). The cover is
+        then made of range balls (`designer.range_cover`) instead of the hierarchy, whose
+        coarse clusters join agents far apart; a range that cannot carry a stress (links
+        within R that do not connect the swarm or cannot hold an agent) raises DesignError
+        naming the shortest range that passes those tests.
     progress : callable, optional
         Receives one line per designed cluster.
 
@@ -379,33 +457,121 @@ def design_multicluster(
     >>> d = design_multicluster(load_formation("random:80:2:seed=1"), tile_size=25)
     >>> d.check().valid, d.metrics.rank, len(d.extra["clusters"]) > 3
     (True, 77, True)
+    >>> r = design_multicluster(load_formation("random:80:2:seed=1"), max_range=0.6)
+    >>> r.check().valid, max(r.extra["link_lengths"]) <= 0.6, r.params["gamma"]
+    (True, True, 'auto')
     """
     t0 = time.perf_counter()
     pool = _agents(formation.positions, agents)
+    frames = list(frames) or [formation.positions]
+    dead = {normalise_edge(i, j) for i, j in excluded}
+    if max_range is not None and _spans(frames, pool, max_range):
+        max_range = None  # every pair is within R: nothing to restrict
+    if gamma is None:
+        gamma = DEFAULT_GAMMA if max_range is None else GAMMA_AUTO
     options = {"tile_size": tile_size, "overlap": overlap, "reps": reps, "coarse_max": coarse_max,
                "coarse_weight": coarse_weight, "hierarchy": hierarchy, "alpha": alpha,
-               "beta": beta, "gamma": gamma}
-    clusters = (hierarchical_cover(formation.positions, pool, tile_size, overlap, reps, coarse_max)
-                if hierarchy else tile_cover(formation.positions, pool, tile_size, overlap))
-    check_cover(formation.positions, clusters, pool)
-    dead = {normalise_edge(i, j) for i, j in excluded}
-    p1 = {"alpha": alpha, "beta": beta, "gamma": gamma}
+               "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction,
+               "max_range": max_range}
+    clusters = _cover(formation.positions, frames, pool, dead, options)
+    p1 = {"alpha": alpha, "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction}
     if workers is None:
         workers = min(os.cpu_count() or 1, MAX_WORKERS) if len(clusters) >= PARALLEL_MIN else 1
-    parts: list[tuple[list[Edge], np.ndarray]] = [([], np.zeros(0))] * len(clusters)
+    parts: list[tuple[list[Edge], np.ndarray]] = []
     with designer_threads(), _pool(workers) as executor:
-        jobs = {executor.submit(design_cluster, formation, c.members, dead, p1): k
-                for k, c in enumerate(clusters)}
-        for done, job in enumerate(futures.as_completed(jobs)):
-            k = jobs[job]
-            edges, weights, _ = job.result()
-            parts[k] = (edges, weights)
-            if progress is not None:
-                progress(f"cluster {done + 1}/{len(clusters)} (level {clusters[k].level}, "
-                         f"{len(clusters[k].members)} agents): {len(edges)} links "
-                         f"({time.perf_counter() - t0:.1f} s)")
+        def design_all(todo: list[Cluster]) -> None:
+            """Design ``todo`` (appended to ``clusters``) in the pool; each keeps the members
+            its links hold."""
+            first = len(parts)
+            clusters[first:] = todo
+            parts.extend([([], np.zeros(0))] * len(todo))
+            jobs = {executor.submit(design_cluster, formation, c.members, dead, p1, max_range,
+                                    frames): first + k for k, c in enumerate(todo)}
+            for done, job in enumerate(futures.as_completed(jobs)):
+                k = jobs[job]
+                members, edges, weights, _ = job.result()
+                parts[k] = (edges, weights)
+                clusters[k] = replace(clusters[k], members=tuple(members))
+                if progress is not None:
+                    progress(f"cluster {first + done + 1}/{len(clusters)} (level "
+                             f"{clusters[k].level}, {len(members)} agents): {len(edges)} links "
+                             f"({time.perf_counter() - t0:.1f} s)")
+
+        design_all(clusters[:])
+        if max_range is not None:  # agents every cluster shed: a ball centred on each
+            design_all(_repair_balls(formation.positions, clusters, pool, options["tile_size"]))
+        _check_held(formation.positions, clusters, pool, max_range)
         return _assemble(formation, pool, clusters, parts, options, time.perf_counter() - t0,
-                         dead, {})
+                         dead, _range_extra(frames, parts, max_range))
+
+
+def _repair_balls(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.ndarray,
+                  size: int) -> list[Cluster]:
+    """A ball of ``size`` agents around each agent no cluster holds (skipping those a ball
+    made here already contains): there it is at depth 1, with all its nearest neighbours."""
+    from scipy.spatial import cKDTree
+
+    held = set().union(*(c.members for c in clusters))
+    tree = cKDTree(positions[pool])
+    balls: list[Cluster] = []
+    for i in (int(g) for g in pool if int(g) not in held):
+        if any(i in b.members for b in balls):
+            continue
+        _, idx = tree.query(positions[i], min(size, pool.size))
+        balls.append(Cluster(tuple(sorted(int(g) for g in pool[np.atleast_1d(idx)])), 0))
+    return balls
+
+
+def _spans(frames: Sequence[np.ndarray], pool: np.ndarray, max_range: float) -> bool:
+    """Is every pair of ``pool`` within ``max_range`` in every frame (bounding-box diagonal)?"""
+    return all(float(np.linalg.norm(np.ptp(f[pool], axis=0))) <= max_range for f in frames)
+
+
+def _cover(positions: np.ndarray, frames: Sequence[np.ndarray], pool: np.ndarray,
+           dead: set[Edge], options: dict[str, Any]) -> list[Cluster]:
+    """The cover `design_multicluster` designs on: the hierarchy (or equal tiles) without a
+    range; range balls (or equal tiles, the reference) within one, after `range_verdict`."""
+    max_range = options["max_range"]
+    if max_range is not None:
+        from rigidswarm.designer.range_cover import ball_cover, cluster_size, range_verdict
+
+        verdict = range_verdict(frames, pool, max_range, dead)
+        if not verdict.ok:
+            raise DesignError(verdict.explain())
+        if options["hierarchy"]:
+            size = cluster_size(positions, pool, max_range)
+            options["tile_size"] = size
+            return [Cluster(tuple(int(i) for i in m), 0) for m in ball_cover(positions, pool, size)]
+    clusters = (hierarchical_cover(positions, pool, options["tile_size"], options["overlap"],
+                                   options["reps"], options["coarse_max"])
+                if options["hierarchy"] and max_range is None
+                else tile_cover(positions, pool, options["tile_size"], options["overlap"]))
+    check_cover(positions, clusters, pool)
+    return list(clusters)
+
+
+def _check_held(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.ndarray,
+                max_range: float | None) -> None:
+    """`check_cover` once the clusters have shed the agents their links cannot hold."""
+    try:
+        check_cover(positions, clusters, pool)
+    except DesignError as exc:
+        if max_range is None:
+            raise
+        raise DesignError(f"the clusters within R = {max_range:g} do not make a valid cover once "
+                          f"each keeps only the agents its links hold ({exc}); raise the range "
+                          f"(e.g. to {1.25 * max_range:.3g})") from None
+
+
+def _range_extra(frames: Sequence[np.ndarray], parts: Sequence[tuple[list[Edge], np.ndarray]],
+                 max_range: float | None) -> dict[str, Any]:
+    """With a range: every designed link's length (its longest over ``frames``)."""
+    if max_range is None:
+        return {}
+    from rigidswarm.designer.range_cover import link_lengths
+
+    edges = sorted({e for p in parts for e in p[0]})
+    return {"link_lengths": link_lengths(frames, edges).tolist()}
 
 
 class _InProcess(futures.Executor):
@@ -432,15 +598,17 @@ def _pool(workers: int) -> futures.Executor:
 
 
 def heal(formation: Formation, previous: StressDesign, agents: Iterable[int],
-         dead_links: Iterable[Edge]) -> StressDesign:
+         dead_links: Iterable[Edge], frames: Sequence[np.ndarray] = ()) -> StressDesign:
     """Re-design only the clusters of ``previous`` (a `design_multicluster` result) that use a
     dead link or lost an agent, keep the others, and sum again.
 
     A lost representative is replaced by the member of its cluster farthest from the remaining
     representatives, which joins the parent cluster (so the overlap keeps D + 1 affinely
     independent agents). ``extra["healing"]`` reports the clusters re-designed, the re-design
-    time and the links added, removed and re-weighted. Raises DesignError when the cover no
-    longer holds (the caller then designs afresh).
+    time and the links added, removed and re-weighted. A design within a radio range re-designs
+    within it, on the link lengths of ``frames`` (default P; the service passes where the swarm
+    is and where it is going). Raises DesignError when the cover no longer holds (the caller
+    then designs afresh).
     """
     t0 = time.perf_counter()
     info = previous.extra
@@ -468,16 +636,23 @@ def heal(formation: Formation, previous: StressDesign, agents: Iterable[int],
     clusters = [Cluster(tuple(sorted(new_members[k])), c.level, tuple(new_reps[k]), c.parent)
                 for k, c in enumerate(clusters)]
     check_cover(formation.positions, clusters, pool)
-    p1 = {key: options[key] for key in ("alpha", "beta", "gamma")}
+    p1 = {"gamma_fraction": DEFAULT_GAMMA_FRACTION,
+          **{key: options[key] for key in ("alpha", "beta", "gamma", "gamma_fraction")
+             if key in options}}
+    max_range = options.get("max_range")
+    frames = list(frames) or [formation.positions]
     before = dict(zip(previous.edges, previous.weights, strict=True))
     with designer_threads():
         for k in sorted(touched):
-            edges, weights, _ = design_cluster(formation, clusters[k].members, dead, p1)
+            members, edges, weights, _ = design_cluster(formation, clusters[k].members, dead, p1,
+                                                        max_range, frames)
             parts[k] = (edges, weights)
+            clusters[k] = replace(clusters[k], members=tuple(members))
+        _check_held(formation.positions, clusters, pool, max_range)
         redesign_s = time.perf_counter() - t0
         touched_links = {e for k in touched for e in parts[k][0]}
         design = _assemble(formation, pool, clusters, parts, options,
-                           time.perf_counter() - t0, dead, {})
+                           time.perf_counter() - t0, dead, _range_extra(frames, parts, max_range))
     after = set(design.edges)
     healing = {"clusters": sorted(touched), "agents_redesigned": sum(len(clusters[k].members)
                                                                      for k in touched),

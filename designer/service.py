@@ -289,28 +289,31 @@ class SwarmDesigner:
 
     @property
     def clustered(self) -> bool:
-        """Cluster design (`designer.cluster`): asked for, or P1 asked for a large swarm; not
-        with a radio range or γ = "auto" (those need the restricted P1 of the whole swarm)."""
+        """Cluster design (`designer.cluster`, also within a radio range and with γ = "auto"):
+        asked for, or P1 asked for a large swarm."""
         from rigidswarm.designer.cluster import AUTO_CLUSTER_N
 
-        plain = self.max_range is None and self.params.gamma != GAMMA_AUTO
-        return plain and (self.params.method == "cluster" or (
-            self.params.method == "p1" and self.formation.n > AUTO_CLUSTER_N))
+        return self.params.method == "cluster" or (
+            self.params.method == "p1" and self.formation.n > AUTO_CLUSTER_N)
 
     def _design_afresh(self, formation: Formation | None = None) -> StressDesign:
         formation = formation or self.formation
         if not self.clustered:
-            frames = self.range_frames() if self.epoch is not None else ()
-            params = (replace(self.params, method="p1") if self.params.method == "cluster"
-                      else self.params)  # with a range: P1 restricted to it (module doc)
-            return design_over(formation, sorted(self.agents), self.dead_links, params,
-                               self.max_range, frames)
+            return design_over(formation, sorted(self.agents), self.dead_links, self.params,
+                               self.max_range, self._frames())
         from rigidswarm.designer.cluster import design_multicluster
 
         # one process: forking beside the service's open Zenoh session would hang
         return design_multicluster(formation, agents=sorted(self.agents),
                                    excluded=self.dead_links, workers=1, alpha=self.params.alpha,
-                                   beta=self.params.beta, gamma=self.params.gamma)
+                                   beta=self.params.beta, gamma=self.params.gamma,
+                                   gamma_fraction=self.params.gamma_fraction,
+                                   max_range=self.max_range, frames=self._frames())
+
+    def _frames(self) -> list[np.ndarray]:
+        """`range_frames` once there is an epoch (before: P), for designs within a range."""
+        return self.range_frames() if self.epoch is not None and self.max_range is not None \
+            else []
 
     def _stress(self, formation: Formation) -> StressDesign:
         """Cluster designs heal locally (only the clusters a change touches); a cover that no
@@ -320,7 +323,8 @@ class SwarmDesigner:
             from rigidswarm.designer.cluster import heal
 
             try:
-                return heal(formation, self.epoch.design, sorted(self.agents), self.dead_links)
+                return heal(formation, self.epoch.design, sorted(self.agents), self.dead_links,
+                            self._frames())
             except DesignError:
                 pass
         return self._design_afresh(formation)

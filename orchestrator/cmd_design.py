@@ -171,6 +171,12 @@ def cluster_summary(design, verdict) -> str:
         f"lambda_min = {m.lambda_min:.1e}, rank {m.rank} (N-D-1 = {m.expected_rank})",
         f"residual    ||Omega Pbar'|| / (||Omega|| ||Pbar||) = {m.null_residual:.1e}",
     ]
+    options = design.extra.get("cluster_options", {})
+    if options.get("max_range") is not None:
+        lines.append(f"range       R = {options['max_range']:g}: longest link "
+                     f"{max(design.extra['link_lengths']):.4g}, clusters grown as range balls")
+    if options.get("gamma") == GAMMA_AUTO:
+        lines.append(f"gamma       auto: {options['gamma_fraction']:g} gamma_max of each cluster")
     if m.follower_lambda_min is not None:
         lines.append(f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.2e}, "
                      f"leaders span R^D: {m.leaders_span}")
@@ -211,19 +217,21 @@ def _run(args: argparse.Namespace) -> int:
     formation = load_formation(args.formation, None if auto_k else parse_leaders(args.leaders))
     restrictions = restrictions_from_args(args)
     gamma = gamma_from_args(args, bool(restrictions))
-    plain = not restrictions and gamma != GAMMA_AUTO  # the cluster design takes neither
+    takes = set(restrictions) <= {"max_range"}  # the cluster design takes a range, no link lists
     method = args.method
     if method == "auto":
-        method = "cluster" if formation.n > AUTO_CLUSTER_N and plain else "p1"
-        print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without "
-              "restrictions; --method forces p1 or cluster)")
+        method = "cluster" if formation.n > AUTO_CLUSTER_N and takes else "p1"
+        print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without link "
+              "lists; --method forces p1 or cluster)")
     if method == "cluster":
-        if not plain:
-            raise DesignError("--method cluster takes no range, forbidden or required links and "
-                              "no --gamma auto; use --method p1 for those")
+        if not takes:
+            raise DesignError("--method cluster takes --max-range but no forbidden, required or "
+                              "candidate links; use --method p1 for those")
         from rigidswarm.designer.cluster import design_multicluster
 
         design = design_multicluster(formation, alpha=args.alpha, beta=args.beta, gamma=gamma,
+                                     gamma_fraction=args.gamma_fraction,
+                                     max_range=restrictions.get("max_range"),
                                      progress=progress_printer())
         if auto_k:
             design = _cluster_auto_leaders(design, formation, auto_k)
