@@ -25,8 +25,13 @@ Prints a table, writes benchmarks/results/designer_scaling.json and designer_sca
 ``--clusters`` adds the multicluster rows (designer/cluster.py) up to N = 1000 (2-D) and
 N = 500 (3-D), each in its own child: the hierarchical cover beside equal tiles of the same size
 summed (λ_{D+2}/λ_max side by side), with D + 1 spread leaders (Ω_ff ≻ 0 checked); at N = 100
-and 200 monolithic fast P1 runs in the same benchmark. ``--cli`` times ``rigidswarm design`` as
-a user runs it (a fresh process, no thread variables set) beside the in-process solve.
+and 200 monolithic fast P1 runs in the same benchmark. ``--range-clusters`` designs within a
+radio range (RANGE_SPECS: about 13–21 agents within R): range balls beside equal tiles within R
+and the same design without a range, with γ_max of all links within R (the best any stress there
+reaches) up to N = 300 and monolithic P1 within R at N = 100
+(``--range-clusters --no-p1 --out benchmarks/results/cluster_range.json``). ``--cli`` times
+``rigidswarm design`` as a user runs it (a fresh process, no thread variables set) beside the
+in-process solve.
 Heavy (N = 1000): run it once, never from tests.
 """
 
@@ -112,21 +117,55 @@ def with_leaders(spec: str):
 
 
 def cluster_child(method: str, spec: str, out: Path) -> None:
-    """A multicluster design (``cluster``: hierarchical; ``tiles``: equal tiles only) with
-    spread leaders; writes its figures as JSON to ``out``."""
+    """A multicluster design (``cluster``: hierarchical, or range balls; ``tiles``: equal tiles
+    only) or monolithic P1 (``p1``) with spread leaders; ``SPEC@R`` designs within the radio
+    range R (P1: `design_restricted`; tiles: the least overlap, in steps of 4, that stays valid
+    within R; ``gmax``: γ_max of all links within R, the best any stress there reaches). Writes
+    its figures as JSON to ``out``."""
     from rigidswarm.designer.cluster import design_multicluster
     from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.designer.problem import DesignError
 
+    spec, _, text = spec.partition("@")
+    max_range = float(text) if text else None
     formation = with_leaders(spec)
     t0 = time.perf_counter()
-    if method == "p1":
+    if method == "gmax":
+        from rigidswarm.designer.range import gamma_max
+        from rigidswarm.designer.range_cover import range_edges
+
+        edges = range_edges([formation.positions], range(formation.n), max_range)
+        g = gamma_max(formation.positions, edges)
+        out.write_text(json.dumps({"status": "solved", "gamma_max": g.gamma_max,
+                                   "solve_s": time.perf_counter() - t0, "n_links": len(edges)}))
+        return
+    if method == "p1" and max_range is not None:
+        from rigidswarm.designer.candidates import design_restricted
+
+        design = design_restricted(formation, max_range=max_range)
+    elif method == "p1":
         design = design_sparse_stress(formation)
+    elif method == "tiles" and max_range is not None:
+        from rigidswarm.designer.range_cover import cluster_size
+
+        size = cluster_size(formation.positions, range(formation.n), max_range)
+        for overlap in range(0, size, 4):
+            try:
+                design = design_multicluster(formation, hierarchy=False, max_range=max_range,
+                                             tile_size=size, overlap=overlap)
+                break
+            except DesignError:
+                continue
     else:
-        design = design_multicluster(formation, hierarchy=method == "cluster")
+        design = design_multicluster(formation, hierarchy=method == "cluster",
+                                     max_range=max_range)
     solve = time.perf_counter() - t0
     m = design.metrics
     clusters = design.extra.get("clusters", [])
+    lengths = design.extra.get("link_lengths") or design.extra.get("longest_link")
     out.write_text(json.dumps({
+        "max_range": max_range, "longest_link": None if lengths is None else
+        float(np.max(lengths)),
         "status": "valid" if design.check().valid else "INVALID", "solve_s": solve,
         "n_edges": m.n_edges, "links_per_agent": m.n_edges / m.n_agents,
         "max_degree": m.max_degree, "convergence_ratio": m.convergence_ratio,
@@ -163,8 +202,8 @@ CLUSTER_HEADER = (f"{'formation':>20} {'method':>8} {'s':>7} {'cpu s':>7} {'MiB'
                   f"{'check':>7} {'load':>10}")
 
 
-def print_cluster_row(row: dict) -> None:
-    for method in ("cluster", "tiles", "p1"):
+def print_cluster_row(row: dict, methods: tuple[str, ...] = ("cluster", "tiles", "p1")) -> None:
+    for method in methods:
         r = row.get(method)
         if r is None:
             continue
@@ -176,11 +215,69 @@ def print_cluster_row(row: dict) -> None:
               f"{r['peak_mib']:>6.0f} "
               f"{r['links_per_agent']:>8.2f} {r['max_degree']:>4} {r['convergence_ratio']:>11.2e} "
               f"{ff if ff is not None else float('nan'):>9.1e} {r['clusters']:>8} "
-              f"{r['status']:>7} {row['load_1min']:>4.1f}-{row['load_1min_after']:<4.1f}",
+              f"{r['status']:>7} {row['load_1min']:>4.1f}-{row.get('load_1min_after', 0):<4.1f}",
               flush=True)
     if "rate_gain_vs_tiles" in row:
         print(f"{'':>20} hierarchy / equal tiles: lambda_D+2/lambda_max x"
               f"{row['rate_gain_vs_tiles']:.1f}", flush=True)
+
+
+RANGE_SPECS = (("random:100:2:seed=1", 0.45), ("random:300:2:seed=1", 0.25),
+               ("random:1000:2:seed=1", 0.17), ("random:300:3:seed=1", 0.5))
+GMAX_MAX_N = 300  # γ_max of all links within R (one SDP over the swarm) up to this N
+
+
+def range_rows(config: argparse.Namespace) -> list[dict]:
+    """Cluster design within R (range balls) beside equal tiles within R, the same cluster
+    design without a range, γ_max of all links within R (N ≤ 300) and monolithic P1 within R
+    (N = 100), each in its own child."""
+    rows = []
+    for spec, max_range in RANGE_SPECS:
+        n = int(spec.split(":")[1])
+        if n > config.max_cluster_n:
+            continue
+        row = {"formation": spec, "max_range": max_range, "n": n, "load_1min": load_1min(),
+               "neighbours_within_range": neighbours_within(spec, max_range)}
+        runs = [("cluster", f"{spec}@{max_range}"), ("tiles", f"{spec}@{max_range}"),
+                ("cluster", spec)]
+        runs += [("gmax", f"{spec}@{max_range}")] if n <= GMAX_MAX_N else []
+        runs += [("p1", f"{spec}@{max_range}")] if n <= P1_BESIDE_MAX_N // 2 else []
+        for method, child_spec in runs:
+            key = method if "@" in child_spec or method != "cluster" else "cluster_no_range"
+            print(f"{child_spec}: {key} ...", file=sys.stderr, flush=True)
+            row[key] = run_child(method, child_spec, config.fast_timeout, config.threads)
+        c, t = row["cluster"], row["tiles"]
+        if "convergence_ratio" in c and "convergence_ratio" in t:
+            row["rate_gain_vs_tiles"] = c["convergence_ratio"] / t["convergence_ratio"]
+        if "convergence_ratio" in c and "gamma_max" in row.get("gmax", {}):
+            row["rate_over_gamma_max"] = c["convergence_ratio"] / row["gmax"]["gamma_max"]
+        row["load_1min_after"] = load_1min()
+        rows.append(row)
+        print_range_row(row)
+    return rows
+
+
+def neighbours_within(spec: str, max_range: float) -> float:
+    """The mean number of other agents within ``max_range`` of an agent."""
+    from scipy.spatial import cKDTree
+
+    from rigidswarm.model.formations import load_formation
+
+    p = load_formation(spec).positions
+    return float(np.mean(cKDTree(p).query_ball_point(p, max_range, return_length=True)) - 1)
+
+
+def print_range_row(row: dict) -> None:
+    print(f"{row['formation']} within R = {row['max_range']} "
+          f"({row['neighbours_within_range']:.1f} agents within R on average):", flush=True)
+    print_cluster_row(row, ("cluster", "tiles", "cluster_no_range", "p1"))
+    if "gmax" in row:
+        print(f"{'':>20} gamma_max of all links within R: {row['gmax'].get('gamma_max', 'n/a')}"
+              f" ({row['gmax'].get('solve_s', float('nan')):.1f} s)", flush=True)
+    for key, what in (("rate_gain_vs_tiles", "range balls / equal tiles"),
+                      ("rate_over_gamma_max", "range balls / gamma_max")):
+        if key in row:
+            print(f"{'':>20} {what}: lambda_D+2/lambda_max x{row[key]:.3g}", flush=True)
 
 
 def cli_rows() -> list[dict]:
@@ -373,6 +470,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--clusters", action="store_true",
                    help="add the multicluster rows (N up to --max-cluster-n; heavy)")
     p.add_argument("--max-cluster-n", type=int, default=1000)
+    p.add_argument("--range-clusters", action="store_true",
+                   help="add the cluster-within-a-radio-range rows (RANGE_SPECS; heavy)")
     p.add_argument("--cli", action="store_true",
                    help="time 'rigidswarm design' as a user runs it beside the in-process solve")
     p.add_argument("--no-p1", action="store_true", help="skip the plain-vs-fast P1 rows")
@@ -385,7 +484,8 @@ if __name__ == "__main__":
     args = parse_args()
     if args.child:
         path, spec, out = args.child
-        (cluster_child if path in ("cluster", "tiles", "p1") else child)(path, spec, Path(out))
+        (cluster_child if path in ("cluster", "tiles", "p1", "gmax") else child)(path, spec,
+                                                                               Path(out))
         sys.exit(0)
     report = {"beta": BETA, "gamma": GAMMA, "seed": SEED, "cpu_count": os.cpu_count(),
               "threads": args.threads}
@@ -394,6 +494,9 @@ if __name__ == "__main__":
     if args.clusters:
         print(CLUSTER_HEADER, flush=True)
         report["cluster_rows"] = cluster_rows(args)
+    if args.range_clusters:
+        print(CLUSTER_HEADER, flush=True)
+        report["range_rows"] = range_rows(args)
     if not args.no_p1:
         print(HEADER, flush=True)
         report["rows"] = main(args)

@@ -320,12 +320,19 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
                           + "): use gamma auto")
     sub = Formation(f"{formation.name}[cluster]", pts)
     kwargs = {"alpha": p1["alpha"], "beta": p1["beta"], "gamma": gamma, "candidates": local}
-    try:
-        design = design_sparse_stress(sub, solver_path="fast", **kwargs)
-    except DesignError:  # measured: the fast path can fail at a tiny γ_max where the LMI does not
-        design = design_sparse_stress(sub, solver_path="lmi", **kwargs)
-    edges = [normalise_edge(members[a], members[b]) for a, b in design.edges]
-    return members, edges, np.asarray(design.weights), time.perf_counter() - t0
+    # measured (random:300/1000 within R): at a tiny γ_max P1 can fail or prune to a rank
+    # deficit; a fifth of the γ then usually designs, and the stress that reaches γ_max is valid
+    # on all the cluster's links (denser) when nothing else does
+    weights = np.asarray(gm.weights)
+    for floor in (gamma, gamma / 5):
+        try:
+            design = design_sparse_stress(sub, solver_path="fast", **{**kwargs, "gamma": floor})
+        except DesignError:
+            continue
+        local, weights = list(design.edges), np.asarray(design.weights)
+        break
+    edges = [normalise_edge(members[a], members[b]) for a, b in local]
+    return members, edges, weights, time.perf_counter() - t0
 
 
 def _scale(cluster: Cluster, coarse_weight: float) -> float:

@@ -31,10 +31,13 @@ import numpy as np
 from rigidswarm.designer.range import holds
 from rigidswarm.wire.edges import Edge
 
-DEFAULT_DEPTH = 0.5  # every agent in the inner half (by radius) of some ball
-DEGREE_FACTOR = 3  # ball size: this many times the mean number of agents within R ...
-MIN_SIZE, MAX_SIZE = 30, 40  # ... clipped: measured, 20-agent balls at 13 neighbours often
-# carry no stress within R (boundary agents see too few members); 65 took 44 s of P1 each, 39 took 1 s
+# Measured at random:300:2, R = 0.25 (13 agents within R): depth 0.2 / 0.35 / 0.5 gave 2.4 / 3.3 /
+# 5.7 clusters per agent, 5.2 / 5.8 / 6.0 links per agent, λ₄/λ_max 1.1 / 1.5 / 1.9e-5 in 3.0 / 4.3 /
+# 8.0 s (γ_max of all links within R: 8.3e-5).
+DEFAULT_DEPTH = 0.35
+DEGREE_FACTOR = 3  # ball size: this many times the mean number of agents within R, clipped:
+MIN_SIZE, MAX_SIZE = 30, 40  # 20-agent balls at 13 neighbours often carry no stress within R
+# (their boundary agents see too few members); P1 took 44 s on a ball of 65, 1 s on one of 39
 
 
 def link_lengths(frames: Sequence[np.ndarray], edges: Sequence[Edge]) -> np.ndarray:
