@@ -122,8 +122,6 @@ def cluster_child(method: str, spec: str, out: Path) -> None:
     range R (P1: `design_restricted`; tiles: the least overlap, in steps of 4, that stays valid
     within R; ``gmax``: γ_max of all links within R, the best any stress there reaches). Writes
     its figures as JSON to ``out``."""
-    from rigidswarm.designer.cluster import design_multicluster
-    from rigidswarm.designer.p1 import design_sparse_stress
     from rigidswarm.designer.problem import DesignError
 
     spec, _, text = spec.partition("@")
@@ -139,26 +137,11 @@ def cluster_child(method: str, spec: str, out: Path) -> None:
         out.write_text(json.dumps({"status": "solved", "gamma_max": g.gamma_max,
                                    "solve_s": time.perf_counter() - t0, "n_links": len(edges)}))
         return
-    if method == "p1" and max_range is not None:
-        from rigidswarm.designer.candidates import design_restricted
-
-        design = design_restricted(formation, max_range=max_range)
-    elif method == "p1":
-        design = design_sparse_stress(formation)
-    elif method == "tiles" and max_range is not None:
-        from rigidswarm.designer.range_cover import cluster_size
-
-        size = cluster_size(formation.positions, range(formation.n), max_range)
-        for overlap in range(0, size, 4):
-            try:
-                design = design_multicluster(formation, hierarchy=False, max_range=max_range,
-                                             tile_size=size, overlap=overlap)
-                break
-            except DesignError:
-                continue
-    else:
-        design = design_multicluster(formation, hierarchy=method == "cluster",
-                                     max_range=max_range)
+    try:
+        design = range_design(method, formation, max_range)
+    except DesignError as exc:  # a refusal is a result: its one line goes in the table
+        out.write_text(json.dumps({"status": f"refused: {exc}", "max_range": max_range}))
+        return
     solve = time.perf_counter() - t0
     m = design.metrics
     clusters = design.extra.get("clusters", [])
@@ -174,6 +157,37 @@ def cluster_child(method: str, spec: str, out: Path) -> None:
         "clusters": len(clusters), "levels": 1 + max((c["level"] for c in clusters), default=0),
         "cluster_sizes": sorted({len(c["members"]) for c in clusters}),
         "overlap": design.extra.get("cluster_options", {}).get("overlap")}))
+
+
+def range_design(method: str, formation, max_range: float | None):
+    """`cluster_child`'s design (P1 within R falls back to γ = 0.1 γ_max, as the clusters do:
+    measured, its fast path failed in one of two runs at random:100:2 within 0.45, and the LMI
+    path ran for over 5 minutes)."""
+    from rigidswarm.designer.cluster import design_multicluster
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.designer.problem import DesignError
+
+    if method == "p1" and max_range is not None:
+        from rigidswarm.designer.candidates import design_restricted
+
+        try:
+            return design_restricted(formation, max_range=max_range)
+        except DesignError:
+            return design_restricted(formation, max_range=max_range, gamma_fraction=0.1)
+    if method == "p1":
+        return design_sparse_stress(formation)
+    if method == "tiles" and max_range is not None:
+        from rigidswarm.designer.range_cover import cluster_size
+
+        size = cluster_size(formation.positions, range(formation.n), max_range)
+        for overlap in range(0, size, 4):
+            try:
+                return design_multicluster(formation, hierarchy=False, max_range=max_range,
+                                           tile_size=size, overlap=overlap)
+            except DesignError as exc:
+                last = exc
+        raise last
+    return design_multicluster(formation, hierarchy=method == "cluster", max_range=max_range)
 
 
 def cluster_rows(config: argparse.Namespace) -> list[dict]:
@@ -218,12 +232,13 @@ def print_cluster_row(row: dict, methods: tuple[str, ...] = ("cluster", "tiles",
               f"{r['status']:>7} {row['load_1min']:>4.1f}-{row.get('load_1min_after', 0):<4.1f}",
               flush=True)
     if "rate_gain_vs_tiles" in row:
-        print(f"{'':>20} hierarchy / equal tiles: lambda_D+2/lambda_max x"
+        print(f"{'':>20} cluster / equal tiles: lambda_D+2/lambda_max x"
               f"{row['rate_gain_vs_tiles']:.1f}", flush=True)
 
 
 RANGE_SPECS = (("random:100:2:seed=1", 0.45), ("random:300:2:seed=1", 0.25),
-               ("random:1000:2:seed=1", 0.17), ("random:300:3:seed=1", 0.5))
+               ("random:1000:2:seed=1", 0.17), ("random:300:3:seed=1", 0.5),
+               ("random:300:3:seed=1", 0.64))
 GMAX_MAX_N = 300  # γ_max of all links within R (one SDP over the swarm) up to this N
 
 
@@ -274,10 +289,9 @@ def print_range_row(row: dict) -> None:
     if "gmax" in row:
         print(f"{'':>20} gamma_max of all links within R: {row['gmax'].get('gamma_max', 'n/a')}"
               f" ({row['gmax'].get('solve_s', float('nan')):.1f} s)", flush=True)
-    for key, what in (("rate_gain_vs_tiles", "range balls / equal tiles"),
-                      ("rate_over_gamma_max", "range balls / gamma_max")):
-        if key in row:
-            print(f"{'':>20} {what}: lambda_D+2/lambda_max x{row[key]:.3g}", flush=True)
+    if "rate_over_gamma_max" in row:
+        print(f"{'':>20} range balls / gamma_max: lambda_D+2/lambda_max x"
+              f"{row['rate_over_gamma_max']:.3g}", flush=True)
 
 
 def cli_rows() -> list[dict]:

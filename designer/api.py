@@ -32,10 +32,10 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
         (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`).
     method : str
         ``"p1"`` (the paper's sparse SDP, eq. 10; default), ``"cluster"`` (overlapping
-        clusters, each designed by P1, summed: large swarms; see
-        `rigidswarm.designer.cluster.design_multicluster`) or a baseline of
-        `rigidswarm.designer.compare` (``"lin"``, ``"zhao"``, ``"yang"``, ``"xiao"``,
-        ``"reweighted"``, …).
+        clusters, each designed by P1, summed: large swarms; it takes ``max_range`` and
+        ``gamma="auto"`` too, see `rigidswarm.designer.cluster.design_multicluster`) or a
+        baseline of `rigidswarm.designer.compare` (``"lin"``, ``"zhao"``, ``"yang"``,
+        ``"xiao"``, ``"reweighted"``, …).
     leaders : sequence of int, optional
         Leader indices, overriding the formation's own.
     **params

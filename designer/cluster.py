@@ -27,6 +27,12 @@ hierarchy:
 Coarse clusters are weighted by ``coarse_weight`` (each Ω_c normalised to λ_max = 1 first): they
 carry the slow, formation-wide modes.
 
+Within a radio range R (``max_range``) every link of every cluster must be no longer than R, so
+coarse clusters of far-apart representatives cannot link at all; the cover is then made of
+overlapping *range balls* (`designer.range_cover`), each cluster sheds the members its links
+within R cannot hold, and γ = "auto" (the default there) designs each cluster at a fraction of
+its own γ_max, as P1 does on a restricted link set (designer/candidates.py).
+
 Local healing (`heal`): a dead link or agent touches only the clusters that use it; those are
 re-designed (a representative that died is replaced by another member of its cluster, which then
 joins the parent) and the sum is re-formed, so re-design time and changed links grow with the

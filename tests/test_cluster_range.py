@@ -46,8 +46,10 @@ def test_every_link_of_every_cluster_is_within_range_and_the_sum_is_valid(swarm,
         edges = [(i, j) for i, j, _ in c["edges"]]
         assert lengths(swarm.positions, edges).max() <= RANGE
         assert {i for e in edges for i in e} <= set(c["members"])
-    # the longest P1 link without a range is far beyond R: the range really restricted it
     assert ranged.params["max_range"] == RANGE and ranged.params["gamma"] == "auto"
+    # without the range the same design uses links beyond R: the range really restricted it
+    free = design_multicluster(swarm, workers=1)
+    assert lengths(swarm.positions, free.edges).max() > RANGE
 
 
 def test_gamma_auto_designs_each_cluster_at_half_its_gamma_max(swarm):
