@@ -75,6 +75,12 @@ class FaultFilter:
     comm_range: float | None = None
     out_of_range_dropped: int = 0
 
+    @property
+    def active(self) -> bool:
+        """Whether any sample can be dropped at all (a link fault, a fault on every link, or a
+        radio range): while not, a receiver can skip `drops` and `out_of_range` per sample."""
+        return bool(self.links) or self.everywhere is not None or self.comm_range is not None
+
     def out_of_range(self, own: Sequence[float] | None, sender_position: Sequence[float]) -> bool:
         """True (and counted) when ‖z_sender − z_own‖ > comm_range: the radio cannot hear it."""
         if self.comm_range is None or own is None:

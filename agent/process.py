@@ -64,7 +64,15 @@ from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.model.control import agent_step
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import WireError
-from rigidswarm.wire.messages import Control, Fault, Health, LinkHealth, Position, Weights
+from rigidswarm.wire.messages import (
+    Control,
+    Fault,
+    Health,
+    LinkHealth,
+    Position,
+    Weights,
+    encode_position,
+)
 from rigidswarm.wire.ordering import (
     SenderOrder,
     epoch_plausible,
@@ -150,9 +158,8 @@ class AgentConfig:
 
 
 def inbox_handler(inbox: deque[Any]) -> zenoh.handlers.Callback:
-    """A subscriber handler that appends each sample to ``inbox`` in Zenoh's own thread: no
-    Python thread per subscriber (``indirect=False``), no channel call per poll; the loop
-    drains its inboxes once per tick (a full one drops its oldest sample, like a RingChannel)."""
+    """A handler for rare messages that appends each sample to ``inbox`` in Zenoh's own thread
+    (no Python thread per subscriber: ``indirect=False``); the loop checks it once per tick."""
     return zenoh.handlers.Callback(inbox.append, indirect=False)
 
 
@@ -162,8 +169,7 @@ class Neighbour:
     def __init__(self, j: int, weight: float, session: zenoh.Session, key: str, rate: float) -> None:
         self.j = j
         self.weight = weight
-        self.inbox: deque[Any] = deque(maxlen=RING)
-        self.subscriber = session.declare_subscriber(key, inbox_handler(self.inbox))
+        self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(RING))
         self.states: dict[int, tuple[float, ...]] = {}  # sync: step -> z_j(step)
         self.latest: tuple[float, ...] | None = None
         self.latest_step = -1
@@ -204,7 +210,7 @@ class Agent:
         self.ticks = 0
         self.late_ticks = 0
         self.health_seq = 0
-        self.latencies: list[float] = []
+        self.latencies: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # the most recent
         self.history: list[list[float]] = []
         self.epochs_seen: list[int] = []
         self.t_start_wall = time.time()
@@ -424,71 +430,76 @@ class Agent:
                 self.drops[exc.reason] += 1
 
     def poll_positions(self) -> None:
-        """Drain every neighbour subscription: validate, filter faults, store."""
+        """Drain every neighbour subscription: validate, filter faults, store; a frame that is
+        not kept is counted under its reason (`drops`) and against its link (``dropped``)."""
         w = self.weights
         now, wall = time.monotonic(), time.time()
+        decode, n, dim = Position.decode, w.n, w.dim
+        filtering = self.faults.active
+        newest = self.newest_epoch
         for nb in (*self.neighbours.values(), *self.former.values()):
-            inbox = nb.inbox
-            while inbox:
-                s = inbox.popleft()
+            recv = nb.subscriber.try_recv
+            while (s := recv()) is not None:
                 try:
-                    m = Position.decode(s.payload.to_bytes(), n_agents=w.n, dim=w.dim)
+                    m = decode(s.payload.to_bytes(), n, dim)
                 except WireError as exc:
-                    self.drops[exc.reason] += 1
+                    why = exc.reason
+                else:
+                    why = self._admit(nb, m) if filtering or m.id != nb.j else ""
+                    if not why:
+                        why = self._store(nb, m, now, wall, newest)
+                if why:
+                    self.drops[why] += 1
                     nb.dropped += 1
-                    continue
-                if m.id not in self.neighbours and m.id not in self.former:  # forged
-                    self.drops["not_neighbour"] += 1
-                    nb.dropped += 1
-                    continue
-                if m.id != nb.j:  # a neighbour's id on another neighbour's key: forged
-                    self.drops["key_mismatch"] += 1
-                    nb.dropped += 1
-                    continue
-                if self.faults.drops(m.id):
-                    self.drops["fault"] += 1
-                    nb.dropped += 1
-                    nb.known_lost = self.faults.links[m.id].cut
-                    continue
-                if self.faults.out_of_range(self.z, m.position):
-                    self.drops["out_of_range"] += 1
-                    nb.dropped += 1
-                    nb.known_lost = True
-                    continue
-                nb.known_lost = False
-                self._store(nb, m, now, wall)
 
-    def _store(self, nb: Neighbour, m: Position, now: float, wall: float) -> None:
+    def _admit(self, nb: Neighbour, m: Position) -> str:
+        """Why a valid frame on ``nb``'s key is not used ("" when it is): forged, or dropped by
+        a link fault or the radio range (which also tell whether the link is known lost)."""
+        if m.id not in self.neighbours and m.id not in self.former:
+            return "not_neighbour"
+        if m.id != nb.j:  # a neighbour's id on another neighbour's key
+            return "key_mismatch"
+        if self.faults.drops(m.id):
+            nb.known_lost = self.faults.links[m.id].cut
+            return "fault"
+        if self.faults.out_of_range(self.z, m.position):
+            nb.known_lost = True
+            return "out_of_range"
+        nb.known_lost = False
+        return ""
+
+    def _store(self, nb: Neighbour, m: Position, now: float, wall: float,
+               newest: int | None) -> str:
+        """Keep a frame that passed `_admit` ("" ), or say why it is out of order."""
         if self.cfg.mode == "sync":
-            why = "" if sync_step_plausible(m.step, self.step) else "implausible"
+            if not sync_step_plausible(m.step, self.step):
+                return "implausible"
         else:
             restarts = nb.order.restarts
             why = nb.order.accept(m.inc, m.seq, now)
-            if not why and (restarts != nb.order.restarts or nb.first_seq is None):
+            if why:
+                return why
+            if restarts != nb.order.restarts or nb.first_seq is None:
                 if nb.first_seq is not None:  # the sender restarted: a new count begins
                     nb.expected_before += nb.last_seq - nb.first_seq + 1
                 nb.first_seq = nb.last_seq = m.seq
-        if why:
-            self.drops[why] += 1
-            nb.dropped += 1
-            return
         nb.received += 1
-        nb.last_seq = max(nb.last_seq, m.seq)
+        if m.seq > nb.last_seq:
+            nb.last_seq = m.seq
         if nb.j in self.former:  # heard for its link's health only
             nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
-            return
-        newest = self.newest_epoch
+            return ""
         if newest is not None and m.epoch > newest and self.behind_since is None:
             self.behind_since = now
-        if len(self.latencies) >= LATENCY_SAMPLES:
-            del self.latencies[: LATENCY_SAMPLES // 2]
         self.latencies.append(wall - m.t)
         if self.cfg.mode == "sync":
             nb.states.setdefault(m.step, m.position)
             if m.prev is not None and m.step > 0:
                 nb.states.setdefault(m.step - 1, m.prev)
-        if self.cfg.mode == "async" or m.step >= nb.latest_step:
-            nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
+            if m.step < nb.latest_step:
+                return ""
+        nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
+        return ""
 
     # ---- sending ------------------------------------------------------------------------------
 
@@ -496,10 +507,8 @@ class Agent:
         prev = None
         if self.cfg.mode == "sync" and self.z_prev is not None:
             prev = self.z_prev
-        msg = Position(id=self.cfg.id, seq=self.seq, t=time.time(),
-                       epoch=self.weights.epoch, position=self.z,
-                       step=self.step, prev=prev, inc=self.inc)
-        self.pub.put(msg.encode())
+        self.pub.put(encode_position(self.cfg.id, self.seq, time.time(), self.weights.epoch,
+                                     self.z, self.step, prev, self.inc))
         self.seq += 1
         self.sent += 1
         if self.sent == 1:
@@ -548,15 +557,14 @@ class Agent:
 
     # ---- the law ----------------------------------------------------------------------------
 
-    def advance(self, states: dict[int, tuple[float, ...]]) -> None:
-        """z(k) → z(k+1) from the neighbour states used this step (`agent.control`)."""
+    def advance(self, terms: list[tuple[float, tuple[float, ...]]]) -> None:
+        """z(k) → z(k+1) from the pairs (ω_ij, z_j) used this step, in ascending j
+        (`agent.control`; the simulator sums in that order too)."""
         self.z_prev = self.z
-        t_next = (self.step + 1) * self.dt
         if self.is_leader:
-            self.z = self.leader_target(self._maneuver_time(t_next))
+            self.z = self.leader_target(self._maneuver_time((self.step + 1) * self.dt))
         else:
-            self.z = agent_step(self.z, [(self.neighbours[j].weight, states[j]) for j in sorted(states)],
-                                self.gain, self.dt)
+            self.z = agent_step(self.z, terms, self.gain, self.dt)
         self.step += 1
         if self.cfg.history:
             self.history.append([time.time(), self.step, *self.z])
@@ -643,14 +651,16 @@ class Agent:
             for j in missing:
                 self.neighbours[j].missed += 1
                 self.drops["sync_timeout"] += 1
-            states = {j: nb.states[k] for j, nb in self.neighbours.items() if k in nb.states}
-            for j in states:
-                self.neighbours[j].used += 1
+            terms = []
+            for nb in self.neighbours.values():  # ascending j (`switch_epoch`)
+                if k in nb.states:
+                    terms.append((nb.weight, nb.states[k]))
+                    nb.used += 1
             self.ticks += 1
             if period and time.monotonic() > next_step + period:
                 self.late_ticks += 1
             next_step = max(next_step + period, time.monotonic() - period)
-            self.advance(states)
+            self.advance(terms)
             for nb in self.neighbours.values():
                 for s in [s for s in nb.states if s < self.step - 1]:
                     del nb.states[s]
@@ -698,21 +708,23 @@ class Agent:
         t0 = time.monotonic()
         next_tick = t0 + (-time.time()) % period if self.cfg.grid_ticks else t0
         self.sleep_until(next_tick)
+        stale_after, hold = self.cfg.stale_after, self.cfg.hold_stale
         while not self.done(t0):
             self.poll_control()
             self.poll_positions()
             self.maybe_switch()
             now = time.monotonic()
-            states = {}
-            for j, nb in self.neighbours.items():
-                fresh = nb.latest is not None and now - nb.latest_rx <= self.cfg.stale_after
-                if not fresh:
+            terms = []
+            for nb in self.neighbours.values():  # ascending j (`switch_epoch`)
+                z_j = nb.latest
+                if z_j is None or now - nb.latest_rx > stale_after:
                     nb.missed += 1
                     self.drops["stale"] += 1
-                if fresh or (self.cfg.hold_stale and nb.latest is not None and not nb.known_lost):
-                    states[j] = nb.latest
-                    nb.used += 1
-            self.advance(states)
+                    if not (hold and z_j is not None and not nb.known_lost):
+                        continue
+                terms.append((nb.weight, z_j))
+                nb.used += 1
+            self.advance(terms)
             self.ticks += 1
             self.publish()
             health_t = self._tick_health(health_t)

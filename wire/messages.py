@@ -22,7 +22,7 @@ classmethod that validates (types, sizes, finite numbers, agent ids within the s
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -69,13 +69,8 @@ class Position:
     KIND: ClassVar[str] = "pos"
 
     def encode(self) -> bytes:
-        body: dict[str, Any] = {
-            "id": self.id, "seq": self.seq, "t": float(self.t), "epoch": self.epoch,
-            "p": seq_of_floats(self.position), "k": self.step, "inc": self.inc,
-        }
-        if self.prev is not None:
-            body["pp"] = seq_of_floats(self.prev)
-        return pack(self.KIND, body)
+        return encode_position(self.id, self.seq, self.t, self.epoch, self.position, self.step,
+                               self.prev, self.inc)
 
     @classmethod
     def decode(
@@ -108,6 +103,23 @@ class Position:
             prev=None if pp is None else as_vector(pp, "prev", dim),
             inc=as_int(get(b, "inc", 0), "inc", 0, MAX_COUNTER),
         )
+
+
+def encode_position(
+    id: int, seq: int, t: float, epoch: int, position: Sequence[float], step: int,
+    prev: Sequence[float] | None = None, inc: int = 0,
+) -> bytes:
+    """The frame of ``Position(id, seq, t, epoch, position, step, prev, inc)``, without building
+    the message first: an agent sends one every tick (`Position.encode` calls this).
+
+    >>> Position.decode(encode_position(3, 17, 1.5, 0, (0.5, -1.0), 40, inc=9))
+    Position(id=3, seq=17, t=1.5, epoch=0, position=(0.5, -1.0), step=40, prev=None, inc=9)
+    """
+    body: dict[str, Any] = {"id": id, "seq": seq, "t": float(t), "epoch": epoch,
+                            "p": seq_of_floats(position), "k": step, "inc": inc}
+    if prev is not None:
+        body["pp"] = seq_of_floats(prev)
+    return pack(Position.KIND, body)
 
 
 def _plain_position(
