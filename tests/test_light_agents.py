@@ -6,6 +6,8 @@ reference forms, and an agent process stays free of numpy.
 - the plain-frame path of `Position.decode` gives exactly what the field validators give, on
   valid frames and on every mutation Hypothesis finds (a field replaced, removed, added);
 - `quantile` equals numpy's default (linear) quantile;
+- a `FaultFilter` that says it is not `active` (the agent then skips its per-frame checks)
+  drops nothing, after any sequence of faults Hypothesis finds;
 - an agent process flies and exits without importing numpy, and reports its start-up phases.
 """
 
@@ -20,12 +22,13 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.agent.process import quantile
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.control import agent_step, control_input, euler_step, swarm_velocity
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire.codec import WireError, unpack
-from rigidswarm.wire.messages import Position
+from rigidswarm.wire.messages import Fault, Position
 from tests.conftest import ROOT
 
 
@@ -83,6 +86,25 @@ def test_quantile_is_numpys_linear_quantile() -> None:
     for q in (0.0, 0.5, 0.9, 0.99, 1.0):
         assert abs(quantile(xs, q) - float(np.quantile(xs, q))) < 1e-12
     assert quantile([2.0], 0.99) == 2.0
+
+
+FAULTS = st.builds(
+    Fault, action=st.sampled_from(["cut", "restore", "loss", "burst", "clear"]),
+    links=st.lists(st.tuples(st.integers(0, 4), st.integers(0, 4)).filter(lambda e: e[0] != e[1])
+                   .map(lambda e: tuple(sorted(e))), max_size=3).map(tuple),
+    p=st.sampled_from([0.0, 0.5, 1.0]), burst=st.integers(0, 3), seed=st.integers(0, 3))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(FAULTS, max_size=6), st.sampled_from([None, 0.5]))
+def test_an_inactive_fault_filter_drops_nothing(faults: list[Fault], comm_range) -> None:
+    f = FaultFilter(0, comm_range=comm_range)
+    for fault in faults:
+        f.apply(fault)
+    if f.active:
+        return
+    assert not any(f.drops(j) for j in range(1, 5) for _ in range(20))
+    assert not f.out_of_range((0.0, 0.0), (100.0, 100.0))
 
 
 def test_agent_process_flies_without_numpy_and_reports_its_start_up(router, tmp_path) -> None:
