@@ -70,6 +70,7 @@ from rigidswarm.wire.messages import (
     Health,
     LinkHealth,
     Position,
+    PositionDecoder,
     Weights,
     encode_position,
 )
@@ -170,6 +171,7 @@ class Neighbour:
         self.j = j
         self.weight = weight
         self.subscriber = session.declare_subscriber(key, zenoh.handlers.RingChannel(RING))
+        self.decoder = PositionDecoder()  # its frames' layout (wire.messages)
         self.states: dict[int, tuple[float, ...]] = {}  # sync: step -> z_j(step)
         self.latest: tuple[float, ...] | None = None
         self.latest_step = -1
@@ -434,11 +436,11 @@ class Agent:
         not kept is counted under its reason (`drops`) and against its link (``dropped``)."""
         w = self.weights
         now, wall = time.monotonic(), time.time()
-        decode, n, dim = Position.decode, w.n, w.dim
+        n, dim = w.n, w.dim
         filtering = self.faults.active
         newest = self.newest_epoch
         for nb in (*self.neighbours.values(), *self.former.values()):
-            recv = nb.subscriber.try_recv
+            recv, decode = nb.subscriber.try_recv, nb.decoder.decode
             while (s := recv()) is not None:
                 try:
                     m = decode(s.payload.to_bytes(), n, dim)

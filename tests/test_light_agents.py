@@ -5,6 +5,8 @@ reference forms, and an agent process stays free of numpy.
   and row i of `swarm_velocity` (the simulator's matrix form), on random inputs;
 - the plain-frame path of `Position.decode` gives exactly what the field validators give, on
   valid frames and on every mutation Hypothesis finds (a field replaced, removed, added);
+- `PositionDecoder` (a sender's frame layout as a struct) gives what `Position.decode` gives,
+  after any frame, on valid frames of every int width and on flipped, cut or mutated bytes;
 - `quantile` equals numpy's default (linear) quantile;
 - a `FaultFilter` that says it is not `active` (the agent then skips its per-frame checks)
   drops nothing, after any sequence of faults Hypothesis finds;
@@ -14,8 +16,10 @@ reference forms, and an agent process stays free of numpy.
 from __future__ import annotations
 
 import json
+import math
 import subprocess
 import sys
+from dataclasses import replace
 
 import msgpack
 import numpy as np
@@ -28,7 +32,7 @@ from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.control import agent_step, control_input, euler_step, swarm_velocity
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire.codec import WireError, unpack
-from rigidswarm.wire.messages import Fault, Position
+from rigidswarm.wire.messages import Fault, Position, PositionDecoder
 from tests.conftest import ROOT
 
 
@@ -79,6 +83,44 @@ def test_plain_frame_path_agrees_with_the_field_validators(name, value, remove, 
         body[name] = value
     fast, reference = _both(body, n, dim, key_id)
     assert fast == reference
+
+
+def _decoded(decode, data: bytes, n: int | None, dim: int | None) -> object:
+    try:
+        return decode(data, n, dim)
+    except WireError as exc:
+        return exc.reason
+
+
+COUNTERS = st.one_of(st.integers(0, 300), st.integers(0, 2**64 - 1),
+                     st.sampled_from([0x7F, 0x80, 0xFF, 0x100, 0xFFFF, 0x10000, 2**32 - 1,
+                                      2**32, 2**63 - 1, 2**63]))
+FINITE = st.floats(-1e9, 1e9)
+FRAMES = st.builds(  # mostly valid frames (so that a layout is learnt), of every int width
+    Position, id=st.integers(0, 9) | st.integers(0, 4095), seq=COUNTERS, t=FINITE | st.floats(),
+    epoch=COUNTERS, position=st.lists(FINITE, min_size=1, max_size=3).map(tuple)
+    | st.lists(st.floats(), min_size=1, max_size=3).map(tuple),
+    step=COUNTERS, prev=st.none() | st.just((1.0, 2.0)), inc=st.integers(0, 2**63 - 1) | COUNTERS)
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(FRAMES, st.sampled_from(["id", "seq", "t", "epoch", "step", "inc"]), COUNTERS | st.floats(),
+       st.sampled_from([None, 10, 5000]), st.sampled_from([None, 1, 2, 3]))
+def test_position_decoder_agrees_with_decode(first: Position, name: str, value, n, dim) -> None:
+    """After ``first`` (its layout learnt when valid): the same frame, one with a field changed
+    (often the same layout), and every single-byte flip of both."""
+    decoder = PositionDecoder()
+    try:
+        frame = replace(first, **{name: value}).encode()
+    except (TypeError, ValueError, OverflowError):  # a float where an int goes, or 2⁶⁴
+        frame = first.encode()
+    variants = [first.encode(), first.encode(), frame,
+                replace(first, position=(math.inf, *first.position[1:])).encode()]
+    variants += [v[:k] + bytes([v[k] ^ x]) + v[k + 1:] for v in variants[1:]
+                 for k in range(len(v)) for x in (0x01, 0x40, 0x80, 0xFF)]
+    variants += [frame[:-1], frame + b"\x00"]
+    for v in variants:
+        assert _decoded(decoder.decode, v, n, dim) == _decoded(Position.decode, v, n, dim)
 
 
 def test_quantile_is_numpys_linear_quantile() -> None:

@@ -22,6 +22,7 @@ classmethod that validates (types, sizes, finite numbers, agent ids within the s
 from __future__ import annotations
 
 import math
+import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -122,6 +123,19 @@ def encode_position(
     return pack(Position.KIND, body)
 
 
+def _checked_position(i: int, seq: int, t: float, epoch: int, p: tuple[float, ...], k: int,
+                      inc: int) -> Position:
+    """``Position(i, seq, t, epoch, p, k, None, inc)`` from fields already checked, without
+    the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field, half the cost of
+    a decode): the instance is the same, still frozen."""
+    m = _new_object(Position)
+    m.__dict__.update(id=i, seq=seq, t=t, epoch=epoch, position=p, step=k, prev=None, inc=inc)
+    return m
+
+
+_new_object = object.__new__
+
+
 def _plain_position(
     b: Mapping[str, Any], n_agents: int | None, dim: int | None, key_id: int | None,
 ) -> Position | None:
@@ -144,7 +158,94 @@ def _plain_position(
     for v in p:
         if type(v) is not float or not isfinite(v):
             return None
-    return Position(i, seq, t, epoch, tuple(p), k, None, inc)
+    return _checked_position(i, seq, t, epoch, tuple(p), k, inc)
+
+
+
+def _uint_layout(n: int) -> tuple[bytes, str]:
+    """(type byte, struct code) of msgpack's shortest form of an int 0 ≤ n < 2⁶⁴ (a fixint
+    has no type byte: the value is the byte)."""
+    for top, tag, code in ((0x7F, b"", "B"), (0xFF, b"\xcc", "B"), (0xFFFF, b"\xcd", "H"),
+                           (0xFFFFFFFF, b"\xce", "I")):
+        if n <= top:
+            return tag, code
+    return b"\xcf", "Q"
+
+
+class PositionDecoder:
+    """`Position.decode` for the frames of one sender, without msgpack on the frames it sends
+    alike. An agent decodes a frame from each neighbour every tick, and msgpack's map (plus
+    checking it) was ~15 % of the agent's CPU (docs/scale.md).
+
+    A sender's successive frames differ only in their values while the widths of its ints
+    stay the same, so after a frame the decoder knows the byte layout of the next one as a
+    `struct.Struct`: every byte that is not a value (map header, keys, type bytes) in one
+    string per gap. A frame of that length whose gaps are exactly those bytes is read with one
+    ``unpack``; its values then get the checks of the plain-frame path (ids and counters in
+    range, fixints < 0x80, finite floats, the dimension). Anything else (another layout, a
+    ``prev``, a failed check) goes to `Position.decode`, which also gives the reason of a
+    rejection, and its layout is learnt when it decodes. Tests prove both give the same.
+
+    >>> frame = Position(3, 17, 1.5, 0, (0.5, -1.0), 40, inc=9).encode()
+    >>> d = PositionDecoder()
+    >>> d.decode(frame) == d.decode(frame) == Position.decode(frame)
+    True
+    """
+
+    def __init__(self) -> None:
+        self._layout: struct.Struct | None = None
+        self._gaps: tuple[bytes, ...] = ()
+        self._fixints: tuple[int, ...] = ()  # value positions written as fixints
+
+    def decode(self, data: bytes, n_agents: int | None = None, dim: int | None = None) -> Position:
+        st = self._layout
+        if st is not None and len(data) == st.size:
+            v = st.unpack(data)
+            if v[0::2] == self._gaps:
+                m = self._checked(v[1::2], n_agents, dim)
+                if m is not None:
+                    return m
+        m = Position.decode(data, n_agents, dim)
+        self._learn(m, data)
+        return m
+
+    def _checked(self, v: tuple[Any, ...], n_agents: int | None, dim: int | None) -> Position | None:
+        isfinite = math.isfinite
+        i, seq, t, epoch, k, inc = v[0], v[1], v[2], v[3], v[-2], v[-1]
+        p = v[4:-2]
+        if not (i < MAX_AGENTS and (n_agents is None or i < n_agents)
+                and seq <= MAX_COUNTER and epoch <= MAX_COUNTER and k <= MAX_COUNTER
+                and inc <= MAX_COUNTER and isfinite(t) and (dim is None or len(p) == dim)):
+            return None
+        for j in self._fixints:
+            if v[j] > 0x7F:
+                return None
+        for x in p:
+            if not isfinite(x):
+                return None
+        return _checked_position(i, seq, t, epoch, p, k, inc)
+
+    def _learn(self, m: Position, data: bytes) -> None:
+        """The layout of ``m`` as `Position.encode` writes it, kept if ``data`` has it."""
+        self._layout = None
+        if m.prev is not None or not 0 < len(m.position) < 16:
+            return
+        head = b"\x89" + pack(Position.KIND, {})[1:]
+        fields = [(head + b"\xa2id", m.id), (b"\xa3seq", m.seq), (b"\xa1t", m.t),
+                  (b"\xa5epoch", m.epoch)]
+        fields += [(b"\xa1p" + bytes((0x90 | len(m.position),)) if d == 0 else b"", x)
+                   for d, x in enumerate(m.position)]
+        fields += [(b"\xa1k", m.step), (b"\xa3inc", m.inc)]
+        fmt, gaps, fixints = [">"], [], []
+        for pos, (key, value) in enumerate(fields):
+            tag, code = (b"\xcb", "d") if type(value) is float else _uint_layout(value)
+            if code == "B" and not tag:
+                fixints.append(pos)
+            gaps.append(key + tag)
+            fmt.append(f"{len(key + tag)}s{code}")
+        st = struct.Struct("".join(fmt))
+        if len(data) == st.size and st.unpack(data)[0::2] == tuple(gaps):
+            self._layout, self._gaps, self._fixints = st, tuple(gaps), tuple(fixints)
 
 
 @dataclass(frozen=True)
