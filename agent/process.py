@@ -447,7 +447,8 @@ class Agent:
                 except WireError as exc:
                     why = exc.reason
                 else:
-                    why = self._admit(nb, m) if filtering or m.id != nb.j else ""
+                    # _admit also clears known_lost once the faults that set it are gone
+                    why = self._admit(nb, m) if filtering or nb.known_lost or m.id != nb.j else ""
                     if not why:
                         why = self._store(nb, m, now, wall, newest)
                 if why:
