@@ -91,13 +91,21 @@ class Certificate:
     follower_lambda_min_minus_gamma_ff: float = 0.0  # λ_min(Ω_ff) − γ_ff (leader-aware design)
 
     @property
-    def optimal(self) -> bool:
+    def primal_feasible(self) -> bool:
+        """ω meets every constraint of P1 (to CERT_TOL), whatever the dual."""
         return bool(
-            self.duality_gap <= CERT_TOL and self.dual_infeasibility <= CERT_TOL
-            and self.lambda_min_minus_gamma >= -CERT_TOL and self.beta_minus_lambda_max >= -CERT_TOL
+            self.lambda_min_minus_gamma >= -CERT_TOL and self.beta_minus_lambda_max >= -CERT_TOL
             and self.equilibrium_residual <= CERT_TOL and self.elastic <= CERT_TOL
             and self.follower_lambda_min_minus_gamma_ff >= -CERT_TOL
         )
+
+    def within(self, tol: float) -> bool:
+        """Feasible, with duality gap and dual infeasibility at most ``tol``."""
+        return self.primal_feasible and self.duality_gap <= tol and self.dual_infeasibility <= tol
+
+    @property
+    def optimal(self) -> bool:
+        return self.within(CERT_TOL)
 
     def to_dict(self) -> dict[str, Any]:
         return {**self.__dict__, "optimal": self.optimal}
@@ -306,7 +314,9 @@ def solve_p1_fast(
     elif cert.optimal:
         status = "optimal"
     else:
-        status = "optimal_inaccurate" if res.converged else "failed"
+        # A last master that stalls short of FINAL_TOL (round-off; it depends on the BLAS
+        # thread count) still leaves a feasible ω within ROUND_TOL of optimal: usable
+        status = "optimal_inaccurate" if res.converged or cert.within(ROUND_TOL) else "failed"
     return FastP1Solution(
         weights=w,
         objective=cert.primal_objective,

@@ -158,3 +158,25 @@ def test_infeasible_candidate_set_is_reported():
     for solver_path in ("fast", "lmi"):
         with pytest.raises(DesignError, match="no valid stress exists on the allowed links"):
             design_sparse_stress(formation, candidates=path, solver_path=solver_path)
+
+
+def test_a_final_master_that_stalls_short_of_final_tol_is_usable_not_failed():
+    """random:100:2 within R = 0.45 as `rigidswarm design` runs it (one BLAS thread): the last
+    master stalled at a duality gap of 2e-7 (> CERT_TOL, the IPM short of FINAL_TOL) and the
+    design was refused as 'failed' although ω was feasible. It is `optimal_inaccurate` now, and
+    a feasible ω whose gap or dual infeasibility exceeds ROUND_TOL is still not usable."""
+    from dataclasses import replace
+
+    from rigidswarm.designer.api import design
+    from rigidswarm.designer.p1 import designer_threads
+    from rigidswarm.designer.p1_fast import CERT_TOL, ROUND_TOL, Certificate
+
+    with designer_threads():
+        d = design("random:100:2:seed=1", max_range=0.45, gamma="auto")
+    assert d.check().valid
+    assert d.extra["longest_link"] <= 0.45
+    assert d.solver["status"] in ("optimal", "optimal_inaccurate")
+    stalled = Certificate(4.63793, 4.63792, 2.2e-7, 7e-7, 0.0, 1e-14, 1e-10, 3e-17, 0.0)
+    assert stalled.primal_feasible and not stalled.optimal and stalled.within(ROUND_TOL)
+    assert not replace(stalled, duality_gap=10 * ROUND_TOL).within(ROUND_TOL)
+    assert not replace(stalled, lambda_min_minus_gamma=-10 * CERT_TOL).within(ROUND_TOL)
