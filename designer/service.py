@@ -63,7 +63,9 @@ from rigidswarm.wire.edges import Edge, normalise_edge
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
 PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path", "objective",
-              "gamma_ff")
+              "gamma_ff", "max_range", "gamma_fraction")
+# Keys a cluster query takes (`designer.cluster.design_multicluster`).
+CLUSTER_KEYS = ("alpha", "beta", "gamma", "gamma_fraction", "max_range")
 # Other methods a design query may ask for (`designer.compare.run_method`, NAME or NAME:ARG),
 # on the complete graph and without parameters. The exact Xiao branch-and-bound is left out:
 # it can run for many seconds and the service answers queries in its one loop.
@@ -73,7 +75,7 @@ QUERY_BASELINES = ("reweighted", "lin", "zhao", "yang", "xiao-published")
 def _method(name: str) -> Callable[..., StressDesign]:
     if name not in METHODS:
         raise DesignError(f"unknown design method {name!r}; use one of "
-                          f"{', '.join((*METHODS, *QUERY_BASELINES))}")
+                          f"{', '.join((*METHODS, 'cluster', *QUERY_BASELINES))}")
     return METHODS[name]
 
 
@@ -82,7 +84,10 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
                    name: str = "request") -> StressDesign:
     """Answer a design query: solve ``method`` on ``positions`` with the candidate links
     (complete graph by default) minus ``excluded``; a baseline of `QUERY_BASELINES` runs on the
-    complete graph. Raises FormationError/DesignError with a message for the requester."""
+    complete graph. ``max_range``, ``gamma_fraction`` or ``gamma = "auto"`` in ``params`` give the
+    restricted design of `rigidswarm design` (`designer.api.design`); ``method = "cluster"`` the
+    multicluster design (`CLUSTER_KEYS`). Raises FormationError/DesignError with a message for
+    the requester."""
     formation = Formation(name or "request", np.asarray(positions, dtype=float), tuple(leaders))
     if method.partition(":")[0] in QUERY_BASELINES:
         if params or excluded or candidates is not None:
@@ -99,7 +104,21 @@ def design_request(positions: Any, leaders: Sequence[int], method: str, params: 
     drop = {normalise_edge(i, j) for i, j in excluded}
     cand = [normalise_edge(i, j) for i, j in pool if normalise_edge(i, j) not in drop]
     restricted = candidates is not None or bool(drop)
-    return _method(method)(formation, candidates=cand if restricted else None, **params)
+    solve = None if method == "cluster" else _method(method)  # an unknown one raises here
+    if solve is None:
+        extra = sorted(set(params) - set(CLUSTER_KEYS))
+        if restricted or extra:
+            raise DesignError(f"method 'cluster' takes {list(CLUSTER_KEYS)} and no candidate or "
+                              f"excluded links (got {extra or 'links'}); use method 'p1' for those")
+        from rigidswarm.designer.cluster import design_multicluster
+
+        return design_multicluster(formation, **params)
+    if "max_range" in params or "gamma_fraction" in params or params.get("gamma") == GAMMA_AUTO:
+        # within a radio range and/or γ from γ_max: the restricted design of `rigidswarm design`
+        from rigidswarm.designer.api import design
+
+        return design(formation, **params, **({"candidates": cand} if restricted else {}))
+    return solve(formation, candidates=cand if restricted else None, **params)
 
 
 def current_configuration(target: np.ndarray, reported: dict[int, Any]) -> np.ndarray | None:

@@ -3,6 +3,7 @@ queries good and bad, weights for late joiners, a reported cut → epoch 1 witho
 
 from __future__ import annotations
 
+import itertools
 import sys
 import time
 
@@ -134,6 +135,21 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
         assert reply.ok and reply.request_id == "ok"
         edges = {(i, j) for i, j, _ in reply.design["edges"]}
         assert (3, 5) not in edges and len(edges) >= 2 * 6 - 2
+
+        # within a radio range (γ auto), by P1 and by clusters: no link longer than R = 2.6
+        # (xiao-6's smallest range is 2.5; its 3 longest pairs are 2.9-3.0 apart)
+        far = {(i, j) for i, j in itertools.combinations(range(6), 2)
+               if np.linalg.norm(np.subtract(pos[i], pos[j])) > 2.6}
+        assert len(far) == 3
+        for method, made_by in (("p1", "p1-restricted"), ("cluster", "cluster")):
+            req = DesignRequest(method, positions=pos, method=method, params={"max_range": 2.6})
+            reply = DesignReply.decode(_get(s, keys.design(swarm), req.encode())[0])
+            assert reply.ok and reply.design["method"] == made_by, reply.error
+            edges = {(i, j) for i, j, _ in reply.design["edges"]}
+            assert len(edges) >= 2 * 6 - 3 and not edges & far
+        req = DesignRequest("short", positions=pos, params={"max_range": 2.0})
+        reply = DesignReply.decode(_get(s, keys.design(swarm), req.encode())[0])
+        assert not reply.ok and "2.5" in reply.error  # names the smallest range that works
 
         req = DesignRequest("lin", positions=pos, method="yang")  # a baseline by name
         reply = DesignReply.decode(_get(s, keys.design(swarm), req.encode())[0])
