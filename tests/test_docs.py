@@ -67,7 +67,8 @@ def _valid_messages() -> list[Any]:
         {"t": 0.0, "A": [[1.0, 0.0], [0.0, 1.0]], "b": [0.0, 0.0]},
         {"t": 10.0, "A": [[0.0, -1.0], [1.0, 0.0]], "b": [1.0, 0.0]}],
         "allow_collapse": True}).to_dict()
-    params = dict(zip(PARAM_KEYS, (0.5, 1.0, 0.1, "project", 1e-6, "fast", "followers", 0.02), strict=True))
+    params = dict(zip(PARAM_KEYS, (0.5, 1.0, 0.1, "project", 1e-6, "fast", "followers", 0.02, 2.6,
+                                   0.5), strict=True))
     drops = dict.fromkeys(sorted({*codec.REASONS, *_agent_drop_reasons()}), 1)
     return [
         messages.Position(id=3, seq=7, t=1.5, epoch=1, position=(0.5, -1.0), step=4,
