@@ -54,7 +54,7 @@ from dataclasses import dataclass, field
 import numpy as np
 import scipy.linalg
 
-from rigidswarm.designer.p1 import designer_threads, project_to_equilibrium, prune_mask
+from rigidswarm.designer.p1 import designer_threads, drop_zeroed, project_to_equilibrium, prune_mask
 from rigidswarm.designer.p1_fast import reduced_costs, solve_p1_fast, solve_subset
 from rigidswarm.designer.problem import (
     DEFAULT_GAMMA_FF_GAIN,
@@ -323,11 +323,9 @@ def _costed_strengths(data: P1Data, n_kept: int, alpha: float, params: DesignPar
         raise DesignError("the heal's costed P1 found no usable answer; re-design from scratch")
     kept = np.arange(data.m) < n_kept
     mask = prune_mask(raw) | kept
-    w = project_to_equilibrium(data.e[:, mask], raw[mask])
-    keep = prune_mask(w) | kept[mask]
-    if not keep.all():  # the projection drove these to zero: not needed
-        mask[np.flatnonzero(mask)[~keep]] = False
-        w = project_to_equilibrium(data.e[:, mask], w[keep])
+    keep, w = drop_zeroed(data.e[:, mask], project_to_equilibrium(data.e[:, mask], raw[mask]),
+                          kept[mask])
+    mask[np.flatnonzero(mask)[~keep]] = False
     strength = np.zeros(data.m)
     strength[mask] = np.abs(w)
     return strength

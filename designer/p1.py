@@ -183,6 +183,17 @@ def project_to_equilibrium(e_support: np.ndarray, weights: np.ndarray) -> np.nda
     return basis @ (basis.T @ weights)
 
 
+def drop_zeroed(e_support: np.ndarray, weights: np.ndarray, kept: np.ndarray,
+                prune_tol: float = DEFAULT_PRUNE_TOL) -> tuple[np.ndarray, np.ndarray]:
+    """After a polish or projection on a support: the links it drove to zero (below
+    ``prune_tol``, `prune_mask`) are not needed. Returns the mask of the links that stay (the
+    ``kept`` ones always) and ω on them, projected again onto ker E of those links."""
+    keep = prune_mask(weights, prune_tol) | kept
+    if keep.all():
+        return keep, weights
+    return keep, project_to_equilibrium(e_support[:, keep], weights[keep])
+
+
 def maximise_rate_on_support(
     data: P1Data, beta: float, solver: str = "CLARABEL", block: FollowerBlock | None = None,
     duals: dict[str, np.ndarray] | None = None,
@@ -280,11 +291,8 @@ def finish_design(
         )
     edges = list(sub.edges)
     if polish != "none":
-        # A polish can drive further weights to zero; those links are not needed.
-        keep = prune_mask(polished, prune_tol) | kept[mask]
-        if not keep.all():
-            edges = [e for e, k in zip(edges, keep, strict=True) if k]
-            polished = project_to_equilibrium(sub.restrict(keep).e, polished[keep])
+        keep, polished = drop_zeroed(sub.e, polished, kept[mask], prune_tol)
+        edges = [e for e, k in zip(edges, keep, strict=True) if k]
     verdict = check_stress(stress_matrix(data.n, edges, polished), data.positions, edges, ())
     if polish != "none" and not verdict.valid:
         raise DesignError(

@@ -189,21 +189,27 @@ def initial_links(data: P1Data, near: int, far: int) -> np.ndarray:
     return mask
 
 
+def row_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """E = U Σ Vᵀ cut to its numerical rank (σ > ROW_RANK_TOL σ_max): (U_r, σ_r, V_rᵀ), whose
+    rows V_rᵀ are an orthonormal basis of E's row space (F ω = 0 ⟺ E ω = 0)."""
+    u, sv, vt = np.linalg.svd(e, full_matrices=False)
+    rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)))
+    return u[:, :rank], sv[:rank], vt[:rank]
+
+
 def solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
                   c: np.ndarray, rho: float, tol: float,
                   block: FollowerBlock | None = None) -> tuple[ConicResult, np.ndarray]:
     """P1 on the candidates in ``mask``; returns the restricted result and y for the full E."""
     idx = np.flatnonzero(mask)
-    e_sub = data.e[:, idx]
-    u, sv, vt = np.linalg.svd(e_sub, full_matrices=False)
-    rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)))
+    u, sv, f = row_basis(data.e[:, idx])
     links = _links(data, idx)
     res = solve_restricted(
-        links, data.psi[idx], vt[:rank], c[idx], alpha, beta, gamma, rho, tol,
+        links, data.psi[idx], f, c[idx], alpha, beta, gamma, rho, tol,
         followers=None if block is None else follower_links(links, np.array(block.followers)),
         gamma_ff=0.0 if block is None else block.gamma_ff)
     # F = Σ⁻¹Uᵀ E_S on the kept rows, so Fᵀy = E_Sᵀ (U Σ⁻¹ y): the multiplier of E ω = 0 itself
-    y_full = u[:, :rank] @ (res.y / sv[:rank])
+    y_full = u @ (res.y / sv)
     return res, y_full
 
 

@@ -26,7 +26,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from rigidswarm.designer.conic import Links, solve_restricted
-from rigidswarm.designer.p1_fast import ROW_RANK_TOL
+from rigidswarm.designer.p1_fast import row_basis
 from rigidswarm.designer.problem import DEFAULT_BETA, DesignError, p1_data
 from rigidswarm.wire.edges import Edge
 
@@ -81,14 +81,13 @@ def gamma_max(positions: np.ndarray, edges: Sequence[Edge], beta: float = DEFAUL
     if not edges:
         return GammaMax(0.0, beta, edges, np.zeros(0), np.ones(n), True, 0)
     data = p1_data(positions, edges)
-    _, sv, vt = np.linalg.svd(data.e, full_matrices=False)
-    rank = int(np.sum(sv > ROW_RANK_TOL * max(float(sv[0]), 1e-300)))
+    _, _, rows = row_basis(data.e)
     ends = np.array(edges, dtype=int).reshape(-1, 2)
     from threadpoolctl import threadpool_limits
 
     # K × K and m × m factorisations: threads only contend on a busy machine (measured 15x).
     with threadpool_limits(1):
-        res = solve_restricted(Links(data.q, ends[:, 0], ends[:, 1]), data.psi, vt[:rank],
+        res = solve_restricted(Links(data.q, ends[:, 0], ends[:, 1]), data.psi, rows,
                                np.full(data.m, L1_PRICE), 0.0, beta, beta, 1.0, tol)
     motion = np.einsum("ik,kl,il->i", data.q, res.x1, data.q)
     return GammaMax(float(beta - res.s), beta, edges, res.w, motion, res.converged, res.iterations)

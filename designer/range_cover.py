@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigidswarm.designer.range import holds
+from rigidswarm.designer.range import holds, poor_agents
 from rigidswarm.wire.edges import Edge
 
 # Measured at random:300:2, R = 0.25 (13 agents within R): depth 0.2 / 0.35 / 0.5 gave 2.4 / 3.3 /
@@ -100,7 +100,7 @@ def ball_cover(positions: np.ndarray, agents: Sequence[int], size: int,
 
 
 @dataclass(frozen=True)
-class RangeVerdict:
+class RangeGraphVerdict:
     """What the links within R allow before any design: the connected groups of the range
     graph, the agents whose links within R cannot hold them, and the shortest range at which
     the graph is connected and every agent is held (a lower bound of the range a stress needs)."""
@@ -129,8 +129,8 @@ class RangeVerdict:
 
 
 def range_verdict(frames: Sequence[np.ndarray], agents: Sequence[int], max_range: float,
-                  excluded: set[Edge] = frozenset()) -> RangeVerdict:
-    """`RangeVerdict` of the links of ``agents`` within ``max_range`` (in all ``frames``) minus
+                  excluded: set[Edge] = frozenset()) -> RangeGraphVerdict:
+    """`RangeGraphVerdict` of the links of ``agents`` within ``max_range`` (in all ``frames``) minus
     ``excluded``. The floor is max(longest link of a minimum spanning tree, the largest over
     agents of the distance at which its nearest neighbours first hold it)."""
     from scipy.sparse import coo_matrix
@@ -144,14 +144,10 @@ def range_verdict(frames: Sequence[np.ndarray], agents: Sequence[int], max_range
     ij = np.array([(index[i], index[j]) for i, j in edges], dtype=int).reshape(-1, 2)
     graph = coo_matrix((np.ones(len(ij)), (ij[:, 0], ij[:, 1])), shape=(n, n))
     groups = int(connected_components(graph, directed=False)[0])
-    nbrs: list[list[int]] = [[] for _ in range(n)]
-    for a, b in ij:
-        nbrs[a].append(b)
-        nbrs[b].append(a)
     p0 = frames[0][agents]
-    poor = tuple(agents[k] for k in range(n) if not holds(p0, k, nbrs[k]))
+    poor = tuple(agents[k] for k in poor_agents(p0, [(int(a), int(b)) for a, b in ij]))
     if groups == 1 and not poor:
-        return RangeVerdict(max_range, groups, poor, max_range)
+        return RangeGraphVerdict(max_range, groups, poor, max_range)
     dist = np.max([squareform(pdist(f[agents])) for f in frames], axis=0)
     for i, j in excluded:
         if i in index and j in index:
@@ -166,4 +162,4 @@ def range_verdict(frames: Sequence[np.ndarray], agents: Sequence[int], max_range
             if holds(p0, k, order[:m].tolist()):
                 floor = max(floor, float(dist[k, order[m - 1]]))
                 break
-    return RangeVerdict(max_range, groups, poor, max(floor, max_range))
+    return RangeGraphVerdict(max_range, groups, poor, max(floor, max_range))

@@ -40,10 +40,11 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.sparse
 
+from rigidswarm.designer.p1_fast import row_basis
+
 SQRT2 = float(np.sqrt(2.0))
 COSTED_P1_TOL = 1e-9  # Clarabel's gap and feasibility tolerances for `costed_p1` (module doc)
 COSTED_P1_STEP = 0.9  # ... and its step fraction (default 0.99): ends nearer the central path
-ROW_RANK_TOL = 1e-10  # relative singular value below which a row of E is dependent
 
 
 @functools.lru_cache(maxsize=64)
@@ -159,8 +160,7 @@ def costed_p1(psi_matrix: np.ndarray, psi: np.ndarray, e: np.ndarray, alpha: flo
 
     m, k = psi.size, psi_matrix.shape[0]
     costed = np.flatnonzero(costs > 0)
-    _, sv, vt = np.linalg.svd(e, full_matrices=False)
-    f = vt[sv > ROW_RANK_TOL * max(float(sv[0]) if sv.size else 0.0, 1e-300)]
+    _, _, f = row_basis(e)
     links = svec(np.einsum("ke,le->ekl", psi_matrix, psi_matrix)).T  # svec(ψ_e ψ_eᵀ), columns
     eye = svec(np.eye(k))
     pick = np.zeros((costed.size, m))

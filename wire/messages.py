@@ -128,12 +128,9 @@ def _checked_position(i: int, seq: int, t: float, epoch: int, p: tuple[float, ..
     """``Position(i, seq, t, epoch, p, k, None, inc)`` from fields already checked, without
     the frozen dataclass's ``__init__`` (one ``object.__setattr__`` per field, half the cost of
     a decode): the instance is the same, still frozen."""
-    m = _new_object(Position)
+    m = object.__new__(Position)
     m.__dict__.update(id=i, seq=seq, t=t, epoch=epoch, position=p, step=k, prev=None, inc=inc)
     return m
-
-
-_new_object = object.__new__
 
 
 def _plain_position(
@@ -159,7 +156,6 @@ def _plain_position(
         if type(v) is not float or not isfinite(v):
             return None
     return _checked_position(i, seq, t, epoch, tuple(p), k, inc)
-
 
 
 def _uint_layout(n: int) -> tuple[bytes, str]:
