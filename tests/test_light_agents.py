@@ -23,6 +23,7 @@ from dataclasses import replace
 
 import msgpack
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -31,8 +32,16 @@ from rigidswarm.agent.process import quantile
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.control import agent_step, control_input, euler_step, swarm_velocity
 from rigidswarm.model.formations import load_formation
-from rigidswarm.wire.codec import WireError, unpack
-from rigidswarm.wire.messages import Fault, Position, PositionDecoder
+from rigidswarm.wire.codec import MAX_AGENTS, WireError, unpack
+from rigidswarm.wire.messages import (
+    Fault,
+    Position,
+    PositionDecoder,
+    PositionEncoder,
+    PositionLayout,
+    encode_position,
+)
+from rigidswarm.wire.ordering import MAX_COUNTER
 from tests.conftest import ROOT
 
 
@@ -121,6 +130,85 @@ def test_position_decoder_agrees_with_decode(first: Position, name: str, value, 
     variants += [frame[:-1], frame + b"\x00"]
     for v in variants:
         assert _decoded(decoder.decode, v, n, dim) == _decoded(Position.decode, v, n, dim)
+
+
+MSGPACK_WIDTHS = ((0, 0x7F), (0x80, 0xFF), (0x100, 0xFFFF), (0x10000, 2**32 - 1), (2**32, 2**63 - 1))
+WIDTH_EDGES = tuple(sorted({v for w in MSGPACK_WIDTHS for v in w}))
+EDGE_INTS = st.sampled_from((*WIDTH_EDGES, 2**63, 2**64 - 1)) | st.integers(0, 2**64 - 1)
+ENCODER_FRAMES = st.tuples(  # (id, seq, t, epoch, position, step, inc)
+    EDGE_INTS, EDGE_INTS, st.floats(), EDGE_INTS,
+    st.integers(1, 3).flatmap(lambda d: st.tuples(*[st.floats()] * d)), EDGE_INTS, EDGE_INTS)
+
+
+def _encoded_alike(enc: PositionEncoder, args: tuple) -> None:
+    """``enc``'s frame of ``args``, checked against `encode_position`, `Position.encode` and,
+    when it is a valid frame, both decoders."""
+    i, seq, t, epoch, p, k, inc = args
+    m = Position(i, seq, t, epoch, p, k, None, inc)
+    if max(i, seq, epoch, k, inc) >= 2**64:  # msgpack has no such int: both refuse it alike
+        with pytest.raises(OverflowError):
+            m.encode()
+        with pytest.raises(OverflowError):
+            enc.encode(i, seq, t, epoch, p, k, inc)
+        return
+    data = enc.encode(i, seq, t, epoch, p, k, inc)
+    assert data == encode_position(i, seq, t, epoch, p, k, None, inc) == m.encode()
+    valid = (i < MAX_AGENTS and max(seq, epoch, k, inc) <= MAX_COUNTER
+             and all(map(math.isfinite, (t, *p))))
+    if valid:
+        assert Position.decode(data) == m
+        decoder = PositionDecoder()
+        assert decoder.decode(data) == decoder.decode(data) == m  # the slow path, then the fast
+
+
+@settings(max_examples=300, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(st.lists(ENCODER_FRAMES, min_size=1, max_size=6), st.integers(0, 3))
+def test_position_encoder_writes_the_bytes_of_encode_position(frames: list, grow: int) -> None:
+    """Frames of any ints at and across msgpack's widths, any floats, dims 1..3, in any order
+    (a layout learnt, then used, left or re-learnt), each followed by ``grow`` frames of seq
+    and step growing by one; msgpack writes the shortest width, so a frame packed into a wider
+    (or narrower) layout than its values need differs."""
+    enc = PositionEncoder()
+    for i, seq, t, epoch, p, k, inc in frames:
+        for j in range(grow + 1):
+            _encoded_alike(enc, (i, seq + j, t, epoch, p, k + j, inc))
+
+
+def test_position_encoder_across_every_width_boundary_both_ways() -> None:
+    """Each int of a frame stepped up across every width boundary and back down, in one
+    encoder (the other ints fixed at every width): the layout changes at each crossing."""
+    enc = PositionEncoder()
+    base = [5, 300, 1.5e9, 2, (0.5, -1.0), 70000, 2**40]
+    for slot in (0, 1, 3, 5, 6):
+        for edge in WIDTH_EDGES[1:]:
+            walk = [edge + d for d in (-1, 0, 1, 2) if 0 <= edge + d <= 2**64 - 1]
+            for v in walk + walk[::-1]:
+                args = list(base)
+                args[slot] = v
+                _encoded_alike(enc, tuple(args))
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 3), st.lists(st.sampled_from(MSGPACK_WIDTHS), min_size=5, max_size=5),
+       st.data())
+def test_a_position_layout_packs_any_values_of_its_widths(dim: int, widths: list, data) -> None:
+    """The layout learnt from one frame packs every other frame whose ints (id, seq, epoch, k,
+    inc) have the same widths (the encoder's fast path) into exactly `encode_position`'s
+    bytes, and reads them back (the decoder's)."""
+    def frame() -> tuple[tuple, bytes]:
+        n = [data.draw(st.integers(lo, hi)) for lo, hi in widths]
+        f = data.draw(st.lists(FINITE, min_size=dim + 1, max_size=dim + 1))
+        return ((n[0], n[1], f[0], n[2], *f[1:], n[3], n[4]),
+                encode_position(n[0], n[1], f[0], n[2], f[1:], n[3], None, n[4]))
+
+    (first, first_bytes), (values, expected) = frame(), frame()
+    learnt = PositionLayout.of_frame(first, first_bytes)
+    assert learnt is not None
+    lay = learnt[0]
+    assert lay.dim == dim and lay.bounds == tuple(b for w in widths for b in w)
+    args = [x for gap, v in zip(lay.gaps, values, strict=True) for x in (gap, v)]
+    assert lay.frame.pack(*args) == expected
+    assert lay.values.unpack(expected) == values
 
 
 def test_quantile_is_numpys_linear_quantile() -> None:

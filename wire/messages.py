@@ -158,14 +158,116 @@ def _plain_position(
     return _checked_position(i, seq, t, epoch, tuple(p), k, inc)
 
 
-def _uint_layout(n: int) -> tuple[bytes, str]:
-    """(type byte, struct code) of msgpack's shortest form of an int 0 ≤ n < 2⁶⁴ (a fixint
-    has no type byte: the value is the byte)."""
-    for top, tag, code in ((0x7F, b"", "B"), (0xFF, b"\xcc", "B"), (0xFFFF, b"\xcd", "H"),
-                           (0xFFFFFFFF, b"\xce", "I")):
-        if n <= top:
-            return tag, code
-    return b"\xcf", "Q"
+# msgpack's shortest form of an int 0 ≤ n ≤ MAX_COUNTER, by width: (smallest, largest, type
+# byte, struct code); a fixint has no type byte (the value is the byte). The fixint and 0xcf
+# codes are signed, so that a byte ≥ 0x80 where a fixint goes, or a counter > MAX_COUNTER,
+# reads as a negative value.
+_UINT_WIDTHS = ((0, 0x7F, b"", "b"), (0x80, 0xFF, b"\xcc", "B"), (0x100, 0xFFFF, b"\xcd", "H"),
+                (0x10000, 0xFFFFFFFF, b"\xce", "I"), (2**32, MAX_COUNTER, b"\xcf", "q"))
+_FLOAT = (b"\xcb", "d")
+
+
+@dataclass(frozen=True)
+class PositionLayout:
+    """The bytes of an async position frame (`encode_position` without ``prev``) of dimension
+    ``dim`` whose ints have given msgpack widths: what `PositionEncoder` writes and
+    `PositionDecoder` reads with one ``struct`` call.
+
+    msgpack writes an int n ≥ 0 in its shortest form: a fixint (n ≤ 0x7F, the byte itself) or a
+    type byte 0xcc / 0xcd / 0xce / 0xcf and n in 1 / 2 / 4 / 8 bytes, big-endian; a float as 0xcb
+    and 8 bytes. While each int stays within its width, every byte that is not a value (map
+    header, keys, type bytes) is the same, so a frame is ``frame.pack(gap₀, v₀, gap₁, v₁, …)``
+    over the values v = (id, seq, t, epoch, p₁ … p_D, k, inc).
+
+    >>> lay, args = PositionLayout.of_frame((3, 17, 1.5, 0, 0.5, -1.0, 40, 9),
+    ...                                     encode_position(3, 17, 1.5, 0, (0.5, -1.0), 40, inc=9))
+    >>> lay.dim, lay.bounds[:4], lay.values.unpack(lay.frame.pack(*args))
+    (2, (0, 127, 0, 127), (3, 17, 1.5, 0, 0.5, -1.0, 40, 9))
+    """
+
+    dim: int
+    gaps: tuple[bytes, ...]  # the fixed bytes before each value
+    bounds: tuple[int, ...]  # smallest, largest of each int's width: id, seq, epoch, k, inc
+    frame: struct.Struct  # gaps as ``s`` fields between the values
+    values: struct.Struct  # the values alone, the gaps skipped as pad bytes
+    gap_mask: int  # the frame as a big-endian int: 1-bits over the gaps
+    gap_bits: int  # what the gaps hold
+
+    @classmethod
+    def of(cls, id: int, seq: int, epoch: int, dim: int, step: int, inc: int) -> PositionLayout | None:
+        """The layout of these ints' widths; None unless each is an int in 0 … MAX_COUNTER and
+        0 < dim < 16 (a fixarray)."""
+        ints = (id, seq, epoch, step, inc)
+        if not 0 < dim < 16 or not all(type(n) is int and 0 <= n <= MAX_COUNTER for n in ints):
+            return None
+        widths = [next(w for w in _UINT_WIDTHS if n <= w[1]) for n in ints]
+        w_id, w_seq, w_epoch, w_k, w_inc = (w[2:] for w in widths)
+        head = b"\x89" + pack(Position.KIND, {})[1:]  # a map of 9: v, type, then the fields
+        keys = (head + b"\xa2id", b"\xa3seq", b"\xa1t", b"\xa5epoch", b"\xa1p" + bytes((0x90 | dim,)),
+                *(b"",) * (dim - 1), b"\xa1k", b"\xa3inc")
+        tags = (w_id, w_seq, _FLOAT, w_epoch, *(_FLOAT,) * dim, w_k, w_inc)
+        fields = [(key + tag, code, bytes(struct.calcsize(code)))  # gap, code, the value zeroed
+                  for key, (tag, code) in zip(keys, tags, strict=True)]
+        return cls(
+            dim=dim, gaps=tuple(g for g, _, _ in fields), bounds=tuple(b for w in widths for b in w[:2]),
+            frame=struct.Struct(">" + "".join(f"{len(g)}s{c}" for g, c, _ in fields)),
+            values=struct.Struct(">" + "".join(f"{len(g)}x{c}" for g, c, _ in fields)),
+            gap_mask=int.from_bytes(b"".join(b"\xff" * len(g) + z for g, _, z in fields), "big"),
+            gap_bits=int.from_bytes(b"".join(g + z for g, _, z in fields), "big"))
+
+    @classmethod
+    def of_frame(cls, values: Sequence[Any], data: bytes) -> tuple[PositionLayout, list[Any]] | None:
+        """The layout of ``values`` (id, seq, t, epoch, p₁ … p_D, k, inc) and ``frame.pack``'s
+        arguments for them (each gap, then its value), if they pack into exactly ``data``."""
+        lay = cls.of(values[0], values[1], values[3], len(values) - 6, values[-2], values[-1])
+        if lay is None:
+            return None
+        args = [x for pair in zip(lay.gaps, values, strict=True) for x in pair]
+        try:
+            return (lay, args) if lay.frame.pack(*args) == data else None
+        except struct.error:  # a value its code cannot pack (a float where an int goes)
+            return None
+
+
+class PositionEncoder:
+    """`encode_position` for the async frames of one sender, with one ``struct.pack``.
+
+    Successive frames of a sender differ only in their values while its ints keep their msgpack
+    widths (`PositionLayout`), so the encoder keeps the last frame's layout and packs the next
+    frame into it if each int is within its width and the dimension is the same. Anything else
+    (the first frame, seq passing 0x7F or 0xFF, a wider epoch) is encoded by `encode_position`,
+    and its layout is learnt. The bytes are always those of `encode_position` (tests prove it)
+    for ints given as ``int`` (a bool is msgpack's true or false) and floats as anything
+    ``struct`` packs as a double.
+
+    >>> e = PositionEncoder()
+    >>> e.encode(3, 17, 1.5, 0, (0.5, -1.0), 40, 9) == e.encode(3, 17, 1.5, 0, (0.5, -1.0), 40, 9) \\
+    ...     == encode_position(3, 17, 1.5, 0, (0.5, -1.0), 40, inc=9)
+    True
+    """
+
+    def __init__(self) -> None:
+        self._layout: PositionLayout | None = None
+        self._args: list[Any] = []  # frame.pack's arguments: the gaps and the last frame's values
+
+    def encode(self, id: int, seq: int, t: float, epoch: int, position: Sequence[float], step: int,
+               inc: int = 0) -> bytes:
+        lay = self._layout
+        if lay is not None and len(position) == lay.dim:
+            lo_i, hi_i, lo_s, hi_s, lo_e, hi_e, lo_k, hi_k, lo_c, hi_c = lay.bounds
+            if (lo_i <= id <= hi_i and lo_s <= seq <= hi_s and lo_e <= epoch <= hi_e
+                    and lo_k <= step <= hi_k and lo_c <= inc <= hi_c):
+                a = self._args
+                a[1], a[3], a[5], a[7], a[-3], a[-1] = id, seq, t, epoch, step, inc
+                a[9:-4:2] = position
+                try:
+                    return lay.frame.pack(*a)
+                except struct.error:  # a float where an int goes, or a str that float() takes
+                    pass
+        data = encode_position(id, seq, t, epoch, position, step, None, inc)
+        learnt = PositionLayout.of_frame((id, seq, t, epoch, *position, step, inc), data)
+        self._layout, self._args = learnt or (None, [])
+        return data
 
 
 class PositionDecoder:
@@ -173,14 +275,15 @@ class PositionDecoder:
     alike. An agent decodes a frame from each neighbour every tick, and msgpack's map (plus
     checking it) was ~15 % of the agent's CPU (docs/scale.md).
 
-    A sender's successive frames differ only in their values while the widths of its ints
-    stay the same, so after a frame the decoder knows the byte layout of the next one as a
-    `struct.Struct`: every byte that is not a value (map header, keys, type bytes) in one
-    string per gap. A frame of that length whose gaps are exactly those bytes is read with one
-    ``unpack``; its values then get the checks of the plain-frame path (ids and counters in
-    range, fixints < 0x80, finite floats, the dimension). Anything else (another layout, a
-    ``prev``, a failed check) goes to `Position.decode`, which also gives the reason of a
-    rejection, and its layout is learnt when it decodes. Tests prove both give the same.
+    After a frame the decoder keeps its `PositionLayout`. A frame of that length whose gaps
+    are exactly those bytes (one mask of the frame read as an int) is read with one
+    ``unpack``, and its values get the checks of the plain-frame path that their struct codes
+    leave open: a fixint ≥ 0x80 (not a fixint) and a counter > MAX_COUNTER read as negative
+    (one test of the ints OR-ed), ids < MAX_AGENTS and ``n_agents``, finite floats (their sum
+    is finite only if each is; an overflow only takes the slow path) and the dimension.
+    Anything else (another layout, a ``prev``, a failed check) goes to `Position.decode`,
+    which also gives the reason of a rejection, and the layout of what it decodes is learnt.
+    Tests prove both give the same.
 
     >>> frame = Position(3, 17, 1.5, 0, (0.5, -1.0), 40, inc=9).encode()
     >>> d = PositionDecoder()
@@ -189,59 +292,22 @@ class PositionDecoder:
     """
 
     def __init__(self) -> None:
-        self._layout: struct.Struct | None = None
-        self._gaps: tuple[bytes, ...] = ()
-        self._fixints: tuple[int, ...] = ()  # value positions written as fixints
+        self._layout: PositionLayout | None = None
 
     def decode(self, data: bytes, n_agents: int | None = None, dim: int | None = None) -> Position:
-        st = self._layout
-        if st is not None and len(data) == st.size:
-            v = st.unpack(data)
-            if v[0::2] == self._gaps:
-                m = self._checked(v[1::2], n_agents, dim)
-                if m is not None:
-                    return m
+        lay = self._layout
+        if (lay is not None and len(data) == lay.frame.size
+                and int.from_bytes(data, "big") & lay.gap_mask == lay.gap_bits):
+            v = lay.values.unpack(data)
+            i, t, p = v[0], v[2], v[4:-2]
+            if ((i | v[1] | v[3] | v[-2] | v[-1]) >= 0 and i < MAX_AGENTS
+                    and (n_agents is None or i < n_agents) and (dim is None or dim == lay.dim)
+                    and math.isfinite(sum(p, t))):
+                return _checked_position(i, v[1], t, v[3], p, v[-2], v[-1])
         m = Position.decode(data, n_agents, dim)
-        self._learn(m, data)
+        learnt = PositionLayout.of_frame((m.id, m.seq, m.t, m.epoch, *m.position, m.step, m.inc), data)
+        self._layout = learnt and learnt[0]
         return m
-
-    def _checked(self, v: tuple[Any, ...], n_agents: int | None, dim: int | None) -> Position | None:
-        isfinite = math.isfinite
-        i, seq, t, epoch, k, inc = v[0], v[1], v[2], v[3], v[-2], v[-1]
-        p = v[4:-2]
-        if not (i < MAX_AGENTS and (n_agents is None or i < n_agents)
-                and seq <= MAX_COUNTER and epoch <= MAX_COUNTER and k <= MAX_COUNTER
-                and inc <= MAX_COUNTER and isfinite(t) and (dim is None or len(p) == dim)):
-            return None
-        for j in self._fixints:
-            if v[j] > 0x7F:
-                return None
-        for x in p:
-            if not isfinite(x):
-                return None
-        return _checked_position(i, seq, t, epoch, p, k, inc)
-
-    def _learn(self, m: Position, data: bytes) -> None:
-        """The layout of ``m`` as `Position.encode` writes it, kept if ``data`` has it."""
-        self._layout = None
-        if m.prev is not None or not 0 < len(m.position) < 16:
-            return
-        head = b"\x89" + pack(Position.KIND, {})[1:]
-        fields = [(head + b"\xa2id", m.id), (b"\xa3seq", m.seq), (b"\xa1t", m.t),
-                  (b"\xa5epoch", m.epoch)]
-        fields += [(b"\xa1p" + bytes((0x90 | len(m.position),)) if d == 0 else b"", x)
-                   for d, x in enumerate(m.position)]
-        fields += [(b"\xa1k", m.step), (b"\xa3inc", m.inc)]
-        fmt, gaps, fixints = [">"], [], []
-        for pos, (key, value) in enumerate(fields):
-            tag, code = (b"\xcb", "d") if type(value) is float else _uint_layout(value)
-            if code == "B" and not tag:
-                fixints.append(pos)
-            gaps.append(key + tag)
-            fmt.append(f"{len(key + tag)}s{code}")
-        st = struct.Struct("".join(fmt))
-        if len(data) == st.size and st.unpack(data)[0::2] == tuple(gaps):
-            self._layout, self._gaps, self._fixints = st, tuple(gaps), tuple(fixints)
 
 
 @dataclass(frozen=True)
