@@ -71,6 +71,7 @@ from rigidswarm.wire.messages import (
     LinkHealth,
     Position,
     PositionDecoder,
+    PositionEncoder,
     Weights,
     encode_position,
 )
@@ -226,6 +227,7 @@ class Agent:
         sw = config.swarm
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.pub = session.declare_publisher(keys.pos(sw, config.id))
+        self.encoder = PositionEncoder()  # async frames in their last layout (wire.messages)
         self.health_pub = session.declare_publisher(keys.health(sw, config.id))
         # Rare messages: inboxes like the neighbours' (checked once per tick, no channel calls).
         self.weights_in: deque[Any] = deque(maxlen=4)
@@ -507,11 +509,12 @@ class Agent:
     # ---- sending ------------------------------------------------------------------------------
 
     def publish(self) -> None:
-        prev = None
         if self.cfg.mode == "sync" and self.z_prev is not None:
-            prev = self.z_prev
-        self.pub.put(encode_position(self.cfg.id, self.seq, time.time(), self.weights.epoch,
-                                     self.z, self.step, prev, self.inc))
+            self.pub.put(encode_position(self.cfg.id, self.seq, time.time(), self.weights.epoch,
+                                         self.z, self.step, self.z_prev, self.inc))
+        else:
+            self.pub.put(self.encoder.encode(self.cfg.id, self.seq, time.time(), self.weights.epoch,
+                                             self.z, self.step, self.inc))
         self.seq += 1
         self.sent += 1
         if self.sent == 1:

@@ -132,6 +132,16 @@ def test_position_decoder_agrees_with_decode(first: Position, name: str, value, 
         assert _decoded(decoder.decode, v, n, dim) == _decoded(Position.decode, v, n, dim)
 
 
+def test_position_decoder_checks_each_calls_swarm_size_and_dimension() -> None:
+    """A layout learnt under one N and D (a new epoch may change both) does not let a frame
+    through under another."""
+    frame, decoder = FRAME.encode(), PositionDecoder()
+    decoder.decode(frame, 10, 2)
+    for n, dim in ((10, 3), (10, 1), (3, 2), (4, 2), (None, None), (10, 2)):
+        assert _decoded(decoder.decode, frame, n, dim) == _decoded(Position.decode, frame, n, dim)
+    assert _decoded(decoder.decode, frame, 10, 3) == "dimension"
+
+
 MSGPACK_WIDTHS = ((0, 0x7F), (0x80, 0xFF), (0x100, 0xFFFF), (0x10000, 2**32 - 1), (2**32, 2**63 - 1))
 WIDTH_EDGES = tuple(sorted({v for w in MSGPACK_WIDTHS for v in w}))
 EDGE_INTS = st.sampled_from((*WIDTH_EDGES, 2**63, 2**64 - 1)) | st.integers(0, 2**64 - 1)
