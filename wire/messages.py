@@ -305,7 +305,8 @@ class PositionDecoder:
                     and math.isfinite(sum(p, t))):
                 return _checked_position(i, v[1], t, v[3], p, v[-2], v[-1])
         m = Position.decode(data, n_agents, dim)
-        learnt = PositionLayout.of_frame((m.id, m.seq, m.t, m.epoch, *m.position, m.step, m.inc), data)
+        learnt = None if m.prev is not None else PositionLayout.of_frame(  # sync frames: msgpack
+            (m.id, m.seq, m.t, m.epoch, *m.position, m.step, m.inc), data)
         self._layout = learnt and learnt[0]
         return m
 
