@@ -55,3 +55,4 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/swarm_scaling.py
 	$(BIN)/python benchmarks/trust_latency.py
 	$(BIN)/python benchmarks/faults.py
+	$(BIN)/python benchmarks/codec.py

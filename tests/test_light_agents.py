@@ -6,7 +6,11 @@ reference forms, and an agent process stays free of numpy.
 - the plain-frame path of `Position.decode` gives exactly what the field validators give, on
   valid frames and on every mutation Hypothesis finds (a field replaced, removed, added);
 - `PositionDecoder` (a sender's frame layout as a struct) gives what `Position.decode` gives,
-  after any frame, on valid frames of every int width and on flipped, cut or mutated bytes;
+  after any frame, on valid frames of every int width and on flipped, cut or mutated bytes,
+  and under each call's N and D;
+- `PositionEncoder` writes exactly the bytes of `encode_position` and `Position.encode`, for
+  ints at and across every msgpack width boundary (both ways), any floats, D = 1..3, and its
+  frames decode to the message; a `PositionLayout` packs and reads any values of its widths;
 - `quantile` equals numpy's default (linear) quantile;
 - a `FaultFilter` that says it is not `active` (the agent then skips its per-frame checks)
   drops nothing, after any sequence of faults Hypothesis finds;
