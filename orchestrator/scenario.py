@@ -46,7 +46,9 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     cut = [0, 3]              # or restore = [i, j], loss = {link = [i, j], p = 0.3},
                               # loss = {p = 0.2} (every link), burst = {link = [i, j],
                               # p = 0.05, length = 10}, kill = 4, kill = "designer",
-                              # restart = 4
+                              # restart = 4; a list of links (cut = [[0, 3], [1, 2]],
+                              # link = [[0, 3], [1, 2]]) or of agents (kill = [3, 4]) is
+                              # one fault each, at the same t
 
     [record]
     out = "runs/demo"
@@ -288,11 +290,26 @@ def _bool(value: Any, where: str) -> bool:
 
 def _link(value: Any, where: str, n: int) -> Edge:
     if not (isinstance(value, list) and len(value) == 2):
-        raise _fail(where, f"a link is two agent ids, got {value!r}", "e.g. [0, 3]")
+        raise _fail(where, f"a link is two agent ids, got {value!r}",
+                    "e.g. [0, 3], or a list of links [[0, 3], [1, 2]]")
     i, j = (_integer(v, where, "[0, 3]", n) for v in value)
     if i == j:
         raise _fail(where, f"a link joins two different agents, got [{i}, {j}]", "e.g. [0, 3]")
     return normalise_edge(i, j)
+
+
+def _links(value: Any, where: str, n: int) -> list[Edge]:
+    """One link ``[i, j]`` or a list of them ``[[i, j], [k, l], ...]`` (each its own fault)."""
+    if not (isinstance(value, list) and value and all(isinstance(v, list) for v in value)):
+        if isinstance(value, list) and any(isinstance(v, list) for v in value):
+            raise _fail(where, f"mixes links and agent ids: {value!r}",
+                        "write one link [0, 3] or a list of links [[0, 3], [1, 2]]")
+        return [_link(value, where, n)]
+    links = [_link(v, f"{where}[{k}]", n) for k, v in enumerate(value)]
+    twice = sorted({e for e in links if links.count(e) > 1})
+    if twice:
+        raise _fail(where, f"link {twice[0][0]}-{twice[0][1]} is listed twice", "list each link once")
+    return links
 
 
 def _matrix(value: Any, rows: int, cols: int, where: str, example: str) -> list[list[float]]:
@@ -482,7 +499,9 @@ def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, An
     return tuple(points)
 
 
-def _parse_fault(entry: Any, k: int, n: int, duration: float) -> Fault:
+def _parse_fault(entry: Any, k: int, n: int, duration: float) -> list[Fault]:
+    """One [[faults]] block: one fault, or one per link (per agent) when it lists several, all
+    at the same time with the same parameters, as if written as that many blocks."""
     where = f"[[faults]] #{k}"
     entry = _check_keys(entry, FAULT_KEYS, where)
     if "t" not in entry:
@@ -499,31 +518,29 @@ def _parse_fault(entry: Any, k: int, n: int, duration: float) -> Fault:
     value = entry[kind]
     w = f"{where}.{kind}"
     if kind in ("cut", "restore"):
-        return Fault(t, kind, link=_link(value, w, n))
-    if kind == "loss":
-        value = _check_keys(value, LOSS_KEYS, w)
-        if "p" not in value:
-            raise _fail(w, "missing 'p'", "e.g. loss = {link = [0, 3], p = 0.3}")
-        link = value.get("link", "all")
-        return Fault(t, kind, link=None if link == "all" else _link(link, w + ".link", n),
-                     p=_number(value["p"], w + ".p", "p = 0.3", minimum=0, maximum=1))
-    if kind == "burst":
-        value = _check_keys(value, BURST_KEYS, w)
-        example = "burst = {link = [0, 3], p = 0.05, length = 10}"
-        for key in ("p", "length"):
+        return [Fault(t, kind, link=e) for e in _links(value, w, n)]
+    if kind in ("loss", "burst"):
+        example = ("loss = {link = [0, 3], p = 0.3}" if kind == "loss"
+                   else "burst = {link = [0, 3], p = 0.05, length = 10}")
+        value = _check_keys(value, LOSS_KEYS if kind == "loss" else BURST_KEYS, w)
+        for key in ("p",) if kind == "loss" else ("p", "length"):
             if key not in value:
                 raise _fail(w, f"missing {key!r}", f"e.g. {example}")
-        link = value.get("link", "all")
-        length = value["length"]
-        if isinstance(length, bool) or not isinstance(length, int) or length < 1:
+        p = _number(value["p"], w + ".p", example, minimum=0, maximum=1)
+        length = value.get("length")
+        if kind == "burst" and (isinstance(length, bool) or not isinstance(length, int)
+                                or length < 1):
             raise _fail(w + ".length", f"must be a positive integer (samples), got {length!r}",
                         f"e.g. {example}")
-        return Fault(t, kind, link=None if link == "all" else _link(link, w + ".link", n),
-                     p=_number(value["p"], w + ".p", "p = 0.05", minimum=0, maximum=1),
-                     length=length)
-    if value == DESIGNER:
-        return Fault(t, kind, target=DESIGNER)
-    return Fault(t, kind, target=_integer(value, w, f'{kind} = 3 or {kind} = "designer"', n))
+        link = value.get("link", "all")
+        links = [None] if link == "all" else _links(link, w + ".link", n)
+        return [Fault(t, kind, link=e, p=p, length=length) for e in links]
+    example = f'{kind} = 3, {kind} = [3, 4] or {kind} = "designer"'
+    targets = value if isinstance(value, list) and value else [value]
+    if len(set(map(repr, targets))) < len(targets):
+        raise _fail(w, f"{value!r} names an agent twice", "list each agent once")
+    return [Fault(t, kind, target=DESIGNER if v == DESIGNER else _integer(v, w, example, n))
+            for v in targets]
 
 
 def _parse_record(table: Any, name: str, base: Path | None) -> RecordSpec:
@@ -565,8 +582,9 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
     faults = data.get("faults", [])
     if not isinstance(faults, list):
         raise _fail("faults", "must be an array of tables", "write [[faults]] blocks")
-    parsed = tuple(sorted((_parse_fault(f, k, formation.n, run.duration)
-                           for k, f in enumerate(faults, start=1)), key=lambda f: f.t))
+    parsed = tuple(sorted((fault for k, f in enumerate(faults, start=1)
+                           for fault in _parse_fault(f, k, formation.n, run.duration)),
+                          key=lambda f: f.t))
     if run.mode == "sync" and any(f.kind == "restart" and f.target != DESIGNER for f in parsed):
         raise _fail("[[faults]]", "restarting an agent needs [run].mode = \"async\" (a "
                     "restarted agent cannot rejoin a lockstep run at its step)",

@@ -269,3 +269,13 @@ def test_every_scenario_key_is_documented_and_the_example_is_demo_toml() -> None
         assert f"{key} = " in doc, f"loss/burst key {key!r} is not in running.md"
     shown = re.search(r"```toml\n(.*?)```", doc, flags=re.S).group(1)
     assert tomllib.loads(shown) == tomllib.loads((ROOT / "examples" / "demo.toml").read_text())
+
+
+@pytest.mark.parametrize("page", [p for p in DOCS if "```toml" in p.read_text()], ids=lambda p: p.name)
+def test_every_toml_snippet_shown_is_a_valid_scenario(page: Path) -> None:
+    """A snippet without [formation] is a fragment: it is checked on top of xiao-6 (N = 6, 2-D)."""
+    from rigidswarm.orchestrator.scenario import parse_scenario_text
+
+    for snippet in re.findall(r"```toml\n(.*?)```", page.read_text(), flags=re.S):
+        prefix = "" if "[formation]" in snippet else '[formation]\nshape = "xiao-6"\n'
+        parse_scenario_text(prefix + snippet, name="snippet")

@@ -91,6 +91,37 @@ restore = [3, 4]
     assert kill.target == "designer"
 
 
+def test_a_block_listing_links_or_agents_is_one_fault_each() -> None:
+    """cut/restore/loss/burst take a list of links and kill/restart a list of agents: the same
+    faults as one block per link (agent), same time and parameters."""
+    listed = parse_scenario_text(BASE + """
+[run]
+duration = 50
+[[faults]]
+t = 5
+cut = [[0, 1], [3, 2]]
+[[faults]]
+t = 6
+loss = {link = [[0, 4], [1, 5]], p = 0.2}
+[[faults]]
+t = 7
+burst = {link = [[2, 4]], p = 0.1, length = 3}
+[[faults]]
+t = 8
+kill = [4, 5]
+[[faults]]
+t = 9
+restore = [[0, 1], [2, 3]]
+""").faults
+    blocks = parse_scenario_text(BASE + "[run]\nduration = 50\n" + "".join(
+        f"[[faults]]\nt = {t}\n{line}\n" for t, line in [
+            (5, "cut = [0, 1]"), (5, "cut = [2, 3]"), (6, "loss = {link = [0, 4], p = 0.2}"),
+            (6, "loss = {link = [1, 5], p = 0.2}"), (7, "burst = {link = [2, 4], p = 0.1, length = 3}"),
+            (8, "kill = 4"), (8, "kill = 5"), (9, "restore = [0, 1]"), (9, "restore = [2, 3]")])).faults
+    assert len(listed) == 9
+    assert listed == blocks
+
+
 @pytest.mark.parametrize(("text", "needles"), [
     ("[formation\nshape = 1", ["not valid TOML", "line 1"]),
     ("[formation]\nshape = 'xiao-6'\n[run]\nrat = 3\n", ["[run]", "'rat'", "did you mean 'rate'"]),
@@ -108,6 +139,12 @@ restore = [3, 4]
     (BASE + "[[faults]]\ncut = [0, 1]\n", ["[[faults]] #1", "missing 't'"]),
     (BASE + "[[faults]]\nt = 1\ncut = [0, 9]\n", ["[[faults]] #1.cut", "agent 9", "0..5"]),
     (BASE + "[[faults]]\nt = 1\ncut = [2, 2]\n", ["#1.cut", "two different agents"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [[0, 1], 2]\n", ["#1.cut", "mixes links", "[[0, 3], [1, 2]]"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [[0, 1], [1, 0]]\n", ["#1.cut", "0-1 is listed twice"]),
+    (BASE + "[[faults]]\nt = 1\ncut = [[0, 1], [0, 9]]\n", ["#1.cut[1]", "agent 9"]),
+    (BASE + "[[faults]]\nt = 1\ncut = []\n", ["#1.cut", "two agent ids", "list of links"]),
+    (BASE + "[[faults]]\nt = 1\nloss = {link = [[0, 1, 2]], p = 0.1}\n", ["#1.loss.link[0]"]),
+    (BASE + "[[faults]]\nt = 1\nkill = [3, 3]\n", ["#1.kill", "agent twice"]),
     (BASE + "[[faults]]\nt = 1\ncut = [0, 1]\nkill = 2\n", ["exactly one of"]),
     (BASE + "[[faults]]\nt = 1\nloss = {p = 1.5}\n", ["#1.loss.p", "<= 1"]),
     (BASE + "[[faults]]\nt = 1\nloss = {link = [0, 1]}\n", ["#1.loss", "missing 'p'"]),
