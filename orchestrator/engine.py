@@ -114,6 +114,12 @@ def _check_fault_links(faults: Any, weights: Any) -> None:
                 f"{' '.join(f'{i}-{j}' for i, j in sorted(links))}); name one of those links")
 
 
+def _last_line(log: Path) -> str:
+    """The last line a process wrote to its log (its error), without the command's prefix."""
+    lines = log.read_text(errors="replace").strip().splitlines() if log.is_file() else []
+    return lines[-1].split(": error: ", 1)[-1] if lines else "(its log is empty)"
+
+
 @contextlib.contextmanager
 def _removed_on_user_error(folder: Path | None) -> Any:
     """Remove ``folder`` (the part of the run folder this run created) when the block raises
@@ -291,14 +297,20 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             group.spawn("designer", _designer_argv(cfg, endpoint))
         else:  # the designer may have published epoch 0 before we subscribed
             tap.query_weights()
-        if not wait_for(lambda: monitor.weights is not None, tap, cfg.start_timeout, stop) and \
-                not stop.is_set():
+        designer = group.children.get("designer")
+        if not wait_for(lambda: monitor.weights is not None or
+                        (designer is not None and not designer.running()),
+                        tap, cfg.start_timeout, stop) and not stop.is_set():
             # The designer publishes epoch 0 once; ask for it in case it came before us.
             tap.query_weights()
         if monitor.weights is None and not stop.is_set():
             group.close()
+            log = out / "logs" / "designer.log"
+            if designer is not None and designer.proc.returncode is not None:
+                raise UserError(f"the designer stopped before its first design (exit code "
+                                f"{designer.proc.returncode}): {_last_line(log)}; see {log}")
             raise UserError("the designer published no weights within "
-                               f"{cfg.start_timeout:g} s; see {out / 'logs' / 'designer.log'}")
+                               f"{cfg.start_timeout:g} s; see {log}")
         if r.comm_range is not None and sc.maneuver_points and monitor.weights is not None:
             from rigidswarm.orchestrator.radio import range_warning
 

@@ -77,7 +77,9 @@ from rigidswarm.designer.problem import (
     GAMMA_AUTO,
     OBJECTIVES,
     REDESIGN_MODES,
+    DesignError,
     DesignParams,
+    validate_hyperparameters,
 )
 from rigidswarm.model.control import euler_stability_problem
 from rigidswarm.model.formations import (
@@ -365,7 +367,6 @@ def _auto_leaders(formation: Formation, k: int) -> Formation:
     """``leaders = "auto:K"``: the K leaders that maximise λ_min(Ω_ff) on the P1 design (a solve
     here, so that the agents know their roles before they start)."""
     from rigidswarm.designer.leaders import choose_leaders
-    from rigidswarm.designer.problem import DesignError
 
     try:
         _, choice = choose_leaders(formation, k, "formation")
@@ -404,6 +405,11 @@ def _parse_design(table: Any, comm_range: float | None) -> DesignSpec:
         gamma_ff=None if table.get("gamma_ff") is None
         else _number(table["gamma_ff"], w + "gamma_ff", "gamma_ff = 0.01", positive=True),
     )
+    if gamma != GAMMA_AUTO:
+        try:  # beta > gamma, as the designer service would find only when it starts
+            validate_hyperparameters(params.alpha or 1.0, params.beta, gamma)
+        except DesignError as exc:
+            raise ScenarioError(f"[design]: {exc}") from None
     return DesignSpec(
         params=params,
         redesign=_redesign(table.get("redesign", True), w + "redesign") is not None,

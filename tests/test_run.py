@@ -299,3 +299,20 @@ def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> N
     ok, verdict = verify_rrd(rrd_path)
     assert ok, verdict
     check_recording(rrd_contents(rrd_path), 10, ["interrupted"])
+
+
+def test_a_designer_that_cannot_design_stops_the_run_with_its_reason(tmp_path: Path) -> None:
+    """No valid stress within a 0.1 radio range: the designer exits with its error, and the run
+    stops at once with that error (one line, exit code 2) instead of waiting out the start
+    timeout with "no weights"."""
+    path, name = write_scenario(tmp_path, POLYGON + "comm_range = 0.1\n", mode="async",
+                                redesign="true", duration=20)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out",
+         str(tmp_path / "run"), "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+        timeout=150)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "designer stopped before its first design" in lines[0], lines
+    assert "smallest range that admits one" in lines[0]
+    assert not processes_of(name), "processes left behind"

@@ -136,6 +136,8 @@ restore = [[0, 1], [2, 3]]
     (BASE + "[run]\nduration = 'long'\n", ["[run].duration", "finite number"]),
     (BASE + "[design]\ngamma = 0\n", ["[design].gamma", "> 0"]),
     (BASE + "[design]\nmethod = 'magic'\n", ["[design].method", "p1"]),
+    (BASE + "[design]\nbeta = 0.05\n", ["[design]", "beta = 0.05 must be larger than gamma = 0.1"]),
+    (BASE + "[design]\ngamma = 2\n", ["[design]", "beta = 1 must be larger than gamma = 2"]),
     (BASE + "[[faults]]\ncut = [0, 1]\n", ["[[faults]] #1", "missing 't'"]),
     (BASE + "[[faults]]\nt = 1\ncut = [0, 9]\n", ["[[faults]] #1.cut", "agent 9", "0..5"]),
     (BASE + "[[faults]]\nt = 1\ncut = [2, 2]\n", ["#1.cut", "two different agents"]),
