@@ -245,10 +245,12 @@ def _fail(where: str, problem: str, fix: str) -> ScenarioError:
     return ScenarioError(f"{where}: {problem}; {fix}")
 
 
-def _check_keys(table: Any, allowed: tuple[str, ...], where: str) -> dict[str, Any]:
+def _check_keys(table: Any, allowed: tuple[str, ...], where: str,
+                example: str | None = None) -> dict[str, Any]:
     if not isinstance(table, dict):
-        raise _fail(where, f"must be a table, got {type(table).__name__}",
-                    f"write it as [{where.strip('[]')}] with key = value lines")
+        header = where.split(" #")[0] if " #" in where else f"[{where.strip('[]')}]"
+        fix = f"e.g. {example}" if example else f"write it as a {header} table of key = value lines"
+        raise _fail(where, f"must be a table, got {table!r}", fix)
     for key in table:
         if key not in allowed:
             near = difflib.get_close_matches(key, allowed, n=1)
@@ -528,7 +530,8 @@ def _parse_fault(entry: Any, k: int, n: int, duration: float) -> list[Fault]:
     if kind in ("loss", "burst"):
         example = ("loss = {link = [0, 3], p = 0.3}" if kind == "loss"
                    else "burst = {link = [0, 3], p = 0.05, length = 10}")
-        value = _check_keys(value, LOSS_KEYS if kind == "loss" else BURST_KEYS, w)
+        value = _check_keys(value, LOSS_KEYS if kind == "loss" else BURST_KEYS, w,
+                            example.replace("link = [0, 3], ", "") + " (every link) or " + example)
         for key in ("p",) if kind == "loss" else ("p", "length"):
             if key not in value:
                 raise _fail(w, f"missing {key!r}", f"e.g. {example}")
