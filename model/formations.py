@@ -6,13 +6,19 @@ configuration P̄ = [Pᵀ 1]ᵀ ∈ ℝ^{(D+1)×N} to have full row rank D+1 (th
 and N ≥ D+2 (otherwise the stress matrix, of rank N−D−1, is zero).
 
 The file format is JSON: ``{"name": ..., "dimension": D, "positions": [[x, y], ...],
-"leaders": [0, 1, 2]}``; only ``positions`` is required.
+"leaders": [0, 1, 2]}``; only ``positions`` is required. A JSON list ``[[x, y], ...]`` is the
+positions alone; a ``.toml`` file holds the same keys (``positions = [[x, y], ...]``); a ``.csv``,
+``.tsv``, ``.txt`` or ``.xyz`` file is one agent a line, ``x, y[, z]`` (commas, semicolons or
+blanks between the numbers, ``#`` comments, an optional header line: with columns named x, y, z
+only those are read).
 """
 
 from __future__ import annotations
 
 import json
 import math
+import re
+import tomllib
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -21,6 +27,9 @@ from typing import Any
 import numpy as np
 
 SUPPORTED_DIMENSIONS = (2, 3)
+TABLE_SUFFIXES = (".csv", ".tsv", ".txt", ".xyz")  # one agent a line
+FILE_SUFFIXES = (".json", ".toml", *TABLE_SUFFIXES)  # what `load_formation` reads as a file
+FILE_FORMATS = 'JSON {"positions": [[x, y], ...]} or a CSV of one agent a line (x, y[, z])'
 
 
 class FormationError(ValueError):
@@ -241,8 +250,8 @@ def parse_auto_leaders(text: Any) -> int | None:
 def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     if not isinstance(data, dict):
         raise FormationError(
-            f"formation {name!r}: expected a JSON object with 'positions', "
-            f"got {type(data).__name__}"
+            f"formation {name!r}: expected an object with 'positions' or a list of "
+            f"positions, got {type(data).__name__}"
         )
     if "positions" not in data:
         raise FormationError(
@@ -265,19 +274,88 @@ def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     )
 
 
+def parse_table(text: str, where: str = "table") -> list[list[float]]:
+    """Positions from a table of one agent a line, ``x, y[, z]``: commas, semicolons or blanks
+    between the numbers, ``#`` comments; a first line that is not numbers is a header, and when
+    it names columns x, y (and z) only those are read (e.g. ``id,x,y``).
+
+    >>> parse_table("x,y  # metres\\n0,0\\n1, 0\\n0.5 1\\n")
+    [[0.0, 0.0], [1.0, 0.0], [0.5, 1.0]]
+    >>> parse_table("id;y;x\\n7;2;1\\n")
+    [[1.0, 2.0]]
+    """
+    rows: list[list[float]] = []
+    linenos: list[int] = []
+    header: list[str] | None = None
+    for lineno, line in enumerate(text.splitlines(), start=1):
+        cells = [c.strip("\"'") for c in re.split(r"[,;\s]+", line.split("#", 1)[0]) if c]
+        if not cells:
+            continue
+        try:
+            rows.append([float(c) for c in cells])
+            linenos.append(lineno)
+        except ValueError:
+            if rows or header is not None:
+                bad = next(c for c in cells if not _is_float(c))
+                raise FormationError(f"{where}, line {lineno}: {bad!r} is not a number; write one "
+                                     "agent a line as x, y or x, y, z") from None
+            header = [c.lower() for c in cells]
+    if header is not None and {"x", "y"} <= set(header):
+        columns = [header.index(c) for c in ("x", "y", "z") if c in header]
+        short = next((k for k, r in enumerate(rows) if len(r) != len(header)), None)
+        if short is not None:
+            raise FormationError(f"{where}, line {linenos[short]}: {len(rows[short])} number(s) "
+                                 f"under a header of {len(header)} columns; give every agent one "
+                                 "number per column")
+        rows = [[r[c] for c in columns] for r in rows]
+    return rows
+
+
+def _is_float(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
+
+
 def load_formation_file(path: str | Path) -> Formation:
+    """A formation file: JSON (an object with ``positions``, or a list of positions), TOML (the
+    same keys) or a table of one agent a line (`TABLE_SUFFIXES`, see `parse_table`)."""
     path = Path(path)
     try:
         text = path.read_text()
     except OSError as exc:
-        raise FormationError(f"cannot read formation file {str(path)!r}: {exc.strerror}") from exc
+        raise FormationError(f"cannot read formation file {str(path)!r}: {exc.strerror}; check the "
+                             "path, or use a built-in (see 'rigidswarm design --help')") from exc
+    except UnicodeDecodeError:
+        raise FormationError(f"{path}: not a text file; write {FILE_FORMATS}") from None
+    if not text.strip():
+        raise FormationError(f"{path}: the file is empty; write {FILE_FORMATS}")
+    suffix = path.suffix.lower()
+    if suffix in TABLE_SUFFIXES:
+        positions = parse_table(text, str(path))
+        if not positions:
+            raise FormationError(f"{path}: no agent lines, only comments or a header; write one "
+                                 "agent a line as x, y or x, y, z")
+        return formation_from_dict({"positions": positions}, path.stem)
+    if suffix == ".toml":
+        try:
+            data: Any = tomllib.loads(text)
+        except tomllib.TOMLDecodeError as exc:
+            raise FormationError(f"{path}: invalid TOML: {exc}; the format is "
+                                 "positions = [[x, y], ...] (leaders = [0, 1, 2] optional)") from None
+        return formation_from_dict(data, path.stem)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
         raise FormationError(
-            f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}; "
-            'fix the syntax (the format is {"positions": [[x, y], ...]})'
+            f"{path}: invalid JSON at line {exc.lineno}, column {exc.colno}: {exc.msg}; fix the "
+            f"syntax (the format is {FILE_FORMATS.split(' or ')[0]}), or name a table of one agent "
+            "a line *.csv"
         ) from exc
+    if isinstance(data, list):  # the positions alone
+        data = {"positions": data}
     return formation_from_dict(data, path.stem)
 
 
@@ -374,9 +452,10 @@ def load_formation(
     Parameters
     ----------
     spec : str or Path
-        A formation JSON file, a reference name (`reference_names`: ``polygon-10``,
-        ``xiao-6``, ``zhao-7``) or a built-in: ``polygon:N[:RADIUS]``,
-        ``random:N:D[:seed=S]``, ``grid:RxC``, ``cube``, ``prism[:K]``, ``octahedron``.
+        A formation file (JSON, TOML or CSV, `load_formation_file`), a reference name
+        (`reference_names`: ``polygon-10``, ``xiao-6``, ``zhao-7``) or a built-in:
+        ``polygon:N[:RADIUS]``, ``random:N:D[:seed=S]``, ``grid:RxC``, ``cube``, ``prism[:K]``,
+        ``octahedron``.
     leaders : sequence of int, optional
         Leader indices, overriding the file's.
 
@@ -398,7 +477,7 @@ def load_formation(
     """
     text = str(spec)
     path = Path(text)
-    if path.suffix == ".json" or path.exists():
+    if path.suffix.lower() in FILE_SUFFIXES or path.is_file():
         form = load_formation_file(path)
     elif text in reference_names():
         data = (resources.files("rigidswarm.model") / "reference" / f"{text}.json").read_text()

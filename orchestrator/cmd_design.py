@@ -29,7 +29,9 @@ With leaders, the followers converge at lambda_min(Omega_ff): --objective follow
 default when the leaders affinely span R^D) designs for that rate instead (gamma_ff I <=
 Omega_ff replaces gamma I <= Psi diag(w) Psi'); --leaders auto:K also chooses the K leaders.
 
-FORMATION is a JSON file or a built-in:
+FORMATION is a formation file -- JSON {"positions": [[x, y], ...], "leaders": [0, 1, 2]} (or a
+list of positions), TOML with the same keys, or CSV/TXT of one agent a line "x, y[, z]" (an
+optional header line; columns named x, y, z are picked) -- or a built-in:
   polygon:N[:RADIUS]  random:N:D[:seed=S]  grid:RxC  cube  prism[:K]  octahedron
   polygon-10  xiao-6  zhao-7   (the paper's reference configurations)
 
@@ -41,7 +43,8 @@ there; the error gives the smallest range that admits one.
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name (see above)")
+    p.add_argument("formation", metavar="FORMATION",
+                   help="formation file (JSON, TOML, CSV) or built-in name (see above)")
     p.add_argument(
         "--alpha",
         type=float,

@@ -25,8 +25,8 @@ tracking error delta(t) (leaders: ||z - A p* - b||_F; leaderless: distance to th
 image of P), the theoretical and fitted convergence rates, and with a moving maneuver the
 bound on the tracking lag.
 
-FORMATION is a built-in or formation JSON (designed here by P1, see `rigidswarm design`) or a
-design JSON written by `rigidswarm design --out`.
+FORMATION is a built-in or a formation file (JSON, TOML or CSV; designed here by P1, see
+`rigidswarm design --help`) or a design JSON written by `rigidswarm design --out`.
 --maneuver: one of {", ".join(MANEUVER_PRESETS)} (about the formation's centroid; 'tour' is translate,
 then rotate, then shrink) or a JSON file {{"via_points": [{{"t": .., "A": [[..]], "b": [..]}}]}}
 with absolute times (the simulation starts at t = 0).
@@ -52,7 +52,7 @@ class SimulateConfig:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("formation", metavar="FORMATION", help="built-in, formation JSON or design JSON")
+    p.add_argument("formation", metavar="FORMATION", help="built-in, formation file or design JSON")
     p.add_argument("--alpha", type=float, default=None,
                    help="P1's alpha when designing here (default 1/||psi||_inf)")
     p.add_argument("--leaders", default=None,

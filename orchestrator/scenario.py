@@ -6,7 +6,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     name = "demo"
 
     [formation]
-    shape = "xiao-6"          # a built-in (see `rigidswarm design --help`) or a JSON file
+    shape = "xiao-6"          # a built-in (see `rigidswarm design --help`) or a formation
+                              # file (JSON, TOML or CSV; relative to this file)
     leaders = [0, 1, 2]       # optional: overrides the formation's leaders ([] = leaderless;
                               # "auto:K": choose K leaders, designer/leaders.py)
 
@@ -83,6 +84,7 @@ from rigidswarm.designer.problem import (
 )
 from rigidswarm.model.control import euler_stability_problem
 from rigidswarm.model.formations import (
+    FILE_SUFFIXES,
     Formation,
     FormationError,
     load_formation,
@@ -331,13 +333,14 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
     table = _check_keys(table, FORMATION_KEYS, "[formation]")
     if "shape" not in table:
         raise _fail("[formation]", "missing 'shape'",
-                    'add shape = "xiao-6" (a built-in) or shape = "my-formation.json"')
+                    'add shape = "xiao-6" (a built-in) or shape = "my-formation.csv"')
     shape = table["shape"]
     if not isinstance(shape, str) or not shape:
         raise _fail("[formation].shape", f"must be a string, got {shape!r}",
                     'e.g. shape = "xiao-6"')
     spec = shape
-    if base is not None and shape.endswith(".json") and not Path(shape).is_absolute():
+    if base is not None and Path(shape).suffix.lower() in FILE_SUFFIXES and \
+            not Path(shape).is_absolute():
         spec = str(base / shape)
     leaders = None
     auto_k = None

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -80,7 +81,9 @@ def _write(tmp_path, text):
         ('{"positions": [[0, 0], [1, 0], [0, 1], [1, 1]], "leaders": [0, 0]}', "repeated"),
         ('{"positions": [[0, 0], [1, 0], [0, 1], [1, 1]], "leaders": [0, 1, 2, 3]}', "follower"),
         ('{"points": [[0, 0]]}', "missing 'positions'"),
-        ("[1, 2, 3]", "expected a JSON object"),
+        ("[1, 2, 3]", "not a list of coordinates"),
+        ('"xiao-6"', "expected an object with 'positions' or a list"),
+        ("", "the file is empty"),
         ('{"positions": [[0, 0], [1, 0],\n  [0, 1] [1, 1]]}', "line 2, column"),
     ],
 )
@@ -88,6 +91,54 @@ def test_bad_files_name_the_problem(tmp_path, text, fragment):
     with pytest.raises(FormationError, match=None) as info:
         load_formation(_write(tmp_path, text))
     assert fragment in str(info.value)
+
+
+FIVE = [[0, 0], [1, 0], [1, 1], [0, 1], [0.5, 1.6]]
+
+
+@pytest.mark.parametrize(("name", "text"), [
+    ("h.csv", "x,y\n" + "".join(f"{x},{y}\n" for x, y in FIVE)),
+    ("nh.csv", "# my swarm\n" + "".join(f"{x}, {y}  # agent\n" for x, y in FIVE)),
+    ("ids.csv", "id;y;x\n" + "".join(f"{k};{y};{x}\n" for k, (x, y) in enumerate(FIVE))),
+    ("sp.txt", "\n".join(f"{x} {y}" for x, y in FIVE)),
+    ("tab.tsv", "X\tY\n" + "".join(f"{x}\t{y}\n" for x, y in FIVE)),
+    ("list.json", json.dumps(FIVE)),
+    ("f.toml", f"positions = {FIVE}\n"),
+])
+def test_formation_files_a_user_would_write(tmp_path, name, text):
+    """CSV (with or without a header, any column order under x/y names), blank-separated text,
+    a bare JSON list and TOML give the same formation."""
+    (tmp_path / name).write_text(text)
+    f = load_formation(tmp_path / name)
+    np.testing.assert_array_equal(f.positions, np.array(FIVE, dtype=float))
+    assert f.leaders == () and f.name == Path(name).stem
+
+
+def test_three_d_table_and_toml_leaders(tmp_path):
+    cube = load_formation("cube")
+    (tmp_path / "c.xyz").write_text("x y z\n" + "\n".join(" ".join(map(str, p)) for p in
+                                                              cube.positions.tolist()))
+    np.testing.assert_array_equal(load_formation(tmp_path / "c.xyz").positions, cube.positions)
+    (tmp_path / "t.toml").write_text(f"positions = {FIVE}\nleaders = [0, 1, 2]\n")
+    assert load_formation(tmp_path / "t.toml").leaders == (0, 1, 2)
+
+
+@pytest.mark.parametrize(("name", "text", "fragments"), [
+    ("a.csv", "x,y\n0,0\n1,zero\n", ["a.csv, line 3", "'zero' is not a number"]),
+    ("b.csv", "id,x,y\n0,0,0\n1,1\n2,1,1\n3,0,1\n", ["b.csv, line 3", "header of 3"]),
+    ("c.csv", "0,0\n1,0\n1\n0,1\n1,1\n", ["ragged"]),
+    ("d.csv", "x,y\n0,0\n1,0\n0,1\n", ["at least D+2 = 4"]),
+    ("e.csv", "x,y\n0,0\n1,nan\n0,1\n1,1\n", ["position 1 is not finite"]),
+    ("f.csv", "  \n# nothing\nx, y\n", ["f.csv: no agent lines"]),
+    ("g.toml", "positions = [[0, 0]\n", ["invalid TOML", "positions = [[x, y], ...]"]),
+    ("h.json", "0,0\n1,0\n", ["invalid JSON", "*.csv"]),
+])
+def test_bad_table_files_name_the_line_and_the_fix(tmp_path, name, text, fragments):
+    (tmp_path / name).write_text(text)
+    with pytest.raises(FormationError) as info:
+        load_formation(tmp_path / name)
+    for fragment in fragments:
+        assert fragment in str(info.value), str(info.value)
 
 
 @pytest.mark.parametrize(
@@ -98,6 +149,7 @@ def test_bad_files_name_the_problem(tmp_path, text, fragment):
         ("polygon:x", "not a valid"),
         ("random:5:4", "not supported"),
         ("missing.json", "cannot read"),
+        ("missing.csv", "cannot read"),
     ],
 )
 def test_bad_specs(spec, fragment):

@@ -182,3 +182,7 @@ def test_missing_file_and_relative_formation_file(tmp_path: Path) -> None:
     (sub / "s.toml").write_text('[formation]\nshape = "../tri.json"\n')
     sc = load_scenario(sub / "s.toml")
     assert sc.formation.n == 5 and sc.formation.leaders == (0, 1, 2)
+    (tmp_path / "tri.csv").write_text("x,y\n0,0\n1,0\n0,1\n1,1.2\n0.4,2\n")
+    (sub / "c.toml").write_text('[formation]\nshape = "../tri.csv"\nleaders = [0, 1, 2]\n')
+    sc = load_scenario(sub / "c.toml")
+    assert sc.formation.n == 5 and sc.formation.leaders == (0, 1, 2)
