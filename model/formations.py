@@ -74,6 +74,20 @@ class Formation:
         """P̄ = [Pᵀ; 1ᵀ] ∈ ℝ^{(D+1)×N}."""
         return augmented_configuration(self.positions)
 
+    def leaders_problem(self) -> str | None:
+        """Why these leaders cannot fix the followers' target (they do not affinely span ℝ^D),
+        with the fix; None when they can, or when there are none (a leaderless swarm).
+
+        >>> load_formation("xiao-6", leaders=[0, 1]).leaders_problem().split(";")[0]
+        "leaders [0, 1] do not affinely span R^2 (the followers' target is not unique)"
+        >>> load_formation("xiao-6").leaders_problem() is None
+        True
+        """
+        if not self.leaders or self.leaders_span():
+            return None
+        return (f"leaders {list(self.leaders)} do not affinely span R^{self.dim} (the followers' "
+                f"target is not unique); choose at least {self.dim + 1} leaders in general position")
+
     def leaders_span(self) -> bool:
         """True when the leaders affinely span ℝ^D (needed for a unique leader–follower target)."""
         if not self.leaders:

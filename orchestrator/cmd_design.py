@@ -218,6 +218,9 @@ def _run(args: argparse.Namespace) -> int:
             check_output_path(path, flag)
     auto_k = parse_auto_leaders(args.leaders)
     formation = load_formation(args.formation, None if auto_k else parse_leaders(args.leaders))
+    if not auto_k and formation.leaders_problem():
+        raise UserError(f"{formation.leaders_problem()}, --leaders auto:{formation.dim + 1} or "
+                        "--leaders none")
     restrictions = restrictions_from_args(args)
     gamma = gamma_from_args(args, bool(restrictions))
     takes = set(restrictions) <= {"max_range"}  # the cluster design takes a range, no link lists

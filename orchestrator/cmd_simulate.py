@@ -86,6 +86,8 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
         raise UserError(f"--gain {args.gain}: give a positive gain")
     if args.rows < 2:
         raise UserError(f"--rows {args.rows}: give at least 2")
+    if not (math.isfinite(args.noise) and args.noise >= 0):
+        raise UserError(f"--noise {args.noise}: give a number >= 0 (times the formation radius)")
     if args.maneuver is not None and args.maneuver not in MANEUVER_PRESETS and not Path(
             args.maneuver).is_file():
         raise UserError(f"--maneuver {args.maneuver!r}: neither a preset "
@@ -110,11 +112,9 @@ def load_design(config: SimulateConfig) -> Any:
 def check_leaders(formation: Any, maneuver: bool) -> None:
     if maneuver and not formation.leaders:
         raise UserError(f"--maneuver needs leaders; {formation.name} has none: pass --leaders, "
-                        "e.g. three agents that affinely span the plane")
-    if formation.leaders and not formation.leaders_span():
-        raise UserError(f"leaders {list(formation.leaders)} do not affinely span "
-                        f"R^{formation.dim}: the followers' target is not unique; choose other "
-                        "leaders")
+                        f"e.g. {formation.dim + 1} agents that affinely span R^{formation.dim}")
+    if formation.leaders_problem():
+        raise UserError(f"{formation.leaders_problem()}, or --leaders none")
 
 
 def load_maneuver(config: SimulateConfig, positions: np.ndarray) -> Any:

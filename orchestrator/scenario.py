@@ -361,10 +361,9 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
         raise ScenarioError(f"[formation]: {exc}") from None
     if auto_k is not None:
         formation = _auto_leaders(formation, auto_k)
-    if formation.leaders and not formation.leaders_span():
-        raise _fail("[formation].leaders", f"leaders {list(formation.leaders)} do not affinely "
-                    f"span R^{formation.dim}", f"choose at least {formation.dim + 1} leaders in "
-                    "general position, or leaders = [] for a leaderless swarm")
+    if formation.leaders_problem():
+        raise ScenarioError(f"[formation].leaders: {formation.leaders_problem()}, or leaders = [] "
+                            "for a leaderless swarm")
     return formation, spec
 
 

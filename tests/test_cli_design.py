@@ -58,11 +58,14 @@ def test_default_alpha_is_printed():
         (["polygon:10", "--beta", "0.05"], "beta"),
         (["polygon:10", "--leaders", "0,a"], "leaders"),
         (["polygon:10", "--leaders", "0,99"], "out of range"),
+        (["xiao-6", "--leaders", "0,1"], "do not affinely span R^2"),
+        (["cube", "--leaders", "0,1,2"], "choose at least 4 leaders"),
+        (["my-swarm.csv"], "cannot read formation file 'my-swarm.csv'"),
     ],
 )
 def test_bad_input_one_line_error(args, fragment):
     res = run_cli("design", *args)
-    assert res.returncode != 0
+    assert res.returncode == 2
     lines = res.stderr.strip().splitlines()
     assert len(lines) == 1 and fragment in lines[0]
 

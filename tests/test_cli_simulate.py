@@ -50,6 +50,8 @@ def test_simulate_design_file_leaderless(tmp_path):
         (["zhao-7", "--maneuver", "spin"], "neither a preset"),
         (["zhao-7", "--dt", "0"], "--dt"),
         (["zhao-7", "--leaders", "a,b"], "comma-separated"),
+        (["cube", "--maneuver", "rotate"], "4 agents that affinely span R^3"),
+        (["zhao-7", "--noise", "nan"], "--noise nan"),
     ],
 )
 def test_simulate_bad_input_is_one_line(args, message):
