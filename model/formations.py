@@ -127,6 +127,32 @@ def _rank_tol(matrix: np.ndarray) -> float:
     return 1e-9 * scale * max(matrix.shape)
 
 
+def coincident_pair(positions: np.ndarray, tol: float) -> tuple[int, int] | None:
+    """Two agents (i < j) at most ``tol`` apart, or None; O(N log N) time and O(N) memory (N
+    in the thousands would not fit an N x N distance matrix).
+
+    Sorted by a projection u·p (|u| = 1), a pair within ``tol`` is within ``tol`` along u too, so
+    only neighbours in that order within ``tol`` of each other are compared; once no pair k places
+    apart is, none farther apart is either.
+
+    >>> coincident_pair(np.array([[0.0, 0.0], [1.0, 0.0], [0.0, 1.0], [1.0, 0.0]]), 1e-9)
+    (1, 3)
+    """
+    u = np.array([1.0, math.sqrt(2.0), math.sqrt(3.0)])[: positions.shape[1]]
+    proj = positions @ (u / np.linalg.norm(u))
+    order = np.argsort(proj, kind="stable")
+    along, ordered = proj[order], positions[order]
+    for k in range(1, len(order)):
+        near = np.flatnonzero(along[k:] - along[:-k] <= tol)
+        if near.size == 0:
+            return None
+        hit = near[np.linalg.norm(ordered[near + k] - ordered[near], axis=1) <= tol]
+        if hit.size:
+            i, j = sorted((int(order[hit[0]]), int(order[hit[0] + k])))
+            return i, j
+    return None
+
+
 def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
     """Return positions as a float (N, D) array, or raise FormationError saying what is wrong."""
     where = f"formation {name!r}"
@@ -178,12 +204,9 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
             f"D+2 = {dim + 2} agents (the stress matrix has rank N-D-1); add agents"
         )
     scale = max(1.0, float(np.ptp(arr, axis=0).max()))
-    diffs = arr[:, None, :] - arr[None, :, :]
-    dist = np.sqrt((diffs**2).sum(-1))
-    np.fill_diagonal(dist, np.inf)
-    i, j = np.unravel_index(int(np.argmin(dist)), dist.shape)
-    if dist[i, j] <= 1e-9 * scale:
-        a, b = sorted((int(i), int(j)))
+    pair = coincident_pair(arr, 1e-9 * scale)
+    if pair is not None:
+        a, b = pair
         raise FormationError(
             f"{where}: agents {a} and {b} are at the same point {arr[a].tolist()}; every agent "
             "needs its own position"

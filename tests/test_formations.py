@@ -169,3 +169,25 @@ def test_formation_is_immutable():
 def test_leaders_that_do_not_span():
     f = Formation("sq", np.array([[0, 0], [1, 0], [2, 0.0], [0, 1], [1, 1]]), leaders=(0, 1, 2))
     assert not f.leaders_span()
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_coincident_pair_matches_brute_force_and_scales(dim):
+    from rigidswarm.model.formations import coincident_pair, validate_positions
+
+    rng = np.random.default_rng(dim)
+    for trial in range(20):
+        pts = rng.integers(0, 6, size=(12, dim)).astype(float)  # many exact repeats, on a grid
+        pts[: trial % 3] += 0.3  # and some sets without any
+        d = np.linalg.norm(pts[:, None] - pts[None], axis=-1) + np.eye(12) * 9
+        pair = coincident_pair(pts, 1e-9)
+        assert (pair is None) == (d.min() > 1e-9)
+        if pair is not None:
+            assert pair[0] < pair[1] and d[pair] <= 1e-9
+    # 60 000 agents: an N x N distance matrix would need 58 GB in 2-D
+    big = rng.standard_normal((60_000, dim))
+    assert coincident_pair(big, 1e-9) is None
+    big[54_321] = big[17]
+    assert coincident_pair(big, 1e-9) == (17, 54_321)
+    with pytest.raises(FormationError, match="agents 17 and 54321 are at the same point"):
+        validate_positions(big)
