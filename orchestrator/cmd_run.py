@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 import os
 import sys
 from pathlib import Path
@@ -70,11 +71,30 @@ def run(args: argparse.Namespace) -> int:
 
 
 def report(result: RunResult, scenario: Any) -> str:
-    """The one line ``rigidswarm run`` prints at the end."""
+    """The one line ``rigidswarm run`` prints at the end; when the error was still falling but
+    not below the tolerance, how much longer the run would need at the last design's rate."""
     verdict = "converged" if result.converged else "did NOT converge"
     rec = scenario.record
     wrote = ["summary.json"] + (["run.rrd"] if rec.rrd else []) + \
         (["error.png", "epochs.png"] if rec.figures else [])
-    return (f"{scenario.name}: {verdict}: final tracking error {result.final_tracking_error}, "
-            f"{result.epochs} epoch(s); wrote {', '.join(wrote)} in {result.out}"
+    final = result.final_tracking_error
+    return (f"{scenario.name}: {verdict}: final tracking error "
+            f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
+            f"{'' if result.converged else too_short(result.summary, scenario.run)}; wrote "
+            f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
+
+
+def too_short(summary: dict[str, Any], run: Any) -> str:
+    """", raise [run].duration ..." when the error fell but the run ended before it reached the
+    tolerance: at the last epoch's rate r (λ_min(Ω_ff), or λ_{D+2} leaderless) δ decays as
+    exp(-g r t), so it needs ln(δ / tol) / (g r) more simulated seconds; "" otherwise."""
+    final, peak, tol = (summary.get(k) for k in ("final_tracking_error", "max_tracking_error",
+                                                  "tolerance"))
+    rate = summary["epochs"][-1]["rate"] if summary.get("epochs") else None
+    if summary.get("interrupted") or None in (final, peak, tol, rate) or rate <= 0 \
+            or not tol < final < peak:
+        return ""
+    more = math.log(final / tol) / (run.gain * rate)
+    return (f" (falling at g*rate = {run.gain * rate:.3g}/s, it needs ~{more:.0f} more simulated "
+            f"s to reach {tol:g}: raise [run].duration to ~{run.duration + more:.0f})")

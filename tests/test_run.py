@@ -316,3 +316,24 @@ def test_a_designer_that_cannot_design_stops_the_run_with_its_reason(tmp_path: P
     assert len(lines) == 1 and "designer stopped before its first design" in lines[0], lines
     assert "smallest range that admits one" in lines[0]
     assert not processes_of(name), "processes left behind"
+
+
+def test_a_run_too_short_to_converge_says_how_long_it_needs(tmp_path: Path) -> None:
+    """xiao-6 with the default 60 simulated s ends above the tolerance; the last line says so,
+    with the duration the design's rate needs, and a run of that duration (+25 %) converges."""
+    def run(duration: float | None) -> tuple[int, str]:
+        path, name = write_scenario(tmp_path, '[formation]\nshape = "xiao-6"\n[run]\nseed = 1\n'
+                                    + ("" if duration is None else f"duration = {duration:.0f}\n"))
+        proc = subprocess.run(
+            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out",
+             str(tmp_path / name), "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+            timeout=300)
+        assert not processes_of(name), "processes left behind"
+        return proc.returncode, proc.stderr.strip().splitlines()[-1]
+
+    code, line = run(None)
+    assert code == 1 and "did NOT converge" in line, line
+    needed = re.search(r"raise \[run\]\.duration to ~(\d+)\)", line)
+    assert needed and int(needed.group(1)) > 60, line
+    code, line = run(1.25 * int(needed.group(1)))
+    assert code == 0 and "converged" in line and "raise [run].duration" not in line, line
