@@ -15,6 +15,7 @@ only those are read).
 
 from __future__ import annotations
 
+import difflib
 import json
 import math
 import re
@@ -541,10 +542,15 @@ def load_formation(
         elif kind == "octahedron" and not pos:
             form = octahedron()
         else:
+            shown = {**{r: r for r in reference_names()}, "cube": "cube", "octahedron": "octahedron",
+                     "prism": "prism:K", "polygon": "polygon:N", "random": "random:N:D",
+                     "grid": "grid:RxC"}
+            near = difflib.get_close_matches(text.strip().lower().split(":")[0], list(shown), n=1)
             raise FormationError(
-                f"unknown formation {text!r}: not a file and not a built-in (polygon:N, "
-                "random:N:D[:seed=S], grid:RxC, cube, prism[:K], octahedron, polygon-10, xiao-6, "
-                "zhao-7; see 'rigidswarm design --help')"
+                f"unknown formation {text!r}: not a file and not a built-in "
+                + (f"(did you mean {shown[near[0]]!r}? " if near else "(")
+                + "polygon:N, random:N:D[:seed=S], grid:RxC, cube, prism[:K], octahedron, "
+                "polygon-10, xiao-6, zhao-7; see 'rigidswarm design --help')"
             )
     if leaders is not None:
         form = form.with_leaders(tuple(leaders))

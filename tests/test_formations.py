@@ -145,6 +145,9 @@ def test_bad_table_files_name_the_line_and_the_fix(tmp_path, name, text, fragmen
     ("spec", "fragment"),
     [
         ("nonsense", "unknown formation"),
+        ("XIAO-6", "did you mean 'xiao-6'?"),
+        ("octohedron", "did you mean 'octahedron'?"),
+        ("polygon", "did you mean 'polygon:N'?"),
         ("polygon:3", "at least 4"),
         ("polygon:x", "not a valid"),
         ("random:5:4", "not supported"),
