@@ -246,11 +246,12 @@ def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
 
 
 def parse_leaders(text: str | None) -> tuple[int, ...] | None:
-    """Leader indices from a command-line text: ``"0,1,2"`` → (0, 1, 2), ``"none"`` → () (no
-    leaders), None → None (keep the formation's own).
+    """Leader indices from a command-line text: ``"0,1,2"`` → (0, 1, 2) (blanks or brackets as a
+    list is written elsewhere work too), ``"none"`` → () (no leaders), None → None (keep the
+    formation's own).
 
-    >>> parse_leaders("0, 1,2")
-    (0, 1, 2)
+    >>> parse_leaders("0, 1,2"), parse_leaders("0 1 2"), parse_leaders("[0, 1, 2]")
+    ((0, 1, 2), (0, 1, 2), (0, 1, 2))
     >>> parse_leaders("none")
     ()
     """
@@ -259,7 +260,10 @@ def parse_leaders(text: str | None) -> tuple[int, ...] | None:
     if text.strip().lower() == "none":
         return ()
     try:
-        return tuple(int(v) for v in text.split(",") if v.strip())
+        leaders = tuple(int(v) for v in re.split(r"[,\s]+", text.strip().strip("[]()")) if v)
+        if not leaders:
+            raise ValueError(text)  # say 'none' for a leaderless swarm, not an empty text
+        return leaders
     except ValueError:
         raise FormationError(f"leaders {text!r}: give comma-separated agent indices, e.g. 0,1,2, "
                              "or 'none'") from None

@@ -61,6 +61,7 @@ def test_default_alpha_is_printed():
         (["xiao-6", "--leaders", "0,1"], "do not affinely span R^2"),
         (["cube", "--leaders", "0,1,2"], "choose at least 4 leaders"),
         (["my-swarm.csv"], "cannot read formation file 'my-swarm.csv'"),
+        (["xiao-6", "--leaders", ""], "or 'none'"),
     ],
 )
 def test_bad_input_one_line_error(args, fragment):

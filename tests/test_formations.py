@@ -194,3 +194,12 @@ def test_coincident_pair_matches_brute_force_and_scales(dim):
     assert coincident_pair(big, 1e-9) == (17, 54_321)
     with pytest.raises(FormationError, match="agents 17 and 54321 are at the same point"):
         validate_positions(big)
+
+
+def test_leaders_written_as_a_list_elsewhere_are_read():
+    from rigidswarm.model.formations import parse_leaders
+
+    assert parse_leaders("0 1 2") == parse_leaders("[0, 1, 2]") == parse_leaders("0,1,2,") == (0, 1, 2)
+    for text in ("", " ", "[]", "0;1"):
+        with pytest.raises(FormationError, match="or 'none'"):
+            parse_leaders(text)
