@@ -335,6 +335,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                 group.spawn(name, _designer_argv(cfg, endpoint, epoch, monitor.cut))
                 designer_backoff.started(time.monotonic())
                 return True
+            if group.children[name].running():
+                return False
             i = int(name.split("-")[1])
             z = monitor.latest.get(i, sc.initial_positions[i])  # rejoin where it was
             monitor.restarted(i, z)

@@ -71,8 +71,10 @@ class FaultInjector:
         if f.kind in ("kill", "restart"):
             name = process_name(f.target)
             result = (self.kill if f.kind == "kill" else self.restart)(name)
-            self.note("fault", f"t = {f.t:g}: {f.describe()}" +
-                      ("" if result is not False else " (not running: nothing to do)"), "WARN", t)
+            idle = " (not running: nothing to do)" if f.kind == "kill" else \
+                " (running, or not started here: nothing to do)"
+            self.note("fault", f"t = {f.t:g}: {f.describe()}" + ("" if result is not False else idle),
+                      "WARN", t)
             return
         self.seq += 1
         msg = fault_message(f, self.seed, self.seq)

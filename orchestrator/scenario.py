@@ -554,6 +554,23 @@ def _parse_fault(entry: Any, k: int, n: int, duration: float) -> list[Fault]:
             for v in targets]
 
 
+def _check_restarts(faults: tuple[Fault, ...]) -> None:
+    """Each restart of a process follows a kill of it (in time order, a kill and a restart at the
+    same t in the order written): a running process cannot be started again."""
+    down: set[int | str | None] = set()
+    for f in faults:
+        if f.kind == "kill":
+            down.add(f.target)
+        elif f.kind == "restart":
+            if f.target not in down:
+                who = Fault(f.t, "kill", target=f.target).describe()[len("kill "):]
+                value = f'"{DESIGNER}"' if f.target == DESIGNER else f.target
+                raise _fail("[[faults]]", f"restart of {who} at t = {f.t:g}, which is running "
+                            "then (no kill of it before)", f"add a kill = {value} block before "
+                            "it, or remove the restart")
+            down.discard(f.target)
+
+
 def _parse_record(table: Any, name: str, base: Path | None) -> RecordSpec:
     table = _check_keys(table, RECORD_KEYS, "[record]")
     out = table.get("out", f"runs/{name}")
@@ -600,6 +617,7 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
         raise _fail("[[faults]]", "restarting an agent needs [run].mode = \"async\" (a "
                     "restarted agent cannot rejoin a lockstep run at its step)",
                     'set mode = "async" or remove the restart')
+    _check_restarts(parsed)
     record = _parse_record(data.get("record", {}), name, base)
     try:
         netns = parse_netns_table(_check_keys(data.get("netns", {}), NETNS_KEYS, "[netns]"),

@@ -157,6 +157,11 @@ restore = [[0, 1], [2, 3]]
     ("faults = [1]\n" + BASE, ["[[faults]] #1: must be a table", "a [[faults]] table"]),
     (BASE + "[[faults]]\nt = 999\nkill = 3\n", ["#1.t", "after the end"]),
     (BASE + "[run]\nmode = 'sync'\n[[faults]]\nt = 1\nrestart = 3\n", ["restart", "async"]),
+    (BASE + "[[faults]]\nt = 1\nrestart = 3\n", ["restart of agent 3 at t = 1", "add a kill = 3"]),
+    (BASE + "[[faults]]\nt = 1\nkill = [3, 4]\n[[faults]]\nt = 2\nrestart = [3, 4]\n[[faults]]\n"
+     "t = 3\nrestart = 4\n", ["restart of agent 4 at t = 3"]),
+    (BASE + "[[faults]]\nt = 1\nrestart = 'designer'\n[[faults]]\nt = 2\nkill = 'designer'\n",
+     ["restart of the designer at t = 1", 'kill = "designer"']),
     (BASE + "[[maneuver.via]]\nt = 5\n[[maneuver.via]]\nt = 1\n", ["#2.t", "increase"]),
     (BASE + "[[maneuver.via]]\nt = 0\nA = [[1, 0]]\n", ["#1.A", "2 rows of 2"]),
     (BASE + "[[maneuver.via]]\nt = 0\n[[maneuver.via]]\nt = 10\nA = [[-1, 0], [0, -1]]\n",
