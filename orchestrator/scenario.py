@@ -435,6 +435,9 @@ def _parse_run(table: Any, formation: Formation) -> tuple[RunSpec, np.ndarray]:
     rate = _number(table.get("rate", 50.0), w + "rate", "rate = 50", positive=True, minimum=MIN_RATE,
                    maximum=1000)
     duration = _number(table.get("duration", 60.0), w + "duration", "duration = 60", positive=True)
+    if duration < dt:
+        raise _fail(w + "duration", f"{duration:g} simulated s is less than one step (dt = {dt:g})",
+                    "raise duration (it is simulated seconds, t_k = k dt) or lower dt")
     wall = math.ceil(duration / dt - 1e-9) / rate
     if wall > MAX_WALL_S:
         raise _fail(w + "duration", f"{duration:g} simulated s at dt = {dt:g} and rate = {rate:g} "

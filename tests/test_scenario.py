@@ -134,6 +134,7 @@ restore = [[0, 1], [2, 3]]
     (BASE + "[run]\ndt = 1.5\ngain = 2\n", ["[run].dt", "gain * dt"]),
     (BASE + "[run]\ninitial = [[0, 0]]\n", ["[run].initial", "6 rows"]),
     (BASE + "[run]\nduration = 'long'\n", ["[run].duration", "finite number"]),
+    (BASE + "[run]\nduration = 0.1\n", ["[run].duration", "less than one step (dt = 0.5)"]),
     (BASE + "[design]\ngamma = 0\n", ["[design].gamma", "> 0"]),
     (BASE + "[design]\nmethod = 'magic'\n", ["[design].method", "p1"]),
     (BASE + "[design]\nbeta = 0.05\n", ["[design]", "beta = 0.05 must be larger than gamma = 0.1"]),
