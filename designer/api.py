@@ -28,7 +28,7 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
     Parameters
     ----------
     formation : Formation, str or Path
-        A `Formation`, a formation JSON file, a reference name (``"xiao-6"``) or a built-in
+        A `Formation`, a formation file (JSON, TOML, CSV), a reference name (``"xiao-6"``) or a built-in
         (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`).
     method : str
         ``"p1"`` (the paper's sparse SDP, eq. 10; default), ``"cluster"`` (overlapping

@@ -46,7 +46,7 @@ def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name")
+    p.add_argument("formation", metavar="FORMATION", help="formation file (JSON, TOML, CSV) or built-in name")
     p.add_argument("--methods", default=None,
                    help="comma-separated methods (see above); default: every applicable one")
     p.add_argument("--alpha", default=None,

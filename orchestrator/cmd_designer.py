@@ -27,7 +27,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
     p.add_argument("--swarm", default=None, help="swarm name (default: the scenario's)")
     p.add_argument("--scenario", type=Path, default=None, help="a scenario TOML file")
-    p.add_argument("--formation", default=None, help="formation (built-in or JSON file)")
+    p.add_argument("--formation", default=None, help="formation (built-in, or a JSON, TOML or CSV file)")
     p.add_argument("--leaders", default=None, help="comma-separated leader ids (override)")
     p.add_argument("--alpha", type=float, default=None)
     p.add_argument("--beta", type=float, default=None)

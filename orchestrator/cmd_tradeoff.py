@@ -34,7 +34,7 @@ followers' rate lambda_min(Omega_ff)/lambda_max ("follow").
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("formation", metavar="FORMATION", help="JSON file or built-in name")
+    p.add_argument("formation", metavar="FORMATION", help="formation file (JSON, TOML, CSV) or built-in name")
     p.add_argument("--alphas", default=None, help="comma-separated alpha values")
     p.add_argument("--gammas", default=None,
                    help="comma-separated gamma values swept at alpha* ('' for none; default "
