@@ -100,9 +100,12 @@ def draw_eigenvalues(ax: Any, designs: Sequence[StressDesign], labels: Sequence[
 
 
 def save_figure(fig: Any, path: str | Path, dpi: int = 120) -> Path:
-    """Lay out, write (creating the folder) and close a matplotlib figure."""
+    """Lay out, write (creating the folder) and close a matplotlib figure; a path without a
+    suffix gets ``.png`` (as matplotlib would add), and the path written is returned."""
     fig.tight_layout()
     path = Path(path)
+    if not path.suffix:
+        path = path.with_suffix(".png")
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=dpi)
     import matplotlib.pyplot as plt

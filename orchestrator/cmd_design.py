@@ -215,7 +215,7 @@ def _run(args: argparse.Namespace) -> int:
         raise UserError(f"--prune-tol {args.prune_tol}: use a fraction >= 0, e.g. 1e-6")
     for flag, path in (("--out", args.out), ("--plot", args.plot)):
         if path is not None:
-            check_output_path(path, flag)
+            check_output_path(path, flag, figure=flag == "--plot")
     auto_k = parse_auto_leaders(args.leaders)
     formation = load_formation(args.formation, None if auto_k else parse_leaders(args.leaders))
     if not auto_k and formation.leaders_problem():

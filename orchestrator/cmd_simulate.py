@@ -13,7 +13,7 @@ import numpy as np
 
 from rigidswarm.model.formations import parse_leaders
 from rigidswarm.model.maneuver import MANEUVER_PRESETS
-from rigidswarm.orchestrator.errors import UserError
+from rigidswarm.orchestrator.errors import UserError, check_output_path
 
 NAME = "simulate"
 HELP = "simulate the AFC closed loop (reference simulator) and print the tracking error"
@@ -86,6 +86,9 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
         raise UserError(f"--gain {args.gain}: give a positive gain")
     if args.rows < 2:
         raise UserError(f"--rows {args.rows}: give at least 2")
+    for flag, path in (("--out", args.out), ("--plot", args.plot)):
+        if path is not None:
+            check_output_path(path, flag, figure=flag == "--plot")
     if not (math.isfinite(args.noise) and args.noise >= 0):
         raise UserError(f"--noise {args.noise}: give a number >= 0 (times the formation radius)")
     if args.maneuver is not None and args.maneuver not in MANEUVER_PRESETS and not Path(

@@ -93,3 +93,18 @@ def test_help_explains_every_option():
         "polygon:N",
     ):
         assert opt in res.stdout
+
+
+def test_output_paths_a_user_might_give(tmp_path):
+    """A folder for --out, a suffix matplotlib cannot write: one line, exit 2, before the solve;
+    --plot without a suffix writes NAME.png and says so."""
+    for args, fragment in ((["--out", str(tmp_path)], "that is a folder; give a file name"),
+                           (["--plot", str(tmp_path / "d.jpgg")], "cannot write .jpgg files")):
+        res = run_cli("design", "xiao-6", *args)
+        assert res.returncode == 2 and res.stdout == "", res.stdout
+        lines = res.stderr.strip().splitlines()
+        assert len(lines) == 1 and fragment in lines[0], lines
+    res = run_cli("design", "xiao-6", "--plot", str(tmp_path / "graph"))
+    assert res.returncode == 0, res.stderr
+    assert (tmp_path / "graph.png").read_bytes()[:4] == b"\x89PNG"
+    assert f"wrote       {tmp_path / 'graph.png'}" in res.stdout

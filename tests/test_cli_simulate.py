@@ -65,3 +65,9 @@ def test_simulate_bad_maneuver_file(tmp_path):
     bad.write_text(json.dumps({"via_points": [{"t": 0, "A": [[1, 0], [0, 1]], "b": [0]}]}))
     res = run_cli("simulate", "zhao-7", "--maneuver", str(bad))
     assert res.returncode == 2 and "length D = 2" in res.stderr
+
+
+def test_simulate_out_is_a_folder(tmp_path):
+    res = run_cli("simulate", "zhao-7", "--steps", "10", "--out", str(tmp_path))
+    assert res.returncode == 2 and "that is a folder; give a file name" in res.stderr
+    assert len(res.stderr.strip().splitlines()) == 1
