@@ -80,7 +80,8 @@ def report(result: RunResult, scenario: Any) -> str:
     final = result.final_tracking_error
     return (f"{scenario.name}: {verdict}: final tracking error "
             f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
-            f"{'' if result.converged else too_short(result.summary, scenario.run)}; wrote "
+            f"{'' if result.converged else too_short(result.summary, scenario.run)}"
+            f"{'' if result.converged else refused(result.out / 'logs' / 'designer.log')}; wrote "
             f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
 
@@ -98,3 +99,18 @@ def too_short(summary: dict[str, Any], run: Any) -> str:
     more = math.log(final / tol) / (run.gain * rate)
     return (f" (falling at g*rate = {run.gain * rate:.3g}/s, it needs ~{more:.0f} more simulated "
             f"s to reach {tol:g}: raise [run].duration to ~{run.duration + more:.0f})")
+
+
+REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it found no design for
+
+
+def refused(log: Path) -> str:
+    """"; the designer could not re-design ..." with its first refusal, from its log (a heal
+    with no valid stress keeps the old epoch, which may then not hold the formation); "" when
+    the designer refused nothing or ran elsewhere."""
+    lines = log.read_text(errors="replace").splitlines() if log.is_file() else []
+    refusals = [line.removeprefix("[designer] ") for line in lines if REFUSAL in line]
+    if not refusals:
+        return ""
+    return (f"; the designer could not re-design {len(refusals)} time(s), first: {refusals[0]} "
+            f"(see {log})")

@@ -337,3 +337,23 @@ def test_a_run_too_short_to_converge_says_how_long_it_needs(tmp_path: Path) -> N
     assert needed and int(needed.group(1)) > 60, line
     code, line = run(1.25 * int(needed.group(1)))
     assert code == 0 and "converged" in line and "raise [run].duration" not in line, line
+
+
+def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path) -> None:
+    """One [[faults]] block cuts two links of the octahedron (3-D); without 2-5 agents 2 and 5
+    cannot be held, so the designer refuses to re-design and keeps epoch 0: the run's last line
+    says so (it only said "did NOT converge")."""
+    body = ('[formation]\nshape = "octahedron"\nleaders = [0, 1, 2, 3]\n'
+            "[run]\nrate = 40\ndt = 0.5\nduration = 40\nspread = 0.3\n")
+    path, name = write_scenario(tmp_path, body, "[[faults]]\nt = 10\ncut = [[0, 4], [2, 5]]\n")
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out",
+         str(tmp_path / "run"), "--no-progress"], cwd=ROOT, capture_output=True, text=True,
+        timeout=150)
+    assert not processes_of(name), "processes left behind"
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert proc.returncode == 1 and not summary["converged"] and len(summary["epochs"]) == 1
+    events = [e["text"] for e in summary["events"]]
+    assert "t = 10: cut link 0-4" in events and "t = 10: cut link 2-5" in events, events
+    line = proc.stderr.strip().splitlines()[-1]
+    assert "the designer could not re-design" in line and "link 2-5 dead" in line, line
