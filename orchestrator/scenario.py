@@ -637,10 +637,19 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
 def parse_scenario_text(text: str, name: str = "scenario", base: Path | None = None,
                         source: Path | None = None) -> Scenario:
     where = str(source) if source else name
+    fly = (f'to fly the formation in it, write a scenario with [formation] shape = "{source}" '
+           "(see examples/*.toml)")
     try:
         data = tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
+        if source is not None and source.suffix.lower() in FILE_SUFFIXES and \
+                source.suffix.lower() != ".toml":
+            raise ScenarioError(f"{where}: a scenario is a TOML file, and this is not one; "
+                                f"{fly}") from None
         raise ScenarioError(f"{where}: not valid TOML: {exc}") from None
+    if "positions" in data and "formation" not in data:
+        raise ScenarioError(f"{where}: this is a formation file (it has positions), not a "
+                            f"scenario; {fly}")
     try:
         return parse_scenario(data, name, base, source)
     except ScenarioError as exc:

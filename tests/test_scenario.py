@@ -192,3 +192,12 @@ def test_missing_file_and_relative_formation_file(tmp_path: Path) -> None:
     (sub / "c.toml").write_text('[formation]\nshape = "../tri.csv"\nleaders = [0, 1, 2]\n')
     sc = load_scenario(sub / "c.toml")
     assert sc.formation.n == 5 and sc.formation.leaders == (0, 1, 2)
+
+
+def test_a_formation_file_given_as_a_scenario_says_how_to_fly_it(tmp_path: Path) -> None:
+    for name, text in (("f.csv", "x,y\n0,0\n1,0\n0,1\n1,1\n"), ("f.json", "[[0, 0], [1, 0]]"),
+                       ("f.toml", "positions = [[0, 0], [1, 0], [0, 1], [1, 1]]\n")):
+        (tmp_path / name).write_text(text)
+        with pytest.raises(ScenarioError) as err:
+            load_scenario(tmp_path / name)
+        assert f'[formation] shape = "{tmp_path / name}"' in str(err.value), str(err.value)
