@@ -43,9 +43,10 @@ def _user_error_types() -> tuple[type[BaseException], ...]:
     from rigidswarm.designer.problem import DesignError
     from rigidswarm.model.formations import FormationError
     from rigidswarm.model.maneuver import ManeuverError
+    from rigidswarm.wire.session import SessionError
     from rigidswarm.wire.trust import TrustError
 
-    return (UserError, FormationError, DesignError, ManeuverError, TrustError)
+    return (UserError, FormationError, DesignError, ManeuverError, TrustError, SessionError)
 
 
 # The extra that brings each optional package (pyproject.toml [project.optional-dependencies]).

@@ -260,3 +260,16 @@ def test_served_run_shows_live_in_headless_chromium(tmp_path: Path, procs) -> No
     ok, text = verify_rrd(out / "run.rrd")
     assert ok, text
     assert rrd_contents(out / "run.rrd").rows["/swarm/agents"] > 10
+
+
+@pytest.mark.parametrize("command", [["watch", "--swarm", "x", "--connect", "nonsense"],
+                                     ["run", "examples/demo.toml", "--attach", "nonsense"]])
+def test_a_malformed_endpoint_is_one_line(command: list[str]) -> None:
+    """A Zenoh endpoint that is not PROTO/ADDRESS: exit 2 and one line (was a SessionError
+    traceback)."""
+    res = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", *command],
+                         cwd=Path(__file__).resolve().parents[1], capture_output=True, text=True,
+                         timeout=60)
+    assert res.returncode == 2, res.stderr[-2000:]
+    lines = res.stderr.strip().splitlines()
+    assert len(lines) == 1 and "write PROTO/ADDRESS" in lines[0], lines
