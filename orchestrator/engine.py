@@ -121,15 +121,17 @@ def _last_line(log: Path) -> str:
 
 
 @contextlib.contextmanager
-def _removed_on_user_error(folder: Path | None) -> Any:
+def _removed_on_user_error(folder: Path | None, logs: Path) -> Any:
     """Remove ``folder`` (the part of the run folder this run created) when the block raises
-    ScenarioError: a rejected scenario leaves nothing behind."""
+    ScenarioError, or any UserError before a process started (no ``logs`` to read): a rejected
+    scenario leaves nothing behind."""
+    from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.scenario import ScenarioError
 
     try:
         yield
-    except ScenarioError:
-        if folder is not None:
+    except UserError as exc:
+        if folder is not None and (isinstance(exc, ScenarioError) or not logs.exists()):
             import shutil
 
             shutil.rmtree(folder, ignore_errors=True)
@@ -271,7 +273,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     rec_path = out / "run.rrd"
     hosted = cfg.attach is None
     swarm_trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
-    with _removed_on_user_error(new_folder), stop_on_signals() as stop, \
+    with _removed_on_user_error(new_folder, out / "logs"), stop_on_signals() as stop, \
             (router_session(endpoint, swarm_trust, cfg.lease_ms) if hosted
              else client_session(cfg.attach)) \
             as session, \

@@ -178,12 +178,22 @@ def router_session(endpoint: str, swarm_trust: Any = None,
     `wire.trust.SwarmTrust` the router admits only members and applies the swarm's access
     control. ``lease_ms``: the lease it announces (how soon the routers and clients linked
     to it notice it is cut off; Zenoh's default 10 s when None)."""
-    from rigidswarm.wire.session import ZenohOptions, open_session
+    import re
+
+    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.wire.session import SessionError, ZenohOptions, open_session
 
     fragments = () if swarm_trust is None else (swarm_trust.router_config(),)
-    with open_session(ZenohOptions(mode="router", listen=(endpoint,), fragments=fragments,
-                                   lease_ms=lease_ms),
-                      wait_s=0.0, name="router") as session:
+    try:
+        session = open_session(ZenohOptions(mode="router", listen=(endpoint,),
+                                            fragments=fragments, lease_ms=lease_ms),
+                               wait_s=0.0, name="router")
+    except SessionError as exc:  # it says "no router listens": true of clients, not of us
+        why = re.search(r":\d+: ([^:()\[\]]+?) \(os error", str(exc))  # the OS's reason
+        raise UserError(f"cannot host the Zenoh router on {endpoint}: "
+                        f"{why.group(1) if why else exc}; free that port or choose another "
+                        "(rigidswarm run --port; without it a free one is chosen)") from None
+    with session:
         yield session
 
 

@@ -357,3 +357,24 @@ def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path)
     assert "t = 10: cut link 0-4" in events and "t = 10: cut link 2-5" in events, events
     line = proc.stderr.strip().splitlines()[-1]
     assert "the designer could not re-design" in line and "link 2-5 dead" in line, line
+
+
+def test_a_busy_port_is_one_line_and_leaves_no_folder(tmp_path: Path) -> None:
+    """--port taken by another process: the hosted router cannot listen; one line naming the
+    port and the fix, exit 2, and the run folder it had started is gone."""
+    import socket
+
+    path, name = write_scenario(tmp_path, POLYGON, mode="async", redesign="true", duration=10)
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        proc = subprocess.run(
+            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--port",
+             str(port), "--out", str(tmp_path / "new" / "run"), "--no-progress"], cwd=ROOT,
+            capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and f"cannot host the Zenoh router on tcp/127.0.0.1:{port}" in lines[0]
+    assert "Address already in use" in lines[0] and "--port" in lines[0], lines
+    assert not (tmp_path / "new").exists() and not processes_of(name)
