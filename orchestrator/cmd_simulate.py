@@ -77,6 +77,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    help="write times, errors and rates as JSON")
 
 
+MAX_HISTORY_BYTES = 2**31  # every step of both trajectories is kept (δ(t), the table, the plot)
+
+
 def config_from_args(args: argparse.Namespace) -> SimulateConfig:
     if args.steps < 1:
         raise UserError(f"--steps {args.steps}: give at least 1 step")
@@ -152,6 +155,11 @@ def main(config: SimulateConfig) -> int:
     design = load_design(config)
     form = design.formation
     pos, lead = form.positions, list(form.leaders)
+    history = 2 * 8 * (config.steps + 1) * pos.size  # Euler and exact trajectories, float64
+    if history > MAX_HISTORY_BYTES:
+        raise UserError(f"--steps {config.steps}: the trajectories of {form.n} agents would take "
+                        f"{history / 2**30:.3g} GiB (limit {MAX_HISTORY_BYTES / 2**30:g}); lower "
+                        "--steps, or raise --dt for the same simulated time")
     maneuver = load_maneuver(config, pos)
     radius = float(np.max(np.linalg.norm(pos - pos.mean(axis=0), axis=1)))
     rng = np.random.default_rng(config.seed)

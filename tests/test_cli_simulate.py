@@ -52,6 +52,7 @@ def test_simulate_design_file_leaderless(tmp_path):
         (["zhao-7", "--leaders", "a,b"], "comma-separated"),
         (["cube", "--maneuver", "rotate"], "4 agents that affinely span R^3"),
         (["zhao-7", "--noise", "nan"], "--noise nan"),
+        (["zhao-7", "--steps", "100000000"], "GiB (limit 2); lower --steps"),
     ],
 )
 def test_simulate_bad_input_is_one_line(args, message):
