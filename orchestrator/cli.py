@@ -74,6 +74,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"rigidswarm {args.command}: error: {hint}", file=sys.stderr)
         return 2
+    except MemoryError as exc:  # a problem too large for this machine is the user's to shrink
+        print(f"rigidswarm {args.command}: error: out of memory ({exc}); try a smaller problem "
+              "(fewer agents, links or steps)", file=sys.stderr)
+        return 2
     except KeyboardInterrupt:
         print(f"rigidswarm {args.command}: interrupted", file=sys.stderr)
         return 130
