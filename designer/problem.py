@@ -102,10 +102,22 @@ def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edg
     return e
 
 
+MAX_P1_BYTES = 4 * 2**30  # P1's dense data beyond this would not fit beside the solver
+
+
 def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None = None) -> P1Data:
+    """B (N x M), Ψ = Qᵀ B ((N-D-1) x M) and E (N(D+1) x M) over the candidate links; a
+    DesignError before allocating them when they would exceed `MAX_P1_BYTES` (the complete
+    graph of N = 2000 would need 100 GiB)."""
     positions = np.asarray(positions, dtype=float)
-    n = positions.shape[0]
+    n, dim = positions.shape
     edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
+    size = 8 * len(edges) * (n + (n - dim - 1) + n * (dim + 1))
+    if size > MAX_P1_BYTES:
+        raise DesignError(f"P1 on {len(edges)} candidate links of N = {n} agents needs "
+                          f"{size / 2**30:.3g} GiB for its data (limit {MAX_P1_BYTES / 2**30:g}); "
+                          "use the cluster design for large swarms (--method cluster), or fewer "
+                          "candidate links (a radio range)")
     import scipy.linalg  # here, so that the defaults above load without scipy (slim installs)
 
     q = scipy.linalg.null_space(augmented_configuration(positions))

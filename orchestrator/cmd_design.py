@@ -16,7 +16,6 @@ from rigidswarm.orchestrator.restrictions import (
 )
 
 AUTO_CLUSTER_N = 150  # = designer.cluster.AUTO_CLUSTER_N (not imported: --help stays light)
-MAX_P1_BYTES = 2**31  # P1 over the complete graph holds D x m and N x m arrays, m = N(N-1)/2
 
 NAME = "design"
 HELP = "design a sparse stress matrix for a formation (problem P1)"
@@ -230,12 +229,6 @@ def _run(args: argparse.Namespace) -> int:
         method = "cluster" if formation.n > AUTO_CLUSTER_N and takes else "p1"
         print(f"method      {method} (auto: cluster above N = {AUTO_CLUSTER_N} without link "
               "lists; --method forces p1 or cluster)")
-    complete = 8 * (formation.n + formation.dim) * formation.n * (formation.n - 1) // 2
-    if method == "p1" and not restrictions and complete > MAX_P1_BYTES:
-        raise UserError(f"--method p1 over all {formation.n * (formation.n - 1) // 2} pairs of "
-                        f"N = {formation.n} agents needs {complete / 2**30:.3g} GiB for its "
-                        f"arrays alone; use --method cluster (the default above N = "
-                        f"{AUTO_CLUSTER_N}), or fewer candidate links (--max-range R)")
     if method == "cluster":
         if not takes:
             raise DesignError("--method cluster takes --max-range but no forbidden, required or "

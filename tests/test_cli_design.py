@@ -62,7 +62,7 @@ def test_default_alpha_is_printed():
         (["cube", "--leaders", "0,1,2"], "choose at least 4 leaders"),
         (["my-swarm.csv"], "cannot read formation file 'my-swarm.csv'"),
         (["xiao-6", "--leaders", ""], "or 'none'"),
-        (["random:2000:2", "--method", "p1"], "29.8 GiB for its arrays alone; use --method cluster"),
+        (["random:2000:2", "--method", "p1"], "GiB for its data (limit 4); use the cluster"),
     ],
 )
 def test_bad_input_one_line_error(args, fragment):

@@ -171,3 +171,14 @@ def test_keep_edges_survive_pruning():
     assert absent in kept.edges
     assert set(plain.edges) <= set(kept.edges)
     assert_valid_afc_stress(kept)
+
+
+def test_p1_too_large_for_memory_is_refused_before_allocating():
+    """The complete graph of N = 1000 would need 18.6 GiB of dense P1 data: a DesignError that
+    names the cluster design, raised before any of it is allocated (was a MemoryError)."""
+    from rigidswarm.designer.problem import MAX_P1_BYTES
+
+    with pytest.raises(DesignError, match=r"18.6 GiB .*cluster design"):
+        p1_data(load_formation("random:1000:2").positions)
+    data = p1_data(load_formation("random:40:2").positions)  # 780 links: far below the limit
+    assert data.incidence.nbytes + data.psi_matrix.nbytes + data.e.nbytes < MAX_P1_BYTES / 1000
