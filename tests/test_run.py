@@ -322,7 +322,8 @@ def test_a_run_too_short_to_converge_says_how_long_it_needs(tmp_path: Path) -> N
     """xiao-6 with the default 60 simulated s ends above the tolerance; the last line says so,
     with the duration the design's rate needs, and a run of that duration (+25 %) converges."""
     def run(duration: float | None) -> tuple[int, str]:
-        path, name = write_scenario(tmp_path, '[formation]\nshape = "xiao-6"\n[run]\nseed = 1\n'
+        path, name = write_scenario(tmp_path, '[formation]\nshape = "xiao-6"\n'
+                                    "[run]\nseed = 1\ndt = 1.0\nrate = 60\n"
                                     + ("" if duration is None else f"duration = {duration:.0f}\n"))
         proc = subprocess.run(
             [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out",
