@@ -310,7 +310,7 @@ def formation_from_dict(data: Any, name: str = "formation") -> Formation:
     return Formation(
         name=name,
         positions=positions,
-        leaders=validate_leaders(data.get("leaders"), positions.shape[0]),
+        leaders=_file_leaders(data.get("leaders"), positions.shape[0], name),
         source=str(data.get("source", "")),
         note=str(data.get("note", "")),
     )
@@ -361,9 +361,18 @@ def _is_float(text: str) -> bool:
     return True
 
 
-def load_formation_file(path: str | Path) -> Formation:
+def _file_leaders(leaders: Any, n: int, name: str) -> tuple[int, ...]:
+    try:
+        return validate_leaders(leaders, n)
+    except FormationError as exc:
+        raise FormationError(f"formation {name!r}: its 'leaders': {exc} (or replace them: "
+                             "--leaders, [formation].leaders)") from None
+
+
+def load_formation_file(path: str | Path, own_leaders: bool = True) -> Formation:
     """A formation file: JSON (an object with ``positions``, or a list of positions), TOML (the
-    same keys) or a table of one agent a line (`TABLE_SUFFIXES`, see `parse_table`)."""
+    same keys) or a table of one agent a line (`TABLE_SUFFIXES`, see `parse_table`).
+    ``own_leaders=False``: the file's leaders are not read (the caller replaces them)."""
     path = Path(path)
     try:
         text = path.read_text()
@@ -387,7 +396,7 @@ def load_formation_file(path: str | Path) -> Formation:
         except tomllib.TOMLDecodeError as exc:
             raise FormationError(f"{path}: invalid TOML: {exc}; the format is "
                                  "positions = [[x, y], ...] (leaders = [0, 1, 2] optional)") from None
-        return formation_from_dict(data, path.stem)
+        return _from_file_data(data, path.stem, own_leaders)
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
@@ -396,9 +405,15 @@ def load_formation_file(path: str | Path) -> Formation:
             f"syntax (the format is {FILE_FORMATS.split(' or ')[0]}), or name a table of one agent "
             "a line *.csv"
         ) from exc
+    return _from_file_data(data, path.stem, own_leaders)
+
+
+def _from_file_data(data: Any, name: str, own_leaders: bool) -> Formation:
     if isinstance(data, list):  # the positions alone
         data = {"positions": data}
-    return formation_from_dict(data, path.stem)
+    if not own_leaders and isinstance(data, dict):
+        data = {k: v for k, v in data.items() if k != "leaders"}
+    return formation_from_dict(data, name)
 
 
 # --- built-in shapes -------------------------------------------------------------------------
@@ -520,7 +535,7 @@ def load_formation(
     text = str(spec)
     path = Path(text)
     if path.suffix.lower() in FILE_SUFFIXES or path.is_file():
-        form = load_formation_file(path)
+        form = load_formation_file(path, own_leaders=leaders is None)
     elif text in reference_names():
         data = (resources.files("rigidswarm.model") / "reference" / f"{text}.json").read_text()
         form = formation_from_dict(json.loads(data), text)

@@ -203,3 +203,11 @@ def test_leaders_written_as_a_list_elsewhere_are_read():
     for text in ("", " ", "[]", "0;1"):
         with pytest.raises(FormationError, match="or 'none'"):
             parse_leaders(text)
+
+
+def test_a_bad_leader_list_in_a_file_is_named_and_can_be_replaced(tmp_path):
+    path = tmp_path / "f.json"
+    path.write_text(json.dumps({"positions": FIVE, "leaders": [0, 9]}))
+    with pytest.raises(FormationError, match=r"formation 'f': its 'leaders': leader 9 is out of"):
+        load_formation(path)
+    assert load_formation(path, leaders=[0, 1, 2]).leaders == (0, 1, 2)
