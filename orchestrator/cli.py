@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 from collections.abc import Sequence
 
@@ -74,6 +75,9 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"rigidswarm {args.command}: error: {hint}", file=sys.stderr)
         return 2
+    except BrokenPipeError:  # `rigidswarm design X | head`: the reader has all it wanted
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())  # no error at exit flush
+        return 141  # as a process ended by SIGPIPE
     except MemoryError as exc:  # a problem too large for this machine is the user's to shrink
         print(f"rigidswarm {args.command}: error: out of memory ({exc}); try a smaller problem "
               "(fewer agents, links or steps)", file=sys.stderr)

@@ -109,3 +109,13 @@ def test_output_paths_a_user_might_give(tmp_path):
     assert res.returncode == 0, res.stderr
     assert (tmp_path / "graph.png").read_bytes()[:4] == b"\x89PNG"
     assert f"wrote       {tmp_path / 'graph.png'}" in res.stdout
+
+
+def test_output_piped_into_a_reader_that_stops_early():
+    """`rigidswarm design xiao-6 | head -1`: the reader goes away; no BrokenPipeError traceback,
+    the exit code of a process ended by SIGPIPE."""
+    proc = subprocess.Popen([*CLI, "design", "xiao-6"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    proc.stdout.close()  # before it writes anything: every write meets a closed pipe
+    _, err = proc.communicate(timeout=120)
+    assert proc.returncode == 141 and "Traceback" not in err, err
