@@ -42,7 +42,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.errors import UserError, check_output_path
     from rigidswarm.wire.keys import KeySpaceError, check_swarm
     from rigidswarm.wire.trust import TrustError, member_users, write_swarm_trust
 
@@ -55,6 +55,7 @@ def run(args: argparse.Namespace) -> int:
         n = n if n is not None else sc.formation.positions.shape[0]
     if swarm is None or n is None:
         raise UserError("give --scenario FILE, or both --swarm NAME and --agents N")
+    check_output_path(args.out, "--out", folder=True)
     try:
         check_swarm(swarm)
         trust = write_swarm_trust(args.out, swarm, n, router_root=args.router_path)

@@ -309,3 +309,12 @@ def test_swarm_flies_unharmed_among_rogues_and_a_forging_member(procs: Processes
     z = np.array([rep["position"] for rep in reports])
     err = tracking_error(z, formation.positions, leaders=formation.leaders)
     assert err < 1e-3, err
+
+
+def test_trust_out_inside_a_file_is_one_line(tmp_path: Path, capsys: Any) -> None:
+    from rigidswarm.orchestrator.cli import main
+
+    (tmp_path / "f.csv").write_text("x,y\n")
+    assert main(["trust", "--swarm", "s", "--agents", "3", "--out", str(tmp_path / "f.csv")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "is a file, not a folder" in err[0], err
