@@ -76,9 +76,11 @@ def run(args: argparse.Namespace) -> int:
     )
     from rigidswarm.model.control import euler_stability_problem
     from rigidswarm.model.formations import load_formation, parse_leaders
-    from rigidswarm.orchestrator.errors import UserError
+    from rigidswarm.orchestrator.errors import UserError, check_output_path
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
+    out = args.out / formation.name if args.out == Path("runs/compare") else args.out
+    check_output_path(out, "--out", folder=True)
     if args.steps < 0 or not args.dt > 0 or not args.gain > 0:
         raise UserError("--steps must be >= 0, --dt and --gain > 0")
     unstable = euler_stability_problem(args.gain, args.dt)
@@ -98,7 +100,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}"
           + (f", leaders {list(formation.leaders)}" if formation.leaders else ", leaderless"))
     print(format_table(comp))
-    out = args.out / formation.name if args.out == Path("runs/compare") else args.out
     for path in write_outputs(comp, out):
         print(f"wrote {path}")
     return 0 if all(r.valid for r in comp.rows) else 1

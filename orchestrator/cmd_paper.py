@@ -25,7 +25,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.compare import format_table
     from rigidswarm.designer.paper import claims, run_paper, write_report
+    from rigidswarm.orchestrator.errors import check_output_path
 
+    check_output_path(args.out, "--out", folder=True)
     result = run_paper(args.xiao_time_limit, progress=lambda line: print(f"  {line}"))
     for comp in (result.polygon, result.xiao):
         print(f"\n{comp.formation.name}")

@@ -55,8 +55,11 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.tradeoff import DEFAULT_GAMMAS, format_tradeoff, sweep, write_tradeoff
     from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.cmd_compare import parse_floats
+    from rigidswarm.orchestrator.errors import check_output_path
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
+    out = args.out / formation.name if args.out == Path("runs/tradeoff") else args.out
+    check_output_path(out, "--out", folder=True)
     alphas = parse_floats(args.alphas, "--alphas") or None
     restrictions = restrictions_from_args(args)
     gammas = (parse_floats(args.gammas, "--gammas") if args.gammas is not None
@@ -67,7 +70,6 @@ def run(args: argparse.Namespace) -> int:
     print(f"formation {formation.name}: N = {formation.n}, D = {formation.dim}, "
           f"recommended alpha* = 1/||psi||_inf = {t.alpha_recommended:.4g}")
     print(format_tradeoff(t))
-    out = args.out / formation.name if args.out == Path("runs/tradeoff") else args.out
     for path in write_tradeoff(t, out):
         print(f"wrote {path}")
     return 0 if any(p.valid for p in t.points) else 1

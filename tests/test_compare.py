@@ -146,3 +146,16 @@ def test_user_graph_for_lin_and_zhao():
     assert rows["lin"].design is None and "not universally rigid" in rows["lin"].error
     assert rows["zhao"].design is None
     assert rows["lin:wheel"].valid  # a named structure overrides the user graph
+
+
+@pytest.mark.parametrize("command", [["compare", "xiao-6", "--methods", "p1"],
+                                     ["tradeoff", "xiao-6", "--alphas", "0.5"], ["paper"]])
+def test_out_naming_a_file_is_one_line_before_any_work(command, tmp_path, capsys):
+    from rigidswarm.orchestrator.cli import main
+
+    (tmp_path / "f.csv").write_text("x,y\n")
+    assert main([*command, "--out", str(tmp_path / "f.csv")]) == 2
+    captured = capsys.readouterr()
+    assert captured.out == ""  # nothing computed
+    err = captured.err.strip().splitlines()
+    assert len(err) == 1 and "is a file, not a folder" in err[0], err
