@@ -61,6 +61,7 @@ from typing import TYPE_CHECKING, Any
 import zenoh
 
 from rigidswarm.agent.faults import FaultFilter
+from rigidswarm.agent.phases import auto_slots, phase_slots, tick_offset
 from rigidswarm.model.control import agent_step
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import WireError
@@ -135,6 +136,7 @@ class AgentConfig:
     hold: float = 0.0  # after a ctl stop, stay up (idle) this long or until SIGINT/SIGTERM
     watch_orchestrator: bool = False  # stop once the orchestrator's liveliness token is gone
     grid_ticks: bool = True  # async: tick on the wall clock's grid of periods (see run_async)
+    phase_slots: int | None = None  # grid ticks: slots of the period (agent.phases); None: auto
 
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
@@ -155,6 +157,8 @@ class AgentConfig:
             problems.append("initial position must be finite")
         if self.comm_range is not None and not self.comm_range > 0:
             problems.append(f"comm range {self.comm_range}: use a positive distance")
+        if self.phase_slots is not None and not self.phase_slots >= 1:
+            problems.append(f"{self.phase_slots} phase slots: use auto or at least 1")
         if problems:
             raise ValueError("; ".join(problems))
 
@@ -224,6 +228,7 @@ class Agent:
         self.last_query = -math.inf
         self.replies: Any = None  # a weights query in flight (non-blocking)
         self.startup: dict[str, float] = {}  # phase -> seconds since the process started
+        self.phase: tuple[int, int] | None = None  # (slot, slots) of the grid ticks (async)
         sw = config.swarm
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.pub = session.declare_publisher(keys.pos(sw, config.id))
@@ -707,12 +712,15 @@ class Agent:
             self.stop.wait(period)
         if self.weights.t_start is None:
             self.t_start_wall = time.time()
-        # Ticks fall on the wall clock's grid of periods: agents on one host then publish
-        # together and the router hands each its neighbours' frames in one batch, one wake-up
-        # instead of one per neighbour (≈ 20 % of an agent's CPU, docs/scale.md).
-        # --own-phase: tick on this agent's own clock (spreads a host's load over the period).
+        # Ticks fall on the wall clock's grid of periods, in this agent's phase slot: agents of
+        # a slot (graph neighbourhoods) publish together and the router hands each its
+        # neighbours' frames in one batch, one wake-up instead of one per neighbour (≈ 20 % of
+        # an agent's CPU), while the slots spread a host's burst over the period (agent.phases).
+        # --own-phase: tick on this agent's own clock.
         t0 = time.monotonic()
-        next_tick = t0 + (-time.time()) % period if self.cfg.grid_ticks else t0
+        next_tick = t0
+        if self.cfg.grid_ticks:
+            next_tick += (self.phase_offset(period) - time.time()) % period
         self.sleep_until(next_tick)
         stale_after, hold = self.cfg.stale_after, self.cfg.hold_stale
         while not self.done(t0):
@@ -740,6 +748,14 @@ class Agent:
                 self.late_ticks += 1
                 next_tick += period * max(0, math.floor((now - next_tick) / period))
             self.sleep_until(next_tick)
+
+    def phase_offset(self, period: float) -> float:
+        """Seconds after the grid instant at which this agent ticks: its slot of the period in
+        the current design (`agent.phases`), fixed for the run."""
+        w = self.weights
+        slots = self.cfg.phase_slots or auto_slots(w.n)
+        self.phase = (phase_slots(w.n, ((i, j) for i, j, _ in w.edges), slots)[self.cfg.id], slots)
+        return tick_offset(*self.phase, period)
 
     def sleep_until(self, deadline: float) -> None:
         """Sleep until ``deadline`` (monotonic) or `stop`. ``time.sleep`` is one system call where
@@ -773,7 +789,7 @@ class Agent:
                            "p99": quantile(lat, 0.99) if lat else None},
             "elapsed_s": elapsed, "cpu_s": ru.ru_utime + ru.ru_stime,
             "max_rss_mib": peak_rss_mib(), "stopped_by": self.stopped_by or "done",
-            "startup_s": self.startup,
+            "startup_s": self.startup, "phase_slot": self.phase,
             **({"history": self.history} if self.cfg.history else {}),
         }
 
@@ -950,7 +966,24 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--own-phase", action="store_true",
                    help="async: tick on this agent's own clock, not on the wall clock's grid of "
                    "periods (spreads a host's load over the period, ~20 %% more CPU per agent)")
+    p.add_argument("--phase-slots", type=phase_slot_count, default=None, metavar="S|auto",
+                   help="async grid ticks: cut the period into S slots, each agent ticking in "
+                   "its graph neighbourhood's slot (default auto: one slot per 50 agents, at "
+                   "most 8)")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
+
+
+def phase_slot_count(text: str) -> int | None:
+    """``--phase-slots``: "auto" (None) or a count ≥ 1."""
+    if text == "auto":
+        return None
+    try:
+        slots = int(text)
+    except ValueError:
+        slots = 0
+    if slots < 1:
+        raise argparse.ArgumentTypeError(f"{text!r}: use auto or a whole number of slots ≥ 1")
+    return slots
 
 
 def config_from_args(args: argparse.Namespace) -> AgentConfig:
@@ -964,4 +997,5 @@ def config_from_args(args: argparse.Namespace) -> AgentConfig:
         wait_weights=args.wait_weights, health_period=args.health_period, report=args.report,
         history=args.history, comm_range=args.comm_range, hold=args.hold,
         watch_orchestrator=args.watch_orchestrator, grid_ticks=not args.own_phase,
+        phase_slots=args.phase_slots,
     )
