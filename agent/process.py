@@ -16,8 +16,9 @@ Modes
   delivered within ``sync_timeout`` is treated as a lost link for that step (dropped from the
   sum, counted as ``sync_timeout``) — never a deadlock. After the last step an agent lingers
   until its neighbours have reached the last step too (bounded), so they can finish.
-- ``async`` (free-running at ``rate`` Hz on its own clock): each tick uses the latest state of
-  each neighbour. One older than ``stale_after`` seconds (by receipt time) is counted as stale
+- ``async`` (free-running at ``rate`` Hz; ticks on the wall clock's grid of periods, in this
+  agent's phase slot of the period, `agent.phases`): each tick uses the latest state of each
+  neighbour. One older than ``stale_after`` seconds (by receipt time) is counted as stale
   and reported so in health (the designer declares a link dead when both ends do); its last
   value is still used (``hold_stale``, the default): a delayed z_j keeps P an equilibrium of
   the sum, a missing term does not (Ω without ω_ij is no longer a stress). A link known to be
