@@ -13,10 +13,10 @@ report and a warm-up, a window of ``--window`` seconds gives
 - ``late_ticks``: fraction of control ticks that overran their period (health counters);
 - ``latency_ms_p50/p99``: one-way publication → delivery latency of ``pos/<i>`` samples of up to
   ``LATENCY_AGENTS`` agents, taken by this process (sender's ``time.time()`` in the frame);
-- with ``--split-latency``: the router stamps each sample (Zenoh's ``timestamping``, which costs
-  the router some CPU), and the latency is split into ``to_router_ms_p50/p99`` (the sender's
-  ``put`` to the router's routing: the sender's Zenoh thread and the router's receive) and
-  ``from_router_ms_p50/p99`` (routing to this process's callback);
+- ``to_router_ms_p50/p99`` and ``from_router_ms_p50/p99``: that latency split where the router
+  stamped the sample (a Zenoh router stamps by default, ``timestamping``): the sender's ``put``
+  to the router's routing (the sender's Zenoh thread, the router's receive), then the routing
+  to this process's callback;
 - ``rss_mib`` / ``hwm_mib``: mean resident memory per agent (VmRSS) and the largest peak
   (VmHWM) of any agent.
 
@@ -30,7 +30,6 @@ recorded (``load_1min``, ``load_1min_after``).
     .venv/bin/python benchmarks/swarm_scaling.py                      # reference + 50..200
     .venv/bin/python benchmarks/swarm_scaling.py --sizes 200 --no-reference   # the N=200 row
     .venv/bin/python benchmarks/swarm_scaling.py --agent-args=--own-phase      # ticks unaligned
-    .venv/bin/python benchmarks/swarm_scaling.py --sizes 200 --no-reference --split-latency
 
 Every process it starts is stopped on exit, Ctrl-C or SIGTERM (and the agents and routers get
 SIGKILL from the kernel if this process is killed: ``RIGIDSWARM_PARENT_PID``).
@@ -63,8 +62,6 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 REFERENCE_REV = "ce6e348"  # main before the light agents (agent/process.py of issue 14, point 3)
 LATENCY_AGENTS = 20  # agents whose frames this process timestamps (each costs a callback)
 PACKAGES = ("wire", "model", "agent", "designer", "orchestrator")
-ROUTER_TIMESTAMPS = ("{timestamping: {enabled: {router: true, peer: false, client: false}, "
-                     "drop_future_timestamp: false}}")  # --split-latency
 
 
 def free_port() -> int:
@@ -123,10 +120,8 @@ class Swarm:
         self.agents: list[subprocess.Popen] = []
 
     def start(self, rate: float, design: Path, positions: list[list[float]],
-              source: Path | None = None, extra: tuple[str, ...] = (),
-              router_config: Path | None = None) -> None:
-        """The router (with a Zenoh config file, if given), then the agents (``source``: an
-        importable tree of another revision)."""
+              source: Path | None = None, extra: tuple[str, ...] = ()) -> None:
+        """The router, then the agents (``source``: an importable tree of another revision)."""
         from rigidswarm.wire.supervise import ENV_PARENT_PID
 
         env = {**os.environ, "PYTHONUNBUFFERED": "1", ENV_PARENT_PID: str(os.getpid())}
@@ -135,8 +130,7 @@ class Swarm:
             env["PYTHONPATH"] = str(source)
             cwd = source
         self.router = subprocess.Popen(
-            [sys.executable, "-m", "rigidswarm.wire.router", "--listen", self.endpoint,
-             *(("--zenoh-config", str(router_config)) if router_config else ())],
+            [sys.executable, "-m", "rigidswarm.wire.router", "--listen", self.endpoint],
             cwd=ROOT, stdout=subprocess.PIPE, stderr=self.log, env={**env, "PYTHONPATH": ""})
         line = self.router.stdout.readline().decode()
         if "router ready" not in line:
@@ -212,7 +206,7 @@ class Probe:
             m = Position.decode(sample.payload.to_bytes())
         except ValueError:
             return
-        ts = sample.timestamp  # set by a router with timestamping (--split-latency)
+        ts = sample.timestamp  # the router's (Zenoh routers stamp samples by default)
         routed = ts.get_time().timestamp() if ts is not None else None
         with self.lock:
             self.latencies.append(now - m.t)
@@ -324,21 +318,15 @@ def measure(swarms: list[Swarm], window: float, warmup: float) -> list[dict]:
 
 
 def run_row(n: int, rate: float, window: float, warmup: float, tmp: Path,
-            reference: Path | None = None, extra: tuple[str, ...] = (),
-            split_latency: bool = False) -> list[dict]:
+            reference: Path | None = None, extra: tuple[str, ...] = ()) -> list[dict]:
     design = tmp / f"design-{n}.json"
     positions = write_design(n, design)
-    router_config = None
-    if split_latency:
-        router_config = tmp / "router-timestamps.json5"
-        router_config.write_text(ROUTER_TIMESTAMPS)
     swarms: list[Swarm] = []
     try:
         for label, source in ([("reference", reference)] if reference is not None else []) + [
                 ("", None)]:
             swarms.append(Swarm(n, label, tmp))
-            swarms[-1].start(rate, design, positions, source, () if source else extra,
-                             router_config)
+            swarms[-1].start(rate, design, positions, source, () if source else extra)
         rows = measure(swarms, window, warmup)  # ends with a ctl stop to every swarm
     finally:
         codes = [s.stop(grace=30.0 if sys.exc_info()[0] is None else 0.0) for s in swarms]
@@ -351,19 +339,16 @@ def run_row(n: int, rate: float, window: float, warmup: float, tmp: Path,
 
 
 def main(sizes: list[int], rate: float, window: float, warmup: float,
-         reference_rev: str | None, reference_n: int, extra: tuple[str, ...] = (),
-         split_latency: bool = False) -> list[dict]:
+         reference_rev: str | None, reference_n: int, extra: tuple[str, ...] = ()) -> list[dict]:
     rows: list[dict] = []
     with tempfile.TemporaryDirectory() as tmp:
         if reference_rev is not None:
             ref = reference_tree(reference_rev, Path(tmp))
-            rows += run_row(reference_n, rate, window, warmup, Path(tmp), ref, extra,
-                            split_latency)
+            rows += run_row(reference_n, rate, window, warmup, Path(tmp), ref, extra)
             print(f"  reference (agent of {reference_rev}) vs current, N = {reference_n} each, "
                   "side by side: done", flush=True)
         for n in sizes:
-            rows += run_row(n, rate, window, warmup, Path(tmp), extra=extra,
-                            split_latency=split_latency)
+            rows += run_row(n, rate, window, warmup, Path(tmp), extra=extra)
             print(f"  N = {n}: done", flush=True)
     print(f"{'agent':>9} {'N':>4} {'Hz':>4} {'cores/agent':>11} {'router':>6} {'delivered':>9} "
           f"{'late':>6} {'p50 ms':>7} {'p99 ms':>7} {'RSS':>5} {'HWM':>5} {'load':>5}")
@@ -399,14 +384,12 @@ if __name__ == "__main__":
     ap.add_argument("--no-reference", action="store_true", help="skip the reference row")
     ap.add_argument("--agent-args", default="", metavar="ARGS",
                     help="extra arguments for the current agents, e.g. '--own-phase'")
-    ap.add_argument("--split-latency", action="store_true",
-                    help="router-stamped samples: latency split at the router (costs it CPU)")
     args = ap.parse_args()
     signal.signal(signal.SIGTERM, _interrupt)
     try:
         main(args.sizes, args.rate, args.window, args.warmup,
              None if args.no_reference else args.reference_rev, args.reference_n,
-             tuple(args.agent_args.split()), args.split_latency)
+             tuple(args.agent_args.split()))
     except KeyboardInterrupt:
         print("interrupted: every process stopped", file=sys.stderr)
         sys.exit(130)
