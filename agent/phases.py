@@ -19,15 +19,17 @@ from __future__ import annotations
 from collections import deque
 from collections.abc import Iterable
 
-AGENTS_PER_SLOT = 50  # "auto": one slot per this many agents (a burst of ~50 agents clears in
-MAX_SLOTS = 8  # ~10 ms on 2 cores, docs/scale.md), at most this many slots
+# "auto": one slot per this many agents, at most MAX_SLOTS. At N = 200 on 2 cores, 16 slots of
+# ~12 agents gave a third of the one-slot p99 latency and no more CPU (docs/scale.md).
+AGENTS_PER_SLOT = 12
+MAX_SLOTS = 16
 
 
 def auto_slots(n: int) -> int:
     """S for ``--phase-slots auto``: round(N / `AGENTS_PER_SLOT`), between 1 and `MAX_SLOTS`.
 
-    >>> auto_slots(6), auto_slots(200), auto_slots(5000)
-    (1, 4, 8)
+    >>> auto_slots(6), auto_slots(50), auto_slots(200), auto_slots(5000)
+    (1, 4, 16, 16)
     """
     return max(1, min(MAX_SLOTS, round(n / AGENTS_PER_SLOT)))
 

@@ -969,8 +969,8 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "periods (spreads a host's load over the period, ~20 %% more CPU per agent)")
     p.add_argument("--phase-slots", type=phase_slot_count, default=None, metavar="S|auto",
                    help="async grid ticks: cut the period into S slots, each agent ticking in "
-                   "its graph neighbourhood's slot (default auto: one slot per 50 agents, at "
-                   "most 8)")
+                   "its graph neighbourhood's slot (default auto: one slot per 12 agents, at "
+                   "most 16)")
     session_arguments(p, mode="client", mode_flag="--zenoh-mode")
 
 

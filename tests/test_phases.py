@@ -59,7 +59,7 @@ def test_a_path_is_cut_once_per_slot_boundary() -> None:
 
 
 def test_auto_slots_and_bad_counts() -> None:
-    assert [auto_slots(n) for n in (1, 74, 76, 200, 400, 10_000)] == [1, 1, 2, 4, 8, 8]
+    assert [auto_slots(n) for n in (1, 17, 19, 50, 100, 200, 10_000)] == [1, 1, 2, 4, 8, 16, 16]
     with pytest.raises(ValueError, match="at least 1"):
         phase_slots(4, [], 0)
     out = subprocess.run([sys.executable, "-m", "rigidswarm.agent", "--swarm", "s", "--id", "0",
