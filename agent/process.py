@@ -86,12 +86,23 @@ from rigidswarm.wire.ordering import (
 from rigidswarm.wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
 from rigidswarm.wire.session import add_arguments as session_arguments
 from rigidswarm.wire.session import options_from_args as zenoh_options
-from rigidswarm.wire.supervise import ORCHESTRATOR, LivelinessWatchdog, die_with_parent, peak_rss_mib
+from rigidswarm.wire.supervise import (
+    ORCHESTRATOR,
+    LivelinessWatchdog,
+    die_with_parent,
+    peak_rss_mib,
+    set_timer_slack,
+)
 
 if TYPE_CHECKING:  # numpy (~14 MiB) loads only for a maneuver or the default seeded start
     from rigidswarm.model.maneuver import Maneuver
 
 RING = 64  # samples kept per neighbour subscription between two polls
+# Timer slack: a tick may wake up to this fraction of a period late (at most MAX_TIMER_SLACK_S),
+# so the agents of a phase slot wake in one timer interrupt: −5 % CPU per agent, side by side
+# at 20 Hz (docs/scale.md). Set before the session opens: Zenoh's threads inherit it.
+TIMER_SLACK_PERIODS = 0.02
+MAX_TIMER_SLACK_S = 0.001
 REQUERY_S = 1.0  # an agent behind the swarm's epoch asks for the weights at most this often
 MAX_FORMER = 16  # former neighbours still listened to (their links' health, for a come-back)
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
@@ -863,6 +874,8 @@ def main(config: AgentConfig) -> int:
         log(name, f"error: {exc}")
         return 2
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
+    if config.rate > 0:
+        set_timer_slack(min(MAX_TIMER_SLACK_S, TIMER_SLACK_PERIODS / config.rate))
     # Zenoh's shared memory (on by default) wakes its thread ~30 times a second even when idle;
     # agents' frames (< 100 bytes) never go through it.
     zopts = replace(config.zenoh, fragments=(*config.zenoh.fragments, NO_SHM))

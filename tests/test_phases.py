@@ -1,9 +1,10 @@
 """Tick phase slots (issue 14, point 3; `agent.phases`): the slots are balanced, hold graph
 neighbourhoods (few links cross slots), are the same for every agent, and real agent
-processes publish in their slot of the period."""
+processes publish in their slot of the period, with the timer slack their rate allows."""
 
 from __future__ import annotations
 
+import contextlib
 import json
 import math
 import random
@@ -11,6 +12,7 @@ import statistics
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 import zenoh
@@ -91,15 +93,22 @@ def test_agents_publish_in_their_slot_of_the_period(procs, router, tmp_path) -> 
                               "--report", str(tmp_path / f"r{i}.json"), name=f"agent{i}")
                   for i in range(n)]
         deadline = time.monotonic() + 90
+        slack: dict[int, int] = {}
         while time.monotonic() < deadline and any(a.poll() is None for a in agents):
             while (s := sub.try_recv()) is not None:
                 m = Position.decode(s.payload.to_bytes())
                 stamps[m.id].append(m.t)
+                if m.id not in slack:  # it is flying: its main thread's slack is set
+                    with contextlib.suppress(OSError):
+                        slack[m.id] = int(Path(f"/proc/{agents[m.id].pid}/timerslack_ns")
+                                          .read_text())
             time.sleep(0.05)
         assert procs.wait_all(agents, 30) == [0] * n, [procs.log(f"agent{i}") for i in range(n)]
     finally:
         session.close()
     period = 1.0 / rate
+    # 2 % of the period, at most 1 ms (agent.process.TIMER_SLACK_PERIODS, MAX_TIMER_SLACK_S)
+    assert slack and set(slack.values()) == {1_000_000}, slack
     for i in range(n):
         assert json.loads((tmp_path / f"r{i}.json").read_text())["phase_slot"] == [expected[i], slots]
         ticks = stamps[i][len(stamps[i]) // 3:]  # after the start barrier's frames

@@ -27,7 +27,16 @@ from typing import Any
 
 ENV_PARENT_PID = "RIGIDSWARM_PARENT_PID"
 PR_SET_PDEATHSIG = 1
+PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
 ORCHESTRATOR = "orchestrator"  # the liveliness role of the orchestrator
+
+
+def _prctl(option: int, value: int) -> int | None:
+    """``prctl(option, value)``'s result; None where there is no prctl (not Linux)."""
+    try:
+        return int(ctypes.CDLL(None, use_errno=True).prctl(option, value, 0, 0, 0))
+    except (OSError, AttributeError):
+        return None
 
 
 def die_with_parent(sig: int = signal.SIGKILL) -> bool:
@@ -36,14 +45,23 @@ def die_with_parent(sig: int = signal.SIGKILL) -> bool:
     expected = os.environ.get(ENV_PARENT_PID, "")
     if not expected.isdigit():
         return False
-    try:
-        libc = ctypes.CDLL(None, use_errno=True)
-        armed = libc.prctl(PR_SET_PDEATHSIG, int(sig), 0, 0, 0) == 0
-    except (OSError, AttributeError):  # not Linux
-        armed = False
+    armed = _prctl(PR_SET_PDEATHSIG, int(sig)) == 0
     if os.getppid() == 1 and int(expected) != 1:
         os.kill(os.getpid(), sig)
     return armed
+
+
+def set_timer_slack(seconds: float) -> bool:
+    """Let the kernel fire this thread's timers up to ``seconds`` late (``PR_SET_TIMERSLACK``,
+    Linux; 50 µs by default), so the wake-ups of processes due within that window come in one
+    timer interrupt. Threads started afterwards inherit it. True when set."""
+    return _prctl(PR_SET_TIMERSLACK, max(1, round(seconds * 1e9))) == 0
+
+
+def timer_slack() -> float | None:
+    """This thread's timer slack in seconds (None where there is no prctl)."""
+    ns = _prctl(PR_GET_TIMERSLACK, 0)
+    return None if ns is None or ns < 0 else ns / 1e9
 
 
 def peak_rss_mib() -> float | None:
