@@ -153,6 +153,8 @@ class AgentConfig:
     def __post_init__(self) -> None:
         keys.check_swarm(self.swarm)
         problems = []
+        if self.id < 0:
+            problems.append(f"id {self.id}: agent ids are 0 … N−1")
         if self.mode not in ("sync", "async"):
             problems.append(f"mode {self.mode!r}: use sync or async")
         if not self.rate >= 0 or (self.mode == "async" and self.rate <= 0):

@@ -477,6 +477,7 @@ def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, ro
     (["--swarm", "s", "--id", "0", "--mode", "async", "--rate", "0"], "rate"),
     (["--swarm", "s", "--id", "0", "--weights", "/nonexistent/design.json"], "weights file"),
     (["--swarm", "s", "--id", "99", "--weights", "{polygon}"], "--id 99"),
+    (["--swarm", "s", "--id", "-1"], "agent ids are 0"),
 ])
 def test_bad_agent_arguments_fail_with_a_clear_message(designs, args, message) -> None:
     args = [a.replace("{polygon}", str(designs["polygon-10"][1])) for a in args]
