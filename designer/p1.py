@@ -150,15 +150,29 @@ def solve_p1_cvxpy(
     )
 
 
-def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: bool,
+def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: P1Data | None,
                       bound: str = "gamma") -> None:
-    """DesignError unless ``sol`` is usable; ``bound`` names the lower bound (gamma, gamma_ff)."""
+    """DesignError unless ``sol`` is usable; ``bound`` names the lower bound (gamma, gamma_ff);
+    ``restricted``: the data of a design on allowed links only (None: the complete graph)."""
     problem = "P1" if bound == "gamma" else "the leader-aware design"
     if sol.status in ("infeasible", "infeasible_inaccurate"):
-        if restricted:
+        if restricted is not None:
+            more = "allow more links (larger range, fewer forbidden or failed pairs)"
+            if bound == "gamma":  # what the links allow at all decides the fix
+                from rigidswarm.designer.range import gamma_max
+
+                reach = gamma_max(restricted.positions, restricted.edges, beta)
+                if not reach.admits_stress:
+                    raise DesignError(
+                        f"no stress of rank N − D − 1 exists on the {len(restricted.edges)} "
+                        f"allowed links, at any gamma: they cannot hold the formation; {more}")
+                raise DesignError(
+                    f"no valid stress exists on the allowed links with gamma = {gamma:g}, beta "
+                    f"= {beta:g}: they allow at most gamma = {reach.gamma_max:.3g}; lower gamma "
+                    f"below that or {more}")
             raise DesignError(
                 f"no valid stress exists on the allowed links with {bound} = {gamma:g}, beta = "
-                f"{beta:g}: allow more links (larger range, fewer forbidden pairs) or lower {bound}"
+                f"{beta:g}: {more} or lower {bound}"
             )
         raise DesignError(
             f"{problem} is infeasible with {bound} = {gamma:g}, beta = {beta:g}; lower {bound} "
@@ -436,7 +450,8 @@ def _design_sparse_stress(
                                       candidates is not None)
         objective = objective if block is not None else "formation"
     _raise_for_status(sol, gamma if block is None else block.gamma_ff, beta,
-                      candidates is not None, "gamma" if block is None else "gamma_ff")
+                      data if candidates is not None else None,
+                      "gamma" if block is None else "gamma_ff")
     params = {
         "alpha": alpha_used,
         "alpha_recommended": recommended_alpha(data),
@@ -509,7 +524,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
         return solve(block), block
     # only P1's rate and final master are needed: its last polish to FINAL_TOL is skipped
     p1 = solve(None, final_tol=ROUND_TOL)
-    _raise_for_status(p1, gamma, beta, restricted)
+    _raise_for_status(p1, gamma, beta, data if restricted else None)
     spent = list(p1.info.get("round_log", []))  # every master solved before the answer's
     omega = stress_matrix(data.n, list(data.edges), p1.weights)
     base = (1 + BASE_RATE_MARGIN) * beta * follower_lambda_min(omega, leaders) \

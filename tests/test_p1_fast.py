@@ -156,8 +156,21 @@ def test_infeasible_candidate_set_is_reported():
     sol = solve_p1_fast(data, recommended_alpha(data), BETA, GAMMA)
     assert sol.status == "infeasible"
     for solver_path in ("fast", "lmi"):
-        with pytest.raises(DesignError, match="no valid stress exists on the allowed links"):
+        with pytest.raises(DesignError, match="at any gamma: they cannot hold the formation"):
             design_sparse_stress(formation, candidates=path, solver_path=solver_path)
+
+
+def test_a_gamma_above_what_the_allowed_links_reach_is_refused_with_their_limit():
+    """Links that carry a stress, but not with this gamma: the error gives the links' γ_max,
+    and a gamma just below it designs a valid stress."""
+    formation = load_formation("polygon-10")
+    links = [(i, (i + k) % 10) for i in range(10) for k in (1, 2)]
+    with pytest.raises(DesignError, match="they allow at most gamma = ") as refused:
+        design_sparse_stress(formation, candidates=links, gamma=0.9)
+    limit = float(str(refused.value).split("at most gamma = ")[1].split(";")[0])
+    assert 0 < limit < 0.9
+    design = design_sparse_stress(formation, candidates=links, gamma=0.95 * limit)
+    assert design.check().valid and set(design.edges) <= {tuple(sorted(e)) for e in links}
 
 
 def test_a_final_master_that_stalls_short_of_final_tol_is_usable_not_failed():
