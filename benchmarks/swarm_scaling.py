@@ -12,7 +12,8 @@ report and a warm-up, a window of ``--window`` seconds gives
   ``health/<i>`` link counters: expected = the neighbour's sequence-number span);
 - ``late_ticks``: fraction of control ticks that overran their period (health counters);
 - ``latency_ms_p50/p99``: one-way publication → delivery latency of ``pos/<i>`` samples of up to
-  ``LATENCY_AGENTS`` agents, taken by this process (sender's ``time.time()`` in the frame);
+  ``LATENCY_AGENTS`` agents, stamped on arrival by a process of its own that does nothing else
+  (``benchmarks/latency_probe.py``; sender's ``time.time()`` in the frame);
 - ``to_router_ms_p50/p99`` and ``from_router_ms_p50/p99``: that latency split where the router
   stamped the sample (a Zenoh router stamps by default, ``timestamping``): the sender's ``put``
   to the router's routing (the sender's Zenoh thread, the router's receive), then the routing
@@ -49,7 +50,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from pathlib import Path
 
@@ -175,43 +175,43 @@ class Swarm:
 
 
 class Probe:
-    """This process's view of one swarm: health reports and the latency of sampled agents."""
+    """This process's view of one swarm: health reports; and a `latency_probe.py` process of
+    its own that stamps the arrival of sampled agents' frames (in this process, the callbacks
+    waited for the GIL whenever the thread decoding health reports was preempted holding it:
+    20–40 % of the p99 at N = 200, docs/scale.md)."""
 
     def __init__(self, swarm: Swarm) -> None:
         import zenoh
 
         from rigidswarm.wire import keys
         from rigidswarm.wire.session import ZenohOptions, open_session
+        from rigidswarm.wire.supervise import ENV_PARENT_PID
 
         self.swarm = swarm
         self.session = open_session(ZenohOptions(connect=(swarm.endpoint,)))
         self.health: dict[int, list[tuple[float, object]]] = {i: [] for i in range(swarm.n)}
-        self.latencies: list[float] = []
-        self.legs: list[tuple[float, float]] = []  # (to the router, from it), router-stamped
-        self.measuring = False
-        self.lock = threading.Lock()
         self.hsub = self.session.declare_subscriber(keys.health_all(swarm.swarm),
                                                     zenoh.handlers.FifoChannel(100000))
         step = max(1, swarm.n // LATENCY_AGENTS)
-        self.psubs = [self.session.declare_subscriber(keys.pos(swarm.swarm, i), self.on_pos)
-                      for i in range(0, swarm.n, step)][:LATENCY_AGENTS]
+        ids = list(range(0, swarm.n, step))[:LATENCY_AGENTS]
+        self.frames_file = Path(swarm.log.name).with_name(f"{swarm.swarm}-latency.json")
+        self.latency = subprocess.Popen(
+            [sys.executable, str(ROOT / "benchmarks" / "latency_probe.py"), "--connect",
+             swarm.endpoint, "--swarm", swarm.swarm, "--ids", ",".join(map(str, ids)),
+             "--out", str(self.frames_file)], cwd=ROOT, stdout=subprocess.PIPE,
+            env={**os.environ, ENV_PARENT_PID: str(os.getpid())})
+        line = self.latency.stdout.readline().decode()
+        if "probe ready" not in line:
+            raise RuntimeError(f"the latency probe did not start: {line!r}")
 
-    def on_pos(self, sample) -> None:
-        from rigidswarm.wire.messages import Position
-
-        now = time.time()
-        if not self.measuring:
-            return
-        try:
-            m = Position.decode(sample.payload.to_bytes())
-        except ValueError:
-            return
-        ts = sample.timestamp  # the router's (Zenoh routers stamp samples by default)
-        routed = ts.get_time().timestamp() if ts is not None else None
-        with self.lock:
-            self.latencies.append(now - m.t)
-            if routed is not None:
-                self.legs.append((routed - m.t, now - routed))
+    def frames(self, t0: float, t1: float) -> np.ndarray:
+        """Stop the latency probe; its frames received in [t0, t1] (wall clock) as rows
+        (arrival, sent, routed), routed NaN where the router did not stamp."""
+        self.latency.terminate()
+        self.latency.wait(30)
+        rows = [[a, s, float("nan") if r is None else r]
+                for a, s, r in json.loads(self.frames_file.read_text()) if t0 <= a <= t1]
+        return np.array(rows, dtype=float).reshape(-1, 3)
 
     def drain(self) -> None:
         from rigidswarm.wire.messages import Health
@@ -230,9 +230,9 @@ class Probe:
         self.session.put(keys.ctl(self.swarm.swarm), Control("stop").encode())
 
     def close(self) -> None:
-        self.measuring = False
-        for s in self.psubs:
-            s.undeclare()
+        if self.latency.poll() is None:
+            self.latency.kill()
+            self.latency.wait()
         self.session.close()
 
     def delivery(self, t0: float, t1: float) -> tuple[float, float]:
@@ -273,29 +273,27 @@ def measure(swarms: list[Swarm], window: float, warmup: float) -> list[dict]:
                 p.drain()
             time.sleep(0.05)
         load = os.getloadavg()[0]
-        for p in probes:
-            p.measuring = True
         pids = {s.label: [a.pid for a in s.agents] for s in swarms}
-        t0 = time.monotonic()
+        t0, wall0 = time.monotonic(), time.time()
         c0 = {s.label: (sum(map(cpu_seconds, pids[s.label])), cpu_seconds(s.router.pid))
               for s in swarms}
         while time.monotonic() < t0 + window:
             for p in probes:
                 p.drain()
             time.sleep(0.05)
-        t1 = time.monotonic()
+        t1, wall1 = time.monotonic(), time.time()
         c1 = {s.label: (sum(map(cpu_seconds, pids[s.label])), cpu_seconds(s.router.pid))
               for s in swarms}
         rows = []
         for s, p in zip(swarms, probes, strict=True):
-            p.measuring = False
             delivered, late = p.delivery(t0, t1)
-            with p.lock:
-                lat = np.array(p.latencies) * 1e3
-                legs = np.array(p.legs).reshape(-1, 2) * 1e3
-            split = {f"{leg}_ms_{name}": float(np.quantile(legs[:, k], q))
-                     for k, leg in enumerate(("to_router", "from_router"))
-                     for name, q in (("p50", 0.5), ("p99", 0.99))} if legs.size else {}
+            arrival, sent, routed = p.frames(wall0, wall1).T
+            lat = (arrival - sent) * 1e3
+            stamped = np.isfinite(routed)
+            legs = {"to_router": (routed - sent)[stamped] * 1e3,
+                    "from_router": (arrival - routed)[stamped] * 1e3}
+            split = {f"{leg}_ms_{name}": float(np.quantile(v, q)) for leg, v in legs.items()
+                     for name, q in (("p50", 0.5), ("p99", 0.99))} if stamped.any() else {}
             rows.append({
                 "agent": s.label or "current", "n": s.n,
                 "cores_per_agent": (c1[s.label][0] - c0[s.label][0]) / (t1 - t0) / s.n,
