@@ -27,7 +27,7 @@ from typing import Any
 
 ENV_PARENT_PID = "RIGIDSWARM_PARENT_PID"
 PR_SET_PDEATHSIG = 1
-PR_SET_TIMERSLACK, PR_GET_TIMERSLACK = 29, 30
+PR_SET_TIMERSLACK = 29
 ORCHESTRATOR = "orchestrator"  # the liveliness role of the orchestrator
 
 
@@ -56,12 +56,6 @@ def set_timer_slack(seconds: float) -> bool:
     Linux; 50 µs by default), so the wake-ups of processes due within that window come in one
     timer interrupt. Threads started afterwards inherit it. True when set."""
     return _prctl(PR_SET_TIMERSLACK, max(1, round(seconds * 1e9))) == 0
-
-
-def timer_slack() -> float | None:
-    """This thread's timer slack in seconds (None where there is no prctl)."""
-    ns = _prctl(PR_GET_TIMERSLACK, 0)
-    return None if ns is None or ns < 0 else ns / 1e9
 
 
 def peak_rss_mib() -> float | None:
