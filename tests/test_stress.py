@@ -9,7 +9,10 @@ from rigidswarm.model.stress import (
     design_from_weights,
     edges_from_matrix,
     incidence_matrix,
+    largest_eigenvalue,
+    null_residual,
     stress_matrix,
+    stress_metrics,
 )
 
 
@@ -21,6 +24,35 @@ def test_stress_matrix_equals_incidence_form():
     assert np.allclose(stress_matrix(6, edges, w), b @ np.diag(w) @ b.T)
     e2, w2 = edges_from_matrix(stress_matrix(6, edges, w))
     assert e2 == edges and np.allclose(w2, w)
+    # a link listed twice adds up (Ω is the sum over the list); a weight per link or an error
+    assert np.allclose(stress_matrix(3, [(0, 1), (1, 0)], np.array([1.0, 2.0])),
+                       stress_matrix(3, [(0, 1)], np.array([3.0])))
+    with pytest.raises(ValueError, match="2 edges but 1 weights"):
+        stress_matrix(3, [(0, 1), (1, 2)], np.array([1.0]))
+
+
+def test_large_design_figures_match_their_dense_definitions():
+    """The fast paths of large designs (λ_max by Lanczos, ‖Ω‖₂ from the spectrum, vectorised
+    degrees) give the figures of the plain definitions."""
+    from rigidswarm.designer.baselines.yang import yang_design
+    from rigidswarm.model.stress import LANCZOS_MIN_N
+
+    f = load_formation(f"random:{LANCZOS_MIN_N + 50}:2:seed=3")
+    raw = yang_design(f)
+    omega = 3.7 * raw.omega  # not normalised
+    eig = np.linalg.eigvalsh(omega)
+    assert abs(largest_eigenvalue(omega) - eig[-1]) <= 1e-12 * eig[-1]
+    assert null_residual(omega, f.positions) == pytest.approx(
+        null_residual(omega, f.positions, omega_norm=float(np.abs(eig).max())), rel=1e-9)
+    m = stress_metrics(omega, f.positions, raw.edges)
+    degree = np.zeros(f.n, dtype=int)
+    for i, j in raw.edges:
+        degree[i] += 1
+        degree[j] += 1
+    assert m.max_degree == degree.max() and m.n_edges == len(raw.edges)
+    assert m.n_positive == int(np.sum(raw.weights > 0))
+    d = design_from_weights(f, raw.edges, 3.7 * raw.weights, method="test")
+    assert abs(d.metrics.lambda_max - 1.0) < 1e-12 and d.check().metrics.rank == m.rank
 
 
 def _exact_stress(spec):
