@@ -10,7 +10,7 @@ from typing import Any
 
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError
 from rigidswarm.model.formations import Formation, load_formation
-from rigidswarm.model.stress import StressDesign
+from rigidswarm.model.stress import StressDesign, dense_size_problem
 
 RESTRICTION_KEYS = ("max_range", "forbidden", "required", "candidates", "gamma_fraction")
 
@@ -61,6 +61,8 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
     (20, 0.0955, True)
     """
     form = _formation(formation, leaders)
+    if (why := dense_size_problem(form.n)) is not None:  # before any solve, not after it
+        raise DesignError(why)
     if method == "p1" and (params.get("gamma") == GAMMA_AUTO
                            or any(k in params for k in RESTRICTION_KEYS)):
         from rigidswarm.designer.candidates import design_restricted

@@ -59,7 +59,7 @@ from rigidswarm.designer.problem import (
     DesignError,
 )
 from rigidswarm.model.formations import Formation, augmented_configuration
-from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights
+from rigidswarm.model.stress import StressDesign, check_stress, dense_size_problem, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 DEFAULT_TILE_SIZE = 20
@@ -475,6 +475,8 @@ def design_multicluster(
     (True, True, 'auto')
     """
     t0 = time.perf_counter()
+    if (why := dense_size_problem(formation.n)) is not None:  # before the clusters, not after
+        raise DesignError(why)
     pool = _agents(formation.positions, agents)
     frames = list(frames) or [formation.positions]
     dead = {normalise_edge(i, j) for i, j in excluded}

@@ -36,7 +36,7 @@ from rigidswarm.designer.problem import (
     DesignError,
 )
 from rigidswarm.model.formations import Formation
-from rigidswarm.model.stress import StressDesign
+from rigidswarm.model.stress import StressDesign, dense_size_problem
 
 XIAO_MAX_LINKS = 21  # exact B&B by default up to N = 7 (21 candidate links); see baselines.xiao
 DEFAULT_XIAO_TIME_LIMIT_S = 30.0
@@ -291,6 +291,8 @@ def compare(
     >>> [(r.label, r.design.n_edges, r.valid) for r in comp.rows]
     [('P1 α=default', 15, True), ('lin', 18, True)]
     """
+    if (why := dense_size_problem(formation.n)) is not None:  # the baselines form Ω densely
+        raise DesignError(why)
     specs = ([m if isinstance(m, MethodSpec) else parse_method(m) for m in methods]
              if methods else default_methods(formation, alphas, bool(restrictions)))
     if methods and alphas:

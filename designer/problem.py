@@ -105,19 +105,26 @@ def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edg
 MAX_P1_BYTES = 4 * 2**30  # P1's dense data beyond this would not fit beside the solver
 
 
+def check_p1_size(n: int, dim: int, links: int) -> None:
+    """DesignError when P1's dense data over ``links`` candidates of N agents in D dimensions
+    would exceed `MAX_P1_BYTES` (B, Ψ and E: 8 · links · (N + (N−D−1) + N(D+1)) bytes), so
+    that a caller can refuse before it lists the candidates (N(N−1)/2 of them)."""
+    size = 8 * links * (n + (n - dim - 1) + n * (dim + 1))
+    if size > MAX_P1_BYTES:
+        raise DesignError(f"P1 on {links} candidate links of N = {n} agents needs "
+                          f"{size / 2**30:.3g} GiB for its data (limit {MAX_P1_BYTES / 2**30:g}); "
+                          "use the cluster design for large swarms (--method cluster), or fewer "
+                          "candidate links (a radio range)")
+
+
 def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None = None) -> P1Data:
     """B (N x M), Ψ = Qᵀ B ((N-D-1) x M) and E (N(D+1) x M) over the candidate links; a
     DesignError before allocating them when they would exceed `MAX_P1_BYTES` (the complete
     graph of N = 2000 would need 100 GiB)."""
     positions = np.asarray(positions, dtype=float)
     n, dim = positions.shape
+    check_p1_size(n, dim, n * (n - 1) // 2 if edges is None else len(edges))
     edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
-    size = 8 * len(edges) * (n + (n - dim - 1) + n * (dim + 1))
-    if size > MAX_P1_BYTES:
-        raise DesignError(f"P1 on {len(edges)} candidate links of N = {n} agents needs "
-                          f"{size / 2**30:.3g} GiB for its data (limit {MAX_P1_BYTES / 2**30:g}); "
-                          "use the cluster design for large swarms (--method cluster), or fewer "
-                          "candidate links (a radio range)")
     import scipy.linalg  # here, so that the defaults above load without scipy (slim installs)
 
     q = scipy.linalg.null_space(augmented_configuration(positions))

@@ -35,6 +35,7 @@ from rigidswarm.designer.problem import (
     DEFAULT_GAMMA_FRACTION,
     GAMMA_AUTO,
     DesignError,
+    check_p1_size,
     p1_data,
     recommended_alpha,
 )
@@ -140,6 +141,8 @@ def sweep(
     of them is solved once, ``gamma = "auto"`` is ``gamma_fraction`` · γ_max and ``gammas =
     None`` sweeps the fractions DEFAULT_GAMMA_FRACTIONS of γ_max."""
     allowed = dict(restrictions or {})
+    if not allowed:  # the complete graph: refuse before listing its N(N-1)/2 links
+        check_p1_size(formation.n, formation.dim, formation.n * (formation.n - 1) // 2)
     cs = candidate_set(formation, **allowed)
     gm = None
     if allowed or gamma == GAMMA_AUTO:

@@ -27,6 +27,21 @@ RANK_TOL = 1e-7
 NULL_TOL = 1e-8
 
 
+MAX_DENSE_BYTES = 2 * 2**30  # one dense N x N Ω; its checks hold a few such copies at once
+
+
+def dense_size_problem(n: int) -> str | None:
+    """Why N agents are too many for a stress matrix here (None if they are not): Ω, its
+    spectrum and checks are dense N x N, so memory grows as 8 N² bytes per copy."""
+    size = 8 * n * n
+    if size <= MAX_DENSE_BYTES:
+        return None
+    limit = int((MAX_DENSE_BYTES / 8) ** 0.5)
+    return (f"N = {n} agents: the stress matrix and its checks are dense N x N "
+            f"({size / 2**30:.3g} GiB per copy, limit {MAX_DENSE_BYTES / 2**30:g} GiB); design at most "
+            f"{limit} agents, e.g. split the swarm into formations designed one by one")
+
+
 def complete_graph_edges(n: int) -> list[Edge]:
     """All N(N−1)/2 pairs (i, j), i < j, in lexicographic order (the paper's candidate set)."""
     return [(i, j) for i in range(n) for j in range(i + 1, n)]
@@ -50,6 +65,8 @@ def stress_matrix(n: int, edges: list[Edge] | tuple[Edge, ...], weights: np.ndar
     [[2.0, -2.0, 0.0], [-2.0, 3.0, -1.0], [0.0, -1.0, 1.0]]
     """
     w = np.asarray(weights, dtype=float).reshape(-1)
+    if (why := dense_size_problem(n)) is not None:
+        raise ValueError(why)
     if len(edges) != w.size:
         raise ValueError(f"{len(edges)} edges but {w.size} weights")
     omega = np.zeros((n, n))

@@ -79,6 +79,17 @@ def test_failing_methods_are_rows_not_crashes():
     assert "error:" in table and "NO: rank" in table
 
 
+def test_swarms_too_large_are_refused_before_any_work():
+    """Yang's baseline used to form a dense 20000 x 20000 Ω and crash the interpreter; the
+    trade-off listed all 4.5 million links of N = 3000 before P1 refused them."""
+    from rigidswarm.designer.problem import DesignError
+
+    with pytest.raises(DesignError, match="design at most 16384 agents"):
+        compare(load_formation("random:20000:2"), ["yang"], simulation=None)
+    with pytest.raises(DesignError, match="P1 on 4498500 candidate links of N = 3000 agents"):
+        sweep(load_formation("random:3000:2"))
+
+
 def test_compare_cli(tmp_path):
     res = run_cli("compare", "xiao-6", "--methods", "yang,p1:0.8", "--steps", "200",
                   "--out", str(tmp_path))
