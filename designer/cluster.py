@@ -58,7 +58,7 @@ from rigidswarm.designer.problem import (
     GAMMA_AUTO,
     DesignError,
 )
-from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import Formation, affine_rank
 from rigidswarm.model.stress import StressDesign, check_stress, dense_size_problem, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
 
@@ -131,12 +131,6 @@ def spread_points(positions: np.ndarray, agents: Sequence[int], k: int,
         dist[picked] = -1.0
         picked.append(int(np.argmax(dist)))
     return [agents[i] for i in picked]
-
-
-def affine_rank(points: np.ndarray) -> int:
-    """Rank of [Pᵀ; 1ᵀ] for the rows of ``points`` (D + 1: they affinely span ℝ^D)."""
-    pbar = augmented_configuration(np.asarray(points, dtype=float))
-    return int(np.linalg.matrix_rank(pbar, tol=1e-9 * max(1.0, float(np.abs(pbar).max()))))
 
 
 def grow(positions: np.ndarray, core: np.ndarray, pool: np.ndarray, extra: int) -> np.ndarray:

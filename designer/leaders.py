@@ -29,7 +29,12 @@ import scipy.linalg
 
 from rigidswarm.designer.p1 import designer_threads
 from rigidswarm.designer.problem import DesignError
-from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import (
+    Formation,
+    affine_rank,
+    augmented_configuration,
+    normalised_configuration,
+)
 from rigidswarm.model.stress import StressDesign, design_from_weights, follower_lambda_min
 
 DEFAULT_SAMPLES = 64  # random starting sets improved by swaps (besides the greedy one)
@@ -49,13 +54,6 @@ class LeaderChoice:
 
     def to_dict(self) -> dict[str, Any]:
         return {"leaders": list(self.leaders), "rate": self.rate, "evaluations": self.evaluations}
-
-
-def _affine_rank(positions: np.ndarray, members: Sequence[int]) -> int:
-    if not members:
-        return 0
-    sub = augmented_configuration(positions[list(members)])
-    return int(np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, float(np.abs(sub).max()))))
 
 
 def interlaced_eigenvalues(values: np.ndarray, vectors: np.ndarray, index: int) -> np.ndarray:
@@ -82,7 +80,7 @@ def _affine_ranks_with(positions: np.ndarray, base: Sequence[int], extra: np.nda
     """The affine rank of ``base`` ∪ {j} for every j in ``extra``: that of ``base``, plus one
     where p̄_j leaves the span of the augmented points of ``base``."""
     pbar = augmented_configuration(positions).T  # N × (D+1)
-    r = _affine_rank(positions, base)
+    r = affine_rank(positions[list(base)])
     if r == 0:
         return np.ones(extra.size, dtype=int)
     basis = np.linalg.svd(pbar[list(base)], full_matrices=False)[2][:r]  # orthonormal rows
@@ -100,13 +98,13 @@ class _Scorer:
 
     def __init__(self, omega: np.ndarray, positions: np.ndarray) -> None:
         self.omega = (omega + omega.T) / 2
-        self.positions = positions
+        self.positions = normalised_configuration(positions)  # tolerances of unit size
         self.dim = positions.shape[1]
         self.evaluations = 0
 
     def __call__(self, leaders: Sequence[int]) -> tuple[int, float]:
         self.evaluations += 1
-        r = _affine_rank(self.positions, leaders)
+        r = affine_rank(self.positions[list(leaders)])
         keep = np.setdiff1d(np.arange(self.omega.shape[0]), np.asarray(leaders, dtype=int))
         index = min(self.dim + 1 - r, keep.size - 1)
         lam = scipy.linalg.eigvalsh(self.omega[np.ix_(keep, keep)], subset_by_index=[index, index],

@@ -251,9 +251,12 @@ def solve_p1_fast(
         mask = np.asarray(initial, dtype=bool).copy()
     else:
         mask = initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR)
-    rho = ELASTIC_PENALTY * max(1.0, float(np.max(c)))
-    rho_scale = 1.0 if block is None else max(1.0, PENALTY_REFERENCE_GAMMA / block.gamma_ff)
-    rho *= rho_scale  # a unit of a small γ_ff costs more L1: price s alike
+    # the duals (tr X₁) grow with the objective's coefficients c and αψ: so must ρ (at α = 1e9
+    # the unscaled ρ relaxed γ and called a feasible P1 infeasible)
+    rho_scale = max(1.0, float(np.max(c)), alpha * float(np.max(data.psi)))
+    if block is not None:  # a unit of a small γ_ff costs more L1: price s alike
+        rho_scale *= max(1.0, PENALTY_REFERENCE_GAMMA / block.gamma_ff)
+    rho = ELASTIC_PENALTY * rho_scale
     enter = np.zeros(0, dtype=int)
     rounds: list[dict[str, Any]] = []
     iterations = 0

@@ -18,7 +18,7 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.formations import augmented_configuration
+from rigidswarm.model.formations import augmented_configuration, normalised_configuration
 from rigidswarm.model.stress import Edge, complete_graph_edges, incidence_matrix
 
 SOLVER_PATHS = ("fast", "lmi", "plain")
@@ -127,7 +127,8 @@ def p1_data(positions: np.ndarray, edges: list[Edge] | tuple[Edge, ...] | None =
     edges = tuple(edges) if edges is not None else tuple(complete_graph_edges(n))
     import scipy.linalg  # here, so that the defaults above load without scipy (slim installs)
 
-    q = scipy.linalg.null_space(augmented_configuration(positions))
+    # ker P̄ is that of the normalised P̄ (same row space), free of an offset's round-off
+    q = scipy.linalg.null_space(augmented_configuration(normalised_configuration(positions)))
     b = incidence_matrix(n, edges)
     psi_m = q.T @ b
     return P1Data(

@@ -93,8 +93,7 @@ class Formation:
         """True when the leaders affinely span ℝ^D (needed for a unique leader–follower target)."""
         if not self.leaders:
             return False
-        sub = augmented_configuration(self.positions[list(self.leaders)])
-        return int(np.linalg.matrix_rank(sub, tol=_rank_tol(sub))) == self.dim + 1
+        return affine_rank(self.positions[list(self.leaders)]) == self.dim + 1
 
     def with_leaders(self, leaders: tuple[int, ...] | list[int]) -> Formation:
         return Formation(self.name, self.positions, tuple(leaders), self.source, self.note)
@@ -123,9 +122,32 @@ def augmented_configuration(positions: np.ndarray) -> np.ndarray:
     return np.vstack([positions.T, np.ones(positions.shape[0])])
 
 
-def _rank_tol(matrix: np.ndarray) -> float:
-    scale = max(1.0, float(np.abs(matrix).max(initial=0.0)))
-    return 1e-9 * scale * max(matrix.shape)
+def normalised_configuration(positions: np.ndarray) -> np.ndarray:
+    """P moved to its centroid and scaled to unit extent (max_i |p_i − p̄| = 1). Its P̄ spans the
+    same row space as P's (Ω P̄ᵀ = 0 holds for both or neither), without the round-off that a
+    large offset or an odd unit brings to ranks, null spaces and residuals (UTM coordinates,
+    offsets of 1e6 on a formation of a few metres)."""
+    centred = np.asarray(positions, dtype=float)
+    centred = centred - centred.mean(axis=0)
+    extent = float(np.linalg.norm(centred, axis=1).max(initial=0.0))
+    return centred / extent if extent > 0 else centred
+
+
+def affine_rank(points: np.ndarray, tol: float = 1e-9) -> int:
+    """rank [Pᵀ; 1ᵀ] of the rows of ``points``: D + 1 when they affinely span ℝ^D. Computed on
+    the centred points, singular values below ``tol`` · max(shape) · their largest counting as 0,
+    so that neither an offset nor the unit of the coordinates changes the answer.
+
+    >>> affine_rank(np.array([[1e6, 1e6], [1e6 + 1, 1e6], [1e6, 1e6 + 1]]))
+    3
+    >>> affine_rank(np.array([[0.0, 0.0], [1.0, 1.0], [2.0, 2.0]]))
+    2
+    """
+    points = np.asarray(points, dtype=float)
+    if points.shape[0] == 0:
+        return 0
+    sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    return 1 + int(np.sum(sv > tol * max(points.shape) * max(float(sv[0]), 1e-300)))
 
 
 def coincident_pair(positions: np.ndarray, tol: float) -> tuple[int, int] | None:
@@ -212,14 +234,13 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
             f"{where}: agents {a} and {b} are at the same point {arr[a].tolist()}; every agent "
             "needs its own position"
         )
-    aug = augmented_configuration(arr)
-    centred = arr - arr.mean(axis=0)
+    centred = arr - arr.mean(axis=0)  # a large offset must not hide the spread (UTM)
     sv = np.linalg.svd(centred, compute_uv=False)
-    if sv[-1] <= 1e-9 * max(sv[0], 1e-300) or np.linalg.matrix_rank(aug) < dim + 1:
+    if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
         shape = "collinear" if dim == 2 else "coplanar (or collinear)"
         raise FormationError(
             f"{where}: the points are {shape}, so they do not affinely span R^{dim} "
-            f"(P̄ has rank {int(np.linalg.matrix_rank(aug, tol=1e-9 * sv[0] * n))} < {dim + 1}); "
+            f"(P̄ has rank {affine_rank(arr)} < {dim + 1}); "
             f"move at least one agent off that {'line' if dim == 2 else 'plane'}, or describe "
             f"the formation in {dim - 1}-D"
         )

@@ -18,7 +18,12 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import (
+    Formation,
+    affine_rank,
+    augmented_configuration,
+    normalised_configuration,
+)
 from rigidswarm.wire.edges import Edge
 
 # Relative tolerances of `check_stress` (relative to λ_max of Ω).
@@ -122,11 +127,14 @@ def largest_eigenvalue(omega: np.ndarray) -> float:
 
 
 def null_residual(omega: np.ndarray, positions: np.ndarray, omega_norm: float | None = None) -> float:
-    """‖Ω P̄ᵀ‖₂ / (‖Ω‖₂ ‖P̄‖₂): how far P is from being an equilibrium of Ω (0 is exact).
+    """‖Ω P̄ᵀ‖₂ / (‖Ω‖₂ ‖P̄‖₂): how far P is from being an equilibrium of Ω (0 is exact), with
+    P centred and scaled to unit extent (`normalised_configuration`), so that an offset or the
+    unit of the coordinates does not dilute the residual of the shape (at an offset of 1e5 the raw
+    P̄ made a stress of a shape 1e-3 away look exact).
 
     ``omega_norm``: ‖Ω‖₂ when already known (max |λ| of a symmetric Ω), which spares the
     O(N³) SVD that dominated the checks of large designs."""
-    pbar = augmented_configuration(positions)
+    pbar = augmented_configuration(normalised_configuration(positions))
     if omega_norm is None:
         omega_norm = float(np.linalg.norm(omega, 2))
     denom = omega_norm * np.linalg.norm(pbar, 2)
@@ -187,10 +195,7 @@ def stress_metrics(
     leaders_span = None
     follower_min = None
     if leaders:
-        sub = augmented_configuration(positions[leaders])
-        leaders_span = bool(
-            np.linalg.matrix_rank(sub, tol=1e-9 * max(1.0, np.abs(sub).max())) == dim + 1
-        )
+        leaders_span = affine_rank(positions[leaders]) == dim + 1
         if len(leaders) < n:
             follower_min = follower_lambda_min(sym, leaders)
     return StressMetrics(

@@ -211,3 +211,16 @@ def test_a_bad_leader_list_in_a_file_is_named_and_can_be_replaced(tmp_path):
     with pytest.raises(FormationError, match=r"formation 'f': its 'leaders': leader 9 is out of"):
         load_formation(path)
     assert load_formation(path, leaders=[0, 1, 2]).leaders == (0, 1, 2)
+
+
+@pytest.mark.parametrize("offset", [1e5, 1e9])
+def test_an_offset_changes_neither_spanning_nor_leaders(offset):
+    """UTM-like coordinates: a 2 m formation 1e5-1e9 m from the origin is not collinear and its
+    leaders span, as at the origin."""
+    base = np.random.default_rng(0).uniform(-1.0, 1.0, (8, 2))
+    f = Formation("far", base + offset, leaders=(0, 1, 2))
+    assert f.leaders_span() and f.leaders_problem() is None
+    assert not Formation("far", base + offset, leaders=(0, 1)).leaders_span()
+    line = np.c_[np.linspace(0.0, 1.0, 6), np.zeros(6)] + offset
+    with pytest.raises(FormationError, match="collinear"):
+        Formation("line", line)

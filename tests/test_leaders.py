@@ -237,3 +237,18 @@ def test_auto_leaders_on_a_cluster_design(capsys):
                           "--leaders", "auto:3"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "on the summed cluster stress" in res.stdout and "valid stress" in res.stdout
+
+
+def test_a_formation_far_from_the_origin_designs_as_at_the_origin():
+    """An offset of 1e6 (UTM metres) keeps the leaders spanning: the leader-aware design, valid
+    with the same followers' rate as at the origin."""
+    from rigidswarm.model.formations import Formation
+    from tests.cases import assert_valid_afc_stress
+
+    base = load_formation("random:8:2:seed=0").positions
+    near, far = (design_sparse_stress(Formation("f", base + offset, leaders=(0, 1, 2)),
+                                      objective="auto") for offset in (0.0, 1e6))
+    assert far.params["objective"] == "followers" and far.metrics.leaders_span
+    assert_valid_afc_stress(far)
+    assert far.metrics.follower_lambda_min == pytest.approx(near.metrics.follower_lambda_min,
+                                                            rel=1e-6)

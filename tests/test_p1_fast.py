@@ -193,3 +193,15 @@ def test_a_final_master_that_stalls_short_of_final_tol_is_usable_not_failed():
     assert stalled.primal_feasible and not stalled.optimal and stalled.within(ROUND_TOL)
     assert not replace(stalled, duality_gap=10 * ROUND_TOL).within(ROUND_TOL)
     assert not replace(stalled, lambda_min_minus_gamma=-10 * CERT_TOL).within(ROUND_TOL)
+
+
+def test_a_huge_alpha_is_feasible_as_any_alpha():
+    """α only weighs the objective (P1's feasible set does not depend on it): at α = 1e9 the fast
+    path is certified like the reference, not reported infeasible."""
+    formation = load_formation("random:10:2:seed=1")
+    data = p1_data(formation.positions)
+    sol = solve_p1_fast(data, 1e9, BETA, GAMMA)
+    assert sol.status == "optimal", sol.info["certificate"]
+    design = design_sparse_stress(formation, alpha=1e9)
+    assert_valid_afc_stress(design)
+    assert design.n_edges == design_sparse_stress(formation, alpha=1e9, solver_path="lmi").n_edges

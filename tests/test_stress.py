@@ -119,3 +119,16 @@ def test_design_json_round_trip():
     assert data["normalisation"] == "lambda_max = 1"
     assert np.allclose(np.array(data["stress_matrix"]), d.omega)
     assert all(i < j for i, j, _ in data["edges"])
+
+
+@pytest.mark.parametrize("offset", [1e5, 1e7])
+def test_null_residual_is_not_diluted_by_an_offset(offset):
+    """The stress of a shape 1e-3 away is no stress of P, wherever P sits."""
+    import scipy.linalg
+
+    f, omega = _exact_stress("random:8:2:seed=3")
+    other = f.positions + 1e-3 * np.random.default_rng(0).standard_normal(f.positions.shape)
+    q = scipy.linalg.null_space(np.vstack([other.T, np.ones(8)]))
+    verdict = check_stress(q @ q.T, f.positions + offset)
+    assert not verdict.valid and any("equilibrium" in r for r in verdict.reasons)
+    assert check_stress(omega, f.positions + offset).valid  # the true stress stays valid there
