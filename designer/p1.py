@@ -265,6 +265,25 @@ def polish_support(
     raise DesignError(f"unknown polish mode {mode!r}; choose one of {POLISH_MODES}")
 
 
+# When the links pruning keeps carry no valid stress, pruning retries this much finer, down to
+# the fast path's zeros (≈1e-12 relative): near-coincident agents need weights ~1e-7 of the
+# largest to balance a short link (measured: clusters 1e-6 apart, leader-aware design).
+PRUNE_RETRY_FACTOR = 1e-3
+PRUNE_TOL_FLOOR = 1e-12
+
+
+def prune_tolerances(prune_tol: float) -> list[float]:
+    """``prune_tol``, then finer by PRUNE_RETRY_FACTOR while above PRUNE_TOL_FLOOR.
+
+    >>> prune_tolerances(1e-6)
+    [1e-06, 1e-09, 1e-12]
+    """
+    out = [prune_tol]
+    while out[-1] * PRUNE_RETRY_FACTOR >= PRUNE_TOL_FLOOR * (1 - 1e-9):
+        out.append(float(f"{out[-1] * PRUNE_RETRY_FACTOR:.3g}"))
+    return out
+
+
 def finish_design(
     formation: Formation,
     data: P1Data,
@@ -281,40 +300,24 @@ def finish_design(
 ) -> StressDesign:
     """Prune a raw solution, polish it on its support, verify it and package it (λ_max = 1).
     ``keep_mask`` (over ``data.edges``) marks links that pruning never drops; ``block`` makes
-    the ``rate`` polish maximise the followers' rate λ_min(Ω_ff)."""
+    the ``rate`` polish maximise the followers' rate λ_min(Ω_ff). Where the links kept at
+    ``prune_tol`` carry no valid stress, pruning retries finer (`prune_tolerances`; the one
+    used is ``extra["prune_tol"]``)."""
     t0 = time.perf_counter()
-    raw = sol.weights
     kept = np.zeros(data.m, dtype=bool) if keep_mask is None else np.asarray(keep_mask, bool)
-    mask = prune_mask(raw, prune_tol) | kept
-    sub = data.restrict(mask)
-    raw_omega = stress_matrix(data.n, sub.edges, raw[mask])
-    raw_residual = null_residual(raw_omega, data.positions)
-    raw_eig = np.linalg.eigvalsh(raw_omega)
-    d = data.dim
-    before = {
-        "n_candidates": data.m,
-        "n_edges": int(mask.sum()),
-        "null_residual": raw_residual,
-        "convergence_ratio": float(raw_eig[d + 1] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
-        "lambda_min_ratio": float(raw_eig[0] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
-    }
-    polished = polish_support(sub, raw[mask], polish, beta, block)
-    if polished is None:
-        raise DesignError(
-            "after pruning, the remaining links carry no valid stress; lower --prune-tol"
-        )
-    edges = list(sub.edges)
-    if polish != "none":
-        keep, polished = drop_zeroed(sub.e, polished, kept[mask], prune_tol)
-        edges = [e for e, k in zip(edges, keep, strict=True) if k]
-    verdict = check_stress(stress_matrix(data.n, edges, polished), data.positions, edges, ())
-    if polish != "none" and not verdict.valid:
-        raise DesignError(
-            f"the polished design is not a valid stress ({verdict.explain()}); lower "
-            "--prune-tol or try --polish project"
-        )
+    for tol in prune_tolerances(prune_tol) if polish != "none" else [prune_tol]:
+        try:
+            edges, polished, before = _prune_and_polish(data, sol.weights, polish, tol, beta,
+                                                        kept, block)
+            break
+        except DesignError as exc:
+            failure = exc
+    else:
+        raise failure
     total = (elapsed if elapsed is not None else sol.solve_time_s) + time.perf_counter() - t0
-    info = {"polish": polish, "prune_tol": prune_tol, "before_polish": before, **(extra or {})}
+    info = {"polish": polish, "prune_tol": tol, "before_polish": before, **(extra or {})}
+    if tol != prune_tol:
+        info["prune_tol_requested"] = prune_tol
     return design_from_weights(
         formation,
         edges,
@@ -325,6 +328,42 @@ def finish_design(
         solver={"name": sol.solver, "status": sol.status, "objective": sol.objective, **sol.info},
         extra=info,
     )
+
+
+def _prune_and_polish(data: P1Data, raw: np.ndarray, polish: str, prune_tol: float, beta: float,
+                      kept: np.ndarray, block: FollowerBlock | None
+                      ) -> tuple[list[Edge], np.ndarray, dict[str, Any]]:
+    """The links and weights `finish_design` delivers at ``prune_tol``, and the figures before
+    the polish; a DesignError when they are not a valid stress."""
+    mask = prune_mask(raw, prune_tol) | kept
+    sub = data.restrict(mask)
+    raw_omega = stress_matrix(data.n, sub.edges, raw[mask])
+    raw_eig = np.linalg.eigvalsh(raw_omega)
+    d = data.dim
+    before = {
+        "n_candidates": data.m,
+        "n_edges": int(mask.sum()),
+        "null_residual": null_residual(raw_omega, data.positions),
+        "convergence_ratio": float(raw_eig[d + 1] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
+        "lambda_min_ratio": float(raw_eig[0] / raw_eig[-1]) if raw_eig[-1] > 0 else 0.0,
+    }
+    polished = polish_support(sub, raw[mask], polish, beta, block)
+    if polished is None:
+        raise DesignError(f"after pruning at {prune_tol:g}, the remaining links carry no valid "
+                          "stress; lower --prune-tol")
+    edges = list(sub.edges)
+    if polish != "none":
+        keep, polished = drop_zeroed(sub.e, polished, kept[mask], prune_tol)
+        edges = [e for e, k in zip(edges, keep, strict=True) if k]
+    verdict = check_stress(stress_matrix(data.n, edges, polished), data.positions, edges, ())
+    if polish != "none" and not verdict.valid:
+        other = "rate" if polish == "project" else "project"
+        raise DesignError(
+            f"the design polished by {polish!r} (pruned at {prune_tol:g}) is not a valid stress "
+            f"({verdict.explain()}); try --polish {other}, or a formation further from "
+            "degenerate (no agents nearly coincident, collinear or coplanar)"
+        )
+    return edges, polished, before
 
 
 def design_sparse_stress(

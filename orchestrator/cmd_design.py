@@ -148,6 +148,9 @@ def summary(design) -> str:
             f"polish      {design.extra['polish']}: before residual {before['null_residual']:.1e},"
             f" ratio {before['convergence_ratio']:.4f} -> after {m.null_residual:.1e},"
             f" {m.convergence_ratio:.4f}"
+            + (f" (pruned at {design.extra['prune_tol']:g}: at "
+               f"{design.extra['prune_tol_requested']:g} the links carried no valid stress)"
+               if "prune_tol_requested" in design.extra else "")
         )
     verdict = design.check()
     lines.append(

@@ -182,3 +182,19 @@ def test_p1_too_large_for_memory_is_refused_before_allocating():
         p1_data(load_formation("random:1000:2").positions)
     data = p1_data(load_formation("random:40:2").positions)  # 780 links: far below the limit
     assert data.incidence.nbytes + data.psi_matrix.nbytes + data.e.nbytes < MAX_P1_BYTES / 1000
+
+
+def test_near_coincident_agents_keep_the_small_weights_that_balance_them():
+    """Each leader with a follower 1e-6 from it: the short links carry the followers' rate and
+    weights ~1e-7 of the largest balance them; pruning at 1e-6 cut those (rank 5 of 8), so the
+    prune tolerance is lowered until the links carry a valid stress."""
+    from rigidswarm.model.formations import Formation
+
+    rng = np.random.default_rng(0)
+    base = rng.uniform(-1.0, 1.0, (8, 2))
+    pos = np.vstack([base, base[:3] + 1e-6 * rng.standard_normal((3, 2))])
+    d = design_sparse_stress(Formation("pairs", pos, leaders=(0, 1, 2)), objective="followers")
+    assert_valid_afc_stress(d)
+    assert d.metrics.follower_lambda_min > 1e-3
+    assert d.extra["prune_tol"] < d.extra["prune_tol_requested"] == 1e-6
+    assert {(0, 8), (1, 9), (2, 10)} <= set(d.edges)
