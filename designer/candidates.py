@@ -39,6 +39,7 @@ from rigidswarm.designer.problem import (
     DEFAULT_PRUNE_TOL,
     GAMMA_AUTO,
     DesignError,
+    real_number,
 )
 from rigidswarm.designer.range import GammaMax, gamma_max, poor_agents, smallest_range
 from rigidswarm.model.formations import Formation, augmented_configuration
@@ -88,7 +89,7 @@ def candidate_set(
     """A = {``candidates`` (default: all pairs) no longer than ``max_range``} minus
     ``forbidden``; ``required`` must lie in A."""
     n, pos = formation.n, formation.positions
-    if max_range is not None and not (np.isfinite(max_range) and max_range > 0):
+    if max_range is not None and not real_number("max range R", max_range) > 0:
         raise DesignError(f"max range R = {max_range} must be a positive distance")
     forb = _edge_list(forbidden, n, "forbidden")
     req = _edge_list(required, n, "required")
@@ -171,8 +172,8 @@ def check_degrees(formation: Formation, edges: tuple[Edge, ...]) -> None:
 def resolve_gamma(gamma: float | str, gamma_fraction: float, gm: GammaMax) -> float:
     """γ for P1: a number as given, or ``gamma_fraction`` · γ_max for ``"auto"``."""
     if gamma != GAMMA_AUTO:
-        return float(gamma)
-    if not 0 < gamma_fraction < 1:
+        return real_number("gamma", gamma)
+    if not 0 < real_number("gamma fraction", gamma_fraction) < 1:
         raise DesignError(f"gamma fraction {gamma_fraction:g} must lie strictly between 0 and 1 "
                           f"(of gamma_max); e.g. {DEFAULT_GAMMA_FRACTION}")
     return gamma_fraction * gm.gamma_max

@@ -55,6 +55,7 @@ from rigidswarm.designer.problem import (
     P1Solution,
     l1_costs,
     p1_data,
+    real_number,
     recommended_alpha,
     validate_hyperparameters,
 )
@@ -464,8 +465,11 @@ def _design_sparse_stress(
     data = p1_data(formation.positions, candidates)
     if data.m == 0:
         raise DesignError("the candidate set has no links; allow some links")
-    alpha_used = recommended_alpha(data) if alpha is None else float(alpha)
+    alpha_used = recommended_alpha(data) if alpha is None else alpha
     validate_hyperparameters(alpha_used, beta, gamma)
+    alpha_used = float(alpha_used)
+    if not real_number("prune_tol", prune_tol) >= 0:
+        raise DesignError(f"prune_tol = {prune_tol:g}: use a fraction >= 0, e.g. 1e-6")
     keep = {normalise_edge(i, j) for i, j in keep_edges or ()}
     objective = resolve_objective(formation, objective)
 
@@ -478,13 +482,13 @@ def _design_sparse_stress(
         return solve_p1_cvxpy(data, alpha_used, beta, floor, solver_path, l1_weights,
                               block=block)
 
+    if gamma_ff is not None and not 0 < real_number("gamma_ff", gamma_ff) < beta:
+        raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
+                          "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
     block = None
     if objective == "formation":
         sol = solve(None)
     else:
-        if gamma_ff is not None and not (np.isfinite(gamma_ff) and 0 < gamma_ff < beta):
-            raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
-                              "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
         sol, block = _solve_followers(data, formation.leaders, gamma_ff, gamma, beta, solve,
                                       candidates is not None)
         objective = objective if block is not None else "formation"

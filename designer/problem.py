@@ -152,10 +152,19 @@ def recommended_alpha(data: P1Data) -> float:
     return 1.0 / float(np.max(data.psi))
 
 
+def real_number(name: str, value: Any) -> float:
+    """``value`` as a finite float, or a DesignError naming ``name`` (a text, a bool or None
+    from a design query or a Python caller is no number)."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.number)):
+        raise DesignError(f"{name} = {value!r} is not a number; give a finite number")
+    if not np.isfinite(value):
+        raise DesignError(f"{name} = {value} is not a finite number")
+    return float(value)
+
+
 def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
-    for name, v in (("alpha", alpha), ("beta", beta), ("gamma", gamma)):
-        if not np.isfinite(v):
-            raise DesignError(f"{name} = {v} is not a finite number")
+    alpha, beta, gamma = (real_number(k, v) for k, v in
+                          (("alpha", alpha), ("beta", beta), ("gamma", gamma)))
     if alpha <= 0:
         raise DesignError(f"alpha = {alpha:g} must be > 0 (the weight of the convergence term)")
     if gamma <= 0:

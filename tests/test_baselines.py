@@ -17,7 +17,7 @@ from rigidswarm.designer.baselines.xiao import published_xiao6_design, xiao_desi
 from rigidswarm.designer.baselines.yang import yang_design
 from rigidswarm.designer.baselines.zhao import zhao_design
 from rigidswarm.designer.problem import DesignError
-from rigidswarm.model.formations import load_formation
+from rigidswarm.model.formations import Formation, load_formation
 from tests.cases import assert_valid_afc_stress
 
 REFERENCE = ("polygon-10", "xiao-6", "zhao-7")
@@ -151,3 +151,17 @@ def test_published_xiao_stress_is_shown_invalid_as_printed():
     projected = published_xiao6_design(form, project=True)
     assert_valid_afc_stress(projected)
     assert projected.metrics.convergence_ratio == pytest.approx(0.385, abs=0.01)
+
+
+def test_published_xiao_stress_is_refused_on_another_formation():
+    """The printed matrix is a stress of xiao-6's affine images only: elsewhere it is an error,
+    not a design (the service would have answered it as ok)."""
+    xiao = load_formation("xiao-6")
+    image = published_xiao6_design(Formation("image", xiao.positions @ [[2.0, 1.0], [0.3, -1.0]]
+                                             + 1e3))
+    assert image.n_edges == 10
+    printed = published_xiao6_design(xiao).metrics.null_residual  # the 2 printed decimals
+    assert image.metrics.null_residual == pytest.approx(printed, rel=0.1)
+    for other in ("polygon:6", "octahedron"):
+        with pytest.raises(DesignError, match="is for xiao-6"):
+            published_xiao6_design(load_formation(other))

@@ -145,6 +145,10 @@ def test_objective_is_optimal_against_known_feasible_points():
         ({"alpha": float("nan")}, "finite"),
         ({"polish": "magic"}, "polish"),
         ({"solver_path": "warp"}, "solver path"),
+        ({"beta": "1"}, "beta = '1' is not a number"),  # a design query's text, not a float
+        ({"alpha": "x"}, "alpha = 'x' is not a number"),
+        ({"prune_tol": -1.0}, "prune_tol = -1"),
+        ({"gamma_ff": -1.0}, "gamma_ff = -1 must be in"),  # even where it is not used
     ],
 )
 def test_bad_hyperparameters(kw, fragment):

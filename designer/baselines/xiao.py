@@ -42,7 +42,7 @@ from rigidswarm.designer.candidates import min_degrees
 from rigidswarm.designer.p1 import design_sparse_stress, maximise_rate_on_support, project_to_equilibrium
 from rigidswarm.designer.problem import DEFAULT_BETA, DEFAULT_GAMMA, DesignError, P1Data, p1_data
 from rigidswarm.designer.reweighted import generic_lower_bound
-from rigidswarm.model.formations import Formation
+from rigidswarm.model.formations import Formation, affine_rank, load_formation
 from rigidswarm.model.stress import StressDesign, design_from_weights, edges_from_matrix
 from rigidswarm.wire.edges import Edge
 
@@ -270,8 +270,12 @@ def xiao_design(
 def published_xiao6_design(formation: Formation, project: bool = False) -> StressDesign:
     """Xiao et al.'s printed stress for xiao-6 as a design; ``project`` restores the exact
     equilibrium on its 10 links (orthogonal projection onto ker E_S, `project_to_equilibrium`)."""
-    if formation.n != 6:
-        raise DesignError("the published Xiao et al. stress is for the 6 agents of xiao-6")
+    reference = load_formation("xiao-6").positions
+    # its stresses are those of every affine image of xiao-6 (and of no other configuration)
+    if formation.n != 6 or formation.dim != 2 \
+            or affine_rank(np.hstack([reference, formation.positions])) != 3:
+        raise DesignError(f"the published Xiao et al. stress is for xiao-6 (or an affine image "
+                          f"of it), not {formation.name!r}; use the exact 'xiao' or 'p1'")
     edges, weights = edges_from_matrix(PUBLISHED_XIAO6_OMEGA)
     if project:
         weights = project_to_equilibrium(p1_data(formation.positions, edges).e, weights)
