@@ -41,7 +41,7 @@ from typing import Any
 import numpy as np
 
 from rigidswarm.model.control import euler_step, swarm_velocity
-from rigidswarm.model.formations import augmented_configuration
+from rigidswarm.model.formations import augmented_configuration, normalised_configuration
 from rigidswarm.model.maneuver import Maneuver
 
 
@@ -350,7 +350,8 @@ def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
 
 def _affine_basis(positions: np.ndarray) -> np.ndarray:
     """Orthonormal basis U (N × (D+1)) of range(P̄ᵀ), the affine images of P*."""
-    pbar_t = augmented_configuration(np.asarray(positions, dtype=float)).T
+    # the normalised P has the same affine images and no round-off from an offset (UTM)
+    pbar_t = augmented_configuration(normalised_configuration(positions)).T
     q, r = np.linalg.qr(pbar_t)
     if np.min(np.abs(np.diag(r))) <= 1e-12 * np.max(np.abs(np.diag(r))):
         raise SimulationError("the positions do not affinely span R^D, so 'nearest affine image' "

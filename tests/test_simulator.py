@@ -268,3 +268,11 @@ def test_exact_with_moving_leaders_matches_euler_and_lag(polygon):
     assert np.linalg.norm(lag) > 0.1  # a real lag, not zero
     with pytest.raises(SimulationError, match="t0"):
         simulate_exact(om, z0, [-1.0])
+
+
+def test_tracking_error_far_from_the_origin(polygon):
+    """δ of a formation 1e9 from the origin (its states alike) is δ at the origin: the offset
+    neither makes P look degenerate nor adds round-off beyond that of the coordinates."""
+    pos = polygon.formation.positions
+    z = _start(pos, seed=1)
+    assert tracking_error(z + 1e9, pos + 1e9) == pytest.approx(tracking_error(z, pos), rel=1e-6)
