@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import math
 from pathlib import Path
 
 from rigidswarm.designer.problem import DEFAULT_GAMMA, GAMMA_AUTO
@@ -40,9 +41,14 @@ def parse_floats(text: str | None, flag: str) -> tuple[float, ...]:
     if not text:
         return ()
     try:
-        return tuple(float(v) for v in text.split(",") if v.strip())
+        values = tuple(float(v) for v in text.split(",") if v.strip())
     except ValueError:
         raise UserError(f"{flag} {text!r}: give comma-separated numbers, e.g. 0.5,1.5,5") from None
+    bad = [v for v in values if not (math.isfinite(v) and v > 0)]  # alphas and bounds alike
+    if bad:
+        raise UserError(f"{flag} {text!r}: {bad[0]:g} is not a positive finite number; every value "
+                        "must be > 0, e.g. 0.5,1.5,5")
+    return values
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:

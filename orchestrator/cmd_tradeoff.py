@@ -55,9 +55,11 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.designer.tradeoff import DEFAULT_GAMMAS, format_tradeoff, sweep, write_tradeoff
     from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.cmd_compare import parse_floats
-    from rigidswarm.orchestrator.errors import check_output_path
+    from rigidswarm.orchestrator.errors import UserError, check_output_path
 
     formation = load_formation(args.formation, parse_leaders(args.leaders))
+    if formation.leaders_problem():  # as `rigidswarm design`: every row would be invalid
+        raise UserError(f"{formation.leaders_problem()}, or --leaders none")
     out = args.out / formation.name if args.out == Path("runs/tradeoff") else args.out
     check_output_path(out, "--out", folder=True)
     alphas = parse_floats(args.alphas, "--alphas") or None

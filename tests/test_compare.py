@@ -170,3 +170,21 @@ def test_out_naming_a_file_is_one_line_before_any_work(command, tmp_path, capsys
     assert captured.out == ""  # nothing computed
     err = captured.err.strip().splitlines()
     assert len(err) == 1 and "is a file, not a folder" in err[0], err
+
+
+@pytest.mark.parametrize(("command", "fragment"), [
+    (["tradeoff", "grid:3x3", "--leaders", "0,1,2"], "do not affinely span R^2"),
+    (["tradeoff", "xiao-6", "--alphas", "0,0.5"], "--alphas '0,0.5': 0 is not a positive"),
+    (["tradeoff", "xiao-6", "--gamma-ffs", "nan"], "nan is not a positive"),
+    (["compare", "xiao-6", "--alpha", "-1"], "-1 is not a positive")])
+def test_values_no_row_could_design_are_one_line_before_any_work(command, fragment, tmp_path,
+                                                                 capsys):
+    """Leaders on a line (every row was INVALID, unexplained), alpha = 0 (an error row and exit
+    0): refused as `rigidswarm design` refuses them, with nothing written."""
+    from rigidswarm.orchestrator.cli import main
+
+    assert main([*command, "--out", str(tmp_path / "out")]) == 2
+    captured = capsys.readouterr()
+    err = captured.err.strip().splitlines()
+    assert captured.out == "" and len(err) == 1 and fragment in err[0], err
+    assert not (tmp_path / "out").exists()
