@@ -58,7 +58,7 @@ from rigidswarm.designer.healing import (
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
 from rigidswarm.model.formations import Formation, FormationError
-from rigidswarm.model.stress import StressDesign, design_from_weights
+from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
 
 METHODS: dict[str, Callable[..., StressDesign]] = {"p1": design_sparse_stress}
@@ -540,6 +540,21 @@ def weights_message(cfg: ServiceConfig, epoch: Epoch, switch_step: int | None,
     )
 
 
+def publishable(design: StressDesign, formation: Formation) -> StressDesign:
+    """``design`` as the next epoch of a swarm flying ``formation``, or a DesignError: it must be
+    a valid stress of that formation with its leaders (one of an affine image of it is). A design
+    for another configuration of the same N, or an invalid one (the printed ``xiao-published``),
+    would steer the agents off their target."""
+    if design.formation.n != formation.n:
+        raise DesignError(f"cannot publish a design for N = {design.formation.n} to a swarm of "
+                          f"N = {formation.n}")
+    verdict = check_stress(design.omega, formation.positions, design.edges, formation.leaders)
+    if not verdict.valid:
+        raise DesignError(f"cannot publish this design: for the swarm's formation it is no valid "
+                          f"stress ({verdict.explain()}); design for the swarm's own configuration")
+    return replace(design, formation=formation)
+
+
 def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], int]) -> Any:
     """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` the design
     becomes the swarm's next epoch: ``adopt`` takes it and returns the epoch number (or raises
@@ -635,11 +650,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
 
         def adopt(design: StressDesign) -> int:
             """A published design query for this swarm's full configuration."""
-            if design.formation.n != cfg.formation.n:
-                raise DesignError(f"cannot publish a design for N = {design.formation.n} to a "
-                                  f"swarm of N = {cfg.formation.n}")
             assert state.epoch is not None
-            new = Epoch(state.epoch.number + 1, replace(design, formation=cfg.formation),
+            new = Epoch(state.epoch.number + 1, publishable(design, cfg.formation),
                         tuple(range(cfg.formation.n)), (), "published by a design query")
             state.epoch = new
             publish(new)

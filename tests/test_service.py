@@ -12,9 +12,15 @@ import pytest
 import zenoh
 from conftest import Processes
 
-from rigidswarm.designer.problem import DesignParams
-from rigidswarm.designer.service import LinkWatch, SwarmDesigner, design_over
-from rigidswarm.model.formations import load_formation
+from rigidswarm.designer.problem import DesignError, DesignParams
+from rigidswarm.designer.service import (
+    LinkWatch,
+    SwarmDesigner,
+    design_over,
+    design_request,
+    publishable,
+)
+from rigidswarm.model.formations import Formation, load_formation
 from rigidswarm.wire import keys
 from rigidswarm.wire.messages import DesignReply, DesignRequest, Fault, Weights
 from rigidswarm.wire.session import ZenohOptions, open_session
@@ -183,6 +189,19 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
     assert designer.returncode == 0
     log = procs.log("designer")
     assert "epoch 1" in log and "refused" in log
+
+
+def test_only_a_valid_stress_of_the_swarms_formation_is_published() -> None:
+    """A query's design becomes the swarm's epoch only where it holds the swarm's formation: an
+    affine image of it is fine; another shape of the same N was published (and the agents
+    steered off their target), so it is refused by name."""
+    swarm = load_formation("polygon-10").with_leaders((0, 3, 7))
+    image = Formation("image", swarm.positions @ np.array([[2.0, 0.5], [0.0, 1.0]]) + 1e3)
+    adopted = publishable(design_request(image.positions, (), "p1", {}), swarm)
+    assert adopted.formation is swarm and adopted.check().valid
+    other = design_request(load_formation("random:10:2:seed=1").positions, (), "p1", {})
+    with pytest.raises(DesignError, match="for the swarm's formation it is no valid stress"):
+        publishable(other, swarm)
 
 
 if __name__ == "__main__":  # pragma: no cover
