@@ -91,7 +91,7 @@ def designer_threads() -> Iterator[None]:
         yield
 
 
-def _solve_cvxpy(problem: Any, solver: str) -> None:
+def solve_cvxpy(problem: Any, solver: str) -> None:
     """Solve; an inaccurate answer shows in ``problem.status`` ("optimal_inaccurate"), which
     every caller checks and every delivered design is verified, so cvxpy's warning is muted."""
     import cvxpy as cp
@@ -136,7 +136,7 @@ def solve_p1_cvxpy(
         raise DesignError(f"unknown solver path {path!r}; choose one of {SOLVER_PATHS}")
     prob = cp.Problem(cp.Minimize(c @ cp.abs(w) - alpha * data.psi @ w), cons)
     t0 = time.perf_counter()
-    _solve_cvxpy(prob, solver)
+    solve_cvxpy(prob, solver)
     elapsed = time.perf_counter() - t0
     stats = prob.solver_stats
     return P1Solution(
@@ -240,7 +240,7 @@ def maximise_rate_on_support(
         cons = [gram >> 0, gram_ff >> t * np.eye(nf)]
     upper = gram << beta * np.eye(k)
     prob = cp.Problem(cp.Maximize(t), [*cons, upper])
-    _solve_cvxpy(prob, solver)
+    solve_cvxpy(prob, solver)
     if z.value is None or prob.status not in ("optimal", "optimal_inaccurate") or t.value <= 0:
         return None
     if duals is not None and block is None:

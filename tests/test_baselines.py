@@ -165,3 +165,23 @@ def test_published_xiao_stress_is_refused_on_another_formation():
     for other in ("polygon:6", "octahedron"):
         with pytest.raises(DesignError, match="is for xiao-6"):
             published_xiao6_design(load_formation(other))
+
+
+@pytest.mark.parametrize("method", [yang_design, lin_design])
+def test_baselines_far_from_the_origin_design_as_at_the_origin(method):
+    """1e9 from the origin: the henneberg construction saw a hyperplane and Yang's null spaces
+    came out wrong (residual 0.37) from the offset's round-off alone."""
+    base = load_formation("random:8:2:seed=2").positions
+    near, far = (method(Formation("f", base + offset)) for offset in (0.0, 1e9))
+    assert_valid_afc_stress(far)
+    assert far.edges == near.edges
+    assert far.metrics.convergence_ratio == pytest.approx(near.metrics.convergence_ratio, rel=1e-6)
+
+
+def test_a_solver_failure_in_zhao_is_a_design_error():
+    """Zhao's LMI on a helix of 20 agents: Clarabel fails; a DesignError (one line in the CLI,
+    an error row in compare), not cvxpy's SolverError."""
+    t = np.linspace(0.0, 4 * np.pi, 20)
+    helix = Formation("helix", np.c_[np.cos(t), np.sin(t), 0.2 * t])
+    with pytest.raises(DesignError):
+        zhao_design(helix)

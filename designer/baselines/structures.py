@@ -35,7 +35,7 @@ import numpy as np
 import scipy.linalg
 
 from rigidswarm.designer.problem import DesignError
-from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import Formation, augmented_configuration, normalised_configuration
 from rigidswarm.model.stress import check_stress, stress_matrix
 from rigidswarm.wire.edges import Edge, normalise_edge
 
@@ -123,7 +123,7 @@ def henneberg_construction(positions: np.ndarray) -> Construction:
     nearest (D+1)-clique with a cancellable link, so links stay short."""
     pos = np.asarray(positions, dtype=float)
     n, dim = pos.shape
-    pbar = augmented_configuration(pos)
+    pbar = augmented_configuration(normalised_configuration(pos))  # same dependencies
     centre = pos.mean(axis=0)
     order = [int(k) for k in np.argsort(((pos - centre) ** 2).sum(axis=1), kind="stable")]
     placed = order[: dim + 2]

@@ -26,7 +26,7 @@ import time
 import numpy as np
 import scipy.linalg
 
-from rigidswarm.model.formations import Formation
+from rigidswarm.model.formations import Formation, augmented_configuration, normalised_configuration
 from rigidswarm.model.stress import StressDesign, design_from_weights, edges_from_matrix
 
 
@@ -34,7 +34,7 @@ def banded_factor(positions: np.ndarray) -> tuple[np.ndarray, list[int]]:
     """D of the module doc and the windows whose dependency space is not one-dimensional."""
     pos = np.asarray(positions, dtype=float)
     n, dim = pos.shape
-    pbar = np.vstack([pos.T, np.ones(n)])
+    pbar = augmented_configuration(normalised_configuration(pos))  # same null spaces, no offset
     factor = np.zeros((n, n - dim - 1))
     degenerate = []
     for j in range(n - dim - 1):

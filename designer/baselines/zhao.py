@@ -21,7 +21,7 @@ import numpy as np
 import scipy.linalg
 
 from rigidswarm.designer.baselines.lin import graph_edges
-from rigidswarm.designer.p1 import project_to_equilibrium
+from rigidswarm.designer.p1 import project_to_equilibrium, solve_cvxpy
 from rigidswarm.designer.problem import DesignError, p1_data
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.stress import StressDesign, design_from_weights
@@ -50,7 +50,7 @@ def zhao_design(
     k = data.q.shape[1]
     gram = data.psi_matrix @ cp.diag(w) @ data.psi_matrix.T
     prob = cp.Problem(cp.Minimize(data.psi @ w), [gram >> np.eye(k)])
-    prob.solve(solver="CLARABEL")
+    solve_cvxpy(prob, "CLARABEL")  # a solver failure is a DesignError, not a traceback
     if z.value is None or prob.status not in ("optimal", "optimal_inaccurate"):
         raise DesignError(
             f"Zhao: the LMI Q'ΩQ >= I has no solution on the graph ({source}, {len(graph)} links; "
