@@ -86,6 +86,11 @@ def default_alphas(alpha_rec: float, count: int = 13) -> list[float]:
     return [alpha_rec * 10.0 ** (k / half) for k in range(-half, half + 1)]
 
 
+def _front_key(p: TradeoffPoint) -> tuple[int, float]:
+    """Designs with the same key are the same point of the (links, rate) plane."""
+    return p.n_edges, round(p.convergence_ratio, 9)
+
+
 def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
     """Valid points of the α and γ sweeps not dominated in (fewer links, higher
     λ_{D+2}/λ_max), by increasing links."""
@@ -98,7 +103,7 @@ def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
     front = [k for k in ok if not any(dominates(j, k) for j in ok)]
     seen, out = set(), []
     for k in sorted(front, key=lambda k: (points[k].n_edges, -points[k].convergence_ratio)):
-        key = (points[k].n_edges, round(points[k].convergence_ratio, 9))
+        key = _front_key(points[k])
         if key not in seen:
             seen.add(key)
             out.append(k)
@@ -228,7 +233,8 @@ def format_tradeoff(t: Tradeoff) -> str:
         r = t.restriction or {}
         lines.insert(0, f"gamma_max {t.gamma_max:.4g} on {r.get('n_allowed', '?')} allowed of "
                      f"{r.get('n_complete', '?')} links; gamma notes give gamma/gamma_max")
-    front = set(t.pareto)
+    # a design tied with a front point (same links and rate) is on the front too
+    front = {_front_key(t.points[k]) for k in t.pareto}
     for k, p in enumerate(t.points):
         g = p.gamma if p.gamma_ff is None else p.gamma_ff
         if p.error:
@@ -236,7 +242,8 @@ def format_tradeoff(t: Tradeoff) -> str:
                          f"error: {p.error}")
             continue
         rate = "—" if p.follower_rate is None else f"{p.follower_rate:.2e}"
-        note = ", ".join(n for n, on in (("Pareto", k in front), ("recommended α*",
+        on_front = p.valid and p.sweep != "gamma_ff" and _front_key(p) in front
+        note = ", ".join(n for n, on in (("Pareto", on_front), ("recommended α*",
                                           k == t.recommended), ("INVALID", not p.valid)) if on)
         if t.gamma_max and p.gamma_ff is None:
             note = f"γ = {p.gamma / t.gamma_max:.2f} γ_max" + (f", {note}" if note else "")

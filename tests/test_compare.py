@@ -11,7 +11,7 @@ from PIL import Image
 
 from rigidswarm.designer.compare import SimulationSettings, compare, format_table, write_outputs
 from rigidswarm.designer.paper import dihedral_symmetries, run_paper, write_report
-from rigidswarm.designer.tradeoff import sweep, write_tradeoff
+from rigidswarm.designer.tradeoff import format_tradeoff, sweep, write_tradeoff
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.stress import check_stress
 
@@ -129,6 +129,12 @@ def test_tradeoff_pareto_front_and_recommended_alpha(tmp_path):
         assert not any(q.valid and q.n_edges < p.n_edges
                        and q.convergence_ratio > p.convergence_ratio + 1e-9 for q in pts)
     assert [p.n_edges for p in front] == sorted(p.n_edges for p in front)
+    # every row tied with a front point says so: on polygon-10 these three designs are the same
+    # point (15 links, 0.382) and only one of them was marked, not the recommended α*
+    ties = sweep(load_formation("polygon-10"), alphas=[0.763], gammas=[0.02])
+    rows = format_tradeoff(ties).splitlines()[1:]
+    assert len({(p.n_edges, round(p.convergence_ratio, 6)) for p in ties.points}) == 1
+    assert len(rows) == 3 and all("Pareto" in row for row in rows), rows
     # non-monotone in alpha: alpha = 0.8 is sparser than the recommended alpha here
     by_alpha = {round(p.alpha, 3): p for p in pts if p.sweep == "alpha"}
     assert by_alpha[0.8].n_edges < pts[t.recommended].n_edges
