@@ -96,14 +96,36 @@ def load_design(spec: str | Path, leaders: Sequence[int] | None = None,
     """
     path = Path(spec)
     if path.suffix == ".json" and path.is_file():
-        try:
-            data = json.loads(path.read_text())
-        except (OSError, json.JSONDecodeError) as exc:
-            raise DesignError(f"{spec}: not readable JSON ({exc}); give a design or formation "
-                              "JSON") from None
+        data = _read_json(path)
         if isinstance(data, dict) and "edges" in data:
-            if leaders is not None:
-                form = StressDesign.from_dict(data).formation.with_leaders(tuple(leaders))
-                data = {**data, "formation": form.to_dict()}
-            return StressDesign.from_dict(data)
+            return design_from_file_data(data, path, leaders)
     return design(spec, leaders=leaders, alpha=alpha)
+
+
+def read_design(path: str | Path, leaders: Sequence[int] | None = None) -> StressDesign:
+    """The design JSON at ``path`` (as ``rigidswarm design --out`` writes it), or a DesignError
+    that names the problem; ``leaders`` overrides the file's."""
+    return design_from_file_data(_read_json(Path(path)), path, leaders)
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError) as exc:
+        raise DesignError(f"{path}: not readable JSON ({exc}); give a design or formation "
+                          "JSON") from None
+
+
+def design_from_file_data(data: Any, where: str | Path, leaders: Sequence[int] | None = None
+                          ) -> StressDesign:
+    """`StressDesign.from_dict` for a file's contents: a hand-edited one gets a DesignError that
+    names ``where`` and what is wrong instead of a traceback."""
+    try:
+        design = StressDesign.from_dict(data)
+    except (ValueError, TypeError) as exc:  # FormationError included
+        raise DesignError(f"{where}: not a design as rigidswarm design --out writes it: "
+                          f"{exc}") from None
+    if leaders is not None:
+        form = design.formation.with_leaders(tuple(leaders))
+        design = StressDesign.from_dict({**data, "formation": form.to_dict()})
+    return design

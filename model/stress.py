@@ -377,9 +377,12 @@ class StressDesign:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> StressDesign:
+        """The design of ``to_dict``; a ValueError naming what is wrong (a hand-edited file)."""
+        if not isinstance(data, dict) or "formation" not in data or "edges" not in data:
+            raise ValueError("a design needs 'formation' and 'edges' (as rigidswarm design --out "
+                             "writes them)")
         form = Formation.from_dict(data["formation"])
-        edges = tuple((int(i), int(j)) for i, j, _ in data["edges"])
-        weights = np.array([float(w) for _, _, w in data["edges"]])
+        edges, weights = _weighted_edges(data["edges"], form.n)
         return design_from_weights(
             form,
             edges,
@@ -396,6 +399,24 @@ class StressDesign:
     @classmethod
     def from_json(cls, text: str) -> StressDesign:
         return cls.from_dict(json.loads(text))
+
+
+def _weighted_edges(rows: Any, n: int) -> tuple[tuple[Edge, ...], np.ndarray]:
+    """The ``[i, j, w]`` rows of a design's ``edges``: agents 0..n−1, i ≠ j, w finite."""
+    if not isinstance(rows, (list, tuple)):
+        raise ValueError(f"'edges' must be a list of [i, j, w] rows, got {type(rows).__name__}")
+    edges, weights = [], []
+    for k, row in enumerate(rows):
+        ok = isinstance(row, (list, tuple)) and len(row) == 3 \
+            and all(isinstance(v, int) and not isinstance(v, bool) for v in row[:2]) \
+            and isinstance(row[2], (int, float)) and not isinstance(row[2], bool)
+        if not ok or not (0 <= row[0] < n and 0 <= row[1] < n and row[0] != row[1]) \
+                or not np.isfinite(row[2]):
+            raise ValueError(f"edge {k} is {row!r}: write [i, j, w] with agents i != j in 0..{n - 1} "
+                             "and a finite weight w")
+        edges.append((row[0], row[1]))
+        weights.append(float(row[2]))
+    return tuple(edges), np.array(weights)
 
 
 def design_from_weights(

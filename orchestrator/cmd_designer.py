@@ -74,9 +74,9 @@ def _links(text: str, n: int) -> tuple[tuple[int, int], ...]:
 def run(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from rigidswarm.designer.service import ServiceConfig, run_service
+    from rigidswarm.designer.api import read_design
+    from rigidswarm.designer.service import ServiceConfig, publishable, run_service
     from rigidswarm.model.formations import load_formation, parse_leaders
-    from rigidswarm.model.stress import StressDesign
     from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.scenario import DesignSpec, load_scenario
     from rigidswarm.wire.session import SessionError, log, options_from_args, stop_on_signals
@@ -98,7 +98,8 @@ def run(args: argparse.Namespace) -> int:
         ("alpha", args.alpha), ("beta", args.beta), ("gamma", args.gamma),
         ("objective", args.objective)) if v is not None})
     max_range = args.max_range if args.max_range is not None else spec.max_range
-    initial = StressDesign.from_json(args.weights.read_text()) if args.weights else None
+    # epoch 0 from a file: a readable design that holds this swarm's formation
+    initial = publishable(read_design(args.weights), formation) if args.weights else None
     run_spec = scenario.run if scenario else None
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,

@@ -112,6 +112,10 @@ def load_design(config: SimulateConfig) -> Any:
 
     design = load(config.spec, leaders=config.leaders, alpha=config.alpha)
     check_leaders(design.formation, config.maneuver is not None)
+    verdict = design.check()  # a hand-edited or foreign design file: nothing to track
+    if not verdict.valid:
+        raise UserError(f"{config.spec}: the design is no valid stress for its formation "
+                        f"({verdict.explain()}); design it again (rigidswarm design ... --out)")
     return design
 
 

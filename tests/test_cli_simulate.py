@@ -72,3 +72,22 @@ def test_simulate_out_is_a_folder(tmp_path):
     res = run_cli("simulate", "zhao-7", "--steps", "10", "--out", str(tmp_path))
     assert res.returncode == 2 and "that is a folder; give a file name" in res.stderr
     assert len(res.stderr.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize(("edit", "message"), [
+    (lambda d: d["edges"].append([0, 99, 0.1]), "edge 12 is [0, 99, 0.1]: write [i, j, w]"),
+    (lambda d: d["edges"][0].__setitem__(2, "a"), "edge 0 is [0, 1, 'a']"),
+    (lambda d: d.pop("formation"), "needs 'formation' and 'edges'"),
+    (lambda d: d["edges"].pop(0), "the design is no valid stress for its formation"),
+])
+def test_a_hand_edited_design_file_is_one_line(tmp_path, edit, message):
+    """An agent id out of range, a text weight, no formation (tracebacks before) or a link taken
+    out (simulated silently, tracking nothing): exit 2 with what is wrong."""
+    path = tmp_path / "d.json"
+    assert run_cli("design", "xiao-6", "--out", str(path)).returncode == 0
+    data = json.loads(path.read_text())
+    edit(data)
+    path.write_text(json.dumps(data))
+    res = run_cli("simulate", str(path), "--steps", "50")
+    assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+    assert message in res.stderr
