@@ -226,7 +226,7 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
             f"{where}: {n} agents in {dim}-D; affine formation control needs at least "
             f"D+2 = {dim + 2} agents (the stress matrix has rank N-D-1); add agents"
         )
-    scale = max(1.0, float(np.ptp(arr, axis=0).max()))
+    scale = float(np.ptp(arr, axis=0).max())  # relative: the unit must not decide (nanometres)
     pair = coincident_pair(arr, 1e-9 * scale)
     if pair is not None:
         a, b = pair

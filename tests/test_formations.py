@@ -224,3 +224,12 @@ def test_an_offset_changes_neither_spanning_nor_leaders(offset):
     line = np.c_[np.linspace(0.0, 1.0, 6), np.zeros(6)] + offset
     with pytest.raises(FormationError, match="collinear"):
         Formation("line", line)
+
+
+def test_coincidence_is_relative_to_the_formation_not_to_the_unit():
+    """A formation 2e-9 wide (metres for a nanometre swarm) is a formation; two agents 1e-12 of
+    its width apart are still one point."""
+    base = np.random.default_rng(0).uniform(-1.0, 1.0, (8, 2))
+    assert Formation("nano", base * 1e-9).n == 8
+    with pytest.raises(FormationError, match="agents 0 and 8 are at the same point"):
+        Formation("pair", np.vstack([base, base[:1] + 1e-12]) * 1e-9)
