@@ -135,8 +135,9 @@ def normalised_configuration(positions: np.ndarray) -> np.ndarray:
 
 def affine_rank(points: np.ndarray, tol: float = 1e-9) -> int:
     """rank [Pᵀ; 1ᵀ] of the rows of ``points``: D + 1 when they affinely span ℝ^D. Computed on
-    the centred points, singular values below ``tol`` · max(shape) · their largest counting as 0,
-    so that neither an offset nor the unit of the coordinates changes the answer.
+    the centred points, singular values up to ``tol`` · their largest counting as 0 (the test of
+    `validate_positions`: a valid formation has rank D + 1), so that neither an offset nor the
+    unit of the coordinates changes the answer.
 
     >>> affine_rank(np.array([[1e6, 1e6], [1e6 + 1, 1e6], [1e6, 1e6 + 1]]))
     3
@@ -147,7 +148,7 @@ def affine_rank(points: np.ndarray, tol: float = 1e-9) -> int:
     if points.shape[0] == 0:
         return 0
     sv = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
-    return 1 + int(np.sum(sv > tol * max(points.shape) * max(float(sv[0]), 1e-300)))
+    return 1 + int(np.sum(sv > tol * max(float(sv[0]), 1e-300)))
 
 
 def coincident_pair(positions: np.ndarray, tol: float) -> tuple[int, int] | None:

@@ -233,3 +233,16 @@ def test_coincidence_is_relative_to_the_formation_not_to_the_unit():
     assert Formation("nano", base * 1e-9).n == 8
     with pytest.raises(FormationError, match="agents 0 and 8 are at the same point"):
         Formation("pair", np.vstack([base, base[:1] + 1e-12]) * 1e-9)
+
+
+@pytest.mark.parametrize("thickness", [1e-8, 2e-9])
+def test_a_formation_that_passes_validation_spans_for_every_rank_test(thickness):
+    """Nearly collinear/coplanar but accepted: `affine_rank` (leaders, clusters) agrees, so a
+    cluster of all agents is not 'not spanning' after the formation was accepted."""
+    from rigidswarm.model.formations import affine_rank
+
+    rng = np.random.default_rng(1)
+    for pos in (np.c_[np.linspace(0.0, 1.0, 8), thickness * rng.standard_normal(8)],
+                np.c_[rng.uniform(-1.0, 1.0, (9, 2)), thickness * rng.standard_normal(9)]):
+        f = Formation("thin", pos)
+        assert affine_rank(f.positions) == f.dim + 1
