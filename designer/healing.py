@@ -66,7 +66,7 @@ from rigidswarm.designer.problem import (
     validate_hyperparameters,
 )
 from rigidswarm.designer.small_sdp import costed_p1, max_rate
-from rigidswarm.model.formations import Formation, FormationError
+from rigidswarm.model.formations import Formation, FormationError, affine_rank
 from rigidswarm.model.stress import (
     StressDesign,
     check_stress,
@@ -559,19 +559,16 @@ def promote_leader(omega: np.ndarray, positions: np.ndarray,
     positions = np.asarray(positions, dtype=float)
     n, dim = positions.shape
 
-    def affine_rank(idx: Sequence[int]) -> int:
-        if not idx:
-            return 0
-        pbar = np.vstack([positions[list(idx)].T, np.ones(len(idx))])
-        return int(np.linalg.matrix_rank(pbar, tol=1e-9 * max(1.0, float(np.abs(pbar).max()))))
+    def rank_of(idx: Sequence[int]) -> int:
+        return affine_rank(positions[list(idx)])
 
     leaders = list(leaders)
-    rank = affine_rank(leaders)
+    rank = rank_of(leaders)
     if rank == dim + 1:
         return None
     best, best_rate = None, -np.inf
     for f in range(n):
-        if f in leaders or affine_rank([*leaders, f]) <= rank:
+        if f in leaders or rank_of([*leaders, f]) <= rank:
             continue
         rest = [i for i in range(n) if i not in leaders and i != f]
         rate = float(np.linalg.eigvalsh(omega[np.ix_(rest, rest)])[0]) if rest else 0.0

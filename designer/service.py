@@ -57,7 +57,12 @@ from rigidswarm.designer.healing import (
 )
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
-from rigidswarm.model.formations import Formation, FormationError
+from rigidswarm.model.formations import (
+    Formation,
+    FormationError,
+    affine_rank,
+    normalised_configuration,
+)
 from rigidswarm.model.stress import StressDesign, check_stress, design_from_weights
 from rigidswarm.wire.edges import Edge, normalise_edge
 
@@ -127,11 +132,12 @@ def current_configuration(target: np.ndarray, reported: dict[int, Any]) -> np.nd
     agent. None unless the reporters affinely span ℝ^D. A stress of P is one of A P + b, so
     this frame only decides which links are within radio range."""
     ids = sorted(reported)
-    pbar = np.c_[target[ids], np.ones(len(ids))] if ids else np.zeros((0, target.shape[1] + 1))
-    if np.linalg.matrix_rank(pbar) < target.shape[1] + 1:
+    if affine_rank(target[ids]) < target.shape[1] + 1:
         return None
-    x, *_ = np.linalg.lstsq(pbar, np.array([reported[i] for i in ids], dtype=float), rcond=None)
-    return np.c_[target, np.ones(len(target))] @ x
+    unit = normalised_configuration(target)  # the same affine images, without an offset's round-off
+    x, *_ = np.linalg.lstsq(np.c_[unit[ids], np.ones(len(ids))],
+                            np.array([reported[i] for i in ids], dtype=float), rcond=None)
+    return np.c_[unit, np.ones(len(unit))] @ x
 
 
 def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edge],

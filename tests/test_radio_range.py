@@ -145,6 +145,9 @@ def test_current_configuration_fits_the_affine_image():
     reported = {i: p[i] @ a.T + b for i in (0, 2, 5, 7)}
     np.testing.assert_allclose(current_configuration(p, reported), p @ a.T + b, atol=1e-12)
     assert current_configuration(p, {0: p[0], 1: p[1]}) is None  # two points span no plane
+    far = p + 1e9  # a target in UTM-like coordinates: the same fit, not "does not span"
+    moved = {i: far[i] @ a.T + b for i in (0, 2, 5, 7)}
+    np.testing.assert_allclose(current_configuration(far, moved), far @ a.T + b, rtol=0, atol=1e-5)
 
 
 def test_fault_filter_drops_beyond_comm_range():
