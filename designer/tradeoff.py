@@ -38,6 +38,7 @@ from rigidswarm.designer.problem import (
     check_p1_size,
     p1_data,
     recommended_alpha,
+    validate_hyperparameters,
 )
 from rigidswarm.designer.range import gamma_max
 from rigidswarm.model.formations import Formation
@@ -157,6 +158,7 @@ def sweep(
         gamma = resolve_gamma(gamma, gamma_fraction, gm)
         if gammas is None:
             gammas = [f * gm.gamma_max for f in DEFAULT_GAMMA_FRACTIONS]
+    validate_hyperparameters(1.0, beta, gamma)  # the α sweep's (β, γ): else every row fails
     a_rec = recommended_alpha(p1_data(formation.positions, cs.edges))
     alist = default_alphas(a_rec) if alphas is None else sorted({float(a) for a in alphas})
     points = [_point(formation, "alpha", a, beta, gamma, allowed) for a in alist]

@@ -90,6 +90,13 @@ def test_swarms_too_large_are_refused_before_any_work():
         sweep(load_formation("random:3000:2"))
 
 
+def test_tradeoff_refuses_a_beta_every_row_would_fail_on():
+    from rigidswarm.designer.problem import DesignError
+
+    with pytest.raises(DesignError, match="beta = 0 must be larger than gamma"):
+        sweep(load_formation("polygon-10"), beta=0.0)
+
+
 def test_compare_cli(tmp_path):
     res = run_cli("compare", "xiao-6", "--methods", "yang,p1:0.8", "--steps", "200",
                   "--out", str(tmp_path))
