@@ -469,14 +469,14 @@ class Agent:
                     why = exc.reason
                 else:
                     # _admit also clears known_lost once the faults that set it are gone
-                    why = self._admit(nb, m) if filtering or nb.known_lost or m.id != nb.j else ""
+                    why = self._admit(nb, m, now) if filtering or nb.known_lost or m.id != nb.j else ""
                     if not why:
                         why = self._store(nb, m, now, wall, newest)
                 if why:
                     self.drops[why] += 1
                     nb.dropped += 1
 
-    def _admit(self, nb: Neighbour, m: Position) -> str:
+    def _admit(self, nb: Neighbour, m: Position, now: float) -> str:
         """Why a valid frame on ``nb``'s key is not used ("" when it is): forged, or dropped by
         a link fault or the radio range (which also tell whether the link is known lost)."""
         if m.id not in self.neighbours and m.id not in self.former:
@@ -485,11 +485,29 @@ class Agent:
             return "key_mismatch"
         if self.faults.drops(m.id):
             nb.known_lost = self.faults.links[m.id].cut
-            return "fault"
+            return self._sequence(nb, m, now) or "fault"
         if self.faults.out_of_range(self.z, m.position):
             nb.known_lost = True
-            return "out_of_range"
+            return self._sequence(nb, m, now) or "out_of_range"
         nb.known_lost = False
+        return ""
+
+    def _sequence(self, nb: Neighbour, m: Position, now: float) -> str:
+        """Async: place ``m`` in its sender's order (`wire.ordering`) and extend the span of
+        ``seq`` it is known to have sent (the link's ``expected``), also for a frame a fault
+        then drops, so that expected >= received + dropped; "" or the reason it is out of
+        order."""
+        if self.cfg.mode == "sync":
+            return ""
+        restarts = nb.order.restarts
+        why = nb.order.accept(m.inc, m.seq, now)
+        if why:
+            return why
+        if restarts != nb.order.restarts or nb.first_seq is None:
+            if nb.first_seq is not None:  # the sender restarted: a new count begins
+                nb.expected_before += nb.last_seq - nb.first_seq + 1
+            nb.first_seq = nb.last_seq = m.seq
+        nb.last_seq = max(nb.last_seq, m.seq)
         return ""
 
     def _store(self, nb: Neighbour, m: Position, now: float, wall: float,
@@ -498,18 +516,9 @@ class Agent:
         if self.cfg.mode == "sync":
             if not sync_step_plausible(m.step, self.step):
                 return "implausible"
-        else:
-            restarts = nb.order.restarts
-            why = nb.order.accept(m.inc, m.seq, now)
-            if why:
-                return why
-            if restarts != nb.order.restarts or nb.first_seq is None:
-                if nb.first_seq is not None:  # the sender restarted: a new count begins
-                    nb.expected_before += nb.last_seq - nb.first_seq + 1
-                nb.first_seq = nb.last_seq = m.seq
+        elif why := self._sequence(nb, m, now):
+            return why
         nb.received += 1
-        if m.seq > nb.last_seq:
-            nb.last_seq = m.seq
         if nb.j in self.former:  # heard for its link's health only
             nb.latest, nb.latest_step, nb.latest_rx = m.position, m.step, now
             return ""

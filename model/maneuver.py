@@ -87,7 +87,7 @@ def _relative_det(a: np.ndarray) -> float:
     norm = float(np.linalg.norm(a, 2))
     if norm == 0.0:
         return 0.0
-    return abs(float(np.linalg.det(a))) / norm ** a.shape[0]
+    return abs(float(np.linalg.det(a / norm)))  # scaled first: norm ** D overflows for large A
 
 
 def _segment_collapses(a0: np.ndarray, a1: np.ndarray) -> float | None:
@@ -95,10 +95,12 @@ def _segment_collapses(a0: np.ndarray, a1: np.ndarray) -> float | None:
     or None. det of the interpolant is a polynomial of degree D in s, recovered exactly from D+1
     samples."""
     dim = a0.shape[0]
+    # Scaled to norm 1 first (det is homogeneous of degree D): a large A would overflow.
+    scale = max(np.linalg.norm(a0, 2), np.linalg.norm(a1, 2))
+    a0, a1 = a0 / scale, a1 / scale
     s = np.linspace(0.0, 1.0, dim + 1)
     dets = [np.linalg.det((1 - si) * a0 + si * a1) for si in s]
-    scale = max(np.linalg.norm(a0, 2), np.linalg.norm(a1, 2)) ** dim
-    coeffs = np.polyfit(s, dets, dim) / scale
+    coeffs = np.polyfit(s, dets, dim)
     if np.all(np.abs(coeffs) < SINGULAR_TOL):
         return 0.0
     lead = int(np.argmax(np.abs(coeffs) >= SINGULAR_TOL))
@@ -107,7 +109,7 @@ def _segment_collapses(a0: np.ndarray, a1: np.ndarray) -> float | None:
     # take every root near [0, 1] and confirm it by evaluating the interpolant there.
     near = sorted(float(np.clip(r.real, 0.0, 1.0)) for r in roots
                   if abs(r.imag) < 1e-4 and -1e-9 <= r.real <= 1 + 1e-9)
-    hits = [si for si in near if abs(np.linalg.det((1 - si) * a0 + si * a1)) / scale < 1e-6]
+    hits = [si for si in near if abs(np.linalg.det((1 - si) * a0 + si * a1)) < 1e-6]
     return hits[0] if hits else None
 
 

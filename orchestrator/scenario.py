@@ -115,6 +115,7 @@ RECORD_KEYS = ("out", "rrd", "figures")
 MIN_RATE = 1.0  # Hz: below it every neighbour is stale to an async agent (0.5 s)
 MAX_WALL_S = 7 * 24 * 3600.0  # a run longer than a week of wall time is a typo
 MAX_SPREAD = 1e6  # initial noise; far beyond it the tracking error overflows
+MAX_MANEUVER = 1e6  # |entries| of a via-point's A and b, for the same reason
 
 
 class ScenarioError(UserError, ValueError):
@@ -497,6 +498,10 @@ def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, An
             raise _fail(where + ".b", f"must be {dim} numbers, got {b!r}",
                         f"e.g. b = {[0.0] * dim}")
         b = [_number(x, where + ".b", f"b = {[0.0] * dim}") for x in b]
+        big = max(abs(x) for x in [*b, *(y for row in a for y in row)])
+        if big > MAX_MANEUVER:
+            raise _fail(where, f"A and b must stay within +-{MAX_MANEUVER:g}, got {big:g} (the "
+                        "tracking error would overflow)", "scale the maneuver down")
         points.append({"t": t, "A": a, "b": b})
     if points:
         from rigidswarm.model.maneuver import Maneuver, ManeuverError
