@@ -108,6 +108,9 @@ MAX_FORMER = 16  # former neighbours still listened to (their links' health, for
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
 STOP_POLL_S = 0.1  # async mode: a signal ends the loop within this long
 LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
+# A process that holds our id's token may be a crashed predecessor whose token is about to go
+# (≈ 3 ms after a SIGKILL on loopback): wait this long before calling it a second agent.
+DUPLICATE_WAIT_S = 3.0
 # All zenoh runtime pools handed over to one worker thread (zenoh reads ZENOH_RUNTIME when the
 # first session opens): an agent handles ~100 small samples a second, and every hop between
 # pools is a thread wake-up. One worker per pool saved ≈ 20 % of an agent's CPU, one worker in
@@ -870,6 +873,15 @@ def process_age() -> float | None:
     return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
 
 
+def id_taken(session: zenoh.Session, token: str, wait_s: float, stop: threading.Event) -> bool:
+    """Whether another process holds liveliness ``token`` (this agent's id) for ``wait_s``."""
+    deadline = time.monotonic() + wait_s
+    while True:
+        held = any(r.ok is not None for r in session.liveliness().get(token, timeout=1.0))
+        if not held or time.monotonic() >= deadline or stop.wait(0.1):
+            return held
+
+
 def main(config: AgentConfig) -> int:
     """Run one agent until done or stopped; returns the exit code (0 ok, 3 no router/weights,
     2 bad input)."""
@@ -898,6 +910,11 @@ def main(config: AgentConfig) -> int:
             log(name, f"error: {exc}")
             return 3
         with session:
+            if id_taken(session, keys.alive(config.swarm, config.id), DUPLICATE_WAIT_S, stop):
+                log(name, f"error: agent {config.id} of swarm {config.swarm} is already running "
+                          f"(it holds {keys.alive(config.swarm, config.id)}); stop it first or "
+                          "start this one with another --id")
+                return 2
             agent = Agent(config, session, stop)
             if imported is not None:
                 agent.startup["imports"] = imported

@@ -66,7 +66,11 @@ def missing_extra(exc: ModuleNotFoundError) -> str | None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    try:
+        args = build_parser().parse_args(argv)
+    except KeyboardInterrupt:  # Ctrl-C while the commands' modules are still being imported
+        print("rigidswarm: interrupted", file=sys.stderr)
+        return 130
     try:
         return int(args._run(args) or 0)
     except ModuleNotFoundError as exc:

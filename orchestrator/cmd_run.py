@@ -73,7 +73,11 @@ def run(args: argparse.Namespace) -> int:
 def report(result: RunResult, scenario: Any) -> str:
     """The one line ``rigidswarm run`` prints at the end; when the error was still falling but
     not below the tolerance, how much longer the run would need at the last design's rate."""
+    t_end = result.summary.get("final_time")
     verdict = "converged" if result.converged else "did NOT converge"
+    if result.interrupted:
+        verdict = ("interrupted before any agent flew" if t_end is None else
+                   f"interrupted at t = {t_end:g} of {scenario.run.duration:g} simulated s")
     rec = scenario.record
     wrote = ["summary.json"] + (["run.rrd"] if rec.rrd else []) + \
         (["error.png", "epochs.png"] if rec.figures else [])
