@@ -352,6 +352,30 @@ def test_sigkill_token_vanishes_within_a_second_and_sigterm_exits_cleanly(design
         sub.undeclare()
 
 
+def test_a_second_agent_with_a_running_id_is_refused_and_a_crashed_one_is_replaced(
+        designs, procs, router, tmp_path) -> None:
+    """Two processes publishing pos/0 would interleave two positions: the second start of an id
+    whose token is held exits 2 with one line; after a SIGKILL of the holder the id is free."""
+    _, path = designs["polygon-10"]
+    args = ("--swarm", "dup", "--id", "0", "--connect", router, "--weights", str(path),
+            "--rate", "20", "--start-wait", "0.2")
+    first = procs.spawn("rigidswarm.agent", *args, "--duration", "60", name="first")
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        deadline = time.monotonic() + 30
+        while time.monotonic() < deadline and not any(
+                r.ok for r in s.liveliness().get(keys.alive("dup", 0), timeout=1.0)):
+            time.sleep(0.1)
+    second = procs.spawn("rigidswarm.agent", *args, "--duration", "1", name="second")
+    assert second.wait(30) == 2
+    line = procs.log("second").strip().splitlines()[-1]
+    assert "agent 0 of swarm dup is already running" in line and "Traceback" not in procs.log("second")
+    assert first.poll() is None
+    first.send_signal(signal.SIGKILL)
+    first.wait(10)
+    third = procs.spawn("rigidswarm.agent", *args, "--duration", "1", name="third")
+    assert third.wait(30) == 0, procs.log("third")
+
+
 def test_watched_agents_survive_a_router_restart_and_stop_when_the_orchestrator_goes(
         designs, procs, tmp_path) -> None:
     """--watch-orchestrator: a router restart takes every token away at once (the orchestrator's

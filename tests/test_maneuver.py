@@ -148,6 +148,20 @@ def test_validation_errors_name_the_problem(data, message):
         Maneuver.from_dict(data)
 
 
+def test_singularity_is_judged_scale_free_without_overflow():
+    """|det A|/‖A‖^D for A = 1e200·I once overflowed (OverflowError); it is scale-free."""
+    big = 1e200 * np.eye(2)
+    m = Maneuver.from_dict({"via_points": [_vp(0, big.tolist(), [0, 0]),
+                                           _vp(1, (2 * big).tolist(), [0, 0])]})
+    assert np.allclose(m.transform(1.0)[0], 2 * big)
+    with pytest.raises(ManeuverError, match="singular"):
+        Maneuver.from_dict({"via_points": [_vp(0, (1e200 * np.array([[1, 1], [1, 1]])).tolist(),
+                                                [0, 0])]})
+    with pytest.raises(ManeuverError, match="becomes singular at t = 0.5"):
+        Maneuver.from_dict({"via_points": [_vp(0, big.tolist(), [0, 0]),
+                                           _vp(1, (-big).tolist(), [0, 0])]})
+
+
 def test_collapse_allowed_on_request_and_constructor_errors():
     m = Maneuver.from_dict({"via_points": [_vp(0, I2, [0, 0]), _vp(1, [[-1, 0], [0, -1]], [0, 0])],
                             "allow_collapse": True})

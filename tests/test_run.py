@@ -161,6 +161,10 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     code, s, rrd = run_scenario(path, tmp_path / "run")
     before = errors_between(s, rrd, 15, 20)
     assert before.max() < 1e-2  # converging before the cut
+    # messages accounted for: a frame the cut drops was sent too
+    links = s["links"]
+    assert all(v["sent"] >= v["received"] + v["dropped"] for v in links.values()), links
+    assert links[f"{i}-{j}"]["dropped"] > links[f"{i}-{j}"]["received"] > 0
     check_recording(rrd, 10, [f"link {i}-{j}"])
     designer_log = (tmp_path / "run" / "logs" / "designer.log").read_text()
     if silent:
@@ -293,12 +297,28 @@ def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> N
         text = err.read()
     assert proc.returncode == 130, text[-2000:]
     assert "t =" in text and "error" in text  # the progress bar
+    last = text.strip().splitlines()[-1]
+    assert re.search(r": interrupted at t = [\d.]+ of 2000 simulated s: ", last), last
     assert not processes_of(swarm)
     s = json.loads((out / "summary.json").read_text())
     assert s["interrupted"] and s["samples"] > 5
     ok, verdict = verify_rrd(rrd_path)
     assert ok, verdict
     check_recording(rrd_contents(rrd_path), 10, ["interrupted"])
+
+
+def test_ctrl_c_while_the_commands_are_imported_is_one_line(tmp_path: Path) -> None:
+    """SIGINT lands while `rigidswarm` still imports its commands (an audit hook sends it when
+    cmd_run's code is opened): one line and exit code 130, no traceback."""
+    code = ("import os, signal, sys\n"
+            "sys.addaudithook(lambda ev, a: ev == 'open' and 'cmd_run' in str(a[0]) and "
+            "os.kill(os.getpid(), signal.SIGINT))\n"
+            "from rigidswarm.orchestrator.cli import main\n"
+            "sys.exit(main(['run', 'no-such.toml', '--out', sys.argv[1]]))\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], cwd=ROOT,
+                          capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 130 and proc.stderr.strip() == "rigidswarm: interrupted", proc.stderr
+    assert not (tmp_path / "run").exists()
 
 
 def test_a_designer_that_cannot_design_stops_the_run_with_its_reason(tmp_path: Path) -> None:

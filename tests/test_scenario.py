@@ -168,6 +168,8 @@ restore = [[0, 1], [2, 3]]
     (BASE + "[[maneuver.via]]\nt = 0\n[[maneuver.via]]\nt = 10\nA = [[-1, 0], [0, -1]]\n",
      ["[maneuver]", "singular"]),
     ("[formation]\nshape = 'polygon-10'\n[[maneuver.via]]\nt = 0\n", ["needs leaders"]),
+    (BASE + "[[maneuver.via]]\nt = 0\nA = [[1e300, 0], [0, 1e300]]\n",
+     ["[[maneuver.via]] #1", "within +-1e+06", "got 1e+300"]),
     ("name = 'a/b'\n" + BASE, ["name", "plain name"]),
     (BASE + "[record]\nout = 3\n", ["[record].out"]),
 ])
