@@ -100,6 +100,11 @@ def run(args: argparse.Namespace) -> int:
     max_range = args.max_range if args.max_range is not None else spec.max_range
     # epoch 0 from a file: a readable design that holds this swarm's formation
     initial = publishable(read_design(args.weights), formation) if args.weights else None
+    for flag, value in (("--first-epoch", args.first_epoch), ("--switch-margin", args.switch_margin)):
+        if value is not None and value < 0:
+            raise UserError(f"{flag} {value}: must be an integer >= 0")
+    if args.stale_after is not None and not args.stale_after > 0:
+        raise UserError(f"--stale-after {args.stale_after:g}: must be a number of seconds > 0, e.g. 0.5")
     run_spec = scenario.run if scenario else None
     cfg = ServiceConfig(
         swarm=args.swarm or scenario.swarm, formation=formation, params=params,

@@ -206,3 +206,17 @@ def test_only_a_valid_stress_of_the_swarms_formation_is_published() -> None:
 
 if __name__ == "__main__":  # pragma: no cover
     sys.exit(pytest.main([__file__, "-q"]))
+
+
+@pytest.mark.parametrize(("args", "needle"), [
+    (["--first-epoch", "-3"], "--first-epoch -3: must be an integer >= 0"),
+    (["--stale-after", "-1"], "--stale-after -1: must be a number of seconds > 0"),
+])
+def test_service_bad_arguments_are_one_line(procs: Processes, router: str, args, needle) -> None:
+    """Exit code 2 and one line before the service starts (both were taken as given: a
+    negative epoch is not a valid wire epoch, and the service counted its frames as bad)."""
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", "bad", "--formation",
+                           "polygon-10", "--connect", router, *args, name="designer")
+    assert designer.wait(60) == 2
+    err = procs.log("designer").strip().splitlines()
+    assert len(err) == 1 and needle in err[0] and err[0].startswith("rigidswarm designer: error:"), err
