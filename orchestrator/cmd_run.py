@@ -94,17 +94,21 @@ def too_short(summary: dict[str, Any], run: Any) -> str:
     """", raise [run].duration ..." when the error fell but the run ended before it reached the
     tolerance: at the last epoch's rate r (λ_min(Ω_ff), or λ_{D+2} leaderless) δ decays as
     exp(-g r t), so it needs ln(δ / tol) / (g r) more simulated seconds; "" otherwise."""
-    final, peak, tol = (summary.get(k) for k in ("final_tracking_error", "max_tracking_error",
-                                                  "tolerance"))
+    final, peak, tol, seen = (summary.get(k) for k in (
+        "final_tracking_error", "max_tracking_error", "tolerance", "decay_rate_at_end"))
     rate = summary["epochs"][-1]["rate"] if summary.get("epochs") else None
-    if summary.get("interrupted") or None in (final, peak, tol, rate) or rate <= 0 \
+    if summary.get("interrupted") or None in (final, peak, tol, rate, seen) or rate <= 0 \
             or not tol < final < peak:
         return ""
+    if seen < STALLED * run.gain * rate:  # it stopped falling: more time would not help
+        return (f" (it stopped falling: over the last quarter of the run it decayed at "
+                f"{seen:.2g}/s, the design's g*rate is {run.gain * rate:.3g}/s)")
     more = math.log(final / tol) / (run.gain * rate)
     return (f" (falling at g*rate = {run.gain * rate:.3g}/s, it needs ~{more:.0f} more simulated "
             f"s to reach {tol:g}: raise [run].duration to ~{run.duration + more:.0f})")
 
 
+STALLED = 0.25  # an error decaying slower than this fraction of g*rate has stalled
 REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it found no design for
 
 

@@ -96,6 +96,19 @@ def time_to_converge(times: np.ndarray, errors: np.ndarray, start: float, end: f
     return float(ts[first] - start)
 
 
+def decay_rate(times: np.ndarray, errors: np.ndarray, fraction: float = 0.25) -> float | None:
+    """−d ln δ/dt fitted (least squares) over the last ``fraction`` of the run's time span:
+    > 0 while the error still falls, ≈ 0 when it stalls; None with fewer than 5 samples."""
+    ok = np.isfinite(errors) & (errors > 0)
+    t, e = times[ok], errors[ok]
+    if len(t) < 5:
+        return None
+    tail = t >= t[-1] - fraction * (t[-1] - t[0])
+    if tail.sum() < 5:
+        tail = np.arange(len(t)) >= len(t) - 5
+    return float(-np.polyfit(t[tail], np.log(e[tail]), 1)[0])
+
+
 def _finite(x: float | None) -> float | None:
     return None if x is None or not math.isfinite(x) else float(x)
 
@@ -126,6 +139,7 @@ def summarise(h: RunHistory) -> dict[str, Any]:
         "final_tracking_error": _finite(final),
         "max_tracking_error": _finite(float(np.nanmax(errors))) if len(errors) else None,
         "final_time": float(times[-1]) if len(times) else None,
+        "decay_rate_at_end": _finite(decay_rate(times, errors)),
         "samples": len(errors),
         "time_to_converge_from_start": start_ttc,
         "after_events": after,

@@ -360,6 +360,29 @@ def test_a_run_too_short_to_converge_says_how_long_it_needs(tmp_path: Path) -> N
     assert code == 0 and "converged" in line and "raise [run].duration" not in line, line
 
 
+def test_a_burst_longer_than_the_run_stalls_and_the_last_line_does_not_ask_for_more_time(
+        tmp_path: Path) -> None:
+    """From t = 2 every link loses every message (bursts of 10⁵ frames): the error stays where
+    it was. The last line says it stopped falling; it used to say "raise [run].duration", as if
+    the error still fell at the design's rate. Every dropped frame is accounted for."""
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 2\nburst = {p = 1.0, length = "
+                             "100000}\n", redesign="true", mode="async", duration=40)
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
+         "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=150)
+    assert not processes_of(path.stem), "processes left behind"
+    s = json.loads((out / "summary.json").read_text())
+    line = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 1 and "did NOT converge" in line and "stopped falling" in line, line
+    assert "raise [run].duration" not in line and abs(s["decay_rate_at_end"]) < 0.01, line
+    assert all(v["sent"] >= v["received"] + v["dropped"] and v["dropped"] > v["received"]
+               for v in s["links"].values()), s["links"]
+    ok, text = verify_rrd(out / "run.rrd")
+    assert ok, text
+    check_recording(rrd_contents(out / "run.rrd"), 10, ["bursts (p = 1"])
+
+
 def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path) -> None:
     """One [[faults]] block cuts two links of the octahedron (3-D); without 2-5 agents 2 and 5
     cannot be held, so the designer refuses to re-design and keeps epoch 0: the run's last line
