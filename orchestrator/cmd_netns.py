@@ -63,7 +63,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--lease-ms", type=int, default=2000,
                    help="zenoh lease of every agent and the designer (default 2000)")
     p.add_argument("--stale-after", type=float, default=None,
-                   help="async agents drop a neighbour not heard for this many s (agent "
+                   help="async agents report a neighbour not heard for this many s stale (agent "
                    "default 0.5); TCP turns packet loss into stalls, so lossy links want more")
     p.add_argument("--proto", choices=("tcp", "udp"), default="tcp",
                    help="Zenoh link between the processes: tcp (default; loss becomes "
