@@ -83,7 +83,14 @@ from rigidswarm.wire.ordering import (
     new_incarnation,
     sync_step_plausible,
 )
-from rigidswarm.wire.session import SessionError, ZenohOptions, log, open_session, stop_on_signals
+from rigidswarm.wire.session import (
+    Interrupted,
+    SessionError,
+    ZenohOptions,
+    log,
+    open_session,
+    stop_on_signals,
+)
 from rigidswarm.wire.session import add_arguments as session_arguments
 from rigidswarm.wire.session import options_from_args as zenoh_options
 from rigidswarm.wire.supervise import (
@@ -906,6 +913,9 @@ def main(config: AgentConfig) -> int:
         die_with_parent()
         try:
             session = open_session(zopts, wait_s=config.wait_router, name=name, stop=stop)
+        except Interrupted as exc:
+            log(name, f"stopped (signal): {exc}")
+            return 0
         except SessionError as exc:
             log(name, f"error: {exc}")
             return 3

@@ -79,7 +79,13 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.scenario import DesignSpec, load_scenario
-    from rigidswarm.wire.session import SessionError, log, options_from_args, stop_on_signals
+    from rigidswarm.wire.session import (
+        Interrupted,
+        SessionError,
+        log,
+        options_from_args,
+        stop_on_signals,
+    )
 
     scenario = load_scenario(args.scenario) if args.scenario else None
     if scenario is None and args.formation is None:
@@ -122,6 +128,9 @@ def run(args: argparse.Namespace) -> int:
         die_with_parent()
         try:
             return run_service(cfg, options_from_args(args), stop)
+        except Interrupted as exc:
+            log("designer", f"stopped (signal): {exc}")
+            return 0
         except SessionError as exc:
             log("designer", f"error: {exc}")
             return 2

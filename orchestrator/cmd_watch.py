@@ -43,7 +43,7 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.watch import WatchConfig, watch_swarm
     from rigidswarm.wire import keys, trust
-    from rigidswarm.wire.session import options_from_args, stop_on_signals
+    from rigidswarm.wire.session import Interrupted, options_from_args, stop_on_signals
 
     try:
         keys.check_swarm(args.swarm)
@@ -63,7 +63,10 @@ def run(args: argparse.Namespace) -> int:
     cfg = WatchConfig(args.swarm, opts, Path(out), live_from_args(args), dt=args.dt,
                       weights_timeout=args.timeout, figures=not args.no_figures)
     with stop_on_signals() as stop:
-        result = watch_swarm(cfg, stop)
+        try:
+            result = watch_swarm(cfg, stop)
+        except Interrupted:  # before a router was reached
+            raise KeyboardInterrupt from None
     verdict = "converged" if result.converged else "did NOT converge"
     print(f"watch {args.swarm}: {verdict}: final tracking error {result.final_tracking_error}, "
           f"{result.epochs} epoch(s); wrote run.rrd, summary.json in {result.out}; replay: "

@@ -376,6 +376,21 @@ def test_a_second_agent_with_a_running_id_is_refused_and_a_crashed_one_is_replac
     assert third.wait(30) == 0, procs.log("third")
 
 
+def test_sigterm_while_waiting_for_the_router_says_so_and_exits_cleanly(procs) -> None:
+    """The wait for a router ends on SIGTERM with exit code 0 and a true line (it used to say
+    "not opened after 30 s" after 1 s, with exit code 3)."""
+    agent = procs.spawn("rigidswarm.agent", "--swarm", "early", "--id", "0", "--connect",
+                        f"tcp/127.0.0.1:{free_port()}", name="agent")
+    deadline = time.monotonic() + 30
+    while "waiting up to 30 s for a zenoh router" not in procs.log("agent"):
+        assert time.monotonic() < deadline and agent.poll() is None, procs.log("agent")
+        time.sleep(0.05)
+    agent.send_signal(signal.SIGTERM)
+    assert agent.wait(10) == 0, procs.log("agent")
+    last = procs.log("agent").strip().splitlines()[-1]
+    assert "stopped (signal): interrupted while waiting for a zenoh router" in last, last
+
+
 def test_watched_agents_survive_a_router_restart_and_stop_when_the_orchestrator_goes(
         designs, procs, tmp_path) -> None:
     """--watch-orchestrator: a router restart takes every token away at once (the orchestrator's

@@ -157,7 +157,7 @@ def test_singularity_is_judged_scale_free_without_overflow():
     with pytest.raises(ManeuverError, match="singular"):
         Maneuver.from_dict({"via_points": [_vp(0, (1e200 * np.array([[1, 1], [1, 1]])).tolist(),
                                                 [0, 0])]})
-    with pytest.raises(ManeuverError, match="becomes singular at t = 0.5"):
+    with pytest.raises(ManeuverError, match=r"becomes singular at t = 0\.5"):
         Maneuver.from_dict({"via_points": [_vp(0, big.tolist(), [0, 0]),
                                            _vp(1, (-big).tolist(), [0, 0])]})
 

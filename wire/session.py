@@ -35,6 +35,10 @@ class SessionError(RuntimeError):
     """A Zenoh session that could not be configured or opened; the message names the fix."""
 
 
+class Interrupted(SessionError):
+    """SIGINT/SIGTERM (``stop``) came while `open_session` still waited for a router."""
+
+
 @dataclass(frozen=True)
 class ZenohOptions:
     """What a process needs to join the swarm's Zenoh network.
@@ -126,7 +130,10 @@ def open_session(
         try:
             return zenoh.open(conf)
         except zenoh.ZError as exc:
-            if time.monotonic() >= deadline or (stop is not None and stop.is_set()):
+            if stop is not None and stop.is_set():
+                raise Interrupted(f"interrupted while waiting for a zenoh router at "
+                                  f"{', '.join(opts.endpoints()[0])}") from None
+            if time.monotonic() >= deadline:
                 why = trust.diagnose_open_failure(opts.endpoints()[0], opts.credentials)
                 raise SessionError(f"zenoh session not opened after {wait_s:g} s: {why} "
                                    f"(zenoh: {str(exc).split(' at ')[0]})") from None
