@@ -503,17 +503,18 @@ class Agent:
         return ""
 
     def _sequence(self, nb: Neighbour, m: Position, now: float) -> str:
-        """Async: place ``m`` in its sender's order (`wire.ordering`) and extend the span of
-        ``seq`` it is known to have sent (the link's ``expected``), also for a frame a fault
-        then drops, so that expected >= received + dropped; "" or the reason it is out of
-        order."""
-        if self.cfg.mode == "sync":
-            return ""
-        restarts = nb.order.restarts
-        why = nb.order.accept(m.inc, m.seq, now)
-        if why:
-            return why
-        if restarts != nb.order.restarts or nb.first_seq is None:
+        """Extend the span of ``seq`` the sender is known to have published (the link's
+        ``expected``; lockstep agents re-publish a step while they wait), also for a frame a
+        fault then drops, so that expected >= received + dropped; async: first place ``m`` in
+        its sender's order (`wire.ordering`). "" or the reason it is out of order."""
+        restarted = False
+        if self.cfg.mode == "async":
+            restarts = nb.order.restarts
+            why = nb.order.accept(m.inc, m.seq, now)
+            if why:
+                return why
+            restarted = restarts != nb.order.restarts
+        if restarted or nb.first_seq is None:
             if nb.first_seq is not None:  # the sender restarted: a new count begins
                 nb.expected_before += nb.last_seq - nb.first_seq + 1
             nb.first_seq = nb.last_seq = m.seq
@@ -523,10 +524,9 @@ class Agent:
     def _store(self, nb: Neighbour, m: Position, now: float, wall: float,
                newest: int | None) -> str:
         """Keep a frame that passed `_admit` ("" ), or say why it is out of order."""
-        if self.cfg.mode == "sync":
-            if not sync_step_plausible(m.step, self.step):
-                return "implausible"
-        elif why := self._sequence(nb, m, now):
+        if self.cfg.mode == "sync" and not sync_step_plausible(m.step, self.step):
+            return "implausible"
+        if why := self._sequence(nb, m, now):
             return why
         nb.received += 1
         if nb.j in self.former:  # heard for its link's health only
@@ -580,12 +580,11 @@ class Agent:
                       for nb in links if math.isfinite(nb.latest_rx))
         for nb in links:
             age = now - nb.latest_rx if math.isfinite(nb.latest_rx) else None
+            expected = nb.expected_before + (
+                0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1)
             if self.cfg.mode == "sync":
-                expected = self.step
                 stale = nb.latest_step < self.step - 1
             else:
-                expected = nb.expected_before + (
-                    0 if nb.first_seq is None else nb.last_seq - nb.first_seq + 1)
                 stale = hearing and (age is None or age > self.cfg.stale_after)
             out.append(LinkHealth(nb.j, age, nb.received, expected, nb.dropped, stale))
         return tuple(out)

@@ -509,6 +509,11 @@ def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, ro
         assert reports[i]["missed"][str(j)] > 0
         assert reports[i]["drops"]["fault"] > 0 and reports[i]["drops"]["sync_timeout"] > 0
     assert all("fault" not in r["drops"] for i, r in enumerate(reports) if i not in (a, b))
+    # messages accounted for: re-published steps are frames sent too, the cut ones as well
+    for r in reports:
+        for j, got in r["received"].items():
+            assert r["expected"][j] >= got + r["dropped"][j] > 0, r
+    assert reports[a]["dropped"][str(b)] > 0 and reports[b]["dropped"][str(a)] > 0
 
 
 @pytest.mark.parametrize(("args", "message"), [
