@@ -84,10 +84,20 @@ def report(result: RunResult, scenario: Any) -> str:
     final = result.final_tracking_error
     return (f"{scenario.name}: {verdict}: final tracking error "
             f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
-            f"{'' if result.converged else too_short(result.summary, scenario.run)}"
+            f"{'' if result.converged else ended_early(result.summary, scenario.run)}"
             f"{'' if result.converged else refused(result.out / 'logs' / 'designer.log')}; wrote "
             f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
+
+
+def ended_early(summary: dict[str, Any], run: Any) -> str:
+    """" (the run stopped at t = ... : why)" when it ended before its duration (every agent
+    exited, the wall-clock cap) and was not interrupted; else `too_short`."""
+    t_end = summary.get("final_time")
+    stops = [e["text"] for e in summary.get("events", []) if e["kind"] == "stop"]
+    if summary.get("interrupted") or t_end is None or not stops or t_end >= run.duration - run.dt:
+        return too_short(summary, run)
+    return f" (the run stopped at t = {t_end:g} of {run.duration:g}: {stops[0]})"
 
 
 def too_short(summary: dict[str, Any], run: Any) -> str:

@@ -383,6 +383,26 @@ def test_a_burst_longer_than_the_run_stalls_and_the_last_line_does_not_ask_for_m
     check_recording(rrd_contents(out / "run.rrd"), 10, ["bursts (p = 1"])
 
 
+def test_killing_every_agent_ends_the_run_and_the_last_line_says_why(tmp_path: Path) -> None:
+    """A kill of all ten agents at t = 15 ends the run there: the last line names that (it
+    said "raise [run].duration", from the error falling until the kill)."""
+    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 15\nkill = {list(range(10))}\n",
+                             redesign="true", mode="async", duration=40)
+    out = tmp_path / "run"
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
+         "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=150)
+    assert not processes_of(path.stem), "processes left behind"
+    s = json.loads((out / "summary.json").read_text())
+    line = proc.stderr.strip().splitlines()[-1]
+    assert proc.returncode == 1 and "every agent process has exited" in line, line
+    assert re.search(r"the run stopped at t = [\d.]+ of 40", line) and "raise" not in line, line
+    assert all(s["exits"][f"agent-{i}"] == -signal.SIGKILL for i in range(10)), s["exits"]
+    ok, text = verify_rrd(out / "run.rrd")
+    assert ok, text
+    check_recording(rrd_contents(out / "run.rrd"), 10, ["kill agent 9", "every agent process"])
+
+
 def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path) -> None:
     """One [[faults]] block cuts two links of the octahedron (3-D); without 2-5 agents 2 and 5
     cannot be held, so the designer refuses to re-design and keeps epoch 0: the run's last line
