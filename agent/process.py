@@ -63,7 +63,7 @@ import zenoh
 
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.agent.phases import auto_slots, phase_slots, tick_offset
-from rigidswarm.model.control import agent_step
+from rigidswarm.model.control import agent_step, euler_stability_problem
 from rigidswarm.wire import keys
 from rigidswarm.wire.codec import WireError
 from rigidswarm.wire.messages import (
@@ -88,6 +88,7 @@ from rigidswarm.wire.session import (
     SessionError,
     ZenohOptions,
     log,
+    make_config,
     open_session,
     stop_on_signals,
 )
@@ -879,6 +880,23 @@ def process_age() -> float | None:
     return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
 
 
+def unstable_step(config: AgentConfig, w: Weights) -> str | None:
+    """Why this agent's Euler step would diverge on design ``w`` (`euler_stability_problem`
+    with the design's own λ_max), or None; None too when dt is not known yet (sync, rate 0)."""
+    import numpy as np
+
+    from rigidswarm.model.stress import largest_eigenvalue, stress_matrix
+
+    gain = config.gain if config.gain is not None else (w.gain or 1.0)
+    dt = config.dt if config.dt is not None else (w.dt or (1.0 / config.rate if config.rate > 0
+                                                             else None))
+    if dt is None or not w.edges:
+        return None
+    omega = stress_matrix(w.n, [(i, j) for i, j, _ in w.edges],
+                          np.array([x for _, _, x in w.edges], dtype=float))
+    return euler_stability_problem(gain, dt, largest_eigenvalue(omega))
+
+
 def id_taken(session: zenoh.Session, token: str, wait_s: float, stop: threading.Event) -> bool:
     """Whether another process holds liveliness ``token`` (this agent's id) for ``wait_s``."""
     deadline = time.monotonic() + wait_s
@@ -899,15 +917,19 @@ def main(config: AgentConfig) -> int:
         if weights is not None and config.id >= weights.n:
             raise ValueError(f"--id {config.id}: the design in {config.weights_file} has "
                              f"agents 0..{weights.n - 1}")
-    except ValueError as exc:
+        if weights is not None and (unstable := unstable_step(config, weights)):
+            raise ValueError(f"{unstable} for the design in {config.weights_file}; lower "
+                             "--gain or --dt")
+        # Zenoh's shared memory (on by default) wakes its thread ~30 times a second even when
+        # idle; agents' frames (< 100 bytes) never go through it.
+        zopts = replace(config.zenoh, fragments=(*config.zenoh.fragments, NO_SHM))
+        make_config(zopts)  # a malformed endpoint or config file is bad input, not "no router"
+    except (ValueError, SessionError) as exc:
         log(name, f"error: {exc}")
         return 2
     os.environ.setdefault("ZENOH_RUNTIME", ZENOH_RUNTIME)
     if config.rate > 0:
         set_timer_slack(min(MAX_TIMER_SLACK_S, TIMER_SLACK_PERIODS / config.rate))
-    # Zenoh's shared memory (on by default) wakes its thread ~30 times a second even when idle;
-    # agents' frames (< 100 bytes) never go through it.
-    zopts = replace(config.zenoh, fragments=(*config.zenoh.fragments, NO_SHM))
     with stop_on_signals() as stop:
         die_with_parent()
         try:

@@ -522,6 +522,10 @@ def test_sync_cut_link_times_out_per_step_and_never_deadlocks(designs, procs, ro
     (["--swarm", "s", "--id", "0", "--weights", "/nonexistent/design.json"], "weights file"),
     (["--swarm", "s", "--id", "99", "--weights", "{polygon}"], "--id 99"),
     (["--swarm", "s", "--id", "-1"], "agent ids are 0"),
+    # these two used to fly a diverging swarm / exit 3 ("no router")
+    (["--swarm", "s", "--id", "0", "--weights", "{polygon}", "--gain", "10", "--dt", "1"],
+     "Euler step unstable"),
+    (["--swarm", "s", "--id", "0", "--connect", "foo"], "endpoint 'foo'"),
 ])
 def test_bad_agent_arguments_fail_with_a_clear_message(designs, args, message) -> None:
     args = [a.replace("{polygon}", str(designs["polygon-10"][1])) for a in args]
