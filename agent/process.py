@@ -116,9 +116,11 @@ MAX_FORMER = 16  # former neighbours still listened to (their links' health, for
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
 STOP_POLL_S = 0.1  # async mode: a signal ends the loop within this long
 LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
-# A process that holds our id's token may be a crashed predecessor whose token is about to go
-# (≈ 3 ms after a SIGKILL on loopback): wait this long before calling it a second agent.
-DUPLICATE_WAIT_S = 3.0
+# A process that holds our id's token may be a crashed predecessor whose token is about to go:
+# ≈ 3 ms after a SIGKILL on loopback, but only when its lease ends if its link was cut as it
+# died. Wait out a lease (and a margin) before calling it a second agent.
+ZENOH_DEFAULT_LEASE_S = 10.0
+DUPLICATE_MARGIN_S = 1.0
 # All zenoh runtime pools handed over to one worker thread (zenoh reads ZENOH_RUNTIME when the
 # first session opens): an agent handles ~100 small samples a second, and every hop between
 # pools is a thread wake-up. One worker per pool saved ≈ 20 % of an agent's CPU, one worker in
@@ -941,7 +943,10 @@ def main(config: AgentConfig) -> int:
             log(name, f"error: {exc}")
             return 3
         with session:
-            if id_taken(session, keys.alive(config.swarm, config.id), DUPLICATE_WAIT_S, stop):
+            lease = (ZENOH_DEFAULT_LEASE_S if config.zenoh.lease_ms is None
+                     else config.zenoh.lease_ms / 1000)
+            if id_taken(session, keys.alive(config.swarm, config.id), lease + DUPLICATE_MARGIN_S,
+                        stop):
                 log(name, f"error: agent {config.id} of swarm {config.swarm} is already running "
                           f"(it holds {keys.alive(config.swarm, config.id)}); stop it first or "
                           "start this one with another --id")
