@@ -882,18 +882,31 @@ def process_age() -> float | None:
     return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
 
 
+def gershgorin_bound(w: Weights) -> float:
+    """max_i Σ_j |Ω_ij| ≥ max |λ(Ω)| (Gershgorin's discs), in plain floats from the links."""
+    diag = [0.0] * w.n
+    off = [0.0] * w.n
+    for i, j, x in w.edges:
+        diag[i] += x
+        diag[j] += x
+        off[i] += abs(x)
+        off[j] += abs(x)
+    return max(abs(d) + o for d, o in zip(diag, off, strict=True))
+
+
 def unstable_step(config: AgentConfig, w: Weights) -> str | None:
     """Why this agent's Euler step would diverge on design ``w`` (`euler_stability_problem`
-    with the design's own λ_max), or None; None too when dt is not known yet (sync, rate 0)."""
+    with the design's own λ_max), or None; None too when dt is not known yet (sync, rate 0).
+    Gershgorin's bound decides the usual case without numpy (14 MiB an agent does not load)."""
+    gain = config.gain if config.gain is not None else (w.gain or 1.0)
+    dt = config.dt if config.dt is not None else (w.dt or (1.0 / config.rate if config.rate > 0
+                                                             else None))
+    if dt is None or not w.edges or euler_stability_problem(gain, dt, gershgorin_bound(w)) is None:
+        return None
     import numpy as np
 
     from rigidswarm.model.stress import largest_eigenvalue, stress_matrix
 
-    gain = config.gain if config.gain is not None else (w.gain or 1.0)
-    dt = config.dt if config.dt is not None else (w.dt or (1.0 / config.rate if config.rate > 0
-                                                             else None))
-    if dt is None or not w.edges:
-        return None
     omega = stress_matrix(w.n, [(i, j) for i, j, _ in w.edges],
                           np.array([x for _, _, x in w.edges], dtype=float))
     return euler_stability_problem(gain, dt, largest_eigenvalue(omega))

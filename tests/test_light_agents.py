@@ -43,6 +43,7 @@ from rigidswarm.wire.messages import (
     PositionDecoder,
     PositionEncoder,
     PositionLayout,
+    Weights,
     encode_position,
 )
 from rigidswarm.wire.ordering import MAX_COUNTER
@@ -249,6 +250,26 @@ def test_an_inactive_fault_filter_drops_nothing(faults: list[Fault], comm_range)
         return
     assert not any(f.drops(j) for j in range(1, 5) for _ in range(20))
     assert not f.out_of_range((0.0, 0.0), (100.0, 100.0))
+
+
+def test_the_agents_stability_bound_holds_without_an_eigensolver() -> None:
+    """Gershgorin's bound (plain floats) is ≥ λ_max, so an agent decides a stable gain·dt
+    without numpy, and only an unstable-looking one is checked exactly."""
+    from rigidswarm.agent.process import AgentConfig, gershgorin_bound, unstable_step
+    from rigidswarm.designer.baselines.yang import yang_design
+    from rigidswarm.model.stress import largest_eigenvalue
+
+    for spec in ("polygon-10", "random:40:3:seed=2"):
+        d = design_sparse_stress(load_formation(spec)) if spec == "polygon-10" else \
+            yang_design(load_formation(spec))
+        w = Weights(epoch=0, n=d.formation.n, dim=d.formation.dim,
+                    edges=tuple((i, j, float(x)) for (i, j), x in zip(d.edges, d.weights, strict=True)),
+                    leaders=(), positions=tuple(map(tuple, d.formation.positions)))
+        lmax = largest_eigenvalue(d.omega)
+        assert gershgorin_bound(w) >= lmax * (1 - 1e-12)
+        near = 2.0 / lmax  # g·dt just below and just above the exact limit
+        assert unstable_step(AgentConfig(swarm="s", id=0, gain=1.0, dt=0.99 * near), w) is None
+        assert "unstable" in unstable_step(AgentConfig(swarm="s", id=0, gain=1.0, dt=1.01 * near), w)
 
 
 def test_agent_process_flies_without_numpy_and_reports_its_start_up(router, tmp_path) -> None:
