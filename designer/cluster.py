@@ -349,34 +349,54 @@ def _sum(parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float]
     return edges, np.array([total[e] for e in edges])
 
 
+def _local_stresses(agents: np.ndarray, parts: Sequence[tuple[list[Edge], np.ndarray]]) -> list:
+    """Each cluster's Ω_c as a sparse matrix over ``agents`` (local ids, in their order)."""
+    from rigidswarm.designer.cluster_scales import stress_operator
+
+    index = {int(g): k for k, g in enumerate(agents)}
+    return [stress_operator(agents.size, [(index[i], index[j]) for i, j in edges], weights)
+            for edges, weights in parts]
+
+
+def _rescale(positions: np.ndarray, agents: np.ndarray,
+             parts: Sequence[tuple[list[Edge], np.ndarray]], scales: list[float]
+             ) -> tuple[list[float], dict[str, Any]]:
+    """The scalars s_c that maximise λ_{D+2}/λ_max of the sum (`designer.cluster_scales`)."""
+    from rigidswarm.designer.cluster_scales import best_scales
+
+    t0 = time.perf_counter()
+    found = best_scales(_local_stresses(agents, parts), positions[agents], scales)
+    return list(found.scales), {"ratio_equal": found.ratio_start, "ratio": found.ratio,
+                                "rounds": found.rounds, "time_s": time.perf_counter() - t0}
+
+
 def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Cluster],
-              parts: Sequence[tuple[list[Edge], np.ndarray]], options: dict[str, Any],
-              elapsed: float, excluded: set[Edge], extra: dict[str, Any]) -> StressDesign:
-    """Sum the cluster stresses, check the result on the agents' sub-configuration and package
-    it (λ_max = 1). With every agent present the design is over ``formation``; otherwise, as
-    `designer.service.design_over` does, over the global ids with the sub-metrics in ``extra``."""
-    edges, weights = _sum(parts, [_scale(c, options["coarse_weight"]) for c in clusters])
+              parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float],
+              options: dict[str, Any], elapsed: float, excluded: set[Edge],
+              extra: dict[str, Any]) -> StressDesign:
+    """Sum the cluster stresses times ``scales``, check the result on the agents'
+    sub-configuration and package it (λ_max = 1). With every agent present the design is over
+    ``formation``; otherwise, as `designer.service.design_over` does, over the global ids with
+    the sub-metrics in ``extra``."""
+    edges, weights = _sum(parts, scales)
     index = {int(g): k for k, g in enumerate(agents)}
     leaders = tuple(index[g] for g in formation.leaders if g in index)
     full = agents.size == formation.n
     sub = formation if full else Formation(f"{formation.name}[{agents.size}]",
                                            formation.positions[agents], leaders)
     local = [(index[i], index[j]) for i, j in edges]
-    info = {"clusters": [{**c.to_dict(), "edges": [[i, j, float(w)] for (i, j), w in
-                                                   zip(p[0], p[1], strict=True)]}
-                         for c, p in zip(clusters, parts, strict=True)],
+    info = {"clusters": [{**c.to_dict(), "scale": float(scale),
+                          "edges": [[i, j, float(w)] for (i, j), w in zip(p[0], p[1], strict=True)]}
+                         for c, p, scale in zip(clusters, parts, scales, strict=True)],
             "cluster_options": options, "excluded": sorted(excluded), **extra}
     params = {"method": "cluster", **options}
     # λ_max by Lanczos on the sparse Ω (a dense eigvalsh of N = 1000 costs seconds; the metrics
     # and the check below each need one anyway)
-    from scipy.sparse import coo_matrix
     from scipy.sparse.linalg import eigsh
 
-    ij = np.array(local, dtype=int).reshape(-1, 2)
-    rows = np.concatenate([ij[:, 0], ij[:, 1], ij[:, 0], ij[:, 1]])
-    cols = np.concatenate([ij[:, 1], ij[:, 0], ij[:, 0], ij[:, 1]])
-    vals = np.concatenate([-weights, -weights, weights, weights])
-    omega = coo_matrix((vals, (rows, cols)), shape=(sub.n, sub.n)).tocsr()
+    from rigidswarm.designer.cluster_scales import stress_operator
+
+    omega = stress_operator(sub.n, local, weights)
     lmax = float(eigsh(omega, k=1, which="LA", return_eigenvectors=False, tol=1e-10)[0])
     design = design_from_weights(sub, local, weights / lmax, method="cluster", params=params,
                                  solve_time_s=elapsed, solver={"name": "multicluster P1 (fast)",
@@ -411,6 +431,7 @@ def design_multicluster(
     gamma_fraction: float = DEFAULT_GAMMA_FRACTION,
     max_range: float | None = None,
     frames: Sequence[np.ndarray] = (),
+    rescale: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> StressDesign:
     """A valid sparse stress for a large formation: Ω = Σ_c s_c Ω_c over a cover of
@@ -449,6 +470,11 @@ def design_multicluster(
         coarse clusters join agents far apart; a range that cannot carry a stress (links
         within R that do not connect the swarm or cannot hold an agent) raises DesignError
         naming the shortest range that passes those tests.
+    rescale : bool
+        With a range: choose the scalars s_c of the sum to maximise λ_{D+2}/λ_max
+        (`designer.cluster_scales`: every positive s keeps the sum valid, on the same links);
+        ``extra["rescale"]`` reports the ratio before and after. False: s_c = 1 (the reference
+        the benchmark compares with). Measured at N = 100–1000 within R: × 1.3–1.8 the rate.
     progress : callable, optional
         Receives one line per designed cluster.
 
@@ -481,7 +507,7 @@ def design_multicluster(
     options = {"tile_size": tile_size, "overlap": overlap, "reps": reps, "coarse_max": coarse_max,
                "coarse_weight": coarse_weight, "hierarchy": hierarchy, "alpha": alpha,
                "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction,
-               "max_range": max_range}
+               "max_range": max_range, "rescale": rescale}
     clusters = _cover(formation.positions, frames, pool, dead, options)
     p1 = {"alpha": alpha, "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction}
     if workers is None:
@@ -510,8 +536,12 @@ def design_multicluster(
         if max_range is not None:  # agents every cluster shed: a ball centred on each
             design_all(_repair_balls(formation.positions, clusters, pool, options["tile_size"]))
         _check_held(formation.positions, clusters, pool, max_range)
-        return _assemble(formation, pool, clusters, parts, options, time.perf_counter() - t0,
-                         dead, _range_extra(frames, parts, max_range))
+        scales = [_scale(c, coarse_weight) for c in clusters]
+        extra = _range_extra(frames, parts, max_range)
+        if max_range is not None and rescale:
+            scales, extra["rescale"] = _rescale(formation.positions, pool, parts, scales)
+        return _assemble(formation, pool, clusters, parts, scales, options,
+                         time.perf_counter() - t0, dead, extra)
 
 
 def _repair_balls(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.ndarray,
@@ -660,7 +690,10 @@ def heal(formation: Formation, previous: StressDesign, agents: Iterable[int],
         _check_held(formation.positions, clusters, pool, max_range)
         redesign_s = time.perf_counter() - t0
         touched_links = {e for k in touched for e in parts[k][0]}
-        design = _assemble(formation, pool, clusters, parts, options,
+        # the scalars of the previous sum stay (any positive ones keep it valid): healing stays local
+        scales = [float(r.get("scale", _scale(c, options["coarse_weight"])))
+                  for r, c in zip(records, clusters, strict=True)]
+        design = _assemble(formation, pool, clusters, parts, scales, options,
                            time.perf_counter() - t0, dead, _range_extra(frames, parts, max_range))
     after = set(design.edges)
     healing = {"clusters": sorted(touched), "agents_redesigned": sum(len(clusters[k].members)
