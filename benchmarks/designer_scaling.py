@@ -156,11 +156,13 @@ def cluster_child(method: str, spec: str, out: Path) -> None:
         "null_residual": m.null_residual, "rank": m.rank, "expected_rank": m.expected_rank,
         "clusters": len(clusters), "levels": 1 + max((c["level"] for c in clusters), default=0),
         "cluster_sizes": sorted({len(c["members"]) for c in clusters}),
-        "overlap": design.extra.get("cluster_options", {}).get("overlap")}))
+        "overlap": design.extra.get("cluster_options", {}).get("overlap"),
+        "rescale": design.extra.get("rescale")}))
 
 
 def range_design(method: str, formation, max_range: float | None):
-    """`cluster_child`'s design (P1 within R falls back to γ = 0.1 γ_max, as the clusters do:
+    """`cluster_child`'s design (``cluster_equal``: range balls summed with s_c = 1, the method
+    before `designer.cluster_scales`; P1 within R falls back to γ = 0.1 γ_max, as the clusters do:
     measured, its fast path failed in one of two runs at random:100:2 within 0.45, and the LMI
     path ran for over 5 minutes)."""
     from rigidswarm.designer.cluster import design_multicluster
@@ -183,11 +185,12 @@ def range_design(method: str, formation, max_range: float | None):
         for overlap in range(0, size, 4):
             try:
                 return design_multicluster(formation, hierarchy=False, max_range=max_range,
-                                           tile_size=size, overlap=overlap)
+                                           tile_size=size, overlap=overlap, rescale=False)
             except DesignError as exc:
                 last = exc
         raise last
-    return design_multicluster(formation, hierarchy=method == "cluster", max_range=max_range)
+    return design_multicluster(formation, hierarchy=method != "tiles", max_range=max_range,
+                               rescale=method != "cluster_equal")
 
 
 def cluster_rows(config: argparse.Namespace) -> list[dict]:
@@ -211,7 +214,7 @@ def cluster_rows(config: argparse.Namespace) -> list[dict]:
     return rows
 
 
-CLUSTER_HEADER = (f"{'formation':>20} {'method':>8} {'s':>7} {'cpu s':>7} {'MiB':>6} {'links/N':>8} "
+CLUSTER_HEADER = (f"{'formation':>20} {'method':>13} {'s':>7} {'cpu s':>7} {'MiB':>6} {'links/N':>8} "
                   f"{'deg':>4} {'l_D+2/l_max':>11} {'l_min(ff)':>9} {'clusters':>8} "
                   f"{'check':>7} {'load':>10}")
 
@@ -222,10 +225,10 @@ def print_cluster_row(row: dict, methods: tuple[str, ...] = ("cluster", "tiles",
         if r is None:
             continue
         if "solve_s" not in r:
-            print(f"{row['formation']:>20} {method:>8} {r['status']}", flush=True)
+            print(f"{row['formation']:>20} {method:>13} {r['status']}", flush=True)
             continue
         ff = r["follower_lambda_min"]
-        print(f"{row['formation']:>20} {method:>8} {r['solve_s']:>7.1f} {r['cpu_s']:>7.1f} "
+        print(f"{row['formation']:>20} {method:>13} {r['solve_s']:>7.1f} {r['cpu_s']:>7.1f} "
               f"{r['peak_mib']:>6.0f} "
               f"{r['links_per_agent']:>8.2f} {r['max_degree']:>4} {r['convergence_ratio']:>11.2e} "
               f"{ff if ff is not None else float('nan'):>9.1e} {r['clusters']:>8} "
@@ -243,9 +246,9 @@ GMAX_MAX_N = 300  # γ_max of all links within R (one SDP over the swarm) up to 
 
 
 def range_rows(config: argparse.Namespace) -> list[dict]:
-    """Cluster design within R (range balls) beside equal tiles within R, the same cluster
-    design without a range, γ_max of all links within R (N ≤ 300) and monolithic P1 within R
-    (N = 100), each in its own child."""
+    """Cluster design within R (range balls, re-scaled) beside the same balls summed with equal
+    scalars, equal tiles within R, the cluster design without a range, γ_max of all links within
+    R (N ≤ 300) and monolithic P1 within R (N = 100), each in its own child."""
     rows = []
     for spec, max_range in RANGE_SPECS:
         n = int(spec.split(":")[1])
@@ -253,19 +256,24 @@ def range_rows(config: argparse.Namespace) -> list[dict]:
             continue
         row = {"formation": spec, "max_range": max_range, "n": n, "load_1min": load_1min(),
                "neighbours_within_range": neighbours_within(spec, max_range)}
-        runs = [("cluster", f"{spec}@{max_range}"), ("tiles", f"{spec}@{max_range}"),
-                ("cluster", spec)]
+        runs = [("cluster", f"{spec}@{max_range}"), ("cluster_equal", f"{spec}@{max_range}"),
+                ("tiles", f"{spec}@{max_range}"), ("cluster", spec)]
         runs += [("gmax", f"{spec}@{max_range}")] if n <= GMAX_MAX_N else []
         runs += [("p1", f"{spec}@{max_range}")] if n <= P1_BESIDE_MAX_N // 2 else []
         for method, child_spec in runs:
             key = method if "@" in child_spec or method != "cluster" else "cluster_no_range"
             print(f"{child_spec}: {key} ...", file=sys.stderr, flush=True)
             row[key] = run_child(method, child_spec, config.fast_timeout, config.threads)
-        c, t = row["cluster"], row["tiles"]
-        if "convergence_ratio" in c and "convergence_ratio" in t:
-            row["rate_gain_vs_tiles"] = c["convergence_ratio"] / t["convergence_ratio"]
-        if "convergence_ratio" in c and "gamma_max" in row.get("gmax", {}):
-            row["rate_over_gamma_max"] = c["convergence_ratio"] / row["gmax"]["gamma_max"]
+        for key in ("cluster", "cluster_equal"):
+            rate = row[key].get("convergence_ratio")
+            suffix = "" if key == "cluster" else "_equal_scales"
+            if rate is not None and "convergence_ratio" in row["tiles"]:
+                row[f"rate_gain_vs_tiles{suffix}"] = rate / row["tiles"]["convergence_ratio"]
+            if rate is not None and "gamma_max" in row.get("gmax", {}):
+                row[f"rate_over_gamma_max{suffix}"] = rate / row["gmax"]["gamma_max"]
+        if "convergence_ratio" in row["cluster"] and "convergence_ratio" in row["cluster_equal"]:
+            row["rate_gain_vs_equal_scales"] = (row["cluster"]["convergence_ratio"]
+                                                / row["cluster_equal"]["convergence_ratio"])
         row["load_1min_after"] = load_1min()
         rows.append(row)
         print_range_row(row)
@@ -285,13 +293,15 @@ def neighbours_within(spec: str, max_range: float) -> float:
 def print_range_row(row: dict) -> None:
     print(f"{row['formation']} within R = {row['max_range']} "
           f"({row['neighbours_within_range']:.1f} agents within R on average):", flush=True)
-    print_cluster_row(row, ("cluster", "tiles", "cluster_no_range", "p1"))
+    print_cluster_row(row, ("cluster", "cluster_equal", "tiles", "cluster_no_range", "p1"))
     if "gmax" in row:
         print(f"{'':>20} gamma_max of all links within R: {row['gmax'].get('gamma_max', 'n/a')}"
               f" ({row['gmax'].get('solve_s', float('nan')):.1f} s)", flush=True)
-    if "rate_over_gamma_max" in row:
-        print(f"{'':>20} range balls / gamma_max: lambda_D+2/lambda_max x"
-              f"{row['rate_over_gamma_max']:.3g}", flush=True)
+    for key, label in (("rate_over_gamma_max", "re-scaled balls / gamma_max"),
+                       ("rate_over_gamma_max_equal_scales", "equal-scale balls / gamma_max"),
+                       ("rate_gain_vs_equal_scales", "re-scaled / equal-scale balls")):
+        if key in row:
+            print(f"{'':>20} {label}: lambda_D+2/lambda_max x{row[key]:.3g}", flush=True)
 
 
 def cli_rows() -> list[dict]:
@@ -498,8 +508,8 @@ if __name__ == "__main__":
     args = parse_args()
     if args.child:
         path, spec, out = args.child
-        (cluster_child if path in ("cluster", "tiles", "p1", "gmax") else child)(path, spec,
-                                                                               Path(out))
+        cluster_methods = ("cluster", "cluster_equal", "tiles", "p1", "gmax")
+        (cluster_child if path in cluster_methods else child)(path, spec, Path(out))
         sys.exit(0)
     report = {"beta": BETA, "gamma": GAMMA, "seed": SEED, "cpu_count": os.cpu_count(),
               "threads": args.threads}

@@ -68,6 +68,8 @@ REPS_PER_DIM = 2  # representatives per cluster, sent to the parent: 2·D (≥ D
 DEFAULT_COARSE_MAX = 48
 DEFAULT_COARSE_WEIGHT = 2.0
 MAX_WORKERS = 2  # these machines have 2 cores
+PRUNE_TOLERANCE = 0.02  # with a range, a cluster is dropped while the sum keeps 98 % of its rate
+PRUNE_ROUNDS = 8  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
 PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
 AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
 
@@ -237,20 +239,38 @@ def check_cover(positions: np.ndarray, clusters: Sequence[Cluster],
         if len(c.members) < dim + 2 or affine_rank(positions[list(c.members)]) < dim + 1:
             raise DesignError(f"cluster {k} ({len(c.members)} agents) does not affinely span "
                               f"R^{dim}; use larger clusters")
-    sets = [set(c.members) for c in clusters]
-    reached, frontier = {0}, [0]
-    while frontier:
-        a = frontier.pop()
-        for b in range(len(clusters)):
-            if b not in reached:
-                shared = sorted(sets[a] & sets[b])
-                if len(shared) > dim and affine_rank(positions[shared]) == dim + 1:
-                    reached.add(b)
-                    frontier.append(b)
+    reached = reachable(overlap_graph(positions, clusters), set(range(len(clusters))))
     if len(reached) < len(clusters):
         raise DesignError(f"the clusters are not connected by overlaps of {dim + 1} affinely "
                           f"independent agents ({len(reached)} of {len(clusters)} reached); "
                           "raise the overlap")
+
+
+def overlap_graph(positions: np.ndarray, clusters: Sequence[Cluster]) -> list[set[int]]:
+    """Neighbours of each cluster: those it shares ≥ D + 1 affinely independent agents with."""
+    dim = positions.shape[1]
+    sets = [set(c.members) for c in clusters]
+    graph: list[set[int]] = [set() for _ in clusters]
+    for a in range(len(clusters)):
+        for b in range(a + 1, len(clusters)):
+            shared = sorted(sets[a] & sets[b])
+            if len(shared) > dim and affine_rank(positions[shared]) == dim + 1:
+                graph[a].add(b)
+                graph[b].add(a)
+    return graph
+
+
+def reachable(graph: Sequence[set[int]], nodes: set[int]) -> set[int]:
+    """The nodes of ``nodes`` reached from its smallest one through ``graph`` within ``nodes``."""
+    if not nodes:
+        return set()
+    start = min(nodes)
+    reached, frontier = {start}, [start]
+    while frontier:
+        for b in graph[frontier.pop()] & nodes - reached:
+            reached.add(b)
+            frontier.append(b)
+    return reached
 
 
 def design_cluster(formation: Formation, members: Sequence[int], excluded: set[Edge],
@@ -358,16 +378,39 @@ def _local_stresses(agents: np.ndarray, parts: Sequence[tuple[list[Edge], np.nda
             for edges, weights in parts]
 
 
-def _rescale(positions: np.ndarray, agents: np.ndarray,
+def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Cluster],
              parts: Sequence[tuple[list[Edge], np.ndarray]], scales: list[float]
-             ) -> tuple[list[float], dict[str, Any]]:
-    """The scalars s_c that maximise λ_{D+2}/λ_max of the sum (`designer.cluster_scales`)."""
+             ) -> tuple[list[int], list[float], dict[str, Any]]:
+    """The clusters to keep and their scalars s_c: those that maximise λ_{D+2}/λ_max of the sum
+    (`designer.cluster_scales`), then, cluster by cluster from the smallest s_c, drop one while
+    the cover stays valid without it (every agent in another kept cluster, overlaps connected)
+    and the re-scaled sum keeps 1 − `PRUNE_TOLERANCE` of the best ratio (its links only it
+    used go; measured at random:300:2 within R = 0.25, 26 → 22 balls kept 99 % of the rate)."""
     from rigidswarm.designer.cluster_scales import best_scales
 
     t0 = time.perf_counter()
-    found = best_scales(_local_stresses(agents, parts), positions[agents], scales)
-    return list(found.scales), {"ratio_equal": found.ratio_start, "ratio": found.ratio,
-                                "rounds": found.rounds, "time_s": time.perf_counter() - t0}
+    mats = _local_stresses(agents, parts)
+    found = best_scales(mats, positions[agents], scales)
+    keep, scale = list(range(len(clusters))), dict(enumerate(found.scales))
+    graph = overlap_graph(positions, clusters)
+    cover = np.zeros(positions.shape[0], dtype=int)
+    for c in clusters:
+        cover[list(c.members)] += 1
+    ratio = found.ratio
+    for k in sorted(keep, key=scale.__getitem__):
+        rest = [c for c in keep if c != k]
+        if (np.any(cover[list(clusters[k].members)] < 2)
+                or len(reachable(graph, set(rest))) < len(rest)):
+            continue
+        trial = best_scales([mats[c] for c in rest], positions[agents],
+                            [scale[c] for c in rest], PRUNE_ROUNDS)
+        if trial.ratio < (1 - PRUNE_TOLERANCE) * found.ratio:
+            break
+        keep, scale, ratio = rest, dict(zip(rest, trial.scales, strict=True)), trial.ratio
+        cover[list(clusters[k].members)] -= 1
+    return keep, [scale[c] for c in keep], {
+        "ratio_equal": found.ratio_start, "ratio_rescaled": found.ratio, "ratio": ratio,
+        "clusters_dropped": len(clusters) - len(keep), "time_s": time.perf_counter() - t0}
 
 
 def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Cluster],
@@ -537,9 +580,12 @@ def design_multicluster(
             design_all(_repair_balls(formation.positions, clusters, pool, options["tile_size"]))
         _check_held(formation.positions, clusters, pool, max_range)
         scales = [_scale(c, coarse_weight) for c in clusters]
-        extra = _range_extra(frames, parts, max_range)
+        extra = {}
         if max_range is not None and rescale:
-            scales, extra["rescale"] = _rescale(formation.positions, pool, parts, scales)
+            keep, scales, extra["rescale"] = _rescale(formation.positions, pool, clusters, parts,
+                                                      scales)
+            clusters, parts = [clusters[k] for k in keep], [parts[k] for k in keep]
+        extra.update(_range_extra(frames, parts, max_range))
         return _assemble(formation, pool, clusters, parts, scales, options,
                          time.perf_counter() - t0, dead, extra)
 
