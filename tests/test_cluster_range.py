@@ -125,3 +125,44 @@ def test_cli_cluster_design_within_range_and_a_clear_refusal():
     assert "range       R = 0.8: longest link" in res.stdout
     assert "gamma       auto: 0.5 gamma_max of each cluster" in res.stdout
     assert "valid stress for AFC" in res.stdout
+
+
+def test_rescaled_sum_beats_equal_scalars_with_no_more_links(swarm, ranged):
+    # the same range balls summed with s_c = 1 (the method before designer/cluster_scales.py)
+    equal = design_multicluster(swarm, max_range=RANGE, workers=1, rescale=False)
+    assert equal.check().valid and "rescale" not in equal.extra
+    assert ranged.metrics.convergence_ratio > equal.metrics.convergence_ratio
+    assert ranged.metrics.n_edges <= equal.metrics.n_edges
+    # the design is Σ_c s_c Ω_c with the recorded positive scalars over the kept clusters
+    clusters = ranged.extra["clusters"]
+    assert all(c["scale"] > 0 for c in clusters) and len(clusters) <= len(equal.extra["clusters"])
+    total = sum(c["scale"] * stress_matrix(swarm.n, [(i, j) for i, j, _ in c["edges"]],
+                                           np.array([w for *_, w in c["edges"]]))
+                for c in clusters)
+    assert np.allclose(total / np.linalg.eigvalsh(total)[-1], ranged.omega, atol=1e-9)
+    eig = np.linalg.eigvalsh(ranged.omega)
+    assert np.isclose(eig[3] / eig[-1], ranged.extra["rescale"]["ratio"], rtol=1e-5)
+    # healing keeps every scalar (local: only the touched clusters' own weights change)
+    healed = heal(swarm, ranged, range(swarm.n), {ranged.edges[0]})
+    assert [c["scale"] for c in healed.extra["clusters"]] == [c["scale"] for c in clusters]
+
+
+def test_best_scales_never_lowers_the_ratio_and_reports_it_truly(swarm, ranged):
+    from rigidswarm.designer.cluster_scales import best_scales, stress_operator
+
+    parts = [([(i, j) for i, j, _ in c["edges"]], np.array([w for *_, w in c["edges"]]))
+             for c in ranged.extra["clusters"]]
+    dense = [stress_matrix(swarm.n, e, w) for e, w in parts]
+    start = np.ones(len(parts))
+    found = best_scales([stress_operator(swarm.n, e, w) for e, w in parts], swarm.positions,
+                        start)
+
+    def eig(scales):
+        return np.linalg.eigvalsh(sum(x * m for x, m in zip(scales, dense, strict=True)))
+
+    assert np.isclose(found.ratio_start, eig(start)[3] / eig(start)[-1], rtol=1e-5)
+    assert np.isclose(found.ratio, eig(found.scales)[3] / eig(found.scales)[-1], rtol=1e-5)
+    assert found.ratio >= found.ratio_start
+    assert np.isclose(eig(found.scales)[-1], 1.0, rtol=1e-6)  # normalised to λ_max = 1
+    # every cluster stays in the sum (its overlaps keep the kernel P̄ᵀ): the rank holds
+    assert min(found.scales) > 0 and np.sum(eig(found.scales) > 1e-9) == swarm.n - 3
