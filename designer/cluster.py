@@ -69,7 +69,7 @@ DEFAULT_COARSE_MAX = 48
 DEFAULT_COARSE_WEIGHT = 2.0
 MAX_WORKERS = 2  # these machines have 2 cores
 PRUNE_TOLERANCE = 0.02  # with a range, a cluster is dropped while the sum keeps 98 % of its rate
-PRUNE_ROUNDS = 8  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
+PRUNE_ROUNDS = 4  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
 PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
 AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
 
@@ -369,13 +369,11 @@ def _sum(parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float]
     return edges, np.array([total[e] for e in edges])
 
 
-def _local_stresses(agents: np.ndarray, parts: Sequence[tuple[list[Edge], np.ndarray]]) -> list:
-    """Each cluster's Ω_c as a sparse matrix over ``agents`` (local ids, in their order)."""
-    from rigidswarm.designer.cluster_scales import stress_operator
-
+def _local_parts(agents: np.ndarray, parts: Sequence[tuple[list[Edge], np.ndarray]]
+                 ) -> list[tuple[list[Edge], np.ndarray]]:
+    """``parts`` with the links in local ids (positions in ``agents``)."""
     index = {int(g): k for k, g in enumerate(agents)}
-    return [stress_operator(agents.size, [(index[i], index[j]) for i, j in edges], weights)
-            for edges, weights in parts]
+    return [([(index[i], index[j]) for i, j in edges], weights) for edges, weights in parts]
 
 
 def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Cluster],
@@ -389,8 +387,8 @@ def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Clust
     from rigidswarm.designer.cluster_scales import best_scales
 
     t0 = time.perf_counter()
-    mats = _local_stresses(agents, parts)
-    found = best_scales(mats, positions[agents], scales)
+    local = _local_parts(agents, parts)
+    found = best_scales(local, positions[agents], scales)
     keep, scale = list(range(len(clusters))), dict(enumerate(found.scales))
     graph = overlap_graph(positions, clusters)
     cover = np.zeros(positions.shape[0], dtype=int)
@@ -402,7 +400,7 @@ def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Clust
         if (np.any(cover[list(clusters[k].members)] < 2)
                 or len(reachable(graph, set(rest))) < len(rest)):
             continue
-        trial = best_scales([mats[c] for c in rest], positions[agents],
+        trial = best_scales([local[c] for c in rest], positions[agents],
                             [scale[c] for c in rest], PRUNE_ROUNDS)
         if trial.ratio < (1 - PRUNE_TOLERANCE) * found.ratio:
             break

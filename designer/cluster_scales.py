@@ -32,6 +32,7 @@ ROUNDS = 40  # at most this many cutting-plane rounds (each: two sparse eigensol
 VECTORS = 6  # eigenvectors added to V and to U per round
 STEP = 4.0  # initial trust region: each scalar moves at most this factor per round
 MIN_STEP = 1.02  # stop once the trust region has shrunk to this factor
+TOP_TOL = 1e-5  # relative accuracy of the largest eigenvalues (the design is normalised exactly)
 FLOOR = 0.05  # s_c ≥ FLOOR · (its start): every cluster stays in the sum (the cover's overlaps)
 
 
@@ -66,7 +67,9 @@ def extreme_eigenpairs(omega, kernel: np.ndarray, k: int
 
     n = omega.shape[0]
     k = min(k, n - kernel.shape[1] - 2)
-    top_vals, top_vecs = eigsh(omega, k=k, which="LA", tol=1e-8)
+    # the top end clusters (every ball's λ_max near 1): a loose tolerance saves most of the
+    # Lanczos steps, and any unit vector still makes a valid cut
+    top_vals, top_vecs = eigsh(omega, k=k, which="LA", tol=TOP_TOL, ncv=min(n, 4 * k + 1))
     eps = 1e-9 * float(top_vals.max())
     lu = splu((omega + eps * identity(n, format="csc")).tocsc())
 
@@ -87,36 +90,42 @@ def ratio_of(omega, kernel: np.ndarray) -> tuple[float, float, np.ndarray, np.nd
     return float(low_vals.min()) / lmax, lmax, low_vecs, top_vecs
 
 
-def best_scales(mats: Sequence, positions: np.ndarray, start: Sequence[float],
-                rounds: int = ROUNDS) -> ClusterScales:
-    """Positive scalars s (module doc) for the sparse N × N cluster stresses ``mats`` of the
-    configuration ``positions``, from ``start``, normalised to λ_max(Ω(s)) = 1.
+def best_scales(parts: Sequence[tuple[Sequence[tuple[int, int]], np.ndarray]],
+                positions: np.ndarray, start: Sequence[float], rounds: int = ROUNDS
+                ) -> ClusterScales:
+    """Positive scalars s (module doc) for the cluster stresses ``parts`` (each its links, in
+    the ids of ``positions``, and its weights) of the configuration ``positions``, from
+    ``start``, normalised to λ_max(Ω(s)) = 1.
 
     Examples
     --------
+    >>> from rigidswarm.designer.range import gamma_max
     >>> from rigidswarm.model.formations import load_formation
     >>> from rigidswarm.model.stress import complete_graph_edges
     >>> p = load_formation("random:12:2:seed=1").positions
-    >>> from rigidswarm.designer.range import gamma_max
-    >>> parts = [gamma_max(p[m], complete_graph_edges(8)) for m in (range(8), range(4, 12))]
-    >>> mats = [stress_operator(12, [(m[a], m[b]) for a, b in g.edges], g.weights)
-    ...         for m, g in zip(([*range(8)], [*range(4, 12)]), parts)]
-    >>> r = best_scales(mats, p, [1.0, 1.0])
+    >>> balls = ([*range(8)], [*range(4, 12)])
+    >>> stresses = [gamma_max(p[m], complete_graph_edges(8)) for m in balls]
+    >>> parts = [([(m[a], m[b]) for a, b in g.edges], g.weights) for m, g in zip(balls, stresses)]
+    >>> r = best_scales(parts, p, [1.0, 1.0])
     >>> r.ratio >= r.ratio_start > 0
     True
     """
     from scipy.optimize import linprog
 
-    kernel = np.linalg.qr(np.vstack([np.asarray(positions, dtype=float).T,
-                                     np.ones(len(positions))]).T)[0]
+    n, k = len(positions), len(parts)
+    kernel = np.linalg.qr(np.vstack([np.asarray(positions, dtype=float).T, np.ones(n)]).T)[0]
+    ends = np.concatenate([np.array(e, dtype=int).reshape(-1, 2) for e, _ in parts])
+    weights = np.concatenate([np.asarray(w, dtype=float) for _, w in parts])
+    owner = np.repeat(np.arange(k), [len(w) for _, w in parts])
 
     def total(x: np.ndarray):
-        return sum(float(xi) * m for xi, m in zip(x, mats, strict=True))
+        return stress_operator(n, ends, weights * x[owner])
 
-    def cuts(vectors: np.ndarray) -> np.ndarray:  # row j: (v_jᵀ Ω_c v_j)_c
-        return np.array([[float(v @ (m @ v)) for m in mats] for v in vectors.T])
+    def cuts(vectors: np.ndarray) -> np.ndarray:
+        """Row j: (v_jᵀ Ω_c v_j)_c = Σ_{(a,b) ∈ c} ω_ab (v_a − v_b)² for each column v_j."""
+        energy = weights[:, None] * (vectors[ends[:, 0]] - vectors[ends[:, 1]]) ** 2
+        return np.array([np.bincount(owner, weights=col, minlength=k) for col in energy.T])
 
-    k = len(mats)
     s = np.asarray(start, dtype=float)
     ratio, lmax, low, top = ratio_of(total(s), kernel)
     s = s / lmax
@@ -131,8 +140,8 @@ def best_scales(mats: Sequence, positions: np.ndarray, start: Sequence[float],
                           np.hstack([top_cuts, np.zeros((len(top_cuts), 1))])])
         b_ub = np.concatenate([np.zeros(len(low_cuts)), np.ones(len(top_cuts))])
         lo, hi = np.maximum(floor, s / step), s * step
-        lp = linprog(objective, A_ub=a_ub, b_ub=b_ub, bounds=[*zip(lo, hi, strict=True), (None, None)],
-                     method="highs")
+        lp = linprog(objective, A_ub=a_ub, b_ub=b_ub,
+                     bounds=[*zip(lo, hi, strict=True), (None, None)], method="highs")
         if lp.x is None:
             break
         trial = np.clip(lp.x[:k], lo, hi)

@@ -148,14 +148,13 @@ def test_rescaled_sum_beats_equal_scalars_with_no_more_links(swarm, ranged):
 
 
 def test_best_scales_never_lowers_the_ratio_and_reports_it_truly(swarm, ranged):
-    from rigidswarm.designer.cluster_scales import best_scales, stress_operator
+    from rigidswarm.designer.cluster_scales import best_scales
 
     parts = [([(i, j) for i, j, _ in c["edges"]], np.array([w for *_, w in c["edges"]]))
              for c in ranged.extra["clusters"]]
     dense = [stress_matrix(swarm.n, e, w) for e, w in parts]
     start = np.ones(len(parts))
-    found = best_scales([stress_operator(swarm.n, e, w) for e, w in parts], swarm.positions,
-                        start)
+    found = best_scales(parts, swarm.positions, start)
 
     def eig(scales):
         return np.linalg.eigvalsh(sum(x * m for x, m in zip(scales, dense, strict=True)))
