@@ -31,7 +31,11 @@ Within a radio range R (``max_range``) every link of every cluster must be no lo
 coarse clusters of far-apart representatives cannot link at all; the cover is then made of
 overlapping *range balls* (`designer.range_cover`), each cluster sheds the members its links
 within R cannot hold, and γ = "auto" (the default there) designs each cluster at a fraction of
-its own γ_max, as P1 does on a restricted link set (designer/candidates.py).
+its own γ_max, as P1 does on a restricted link set (designer/candidates.py). Equal scalars then
+leave most of the rate on the table (the slow, formation-wide mode needs some balls more than
+others), so the sum's scalars s_c are chosen to maximise λ_{D+2}/λ_max (designer/cluster_scales.py:
+any positive s keeps the sum valid, on the same links), and the balls the re-scaled sum does not
+need are dropped (`PRUNE_TOLERANCE`), with their links.
 
 Local healing (`heal`): a dead link or agent touches only the clusters that use it; those are
 re-designed (a representative that died is replaced by another member of its cluster, which then
