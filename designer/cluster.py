@@ -518,8 +518,10 @@ def design_multicluster(
     rescale : bool
         With a range: choose the scalars s_c of the sum to maximise λ_{D+2}/λ_max
         (`designer.cluster_scales`: every positive s keeps the sum valid, on the same links);
+        then drop the balls the re-scaled sum does not need (their links go with them);
         ``extra["rescale"]`` reports the ratio before and after. False: s_c = 1 (the reference
-        the benchmark compares with). Measured at N = 100–1000 within R: × 1.3–1.8 the rate.
+        the benchmark compares with). Measured at N = 100–1000 within R: 1.4–4.4× the rate
+        with 1–3 % fewer links (docs/scale.md, section 1b).
     progress : callable, optional
         Receives one line per designed cluster.
 
