@@ -73,7 +73,8 @@ DEFAULT_COARSE_MAX = 48
 DEFAULT_COARSE_WEIGHT = 2.0
 MAX_WORKERS = 2  # these machines have 2 cores
 PRUNE_TOLERANCE = 0.02  # with a range, a cluster is dropped while the sum keeps 98 % of its rate
-PRUNE_ROUNDS = 4  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
+PRUNE_ROUNDS = 8  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
+PRUNE_MISSES = 3  # stop pruning after this many drops in a row that lose too much rate
 PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
 AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
 
@@ -398,7 +399,7 @@ def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Clust
     cover = np.zeros(positions.shape[0], dtype=int)
     for c in clusters:
         cover[list(c.members)] += 1
-    ratio = found.ratio
+    ratio, misses = found.ratio, 0
     for k in sorted(keep, key=scale.__getitem__):
         rest = [c for c in keep if c != k]
         if (np.any(cover[list(clusters[k].members)] < 2)
@@ -407,9 +408,13 @@ def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Clust
         trial = best_scales([local[c] for c in rest], positions[agents],
                             [scale[c] for c in rest], PRUNE_ROUNDS)
         if trial.ratio < (1 - PRUNE_TOLERANCE) * found.ratio:
-            break
+            misses += 1
+            if misses >= PRUNE_MISSES:
+                break
+            continue
         keep, scale, ratio = rest, dict(zip(rest, trial.scales, strict=True)), trial.ratio
         cover[list(clusters[k].members)] -= 1
+        misses = 0
     return keep, [scale[c] for c in keep], {
         "ratio_equal": found.ratio_start, "ratio_rescaled": found.ratio, "ratio": ratio,
         "clusters_dropped": len(clusters) - len(keep), "time_s": time.perf_counter() - t0}
