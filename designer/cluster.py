@@ -385,10 +385,10 @@ def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Clust
              parts: Sequence[tuple[list[Edge], np.ndarray]], scales: list[float]
              ) -> tuple[list[int], list[float], dict[str, Any]]:
     """The clusters to keep and their scalars s_c: those that maximise λ_{D+2}/λ_max of the sum
-    (`designer.cluster_scales`), then, cluster by cluster from the smallest s_c, drop one while
+    (`designer.cluster_scales`), then, cluster by cluster from the smallest s_c, drop one when
     the cover stays valid without it (every agent in another kept cluster, overlaps connected)
-    and the re-scaled sum keeps 1 − `PRUNE_TOLERANCE` of the best ratio (its links only it
-    used go; measured at random:300:2 within R = 0.25, 26 → 22 balls kept 99 % of the rate)."""
+    and the re-scaled sum keeps 1 − `PRUNE_TOLERANCE` of the best ratio (the links only it
+    used go), until `PRUNE_MISSES` in a row fail that test."""
     from rigidswarm.designer.cluster_scales import best_scales
 
     t0 = time.perf_counter()
@@ -526,7 +526,7 @@ def design_multicluster(
         then drop the balls the re-scaled sum does not need (their links go with them);
         ``extra["rescale"]`` reports the ratio before and after. False: s_c = 1 (the reference
         the benchmark compares with). Measured at N = 100–1000 within R: 1.4–4.4× the rate
-        with 1–3 % fewer links (docs/scale.md, section 1b).
+        with 3–17 % fewer links (docs/scale.md, section 1b).
     progress : callable, optional
         Receives one line per designed cluster.
 

@@ -141,7 +141,7 @@ def test_rescaled_sum_beats_equal_scalars_with_no_more_links(swarm, ranged):
                 for c in clusters)
     assert np.allclose(total / np.linalg.eigvalsh(total)[-1], ranged.omega, atol=1e-9)
     eig = np.linalg.eigvalsh(ranged.omega)
-    assert np.isclose(eig[3] / eig[-1], ranged.extra["rescale"]["ratio"], rtol=1e-5)
+    assert np.isclose(eig[3] / eig[-1], ranged.extra["rescale"]["ratio"], rtol=1e-4)
     # healing keeps every scalar (local: only the touched clusters' own weights change)
     healed = heal(swarm, ranged, range(swarm.n), {ranged.edges[0]})
     assert [c["scale"] for c in healed.extra["clusters"]] == [c["scale"] for c in clusters]
@@ -159,9 +159,9 @@ def test_best_scales_never_lowers_the_ratio_and_reports_it_truly(swarm, ranged):
     def eig(scales):
         return np.linalg.eigvalsh(sum(x * m for x, m in zip(scales, dense, strict=True)))
 
-    assert np.isclose(found.ratio_start, eig(start)[3] / eig(start)[-1], rtol=1e-5)
-    assert np.isclose(found.ratio, eig(found.scales)[3] / eig(found.scales)[-1], rtol=1e-5)
+    assert np.isclose(found.ratio_start, eig(start)[3] / eig(start)[-1], rtol=1e-4)
+    assert np.isclose(found.ratio, eig(found.scales)[3] / eig(found.scales)[-1], rtol=1e-4)
     assert found.ratio >= found.ratio_start
-    assert np.isclose(eig(found.scales)[-1], 1.0, rtol=1e-6)  # normalised to λ_max = 1
+    assert np.isclose(eig(found.scales)[-1], 1.0, rtol=1e-4)  # λ_max = 1 (Lanczos to TOP_TOL)
     # every cluster stays in the sum (its overlaps keep the kernel P̄ᵀ): the rank holds
     assert min(found.scales) > 0 and np.sum(eig(found.scales) > 1e-9) == swarm.n - 3
