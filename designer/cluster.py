@@ -31,7 +31,11 @@ Within a radio range R (``max_range``) every link of every cluster must be no lo
 coarse clusters of far-apart representatives cannot link at all; the cover is then made of
 overlapping *range balls* (`designer.range_cover`), each cluster sheds the members its links
 within R cannot hold, and γ = "auto" (the default there) designs each cluster at a fraction of
-its own γ_max, as P1 does on a restricted link set (designer/candidates.py).
+its own γ_max, as P1 does on a restricted link set (designer/candidates.py). Equal scalars then
+leave most of the rate on the table (the slow, formation-wide mode needs some balls more than
+others), so the sum's scalars s_c are chosen to maximise λ_{D+2}/λ_max (designer/cluster_scales.py:
+any positive s keeps the sum valid, on the same links), and the balls the re-scaled sum does not
+need are dropped (`PRUNE_TOLERANCE`), with their links.
 
 Local healing (`heal`): a dead link or agent touches only the clusters that use it; those are
 re-designed (a representative that died is replaced by another member of its cluster, which then
@@ -68,6 +72,9 @@ REPS_PER_DIM = 2  # representatives per cluster, sent to the parent: 2·D (≥ D
 DEFAULT_COARSE_MAX = 48
 DEFAULT_COARSE_WEIGHT = 2.0
 MAX_WORKERS = 2  # these machines have 2 cores
+PRUNE_TOLERANCE = 0.02  # with a range, a cluster is dropped while the sum keeps 98 % of its rate
+PRUNE_ROUNDS = 8  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
+PRUNE_MISSES = 3  # stop pruning after this many drops in a row that lose too much rate
 PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
 AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
 
@@ -237,20 +244,38 @@ def check_cover(positions: np.ndarray, clusters: Sequence[Cluster],
         if len(c.members) < dim + 2 or affine_rank(positions[list(c.members)]) < dim + 1:
             raise DesignError(f"cluster {k} ({len(c.members)} agents) does not affinely span "
                               f"R^{dim}; use larger clusters")
-    sets = [set(c.members) for c in clusters]
-    reached, frontier = {0}, [0]
-    while frontier:
-        a = frontier.pop()
-        for b in range(len(clusters)):
-            if b not in reached:
-                shared = sorted(sets[a] & sets[b])
-                if len(shared) > dim and affine_rank(positions[shared]) == dim + 1:
-                    reached.add(b)
-                    frontier.append(b)
+    reached = reachable(overlap_graph(positions, clusters), set(range(len(clusters))))
     if len(reached) < len(clusters):
         raise DesignError(f"the clusters are not connected by overlaps of {dim + 1} affinely "
                           f"independent agents ({len(reached)} of {len(clusters)} reached); "
                           "raise the overlap")
+
+
+def overlap_graph(positions: np.ndarray, clusters: Sequence[Cluster]) -> list[set[int]]:
+    """Neighbours of each cluster: those it shares ≥ D + 1 affinely independent agents with."""
+    dim = positions.shape[1]
+    sets = [set(c.members) for c in clusters]
+    graph: list[set[int]] = [set() for _ in clusters]
+    for a in range(len(clusters)):
+        for b in range(a + 1, len(clusters)):
+            shared = sorted(sets[a] & sets[b])
+            if len(shared) > dim and affine_rank(positions[shared]) == dim + 1:
+                graph[a].add(b)
+                graph[b].add(a)
+    return graph
+
+
+def reachable(graph: Sequence[set[int]], nodes: set[int]) -> set[int]:
+    """The nodes of ``nodes`` reached from its smallest one through ``graph`` within ``nodes``."""
+    if not nodes:
+        return set()
+    start = min(nodes)
+    reached, frontier = {start}, [start]
+    while frontier:
+        for b in graph[frontier.pop()] & nodes - reached:
+            reached.add(b)
+            frontier.append(b)
+    return reached
 
 
 def design_cluster(formation: Formation, members: Sequence[int], excluded: set[Edge],
@@ -349,34 +374,79 @@ def _sum(parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float]
     return edges, np.array([total[e] for e in edges])
 
 
+def _local_parts(agents: np.ndarray, parts: Sequence[tuple[list[Edge], np.ndarray]]
+                 ) -> list[tuple[list[Edge], np.ndarray]]:
+    """``parts`` with the links in local ids (positions in ``agents``)."""
+    index = {int(g): k for k, g in enumerate(agents)}
+    return [([(index[i], index[j]) for i, j in edges], weights) for edges, weights in parts]
+
+
+def _rescale(positions: np.ndarray, agents: np.ndarray, clusters: Sequence[Cluster],
+             parts: Sequence[tuple[list[Edge], np.ndarray]], scales: list[float]
+             ) -> tuple[list[int], list[float], dict[str, Any]]:
+    """The clusters to keep and their scalars s_c: those that maximise λ_{D+2}/λ_max of the sum
+    (`designer.cluster_scales`), then, cluster by cluster from the smallest s_c, drop one when
+    the cover stays valid without it (every agent in another kept cluster, overlaps connected)
+    and the re-scaled sum keeps 1 − `PRUNE_TOLERANCE` of the best ratio (the links only it
+    used go), until `PRUNE_MISSES` in a row fail that test."""
+    from rigidswarm.designer.cluster_scales import best_scales
+
+    t0 = time.perf_counter()
+    local = _local_parts(agents, parts)
+    found = best_scales(local, positions[agents], scales)
+    keep, scale = list(range(len(clusters))), dict(enumerate(found.scales))
+    graph = overlap_graph(positions, clusters)
+    cover = np.zeros(positions.shape[0], dtype=int)
+    for c in clusters:
+        cover[list(c.members)] += 1
+    ratio, misses = found.ratio, 0
+    for k in sorted(keep, key=scale.__getitem__):
+        rest = [c for c in keep if c != k]
+        if (np.any(cover[list(clusters[k].members)] < 2)
+                or len(reachable(graph, set(rest))) < len(rest)):
+            continue
+        trial = best_scales([local[c] for c in rest], positions[agents],
+                            [scale[c] for c in rest], PRUNE_ROUNDS)
+        if trial.ratio < (1 - PRUNE_TOLERANCE) * found.ratio:
+            misses += 1
+            if misses >= PRUNE_MISSES:
+                break
+            continue
+        keep, scale, ratio = rest, dict(zip(rest, trial.scales, strict=True)), trial.ratio
+        cover[list(clusters[k].members)] -= 1
+        misses = 0
+    return keep, [scale[c] for c in keep], {
+        "ratio_equal": found.ratio_start, "ratio_rescaled": found.ratio, "ratio": ratio,
+        "clusters_dropped": len(clusters) - len(keep), "time_s": time.perf_counter() - t0}
+
+
 def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Cluster],
-              parts: Sequence[tuple[list[Edge], np.ndarray]], options: dict[str, Any],
-              elapsed: float, excluded: set[Edge], extra: dict[str, Any]) -> StressDesign:
-    """Sum the cluster stresses, check the result on the agents' sub-configuration and package
-    it (λ_max = 1). With every agent present the design is over ``formation``; otherwise, as
-    `designer.service.design_over` does, over the global ids with the sub-metrics in ``extra``."""
-    edges, weights = _sum(parts, [_scale(c, options["coarse_weight"]) for c in clusters])
+              parts: Sequence[tuple[list[Edge], np.ndarray]], scales: Sequence[float],
+              options: dict[str, Any], elapsed: float, excluded: set[Edge],
+              extra: dict[str, Any]) -> StressDesign:
+    """Sum the cluster stresses times ``scales``, check the result on the agents'
+    sub-configuration and package it (λ_max = 1). With every agent present the design is over
+    ``formation``; otherwise, as `designer.service.design_over` does, over the global ids with
+    the sub-metrics in ``extra``."""
+    edges, weights = _sum(parts, scales)
     index = {int(g): k for k, g in enumerate(agents)}
     leaders = tuple(index[g] for g in formation.leaders if g in index)
     full = agents.size == formation.n
     sub = formation if full else Formation(f"{formation.name}[{agents.size}]",
                                            formation.positions[agents], leaders)
     local = [(index[i], index[j]) for i, j in edges]
-    info = {"clusters": [{**c.to_dict(), "edges": [[i, j, float(w)] for (i, j), w in
-                                                   zip(p[0], p[1], strict=True)]}
-                         for c, p in zip(clusters, parts, strict=True)],
+    info = {"clusters": [{**c.to_dict(), "scale": float(scale),
+                          "edges": [[i, j, float(w)] for (i, j), w in zip(p[0], p[1], strict=True)]}
+                         for c, p, scale in zip(clusters, parts, scales, strict=True)],
             "cluster_options": options, "excluded": sorted(excluded), **extra}
     params = {"method": "cluster", **options}
     # λ_max by Lanczos on the sparse Ω (a dense eigvalsh of N = 1000 costs seconds; the metrics
     # and the check below each need one anyway)
-    from scipy.sparse import coo_matrix
     from scipy.sparse.linalg import eigsh
 
-    ij = np.array(local, dtype=int).reshape(-1, 2)
-    rows = np.concatenate([ij[:, 0], ij[:, 1], ij[:, 0], ij[:, 1]])
-    cols = np.concatenate([ij[:, 1], ij[:, 0], ij[:, 0], ij[:, 1]])
-    vals = np.concatenate([-weights, -weights, weights, weights])
-    omega = coo_matrix((vals, (rows, cols)), shape=(sub.n, sub.n)).tocsr()
+    from rigidswarm.designer.cluster_scales import stress_operator
+
+    omega = stress_operator(sub.n, local, weights)
     lmax = float(eigsh(omega, k=1, which="LA", return_eigenvectors=False, tol=1e-10)[0])
     design = design_from_weights(sub, local, weights / lmax, method="cluster", params=params,
                                  solve_time_s=elapsed, solver={"name": "multicluster P1 (fast)",
@@ -411,6 +481,7 @@ def design_multicluster(
     gamma_fraction: float = DEFAULT_GAMMA_FRACTION,
     max_range: float | None = None,
     frames: Sequence[np.ndarray] = (),
+    rescale: bool = True,
     progress: Callable[[str], None] | None = None,
 ) -> StressDesign:
     """A valid sparse stress for a large formation: Ω = Σ_c s_c Ω_c over a cover of
@@ -449,6 +520,13 @@ def design_multicluster(
         coarse clusters join agents far apart; a range that cannot carry a stress (links
         within R that do not connect the swarm or cannot hold an agent) raises DesignError
         naming the shortest range that passes those tests.
+    rescale : bool
+        With a range: choose the scalars s_c of the sum to maximise λ_{D+2}/λ_max
+        (`designer.cluster_scales`: every positive s keeps the sum valid, on the same links);
+        then drop the balls the re-scaled sum does not need (their links go with them);
+        ``extra["rescale"]`` reports the ratio before and after. False: s_c = 1 (the reference
+        the benchmark compares with). Measured at N = 100–1000 within R: 1.4–4.4× the rate
+        with 3–17 % fewer links (docs/scale.md, section 1b).
     progress : callable, optional
         Receives one line per designed cluster.
 
@@ -481,7 +559,7 @@ def design_multicluster(
     options = {"tile_size": tile_size, "overlap": overlap, "reps": reps, "coarse_max": coarse_max,
                "coarse_weight": coarse_weight, "hierarchy": hierarchy, "alpha": alpha,
                "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction,
-               "max_range": max_range}
+               "max_range": max_range, "rescale": rescale}
     clusters = _cover(formation.positions, frames, pool, dead, options)
     p1 = {"alpha": alpha, "beta": beta, "gamma": gamma, "gamma_fraction": gamma_fraction}
     if workers is None:
@@ -510,8 +588,15 @@ def design_multicluster(
         if max_range is not None:  # agents every cluster shed: a ball centred on each
             design_all(_repair_balls(formation.positions, clusters, pool, options["tile_size"]))
         _check_held(formation.positions, clusters, pool, max_range)
-        return _assemble(formation, pool, clusters, parts, options, time.perf_counter() - t0,
-                         dead, _range_extra(frames, parts, max_range))
+        scales = [_scale(c, coarse_weight) for c in clusters]
+        extra = {}
+        if max_range is not None and rescale:
+            keep, scales, extra["rescale"] = _rescale(formation.positions, pool, clusters, parts,
+                                                      scales)
+            clusters, parts = [clusters[k] for k in keep], [parts[k] for k in keep]
+        extra.update(_range_extra(frames, parts, max_range))
+        return _assemble(formation, pool, clusters, parts, scales, options,
+                         time.perf_counter() - t0, dead, extra)
 
 
 def _repair_balls(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.ndarray,
@@ -660,7 +745,10 @@ def heal(formation: Formation, previous: StressDesign, agents: Iterable[int],
         _check_held(formation.positions, clusters, pool, max_range)
         redesign_s = time.perf_counter() - t0
         touched_links = {e for k in touched for e in parts[k][0]}
-        design = _assemble(formation, pool, clusters, parts, options,
+        # the scalars of the previous sum stay (any positive ones keep it valid): healing stays local
+        scales = [float(r.get("scale", _scale(c, options["coarse_weight"])))
+                  for r, c in zip(records, clusters, strict=True)]
+        design = _assemble(formation, pool, clusters, parts, scales, options,
                            time.perf_counter() - t0, dead, _range_extra(frames, parts, max_range))
     after = set(design.edges)
     healing = {"clusters": sorted(touched), "agents_redesigned": sum(len(clusters[k].members)
