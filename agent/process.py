@@ -903,13 +903,12 @@ def unstable_step(config: AgentConfig, w: Weights) -> str | None:
                                                              else None))
     if dt is None or not w.edges or euler_stability_problem(gain, dt, gershgorin_bound(w)) is None:
         return None
-    import numpy as np
+    import numpy as np  # not model.stress: agents stay free of scipy (pyproject's contracts)
 
-    from rigidswarm.model.stress import largest_eigenvalue, stress_matrix
-
-    omega = stress_matrix(w.n, [(i, j) for i, j, _ in w.edges],
-                          np.array([x for _, _, x in w.edges], dtype=float))
-    return euler_stability_problem(gain, dt, largest_eigenvalue(omega))
+    omega = np.zeros((w.n, w.n))
+    for i, j, x in w.edges:  # Ω = Σ ω_ij (e_i − e_j)(e_i − e_j)ᵀ
+        omega[[i, j, i, j], [j, i, i, j]] += (-x, -x, x, x)
+    return euler_stability_problem(gain, dt, float(np.linalg.eigvalsh(omega)[-1]))
 
 
 def id_taken(session: zenoh.Session, token: str, wait_s: float, stop: threading.Event) -> bool:
