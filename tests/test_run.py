@@ -87,11 +87,17 @@ def write_scenario(tmp: Path, body: str, faults: str = "", rate: float = 50,
     return path, name
 
 
-def run_scenario(path: Path, out: Path, timeout: float = 150.0) -> tuple[int, dict, Any]:
+def run_command(path: Path, out: Path, timeout: float = 150.0) -> subprocess.CompletedProcess[str]:
+    """`rigidswarm run PATH --out OUT` as a user runs it; no process of it may outlive it."""
     proc = subprocess.run(
         [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
          "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=timeout)
     assert not processes_of(path.stem), "processes left behind"
+    return proc
+
+
+def run_scenario(path: Path, out: Path, timeout: float = 150.0) -> tuple[int, dict, Any]:
+    proc = run_command(path, out, timeout)
     assert (out / "summary.json").exists(), proc.stderr[-3000:]
     summary = json.loads((out / "summary.json").read_text())
     ok, text = verify_rrd(out / "run.rrd")
@@ -368,10 +374,7 @@ def test_a_burst_longer_than_the_run_stalls_and_the_last_line_does_not_ask_for_m
     path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 2\nburst = {p = 1.0, length = "
                              "100000}\n", redesign="true", mode="async", duration=40)
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
-         "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=150)
-    assert not processes_of(path.stem), "processes left behind"
+    proc = run_command(path, out)
     s = json.loads((out / "summary.json").read_text())
     line = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 1 and "did NOT converge" in line and "stopped falling" in line, line
@@ -389,10 +392,7 @@ def test_killing_every_agent_ends_the_run_and_the_last_line_says_why(tmp_path: P
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 15\nkill = {list(range(10))}\n",
                              redesign="true", mode="async", duration=40)
     out = tmp_path / "run"
-    proc = subprocess.run(
-        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out", str(out),
-         "--no-progress"], cwd=ROOT, capture_output=True, text=True, timeout=150)
-    assert not processes_of(path.stem), "processes left behind"
+    proc = run_command(path, out)
     s = json.loads((out / "summary.json").read_text())
     line = proc.stderr.strip().splitlines()[-1]
     assert proc.returncode == 1 and "every agent process has exited" in line, line
