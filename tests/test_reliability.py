@@ -64,6 +64,24 @@ def test_one_forged_frame_cannot_silence_a_sender() -> None:
     assert order.accept(7, 41, t + 1.4) == ""
 
 
+def test_a_sender_is_heard_at_once_after_a_tcp_stall() -> None:
+    """Real 30 % loss (tests/test_healing_netns.py): the frames queued during a 5 s stall arrive
+    together, then the next ones after the gap the router dropped meanwhile. That gap was a jump
+    "implausible" against the burst's last frame, so the fresh frames were dropped for ~2 s and
+    the stale value held (the error rose 100-fold); since the first frame it is plausible."""
+    order = SenderOrder(rate=50.0)
+    t = 0.0
+    for seq in range(500):  # 10 s heard at 50 Hz
+        assert order.accept(7, seq, t) == ""
+        t += 0.02
+    t += 5.0  # the stall
+    for seq in range(500, 550):  # the queued frames, all at once
+        assert order.accept(7, seq, t) == ""
+    for k, seq in enumerate(range(750, 800)):  # the fresh ones, 200 dropped by the router
+        assert order.accept(7, seq, t + 0.02 * (k + 1)) == "", seq
+    assert order.accept(7, 10**9, t + 2.0) == "implausible"  # still not any jump
+
+
 def test_a_restarted_sender_is_heard_at_once() -> None:
     order = SenderOrder(rate=25.0)
     for seq in range(5):

@@ -9,7 +9,10 @@ sender win back within a bounded time:
 - `SenderOrder` (async frames): a frame is newer than the last accepted one when its
   publication counter ``seq`` is larger; it is a late duplicate (dropped) when it is at most
   `REORDER_WINDOW` behind; a forward jump larger than what the sender could have published
-  since (``JUMP_SLACK + 2 · rate · Δt``) is implausible (dropped); a frame further back than
+  since the last accepted frame (``JUMP_SLACK + 2 · rate · Δt``) *and* since the first frame
+  of its incarnation was heard is implausible (dropped): after a TCP stall the frames queued
+  during it arrive at once, then the next ones, with the gap the router dropped meanwhile, which
+  is a large jump a few ms after the queued ones but not since the first; a frame further back than
   the window is taken as a sample but does not move the counter back (forged frames may have
   pushed it ahead: the real sender must still be heard; a replayed old frame must not make the
   real next one look like a jump). A frame of another incarnation (``inc``, drawn at every
@@ -47,6 +50,8 @@ class SenderOrder:
     last_seq: int = -1
     last_rx: float = -math.inf
     restarts: int = 0  # incarnation changes seen
+    first_seq: int = -1  # the first frame heard of this incarnation, and when
+    first_rx: float = -math.inf
 
     def accept(self, inc: int, seq: int, now: float) -> str:
         """"" when the frame is newer (and becomes the last accepted), else the drop reason
@@ -54,10 +59,12 @@ class SenderOrder:
         if self.inc != inc:
             self.restarts += self.inc is not None
             self.inc, self.last_seq, self.last_rx = inc, seq, now
+            self.first_seq, self.first_rx = seq, now
             return ""
         d = seq - self.last_seq
         if d > 0:
-            if d > JUMP_SLACK + 2.0 * self.rate * max(0.0, now - self.last_rx):
+            if (d > self._could_publish(now - self.last_rx)
+                    and seq - self.first_seq > self._could_publish(now - self.first_rx)):
                 return "implausible"
         elif d >= -REORDER_WINDOW:
             return "reordered"
@@ -66,6 +73,11 @@ class SenderOrder:
             return ""
         self.last_seq, self.last_rx = seq, now
         return ""
+
+    def _could_publish(self, elapsed: float) -> float:
+        """The most frames the sender can have published in ``elapsed`` seconds (2× its rate,
+        plus a burst of `JUMP_SLACK`)."""
+        return JUMP_SLACK + 2.0 * self.rate * max(0.0, elapsed)
 
 
 def sync_step_plausible(step: int, own: int) -> bool:
