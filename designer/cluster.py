@@ -333,9 +333,10 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
                 break
             drop = set(gm.weak_agents())
         if not drop or len(members) - len(drop) < dim + 2:
-            raise DesignError(f"a cluster of {len(members)} agents carries no valid stress on its "
-                              "links" + (f" within R = {max_range:g}" if max_range else "")
-                              + "; raise the range or the cluster size")
+            fix = (f"links within R = {max_range:g}; raise the range (in Python also "
+                   "design_multicluster's tile_size)" if max_range
+                   else "links; raise design_multicluster's tile_size")
+            raise DesignError(f"a cluster of {len(members)} agents carries no valid stress on its {fix}")
         members = [g for k, g in enumerate(members) if k not in drop]
     gamma = resolve_gamma(p1["gamma"], p1["gamma_fraction"], gm)
     if gamma > gm.gamma_max:
@@ -455,7 +456,7 @@ def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Clust
     verdict = check_stress(design.omega, sub.positions, design.edges, sub.leaders)
     if not verdict.valid:
         raise DesignError(f"the summed cluster stress is not valid ({verdict.explain()}); "
-                          "raise the overlap or the cluster size")
+                          "raise design_multicluster's overlap or tile_size")
     if full:
         return design
     return design_from_weights(formation, edges, design.weights, method="cluster", params=params,
