@@ -381,10 +381,11 @@ def test_sigterm_while_waiting_for_the_router_says_so_and_exits_cleanly(procs) -
     "not opened after 30 s" after 1 s, with exit code 3)."""
     agent = procs.spawn("rigidswarm.agent", "--swarm", "early", "--id", "0", "--connect",
                         f"tcp/127.0.0.1:{free_port()}", name="agent")
-    deadline = time.monotonic() + 30
-    while "waiting up to 30 s for a zenoh router" not in procs.log("agent"):
-        assert time.monotonic() < deadline and agent.poll() is None, procs.log("agent")
+    deadline = time.monotonic() + 30  # a bound on the wait, not a timing under test
+    while ("waiting up to 30 s for a zenoh router" not in procs.log("agent")
+           and agent.poll() is None and time.monotonic() < deadline):
         time.sleep(0.05)
+    assert "waiting up to 30 s for a zenoh router" in procs.log("agent"), procs.log("agent")
     agent.send_signal(signal.SIGTERM)
     assert agent.wait(10) == 0, procs.log("agent")
     last = procs.log("agent").strip().splitlines()[-1]
