@@ -9,8 +9,9 @@ a missing agent is used). No single frame can drag that clock: a frame is taken 
 newer in its sender's order (`wire.ordering.SenderOrder`: incarnation and sequence) and its
 step is at most ``max_ahead`` steps ahead of the median of the other agents; the rest is
 counted in ``bad``. Likewise a weights epoch is taken only when it is plausible. The tracking
-error of a frame is `agent.simulator.tracking_error` over the epoch's agents: with leaders
-‖Z − target(t)‖_F, leaderless the distance to the nearest affine image of P.
+error of a frame is `model.simulator.tracking_error` over the epoch's agents that have reported:
+with leaders ‖Z − target(t)‖_F, leaderless the distance to the nearest affine image of their P
+(a projection, so it is defined even while too few agents have reported to span R^D).
 """
 
 from __future__ import annotations
@@ -263,9 +264,12 @@ class Monitor:
             if leaders:
                 m = self.maneuver or Maneuver.hold(d)
                 target[agents] = m.target(pos, t)
+                error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
             else:
+                # not tracking_error: the first frames may hold fewer than D + 1 agents, whose
+                # positions do not span R^D; the projection onto their affine images still exists
                 target[agents] = nearest_affine_image(z[agents], pos)
-            error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
+                error = float(np.linalg.norm(z[agents] - target[agents]))
         self.last_error = error
         self.history.add_error(step, t, error)
         if self.recorder is not None:

@@ -379,3 +379,30 @@ def test_with_trust_the_router_drops_the_forgeries(tmp_path: Path) -> None:
         # agent-0 may publish only pos/0 and health/0: nothing forged reached anyone
         assert not {"implausible", "reordered", "key_mismatch"} & set(drops), drops
     assert [e["epoch"] for e in s["epochs"]] == [0]  # no forged weights epoch either
+
+
+def test_the_monitor_measures_frames_with_too_few_agents_to_span_the_plane() -> None:
+    """Before every agent has reported, a frame may hold two agents of a 2-D swarm (no leader
+    among them): their positions do not span R², yet the frame's error is defined (a projection)
+    and the monitor goes on."""
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    t0 = time.monotonic()
+    for step in range(8):
+        for i in (3, 4):
+            z = form.positions[i] * 2.0 + (step, 0.0)  # an affine image: error 0
+            mon.on_position(Position(i, step, t0, 0, tuple(z), step, inc=i + 1))
+        mon.advance()
+    assert mon.next_step > 0 and mon.bad == 0
+    errors = np.array(mon.history.errors)
+    assert np.isfinite(errors).all() and errors.max() < 1e-9
+    for step in range(8, 16):  # 5 and 6 join (four agents: an affine fit is not exact) and 3 leaves
+        for i in (3, 4, 5, 6):
+            z = form.positions[i] + ((50.0, -7.0) if i == 3 else (0.0, 0.0))
+            mon.on_position(Position(i, step, t0, 0, tuple(z), step, inc=i + 1))
+        mon.advance()
+    assert mon.next_step >= 12 and np.isfinite(mon.history.errors).all()
+    assert mon.last_error > 1.0
