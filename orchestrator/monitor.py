@@ -149,6 +149,9 @@ class Monitor:
             removed_links=tuple(sorted(old - new)) if self.weights is not None else (),
             added_links=tuple(sorted(new - old)) if self.weights is not None else (),
             rate_before=self.history.epochs[-1].rate if self.history.epochs else None,
+            leaders=tuple(int(g) for g in w.leaders),
+            promoted=tuple(sorted(set(w.leaders) - set(self.weights.leaders)))
+            if self.weights is not None else (),
         )
         self.weights, self.agents = w, agents
         self.history.epochs.append(rec)
@@ -159,6 +162,8 @@ class Monitor:
             text += (f" (was {rec.rate_before:.4f}); links removed "
                      f"{' '.join(f'{i}-{j}' for i, j in rec.removed_links) or 'none'}, added "
                      f"{' '.join(f'{i}-{j}' for i, j in rec.added_links) or 'none'}")
+        if rec.promoted:
+            text += f"; leaders {list(rec.leaders)} ({' '.join(map(str, rec.promoted))} promoted)"
         self.history.events.append(Event(t, step, "epoch", text))
         if self.recorder is not None:
             self.recorder.set_leaders(w.leaders)

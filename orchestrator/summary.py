@@ -48,6 +48,8 @@ class EpochRecord:
     removed_links: tuple[tuple[int, int], ...]
     added_links: tuple[tuple[int, int], ...]
     rate_before: float | None = None  # the previous epoch's rate (None for the first)
+    leaders: tuple[int, ...] = ()
+    promoted: tuple[int, ...] = ()  # leaders that were followers in the previous epoch
 
 
 @dataclass

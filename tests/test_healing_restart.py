@@ -41,6 +41,10 @@ def test_restarted_leader_resumes_the_maneuver_where_the_swarm_is(swarm: Any) ->
     rrd = rrd_contents(result.rrd_path)
     assert s["exits"]["agent-2"] == [-signal.SIGKILL, 0]
     assert any("agent 2 publishing again" in e["text"] for e in s["events"]), s["events"]
+    # leaders 0 and 4 alone do not span the plane: the summary names the follower promoted
+    around = [e for e in s["epochs"] if e["promoted"] and 2 not in e["leaders"]]
+    assert around and set(around[0]["promoted"]) <= {1, 3, 5}, s["epochs"]
+    assert set(around[0]["leaders"]) == {0, 4, *around[0]["promoted"]}
     # the swarm follows the maneuver's end state again well before a replay would have ended
     settled = _errors(rrd, 160, 190)
     assert settled.size and settled.max() < TOL, settled.max()
