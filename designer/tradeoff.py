@@ -87,26 +87,29 @@ def default_alphas(alpha_rec: float, count: int = 13) -> list[float]:
     return [alpha_rec * 10.0 ** (k / half) for k in range(-half, half + 1)]
 
 
-def _front_key(p: TradeoffPoint) -> tuple[int, float]:
-    """Designs with the same key are the same point of the (links, rate) plane."""
-    return p.n_edges, round(p.convergence_ratio, 9)
+# One design solved at two α has λ ratios ~1e-8 apart (the solver's accuracy): closer than this
+# they are the same point of the (links, rate) plane.
+RATIO_TIE = 1e-6
+
+
+def _tied(a: TradeoffPoint, b: TradeoffPoint) -> bool:
+    """The same point of the (links, rate) plane."""
+    return a.n_edges == b.n_edges and abs(a.convergence_ratio - b.convergence_ratio) <= RATIO_TIE
 
 
 def pareto_front(points: Sequence[TradeoffPoint]) -> list[int]:
     """Valid points of the α and γ sweeps not dominated in (fewer links, higher
-    λ_{D+2}/λ_max), by increasing links."""
+    λ_{D+2}/λ_max), by increasing links; one index per point of the plane."""
     ok = [k for k, p in enumerate(points) if p.valid and p.sweep != "gamma_ff"]
     def dominates(j: int, k: int) -> bool:
         a, b = points[j], points[k]
-        return ((a.n_edges <= b.n_edges and a.convergence_ratio >= b.convergence_ratio + 1e-9)
-                or (a.n_edges < b.n_edges and a.convergence_ratio >= b.convergence_ratio - 1e-9))
+        return ((a.n_edges <= b.n_edges and a.convergence_ratio > b.convergence_ratio + RATIO_TIE)
+                or (a.n_edges < b.n_edges and a.convergence_ratio >= b.convergence_ratio - RATIO_TIE))
 
     front = [k for k in ok if not any(dominates(j, k) for j in ok)]
-    seen, out = set(), []
+    out: list[int] = []
     for k in sorted(front, key=lambda k: (points[k].n_edges, -points[k].convergence_ratio)):
-        key = _front_key(points[k])
-        if key not in seen:
-            seen.add(key)
+        if not any(_tied(points[k], points[j]) for j in out):
             out.append(k)
     return out
 
@@ -236,7 +239,7 @@ def format_tradeoff(t: Tradeoff) -> str:
         lines.insert(0, f"gamma_max {t.gamma_max:.4g} on {r.get('n_allowed', '?')} allowed of "
                      f"{r.get('n_complete', '?')} links; gamma notes give gamma/gamma_max")
     # a design tied with a front point (same links and rate) is on the front too
-    front = {_front_key(t.points[k]) for k in t.pareto}
+    front = [t.points[k] for k in t.pareto]
     for k, p in enumerate(t.points):
         g = p.gamma if p.gamma_ff is None else p.gamma_ff
         if p.error:
@@ -244,7 +247,7 @@ def format_tradeoff(t: Tradeoff) -> str:
                          f"error: {p.error}")
             continue
         rate = "—" if p.follower_rate is None else f"{p.follower_rate:.2e}"
-        on_front = p.valid and p.sweep != "gamma_ff" and _front_key(p) in front
+        on_front = p.valid and p.sweep != "gamma_ff" and any(_tied(p, q) for q in front)
         note = ", ".join(n for n, on in (("Pareto", on_front), ("recommended α*",
                                           k == t.recommended), ("INVALID", not p.valid)) if on)
         if t.gamma_max and p.gamma_ff is None:

@@ -150,6 +150,21 @@ def test_tradeoff_pareto_front_and_recommended_alpha(tmp_path):
     assert files[1].exists()
 
 
+def test_tradeoff_designs_equal_to_solver_accuracy_are_one_front_point():
+    """`rigidswarm tradeoff polygon-10` printed two 35-link rows at ratio 0.7639 (α = 1.12 and
+    1.64, 0.76393201595 and 0.76393202249: the solver's accuracy) and marked only one Pareto."""
+    from rigidswarm.designer.tradeoff import Tradeoff, TradeoffPoint, pareto_front
+
+    pts = (TradeoffPoint("alpha", 0.52, 1.0, 0.1, 15, 0.38196601125, 3, True),
+           TradeoffPoint("alpha", 1.12, 1.0, 0.1, 35, 0.76393201595, 7, True),
+           TradeoffPoint("alpha", 1.64, 1.0, 0.1, 35, 0.76393202249, 7, True),
+           TradeoffPoint("alpha", 0.05, 1.0, 0.1, 35, 0.7236, 7, True))
+    front = pareto_front(pts)
+    assert [pts[k].n_edges for k in front] == [15, 35]
+    rows = format_tradeoff(Tradeoff("polygon-10", 0.52, pts, tuple(front), 0)).splitlines()[1:]
+    assert ["Pareto" in row for row in rows] == [True, True, True, False], rows
+
+
 def test_paper_report(tmp_path):
     run = run_paper(xiao_time_limit_s=20.0, simulation=SimulationSettings(steps=100))
     report = write_report(run, tmp_path).read_text()
