@@ -68,7 +68,9 @@ def run(args: argparse.Namespace) -> int:
         except Interrupted:  # before a router was reached
             raise KeyboardInterrupt from None
     verdict = "converged" if result.converged else "did NOT converge"
-    print(f"watch {args.swarm}: {verdict}: final tracking error {result.final_tracking_error}, "
-          f"{result.epochs} epoch(s); wrote run.rrd, summary.json in {result.out}; replay: "
-          f"rerun {result.rrd_path}", file=sys.stderr)
+    final = result.final_tracking_error
+    wrote = ["run.rrd", "summary.json"] + (["error.png", "epochs.png"] if cfg.figures else [])
+    print(f"watch {args.swarm}: {verdict}: final tracking error "
+          f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s); wrote "
+          f"{', '.join(wrote)} in {result.out}; replay: rerun {result.rrd_path}", file=sys.stderr)
     return result.exit_code

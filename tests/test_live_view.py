@@ -113,6 +113,7 @@ def test_watch_records_a_swarm_that_another_process_runs(tmp_path: Path, procs) 
     assert "fault" in kinds and "stop" in kinds and "death" not in kinds
     log = procs.log("watch")
     assert "[fault] cut on 0-1" in log and "converged" in log
+    assert "wrote run.rrd, summary.json, error.png, epochs.png in" in log  # what it wrote
     rrd = tmp_path / "watch" / "run.rrd"
     ok, text = verify_rrd(rrd)
     assert ok, text
