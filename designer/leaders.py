@@ -14,8 +14,8 @@ symmetric eigenvalue problem of size N − K; a swap pass costs K (N − K) of t
 
 `choose_leaders` chooses jointly with the design: design P1 (independent of the leaders), select
 on its Ω, and for the leader-aware objective design for the selection and select again on the
-new Ω (swaps from the current set), keeping the best design. `promote_leader` picks the follower
-that should take over when a leader dies (the designer service's healing uses it).
+new Ω (swaps from the current set), keeping the best design. (The follower that takes over
+when a leader dies is `designer.healing.promote_leader`'s choice.)
 """
 
 from __future__ import annotations
@@ -219,50 +219,6 @@ def _select(score: _Scorer, k: int, samples: int, seed: int,
     if rank < dim + 1:
         raise DesignError(f"no {k} agents affinely span R^{dim}; the formation is degenerate")
     return LeaderChoice(tuple(sorted(leaders)), rate, score.evaluations)
-
-
-def promote_leader(omega: np.ndarray, positions: np.ndarray, leaders: Sequence[int],
-                   alive: Sequence[int]) -> int:
-    """The alive follower to promote when leaders have died: the one that, added to the alive
-    leaders, gives the best score (affine rank of the leaders first, then the followers' rate)
-    on Ω restricted to the alive agents.
-
-    Parameters
-    ----------
-    omega : (N, N) array
-        A stress over all N agents (global ids), e.g. the design in force or the re-design over
-        the alive agents embedded in N × N.
-    positions : (N, D) array
-        The target configuration.
-    leaders : sequence of int
-        The leaders before the loss (dead ones are ignored).
-    alive : sequence of int
-        The agents still alive (global ids).
-
-    Returns
-    -------
-    int
-        The global id of the follower to promote; call again while the leaders do not span.
-
-    Examples
-    --------
-    >>> from rigidswarm.designer.p1 import design_sparse_stress
-    >>> from rigidswarm.model.formations import load_formation
-    >>> d = design_sparse_stress(load_formation("polygon-10"), alpha=0.5)
-    >>> new = promote_leader(d.omega, d.formation.positions, [0, 3, 6], alive=range(1, 10))
-    >>> new not in (0, 3, 6) and 1 <= new <= 9
-    True
-    """
-    alive = sorted(int(a) for a in alive)
-    local = {g: k for k, g in enumerate(alive)}
-    kept = [local[g] for g in leaders if g in local]
-    candidates = [k for k in range(len(alive)) if k not in kept]
-    if len(candidates) < 2:
-        raise DesignError("no follower left to promote (at least one must stay a follower)")
-    omega = np.asarray(omega, dtype=float)[np.ix_(alive, alive)]
-    with designer_threads():
-        scores = _Scorer(omega, np.asarray(positions, dtype=float)[alive]).with_each(kept)
-    return alive[max(candidates, key=lambda c: scores[c])]
 
 
 def parse_k(formation: Formation, k: int) -> int:

@@ -8,7 +8,8 @@ import sys
 import numpy as np
 import pytest
 
-from rigidswarm.designer.leaders import choose_leaders, promote_leader, select_leaders
+from rigidswarm.designer.healing import promote_leader
+from rigidswarm.designer.leaders import choose_leaders, select_leaders
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.p1_fast import ROUND_TOL, solve_p1_fast
 from rigidswarm.designer.problem import DesignError, FollowerBlock, p1_data, recommended_alpha
@@ -100,12 +101,12 @@ def test_choose_leaders_jointly_with_the_design(ten, p1_ten):
 
 def test_promote_leader_restores_a_spanning_leader_set(p1_ten, ten):
     alive = [i for i in range(ten.n) if i != 1]
-    new = promote_leader(p1_ten.omega, ten.positions, [0, 1, 2], alive)
+    sub = p1_ten.omega[np.ix_(alive, alive)]
+    local = {g: k for k, g in enumerate(alive)}
+    new = alive[promote_leader(sub, ten.positions[alive], [local[0], local[2]])]
     assert new in alive and new not in (0, 2)
     assert ten.with_leaders((0, 2, new)).leaders_span()
     # the promoted one is the best single choice on the alive agents
-    sub = p1_ten.omega[np.ix_(alive, alive)]
-    local = {g: k for k, g in enumerate(alive)}
     rates = {c: follower_lambda_min(sub, [local[0], local[2], local[c]])
              for c in alive if c not in (0, 2)
              if ten.with_leaders((0, 2, c)).leaders_span()}
