@@ -309,3 +309,24 @@ def test_the_compose_services_fly_the_swarm_when_run_as_local_processes(tmp_path
         rep = json.loads((tmp_path / "runs" / "hexa" / "agents" / f"agent-{i}.json").read_text())
         assert rep["stopped_by"] == "ctl stop"
     assert (tmp_path / "runs" / "hexa" / "run.rrd").stat().st_size > 0
+
+
+def test_the_healthcheck_probe_answers_help_and_a_listening_port() -> None:
+    """`python -m rigidswarm.wire.probe`: --help exits 0 with its usage, a bad endpoint 2, a
+    listening port 0 and a closed one 1."""
+    import socket
+
+    def probe(*args: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "rigidswarm.wire.probe", *args],
+                              capture_output=True, text=True, timeout=60)
+
+    out = probe("--help")
+    assert out.returncode == 0 and "healthcheck" in out.stdout
+    bad = probe("udp/1.2.3.4")
+    assert bad.returncode == 2 and "tcp/HOST:PORT" in bad.stderr
+    with socket.socket() as server:
+        server.bind(("127.0.0.1", 0))
+        server.listen()
+        port = server.getsockname()[1]
+        assert probe(f"tcp/127.0.0.1:{port}").returncode == 0
+    assert probe(f"tcp/127.0.0.1:{port}").returncode == 1

@@ -39,6 +39,9 @@ def reachable(endpoint: str, timeout: float = 1.0) -> bool:
 
 def main(argv: list[str] | None = None) -> int:
     args = sys.argv[1:] if argv is None else argv
+    if args[:1] in (["-h"], ["--help"]):
+        print(__doc__.strip())
+        return 0
     endpoint = args[0] if args else os.environ.get(ENV_CONNECT, DEFAULT_ENDPOINT).split(",")[0]
     try:
         tcp_address(endpoint)
