@@ -9,9 +9,10 @@ a missing agent is used). No single frame can drag that clock: a frame is taken 
 newer in its sender's order (`wire.ordering.SenderOrder`: incarnation and sequence) and its
 step is at most ``max_ahead`` steps ahead of the median of the other agents; the rest is
 counted in ``bad``. Likewise a weights epoch is taken only when it is plausible. The tracking
-error of a frame is `model.simulator.tracking_error` over the epoch's agents that have reported:
-with leaders ‖Z − target(t)‖_F, leaderless the distance to the nearest affine image of their P
-(a projection, so it is defined even while too few agents have reported to span R^D).
+error of a frame is ‖Z − target(t)‖_F over the epoch's agents that have reported, whichever they
+are (`Monitor._target`): with leaders the maneuver's target (as `model.simulator.tracking_error`),
+leaderless the nearest affine image of their P (a projection, so it is defined even while too
+few agents have reported to span R^D).
 """
 
 from __future__ import annotations
@@ -25,7 +26,6 @@ import numpy as np
 
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.maneuver import Maneuver
-from rigidswarm.model.simulator import tracking_error
 from rigidswarm.model.stress import design_from_weights
 from rigidswarm.orchestrator.recorder import RunRecorder
 from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHistory
@@ -258,23 +258,9 @@ class Monitor:
         agents = [i for i in self.agents if np.isfinite(z[i]).all()]
         if not agents:
             return
-        index = {g: k for k, g in enumerate(agents)}
-        leaders = [index[g] for g in self.weights.leaders if g in index]
-        pos = self.formation.positions[agents]
         target = np.full((n, d), np.nan)
-        if leaders and self.fit_leaders:
-            target[agents] = nearest_affine_image(z[agents][leaders], pos[leaders], pos)
-            error = float(np.linalg.norm(z[agents] - target[agents]))
-        else:
-            if leaders:
-                m = self.maneuver or Maneuver.hold(d)
-                target[agents] = m.target(pos, t)
-                error = tracking_error(z[agents], pos, leaders, self.maneuver, t)
-            else:
-                # not tracking_error: the first frames may hold fewer than D + 1 agents, whose
-                # positions do not span R^D; the projection onto their affine images still exists
-                target[agents] = nearest_affine_image(z[agents], pos)
-                error = float(np.linalg.norm(z[agents] - target[agents]))
+        target[agents] = self._target(agents, z[agents], t)
+        error = float(np.linalg.norm(z[agents] - target[agents]))
         self.last_error = error
         self.history.add_error(step, t, error)
         if self.recorder is not None:
@@ -282,6 +268,22 @@ class Monitor:
                      (i in self.alive or i in got)]
             failed = sorted(self.cut | self._stale_links())
             self.recorder.log_frame(step, t, z, shown, self.weights.edges, failed, target, error)
+
+    def _target(self, agents: list[int], z: np.ndarray, t: float) -> np.ndarray:
+        """The target of the reported ``agents`` (rows of ``z``) at time t; any subset of the
+        epoch's agents may have reported (the first frames, a watcher joining late, a crash).
+
+        With leaders, the maneuver's A(t)P + b(t), whoever reported (not `tracking_error`, which
+        wants followers among them); with ``fit_leaders`` the image of P under the affine map
+        fitted to the reported leaders. Leaderless, the nearest affine image of P to all of
+        them: a projection, defined even while fewer than D + 1 agents have reported."""
+        pos = self.formation.positions[agents]
+        if self.weights.leaders and not self.fit_leaders:
+            return (self.maneuver or Maneuver.hold(self.formation.dim)).target(pos, t)
+        leaders = [k for k, g in enumerate(agents) if g in set(self.weights.leaders)]
+        if leaders:
+            return nearest_affine_image(z[leaders], pos[leaders], pos)
+        return nearest_affine_image(z, pos)
 
     def _stale_links(self) -> set[Edge]:
         out = set()

@@ -1,0 +1,62 @@
+"""A swarm seen in part: the orchestrator's monitor and the designer service while only some
+agents have reported (the first frames, a watcher that joins late, a crash), with and without
+leaders, in 2-D and 3-D. Each frame's error must be defined and say how far the reported agents
+are from their target; nothing may raise.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import pytest
+
+from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model.formations import Formation
+from rigidswarm.model.maneuver import Maneuver
+from rigidswarm.orchestrator.monitor import Monitor
+from rigidswarm.orchestrator.summary import RunHistory
+from rigidswarm.wire.messages import Position, Weights
+
+HEXAGON = Formation("hexagon", np.array([[np.cos(a), np.sin(a)] for a in
+                                         np.arange(6) * np.pi / 3]), (0, 2, 4))
+# Rotated by 90 degrees, scaled by 1.5 and moved far away: an affine image of the hexagon.
+A, B = np.array([[0.0, -1.5], [1.5, 0.0]]), np.array([20.0, 3.0])
+
+
+def monitor_of(form: Formation, maneuver: Maneuver | None = None,
+               fit_leaders: bool = False) -> Monitor:
+    mon = Monitor(form, maneuver, RunHistory(dt=0.5, duration=100.0), None, rate=25.0,
+                  fit_leaders=fit_leaders)
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    assert mon.weights is not None and mon.bad == 0
+    return mon
+
+
+def report(mon: Monitor, steps: range, positions: dict[int, np.ndarray]) -> None:
+    """Agents ``positions`` report those positions at each of ``steps``; frames are taken."""
+    t0 = time.monotonic()
+    for step in steps:
+        for i, z in positions.items():
+            mon.on_position(Position(i, step, t0, 0, tuple(z), step, inc=i + 1))
+        mon.advance()
+
+
+@pytest.mark.parametrize("reporters", [(0, 2, 4), (0,), (1, 3)], ids=["leaders", "one-leader",
+                                                                     "followers"])
+def test_the_run_monitor_measures_frames_of_leaders_only_or_followers_only(reporters) -> None:
+    """`rigidswarm run` of a leader-follower swarm: the leaders (agents 0, 2, 4, spawned
+    first) may fly a few steps before any follower reports. Such a frame's error is the distance
+    of the reported agents to the maneuver's target; it used to raise SimulationError ("every
+    agent is a leader") out of `tracking_error` and take the run down, or, with followers only,
+    to be measured as if the swarm had no leaders."""
+    m = Maneuver.from_transforms([0.0], [A], [B])
+    mon = monitor_of(HEXAGON, m)
+    target = m.target(HEXAGON.positions, 0.0)
+    report(mon, range(8), {i: target[i] for i in reporters})
+    assert mon.next_step >= 4 and mon.bad == 0
+    assert np.max(mon.history.errors) < 1e-12
+    # the same agents at P, not at its maneuvered image: each is |A p + b - p| off
+    report(mon, range(8, 16), {i: HEXAGON.positions[i] for i in reporters})
+    expected = np.linalg.norm(HEXAGON.positions[list(reporters)] - target[list(reporters)])
+    assert mon.last_error == pytest.approx(expected, rel=1e-9)
