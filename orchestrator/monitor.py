@@ -24,7 +24,7 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.formations import Formation, augmented_configuration
+from rigidswarm.model.formations import Formation, affine_rank, augmented_configuration
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.model.stress import design_from_weights
 from rigidswarm.orchestrator.recorder import RunRecorder
@@ -275,13 +275,15 @@ class Monitor:
 
         With leaders, the maneuver's A(t)P + b(t), whoever reported (not `tracking_error`, which
         wants followers among them); with ``fit_leaders`` the image of P under the affine map
-        fitted to the reported leaders. Leaderless, the nearest affine image of P to all of
-        them: a projection, defined even while fewer than D + 1 agents have reported."""
+        fitted to the reported leaders, once they affinely span R^D (fewer fix no unique map:
+        a least-squares fit through one leader would turn the others off a translated P).
+        Otherwise, and leaderless, the nearest affine image of P to all of them: a projection,
+        defined even while fewer than D + 1 agents have reported."""
         pos = self.formation.positions[agents]
         if self.weights.leaders and not self.fit_leaders:
             return (self.maneuver or Maneuver.hold(self.formation.dim)).target(pos, t)
         leaders = [k for k, g in enumerate(agents) if g in set(self.weights.leaders)]
-        if leaders:
+        if leaders and affine_rank(pos[leaders]) == self.formation.dim + 1:
             return nearest_affine_image(z[leaders], pos[leaders], pos)
         return nearest_affine_image(z, pos)
 

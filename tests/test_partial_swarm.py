@@ -60,3 +60,30 @@ def test_the_run_monitor_measures_frames_of_leaders_only_or_followers_only(repor
     report(mon, range(8, 16), {i: HEXAGON.positions[i] for i in reporters})
     expected = np.linalg.norm(HEXAGON.positions[list(reporters)] - target[list(reporters)])
     assert mon.last_error == pytest.approx(expected, rel=1e-9)
+
+
+CUBE = Formation("cube", np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)]
+                                  + [[0.5, 0.5, 0.5]], dtype=float), (0, 3, 5, 6))
+
+
+@pytest.mark.parametrize("form, reporters", [
+    (HEXAGON, (0, 1, 3)), (HEXAGON, (0, 2, 1, 3)), (CUBE, (0, 3, 1, 2, 8)), (CUBE, (0, 3, 5, 8))],
+    ids=["hexagon-1-leader", "hexagon-2-leaders", "cube-2-leaders", "cube-3-leaders"])
+def test_the_watcher_measures_frames_with_too_few_leaders_to_fix_the_map(form, reporters) -> None:
+    """`rigidswarm watch` fits the affine map to the leaders that reported. While they do not
+    affinely span R^D the map is not fixed by them; a swarm exactly at an affine image of P has
+    error 0 whichever of its agents reported (the least-squares fit through one leader used to
+    report 20 here, through two 10)."""
+    d = form.dim
+    a = np.eye(d) * 1.5 + np.diag(np.ones(d - 1), 1)
+    b = np.arange(1.0, d + 1) * 10
+    mon = monitor_of(form, fit_leaders=True)
+    report(mon, range(8), {i: a @ form.positions[i] + b for i in reporters})
+    assert mon.next_step >= 4 and mon.bad == 0
+    assert np.max(mon.history.errors) < 1e-9
+    # one follower 0.5 off: the error is no more than that (a projection), and not 0
+    off = {i: a @ form.positions[i] + b for i in reporters}
+    follower = next(i for i in reporters if i not in form.leaders)
+    off[follower] = off[follower] + 0.5
+    report(mon, range(8, 16), off)
+    assert 0.0 < mon.last_error <= 0.5 * np.sqrt(d) + 1e-9
