@@ -91,8 +91,13 @@ def report(result: RunResult, scenario: Any) -> str:
 
 
 def ended_early(summary: dict[str, Any], run: Any) -> str:
-    """" (the run stopped at t = ... : why)" when it ended before its duration (every agent
+    """" (agents ... never reported ...)" when the final error leaves out agents never heard
+    from; " (the run stopped at t = ... : why)" when it ended before its duration (every agent
     exited, the wall-clock cap) and was not interrupted; else `too_short`."""
+    if summary.get("agents_never_heard"):
+        ids = ", ".join(map(str, summary["agents_never_heard"]))
+        return (f" (agent(s) {ids} of the design never reported a position, so the error covers "
+                "only the others: check that every agent process started)")
     t_end = summary.get("final_time")
     stops = [e["text"] for e in summary.get("events", []) if e["kind"] == "stop"]
     if summary.get("interrupted") or t_end is None or not stops or t_end >= run.duration - run.dt:

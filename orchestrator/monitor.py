@@ -256,6 +256,7 @@ class Monitor:
         for i, zi in got.items():
             z[i] = zi
         agents = [i for i in self.agents if np.isfinite(z[i]).all()]
+        self.history.never_heard = tuple(i for i in self.agents if i not in agents)
         if not agents:
             return
         target = np.full((n, d), np.nan)

@@ -1,10 +1,11 @@
 """What a run did, as data (`RunHistory`), as ``summary.json`` and as PNG figures.
 
 Convergence: the run has converged when the final tracking error δ is below ``tol`` (1e-3 by
-default). After each event at time t_e, the time to converge is t* − t_e where t* is the first
-sample time ≥ t_e from which δ stays below ``tol`` until the next disturbance — a fault or the
-start of the leaders' maneuver — (None if it never does); epochs, deaths and joins are
-responses, they do not end the window. The end of the maneuver is an event of its own.
+default) and that error covers every agent of the epoch (none of them never heard from). After
+each event at time t_e, the time to converge is t* − t_e where t* is the first sample time ≥ t_e
+from which δ stays below ``tol`` until the next disturbance — a fault or the start of the
+leaders' maneuver — (None if it never does); epochs, deaths and joins are responses, they do not
+end the window. The end of the maneuver is an event of its own.
 """
 
 from __future__ import annotations
@@ -79,6 +80,8 @@ class RunHistory:
     exits: dict[str, int | None] = field(default_factory=dict)
     interrupted: bool = False
     maneuver: tuple[float, float] | None = None  # (start, end) of the leaders' maneuver
+    # agents of the epoch never heard from by the newest frame: its error does not cover them
+    never_heard: tuple[int, ...] = ()
 
     def add_error(self, step: int, t: float, error: float) -> None:
         self.steps.append(int(step))
@@ -135,12 +138,13 @@ def summarise(h: RunHistory) -> dict[str, Any]:
     start_ttc = time_to_converge(times, errors, 0.0, ends[0] if ends else math.inf,
                                  h.tol) if len(times) else None
     return {
-        "converged": bool(len(errors) > 0 and final < h.tol),
+        "converged": bool(len(errors) > 0 and final < h.tol and not h.never_heard),
         "tolerance": h.tol,
         "interrupted": h.interrupted,
         "final_tracking_error": _finite(final),
         "max_tracking_error": _finite(float(np.nanmax(errors))) if len(errors) else None,
         "final_time": float(times[-1]) if len(times) else None,
+        "agents_never_heard": list(h.never_heard),
         "decay_rate_at_end": _finite(decay_rate(times, errors)),
         "samples": len(errors),
         "time_to_converge_from_start": start_ttc,

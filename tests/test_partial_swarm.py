@@ -6,15 +6,21 @@ are from their target; nothing may raise.
 
 from __future__ import annotations
 
+import json
+import subprocess
+import sys
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
+from conftest import ROOT, start_router
 
 from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.orchestrator.monitor import Monitor
+from rigidswarm.orchestrator.recorder import verify_rrd
 from rigidswarm.orchestrator.summary import RunHistory
 from rigidswarm.wire.messages import Position, Weights
 
@@ -87,3 +93,48 @@ def test_the_watcher_measures_frames_with_too_few_leaders_to_fix_the_map(form, r
     off[follower] = off[follower] + 0.5
     report(mon, range(8, 16), off)
     assert 0.0 < mon.last_error <= 0.5 * np.sqrt(d) + 1e-9
+
+
+LEADERS_ONLY = """
+name = "{name}"
+[formation]
+shape = "xiao-6"
+leaders = [0, 1, 2]
+[run]
+mode = "async"
+rate = 25
+dt = 0.5
+gain = 1.0
+duration = 6
+spread = 0.5
+[record]
+figures = false
+"""
+
+
+def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converged(
+        tmp_path: Path, procs) -> None:
+    """`rigidswarm run --attach` to a swarm of which only the leaders ever come up (the
+    followers' hosts are down): the leaders fly after their start barrier, the run records
+    them to its end (it used to die with SimulationError at the first frame) and says that it
+    did not converge, naming the agents never heard from (it used to say "converged", error 0)."""
+    name = f"lo{time.monotonic_ns() % 10**8}"
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(LEADERS_ONLY.format(name=name))
+    endpoint = start_router(procs)
+    procs.spawn("rigidswarm.orchestrator.cli", "designer", "--scenario", str(scenario),
+                "--connect", endpoint, name="designer")
+    for i in (0, 1, 2):
+        procs.spawn("rigidswarm.agent", "--swarm", name, "--id", str(i), "--connect", endpoint,
+                    "--mode", "async", "--rate", "25", "--dt", "0.5", "--steps", "400",
+                    "--start-wait", "1", name=f"agent-{i}")
+    run = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(scenario),
+                          "--attach", endpoint, "--out", str(tmp_path / "run"), "--no-progress"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=150)
+    assert run.returncode == 1, run.stderr[-3000:]
+    assert "agent(s) 3, 4, 5 of the design never reported" in run.stderr, run.stderr[-3000:]
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    assert not summary["converged"] and summary["agents_never_heard"] == [3, 4, 5]
+    assert summary["samples"] >= 10 and summary["final_tracking_error"] < 1e-3  # of the leaders
+    ok, text = verify_rrd(tmp_path / "run" / "run.rrd")
+    assert ok, text
