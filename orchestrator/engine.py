@@ -359,6 +359,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         # (designer first, then a ctl stop), so no agent finishes while the others still fly.
         spare = math.ceil(3.0 * r.rate)
         for i in range(n if hosted else 0):
+            if stop.is_set():  # Ctrl-C before the first weights or while spawning: no more
+                break
             group.spawn(f"agent-{i}", _agent_argv(cfg, endpoint, i, sc.initial_positions[i],
                                                   steps + spare))
         t_spawn = time.monotonic()

@@ -7,6 +7,7 @@ are from their target; nothing may raise.
 from __future__ import annotations
 
 import json
+import signal
 import subprocess
 import sys
 import time
@@ -137,4 +138,29 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     assert not summary["converged"] and summary["agents_never_heard"] == [3, 4, 5]
     assert summary["samples"] >= 10 and summary["final_tracking_error"] < 1e-3  # of the leaders
     ok, text = verify_rrd(tmp_path / "run" / "run.rrd")
+    assert ok, text
+
+
+def test_ctrl_c_before_the_first_design_starts_no_agent(tmp_path: Path) -> None:
+    """SIGINT to `rigidswarm run` while its designer is still starting: the run ends (130) with
+    a readable summary and recording, and starts no agent (it used to spawn all N after the
+    Ctrl-C, only to stop them again)."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(LEADERS_ONLY.format(name=f"ci{time.monotonic_ns() % 10**8}"))
+    out = tmp_path / "run"
+    run = subprocess.Popen([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run",
+                            str(scenario), "--out", str(out), "--no-progress"], cwd=ROOT,
+                           stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 60
+    # the designer's log appears when it is spawned; it needs seconds to import and solve
+    while not (out / "logs" / "designer.log").exists() and time.monotonic() < deadline:
+        time.sleep(0.01)
+    run.send_signal(signal.SIGINT)
+    _, err = run.communicate(timeout=60)
+    assert run.returncode == 130, err[-2000:]
+    assert "interrupted before any agent flew" in err
+    assert not list((out / "logs").glob("agent-*")), sorted((out / "logs").iterdir())
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["interrupted"] and summary["samples"] == 0 and not summary["converged"]
+    ok, text = verify_rrd(out / "run.rrd")
     assert ok, text
