@@ -24,7 +24,12 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.formations import Formation, affine_rank, augmented_configuration
+from rigidswarm.model.formations import (
+    Formation,
+    FormationError,
+    affine_rank,
+    augmented_configuration,
+)
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.model.stress import design_from_weights
 from rigidswarm.orchestrator.recorder import RunRecorder
@@ -129,14 +134,12 @@ class Monitor:
     def _take_weights(self, w: Any) -> None:
         old = set() if self.weights is None else {(i, j) for i, j, _ in self.weights.edges}
         new = {(i, j) for i, j, _ in w.edges}
-        agents = epoch_agents(w.edges, w.leaders)
         edges = [(i, j) for i, j, _ in w.edges]
         weights = np.array([x for _, _, x in w.edges])
         full = design_from_weights(self.formation, edges, weights, w.method or "p1",
                                    normalise=False)
+        agents, sub_form = self._epoch_formation(w)
         index = {g: k for k, g in enumerate(agents)}
-        sub_form = Formation(self.formation.name, self.formation.positions[list(agents)],
-                             tuple(index[g] for g in w.leaders if g in index))
         sub = design_from_weights(sub_form, [(index[i], index[j]) for i, j in edges], weights,
                                   w.method or "p1", normalise=False)
         m = sub.metrics
@@ -168,6 +171,25 @@ class Monitor:
         if self.recorder is not None:
             self.recorder.set_leaders(w.leaders)
             self.recorder.log_epoch(step, t, w.epoch, m.n_edges, rate, f"[epoch] {text}")
+
+    def _epoch_formation(self, w: Any) -> tuple[tuple[int, ...], Formation]:
+        """The agents of epoch ``w`` and their sub-formation (FormationError if none).
+
+        The weights name no agents: they are the ends of the links and the leaders, plus, when
+        those alone are no formation, the live agents of the previous epoch. A design may keep
+        an agent without links: no PSD stress reaches an agent off the line of all the others
+        (its row sums to 0, so it is 0), e.g. a 2x4 grid that lost three agents of one row."""
+        agents = epoch_agents(w.edges, w.leaders)
+        try:
+            return agents, self._sub_formation(agents, w.leaders)
+        except FormationError:
+            agents = tuple(sorted(set(agents) | (set(self.agents) & self.alive)))
+            return agents, self._sub_formation(agents, w.leaders)
+
+    def _sub_formation(self, agents: tuple[int, ...], leaders: Any) -> Formation:
+        index = {g: k for k, g in enumerate(agents)}
+        return Formation(self.formation.name, self.formation.positions[list(agents)],
+                         tuple(index[g] for g in leaders if g in index))
 
     def plausible(self, p: Any) -> bool:
         """A frame newer in its sender's order, whose step is not far ahead of the others."""

@@ -164,3 +164,33 @@ def test_ctrl_c_before_the_first_design_starts_no_agent(tmp_path: Path) -> None:
     assert summary["interrupted"] and summary["samples"] == 0 and not summary["converged"]
     ok, text = verify_rrd(out / "run.rrd")
     assert ok, text
+
+
+def test_the_monitor_takes_an_epoch_that_keeps_an_agent_without_links() -> None:
+    """A leaderless 2x4 grid loses agents 6, 4 and 7: of the survivors 0-3 lie on a line and 5
+    off it, and no PSD stress reaches 5 (its row sums to 0), so the designer's epoch 3 (a valid
+    stress of all five) has links among 0-3 only. The monitor used to take the epoch's agents
+    from its links alone, found them collinear and dropped the designer's epoch as a forgery
+    (``bad``), keeping dead agent 7's."""
+    from rigidswarm.designer.problem import DesignParams
+    from rigidswarm.designer.service import ServiceConfig, SwarmDesigner, weights_message
+
+    grid = Formation("grid", np.array([[x, y] for y in range(2) for x in range(4)], float))
+    designer, cfg = SwarmDesigner(grid, DesignParams()), ServiceConfig("g", grid)
+    mon = Monitor(grid, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
+    for i in range(grid.n):
+        mon.on_alive(i, True)
+    mon.on_weights(weights_message(cfg, designer.start(), None))
+    for i in (6, 4, 7):
+        mon.on_alive(i, False)  # the monitor hears the token go, as the designer does
+        designer.agent_left(i)
+        epoch = designer.update()
+        assert epoch is not None, designer.refusal
+        mon.on_weights(weights_message(cfg, epoch, None))
+    assert {v for e in epoch.design.edges for v in e} == {0, 1, 2, 3}  # 5 has no link
+    assert mon.bad == 0 and [r.epoch for r in mon.history.epochs] == [0, 1, 2, 3]
+    last = mon.history.epochs[-1]
+    assert last.agents == (0, 1, 2, 3, 5) and last.valid and last.rate > 0
+    # its frames cover 5 too: at an affine image of P the error is 0
+    report(mon, range(6), {i: A @ grid.positions[i] + B for i in last.agents})
+    assert mon.next_step >= 2 and np.max(mon.history.errors) < 1e-9
