@@ -37,6 +37,8 @@ from rigidswarm.orchestrator.summary import EpochRecord, Event, LinkStats, RunHi
 from rigidswarm.wire.edges import Edge, normalise_edge
 from rigidswarm.wire.ordering import SenderOrder, epoch_plausible
 
+CLOCK_QUORUM = 3  # agents whose steps set a late-joining monitor's first frame
+
 
 def nearest_affine_image(z: np.ndarray, positions: np.ndarray,
                          onto: np.ndarray | None = None) -> np.ndarray:
@@ -85,6 +87,9 @@ class Monitor:
     # With leaders, target the affine image the leaders are at now instead of the maneuver's
     # (a watcher knows neither the maneuver's clock nor whether the agents run in sync).
     fit_leaders: bool = False
+    # A watcher may join a swarm at any step: frames start at the swarm's clock once
+    # `CLOCK_QUORUM` agents (or every live one, if fewer) have reported, not at step 0.
+    joins_late: bool = False
     order: dict[int, SenderOrder] = field(default_factory=dict)
     last_clock: int = 0  # the clock when the last agent left (exits keep their time)
     # restarted agents not heard from yet: id → (monotonic time of the restart, its z(0))
@@ -192,9 +197,11 @@ class Monitor:
                          tuple(index[g] for g in leaders if g in index))
 
     def plausible(self, p: Any) -> bool:
-        """A frame newer in its sender's order, whose step is not far ahead of the others."""
+        """A frame newer in its sender's order, whose step is not far ahead of the others (of
+        step 0 before any other, unless the monitor ``joins_late``: then nothing is known)."""
         others = [k for i, k in self.steps.items() if i != p.id]
-        if p.step > (int(np.median(others)) if others else 0) + self.max_ahead:
+        if (others or not self.joins_late) and \
+                p.step > (int(np.median(others)) if others else 0) + self.max_ahead:
             return False
         order = self.order.setdefault(p.id, SenderOrder(self.rate))
         return order.accept(p.inc, p.seq, time.monotonic()) == ""
@@ -260,6 +267,12 @@ class Monitor:
 
     def advance(self) -> int:
         """Emit every complete frame; returns how many."""
+        if self.joins_late and self.next_step == 0:
+            if len(self.steps) < min(CLOCK_QUORUM, len(self.agents), max(len(self.alive), 1)):
+                return 0
+            # the steps before the swarm's clock went by before this monitor joined
+            self.next_step = self.clock_step
+            self.pending = {k: got for k, got in self.pending.items() if k >= self.next_step}
         count = 0
         while self.weights is not None and self.next_step <= self.max_step \
                 and (self.last_step is None or self.next_step <= self.last_step) \

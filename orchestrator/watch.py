@@ -154,7 +154,7 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
                          live=cfg.live) as rec:
             if rec.url:
                 say(f"live view: {rec.url}")
-            monitor = Monitor(formation, None, history, rec, fit_leaders=True)
+            monitor = Monitor(formation, None, history, rec, fit_leaders=True, joins_late=True)
             tap = SwarmTap(session, cfg.swarm, monitor)
             monitor.on_weights(w0)
             shown = 0
