@@ -301,11 +301,18 @@ class SwarmDesigner:
         self._pending: list[str] = []
 
     def start(self, design: StressDesign | None = None, number: int = 0,
-              dead_links: Sequence[Edge] = ()) -> Epoch:
+              dead_links: Sequence[Edge] = (), gone: Sequence[int] = ()) -> Epoch:
         """The first epoch (0 unless continuing a count, e.g. a restarted designer): the given
-        design, or a fresh one of the full formation without ``dead_links`` (links cut
-        meanwhile)."""
+        design, or a fresh one of the formation without ``dead_links`` (links cut meanwhile)
+        and without the agents ``gone`` meanwhile (back when their token is; all of them
+        when no design holds the others, as the designer before kept its epoch then)."""
         self.dead_links = {normalise_edge(i, j) for i, j in dead_links}
+        if design is None and gone:
+            self.agents -= set(gone)
+            try:
+                design = self._design_afresh()
+            except (DesignError, FormationError):
+                self.agents = set(range(self.formation.n))
         design = design or self._design_afresh()
         self.epoch = Epoch(number, design, tuple(sorted(self.agents)),
                            tuple(sorted(self.dead_links)), "initial design")
@@ -519,6 +526,7 @@ class ServiceConfig:
     initial: StressDesign | None = None
     first_epoch: int = 0
     dead_links: tuple[Edge, ...] = ()  # links known to be cut at start (a restarted designer)
+    gone_agents: tuple[int, ...] = ()  # agents known gone at start (a restarted designer)
     parent_pid: int | None = None  # stop when this process is gone (no orphan designer)
     poll_s: float = 0.005
     announce_s: float = 1.0  # re-publish the current epoch this often (late or flooded agents)
@@ -602,7 +610,10 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
 
         state.destination = Maneuver.from_dict(cfg.maneuver).target(cfg.formation.positions,
                                                                     float("inf"))
-    epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links)
+    epoch = state.start(cfg.initial, cfg.first_epoch, cfg.dead_links, cfg.gone_agents)
+    if set(epoch.agents) & set(cfg.gone_agents):
+        _log(f"agents {list(cfg.gone_agents)} are gone, but no design holds the others: "
+             "designing over every agent")
     if cfg.redesign and cfg.redesign_mode == "minimal":
         # Run the heal's rate SDP once now (its imports take seconds on a busy machine), not at
         # the first heal; before any queryable is declared, so that no query waits on it.

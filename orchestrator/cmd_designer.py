@@ -53,6 +53,9 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--dead-links", default="", metavar="I-J,...",
                    help="links cut at start, kept out of the design until restored (a "
                    "restarted designer)")
+    p.add_argument("--gone-agents", default="", metavar="I,...",
+                   help="agents gone at start, designed out until their liveliness token comes "
+                   "back (a restarted designer)")
     p.add_argument("--weights", type=Path, default=None,
                    help="start from this design JSON (`rigidswarm design --out`) instead of P1")
     zenoh_arguments(p)
@@ -69,6 +72,15 @@ def _links(text: str, n: int) -> tuple[tuple[int, int], ...]:
                             f"0..{n - 1}, e.g. 3-5,0-2")
         out.append((min(int(a), int(b)), max(int(a), int(b))))
     return tuple(out)
+
+
+def _agents(text: str, n: int) -> tuple[int, ...]:
+    from rigidswarm.orchestrator.errors import UserError
+
+    parts = [p.strip() for p in text.split(",") if p.strip()]
+    if not all(p.isdigit() and int(p) < n for p in parts):
+        raise UserError(f"--gone-agents {text!r}: write agent ids 0..{n - 1} as I,J,..., e.g. 3,7")
+    return tuple(sorted({int(p) for p in parts}))
 
 
 def run(args: argparse.Namespace) -> int:
@@ -121,6 +133,7 @@ def run(args: argparse.Namespace) -> int:
         gain=run_spec.gain if run_spec else None, dt=run_spec.dt if run_spec else None,
         sync_margin_steps=args.switch_margin, initial=initial, first_epoch=args.first_epoch,
         parent_pid=args.parent_pid, dead_links=_links(args.dead_links, formation.n),
+        gone_agents=_agents(args.gone_agents, formation.n),
     )
     from rigidswarm.wire.supervise import die_with_parent
 

@@ -90,13 +90,15 @@ def _agent_argv(cfg: RunConfig, endpoint: str, i: int, z0: Any, steps: int) -> l
 
 
 def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0,
-                   dead_links: Any = ()) -> list[str]:
+                   dead_links: Any = (), gone_agents: Any = ()) -> list[str]:
     sc = cfg.scenario
     argv = [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
             str(Path(sc.source).resolve()), "--swarm", sc.swarm, "--connect", endpoint,
             "--first-epoch", str(first_epoch), "--parent-pid", str(os.getpid())]
     if dead_links:
         argv += ["--dead-links", ",".join(f"{i}-{j}" for i, j in sorted(dead_links))]
+    if gone_agents:
+        argv += ["--gone-agents", ",".join(map(str, sorted(gone_agents)))]
     return argv
 
 
@@ -332,9 +334,11 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             if name == "designer":
                 if group.children[name].running():
                     return True
-                # The new designer resumes above the swarm's epoch, without the cut links.
+                # The new designer resumes above the swarm's epoch, without the cut links
+                # and the agents gone (it would not hear their tokens go).
                 epoch = monitor.weights.epoch + 1 if monitor.weights is not None else 0
-                group.spawn(name, _designer_argv(cfg, endpoint, epoch, monitor.cut))
+                group.spawn(name, _designer_argv(cfg, endpoint, epoch, monitor.cut,
+                                                 monitor.gone))
                 designer_backoff.started(time.monotonic())
                 return True
             if group.children[name].running():

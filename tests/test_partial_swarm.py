@@ -231,3 +231,58 @@ def test_watch_joins_a_swarm_hundreds_of_steps_into_its_flight(tmp_path: Path, p
     assert first > 100, first  # frames start where the swarm was, not at step 0
     ok, text = verify_rrd(tmp_path / "watch" / "run.rrd")
     assert ok, text
+
+
+RESTART = """
+name = "{name}"
+[formation]
+shape = "polygon-10"
+[design]
+stale_after = 0.3
+[run]
+mode = "async"
+rate = 25
+dt = 0.5
+gain = 1.0
+duration = 120
+spread = 0.3
+[[faults]]
+t = 5
+kill = 3
+[[faults]]
+t = 12
+kill = "designer"
+[record]
+figures = false
+"""
+
+
+def test_a_restarted_designer_leaves_out_the_agents_that_died_before(tmp_path: Path) -> None:
+    """Agent 3 dies and is designed out; then the designer is SIGKILLed and restarted. The new
+    designer never saw 3's token go: it used to design over all ten agents again (epoch 2 had
+    links 2-3, 3-4, 3-8 to the dead agent, whose frozen last position the neighbours held).
+    `rigidswarm run` now tells it which agents are gone."""
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(RESTART.format(name=f"dr{time.monotonic_ns() % 10**8}"))
+    run = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(scenario),
+                          "--out", str(tmp_path / "run"), "--no-progress"], cwd=ROOT,
+                         capture_output=True, text=True, timeout=150)
+    summary = json.loads((tmp_path / "run" / "summary.json").read_text())
+    kinds = [e["kind"] for e in summary["events"]]
+    assert "restart" in kinds, run.stderr[-2000:]
+    epochs = summary["epochs"]
+    assert len(epochs) >= 3 and 3 not in epochs[1]["agents"], epochs
+    assert all(3 not in e["agents"] and e["valid"] for e in epochs[2:]), epochs
+    assert run.returncode == 0, run.stderr[-2000:]
+
+
+def test_a_restarted_designer_with_too_few_agents_left_designs_over_all() -> None:
+    """When the agents left hold no stress (the designer before it had refused and kept its
+    epoch), the restarted designer designs over every agent, as before, instead of failing."""
+    from rigidswarm.designer.problem import DesignParams
+    from rigidswarm.designer.service import SwarmDesigner
+
+    epoch = SwarmDesigner(HEXAGON, DesignParams()).start(number=4, gone=(0, 1, 2, 3))
+    assert epoch.number == 4 and epoch.agents == tuple(range(6)) and epoch.design.check().valid
+    fewer = SwarmDesigner(HEXAGON.with_leaders(()), DesignParams()).start(number=4, gone=(1,))
+    assert fewer.agents == (0, 2, 3, 4, 5) and 1 not in {v for e in fewer.design.edges for v in e}
