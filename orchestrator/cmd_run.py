@@ -94,7 +94,7 @@ def ended_early(summary: dict[str, Any], run: Any) -> str:
     """" (agents ... never reported ...)" when the final error leaves out agents never heard
     from; " (the run stopped at t = ... : why)" when it ended before its duration (every agent
     exited, the wall-clock cap) and was not interrupted; else `too_short`."""
-    if summary.get("agents_never_heard"):
+    if summary.get("agents_never_heard") and not summary.get("interrupted"):
         ids = ", ".join(map(str, summary["agents_never_heard"]))
         return (f" (agent(s) {ids} of the design never reported a position, so the error covers "
                 "only the others: check that every agent process started)")

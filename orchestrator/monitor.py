@@ -162,6 +162,7 @@ class Monitor:
             if self.weights is not None else (),
         )
         self.weights, self.agents = w, agents
+        self._never_heard()
         self.history.epochs.append(rec)
         self.history.designs.append(full)
         text = (f"epoch {w.epoch}: {m.n_edges} edges ({m.n_positive}+/{m.n_negative}-), rate "
@@ -221,13 +222,20 @@ class Monitor:
             self.event("join", f"agent {p.id} publishing again {time.monotonic() - t0:.2f} s (wall) "
                        f"after its restart, on epoch {p.epoch} (current {current}), from "
                        f"{np.round(z0, 4).tolist()} (its last reported position)")
+        first = p.id not in self.latest
         self.latest[p.id] = z
+        if first:
+            self._never_heard()
         if p.step >= 1:
             self.moving.add(p.id)
         if p.step >= self.next_step:
             self.pending.setdefault(p.step, {})[p.id] = z
         self.max_step = max(self.max_step, p.step)
         self.steps[p.id] = p.step
+
+    def _never_heard(self) -> None:
+        """The epoch's agents with no position yet: frames (and the final error) lack them."""
+        self.history.never_heard = tuple(i for i in self.agents if i not in self.latest)
 
     def on_health(self, h: Any) -> None:
         self.health[h.id] = h
@@ -291,7 +299,6 @@ class Monitor:
         for i, zi in got.items():
             z[i] = zi
         agents = [i for i in self.agents if np.isfinite(z[i]).all()]
-        self.history.never_heard = tuple(i for i in self.agents if i not in agents)
         if not agents:
             return
         target = np.full((n, d), np.nan)

@@ -80,7 +80,7 @@ class RunHistory:
     exits: dict[str, int | None] = field(default_factory=dict)
     interrupted: bool = False
     maneuver: tuple[float, float] | None = None  # (start, end) of the leaders' maneuver
-    # agents of the epoch never heard from by the newest frame: its error does not cover them
+    # agents of the epoch that never reported a position: the frames' errors do not cover them
     never_heard: tuple[int, ...] = ()
 
     def add_error(self, step: int, t: float, error: float) -> None:

@@ -22,7 +22,7 @@ from rigidswarm.model.formations import Formation
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.orchestrator.monitor import Monitor
 from rigidswarm.orchestrator.recorder import verify_rrd
-from rigidswarm.orchestrator.summary import RunHistory
+from rigidswarm.orchestrator.summary import RunHistory, summarise
 from rigidswarm.wire.messages import Position, Weights
 
 HEXAGON = Formation("hexagon", np.array([[np.cos(a), np.sin(a)] for a in
@@ -47,6 +47,16 @@ def report(mon: Monitor, steps: range, positions: dict[int, np.ndarray]) -> None
         for i, z in positions.items():
             mon.on_position(Position(i, step, t0, 0, tuple(z), step, inc=i + 1))
         mon.advance()
+
+
+def test_a_summary_before_any_frame_lists_every_agent_as_never_heard() -> None:
+    """A run or watch that ends after the first epoch but before any frame: the summary says
+    that no agent was heard from, not that none is missing."""
+    mon = monitor_of(HEXAGON)
+    report(mon, range(2), {0: HEXAGON.positions[0]})  # two steps of agent 0: no frame yet
+    assert mon.next_step == 0
+    summary = summarise(mon.history)
+    assert summary["agents_never_heard"] == [1, 2, 3, 4, 5] and not summary["converged"]
 
 
 @pytest.mark.parametrize("reporters", [(0, 2, 4), (0,), (1, 3)], ids=["leaders", "one-leader",
