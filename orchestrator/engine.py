@@ -285,9 +285,11 @@ def run_scenario(cfg: RunConfig) -> RunResult:
              if sc.record.rrd else contextlib.nullcontext()) as rec:
         if rec is not None and rec.url:
             print(f"live view: {rec.url}", file=sys.stderr, flush=True)
-        # A frame may be 10 s of steps ahead of the others' median (staggered starts).
+        # A frame may be 10 s of steps ahead of the others' median (staggered starts). Attached,
+        # the swarm may be flying already (an orchestrator container restarted).
         monitor = Monitor(sc.formation, sc.maneuver() if sc.maneuver_points else None, history,
-                          rec, rate=r.rate, max_ahead=math.ceil(10 * r.rate) + 16)
+                          rec, rate=r.rate, max_ahead=math.ceil(10 * r.rate) + 16,
+                          joins_late=not hosted)
         monitor.last_step = steps
         tap = SwarmTap(session, sc.swarm, monitor)
         # Processes we did not fork (compose) stop when this token is gone.

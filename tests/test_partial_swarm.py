@@ -215,32 +215,56 @@ def _wait_for(path: Path, text: str, timeout: float, count: int = 1) -> None:
     raise AssertionError(f"not {count} x {text!r} in {path} within {timeout:g} s")
 
 
-def test_watch_joins_a_swarm_hundreds_of_steps_into_its_flight(tmp_path: Path, procs) -> None:
-    """`rigidswarm watch` started while a swarm flies, several hundred steps in: it records from
-    the swarm's clock on. It used to drop every frame as "too far ahead" (the bound was against
-    step 0 while no other agent had been heard), recording nothing."""
+LATE = """
+name = "{name}"
+[formation]
+shape = "xiao-6"
+leaders = [0, 1, 2]
+[run]
+mode = "async"
+rate = 25
+dt = 1.0
+gain = 1.5
+duration = 750
+[record]
+figures = false
+"""
+
+
+def test_watch_and_run_attach_join_a_swarm_hundreds_of_steps_into_its_flight(
+        tmp_path: Path, procs) -> None:
+    """`rigidswarm watch` and `rigidswarm run --attach` started while a swarm flies, several
+    hundred steps in: both record from the swarm's clock on. Both used to drop every frame as
+    "too far ahead" (the bound was against step 0 while no other agent had been heard),
+    recording nothing; the run then waited for its wall-clock cap."""
     swarm, n = f"late{time.monotonic_ns() % 10**8}", 6
+    scenario = tmp_path / "s.toml"
+    scenario.write_text(LATE.format(name=swarm))
     endpoint = start_router(procs)
-    procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation",
-                "xiao-6", "--leaders", "0,1,2", "--connect", endpoint, name="designer")
+    procs.spawn("rigidswarm.orchestrator.cli", "designer", "--scenario", str(scenario),
+                "--connect", endpoint, name="designer")
     agents = [procs.spawn("rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect",
-                          endpoint, "--mode", "async", "--rate", "100", "--dt", "1.0", "--steps",
-                          "900", name=f"agent-{i}") for i in range(n)]
+                          endpoint, "--mode", "async", "--rate", "100", "--steps", "1200",
+                          name=f"agent-{i}") for i in range(n)]
     _wait_for(tmp_path / "agent-0.err", "first frame", 60)
     time.sleep(4.0)  # ~400 steps at 100 Hz (fewer on a busy machine: then it only joins later)
     watch = procs.spawn("rigidswarm.orchestrator.cli", "watch", "--swarm", swarm, "--connect",
                         endpoint, "--out", str(tmp_path / "watch"), "--no-figures", name="watch")
-    assert procs.wait_all(agents, timeout=120) == [0] * n, procs.log("agent-0")[-2000:]
-    _wait_for(tmp_path / "watch.err", "liveliness token gone", 30, count=n)  # no stop: deaths
-    watch.send_signal(signal.SIGINT)
-    assert procs.wait_all([watch], timeout=60) == [130], procs.log("watch")[-2000:]
-    seen = json.loads((tmp_path / "watch" / "summary.json").read_text())
-    assert seen["bad_messages"] == 0 and seen["samples"] >= 50, seen["samples"]
-    assert seen["final_tracking_error"] < 1e-3 and seen["agents_never_heard"] == []
-    first = seen["final_time"] - (seen["samples"] - 1)  # dt = 1: one frame per step
-    assert first > 100, first  # frames start where the swarm was, not at step 0
-    ok, text = verify_rrd(tmp_path / "watch" / "run.rrd")
-    assert ok, text
+    run = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(scenario),
+                          "--attach", endpoint, "--out", str(tmp_path / "run"), "--no-progress"],
+                         cwd=ROOT, capture_output=True, text=True, timeout=150)
+    assert procs.wait_all(agents, timeout=60) == [0] * n, procs.log("agent-0")[-2000:]
+    _wait_for(tmp_path / "watch.err", "[stop] the swarm was told to stop", 30)  # by the run
+    assert procs.wait_all([watch], timeout=60) == [0], procs.log("watch")[-2000:]
+    for out in ("watch", "run"):
+        seen = json.loads((tmp_path / out / "summary.json").read_text())
+        assert seen["bad_messages"] == 0 and seen["samples"] >= 30, (out, seen["samples"])
+        assert seen["final_tracking_error"] < 1e-3 and seen["agents_never_heard"] == [], out
+        first = seen["final_time"] - (seen["samples"] - 1)  # dt = 1: one frame per step
+        assert first > 100, (out, first)  # frames start where the swarm was, not at step 0
+        ok, text = verify_rrd(tmp_path / out / "run.rrd")
+        assert ok, (out, text)
+    assert run.returncode == 0, run.stderr[-2000:]
 
 
 RESTART = """
