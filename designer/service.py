@@ -25,7 +25,9 @@ and it watches ``alive/*`` (liveliness tokens), ``health/*`` and ``faults``:
   service re-designs: after any transient fault it returns to the best design it can make.
 - the current epoch is re-announced every ``announce_s`` seconds, so an agent that missed one
   (a flood on ``weights``) catches up; a foreign epoch seen on ``weights`` (a forged one, or
-  a dead designer's) makes the service continue its count above it.
+  a dead designer's) makes the service continue its count above it. So does an agent's health
+  report on a newer epoch (this service was restarted without ``--first-epoch``); then the
+  agents with no liveliness token are designed out (they died before it came).
 - an agent whose token disappears is removed: the formation is re-designed over the remaining
   agents (same ids). When the remaining leaders no longer affinely span ℝ^D (leader–follower
   needs Ω_ff ≻ 0), followers are promoted to leader (`designer.healing.promote_leader`: the one
@@ -533,6 +535,9 @@ class ServiceConfig:
     hold_down: float = 3.0  # a stale-dead link is a candidate again after this (doubling)
 
 
+LIVELINESS_S = 1.0  # after this long the liveliness history (every token up) has come
+
+
 def _log(text: str) -> None:
     from rigidswarm.wire.session import log
 
@@ -628,6 +633,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     # t_start, so that an agent restarted mid-run resumes the maneuver where the swarm is.
     origins: dict[int, float] = {}
     seen_alive: set[int] = set()
+    live: set[int] = set()  # agents whose token is up now
+    resume_above: int | None = None  # an agent's health showed this epoch, newer than ours
     bad = 0
     current = weights_message(cfg, epoch, None)
     last_edges, last_rate = epoch.design.edges, _rate(epoch.design, epoch.agents)
@@ -646,6 +653,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
         pub.put(current.encode())
         announced = time.monotonic()
         _log("ready")
+        t_ready = time.monotonic()
 
         def publish(new: Epoch) -> None:
             nonlocal current, announced, last_edges, last_rate
@@ -664,6 +672,15 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                  f"{last_rate:.4f} -> {rate:.4f}, agents {list(new.agents)}, leaders "
                  f"{list(d.formation.leaders)}, dead links {list(new.dead_links)} ({new.reason})")
             last_edges, last_rate = d.edges, rate
+
+        def continue_above(foreign: int, why: str) -> None:
+            """Agents may fly ``foreign``, an epoch this designer did not make: re-publish the
+            current design above it, or they would ignore every epoch of ours up to it."""
+            assert state.epoch is not None
+            _log(f"{why}: re-publishing epoch {state.epoch.number} as {foreign + 1}")
+            state.epoch = replace(state.epoch, number=foreign + 1,
+                                  reason=f"continuing above foreign epoch {foreign}")
+            publish(state.epoch)
 
         def adopt(design: StressDesign) -> int:
             """A published design query for this swarm's full configuration."""
@@ -697,6 +714,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     bad += 1
                     continue
                 steps[h.id] = h.step
+                if epoch_plausible(h.epoch, max(current.epoch, resume_above or 0)):
+                    resume_above = h.epoch  # the swarm flew under a designer before this one
                 if h.t_start is not None and h.id not in origins:
                     origins[h.id] = h.t_start
                     current = replace(current, t_start=float(np.median(list(origins.values()))))
@@ -711,12 +730,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     bad += 1
                     continue
                 if epoch_plausible(w.epoch, current.epoch) and state.epoch is not None:
-                    # Agents may have switched to it: continue the count above it.
-                    _log(f"foreign epoch {w.epoch} on weights: re-publishing epoch "
-                         f"{state.epoch.number} as {w.epoch + 1}")
-                    state.epoch = replace(state.epoch, number=w.epoch + 1,
-                                          reason=f"continuing above foreign epoch {w.epoch}")
-                    publish(state.epoch)
+                    continue_above(w.epoch, f"foreign epoch {w.epoch} on weights")
             while (s := faults.try_recv()) is not None:
                 busy = True
                 try:
@@ -737,12 +751,30 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                 if i is None or i >= cfg.formation.n:
                     continue
                 if s.kind == zenoh.SampleKind.DELETE:
+                    live.discard(i)
                     if i in seen_alive:
                         state.agent_left(i)
                 else:
+                    live.add(i)
                     if i not in seen_alive:
                         seen_alive.add(i)
                     state.agent_joined(i)
+            if resume_above is not None and now - t_ready >= LIVELINESS_S and state.epoch is not None:
+                # Restarted by hand (no --first-epoch): the agents fly an epoch of a designer
+                # before us, and those without a token (the history has come by now) died
+                # before we came: we would never see their tokens go.
+                gone = sorted(state.agents - live)
+                _log(f"the agents fly epoch {resume_above}, newer than ours: resuming above it"
+                     f"{f' without agents {gone} (no token)' if gone else ''}")
+                for i in gone:
+                    state.agent_left(i)
+                state.epoch = replace(state.epoch, number=resume_above)  # re-designs go above it
+                new = state.update() if gone else None
+                if new is not None:
+                    publish(new)
+                else:
+                    continue_above(resume_above, f"the agents fly epoch {resume_above}")
+                resume_above = None
             for link in watch.dead(now):
                 if link[0] in state.agents and link[1] in state.agents \
                         and link not in state.dead_links:

@@ -320,3 +320,31 @@ def test_a_restarted_designer_with_too_few_agents_left_designs_over_all() -> Non
     assert epoch.number == 4 and epoch.agents == tuple(range(6)) and epoch.design.check().valid
     fewer = SwarmDesigner(HEXAGON.with_leaders(()), DesignParams()).start(number=4, gone=(1,))
     assert fewer.agents == (0, 2, 3, 4, 5) and 1 not in {v for e in fewer.design.edges for v in e}
+
+
+def test_a_designer_restarted_by_hand_resumes_above_the_swarms_epoch(tmp_path: Path, procs) -> None:
+    """A swarm started by hand: agent 5 dies (epoch 1 designs it out), then the designer is
+    killed and started again the same way, without --first-epoch. It used to publish epoch 0,
+    which the agents (on epoch 1) ignore, as every later epoch up to 1: the swarm never healed
+    again; and it designed over all six agents. Their health shows epoch 1: it resumes above
+    it, without agent 5 (no liveliness token)."""
+    swarm, n = f"byhand{time.monotonic_ns() % 10**8}", 6
+    endpoint = start_router(procs)
+    designer = ("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation",
+                "xiao-6", "--connect", endpoint)
+    first = procs.spawn(*designer, name="designer")
+    agents = [procs.spawn("rigidswarm.agent", "--swarm", swarm, "--id", str(i), "--connect",
+                          endpoint, "--mode", "async", "--rate", "25", "--steps", "3000",
+                          name=f"agent-{i}") for i in range(n)]
+    _wait_for(tmp_path / "agent-0.err", "first frame", 60)
+    agents[5].kill()
+    _wait_for(tmp_path / "agent-0.err", "epoch 1:", 60)
+    first.kill()
+    first.wait(10)
+    procs.spawn(*designer, name="designer-again")
+    _wait_for(tmp_path / "designer-again.err", "without agents [5]", 60)
+    for i in range(5):  # the agents follow it, none with a link to 5
+        _wait_for(tmp_path / f"agent-{i}.err", "epoch 2:", 30)
+        line = procs.log(f"agent-{i}").rsplit("epoch 2:", 1)[1]
+        neighbours = line.split("[", 1)[1].split("]", 1)[0].split(", ")
+        assert "5" not in neighbours, line[:200]
