@@ -182,14 +182,17 @@ class Monitor:
         """The agents of epoch ``w`` and their sub-formation (FormationError if none).
 
         The weights name no agents: they are the ends of the links and the leaders, plus, when
-        those alone are no formation, the live agents of the previous epoch. A design may keep
-        an agent without links: no PSD stress reaches an agent off the line of all the others
-        (its row sums to 0, so it is 0), e.g. a 2x4 grid that lost three agents of one row."""
+        those alone are no formation, the live agents of the previous epoch (of the swarm, for
+        the first epoch a watcher sees; none while no token is known: the designer's next
+        announcement comes within a second). A design may keep an agent without links: no PSD
+        stress reaches an agent off the line of all the others (its row sums to 0, so it is 0),
+        e.g. a 2x4 grid that lost three agents of one row."""
         agents = epoch_agents(w.edges, w.leaders)
         try:
             return agents, self._sub_formation(agents, w.leaders)
         except FormationError:
-            agents = tuple(sorted(set(agents) | (set(self.agents) & self.alive)))
+            kept = set(self.agents or range(self.formation.n)) & self.alive
+            agents = tuple(sorted(set(agents) | kept))
             return agents, self._sub_formation(agents, w.leaders)
 
     def _sub_formation(self, agents: tuple[int, ...], leaders: Any) -> Formation:

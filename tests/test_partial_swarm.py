@@ -204,6 +204,12 @@ def test_the_monitor_takes_an_epoch_that_keeps_an_agent_without_links() -> None:
     # its frames cover 5 too: at an affine image of P the error is 0
     report(mon, range(6), {i: A @ grid.positions[i] + B for i in last.agents})
     assert mon.next_step >= 2 and np.max(mon.history.errors) < 1e-9
+    # a watcher joining now: its first epoch is this one; it knows the live agents' tokens
+    late = Monitor(grid, None, RunHistory(dt=0.5, duration=100.0), None, joins_late=True)
+    for i in last.agents:
+        late.on_alive(i, True)
+    late.on_weights(weights_message(cfg, epoch, None))
+    assert late.bad == 0 and late.agents == last.agents
 
 
 def _wait_for(path: Path, text: str, timeout: float, count: int = 1) -> None:
