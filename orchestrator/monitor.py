@@ -328,7 +328,8 @@ class Monitor:
         pos = self.formation.positions[agents]
         if self.weights.leaders and not self.fit_leaders:
             return (self.maneuver or Maneuver.hold(self.formation.dim)).target(pos, t)
-        leaders = [k for k, g in enumerate(agents) if g in set(self.weights.leaders)]
+        lead = set(self.weights.leaders)
+        leaders = [k for k, g in enumerate(agents) if g in lead]
         if leaders and affine_rank(pos[leaders]) == self.formation.dim + 1:
             return nearest_affine_image(z[leaders], pos[leaders], pos)
         return nearest_affine_image(z, pos)
