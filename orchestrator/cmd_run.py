@@ -98,11 +98,10 @@ def ended_early(summary: dict[str, Any], run: Any) -> str:
         ids = ", ".join(map(str, summary["agents_never_heard"]))
         return (f" (agent(s) {ids} of the design never reported a position, so the error covers "
                 "only the others: check that every agent process started)")
-    t_end = summary.get("final_time")
-    stops = [e["text"] for e in summary.get("events", []) if e["kind"] == "stop"]
-    if summary.get("interrupted") or t_end is None or not stops or t_end >= run.duration - run.dt:
+    t_end, why = summary.get("final_time"), summary.get("stopped_early")
+    if summary.get("interrupted") or t_end is None or not why:
         return too_short(summary, run)
-    return f" (the run stopped at t = {t_end:g} of {run.duration:g}: {stops[0]})"
+    return f" (the run stopped at t = {t_end:g} of {run.duration:g}: {why})"
 
 
 def too_short(summary: dict[str, Any], run: Any) -> str:

@@ -379,8 +379,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                     # Faults run on the agents' clock (the newest step heard), not on the
                     # frames recorded so far, which can lag behind on a busy machine.
                     t_agents = monitor.t_agents
-                    for f in schedule.due(t_agents):
-                        injector.apply(f, t_agents)
+                    injector.apply_all(schedule.due(t_agents), t_agents)
                 if monitor.rejoined:
                     monitor.rejoined.clear()
                     injector.replay()
@@ -395,10 +394,14 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                     break
                 agents_up = [c for name, c in group.children.items() if name.startswith("agent")]
                 if agents_up and not any(c.running() for c in agents_up):
-                    monitor.event("stop", "every agent process has exited", "WARN")
+                    why = "every agent process has exited"
+                    if monitor.t_agents < r.duration - r.dt:  # not the agents' own last steps
+                        history.stopped_early = why
+                    monitor.event("stop", why, "WARN")
                     break
                 if time.monotonic() - t_wall > wall_cap:
-                    monitor.event("stop", f"wall-clock cap of {wall_cap:.0f} s reached", "ERROR")
+                    history.stopped_early = f"wall-clock cap of {wall_cap:.0f} s reached"
+                    monitor.event("stop", history.stopped_early, "ERROR")
                     break
                 time.sleep(0.005)
         except KeyboardInterrupt:

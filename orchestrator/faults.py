@@ -14,11 +14,12 @@ from typing import Any
 from rigidswarm.orchestrator.scenario import DESIGNER, Fault
 
 
-def fault_message(f: Fault, seed: int, seq: int) -> Any:
-    """The wire message for a link fault (cut/restore/loss/burst); ``link`` None = every link."""
+def fault_message(f: Fault, seed: int, seq: int, also: tuple[Fault, ...] = ()) -> Any:
+    """The wire message for a link fault (cut/restore/loss/burst); ``link`` None = every link.
+    The links of ``also`` (cuts or restores like ``f``, at its time) go in the same message."""
     from rigidswarm.wire.messages import Fault as WireFault
 
-    links = () if f.link is None else (f.link,)
+    links = () if f.link is None else (f.link, *(g.link for g in also if g.link is not None))
     if f.kind in ("cut", "restore"):
         return WireFault(f.kind, links=links, seed=seed, seq=seq)
     if f.kind == "loss":
@@ -67,7 +68,24 @@ class FaultInjector:
         for payload in self.sent:
             self.publish(payload)
 
-    def apply(self, f: Fault, t: float) -> None:
+    def apply_all(self, faults: list[Fault], t: float) -> None:
+        """Apply faults due together. The cuts (or restores) of one instant go in one message:
+        the designer then re-designs once, around all of them; one by one it could publish an
+        epoch around the first that still needs the next."""
+        k = 0
+        while k < len(faults):
+            f, group = faults[k], ()
+            if f.kind in ("cut", "restore") and f.link is not None:
+                while k + 1 + len(group) < len(faults):
+                    g = faults[k + 1 + len(group)]
+                    if g.kind != f.kind or g.t != f.t or g.link is None:
+                        break
+                    group += (g,)
+            self.apply(f, t, group)
+            k += 1 + len(group)
+
+    def apply(self, f: Fault, t: float, also: tuple[Fault, ...] = ()) -> None:
+        """Apply ``f`` (and the cuts or restores ``also`` in its message, see `apply_all`)."""
         if f.kind in ("kill", "restart"):
             name = process_name(f.target)
             result = (self.kill if f.kind == "kill" else self.restart)(name)
@@ -77,8 +95,9 @@ class FaultInjector:
                       "WARN", t)
             return
         self.seq += 1
-        msg = fault_message(f, self.seed, self.seq)
+        msg = fault_message(f, self.seed, self.seq, also)
         self.sent.append(msg.encode())
         self.publish(self.sent[-1])
         self.on_link_fault(msg.action, msg.links)
-        self.note("fault", f"t = {f.t:g}: {f.describe()}", "WARN", t)
+        for g in (f, *also):
+            self.note("fault", f"t = {g.t:g}: {g.describe()}", "WARN", t)

@@ -82,6 +82,7 @@ class RunHistory:
     maneuver: tuple[float, float] | None = None  # (start, end) of the leaders' maneuver
     # agents of the epoch that never reported a position: the frames' errors do not cover them
     never_heard: tuple[int, ...] = ()
+    stopped_early: str = ""  # why the run stopped before its duration (every agent exited, …)
 
     def add_error(self, step: int, t: float, error: float) -> None:
         self.steps.append(int(step))
@@ -138,13 +139,16 @@ def summarise(h: RunHistory) -> dict[str, Any]:
     start_ttc = time_to_converge(times, errors, 0.0, ends[0] if ends else math.inf,
                                  h.tol) if len(times) else None
     return {
-        "converged": bool(len(errors) > 0 and final < h.tol and not h.never_heard),
+        # a run cut short did not hold the formation to its end, whatever its last error
+        "converged": bool(len(errors) > 0 and final < h.tol and not h.never_heard
+                          and not h.stopped_early),
         "tolerance": h.tol,
         "interrupted": h.interrupted,
         "final_tracking_error": _finite(final),
         "max_tracking_error": _finite(float(np.nanmax(errors))) if len(errors) else None,
         "final_time": float(times[-1]) if len(times) else None,
         "agents_never_heard": list(h.never_heard),
+        "stopped_early": h.stopped_early or None,
         "decay_rate_at_end": _finite(decay_rate(times, errors)),
         "samples": len(errors),
         "time_to_converge_from_start": start_ttc,

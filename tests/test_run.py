@@ -388,7 +388,9 @@ def test_a_burst_longer_than_the_run_stalls_and_the_last_line_does_not_ask_for_m
 
 def test_killing_every_agent_ends_the_run_and_the_last_line_says_why(tmp_path: Path) -> None:
     """A kill of all ten agents at t = 15 ends the run there: the last line names that (it
-    said "raise [run].duration", from the error falling until the kill)."""
+    said "raise [run].duration", from the error falling until the kill), and the run is not
+    converged even when its error was already under the tolerance (as on a busy machine, where
+    the kill lands steps late): it did not hold the formation to its end."""
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 15\nkill = {list(range(10))}\n",
                              redesign="true", mode="async", duration=40)
     out = tmp_path / "run"
@@ -398,6 +400,7 @@ def test_killing_every_agent_ends_the_run_and_the_last_line_says_why(tmp_path: P
     assert proc.returncode == 1 and "every agent process has exited" in line, line
     assert re.search(r"the run stopped at t = [\d.]+ of 40", line) and "raise" not in line, line
     assert all(s["exits"][f"agent-{i}"] == -signal.SIGKILL for i in range(10)), s["exits"]
+    assert s["stopped_early"] == "every agent process has exited" and not s["converged"]
     ok, text = verify_rrd(out / "run.rrd")
     assert ok, text
     check_recording(rrd_contents(out / "run.rrd"), 10, ["kill agent 9", "every agent process"])

@@ -122,6 +122,45 @@ restore = [[0, 1], [2, 3]]
     assert listed == blocks
 
 
+
+def test_the_cuts_of_one_instant_go_out_in_one_message() -> None:
+    """A cut list is one fault per link, but one `wire` message: the designer re-designs once,
+    around every link of it (one message per link let it publish an epoch around the first cut
+    that needed the second, when the two messages reached it apart)."""
+    from rigidswarm.orchestrator.faults import FaultInjector
+    from rigidswarm.wire.messages import Fault as WireFault
+
+    faults = parse_scenario_text(BASE + """
+[run]
+duration = 50
+[[faults]]
+t = 5
+cut = [[0, 1], [3, 2]]
+[[faults]]
+t = 5
+kill = 4
+[[faults]]
+t = 5
+cut = [0, 4]
+[[faults]]
+t = 6
+loss = {link = [[0, 4], [1, 5]], p = 0.2}
+[[faults]]
+t = 9
+restore = [[0, 1], [2, 3], [0, 4]]
+""").faults
+    sent: list[bytes] = []
+    notes: list[str] = []
+    injector = FaultInjector(sent.append, lambda name: True, lambda name: True,
+                             lambda kind, text, level, t: notes.append(text), lambda a, links: None)
+    injector.apply_all(faults, 9.0)
+    msgs = [WireFault.decode(b, 6) for b in sent]
+    assert [(m.action, m.links) for m in msgs] == [
+        ("cut", ((0, 1), (2, 3))), ("cut", ((0, 4),)), ("loss", ((0, 4),)), ("loss", ((1, 5),)),
+        ("restore", ((0, 1), (2, 3), (0, 4)))]
+    assert len(notes) == len(faults)  # every fault is still noted on its own
+
+
 @pytest.mark.parametrize(("text", "needles"), [
     ("[formation\nshape = 1", ["not valid TOML", "line 1"]),
     ("[formation]\nshape = 'xiao-6'\n[run]\nrat = 3\n", ["[run]", "'rat'", "did you mean 'rate'"]),
