@@ -129,8 +129,20 @@ def normalised_configuration(positions: np.ndarray) -> np.ndarray:
     offsets of 1e6 on a formation of a few metres)."""
     centred = np.asarray(positions, dtype=float)
     centred = centred - centred.mean(axis=0)
-    extent = float(np.linalg.norm(centred, axis=1).max(initial=0.0))
+    extent = formation_extent(positions)
     return centred / extent if extent > 0 else centred
+
+
+def formation_extent(positions: np.ndarray) -> float:
+    """max_i ‖p_i − p̄‖, the formation's size in the unit of its coordinates (0 for no points).
+
+    >>> formation_extent(np.array([[1e6, 0.0], [1e6 + 2.0, 0.0], [1e6 + 1.0, 3.0]]))
+    2.0
+    """
+    points = np.asarray(positions, dtype=float)
+    if points.shape[0] == 0:
+        return 0.0
+    return float(np.linalg.norm(points - points.mean(axis=0), axis=1).max())
 
 
 def affine_rank(points: np.ndarray, tol: float = 1e-9) -> int:

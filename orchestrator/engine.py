@@ -247,7 +247,13 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     )
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
     from rigidswarm.orchestrator.recorder import RunRecorder
-    from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
+    from rigidswarm.orchestrator.summary import (
+        RunHistory,
+        plot_epochs,
+        plot_error,
+        tolerance_for,
+        write_summary,
+    )
     from rigidswarm.orchestrator.supervisor import Backoff
     from rigidswarm.wire import keys
     from rigidswarm.wire.messages import Control
@@ -266,7 +272,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
     endpoint = f"{cfg.proto}/{cfg.host}:{cfg.port or free_port()}"
-    history = RunHistory(dt=r.dt, duration=r.duration)
+    history = RunHistory(dt=r.dt, duration=r.duration, tol=tolerance_for(sc.formation.positions))
     if sc.maneuver_points:
         history.maneuver = (sc.maneuver_points[0]["t"], sc.maneuver_points[-1]["t"])
     steps = r.steps

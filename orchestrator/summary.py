@@ -1,11 +1,12 @@
 """What a run did, as data (`RunHistory`), as ``summary.json`` and as PNG figures.
 
-Convergence: the run has converged when the final tracking error δ is below ``tol`` (1e-3 by
-default) and that error covers every agent of the epoch (none of them never heard from). After
-each event at time t_e, the time to converge is t* − t_e where t* is the first sample time ≥ t_e
-from which δ stays below ``tol`` until the next disturbance — a fault or the start of the
-leaders' maneuver — (None if it never does); epochs, deaths and joins are responses, they do not
-end the window. The end of the maneuver is an event of its own.
+Convergence: the run has converged when the final tracking error δ is below ``tol`` (1e-3 times
+the formation's extent, `tolerance_for`: 1e-3 for the unit polygons, so that the verdict does not
+depend on the unit of the coordinates) and that error covers every agent of the epoch (none of
+them never heard from). After each event at time t_e, the time to converge is t* − t_e where t*
+is the first sample time ≥ t_e from which δ stays below ``tol`` until the next disturbance — a
+fault or the start of the leaders' maneuver — (None if it never does); epochs, deaths and joins
+are responses, they do not end the window. The end of the maneuver is an event of its own.
 """
 
 from __future__ import annotations
@@ -18,9 +19,21 @@ from typing import Any
 
 import numpy as np
 
+from rigidswarm.model.formations import formation_extent
 from rigidswarm.model.stress import StressDesign
 
-TOL = 1e-3
+TOL = 1e-3  # relative to the formation's extent, see `tolerance_for`
+
+
+def tolerance_for(positions: np.ndarray) -> float:
+    """The run's tolerance on δ: TOL · max_i ‖p_i − p̄‖ (the extent of the target P). δ is in the
+    unit of the coordinates, so a fixed 1e-3 would call a swarm a micrometre across converged
+    before it moved, and one kilometres across never.
+
+    >>> tolerance_for(np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0], [2.0, 2.0]]))  # extent √2
+    0.0014142135623730952
+    """
+    return TOL * formation_extent(positions)
 
 
 @dataclass(frozen=True)

@@ -131,7 +131,13 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
     """
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap
     from rigidswarm.orchestrator.recorder import RunRecorder
-    from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
+    from rigidswarm.orchestrator.summary import (
+        RunHistory,
+        plot_epochs,
+        plot_error,
+        tolerance_for,
+        write_summary,
+    )
     from rigidswarm.wire.session import open_session
 
     def say(line: str) -> None:
@@ -146,7 +152,8 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
         if w0 is None:
             raise KeyboardInterrupt
         formation = formation_from_weights(w0)
-        history = RunHistory(dt=w0.dt or cfg.dt, duration=math.inf)
+        history = RunHistory(dt=w0.dt or cfg.dt, duration=math.inf,
+                             tol=tolerance_for(formation.positions))
         say(f"[watch] swarm {cfg.swarm}: {formation.name}, N = {formation.n}, D = "
             f"{formation.dim}, leaders {list(formation.leaders) or 'none'}, epoch {w0.epoch}")
         orders = OrderTap(session, cfg.swarm, formation.n)
