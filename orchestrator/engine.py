@@ -246,7 +246,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         scenario_trust,
     )
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
-    from rigidswarm.orchestrator.recorder import RunRecorder
+    from rigidswarm.orchestrator.recorder import RunRecorder, recording_frame
     from rigidswarm.orchestrator.summary import (
         RunHistory,
         plot_epochs,
@@ -287,7 +287,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap, env_of=None if swarm_trust is None else
                          lambda name: member_env(swarm_trust, name)) as group, \
-            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live)
+            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live,
+                         frame=recording_frame(sc.formation.positions))
              if sc.record.rrd else contextlib.nullcontext()) as rec:
         if rec is not None and rec.url:
             print(f"live view: {rec.url}", file=sys.stderr, flush=True)

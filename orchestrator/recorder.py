@@ -17,6 +17,13 @@ Entities (2-D formations use Points2D/LineStrips2D, 3-D ones the 3-D archetypes)
 |                         |                | λ_min(Ω_ff) with leaders (edges and rate each have  |
 |                         |                | their own panel: ≈ 13 and ≈ 0.03 share no axis)     |
 | ``events``              | TextLog        | faults, epochs, deaths, exits                       |
+| ``coordinates``         | AnyValues      | static: ``origin`` (float64) and ``size``, see below|
+
+Positions are stored as float32 (Rerun's Vec2D/Vec3D), relative to ``origin``: 0 for formations
+near the origin, else their centroid rounded (`recording_frame`), so that UTM-like coordinates
+(1e6) keep the formation's shape instead of a 0.5 m grid; add ``origin`` for absolute ones.
+Point radii and line widths are fractions of the formation's ``size`` (its extent), so that a
+swarm a micrometre or a kilometre across is drawn like a unit one.
 
 Timelines: ``step`` (control step k) and ``sim_time`` (t_k = k·dt, seconds). The file is written
 incrementally (`rr.RecordingStream.save`) and flushed about once a second, so a killed run still
@@ -45,6 +52,7 @@ from typing import Any
 
 import numpy as np
 
+from rigidswarm.model.formations import formation_extent
 from rigidswarm.orchestrator.errors import UserError
 from rigidswarm.orchestrator.live import LiveView, viewer_url
 from rigidswarm.wire.edges import Edge
@@ -57,6 +65,30 @@ POSITIVE = (31, 119, 180)
 NEGATIVE = (214, 39, 40)
 FAILED = (90, 90, 90)
 LEVELS = ("INFO", "WARN", "ERROR", "DEBUG")
+
+
+FLOAT32_LOSS = 1e-6  # largest float32 round-off of a position, relative to the formation's size
+
+
+def recording_frame(positions: np.ndarray) -> tuple[np.ndarray, float]:
+    """(origin, size) in which to record a swarm flying ``positions`` (N, D): size is the
+    extent max_i ‖p_i − p̄‖; origin is 0 when float32 holds the positions to FLOAT32_LOSS · size,
+    else the centroid rounded to a multiple of 10^⌊log₁₀ size⌋ (within 2 · size of every agent,
+    where float32 resolves ~1e-7 of it).
+
+    >>> recording_frame(np.array([[0.0, 0.0], [2.0, 0.0], [0.0, 2.0]]))[0].tolist()
+    [0.0, 0.0]
+    >>> utm = np.array([[450000.1, 5400000.2], [450020.1, 5400000.2], [450000.1, 5400020.2]])
+    >>> recording_frame(utm)[0].tolist()
+    [450010.0, 5400010.0]
+    """
+    pos = np.asarray(positions, dtype=float)
+    size = formation_extent(pos) or 1.0
+    lost = float(np.abs(pos.astype(np.float32).astype(float) - pos).max(initial=0.0))
+    if lost <= FLOAT32_LOSS * size:
+        return np.zeros(pos.shape[1]), size
+    step = 10.0 ** np.floor(np.log10(size))
+    return np.round(pos.mean(axis=0) / step) * step, size
 
 
 def _rr() -> Any:
@@ -90,12 +122,13 @@ class RunRecorder:
 
     dim: 2 or 3; leaders: indices drawn as leaders; flush_every: seconds of wall time between
     flushes to disk; live: also stream to a served or running viewer (``url`` is then where to
-    look).
+    look); frame: (origin, size) of `recording_frame` (default: the origin and unit size).
     """
 
     def __init__(self, path: str | Path, dim: int, leaders: Sequence[int] = (),
                  recording_id: str | None = None, flush_every: float = 1.0,
-                 live: LiveView | None = None) -> None:
+                 live: LiveView | None = None,
+                 frame: tuple[np.ndarray, float] | None = None) -> None:
         rr = _rr()
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
@@ -110,6 +143,10 @@ class RunRecorder:
         self._strips = rr.LineStrips2D if self.dim == 2 else rr.LineStrips3D
         self._closed = False
         self._epoch: tuple[float, float, float] | None = None  # number, edges, rate
+        origin, self.size = frame if frame is not None else (np.zeros(self.dim), 1.0)
+        self.origin = np.asarray(origin, dtype=float)
+        self._rec.log("coordinates", rr.AnyValues(origin=self.origin, size=float(self.size)),
+                      static=True)
         self._rec.log("metrics/tracking_error", rr.SeriesLines(names="tracking error"), static=True)
         self._rec.log("metrics/log10_tracking_error", rr.SeriesLines(names="log10 error"),
                       static=True)
@@ -179,25 +216,26 @@ class RunRecorder:
         rr = _rr()
         self._time(step, t)
         agents = [int(i) for i in agents]
-        pos = np.asarray(positions, dtype=float)
+        pos = np.asarray(positions, dtype=float) - self.origin
+        size = self.size
         is_leader = [i in self.leaders for i in agents]
         self._rec.log("swarm/agents", self._points(
             pos[agents] if agents else np.zeros((0, self.dim)),
             labels=[f"L{i}" if lead else str(i) for i, lead in zip(agents, is_leader, strict=True)],
             colors=[LEADER if lead else FOLLOWER for lead in is_leader],
-            radii=[0.09 if lead else 0.06 for lead in is_leader],
+            radii=[(0.09 if lead else 0.06) * size for lead in is_leader],
             show_labels=True,
         ))
         if target is not None:
-            tgt = np.asarray(target, dtype=float)
+            tgt = np.asarray(target, dtype=float) - self.origin
             self._rec.log("swarm/target", self._points(
                 tgt[agents] if agents else np.zeros((0, self.dim)), colors=[TARGET] * len(agents),
-                radii=[0.04] * len(agents),
+                radii=[0.04 * size] * len(agents),
             ))
         shown = set(agents)
         for name, keep in (("positive", lambda w: w > 0), ("negative", lambda w: w < 0)):
             strips = [[pos[i], pos[j]] for i, j, w in active if keep(w) and {i, j} <= shown]
-            widths = [0.01 + 0.04 * min(abs(w), 1.0) for i, j, w in active
+            widths = [(0.01 + 0.04 * min(abs(w), 1.0)) * size for i, j, w in active
                       if keep(w) and {i, j} <= shown]
             color = POSITIVE if name == "positive" else NEGATIVE
             self._rec.log(f"swarm/edges/{name}", self._strips(
@@ -205,7 +243,7 @@ class RunRecorder:
         down = [(i, j) for i, j in failed if {i, j} <= shown]
         self._rec.log("swarm/edges/failed", self._strips(
             [[pos[i], pos[j]] for i, j in down], colors=[FAILED] * len(down),
-            radii=[0.015] * len(down), labels=[f"{i}-{j} down" for i, j in down],
+            radii=[0.015 * size] * len(down), labels=[f"{i}-{j} down" for i, j in down],
         ))
         if error is not None and np.isfinite(error):
             self._rec.log("metrics/tracking_error", rr.Scalars(float(error)))

@@ -130,7 +130,7 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
     >>> # watch_swarm(cfg, threading.Event()) records until Ctrl-C or the swarm's stop
     """
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap
-    from rigidswarm.orchestrator.recorder import RunRecorder
+    from rigidswarm.orchestrator.recorder import RunRecorder, recording_frame
     from rigidswarm.orchestrator.summary import (
         RunHistory,
         plot_epochs,
@@ -158,6 +158,7 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
             f"{formation.dim}, leaders {list(formation.leaders) or 'none'}, epoch {w0.epoch}")
         orders = OrderTap(session, cfg.swarm, formation.n)
         with RunRecorder(cfg.out / "run.rrd", formation.dim, formation.leaders,
+                         frame=recording_frame(formation.positions),
                          live=cfg.live) as rec:
             if rec.url:
                 say(f"live view: {rec.url}")
