@@ -304,9 +304,12 @@ def check_stress(
             )
         )
     if leaders and m.follower_lambda_min is not None and m.follower_lambda_min <= psd_tol * scale:
+        # Leaders that span R^D make Ω_ff ≻ 0 for any PSD Ω of rank N−D−1 with ΩP̄ᵀ = 0, so then
+        # the fault is Ω's own, not the leaders'.
         reasons.append(
             f"follower block Ω_ff is not positive definite (λ_min = {m.follower_lambda_min:.3e}); "
-            "the leaders must affinely span R^D"
+            + ("the leaders affinely span R^D, so Ω itself does not hold the followers (see its "
+               "rank and eigenvalues)" if m.leaders_span else "the leaders must affinely span R^D")
         )
     return StressCheck(valid=not reasons, reasons=tuple(reasons), metrics=m)
 

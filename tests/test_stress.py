@@ -132,3 +132,21 @@ def test_null_residual_is_not_diluted_by_an_offset(offset):
     verdict = check_stress(q @ q.T, f.positions + offset)
     assert not verdict.valid and any("equilibrium" in r for r in verdict.reasons)
     assert check_stress(omega, f.positions + offset).valid  # the true stress stays valid there
+
+
+def test_a_singular_follower_block_with_spanning_leaders_blames_the_stress():
+    """The cube with its centre, led by the regular tetrahedron 0, 3, 5, 6 (they span R^3), and
+    the one stress of that tetrahedron and the centre (the centre is their mean): PSD, P an
+    equilibrium, but rank 1 < N−D−1 and followers 1, 2, 4, 7 unstressed. The reason named the
+    leaders ("must affinely span R^D"), which do span; it now names Ω."""
+    f = load_formation("cube")
+    w = np.zeros(9)
+    w[[0, 3, 5, 6]], w[8] = 1.0, -4.0
+    omega = np.outer(w, w)
+    verdict = check_stress(omega, f.positions, leaders=[0, 3, 5, 6])
+    assert verdict.metrics.leaders_span and verdict.metrics.null_residual < 1e-12
+    block = next(r for r in verdict.reasons if "Ω_ff" in r)
+    assert "must affinely span" not in block and "Ω itself" in block
+    assert any("rank 1" in r for r in verdict.reasons)
+    lonely = check_stress(omega, f.positions, leaders=[0, 1, 2, 3])  # the face x = -1: a plane
+    assert any("must affinely span" in r for r in lonely.reasons)
