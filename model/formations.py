@@ -250,6 +250,14 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
     centred = arr - arr.mean(axis=0)  # a large offset must not hide the spread (UTM)
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        flat = np.flatnonzero(np.ptp(arr, axis=0) <= 1e-9 * max(sv[0], 1e-300))
+        if dim == 3 and flat.size == 1:  # a 2-D formation with a constant coordinate left in
+            axis = "xyz"[int(flat[0])]
+            kept = ", ".join(c for c in "xyz" if c != axis)
+            raise FormationError(
+                f"{where}: every agent has {axis} = {arr[0, flat[0]]:g}, so this is a 2-D "
+                f"formation; drop the {axis} coordinate (write [{kept}] rows)"
+            )
         shape = "collinear" if dim == 2 else "coplanar (or collinear)"
         raise FormationError(
             f"{where}: the points are {shape}, so they do not affinely span R^{dim} "

@@ -71,7 +71,11 @@ def _write(tmp_path, text):
         ('{"positions": [[0, 0], [1, Infinity], [0, 1], [1, 1]]}', "not finite"),
         ('{"positions": [[0, 0], [1, 0], [0, 1], [1, 0]]}', "same point"),
         ('{"positions": [[0, 0], [1, 1], [2, 2], [3, 3], [4, 4]]}', "collinear"),
-        ('{"positions": [[0,0,0],[1,0,0],[0,1,0],[1,1,0],[2,3,0]]}', "coplanar"),
+        ('{"positions": [[0,0,0],[1,0,1],[0,1,1],[1,1,2],[2,3,5]]}', "coplanar"),  # z = x + y
+        # a 2-D formation with its constant z left in: named, with the fix (it said "coplanar")
+        ('{"positions": [[0,0,5],[1,0,5],[0,1,5],[1,1,5],[2,3,5]]}',
+         "every agent has z = 5, so this is a 2-D formation; drop the z coordinate (write [x, y]"),
+        ('{"positions": [[7,0,0],[7,1,0],[7,0,1],[7,1,1],[7,2,3]]}', "drop the x coordinate"),
         (
             '{"positions": [[0,0,0,0],[1,0,0,0],[0,1,0,0],[0,0,1,0],[0,0,0,1],[1,1,1,1]]}',
             "dimension 4 is not supported",
