@@ -91,9 +91,11 @@ def designer_threads() -> Iterator[None]:
         yield
 
 
-def solve_cvxpy(problem: Any, solver: str) -> None:
+def solve_cvxpy(problem: Any, solver: str, fix: str = "") -> None:
     """Solve; an inaccurate answer shows in ``problem.status`` ("optimal_inaccurate"), which
-    every caller checks and every delivered design is verified, so cvxpy's warning is muted."""
+    every caller checks and every delivered design is verified, so cvxpy's warning is muted.
+    A solver failure is a DesignError, with ``fix`` when the caller has one to offer (the
+    baselines and the polish have no other solver to switch to)."""
     import cvxpy as cp
 
     try:
@@ -101,9 +103,8 @@ def solve_cvxpy(problem: Any, solver: str) -> None:
             warnings.filterwarnings("ignore", message="Solution may be inaccurate")
             problem.solve(solver=solver)
     except cp.error.SolverError as exc:
-        raise DesignError(
-            f"the solver {solver} failed ({exc}); try --solver-path plain or SCS"
-        ) from exc
+        raise DesignError(f"the solver {solver} failed ({exc})" + (f"; {fix}" if fix else "")) \
+            from exc
 
 
 def solve_p1_cvxpy(
@@ -136,7 +137,8 @@ def solve_p1_cvxpy(
         raise DesignError(f"unknown solver path {path!r}; choose one of {SOLVER_PATHS}")
     prob = cp.Problem(cp.Minimize(c @ cp.abs(w) - alpha * data.psi @ w), cons)
     t0 = time.perf_counter()
-    solve_cvxpy(prob, solver)
+    other = "plain" if path == "lmi" else "lmi"
+    solve_cvxpy(prob, solver, f"try --solver-path fast (the default) or {other}")
     elapsed = time.perf_counter() - t0
     stats = prob.solver_stats
     return P1Solution(

@@ -202,3 +202,18 @@ def test_near_coincident_agents_keep_the_small_weights_that_balance_them():
     assert d.metrics.follower_lambda_min > 1e-3
     assert d.extra["prune_tol"] < d.extra["prune_tol_requested"] == 1e-6
     assert {(0, 8), (1, 9), (2, 10)} <= set(d.edges)
+
+
+def test_a_solver_failure_offers_a_fix_only_where_there_is_one():
+    """A solver that cannot run (GUROBI is not installed: cvxpy's SolverError, as when Clarabel
+    fails on Lin's SDP for 120 agents in 3-D) is one DesignError line. P1's cvxpy paths name the
+    other --solver-path; Lin's baseline, which `rigidswarm compare` runs, has no such option, and
+    its row used to tell the user to "try --solver-path plain or SCS"."""
+    from rigidswarm.designer.p1 import maximise_rate_on_support
+
+    data = p1_data(load_formation("octahedron").positions, complete_graph_edges(6))
+    with pytest.raises(DesignError, match=r"GUROBI failed .*; try --solver-path fast"):
+        solve_p1_cvxpy(data, 1.0, 1.0, 0.1, path="lmi", solver="GUROBI")
+    with pytest.raises(DesignError, match="GUROBI failed") as failed:
+        maximise_rate_on_support(data, 1.0, solver="GUROBI")
+    assert "--solver-path" not in str(failed.value) and "SCS" not in str(failed.value)
