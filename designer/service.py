@@ -151,7 +151,8 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     K_S minus the dead links (and, with ``max_range``, minus the links longer than it in any
     of the configurations ``frames``, default P); its edges are mapped back to global ids, so the
     result is an N×N stress with zero rows for absent agents. γ = "auto" (or a range) designs
-    at a fraction of γ_max (`designer.candidates.design_restricted`). Raises
+    at a fraction of γ_max (`designer.candidates.design_restricted`); so does a fixed γ that
+    the links left without the dead ones cannot reach (γ_max below it). Raises
     DesignError/FormationError saying why not.
     """
     agents = sorted(int(i) for i in agents)
@@ -161,15 +162,23 @@ def design_over(formation: Formation, agents: Sequence[int], dead_links: set[Edg
             f"the remaining leaders {[agents[k] for k in sub.leaders]} no longer affinely span "
             f"R^{sub.dim}, so the followers' target is not unique (needs {sub.dim + 1} leaders "
             "in general position)")
+    dead = {(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
+            if (agents[a], agents[b]) in dead_links}
+    configurations = [np.asarray(f)[agents] for f in frames or [formation.positions]]
     if max_range is None and params.gamma != GAMMA_AUTO:
         cand = [(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
-                if (agents[a], agents[b]) not in dead_links]
-        design = _method(params.method)(sub, candidates=cand, **params.kwargs())
+                if (a, b) not in dead]
+        try:
+            design = _method(params.method)(sub, candidates=cand, **params.kwargs())
+        except DesignError:
+            if not dead:
+                raise
+            # The links left may carry valid stresses only below the fixed γ: a heal at a
+            # fraction of their γ_max beats keeping an epoch that needs a dead link.
+            design = design_in_range(sub, configurations, dead, None,
+                                     replace(params, gamma=GAMMA_AUTO))
     else:
-        dead = {(a, b) for a, b in itertools.combinations(range(len(agents)), 2)
-                if (agents[a], agents[b]) in dead_links}
-        design = design_in_range(sub, [np.asarray(f)[agents] for f in frames or
-                                       [formation.positions]], dead, max_range, params)
+        design = design_in_range(sub, configurations, dead, max_range, params)
     return lift_design(formation, agents, design, {"excluded": sorted(dead_links)})
 
 

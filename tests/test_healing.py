@@ -332,3 +332,23 @@ def test_a_link_no_stress_weighs_leaves_the_rate_as_it_is() -> None:
         if not verdicts[-1]:
             assert support_rate(form.positions, [*support, e]).ratio == pytest.approx(rate, rel=1e-6)
     assert any(verdicts) and not all(verdicts)
+
+
+def test_a_cut_that_leaves_less_than_gamma_heals_at_a_lower_gamma() -> None:
+    """Seven agents in 3-D, four of them (0-3) on a plane, led by 0, 1, 5, 6. Without link 0-3
+    the links left carry valid stresses only up to γ_max ≈ 0.03 < γ = 0.1, the default: the
+    heal refused ("they allow at most gamma = 0.0273; lower gamma") and kept the broken epoch,
+    so the swarm flew on without 0-3 and never converged. It now heals at γ = auto there."""
+    from rigidswarm.model.formations import Formation
+
+    cop4 = Formation("cop4", np.array([[0, 0, 0], [1, 0, 0], [0, 1, 0], [1, 1, 0],
+                                       [0.3, 0.2, 1], [0.7, 0.9, -0.8], [0.5, 0.5, 0.4]]),
+                     leaders=(0, 1, 5, 6))
+    state = SwarmDesigner(cop4, DesignParams())
+    e0 = state.start()
+    assert (0, 3) in e0.design.edges
+    state.link_dead((0, 3), "cut")
+    e1 = state.update()
+    assert e1 is not None, state.refusal
+    assert (0, 3) not in e1.design.edges and e1.design.check().valid
+    assert e1.design.extra["sub_metrics"]["follower_lambda_min"] > 1e-3
