@@ -129,8 +129,20 @@ def normalised_configuration(positions: np.ndarray) -> np.ndarray:
     offsets of 1e6 on a formation of a few metres)."""
     centred = np.asarray(positions, dtype=float)
     centred = centred - centred.mean(axis=0)
-    extent = float(np.linalg.norm(centred, axis=1).max(initial=0.0))
+    extent = formation_extent(positions)
     return centred / extent if extent > 0 else centred
+
+
+def formation_extent(positions: np.ndarray) -> float:
+    """max_i ‖p_i − p̄‖, the formation's size in the unit of its coordinates (0 for no points).
+
+    >>> formation_extent(np.array([[1e6, 0.0], [1e6 + 2.0, 0.0], [1e6 + 1.0, 3.0]]))
+    2.0
+    """
+    points = np.asarray(positions, dtype=float)
+    if points.shape[0] == 0:
+        return 0.0
+    return float(np.linalg.norm(points - points.mean(axis=0), axis=1).max())
 
 
 def affine_rank(points: np.ndarray, tol: float = 1e-9) -> int:
@@ -238,6 +250,14 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
     centred = arr - arr.mean(axis=0)  # a large offset must not hide the spread (UTM)
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
+        flat = np.flatnonzero(np.ptp(arr, axis=0) <= 1e-9 * max(sv[0], 1e-300))
+        if dim == 3 and flat.size == 1:  # a 2-D formation with a constant coordinate left in
+            axis = "xyz"[int(flat[0])]
+            kept = ", ".join(c for c in "xyz" if c != axis)
+            raise FormationError(
+                f"{where}: every agent has {axis} = {arr[0, flat[0]]:g}, so this is a 2-D "
+                f"formation; drop the {axis} coordinate (write [{kept}] rows)"
+            )
         shape = "collinear" if dim == 2 else "coplanar (or collinear)"
         raise FormationError(
             f"{where}: the points are {shape}, so they do not affinely span R^{dim} "

@@ -246,8 +246,14 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         scenario_trust,
     )
     from rigidswarm.orchestrator.monitor import Monitor, SwarmTap, wait_for
-    from rigidswarm.orchestrator.recorder import RunRecorder
-    from rigidswarm.orchestrator.summary import RunHistory, plot_epochs, plot_error, write_summary
+    from rigidswarm.orchestrator.recorder import RunRecorder, recording_frame
+    from rigidswarm.orchestrator.summary import (
+        RunHistory,
+        plot_epochs,
+        plot_error,
+        tolerance_for,
+        write_summary,
+    )
     from rigidswarm.orchestrator.supervisor import Backoff
     from rigidswarm.wire import keys
     from rigidswarm.wire.messages import Control
@@ -266,7 +272,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     for old in (out / "agents").glob("agent-*.json"):
         old.unlink()
     endpoint = f"{cfg.proto}/{cfg.host}:{cfg.port or free_port()}"
-    history = RunHistory(dt=r.dt, duration=r.duration)
+    history = RunHistory(dt=r.dt, duration=r.duration, tol=tolerance_for(sc.formation.positions))
     if sc.maneuver_points:
         history.maneuver = (sc.maneuver_points[0]["t"], sc.maneuver_points[-1]["t"])
     steps = r.steps
@@ -281,7 +287,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             as session, \
             ProcessGroup(out / "logs", wrap=cfg.wrap, env_of=None if swarm_trust is None else
                          lambda name: member_env(swarm_trust, name)) as group, \
-            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live)
+            (RunRecorder(rec_path, sc.formation.dim, sc.formation.leaders, live=cfg.live,
+                         frame=recording_frame(sc.formation.positions))
              if sc.record.rrd else contextlib.nullcontext()) as rec:
         if rec is not None and rec.url:
             print(f"live view: {rec.url}", file=sys.stderr, flush=True)
