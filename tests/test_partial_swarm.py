@@ -106,21 +106,14 @@ def test_the_watcher_measures_frames_with_too_few_leaders_to_fix_the_map(form, r
     assert 0.0 < mon.last_error <= 0.5 * np.sqrt(d) + 1e-9
 
 
-LEADERS_ONLY = """
-name = "{name}"
-[formation]
-shape = "xiao-6"
-leaders = [0, 1, 2]
-[run]
-mode = "async"
-rate = 25
-dt = 0.5
-gain = 1.0
-duration = 6
-spread = 0.5
-[record]
-figures = false
-"""
+
+def xiao_led(name: str, run: str) -> str:
+    """A scenario of xiao-6 led by 0, 1, 2, async at 25 Hz, with ``run``'s lines in [run]."""
+    return (f'name = "{name}"\n[formation]\nshape = "xiao-6"\nleaders = [0, 1, 2]\n[run]\n'
+            f'mode = "async"\nrate = 25\n{run}\n[record]\nfigures = false\n')
+
+
+LEADERS_ONLY = "dt = 0.5\ngain = 1.0\nduration = 6\nspread = 0.5"
 
 
 def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converged(
@@ -131,7 +124,7 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     did not converge, naming the agents never heard from (it used to say "converged", error 0)."""
     name = f"lo{time.monotonic_ns() % 10**8}"
     scenario = tmp_path / "s.toml"
-    scenario.write_text(LEADERS_ONLY.format(name=name))
+    scenario.write_text(xiao_led(name, LEADERS_ONLY))
     endpoint = start_router(procs)
     procs.spawn("rigidswarm.orchestrator.cli", "designer", "--scenario", str(scenario),
                 "--connect", endpoint, name="designer")
@@ -156,7 +149,7 @@ def test_ctrl_c_before_the_first_design_starts_no_agent(tmp_path: Path) -> None:
     a readable summary and recording, and starts no agent (it used to spawn all N after the
     Ctrl-C, only to stop them again)."""
     scenario = tmp_path / "s.toml"
-    scenario.write_text(LEADERS_ONLY.format(name=f"ci{time.monotonic_ns() % 10**8}"))
+    scenario.write_text(xiao_led(f"ci{time.monotonic_ns() % 10**8}", LEADERS_ONLY))
     out = tmp_path / "run"
     run = subprocess.Popen([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run",
                             str(scenario), "--out", str(out), "--no-progress"], cwd=ROOT,
@@ -221,20 +214,7 @@ def _wait_for(path: Path, text: str, timeout: float, count: int = 1) -> None:
     raise AssertionError(f"not {count} x {text!r} in {path} within {timeout:g} s")
 
 
-LATE = """
-name = "{name}"
-[formation]
-shape = "xiao-6"
-leaders = [0, 1, 2]
-[run]
-mode = "async"
-rate = 25
-dt = 1.0
-gain = 1.5
-duration = 750
-[record]
-figures = false
-"""
+LATE = "dt = 1.0\ngain = 1.5\nduration = 750"
 
 
 def test_watch_and_run_attach_join_a_swarm_hundreds_of_steps_into_its_flight(
@@ -245,7 +225,7 @@ def test_watch_and_run_attach_join_a_swarm_hundreds_of_steps_into_its_flight(
     recording nothing; the run then waited for its wall-clock cap."""
     swarm, n = f"late{time.monotonic_ns() % 10**8}", 6
     scenario = tmp_path / "s.toml"
-    scenario.write_text(LATE.format(name=swarm))
+    scenario.write_text(xiao_led(swarm, LATE))
     endpoint = start_router(procs)
     procs.spawn("rigidswarm.orchestrator.cli", "designer", "--scenario", str(scenario),
                 "--connect", endpoint, name="designer")

@@ -130,25 +130,11 @@ def test_the_cuts_of_one_instant_go_out_in_one_message() -> None:
     from rigidswarm.orchestrator.faults import FaultInjector
     from rigidswarm.wire.messages import Fault as WireFault
 
-    faults = parse_scenario_text(BASE + """
-[run]
-duration = 50
-[[faults]]
-t = 5
-cut = [[0, 1], [3, 2]]
-[[faults]]
-t = 5
-kill = 4
-[[faults]]
-t = 5
-cut = [0, 4]
-[[faults]]
-t = 6
-loss = {link = [[0, 4], [1, 5]], p = 0.2}
-[[faults]]
-t = 9
-restore = [[0, 1], [2, 3], [0, 4]]
-""").faults
+    faults = parse_scenario_text(BASE + "[run]\nduration = 50\n" + "".join(
+        f"[[faults]]\nt = {t}\n{line}\n" for t, line in [
+            (5, "cut = [[0, 1], [3, 2]]"), (5, "kill = 4"), (5, "cut = [0, 4]"),
+            (6, "loss = {link = [[0, 4], [1, 5]], p = 0.2}"),
+            (9, "restore = [[0, 1], [2, 3], [0, 4]]")])).faults
     sent: list[bytes] = []
     notes: list[str] = []
     injector = FaultInjector(sent.append, lambda name: True, lambda name: True,
