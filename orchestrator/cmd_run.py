@@ -85,7 +85,7 @@ def report(result: RunResult, scenario: Any) -> str:
     return (f"{scenario.name}: {verdict}: final tracking error "
             f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
             f"{'' if result.converged else ended_early(result.summary, scenario.run)}"
-            f"{'' if result.converged else refused(result.out / 'logs' / 'designer.log')}; wrote "
+            f"{refused(result.out / 'logs' / 'designer.log')}; wrote "
             f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
 
@@ -128,8 +128,9 @@ REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it foun
 
 def refused(log: Path) -> str:
     """"; the designer could not re-design ..." with its first refusal, from its log (a heal
-    with no valid stress keeps the old epoch, which may then not hold the formation); "" when
-    the designer refused nothing or ran elsewhere."""
+    with no valid stress keeps the old epoch, which may then not hold the formation; a run that
+    converges anyway says so too, since it flew on links known dead); "" when the designer
+    refused nothing or ran elsewhere."""
     lines = log.read_text(errors="replace").splitlines() if log.is_file() else []
     refusals = [line.removeprefix("[designer] ") for line in lines if REFUSAL in line]
     if not refusals:

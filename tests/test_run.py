@@ -445,3 +445,21 @@ def test_a_busy_port_is_one_line_and_leaves_no_folder(tmp_path: Path) -> None:
     assert len(lines) == 1 and f"cannot host the Zenoh router on tcp/127.0.0.1:{port}" in lines[0]
     assert "Address already in use" in lines[0] and "--port" in lines[0], lines
     assert not (tmp_path / "new").exists() and not processes_of(name)
+
+
+def test_the_last_line_names_a_refused_re_design_also_when_the_run_converged(tmp_path: Path) -> None:
+    """A heal the designer found no design for keeps the old epoch (flying on a dead link); when
+    the error still ends under the tolerance the line says "converged" and names the refusal."""
+    from rigidswarm.orchestrator.cmd_run import REFUSAL, report
+    from rigidswarm.orchestrator.engine import RunResult
+    from rigidswarm.orchestrator.scenario import parse_scenario_text
+
+    sc = parse_scenario_text('[formation]\nshape = "prism"\n[run]\nduration = 20\n')
+    (tmp_path / "logs").mkdir()
+    log = tmp_path / "logs" / "designer.log"
+    log.write_text(f"[designer] ready\n[designer] link 2-5 dead{REFUSAL}no stress); keeping epoch 1\n")
+    summary = {"final_time": 20.0, "interrupted": False, "agents_never_heard": []}
+    line = report(RunResult(tmp_path, True, False, 4e-4, 2, summary), sc)
+    assert line.startswith(f"{sc.name}: converged") and "could not re-design 1 time(s)" in line, line
+    log.write_text("[designer] ready\n")
+    assert "re-design" not in report(RunResult(tmp_path, True, False, 4e-4, 2, summary), sc)
