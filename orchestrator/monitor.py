@@ -107,9 +107,10 @@ class Monitor:
     @property
     def clock_step(self) -> int:
         """The swarm's step: the median of the agents' latest steps (async agents each run on
-        their own clock; frames can lag behind it); after the last agent left, its last value."""
+        their own clock; frames can lag behind it), never going back (agents leaving take their
+        steps out of the median); after the last agent left, its last value."""
         if self.steps:
-            self.last_clock = int(np.median(list(self.steps.values())))
+            self.last_clock = max(self.last_clock, int(np.median(list(self.steps.values()))))
         return self.last_clock
 
     @property

@@ -406,3 +406,25 @@ def test_the_monitor_measures_frames_with_too_few_agents_to_span_the_plane() -> 
         mon.advance()
     assert mon.next_step >= 12 and np.isfinite(mon.history.errors).all()
     assert mon.last_error > 1.0
+
+
+def test_the_swarm_clock_does_not_go_back_when_the_agents_ahead_leave() -> None:
+    """The monitor's clock is the median of the agents' latest steps; agents leaving take their
+    steps out of it, and event times went back (900, 893, 887 s) as the ones ahead left."""
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    t0 = time.monotonic()
+    for i in range(form.n):
+        mon.on_alive(i, True)
+        for step in range(20 + 2 * i):  # agent i is 2 i steps ahead of agent 0
+            mon.on_position(Position(i, step, t0, 0, tuple(form.positions[i]), step, inc=i + 1))
+    before = mon.clock_step
+    assert before == 28  # the median of 19, 21, …, 37
+    for i in (9, 8, 7, 6):
+        mon.on_alive(i, False)
+    assert mon.clock_step == before
+    times = [e.t for e in mon.history.events]
+    assert times == sorted(times)
