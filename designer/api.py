@@ -8,28 +8,25 @@ from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
+from numpy.typing import ArrayLike
+
 from rigidswarm.designer.problem import GAMMA_AUTO, DesignError
-from rigidswarm.model.formations import Formation, load_formation
+from rigidswarm.model.formations import Formation, as_formation
 from rigidswarm.model.stress import StressDesign, dense_size_problem
 
 RESTRICTION_KEYS = ("max_range", "forbidden", "required", "candidates", "gamma_fraction")
 
 
-def _formation(formation: Formation | str | Path, leaders: Sequence[int] | None) -> Formation:
-    if isinstance(formation, Formation):
-        return formation if leaders is None else formation.with_leaders(tuple(leaders))
-    return load_formation(str(formation), None if leaders is None else list(leaders))
-
-
-def design(formation: Formation | str | Path, *, method: str = "p1",
+def design(formation: Formation | str | Path | ArrayLike, *, method: str = "p1",
            leaders: Sequence[int] | None = None, **params: Any) -> StressDesign:
     """Design a stress matrix for ``formation`` with ``method``.
 
     Parameters
     ----------
-    formation : Formation, str or Path
-        A `Formation`, a formation file (JSON, TOML, CSV), a reference name (``"xiao-6"``) or a built-in
-        (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`).
+    formation : Formation, str, Path or (N, D) array-like
+        A `Formation`, a formation file (JSON, TOML, CSV), a reference name (``"xiao-6"``), a built-in
+        (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`) or the positions P
+        themselves (a numpy array of any real dtype, a list or tuple of rows).
     method : str
         ``"p1"`` (the paper's sparse SDP, eq. 10; default), ``"cluster"`` (overlapping
         clusters, each designed by P1, summed: large swarms; it takes ``max_range`` and
@@ -60,7 +57,7 @@ def design(formation: Formation | str | Path, *, method: str = "p1",
     >>> r.n_edges, round(r.extra["gamma_max"], 4), r.params["gamma"] < r.extra["gamma_max"]
     (20, 0.0955, True)
     """
-    form = _formation(formation, leaders)
+    form = as_formation(formation, leaders)
     if (why := dense_size_problem(form.n)) is not None:  # before any solve, not after it
         raise DesignError(why)
     if method == "p1" and (params.get("gamma") == GAMMA_AUTO

@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from numpy.typing import ArrayLike
 
 from rigidswarm.designer.problem import (
     DEFAULT_GAMMA,
@@ -35,7 +36,7 @@ from rigidswarm.designer.problem import (
     GAMMA_AUTO,
     DesignError,
 )
-from rigidswarm.model.formations import Formation
+from rigidswarm.model.formations import Formation, as_formation
 from rigidswarm.model.stress import StressDesign, dense_size_problem
 
 XIAO_MAX_LINKS = 21  # exact B&B by default up to N = 7 (21 candidate links); see baselines.xiao
@@ -246,7 +247,7 @@ def tracking_curves(formation: Formation, designs: Sequence[tuple[str, StressDes
 
 
 def compare(
-    formation: Formation,
+    formation: Formation | str | ArrayLike,
     methods: Sequence[str | MethodSpec] | None = None,
     alphas: Sequence[float] = (),
     restrictions: Restrictions = Restrictions(),
@@ -260,8 +261,8 @@ def compare(
 
     Parameters
     ----------
-    formation : Formation
-        The target configuration.
+    formation : Formation, str or (N, D) array-like
+        The target configuration (a spec or positions as `rigidswarm.design` takes them).
     methods : sequence of str or MethodSpec, optional
         E.g. ``["p1", "lin", "zhao", "yang", "xiao"]`` (default: `default_methods`).
     alphas : sequence of float
@@ -291,6 +292,7 @@ def compare(
     >>> [(r.label, r.design.n_edges, r.valid) for r in comp.rows]
     [('P1 α=default', 15, True), ('lin', 18, True)]
     """
+    formation = as_formation(formation)
     if (why := dense_size_problem(formation.n)) is not None:  # the baselines form Ω densely
         raise DesignError(why)
     specs = ([m if isinstance(m, MethodSpec) else parse_method(m) for m in methods]

@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import scipy.linalg
+from numpy.typing import ArrayLike
 
 from rigidswarm.designer.p1_fast import ROUND_TOL, FastP1Solution, solve_p1_fast
 from rigidswarm.designer.problem import (
@@ -59,7 +60,7 @@ from rigidswarm.designer.problem import (
     recommended_alpha,
     validate_hyperparameters,
 )
-from rigidswarm.model.formations import Formation
+from rigidswarm.model.formations import Formation, as_formation
 from rigidswarm.model.stress import (
     StressDesign,
     check_stress,
@@ -370,7 +371,7 @@ def _prune_and_polish(data: P1Data, raw: np.ndarray, polish: str, prune_tol: flo
 
 
 def design_sparse_stress(
-    formation: Formation,
+    formation: Formation | ArrayLike,
     alpha: float | None = None,
     beta: float = DEFAULT_BETA,
     gamma: float = DEFAULT_GAMMA,
@@ -392,8 +393,10 @@ def design_sparse_stress(
 
     Parameters
     ----------
-    formation : Formation
-        The target configuration P (and its leaders, for the metrics).
+    formation : Formation or (N, D) array-like
+        The target configuration P (and its leaders, for the metrics): a `Formation`, or the
+        positions themselves (a numpy array of any real dtype or memory layout, a list or tuple
+        of rows; validated as `rigidswarm.model.formations.as_formation` does).
     alpha : float, optional
         Weight of the convergence term; None → 1/‖ψ‖∞, the top of the sparse range (eq. 11).
     beta, gamma : float
@@ -440,6 +443,7 @@ def design_sparse_stress(
     >>> d.n_edges, d.metrics.rank, round(d.metrics.convergence_ratio, 2)
     (10, 3, 0.61)
     """
+    formation = as_formation(formation)
     with designer_threads():
         return _design_sparse_stress(formation, alpha, beta, gamma, candidates, polish, prune_tol,
                                      solver_path, l1_weights, keep_edges, progress, objective,

@@ -20,6 +20,7 @@ import json
 import math
 import re
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass
 from importlib import resources
 from pathlib import Path
@@ -95,8 +96,8 @@ class Formation:
             return False
         return affine_rank(self.positions[list(self.leaders)]) == self.dim + 1
 
-    def with_leaders(self, leaders: tuple[int, ...] | list[int]) -> Formation:
-        return Formation(self.name, self.positions, tuple(leaders), self.source, self.note)
+    def with_leaders(self, leaders: Sequence[int] | np.ndarray) -> Formation:
+        return Formation(self.name, self.positions, leaders, self.source, self.note)  # validated
 
     def to_dict(self) -> dict[str, Any]:
         out: dict[str, Any] = {
@@ -202,13 +203,15 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
             )
         lengths = set()
         for k, row in enumerate(positions):
+            if isinstance(row, np.ndarray) and row.ndim == 1:
+                row = row.tolist()
             if not isinstance(row, (list, tuple)):
                 raise FormationError(
                     f"{where}: position {k} is {row!r}, not a list of coordinates; "
                     "write each agent as [x, y] or [x, y, z]"
                 )
             for c in row:
-                if isinstance(c, bool) or not isinstance(c, (int, float)):
+                if isinstance(c, (bool, np.bool_)) or not isinstance(c, (int, float, np.number)):
                     raise FormationError(
                         f"{where}: position {k} has a non-numeric coordinate {c!r}; "
                         "use plain numbers"
@@ -271,6 +274,8 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
 def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
     if leaders is None:
         return ()
+    if isinstance(leaders, np.ndarray) and leaders.ndim == 1:  # an index array from numpy
+        leaders = leaders.tolist()
     if not isinstance(leaders, (list, tuple)):
         raise FormationError(f"'leaders' must be a list of agent indices, got {leaders!r}")
     out = []
@@ -285,6 +290,22 @@ def validate_leaders(leaders: Any, n: int) -> tuple[int, ...]:
     if len(out) == n:
         raise FormationError("every agent is a leader; leave at least one follower")
     return tuple(out)
+
+
+def as_formation(value: Formation | str | Path | Any,
+                 leaders: Sequence[int] | np.ndarray | None = None) -> Formation:
+    """A `Formation` from a Formation, a formation spec or file (`load_formation`), or raw
+    positions P: an (N, D) array-like (numpy array of any real dtype or layout, list or tuple
+    of rows), validated like a file's. ``leaders`` overrides the formation's own.
+
+    >>> as_formation([[0, 0], [1, 0], [1, 1], [0, 1]], leaders=(0, 1, 2)).leaders
+    (0, 1, 2)
+    """
+    if isinstance(value, Formation):
+        return value if leaders is None else value.with_leaders(leaders)
+    if isinstance(value, (str, Path)):
+        return load_formation(value, leaders)
+    return Formation("positions", value, () if leaders is None else leaders)
 
 
 def parse_leaders(text: str | None) -> tuple[int, ...] | None:
@@ -544,7 +565,7 @@ def _num(spec: str, text: str, kind: type = int) -> Any:
 
 
 def load_formation(
-    spec: str | Path, leaders: list[int] | tuple[int, ...] | None = None
+    spec: str | Path, leaders: Sequence[int] | np.ndarray | None = None
 ) -> Formation:
     """Resolve a formation P from a file, a reference name or a built-in spec.
 
@@ -614,5 +635,5 @@ def load_formation(
                 "polygon-10, xiao-6, zhao-7; see 'rigidswarm design --help')"
             )
     if leaders is not None:
-        form = form.with_leaders(tuple(leaders))
+        form = form.with_leaders(leaders)
     return form

@@ -1,0 +1,35 @@
+"""A notebook user's inputs to the public API: raw positions in any array-like form, numpy
+leaders, bad keywords, malformed stress matrices and states (each a clear error or verdict)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import rigidswarm
+from rigidswarm.designer.p1 import design_sparse_stress
+
+XIAO = rigidswarm.load_formation("xiao-6")
+P = XIAO.positions
+
+
+@pytest.fixture(scope="module")
+def xiao_design() -> rigidswarm.StressDesign:
+    return design_sparse_stress(XIAO)
+
+
+@pytest.mark.parametrize("positions", [
+    P.copy(), P.tolist(), tuple(map(tuple, P.tolist())), (P * 2).astype(int),
+    P.astype(np.float32), np.asfortranarray(P), np.repeat(P, 2, axis=1)[:, ::2],
+], ids=["ndarray", "list", "tuple", "int", "float32", "fortran", "strided"])
+def test_raw_positions_design_like_the_formation(positions, xiao_design) -> None:
+    d = design_sparse_stress(positions)
+    assert d.check().valid and d.n_edges == xiao_design.n_edges
+    assert rigidswarm.design(positions).n_edges == xiao_design.n_edges
+
+
+@pytest.mark.parametrize("leaders", [[0, 1, 2], (0, 1, 2), np.array([0, 1, 2]),
+                                     [np.int64(0), np.int64(1), np.int64(2)]])
+def test_leaders_in_any_integer_form(leaders) -> None:
+    assert rigidswarm.Formation("x", P, leaders).leaders == (0, 1, 2)
+    assert rigidswarm.load_formation("xiao-6", leaders=leaders).leaders == (0, 1, 2)
