@@ -39,12 +39,13 @@ from rigidswarm.designer.problem import (
     DEFAULT_PRUNE_TOL,
     GAMMA_AUTO,
     DesignError,
+    edge_list,
     real_number,
 )
 from rigidswarm.designer.range import GammaMax, gamma_max, poor_agents, smallest_range
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.stress import StressDesign, complete_graph_edges
-from rigidswarm.wire.edges import Edge, normalise_edge
+from rigidswarm.wire.edges import Edge
 
 
 @dataclass(frozen=True)
@@ -66,17 +67,7 @@ class CandidateSet:
 
 
 def _edge_list(edges: list | tuple, n: int, what: str) -> tuple[Edge, ...]:
-    out = set()
-    for e in edges:
-        try:
-            i, j = (int(v) for v in e)
-        except (TypeError, ValueError):
-            raise DesignError(f"{what} link {e!r} is not a pair of agent indices, e.g. (0, 3)"
-                              ) from None
-        if i == j or not (0 <= i < n and 0 <= j < n):
-            raise DesignError(f"{what} link ({i}, {j}) must join two of the agents 0..{n - 1}")
-        out.add(normalise_edge(i, j))
-    return tuple(sorted(out))
+    return tuple(sorted(set(edge_list(edges, n, what))))
 
 
 def candidate_set(

@@ -54,6 +54,7 @@ from rigidswarm.designer.problem import (
     FollowerBlock,
     P1Data,
     P1Solution,
+    edge_list,
     l1_costs,
     p1_data,
     real_number,
@@ -69,7 +70,7 @@ from rigidswarm.model.stress import (
     null_residual,
     stress_matrix,
 )
-from rigidswarm.wire.edges import Edge, normalise_edge
+from rigidswarm.wire.edges import Edge
 
 # BLAS threads for a design of N agents. One thread was faster at every size measured: the
 # default (2 on these machines) took 4.0x, 6.0x and 2.1x as long at N = 50, 100, 200 on a quiet
@@ -468,15 +469,23 @@ def _design_sparse_stress(
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
         raise DesignError(f"unknown polish mode {polish!r}; choose one of {POLISH_MODES}")
+    if candidates is not None:
+        candidates = edge_list(candidates, formation.n)
+        if len(set(candidates)) < len(candidates):
+            twice = next(e for k, e in enumerate(candidates) if e in candidates[:k])
+            raise DesignError(f"candidate link {twice} is listed twice; list each link once")
     data = p1_data(formation.positions, candidates)
     if data.m == 0:
         raise DesignError("the candidate set has no links; allow some links")
+    keep = set(edge_list(keep_edges or (), formation.n, "kept"))
+    if stray := sorted(keep - set(data.edges)):
+        raise DesignError(f"kept link {stray[0]} is not among the candidate links; add it to "
+                          "candidates or drop it from keep_edges")
     alpha_used = recommended_alpha(data) if alpha is None else alpha
     validate_hyperparameters(alpha_used, beta, gamma)
     alpha_used = float(alpha_used)
     if not real_number("prune_tol", prune_tol) >= 0:
         raise DesignError(f"prune_tol = {prune_tol:g}: use a fraction >= 0, e.g. 1e-6")
-    keep = {normalise_edge(i, j) for i, j in keep_edges or ()}
     objective = resolve_objective(formation, objective)
 
     def solve(block: FollowerBlock | None, **fast: Any) -> P1Solution:

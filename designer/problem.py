@@ -20,6 +20,7 @@ import numpy as np
 
 from rigidswarm.model.formations import augmented_configuration, normalised_configuration
 from rigidswarm.model.stress import Edge, complete_graph_edges, incidence_matrix
+from rigidswarm.wire.edges import normalise_edge
 
 SOLVER_PATHS = ("fast", "lmi", "plain")
 POLISH_MODES = ("project", "rate", "none")
@@ -150,6 +151,26 @@ def recommended_alpha(data: P1Data) -> float:
     0.52
     """
     return 1.0 / float(np.max(data.psi))
+
+
+def edge_list(edges: Any, n: int, what: str = "candidate") -> tuple[Edge, ...]:
+    """``edges`` as normalised links (i < j) of agents 0..n−1, in the given order; a DesignError
+    naming the first that is not a pair of indices, a self-loop or out of range.
+
+    >>> edge_list([(3, 1), [0, 2]], 4)
+    ((1, 3), (0, 2))
+    """
+    out = []
+    for e in edges:
+        try:
+            i, j = (int(v) for v in e)
+        except (TypeError, ValueError):
+            raise DesignError(f"{what} link {e!r} is not a pair of agent indices, e.g. (0, 3)"
+                              ) from None
+        if i == j or not (0 <= i < n and 0 <= j < n):
+            raise DesignError(f"{what} link ({i}, {j}) must join two of the agents 0..{n - 1}")
+        out.append(normalise_edge(i, j))
+    return tuple(out)
 
 
 def real_number(name: str, value: Any) -> float:

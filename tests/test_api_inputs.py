@@ -33,3 +33,16 @@ def test_raw_positions_design_like_the_formation(positions, xiao_design) -> None
 def test_leaders_in_any_integer_form(leaders) -> None:
     assert rigidswarm.Formation("x", P, leaders).leaders == (0, 1, 2)
     assert rigidswarm.load_formation("xiao-6", leaders=leaders).leaders == (0, 1, 2)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"candidates": [(0, 7)]}, "candidate link \\(0, 7\\) must join two of the agents 0..5"),
+    ({"candidates": [(0, 0)]}, "candidate link \\(0, 0\\) must join"),
+    ({"candidates": "x"}, "candidate link 'x' is not a pair"),
+    ({"candidates": [(0, 1), (1, 0)]}, "candidate link \\(0, 1\\) is listed twice"),
+    ({"keep_edges": [(0, 9)]}, "kept link \\(0, 9\\) must join"),
+    ({"candidates": [(0, 1), (0, 2)], "keep_edges": [(1, 2)]}, "kept link \\(1, 2\\) is not among"),
+])
+def test_bad_links_name_the_link(kw, match) -> None:
+    with pytest.raises(rigidswarm.DesignError, match=match):
+        design_sparse_stress(XIAO, **kw)
