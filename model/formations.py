@@ -59,6 +59,9 @@ class Formation:
         object.__setattr__(self, "leaders", validate_leaders(self.leaders, len(positions)))
         positions.setflags(write=False)
 
+    def __repr__(self) -> str:  # one line: no N x D array
+        return f"Formation(name={self.name!r}, N={self.n}, D={self.dim}, leaders={self.leaders})"
+
     @property
     def n(self) -> int:
         return int(self.positions.shape[0])

@@ -148,7 +148,7 @@ class StressMetrics:
     n_agents: int
     dimension: int
     n_edges: int
-    eigenvalues: list[float]
+    eigenvalues: list[float] = field(repr=False)  # N of them: kept out of the repr
     lambda_min: float  # smallest eigenvalue: ≥ 0 up to round-off for a PSD Ω
     lambda_d2: float  # λ_{D+2}: smallest nonzero eigenvalue, the convergence rate
     lambda_max: float
@@ -331,7 +331,22 @@ def _jsonable(value: Any) -> Any:
 @dataclass(frozen=True, eq=False)
 class StressDesign:
     """A stress design: edges with weights, Ω (normalised to λ_max = 1 unless stated), the
-    metrics of `stress_metrics`, and how it was obtained."""
+    metrics of `stress_metrics`, and how it was obtained.
+
+    Frozen: ``weights`` is a read-only float array (edges a tuple of (i, j), i < j). Two designs
+    compare (and hash) by identity, as they hold arrays; compare their ``to_dict()`` for content.
+    ``from_dict(json.loads(json.dumps(d.to_dict())))`` gives back the same edges, weights and Ω
+    bit for bit. The repr is one line (no N x N matrix).
+
+    >>> from rigidswarm.model.formations import load_formation
+    >>> d = design_from_weights(load_formation("polygon:4"), [(0, 1), (1, 2), (2, 3), (0, 3),
+    ...                         (0, 2), (1, 3)], [1.0, 1.0, 1.0, 1.0, -1.0, -1.0], "manual")
+    >>> d
+    StressDesign(method='manual', formation='polygon-4', N=4, D=2, n_edges=6, rank=1 (N-D-1 = 1),
+                 lambda_d2=1)
+    >>> StressDesign.from_json(d.to_json()).weights.tolist() == d.weights.tolist()
+    True
+    """
 
     formation: Formation
     method: str
@@ -343,6 +358,18 @@ class StressDesign:
     solver: dict[str, Any]
     normalisation: str = "lambda_max = 1"
     extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        weights = np.array(self.weights, dtype=float).reshape(-1)  # a copy the caller cannot reach
+        weights.setflags(write=False)
+        object.__setattr__(self, "weights", weights)
+        object.__setattr__(self, "edges", tuple((int(i), int(j)) for i, j in self.edges))
+
+    def __repr__(self) -> str:
+        m = self.metrics
+        return (f"StressDesign(method={self.method!r}, formation={self.formation.name!r}, "
+                f"N={m.n_agents}, D={m.dimension}, n_edges={self.n_edges}, "
+                f"rank={m.rank} (N-D-1 = {m.expected_rank}), lambda_d2={m.lambda_d2:.4g})")
 
     @property
     def omega(self) -> np.ndarray:

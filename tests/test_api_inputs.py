@@ -3,6 +3,8 @@ leaders, bad keywords, malformed stress matrices and states (each a clear error 
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 
@@ -46,3 +48,25 @@ def test_leaders_in_any_integer_form(leaders) -> None:
 def test_bad_links_name_the_link(kw, match) -> None:
     with pytest.raises(rigidswarm.DesignError, match=match):
         design_sparse_stress(XIAO, **kw)
+
+
+def _only_builtin_json_types(value) -> bool:
+    if isinstance(value, dict):
+        return all(type(k) is str and _only_builtin_json_types(v) for k, v in value.items())
+    if isinstance(value, list):
+        return all(_only_builtin_json_types(v) for v in value)
+    return type(value) in (int, float, str, bool, type(None))  # np.float64 is a float subclass
+
+
+def test_design_is_frozen_round_trips_exactly_and_prints_short(xiao_design) -> None:
+    d = xiao_design
+    with pytest.raises(ValueError, match="read-only"):
+        d.weights[0] = 5.0
+    data = d.to_dict()
+    assert _only_builtin_json_types(data)
+    back = rigidswarm.StressDesign.from_dict(json.loads(json.dumps(data)))
+    assert back.edges == d.edges and np.array_equal(back.weights, d.weights)
+    assert np.array_equal(back.omega, d.omega) and back.to_dict() == data
+    assert "\n" not in repr(d) and len(repr(d)) < 200 and "n_edges=13" in repr(d)
+    assert "eigenvalues" not in repr(d.metrics) and len(repr(d.check())) < 800
+    assert len(repr(rigidswarm.load_formation("random:500:2"))) < 100
