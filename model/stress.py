@@ -23,6 +23,7 @@ from rigidswarm.model.formations import (
     affine_rank,
     augmented_configuration,
     normalised_configuration,
+    validate_leaders,
 )
 from rigidswarm.wire.edges import Edge
 
@@ -177,27 +178,37 @@ def stress_metrics(
 ) -> StressMetrics:
     omega = np.asarray(omega, dtype=float)
     positions = np.asarray(positions, dtype=float)
+    if positions.ndim != 2:
+        raise ValueError(f"positions are {positions.shape}, expected an (N, D) array, one row per "
+                         "agent")
     n, dim = positions.shape
     if omega.shape != (n, n):
         raise ValueError(f"stress matrix is {omega.shape}, expected ({n}, {n}) for {n} agents")
+    leaders = validate_leaders(leaders, n)
     sym = (omega + omega.T) / 2
-    eig = np.linalg.eigvalsh(sym)
+    finite = bool(np.all(np.isfinite(sym)))  # else every figure is NaN (eigvalsh would raise)
+    eig = np.linalg.eigvalsh(sym) if finite else np.full(n, np.nan)
     lmax = float(eig[-1])
     scale = max(abs(lmax), abs(float(eig[0])), 1e-300)
     rank = int(np.sum(np.abs(eig) > rank_tol * scale))
     if edges is None:
-        edges, weights = edges_from_matrix(sym)
+        edges, weights = edges_from_matrix(sym) if finite else ([], np.zeros(0))
     else:
+        pairs = np.asarray(edges, dtype=int).reshape(-1, 2)
+        if np.any((pairs < 0) | (pairs >= n)) or np.any(pairs[:, 0] == pairs[:, 1]):
+            k = int(np.flatnonzero(np.any((pairs < 0) | (pairs >= n), axis=1)
+                                   | (pairs[:, 0] == pairs[:, 1]))[0])
+            raise ValueError(f"edge {k} is {tuple(pairs[k].tolist())}: edges join two different "
+                             f"agents 0..{n - 1}")
         weights = -sym[tuple(np.asarray(edges, dtype=int).reshape(-1, 2).T)]
     degree = np.bincount(np.asarray(edges, dtype=int).reshape(-1), minlength=n)
     ld2 = float(eig[dim + 1]) if n > dim + 1 else 0.0
-    leaders = sorted(int(v) for v in leaders)
+    leaders = sorted(leaders)
     leaders_span = None
     follower_min = None
     if leaders:
         leaders_span = affine_rank(positions[leaders]) == dim + 1
-        if len(leaders) < n:
-            follower_min = follower_lambda_min(sym, leaders)
+        follower_min = follower_lambda_min(sym, leaders) if finite else float("nan")
     return StressMetrics(
         n_agents=n,
         dimension=dim,
@@ -210,7 +221,8 @@ def stress_metrics(
         condition_number=lmax / ld2 if ld2 > 0 else float("inf"),
         rank=rank,
         expected_rank=n - dim - 1,
-        null_residual=null_residual(sym, positions, omega_norm=max(abs(lmax), abs(float(eig[0])))),
+        null_residual=null_residual(sym, positions, omega_norm=max(abs(lmax), abs(float(eig[0]))))
+        if finite else float("nan"),
         max_degree=int(degree.max(initial=0)),
         n_positive=int(np.sum(weights > 0)),
         n_negative=int(np.sum(weights < 0)),
@@ -257,8 +269,13 @@ def check_stress(
         The target configuration P.
     edges : list of (i, j), optional
         The links Ω may use; a nonzero off-diagonal entry elsewhere is a reason.
-    leaders : sequence of int
+    leaders : sequence of int or int array
         Leader indices (adds the Ω_ff ≻ 0 check).
+
+    Each reason names the property and its number (the smallest eigenvalue, the rank, the null
+    residual, the asymmetry, the first non-finite entry). A NaN or inf in Ω is the only reason
+    then (its metrics are NaN); shapes that do not fit, leaders or edges out of range are a
+    ValueError.
 
     Returns
     -------
@@ -278,13 +295,25 @@ def check_stress(
     """
     omega = np.asarray(omega, dtype=float)
     m = stress_metrics(omega, positions, edges, leaders, rank_tol)
+    bad = np.argwhere(~np.isfinite(omega))
+    if bad.size:  # no eigenvalue to speak of: this is the one reason
+        i, j = (int(v) for v in bad[0])
+        return StressCheck(False, (f"contains NaN or inf: {len(bad)} non-finite entries, the first "
+                                   f"Ω[{i}, {j}] = {omega[i, j]}",), m)
     reasons = []
     scale = max(abs(m.lambda_max), 1e-300)
     asym = float(np.abs(omega - omega.T).max()) / scale
     if asym > null_tol:
         reasons.append(f"not symmetric (max |Ω−Ωᵀ| = {asym:.2e}·λ_max)")
-    if not np.all(np.isfinite(omega)):
-        reasons.append("contains NaN or inf")
+    if edges is not None:
+        allowed = np.eye(m.n_agents, dtype=bool)
+        for i, j in edges:
+            allowed[i, j] = allowed[j, i] = True
+        stray = np.argwhere(~allowed & (np.abs(omega) > null_tol * scale))
+        if stray.size:
+            i, j = (int(v) for v in stray[0])
+            reasons.append(f"uses {len(stray) // 2 or 1} link(s) outside the given edges, e.g. "
+                           f"Ω[{i}, {j}] = {omega[i, j]:.3e}")
     if m.lambda_max <= 0:
         reasons.append("has no positive eigenvalue (Ω = 0 or negative definite)")
     if m.null_residual > null_tol:
@@ -303,7 +332,7 @@ def check_stress(
                 else ""
             )
         )
-    if leaders and m.follower_lambda_min is not None and m.follower_lambda_min <= psd_tol * scale:
+    if m.follower_lambda_min is not None and m.follower_lambda_min <= psd_tol * scale:
         # Leaders that span R^D make Ω_ff ≻ 0 for any PSD Ω of rank N−D−1 with ΩP̄ᵀ = 0, so then
         # the fault is Ω's own, not the leaders'.
         reasons.append(

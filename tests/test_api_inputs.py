@@ -4,6 +4,7 @@ leaders, bad keywords, malformed stress matrices and states (each a clear error 
 from __future__ import annotations
 
 import json
+import re
 
 import numpy as np
 import pytest
@@ -70,3 +71,40 @@ def test_design_is_frozen_round_trips_exactly_and_prints_short(xiao_design) -> N
     assert "\n" not in repr(d) and len(repr(d)) < 200 and "n_edges=13" in repr(d)
     assert "eigenvalues" not in repr(d.metrics) and len(repr(d.check())) < 800
     assert len(repr(rigidswarm.load_formation("random:500:2"))) < 100
+
+
+def _perturbed(omega: np.ndarray, how: str) -> np.ndarray:
+    lam, vec = np.linalg.eigh(omega)
+    top = np.outer(vec[:, -1], vec[:, -1])
+    return {"non-PSD": omega - 1.5 * top,  # λ_max 1 → -0.5, same null space
+            "low rank": omega - lam[-1] * top,  # drops one positive eigenvalue
+            "null space": omega + 0.1 * np.eye(len(omega)),
+            "asymmetric": omega + 0.01 * np.triu(np.ones_like(omega), 1)}[how]
+
+
+@pytest.mark.parametrize(("how", "reason"), [
+    ("non-PSD", r"not PSD: smallest eigenvalue -6\.\d{3}e-01·λ_max < 0"),  # -0.5 / λ_2nd
+    ("low rank", r"rank 2 ≠ N−D−1 = 3"),
+    ("null space", r"null residual .* = \d\.\d\de-0\d > 1e-08"),
+    ("asymmetric", r"not symmetric \(max \|Ω−Ωᵀ\| = 1\.0\de-02·λ_max\)"),
+])
+def test_check_names_the_failing_property_with_its_number(xiao_design, how, reason) -> None:
+    verdict = rigidswarm.check_stress(_perturbed(xiao_design.omega, how), P)
+    assert not verdict.valid and any(re.search(reason, r) for r in verdict.reasons), verdict.reasons
+
+
+def test_check_on_nan_shapes_leaders_and_edges(xiao_design) -> None:
+    om = xiao_design.omega
+    assert rigidswarm.check_stress(om.tolist(), P.tolist(), leaders=np.array([0, 1, 2])).valid
+    nan = om.copy()
+    nan[0, 2] = np.nan
+    assert rigidswarm.check_stress(nan, P).reasons == (
+        "contains NaN or inf: 1 non-finite entries, the first Ω[0, 2] = nan",)
+    for omega, pos, kw, match in [(om[:5, :5], P, {}, r"stress matrix is \(5, 5\), expected \(6, 6\)"),
+                                  (om, P.ravel(), {}, r"positions are \(12,\), expected an \(N, D\)"),
+                                  (om, P, {"leaders": [0, 9]}, "leader 9 is out of range"),
+                                  (om, P, {"edges": [(0, 6)]}, r"edge 0 is \(0, 6\)")]:
+        with pytest.raises(ValueError, match=match):
+            rigidswarm.check_stress(omega, pos, **kw)
+    outside = rigidswarm.check_stress(om, P, edges=list(xiao_design.edges[1:]))
+    assert not outside.valid and "uses 1 link(s) outside the given edges" in outside.reasons[0]
