@@ -81,10 +81,16 @@ def control_input(
     """
     import numpy as np
 
-    z_i = np.asarray(z_i, dtype=float)
-    pairs = zip((float(w) for w in weights), np.asarray(z_neighbours, dtype=float).reshape(
-        len(weights), len(z_i)).tolist(), strict=True)
-    return np.array(agent_input(z_i.tolist(), pairs, gain), dtype=float)
+    z_i = np.asarray(z_i, dtype=float).reshape(-1)
+    w = np.asarray(weights, dtype=float).reshape(-1)
+    z_n = np.asarray(z_neighbours, dtype=float)
+    if z_n.size == 0 and w.size == 0:
+        z_n = z_n.reshape(0, z_i.size)
+    if z_n.shape != (w.size, z_i.size):
+        raise ValueError(f"z_neighbours is {z_n.shape} but {w.size} weights and a {z_i.size}-D "
+                         f"z_i need ({w.size}, {z_i.size}): one row per neighbour, as z_i")
+    return np.array(agent_input(z_i.tolist(), zip(w.tolist(), z_n.tolist(), strict=True), gain),
+                    dtype=float)
 
 
 def swarm_velocity(omega: np.ndarray, z: np.ndarray, gain: float = 1.0) -> np.ndarray:

@@ -124,6 +124,14 @@ def _check_leaders(leaders: Sequence[int], n: int) -> list[int]:
     return out
 
 
+def _check_positive(name: str, value: Any, what: str) -> float:
+    """``value`` as a finite float > 0, or a SimulationError naming ``name``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.number)) \
+            or not (math.isfinite(value) and value > 0):
+        raise SimulationError(f"{name} = {value!r} must be {what}")  # not math's TypeError
+    return float(value)
+
+
 def _followers(n: int, leaders: Sequence[int]) -> list[int]:
     lead = set(leaders)
     return [i for i in range(n) if i not in lead]
@@ -268,6 +276,7 @@ def simulate_exact(omega: np.ndarray, z0: np.ndarray, times: Sequence[float] | n
     n = om.shape[0]
     z0 = _check_state(z0, n)
     lead = _check_leaders(leaders, n)
+    gain = _check_positive("gain", gain, "a positive number (g < 0 makes the law unstable)")
     man, nominal = _leader_motion(z0, lead, maneuver, positions)
     ts = np.asarray(times, dtype=float).reshape(-1)
     if not np.all(np.isfinite(ts)) or (len(ts) and ts.min() < t0):
@@ -316,8 +325,8 @@ def simulate_discrete(omega: np.ndarray, z0: np.ndarray, steps: int, dt: float,
     lead = _check_leaders(leaders, n)
     if isinstance(steps, bool) or int(steps) != steps or steps < 0:
         raise SimulationError(f"steps = {steps!r} must be a non-negative integer")
-    if not (math.isfinite(dt) and dt > 0):
-        raise SimulationError(f"dt = {dt!r} must be a positive step in seconds")
+    dt = _check_positive("dt", dt, "a positive step in seconds")
+    gain = _check_positive("gain", gain, "a positive number (g < 0 makes the law unstable)")
     if int(record_every) != record_every or record_every < 1:
         raise SimulationError(f"record_every = {record_every!r} must be a positive integer")
     man, nominal = _leader_motion(z, lead, maneuver, positions)
@@ -373,7 +382,7 @@ def tracking_errors(traj: Trajectory | np.ndarray, positions: np.ndarray,
     if zs.ndim != 3 or zs.shape[1:] != pos.shape:
         raise SimulationError(f"states of shape {zs.shape[1:]} do not match positions "
                               f"{pos.shape}")
-    if leaders:
+    if len(leaders):
         _check_leaders(leaders, pos.shape[0])
         m = maneuver if maneuver is not None else Maneuver.hold(pos.shape[1])
         resid = zs - np.stack([m.target(pos, t) for t in ts])
@@ -473,10 +482,14 @@ class SimulationReport:
 
 def simulate(omega: np.ndarray, positions: np.ndarray, z0: np.ndarray, steps: int, dt: float,
              gain: float = 1.0, leaders: Sequence[int] = (), maneuver: Maneuver | None = None,
-             exact_samples: int = 400) -> SimulationReport:
+             exact_samples: int = 400, allow_unstable: bool = False) -> SimulationReport:
     """Simulate ż = −g (Ω ⊗ I) z from ``z0`` for ``steps`` Euler steps of ``dt`` (what the
     agents run, `simulate_discrete`) beside the exact solution (`simulate_exact`, at up to
     ``exact_samples`` times), and report δ(t), the theoretical and fitted rates.
+
+    The Euler step is stable iff g·dt·λ_max < 2 (λ_max of Ω, of Ω_ff with leaders:
+    `max_stable_dt`); a larger ``dt`` is a SimulationError naming the limit, unless
+    ``allow_unstable`` (then the report shows the divergence, as ``rigidswarm simulate`` does).
 
     Examples
     --------
@@ -488,10 +501,17 @@ def simulate(omega: np.ndarray, positions: np.ndarray, z0: np.ndarray, steps: in
     >>> bool(report.errors[-1] < 1e-12 * report.errors[0]), round(report.rate_theory_continuous, 3)
     (True, 1.0)
     """
-    pos = np.asarray(positions, dtype=float)
-    om = np.asarray(omega, dtype=float)
-    lead = list(leaders)
+    om = _check_omega(omega)
+    pos = _check_state(positions, om.shape[0], "positions")
+    lead = _check_leaders(leaders, om.shape[0])
     dim = pos.shape[1]
+    dt = _check_positive("dt", dt, "a positive step in seconds")
+    gain = _check_positive("gain", gain, "a positive number (g < 0 makes the law unstable)")
+    limit = max_stable_dt(om, dim, gain, lead)
+    if dt >= limit and not allow_unstable:
+        raise SimulationError(f"dt = {dt:g} makes the Euler step unstable: it needs dt < 2/(g "
+                              f"lambda_max) = {limit:.4g}; lower dt (or the gain), or pass "
+                              "allow_unstable=True to watch it diverge")
     euler = simulate_discrete(om, z0, steps, dt, gain, lead, maneuver, pos)
     errors = tracking_errors(euler, pos, lead, maneuver)
     sample = np.unique(np.linspace(0, steps, min(steps + 1, exact_samples)).astype(int))

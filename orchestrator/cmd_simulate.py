@@ -170,7 +170,8 @@ def main(config: SimulateConfig) -> int:
     z0 = pos + config.noise * radius * rng.normal(size=pos.shape)
     g, dt = config.gain, config.dt
     try:
-        rep = sim.simulate(design.omega, pos, z0, config.steps, dt, g, lead, maneuver)
+        rep = sim.simulate(design.omega, pos, z0, config.steps, dt, g, lead, maneuver,
+                           allow_unstable=True)  # it warns below and shows the divergence
     except sim.SimulationError as exc:
         raise UserError(str(exc)) from None
     euler, errors, exact_errors = rep.euler, rep.errors, rep.exact_errors

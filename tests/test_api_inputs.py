@@ -11,6 +11,7 @@ import pytest
 
 import rigidswarm
 from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model import simulator
 
 XIAO = rigidswarm.load_formation("xiao-6")
 P = XIAO.positions
@@ -108,3 +109,58 @@ def test_check_on_nan_shapes_leaders_and_edges(xiao_design) -> None:
             rigidswarm.check_stress(omega, pos, **kw)
     outside = rigidswarm.check_stress(om, P, edges=list(xiao_design.edges[1:]))
     assert not outside.valid and "uses 1 link(s) outside the given edges" in outside.reasons[0]
+
+
+def _hand_euler(edges, weights, z0, steps, dt, gain=1.0, leaders=(), target=None):
+    """u_i = −g Σ_j ω_ij (z_i − z_j) summed link by link, z ← z + dt u; leaders on target(t)."""
+    z = np.array(z0, dtype=float)
+    out = []
+    for k in range(steps + 1):
+        if leaders:
+            z[list(leaders)] = target(k * dt)[list(leaders)]
+        out.append(z.copy())
+        u = np.zeros_like(z)
+        for (i, j), w in zip(edges, weights, strict=True):
+            u[i] -= gain * w * (z[i] - z[j])
+            u[j] -= gain * w * (z[j] - z[i])
+        z = z + dt * u
+    return np.array(out)
+
+
+def test_simulate_is_the_hand_rolled_euler_law(xiao_design) -> None:
+    d = xiao_design
+    z0 = P + 0.3 * np.random.default_rng(0).standard_normal(P.shape)
+    free = rigidswarm.simulate(d.omega, P, z0, steps=60, dt=0.4, gain=1.5)
+    assert np.abs(free.euler.z - _hand_euler(d.edges, d.weights, z0, 60, 0.4, 1.5)).max() < 1e-12
+    man = rigidswarm.Maneuver.translation([1.0, 0.5], duration=4.0, start=1.0)
+    led = rigidswarm.simulate(d.omega, P, z0, 60, 0.4, leaders=np.array([0, 1, 2]), maneuver=man)
+    hand = _hand_euler(d.edges, d.weights, z0, 60, 0.4, leaders=(0, 1, 2),
+                       target=lambda t: man.target(P, t))
+    assert np.abs(led.euler.z - hand).max() < 1e-12
+    long = rigidswarm.simulate(d.omega, P, z0, steps=400, dt=0.1)
+    assert long.fit is not None and abs(long.fit.rate / long.rate_theory_euler - 1) < 1e-3
+    assert 0 < simulator.tracking_error(long.euler.final, P) < 1e-10
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"dt": 2.5}, r"dt = 2.5 makes the Euler step unstable: it needs dt < 2/\(g lambda_max\) = 2"),
+    ({"dt": 1.5, "gain": 2.0}, "dt = 1.5 makes the Euler step unstable"),
+    ({"dt": "0.1"}, "dt = '0.1' must be a positive step"),
+    ({"gain": -1.0}, "gain = -1.0 must be a positive number"),
+    ({"positions": P.ravel()}, r"positions must be an \(N, D\) array with N = 6 rows"),
+    ({"z0": np.full(P.shape, np.nan)}, "z0 contains NaN"),
+    ({"z0": P[:5]}, r"z0 must be an \(N, D\) array with N = 6 rows .* got shape \(5, 2\)"),
+])
+def test_simulate_bad_inputs_are_one_clear_error(xiao_design, kw, match) -> None:
+    args = {"positions": P, "z0": P + 0.1, "steps": 10, "dt": 0.1} | kw
+    with pytest.raises(simulator.SimulationError, match=match):
+        rigidswarm.simulate(xiao_design.omega, **args)
+    unstable = rigidswarm.simulate(xiao_design.omega, P, P + 0.1, 40, 2.5, allow_unstable=True)
+    assert unstable.errors[-1] > 1e3 * unstable.errors[0]  # shown, not hidden, when asked for
+
+
+def test_control_input_and_tracking_error_take_numpy_forms() -> None:
+    with pytest.raises(ValueError, match=r"z_neighbours is \(2, 3\) but 2 weights and a 2-D z_i"):
+        rigidswarm.control_input(np.zeros(2), np.ones((2, 3)), np.ones(2))
+    assert rigidswarm.control_input([1.0, 0.0], [[0, 0], [2, 2]], [1.0, -0.5]).tolist() == [-1.5, -1.0]
+    assert simulator.tracking_error(P, P, leaders=np.array([0, 1, 2])) == 0.0
