@@ -59,6 +59,11 @@ class Trajectory:
     errors: np.ndarray | None = None
     integrator: str = "euler"
 
+    def __repr__(self) -> str:  # one line: no (K+1) x N x D dump
+        k, n, d = self.z.shape
+        return (f"Trajectory(integrator={self.integrator!r}, states={k}, N={n}, D={d}, "
+                f"t=[{self.times[0]:g}, {self.times[-1]:g}], errors={self.errors is not None})")
+
     @property
     def final(self) -> np.ndarray:
         return self.z[-1]
@@ -470,6 +475,12 @@ class SimulationReport:
     no_fit: str
     lag_bound: float | None
     max_error_while_moving: float | None
+
+    def __repr__(self) -> str:  # one line: the figures, not the trajectories
+        fit = f"{self.fit.rate:.4g}/s" if self.fit else "none"
+        return (f"SimulationReport({self.euler!r}, delta {self.errors[0]:.3g} -> "
+                f"{self.errors[-1]:.3g}, rate theory {self.rate_theory_euler:.4g}/s (Euler), "
+                f"fitted {fit})")
 
     def to_dict(self) -> dict[str, Any]:
         return {"times": self.euler.times.tolist(), "errors": self.errors.tolist(),

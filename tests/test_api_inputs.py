@@ -140,6 +140,7 @@ def test_simulate_is_the_hand_rolled_euler_law(xiao_design) -> None:
     long = rigidswarm.simulate(d.omega, P, z0, steps=400, dt=0.1)
     assert long.fit is not None and abs(long.fit.rate / long.rate_theory_euler - 1) < 1e-3
     assert 0 < simulator.tracking_error(long.euler.final, P) < 1e-10
+    assert "\n" not in repr(long) and len(repr(long)) < 300 and "states=401" in repr(long)
 
 
 @pytest.mark.parametrize(("kw", "match"), [
