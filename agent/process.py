@@ -3,7 +3,7 @@
 Agent i publishes z_i on ``rs/<swarm>/pos/i``, subscribes to the positions of its neighbours
 N_i (one polled `RingChannel` subscriber per neighbour, so the router forwards only what i
 needs), and applies the law of `agent.control` — u_i = −g Σ_{j∈N_i} ω_ij (z_i − z_j),
-z_i ← z_i + dt u_i (the paper's eq. 5–6, forward Euler) — the same functions the reference
+z_i ← z_i + dt u_i (the paper's eq. 5, forward Euler) — the same functions the reference
 simulator `agent.simulator.simulate_discrete` calls. Leaders do not run the law: at step k
 (time t_k = k dt) they sit on the maneuver target A(t_k) p*_l + b(t_k).
 

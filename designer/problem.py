@@ -232,7 +232,11 @@ def l1_costs(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
 class DesignParams:
     """The hyper-parameters of a P1 design as a scenario or the designer service holds them
     (see `designer.p1.design_sparse_stress`); α = None means 1/‖ψ‖∞ (eq. 11). ``kwargs`` are
-    those of a numeric γ; the service designs γ = "auto" through `designer.candidates`."""
+    those of a numeric γ; the service designs γ = "auto" through `designer.candidates`.
+
+    >>> DesignParams(gamma=0.05).kwargs()["gamma"]
+    0.05
+    """
 
     method: str = "p1"
     alpha: float | None = None

@@ -1,11 +1,12 @@
 """The AFC control law (no network; numpy only for the array forms).
 
 Single-integrator agents ż_i = u_i with the consensus-like law of the paper (Section II-B,
-eq. 5–6; Lin et al. 2016, Zhao 2018):
+stated just before eq. 5; Lin et al. 2016, Zhao 2018):
 
     u_i = −g Σ_{j∈N_i} ω_ij (z_i − z_j)
 
-so that the swarm obeys ż = −g (Ω ⊗ I_D) z. ``g`` is a scalar gain (the stress is normalised to
+so that the swarm obeys ż = −g (Ω ⊗ I_D) z (eq. 5 with the gain g; P is its equilibrium by
+eq. 4, (Ω ⊗ I_D) p = 0). ``g`` is a scalar gain (the stress is normalised to
 λ_max = 1, so g sets the time scale). The agent process and the reference simulator both call
 these functions: one law, one implementation (`agent_input`, in plain float math). An agent
 sums a handful of neighbours in D ≤ 3, where building tiny numpy arrays costs ~10× the
@@ -25,7 +26,7 @@ if TYPE_CHECKING:
 def agent_input(
     z_i: Sequence[float], neighbours: Iterable[tuple[float, Sequence[float]]], gain: float = 1.0
 ) -> tuple[float, ...]:
-    """u_i = −g Σ_j ω_ij (z_i − z_j) (eq. 5) in plain float math, for pairs (ω_ij, z_j).
+    """u_i = −g Σ_j ω_ij (z_i − z_j) (the law of eq. 5) in plain float math, for pairs (ω_ij, z_j).
 
     >>> agent_input((1.0, 0.0), [(1.0, (0.0, 0.0)), (-0.5, (2.0, 2.0))])
     (-1.5, -1.0)
@@ -41,7 +42,8 @@ def agent_step(
     z_i: Sequence[float], neighbours: Iterable[tuple[float, Sequence[float]]], gain: float,
     dt: float,
 ) -> tuple[float, ...]:
-    """One agent's forward-Euler step z_i + dt·u_i with u_i = `agent_input` (eq. 6): what an
+    """One agent's forward-Euler step z_i + dt·u_i with u_i = `agent_input` (eq. 5 discretised;
+    the paper stays in continuous time, stable iff g·dt·λ_max < 2): what an
     agent process runs every tick; equal to ``euler_step(z_i, control_input(...), dt)``.
 
     >>> agent_step((1.0, 0.0), [(1.0, (0.0, 0.0))], gain=1.0, dt=0.5)
@@ -54,7 +56,8 @@ def agent_step(
 def control_input(
     z_i: np.ndarray, z_neighbours: np.ndarray, weights: np.ndarray, gain: float = 1.0
 ) -> np.ndarray:
-    """The AFC control input of one agent, u_i = −g Σ_j ω_ij (z_i − z_j) (eq. 5).
+    """The AFC control input of one agent, u_i = −g Σ_j ω_ij (z_i − z_j): the law whose swarm
+    form is ż = −g (Ω ⊗ I_D) z, eq. 5 of the paper.
 
     Parameters
     ----------

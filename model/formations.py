@@ -41,10 +41,17 @@ class FormationError(ValueError):
 
 @dataclass(frozen=True, eq=False)
 class Formation:
-    """A validated target configuration.
+    """A validated target configuration P (the paper's P ∈ ℝ^{D×N}, stored row-wise).
 
-    positions: (N, D) array, row i is p_i. leaders: agent indices that follow a prescribed
-    maneuver (empty for a leaderless formation).
+    positions: (N, D) array, row i is p_i (read-only; any real array-like is accepted).
+    leaders: agent indices that follow a prescribed maneuver (empty for a leaderless formation).
+    Compared by identity (it holds an array); ``to_dict``/``from_dict`` round-trip it.
+
+    >>> f = Formation("square+1", [[0, 0], [1, 0], [1, 1], [0, 1], [0.4, 0.3]], leaders=[0, 1, 2])
+    >>> f
+    Formation(name='square+1', N=5, D=2, leaders=(0, 1, 2))
+    >>> f.augmented.shape, f.leaders_span()
+    ((3, 5), True)
     """
 
     name: str

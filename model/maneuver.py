@@ -119,6 +119,11 @@ class Maneuver:
 
     via_points: at least one ViaPoint, times strictly increasing, all of the same dimension D.
     allow_collapse: accept singular A (formation collapsing onto a line/plane) on purpose.
+
+    >>> import numpy as np
+    >>> m = Maneuver.translation([2.0, 0.0], duration=4.0, start=1.0)
+    >>> m.target(np.array([[0.0, 0.0], [1.0, 1.0]]), 3.0).tolist()   # halfway: b(t) = (1, 0)
+    [[1.0, 0.0], [2.0, 1.0]]
     """
 
     via_points: tuple[ViaPoint, ...]

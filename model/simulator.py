@@ -494,9 +494,10 @@ class SimulationReport:
 def simulate(omega: np.ndarray, positions: np.ndarray, z0: np.ndarray, steps: int, dt: float,
              gain: float = 1.0, leaders: Sequence[int] = (), maneuver: Maneuver | None = None,
              exact_samples: int = 400, allow_unstable: bool = False) -> SimulationReport:
-    """Simulate ż = −g (Ω ⊗ I) z from ``z0`` for ``steps`` Euler steps of ``dt`` (what the
-    agents run, `simulate_discrete`) beside the exact solution (`simulate_exact`, at up to
-    ``exact_samples`` times), and report δ(t), the theoretical and fitted rates.
+    """Simulate ż = −g (Ω ⊗ I) z (the paper's eq. 5) from ``z0`` for ``steps`` Euler steps of
+    ``dt`` (what the agents run, `simulate_discrete`) beside the exact solution
+    (`simulate_exact`, at up to ``exact_samples`` times), and report δ(t), the theoretical and
+    fitted rates.
 
     The Euler step is stable iff g·dt·λ_max < 2 (λ_max of Ω, of Ω_ff with leaders:
     `max_stable_dt`); a larger ``dt`` is a SimulationError naming the limit, unless

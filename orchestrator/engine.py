@@ -24,6 +24,14 @@ from rigidswarm.orchestrator.commandlines import agent_argv
 
 @dataclass(frozen=True)
 class RunConfig:
+    """How `run_scenario` runs a scenario: where its folder goes and how the processes meet
+    (the hosted router's port, host and link; a trust folder; an existing router to attach to).
+
+    >>> from rigidswarm import load_scenario
+    >>> RunConfig(load_scenario("examples/demo.toml"), Path("runs/demo")).port is None  # free port
+    True
+    """
+
     scenario: Any  # orchestrator.scenario.Scenario (loaded from a file)
     out: Path
     port: int | None = None
@@ -54,6 +62,10 @@ class RunResult:
 
     ``exit_code`` is what ``rigidswarm run`` exits with: 0 converged, 1 not converged,
     130 interrupted.
+
+    >>> RunResult(Path("runs/demo"), converged=True, interrupted=False,
+    ...           final_tracking_error=1e-3, epochs=2, summary={}).exit_code
+    0
     """
 
     out: Path

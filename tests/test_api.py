@@ -21,10 +21,22 @@ MODULES = sorted({*rigidswarm._EXPORTS.values(), "rigidswarm", "rigidswarm.model
 def test_every_exported_name_resolves_and_is_documented() -> None:
     for name in rigidswarm.__all__:
         obj = getattr(rigidswarm, name)
-        if inspect.isfunction(obj):
-            doc = inspect.getdoc(obj) or ""
-            assert ">>>" in doc, f"rigidswarm.{name} has no example in its docstring"
-            assert "Examples" in doc or "\n>>>" in doc, name
+        if inspect.isfunction(obj) or (inspect.isclass(obj) and not issubclass(obj, Exception)):
+            doc = obj.__doc__ or ""  # a class's own (getdoc would fall back to a dataclass's
+            assert ">>>" in doc, f"rigidswarm.{name} has no example in its docstring"  # signature)
+            assert "Examples" in doc or "\n>>>" in inspect.cleandoc(doc), name
+
+
+# The paper's equations (sparse-urf-stress-design.tex) each exported piece of math implements.
+EQUATIONS = {"stress_matrix": "eq. 3", "check_stress": "eq. 4", "design_sparse_stress": "eq. 10",
+             "design": "eq. 10", "control_input": "eq. 5", "simulate": "eq. 5",
+             "DesignParams": "eq. 11"}
+
+
+@pytest.mark.parametrize("name", sorted(EQUATIONS))
+def test_help_states_the_math_with_the_paper_equation(name: str) -> None:
+    doc = getattr(rigidswarm, name).__doc__
+    assert EQUATIONS[name] in doc, f"help(rigidswarm.{name}) does not cite the paper's {EQUATIONS[name]}"
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = rigidswarm.nope  # type: ignore[attr-defined]
 
