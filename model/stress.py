@@ -62,6 +62,18 @@ def incidence_matrix(n: int, edges: list[Edge] | tuple[Edge, ...]) -> np.ndarray
     return b
 
 
+def edge_array(n: int, edges: Any) -> np.ndarray:
+    """``edges`` as an (M, 2) int array, or a ValueError naming the first link that is not two
+    different agents 0..n−1 (numpy would wrap a negative index round to another agent)."""
+    pairs = np.asarray(edges, dtype=int).reshape(-1, 2)
+    bad = np.flatnonzero(np.any((pairs < 0) | (pairs >= n), axis=1) | (pairs[:, 0] == pairs[:, 1]))
+    if bad.size:
+        k = int(bad[0])
+        raise ValueError(f"edge {k} is {tuple(pairs[k].tolist())}: edges join two different "
+                         f"agents 0..{n - 1}")
+    return pairs
+
+
 def stress_matrix(n: int, edges: list[Edge] | tuple[Edge, ...], weights: np.ndarray) -> np.ndarray:
     """The stress matrix Ω = B̄ diag(ω) B̄ᵀ (eq. 3): Ω_ij = −ω_ij on edges, Ω_ii = Σ_k ω_ik.
 
@@ -77,7 +89,7 @@ def stress_matrix(n: int, edges: list[Edge] | tuple[Edge, ...], weights: np.ndar
         raise ValueError(f"{len(edges)} edges but {w.size} weights")
     omega = np.zeros((n, n))
     if w.size:
-        i, j = np.asarray(edges, dtype=int).reshape(-1, 2).T
+        i, j = edge_array(n, edges).T
         np.add.at(omega, (i, j), -w)  # add.at: a link listed twice adds up, as in the sum
         np.add.at(omega, (j, i), -w)
         np.add.at(omega, (i, i), w)
@@ -194,13 +206,7 @@ def stress_metrics(
     if edges is None:
         edges, weights = edges_from_matrix(sym) if finite else ([], np.zeros(0))
     else:
-        pairs = np.asarray(edges, dtype=int).reshape(-1, 2)
-        if np.any((pairs < 0) | (pairs >= n)) or np.any(pairs[:, 0] == pairs[:, 1]):
-            k = int(np.flatnonzero(np.any((pairs < 0) | (pairs >= n), axis=1)
-                                   | (pairs[:, 0] == pairs[:, 1]))[0])
-            raise ValueError(f"edge {k} is {tuple(pairs[k].tolist())}: edges join two different "
-                             f"agents 0..{n - 1}")
-        weights = -sym[tuple(np.asarray(edges, dtype=int).reshape(-1, 2).T)]
+        weights = -sym[tuple(edge_array(n, edges).T)]
     degree = np.bincount(np.asarray(edges, dtype=int).reshape(-1), minlength=n)
     ld2 = float(eig[dim + 1]) if n > dim + 1 else 0.0
     leaders = sorted(leaders)

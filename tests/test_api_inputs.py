@@ -165,3 +165,9 @@ def test_control_input_and_tracking_error_take_numpy_forms() -> None:
         rigidswarm.control_input(np.zeros(2), np.ones((2, 3)), np.ones(2))
     assert rigidswarm.control_input([1.0, 0.0], [[0, 0], [2, 2]], [1.0, -0.5]).tolist() == [-1.5, -1.0]
     assert simulator.tracking_error(P, P, leaders=np.array([0, 1, 2])) == 0.0
+
+
+@pytest.mark.parametrize("edge", [(0, 5), (0, -1), (1, 1)])
+def test_stress_matrix_refuses_a_link_that_is_not_two_agents(edge) -> None:
+    with pytest.raises(ValueError, match=rf"edge 1 is \({edge[0]}, {edge[1]}\): edges join two"):
+        rigidswarm.stress_matrix(3, [(0, 1), edge], [1.0, 1.0])  # (0, -1) wrapped to (0, 2)
