@@ -47,6 +47,7 @@ from rigidswarm.designer.problem import (
     FALLBACK_REACH,
     FALLBACK_TRIES,
     FOLLOWER_FLOOR,
+    GAMMA_AUTO,
     OBJECTIVES,
     POLISH_MODES,
     SOLVER_PATHS,
@@ -481,6 +482,10 @@ def _design_sparse_stress(
     if stray := sorted(keep - set(data.edges)):
         raise DesignError(f"kept link {stray[0]} is not among the candidate links; add it to "
                           "candidates or drop it from keep_edges")
+    if isinstance(gamma, str) and gamma == GAMMA_AUTO:  # a number only here; "auto" needs γ_max
+        raise DesignError("gamma = 'auto' is chosen from γ_max of the allowed links by "
+                          "rigidswarm.design(formation, gamma='auto'); design_sparse_stress "
+                          "takes a number, e.g. gamma=0.1")
     alpha_used = recommended_alpha(data) if alpha is None else alpha
     validate_hyperparameters(alpha_used, beta, gamma)
     alpha_used = float(alpha_used)
