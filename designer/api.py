@@ -3,8 +3,10 @@
 
 from __future__ import annotations
 
+import difflib
+import inspect
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -60,18 +62,18 @@ def design(formation: Formation | str | Path | ArrayLike, *, method: str = "p1",
     form = as_formation(formation, leaders)
     if (why := dense_size_problem(form.n)) is not None:  # before any solve, not after it
         raise DesignError(why)
-    if method == "p1" and (params.get("gamma") == GAMMA_AUTO
-                           or any(k in params for k in RESTRICTION_KEYS)):
-        from rigidswarm.designer.candidates import design_restricted
-
-        return design_restricted(form, **params)
     if method == "p1":
+        from rigidswarm.designer.candidates import design_restricted
         from rigidswarm.designer.p1 import design_sparse_stress
 
+        _check_keywords(method, params, design_sparse_stress, design_restricted)
+        if params.get("gamma") == GAMMA_AUTO or any(k in params for k in RESTRICTION_KEYS):
+            return design_restricted(form, **params)
         return design_sparse_stress(form, **params)
     if method == "cluster":
         from rigidswarm.designer.cluster import design_multicluster
 
+        _check_keywords(method, params, design_multicluster)
         return design_multicluster(form, **params)
     from rigidswarm.designer.compare import parse_method, run_method
 
@@ -79,6 +81,20 @@ def design(formation: Formation | str | Path | ArrayLike, *, method: str = "p1",
         raise DesignError(f"method {method!r} takes no keyword parameters here; use "
                           "rigidswarm.designer.compare.run_method for its options")
     return run_method(form, parse_method(method))
+
+
+def _check_keywords(method: str, params: dict[str, Any], *functions: Callable[..., Any]) -> None:
+    """A DesignError naming a keyword none of ``functions`` takes (a typo such as ``gama``
+    was Python's TypeError about an inner function), with the closest one they do take."""
+    kinds = (inspect.Parameter.POSITIONAL_OR_KEYWORD, inspect.Parameter.KEYWORD_ONLY)
+    known = {p.name for f in functions for p in inspect.signature(f).parameters.values()
+             if p.kind in kinds} - {"formation"}
+    for key in params:
+        if key not in known:
+            near = difflib.get_close_matches(key, sorted(known), n=1)
+            raise DesignError(f"design(method={method!r}) has no parameter {key!r}"
+                              + (f"; did you mean {near[0]!r}?" if near else "")
+                              + f" It takes {', '.join(sorted(known))}")
 
 
 def load_design(spec: str | Path, leaders: Sequence[int] | None = None,

@@ -172,3 +172,10 @@ def test_control_input_and_tracking_error_take_numpy_forms() -> None:
 def test_stress_matrix_refuses_a_link_that_is_not_two_agents(edge) -> None:
     with pytest.raises(ValueError, match=rf"edge 1 is \({edge[0]}, {edge[1]}\): edges join two"):
         rigidswarm.stress_matrix(3, [(0, 1), edge], [1.0, 1.0])  # (0, -1) wrapped to (0, 2)
+
+
+def test_design_names_a_misspelt_keyword_and_the_one_meant() -> None:
+    with pytest.raises(rigidswarm.DesignError, match="has no parameter 'gama'; did you mean 'gamma'"):
+        rigidswarm.design(XIAO, gama=0.2)
+    with pytest.raises(rigidswarm.DesignError, match="no parameter 'max_rnage'; did you mean 'max_range'"):
+        rigidswarm.design(XIAO, max_rnage=2.0)
