@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, fields
 from typing import Any
 
 import numpy as np
@@ -176,6 +176,10 @@ class StressMetrics:
     leaders: list[int] = field(default_factory=list)
     leaders_span: bool | None = None  # do the leaders affinely span ℝ^D?
     follower_lambda_min: float | None = None  # λ_min(Ω_ff): leader–follower rate
+
+    def __hash__(self) -> int:  # frozen and ==, so hashable: its lists hash as tuples
+        return hash(tuple(tuple(v) if isinstance(v, list) else v
+                          for v in (getattr(self, f.name) for f in fields(self))))
 
     def to_dict(self) -> dict[str, Any]:
         return asdict(self)

@@ -70,6 +70,7 @@ def test_design_is_frozen_round_trips_exactly_and_prints_short(xiao_design) -> N
     back = rigidswarm.StressDesign.from_dict(json.loads(json.dumps(data)))
     assert back.edges == d.edges and np.array_equal(back.weights, d.weights)
     assert np.array_equal(back.omega, d.omega) and back.to_dict() == data
+    assert back.metrics == d.metrics and len({back.metrics, d.metrics, d.check(), back.check()}) == 2
     assert "\n" not in repr(d) and len(repr(d)) < 200 and "n_edges=13" in repr(d)
     assert "eigenvalues" not in repr(d.metrics) and len(repr(d.check())) < 800
     assert len(repr(rigidswarm.load_formation("random:500:2"))) < 100
