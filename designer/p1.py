@@ -470,6 +470,8 @@ def _design_sparse_stress(
     t0 = time.perf_counter()
     if polish not in POLISH_MODES:
         raise DesignError(f"unknown polish mode {polish!r}; choose one of {POLISH_MODES}")
+    if progress is not None and not callable(progress):  # else a TypeError mid-solve
+        raise DesignError(f"progress = {progress!r} must be a function of one line, e.g. print")
     if candidates is not None:
         candidates = edge_list(candidates, formation.n)
         if len(set(candidates)) < len(candidates):

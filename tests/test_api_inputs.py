@@ -46,6 +46,7 @@ def test_leaders_in_any_integer_form(leaders) -> None:
     ({"candidates": [(0, 1), (1, 0)]}, "candidate link \\(0, 1\\) is listed twice"),
     ({"keep_edges": [(0, 9)]}, "kept link \\(0, 9\\) must join"),
     ({"candidates": [(0, 1), (0, 2)], "keep_edges": [(1, 2)]}, "kept link \\(1, 2\\) is not among"),
+    ({"progress": 3}, "progress = 3 must be a function of one line, e.g. print"),
     ({"gamma": "auto"}, r"gamma = 'auto' is chosen .* by rigidswarm.design\(formation, gamma='auto'\)"),
 ])
 def test_bad_links_name_the_link(kw, match) -> None:
