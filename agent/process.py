@@ -315,6 +315,11 @@ class Agent:
         if self.weights is not None and w.dim != self.weights.dim:
             self.drops["dimension"] += 1
             return None
+        if (unstable := unstable_step(self.cfg, w)) is not None:
+            # One such epoch sends z to ±inf, then NaN, which no later epoch can undo.
+            self.drops["unstable"] += 1
+            log(self.name, f"weights epoch {w.epoch}: {unstable}; ignored")
+            return None
         if w.maneuver is not None:
             try:
                 check_maneuver(w.maneuver, w.dim)
