@@ -5,7 +5,8 @@ It serves, over Zenoh (keys in `wire.keys`):
 - ``design`` (queryable): a `DesignRequest` (configuration, leaders, method, parameters,
   excluded links, optional candidate set) → a `DesignReply` with a StressDesign dict, or an
   error text. Methods: P1 (any candidate set) and the baselines of `QUERY_BASELINES`. A bad
-  request gets an error reply and is counted; the service never crashes.
+  request gets an error reply and is counted; the service never crashes. Queries are solved in
+  a worker thread (`designer.queries`), so a long solve stops neither heals nor SIGTERM.
 - ``weights`` (publisher + queryable): the swarm's current `Weights` with an epoch number; late
   joiners query it, running agents receive each new epoch.
 
@@ -75,7 +76,7 @@ PARAM_KEYS = ("alpha", "beta", "gamma", "polish", "prune_tol", "solver_path", "o
 CLUSTER_KEYS = ("alpha", "beta", "gamma", "gamma_fraction", "max_range")
 # Other methods a design query may ask for (`designer.compare.run_method`, NAME or NAME:ARG),
 # on the complete graph and without parameters. The exact Xiao branch-and-bound is left out:
-# it can run for many seconds and the service answers queries in its one loop.
+# it can run for many seconds and the service solves queries one at a time (designer.queries).
 QUERY_BASELINES = ("reweighted", "lin", "zhao", "yang", "xiao-published")
 
 
@@ -583,37 +584,14 @@ def publishable(design: StressDesign, formation: Formation) -> StressDesign:
     return replace(design, formation=formation)
 
 
-def answer_design_query(payload: bytes | None, adopt: Callable[[StressDesign], int]) -> Any:
-    """A `DesignReply` for a raw ``design`` query (never raises). With ``publish`` the design
-    becomes the swarm's next epoch: ``adopt`` takes it and returns the epoch number (or raises
-    DesignError when it does not fit the swarm)."""
-    from rigidswarm.wire.codec import WireError
-    from rigidswarm.wire.messages import DesignReply, DesignRequest
-
-    try:
-        req = DesignRequest.decode(payload or b"")
-    except WireError as exc:
-        return DesignReply(request_id="", ok=False, error=f"bad design request: {exc}")
-    try:
-        design = design_request(req.positions, req.leaders, req.method, req.params,
-                                req.excluded, req.candidates, req.name)
-        epoch = adopt(design) if req.publish else None
-        return DesignReply(request_id=req.request_id, ok=True, design=design.to_dict(),
-                           epoch=epoch)
-    except (DesignError, FormationError, ValueError) as exc:
-        return DesignReply(request_id=req.request_id, ok=False, error=str(exc))
-    except Exception as exc:  # a solver blowing up must not take the service down
-        return DesignReply(request_id=req.request_id, ok=False,
-                           error=f"design failed: {type(exc).__name__}: {exc}")
-
-
 def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     """Serve until ``stop`` (a threading.Event) is set. Returns 0."""
     import zenoh
 
+    from rigidswarm.designer.queries import DesignQueries, design_reply
     from rigidswarm.wire import keys
     from rigidswarm.wire.codec import WireError
-    from rigidswarm.wire.messages import Fault, Health, Weights
+    from rigidswarm.wire.messages import DesignReply, Fault, Health, Weights
     from rigidswarm.wire.ordering import epoch_plausible
     from rigidswarm.wire.session import open_session
 
@@ -700,6 +678,17 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
             publish(new)
             return new.number
 
+        def answer(q: Any, reply: DesignReply) -> None:
+            nonlocal bad
+            if not reply.ok:
+                bad += 1
+                _log(f"design query refused ({bad} so far): {reply.error}")
+            q.reply(keys.design(cfg.swarm), reply.encode())
+            q.drop()  # the query ends here, not when the last reference to it goes
+
+        # Solved off this loop (designer.queries): heals, weights queries and SIGTERM go on.
+        queries = DesignQueries(lambda r: design_request(r.positions, r.leaders, r.method, r.params,
+                                                         r.excluded, r.candidates, r.name))
         while not stop.is_set():
             busy = False
             while (q := wq.try_recv()) is not None:
@@ -707,12 +696,12 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                 q.reply(keys.weights(cfg.swarm), current.encode())
             while (q := dq.try_recv()) is not None:
                 busy = True
-                payload = None if q.payload is None else q.payload.to_bytes()
-                reply = answer_design_query(payload, adopt)
-                if not reply.ok:
-                    bad += 1
-                    _log(f"design query refused ({bad} so far): {reply.error}")
-                q.reply(keys.design(cfg.swarm), reply.encode())
+                reply = queries.submit(q, None if q.payload is None else q.payload.to_bytes())
+                if reply is not None:  # bad, or too many queued: refused at once
+                    answer(q, reply)
+            for q, req, out in queries.finished():
+                busy = True
+                answer(q, out if isinstance(out, DesignReply) else design_reply(req, out, adopt))
             now = time.monotonic()
             while (s := health.try_recv()) is not None:
                 busy = True

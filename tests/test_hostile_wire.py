@@ -4,6 +4,10 @@ designer on loopback): each message here once broke a swarm for good or wedged a
 (a) one weights epoch whose Euler step diverges (stresses × 10³⁰⁰) sent to agents flying a
     design file: before, they switched to it, their states went to ±inf/NaN and no later good
     epoch could bring them back; now it is dropped and counted (``unstable``) and they converge.
+(b) one design query far too large to solve soon (P1 on 300 points): before, the designer solved
+    it in its loop, so it answered no weights query (late joiners), healed nothing and ignored
+    SIGTERM until the solve ended; now queries are solved off the loop, a flood beyond the queue
+    is refused at once as busy, and SIGTERM ends the service cleanly.
 """
 
 from __future__ import annotations
@@ -13,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import zenoh
 
 from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.designer.queries import MAX_QUEUED_QUERIES
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire import keys
-from rigidswarm.wire.messages import Weights
+from rigidswarm.wire.messages import DesignReply, DesignRequest, Weights
 from rigidswarm.wire.session import ZenohOptions, open_session
 from tests.conftest import Processes
 from tests.test_agents import (
@@ -60,3 +66,38 @@ def test_an_unstable_weights_epoch_is_dropped_and_counted(polygon, procs: Proces
         assert all(np.isfinite(r["position"])), r["position"]
     _, err = swarm_errors(reports, design.formation.positions)
     assert err[-1] < 1e-3
+
+
+def test_a_huge_design_query_wedges_nothing(procs: Processes, router: str) -> None:
+    """P1 on 300 points runs for minutes: meanwhile weights queries are answered, a flood of
+    design queries beyond the queue is refused at once, and SIGTERM ends the service cleanly."""
+    swarm = "hugequery"
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
+                           "--formation", "polygon-10", "--connect", router, name="designer")
+    pts = np.random.default_rng(0).normal(size=(300, 2))
+    huge = DesignRequest("huge", positions=tuple(map(tuple, pts.tolist()))).encode()
+    small = DesignRequest("small", positions=tuple(map(tuple, pts[:6].tolist()))).encode()
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        deadline = time.monotonic() + 60
+        while not _replies(s, keys.weights(swarm), None, 2.0):  # the designer is up
+            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        pending = s.get(keys.design(swarm), payload=huge, handler=zenoh.handlers.FifoChannel(4),
+                        timeout=120.0)
+        time.sleep(1.0)  # it is being solved now
+        got = _replies(s, keys.weights(swarm), None, 10.0)
+        assert got and Weights.decode(got[0]).epoch == 0, procs.log("designer")
+        # All at once: the huge one and the next ones fill the queue, the rest are refused.
+        flood = [s.get(keys.design(swarm), payload=small, timeout=5.0)
+                 for _ in range(MAX_QUEUED_QUERIES + 2)]
+        replies = [DesignReply.decode(r.ok.payload.to_bytes()) for q in flood for r in q if r.ok]
+        assert len(replies) == len(flood) - (MAX_QUEUED_QUERIES - 1), replies
+        assert all(not r.ok and "busy" in r.error for r in replies), replies
+        procs.close(grace=15.0)
+        del pending
+    assert designer.returncode == 0, procs.log("designer")
+
+
+def _replies(s: zenoh.Session, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
+    """The ok replies' payloads of one query (bounded by ``timeout``)."""
+    return [r.ok.payload.to_bytes() for r in s.get(key, payload=payload, timeout=timeout)
+            if r.ok is not None]
