@@ -342,6 +342,8 @@ class Agent:
                 self.presubscribe(w)
         elif self.newest_epoch is not None and w.epoch > self.newest_epoch:
             self.drops["implausible"] += 1
+        elif self.newest_epoch is not None and w.epoch < self.newest_epoch:
+            self.drops["old_epoch"] += 1  # a replay, or one in flight as a newer came
 
     def requery_weights(self) -> None:
         """Behind the swarm (a neighbour runs a newer epoch: we missed one): ask the designer's
