@@ -707,7 +707,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                 busy = True
                 try:
                     h = Health.decode(s.payload.to_bytes(), cfg.formation.n,
-                                      keys.last_id(str(s.key_expr)))
+                                      keys.last_id(str(s.key_expr)), cfg.formation.dim)
                 except WireError:
                     bad += 1
                     continue

@@ -421,7 +421,8 @@ class SwarmTap:
         while (s := self._subs["health"].try_recv()) is not None:
             count += 1
             try:
-                m.on_health(Health.decode(s.payload.to_bytes(), n, keys.last_id(str(s.key_expr))))
+                m.on_health(Health.decode(s.payload.to_bytes(), n, keys.last_id(str(s.key_expr)),
+                                          dim))
             except WireError:
                 m.bad += 1
         while (s := self._alive.try_recv()) is not None:

@@ -8,6 +8,8 @@ designer on loopback): each message here once broke a swarm for good or wedged a
     it in its loop, so it answered no weights query (late joiners), healed nothing and ignored
     SIGTERM until the solve ended; now queries are solved off the loop, a flood beyond the queue
     is refused at once as busy, and SIGTERM ends the service cleanly.
+(c) one health report with a 3-D position in a 2-D swarm: a designer within a radio range fitted
+    the swarm's configuration to it, raised, and died; now it is dropped and counted.
 """
 
 from __future__ import annotations
@@ -23,7 +25,7 @@ from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.queries import MAX_QUEUED_QUERIES
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire import keys
-from rigidswarm.wire.messages import DesignReply, DesignRequest, Weights
+from rigidswarm.wire.messages import DesignReply, DesignRequest, Health, Weights
 from rigidswarm.wire.session import ZenohOptions, open_session
 from tests.conftest import Processes
 from tests.test_agents import (
@@ -105,3 +107,26 @@ def _replies(s: zenoh.Session, key: str, payload: bytes | None, timeout: float) 
     """The ok replies' payloads of one query (bounded by ``timeout``)."""
     return [r.ok.payload.to_bytes() for r in s.get(key, payload=payload, timeout=timeout)
             if r.ok is not None]
+
+
+def test_a_health_report_of_the_wrong_dimension_is_dropped(procs: Processes, router: str) -> None:
+    """A designer within a radio range fits the swarm's configuration to the positions in the
+    health reports: one 3-D position in a 2-D swarm made that fit raise, and the service died."""
+    swarm = "wrongdim"
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
+                           "--formation", "polygon-10", "--max-range", "3", "--gamma", "0.05",
+                           "--connect", router, name="designer")
+    p = load_formation("polygon-10").positions
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        deadline = time.monotonic() + 60
+        while not _replies(s, keys.weights(swarm), None, 2.0):  # the designer is up
+            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        for i in range(10):
+            z = (*p[i], 0.0) if i == 0 else tuple(p[i])
+            s.put(keys.health(swarm, i), Health(i, 1, time.time(), 0, 1, "async", z, (), {}, 1, 0)
+                  .encode())
+        time.sleep(2.0)
+        assert designer.poll() is None, procs.log("designer")
+        assert _replies(s, keys.weights(swarm), None, 10.0), procs.log("designer")
+    procs.close()
+    assert designer.returncode == 0 and "1 bad messages" in procs.log("designer")

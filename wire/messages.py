@@ -521,7 +521,10 @@ class Health:
         })
 
     @classmethod
-    def decode(cls, data: bytes, n_agents: int | None = None, key_id: int | None = None) -> Health:
+    def decode(cls, data: bytes, n_agents: int | None = None, key_id: int | None = None,
+               dim: int | None = None) -> Health:
+        """Validate a health report; ``dim``: the swarm's D (a position of another length is
+        rejected with reason ``dimension``)."""
         b = unpack(data, cls.KIND, MAX_HEALTH_BYTES)
         i = as_agent(get(b, "id"), "id", n_agents)
         if key_id is not None and i != key_id:
@@ -542,7 +545,7 @@ class Health:
         return cls(
             id=i, seq=as_int(get(b, "seq"), "seq"), t=as_float(get(b, "t"), "t"),
             epoch=as_int(get(b, "epoch"), "epoch"), step=as_int(get(b, "k"), "step"),
-            mode=as_str(get(b, "mode"), "mode", 16), position=as_vector(get(b, "p"), "position"),
+            mode=as_str(get(b, "mode"), "mode", 16), position=as_vector(get(b, "p"), "position", dim),
             links=tuple(links),
             drops={as_str(k, "drops key", 32): as_int(v, "drops") for k, v in drops.items()},
             ticks=as_int(get(b, "ticks"), "ticks"), late_ticks=as_int(get(b, "late"), "late"),
