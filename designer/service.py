@@ -413,14 +413,19 @@ class SwarmDesigner:
         radios are about to drop them (they flicker near R before both ends go stale)."""
         if self.max_range is None or self.epoch is None:
             return
-        now = self.configuration_now()
-        if now is None:
-            return
-        for i, j in self.epoch.design.edges:
-            length = float(np.linalg.norm(now[i] - now[j]))
-            if length > self.max_range and (i, j) not in self.dead_links:
-                self.link_dead((i, j), f"{length:.3g} long where the swarm is, beyond the range "
+        for link, length in self.beyond_range(self.epoch.design.edges).items():
+            if link not in self.dead_links:
+                self.link_dead(link, f"{length:.3g} long where the swarm is, beyond the range "
                                f"R = {self.max_range:g}")
+
+    def beyond_range(self, links: Sequence[Edge]) -> dict[Edge, float]:
+        """Those of ``links`` longer than the range where the swarm is now, with their length
+        (none without a range or before the reports span ℝ^D)."""
+        now = None if self.max_range is None else self.configuration_now()
+        if now is None:
+            return {}
+        lengths = {(i, j): float(np.linalg.norm(now[i] - now[j])) for i, j in links}
+        return {link: d for link, d in lengths.items() if not d <= self.max_range}
 
     def _uses(self, epoch: Epoch) -> bool:
         """Does the current epoch depend on something that changed (a link it uses died, an
@@ -778,10 +783,18 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                         and link not in state.dead_links:
                     state.link_dead(link, f"stale on both ends for {cfg.stale_after:g} s")
                     hold.died(link, now)
+            before = set(state.dead_links)
             state.check_range()
+            # A link dead by the range comes back as a stale-dead one does (one report of a
+            # far-off position used to kill links for good), once within the range again.
+            for link in state.dead_links - before:
+                hold.died(link, now)
             watch.forget(state.dead_links)
             for link in hold.due(now):
-                state.link_restored(link, f"both ends fresh for {hold.hold[link]:g} s")
+                if state.beyond_range([link]):
+                    hold.died(link, now)
+                else:
+                    state.link_restored(link, f"both ends fresh for {hold.hold[link]:g} s")
             new = state.update()
             if new is not None:
                 publish(new)

@@ -10,6 +10,8 @@ designer on loopback): each message here once broke a swarm for good or wedged a
     is refused at once as busy, and SIGTERM ends the service cleanly.
 (c) one health report with a 3-D position in a 2-D swarm: a designer within a radio range fitted
     the swarm's configuration to it, raised, and died; now it is dropped and counted.
+(d) one health report of agent 0 at 10³⁰⁰ to a designer within a radio range: every link was
+    "inf long" and dead for good; now range-dead links come back after the hold-down.
 """
 
 from __future__ import annotations
@@ -25,7 +27,14 @@ from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.queries import MAX_QUEUED_QUERIES
 from rigidswarm.model.formations import load_formation
 from rigidswarm.wire import keys
-from rigidswarm.wire.messages import DesignReply, DesignRequest, Health, Weights
+from rigidswarm.wire.messages import (
+    DesignReply,
+    DesignRequest,
+    Fault,
+    Health,
+    LinkHealth,
+    Weights,
+)
 from rigidswarm.wire.session import ZenohOptions, open_session
 from tests.conftest import Processes
 from tests.test_agents import (
@@ -130,3 +139,48 @@ def test_a_health_report_of_the_wrong_dimension_is_dropped(procs: Processes, rou
         assert _replies(s, keys.weights(swarm), None, 10.0), procs.log("designer")
     procs.close()
     assert designer.returncode == 0 and "1 bad messages" in procs.log("designer")
+
+
+def test_links_a_far_off_report_killed_come_back(procs: Processes, router: str) -> None:
+    """A designer within a radio range marks dead the links that are too long where the swarm
+    is; one report of agent 0 at 10³⁰⁰ made every link "inf long", and they never came back:
+    the next real cut could not be healed. Now they come back as stale-dead links do, once both
+    ends hear each other again for the hold-down (and they are within the range)."""
+    swarm = "faroff"
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
+                           "--formation", "polygon-10", "--max-range", "3", "--gamma", "auto",
+                           "--connect", router, name="designer")
+    p = load_formation("polygon-10").positions
+    with open_session(ZenohOptions(connect=(router,))) as s:
+        deadline = time.monotonic() + 60
+        while not (got := _replies(s, keys.weights(swarm), None, 2.0)):
+            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        w0 = Weights.decode(got[0])
+        sub = s.declare_subscriber(keys.weights(swarm), zenoh.handlers.FifoChannel(64))
+
+        def report(i: int, z: tuple[float, ...]) -> None:
+            links = tuple(LinkHealth(j, 0.01, 1, 1, 0, False) for j in w0.neighbours(i))
+            s.put(keys.health(swarm, i), Health(i, 1, time.time(), 0, 1, "async", z, links, {}, 1, 0)
+                  .encode())
+
+        for i in range(10):
+            report(i, (1e300, 1e300) if i == 0 else tuple(p[i]))
+        deadline = time.monotonic() + 30
+        while "inf long" not in procs.log("designer"):  # not in one batch with the next reports
+            assert time.monotonic() < deadline, procs.log("designer")
+            time.sleep(0.1)
+        for _ in range(10):  # the real reports, links fresh, for longer than the hold-down (3 s)
+            for i in range(10):
+                report(i, tuple(p[i]))
+            time.sleep(0.5)
+        cut = max(w0.edges, key=lambda e: e[2])[:2]  # then a real cut, which needs the others
+        s.put(keys.faults(swarm), Fault("cut", links=(cut,)).encode())
+        deadline = time.monotonic() + 60
+        newest = w0
+        while newest.epoch == w0.epoch:
+            assert time.monotonic() < deadline, procs.log("designer")
+            smp = sub.recv()
+            newest = Weights.decode(smp.payload.to_bytes())
+        assert cut not in {(i, j) for i, j, _ in newest.edges}, procs.log("designer")
+    procs.close()
+    assert designer.returncode == 0
