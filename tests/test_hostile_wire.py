@@ -16,6 +16,7 @@ designer on loopback): each message here once broke a swarm for good or wedged a
 
 from __future__ import annotations
 
+import subprocess
 import time
 from pathlib import Path
 
@@ -93,9 +94,7 @@ def test_a_huge_design_query_wedges_nothing(procs: Processes, router: str) -> No
     huge = DesignRequest("huge", positions=tuple(map(tuple, pts.tolist()))).encode()
     small = DesignRequest("small", positions=tuple(map(tuple, pts[:6].tolist()))).encode()
     with open_session(ZenohOptions(connect=(router,))) as s:
-        deadline = time.monotonic() + 60
-        while not _replies(s, keys.weights(swarm), None, 2.0):  # the designer is up
-            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        _weights_when_up(s, swarm, designer, procs)
         pending = s.get(keys.design(swarm), payload=huge, handler=zenoh.handlers.FifoChannel(4),
                         timeout=120.0)
         time.sleep(1.0)  # it is being solved now
@@ -118,18 +117,30 @@ def _replies(s: zenoh.Session, key: str, payload: bytes | None, timeout: float) 
             if r.ok is not None]
 
 
+def _weights_when_up(s: zenoh.Session, swarm: str, designer: subprocess.Popen,
+                     procs: Processes, timeout: float = 60.0) -> list[bytes]:
+    """The designer's answers to a weights query, once it is up (within ``timeout``)."""
+    deadline = time.monotonic() + timeout
+    while not (got := _replies(s, keys.weights(swarm), None, 2.0)):
+        assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+    return got
+
+
+def _ranged_designer(procs: Processes, router: str, swarm: str, gamma: str) -> subprocess.Popen:
+    """A designer of polygon-10 within a radio range of 3."""
+    return procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm, "--formation",
+                       "polygon-10", "--max-range", "3", "--gamma", gamma, "--connect", router,
+                       name="designer")
+
+
 def test_a_health_report_of_the_wrong_dimension_is_dropped(procs: Processes, router: str) -> None:
     """A designer within a radio range fits the swarm's configuration to the positions in the
     health reports: one 3-D position in a 2-D swarm made that fit raise, and the service died."""
     swarm = "wrongdim"
-    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
-                           "--formation", "polygon-10", "--max-range", "3", "--gamma", "0.05",
-                           "--connect", router, name="designer")
+    designer = _ranged_designer(procs, router, swarm, "0.05")
     p = load_formation("polygon-10").positions
     with open_session(ZenohOptions(connect=(router,))) as s:
-        deadline = time.monotonic() + 60
-        while not _replies(s, keys.weights(swarm), None, 2.0):  # the designer is up
-            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        _weights_when_up(s, swarm, designer, procs)
         for i in range(10):
             z = (*p[i], 0.0) if i == 0 else tuple(p[i])
             s.put(keys.health(swarm, i), Health(i, 1, time.time(), 0, 1, "async", z, (), {}, 1, 0)
@@ -147,15 +158,10 @@ def test_links_a_far_off_report_killed_come_back(procs: Processes, router: str) 
     the next real cut could not be healed. Now they come back as stale-dead links do, once both
     ends hear each other again for the hold-down (and they are within the range)."""
     swarm = "faroff"
-    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
-                           "--formation", "polygon-10", "--max-range", "3", "--gamma", "auto",
-                           "--connect", router, name="designer")
+    designer = _ranged_designer(procs, router, swarm, "auto")
     p = load_formation("polygon-10").positions
     with open_session(ZenohOptions(connect=(router,))) as s:
-        deadline = time.monotonic() + 60
-        while not (got := _replies(s, keys.weights(swarm), None, 2.0)):
-            assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
-        w0 = Weights.decode(got[0])
+        w0 = Weights.decode(_weights_when_up(s, swarm, designer, procs)[0])
         sub = s.declare_subscriber(keys.weights(swarm), zenoh.handlers.FifoChannel(64))
 
         def report(i: int, z: tuple[float, ...]) -> None:
