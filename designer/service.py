@@ -812,6 +812,12 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
         for ent in (others, alive, faults, health, dq, wq, pub, token):
             ent.undeclare()
     _log(f"stopped at epoch {current.epoch}; {bad} bad messages dropped")
+    if queries.open:
+        # A query is still being solved in native code (Clarabel, BLAS): finalising the
+        # interpreter under that thread crashed the process (SIGSEGV at exit). Everything of
+        # ours is closed by now, so leave without finalising.
+        _log(f"{queries.open} design query(ies) left unanswered")  # flushed, as every log line
+        os._exit(0)
     return 0
 
 

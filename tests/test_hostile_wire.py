@@ -108,7 +108,10 @@ def test_a_huge_design_query_wedges_nothing(procs: Processes, router: str) -> No
         assert all(not r.ok and "busy" in r.error for r in replies), replies
         procs.close(grace=15.0)
         del pending
+    # the huge one was still being solved: the service left without finalising under it (that
+    # crashed it with SIGSEGV at exit)
     assert designer.returncode == 0, procs.log("designer")
+    assert f"{MAX_QUEUED_QUERIES} design query(ies) left unanswered" in procs.log("designer")
 
 
 def _replies(s: zenoh.Session, key: str, payload: bytes | None, timeout: float) -> list[bytes]:
