@@ -8,7 +8,9 @@ loop (a bad request is refused at once), solving runs in one worker thread (the 
 the GIL: the loop's turns stayed under 25 ms during a 2 s P1 solve), and at most ``limit``
 queries wait or run: one more is refused at once as busy, so a flood costs a reply each.
 Publishing a design (``publish``) changes the service's epoch, so it happens in the loop, when
-the solved query is handed back (`DesignQueries.finished`).
+the solved query is handed back (`DesignQueries.finished`). A SIGTERM during a solve does not
+wait for it: the service closes its session and leaves without finalising Python
+(`run_service`), since finalising under a thread inside the solver's native code crashed.
 """
 
 from __future__ import annotations
