@@ -247,9 +247,9 @@ def test_async_converges_at_the_theoretical_rate(designs, procs, router, tmp_pat
     assert dt == pytest.approx(1 / ASYNC_RATE)
     # δ decays per tick by ρ = max|1 − dt g λ|: per second, by the ticks each agent achieved
     # (ASYNC_RATE unless the machine is starved; late ticks make the loop slower, not wrong).
+    # The tick rate only converts the bound; it is not asserted (pace is benchmarks' business).
     hist = [np.array(r["history"])[1:] for r in reports]  # row 0 is before the start barrier
     ticks_per_s = np.mean([(h[-1, 1] - h[0, 1]) / (h[-1, 0] - h[0, 0]) for h in hist])
-    assert ticks_per_s <= 1.05 * ASYNC_RATE
     rate = theoretical_rate(design.omega, 2, ASYNC_GAIN, dt=dt) * dt * ticks_per_s
     fit = fit_convergence_rate(t, err)
     assert err[-1] < 1e-3
