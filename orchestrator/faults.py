@@ -7,6 +7,7 @@ liveliness token vanishes), ``restart`` spawns it again with the arguments it ha
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -72,17 +73,12 @@ class FaultInjector:
         """Apply faults due together. The cuts (or restores) of one instant go in one message:
         the designer then re-designs once, around all of them; one by one it could publish an
         epoch around the first that still needs the next."""
-        k = 0
-        while k < len(faults):
-            f, group = faults[k], ()
-            if f.kind in ("cut", "restore") and f.link is not None:
-                while k + 1 + len(group) < len(faults):
-                    g = faults[k + 1 + len(group)]
-                    if g.kind != f.kind or g.t != f.t or g.link is None:
-                        break
-                    group += (g,)
-            self.apply(f, t, group)
-            k += 1 + len(group)
+        def batch(f: Fault) -> object:  # consecutive faults with one key share a message
+            return (f.kind, f.t) if f.kind in ("cut", "restore") and f.link is not None else id(f)
+
+        for _, group in itertools.groupby(faults, key=batch):
+            first, *also = group
+            self.apply(first, t, tuple(also))
 
     def apply(self, f: Fault, t: float, also: tuple[Fault, ...] = ()) -> None:
         """Apply ``f`` (and the cuts or restores ``also`` in its message, see `apply_all`)."""
