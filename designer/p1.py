@@ -157,9 +157,11 @@ def solve_p1_cvxpy(
 
 
 def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: P1Data | None,
-                      bound: str = "gamma") -> None:
+                      bound: str = "gamma", unit: float = 1.0) -> None:
     """DesignError unless ``sol`` is usable; ``bound`` names the lower bound (gamma, gamma_ff);
-    ``restricted``: the data of a design on allowed links only (None: the complete graph)."""
+    ``restricted``: the data of a design on allowed links only (None: the complete graph).
+    ``gamma`` and ``beta`` are those solved (β = 1); the messages give them times ``unit``, the
+    caller's β."""
     problem = "P1" if bound == "gamma" else "the leader-aware design"
     if sol.status in ("infeasible", "infeasible_inaccurate"):
         if restricted is not None:
@@ -168,20 +170,23 @@ def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: P1
                 from rigidswarm.designer.range import gamma_max
 
                 reach = gamma_max(restricted.positions, restricted.edges, beta)
+                gamma, beta, reach_max = gamma * unit, beta * unit, reach.gamma_max * unit
                 if not reach.admits_stress:
                     raise DesignError(
                         f"no stress of rank N − D − 1 exists on the {len(restricted.edges)} "
                         f"allowed links, at any gamma: they cannot hold the formation; {more}")
                 raise DesignError(
                     f"no valid stress exists on the allowed links with gamma = {gamma:g}, beta "
-                    f"= {beta:g}: they allow at most gamma = {reach.gamma_max:.3g}; lower gamma "
+                    f"= {beta:g}: they allow at most gamma = {reach_max:.3g}; lower gamma "
                     f"below that or {more}")
+            gamma, beta = gamma * unit, beta * unit
             raise DesignError(
                 f"no valid stress exists on the allowed links with {bound} = {gamma:g}, beta = "
                 f"{beta:g}: {more} or lower {bound}"
             )
         raise DesignError(
-            f"{problem} is infeasible with {bound} = {gamma:g}, beta = {beta:g}; lower {bound} "
+            f"{problem} is infeasible with {bound} = {gamma * unit:g}, beta = {beta * unit:g}; "
+            f"lower {bound} "
             "or raise beta"
         )
     if sol.status not in ("optimal", "optimal_inaccurate") or not np.all(np.isfinite(sol.weights)):
@@ -494,6 +499,15 @@ def _design_sparse_stress(
     if not real_number("prune_tol", prune_tol) >= 0:
         raise DesignError(f"prune_tol = {prune_tol:g}: use a fraction >= 0, e.g. 1e-6")
     objective = resolve_objective(formation, objective)
+    if gamma_ff is not None and not 0 < real_number("gamma_ff", gamma_ff) < beta:
+        raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
+                          "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
+    # P1 is homogeneous, ω*(β, γ) = β ω*(1, γ/β), and the delivered Ω is normalised, but the
+    # solvers' tolerances are absolute (set for β = 1): so P1 is solved at β = 1 (measured at
+    # β = 1e-6: the complete graph of polygon:8, 28 links, "optimal", against 12 at β = 1)
+    unit = float(beta)
+    beta, gamma = 1.0, float(gamma) / unit
+    gamma_ff = None if gamma_ff is None else float(gamma_ff) / unit
 
     def solve(block: FollowerBlock | None, **fast: Any) -> P1Solution:
         """``fast``: keywords of `solve_p1_fast` only (the cvxpy paths ignore them)."""
@@ -504,35 +518,32 @@ def _design_sparse_stress(
         return solve_p1_cvxpy(data, alpha_used, beta, floor, solver_path, l1_weights,
                               block=block)
 
-    if gamma_ff is not None and not 0 < real_number("gamma_ff", gamma_ff) < beta:
-        raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
-                          "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
     block = None
     if objective == "formation":
         sol = solve(None)
     else:
         sol, block = _solve_followers(data, formation.leaders, gamma_ff, gamma, beta, solve,
-                                      candidates is not None)
+                                      candidates is not None, unit)
         objective = objective if block is not None else "formation"
     _raise_for_status(sol, gamma if block is None else block.gamma_ff, beta,
                       data if candidates is not None else None,
-                      "gamma" if block is None else "gamma_ff")
+                      "gamma" if block is None else "gamma_ff", unit)
     params = {
         "alpha": alpha_used,
         "alpha_recommended": recommended_alpha(data),
         "alpha_is_default": alpha is None,
-        "beta": beta,
-        "gamma": gamma if block is None else follower_floor(formation, block.gamma_ff),
+        "beta": beta * unit,
+        "gamma": unit * (gamma if block is None else follower_floor(formation, block.gamma_ff)),
         "solver_path": solver_path,
         "objective": objective,
     }
     if block is not None:
-        params["gamma_ff"] = block.gamma_ff
+        params["gamma_ff"] = block.gamma_ff * unit
         params["gamma_ff_is_default"] = gamma_ff is None
     return finish_design(
         formation,
         data,
-        sol,
+        dataclasses.replace(sol, objective=sol.objective * unit),
         "p1",
         params,
         polish,
@@ -574,7 +585,7 @@ def _fallback_target(target: float, reach: float) -> float:
 
 def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | None,
                      gamma: float, beta: float,
-                     solve: Callable[..., P1Solution], restricted: bool
+                     solve: Callable[..., P1Solution], restricted: bool, unit: float = 1.0
                      ) -> tuple[P1Solution, FollowerBlock | None]:
     """The leader-aware design for ``leaders``. γ_ff = None: DEFAULT_GAMMA_FF_GAIN × r β with r
     = λ_min(Ω_ff)/λ_max of the P1 solution (so the normalised rate is at least that multiple
@@ -589,7 +600,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
         return solve(block), block
     # only P1's rate and final master are needed: its last polish to FINAL_TOL is skipped
     p1 = solve(None, final_tol=ROUND_TOL)
-    _raise_for_status(p1, gamma, beta, data if restricted else None)
+    _raise_for_status(p1, gamma, beta, data if restricted else None, unit=unit)
     spent = list(p1.info.get("round_log", []))  # every master solved before the answer's
     omega = stress_matrix(data.n, list(data.edges), p1.weights)
     base = (1 + BASE_RATE_MARGIN) * beta * follower_lambda_min(omega, leaders) \
