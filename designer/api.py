@@ -30,7 +30,7 @@ def design(formation: Formation | str | Path | ArrayLike, *, method: str = "p1",
         (``"polygon:8"``, ``"random:20:2:seed=1"``; see `load_formation`) or the positions P
         themselves (a numpy array of any real dtype, a list or tuple of rows).
     method : str
-        ``"p1"`` (the paper's sparse SDP, eq. 10; default), ``"cluster"`` (overlapping
+        ``"p1"`` (the paper's sparse SDP, eq. 9; default), ``"cluster"`` (overlapping
         clusters, each designed by P1, summed: large swarms; it takes ``max_range`` and
         ``gamma="auto"`` too, see `rigidswarm.designer.cluster.design_multicluster`) or a
         baseline of `rigidswarm.designer.compare` (``"lin"``, ``"zhao"``, ``"yang"``,

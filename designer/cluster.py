@@ -1,6 +1,6 @@
 """Multicluster stress design for large swarms (after Li, Leus & Rajan, "Multicluster design and
 control of large-scale affine formations", 2026): cover the formation with overlapping clusters,
-design each cluster's stress with the fast P1 (designer/p1.py, eq. 10) and sum them.
+design each cluster's stress with the fast P1 (designer/p1.py, eq. 9) and sum them.
 
 Why the sum is valid. Let Ω_c (N × N, zero outside cluster c) be a valid stress of the
 sub-configuration P_c: Ω_c ⪰ 0, rank n_c − D − 1, Ω_c [P_cᵀ 1] = 0. Then Ω = Σ_c s_c Ω_c (s_c > 0)

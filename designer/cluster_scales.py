@@ -3,7 +3,7 @@
 Given valid cluster stresses Ω_c (PSD, each annihilating P̄ = [Pᵀ; 1ᵀ] restricted to its cluster)
 whose sum is valid, every Ω(s) = Σ_c s_c Ω_c with all s_c > 0 is valid too: PSD, the same kernel
 span P̄ᵀ (x ∈ ker Ω(s) iff x ∈ ker Ω_c for every c, whatever the positive s) and the same links.
-The best scalars solve P1's eq. 10b–d with the stress restricted to the cone of the Ω_c,
+The best scalars solve P1's eq. 9b–d with the stress restricted to the cone of the Ω_c,
 
     max t   s.t.   t I ⪯ Qᵀ Ω(s) Q ⪯ I,   s ≥ s_min            (Q: orthonormal basis of ker P̄),
 

@@ -277,7 +277,7 @@ def compare(
     graph : tuple of (i, j), optional
         The user's graph for ``lin`` and ``zhao``.
     gamma : float
-        γ of the P1 rows (eq. 10b).
+        γ of the P1 rows (eq. 9b).
 
     Returns
     -------

@@ -4,10 +4,10 @@ The restricted problem (edges k = 1..m with ψ_k = column k of Ψ, A(ω) = Σ_k 
 Ψ diag(ω) Ψᵀ, and an elastic variable s ≥ 0 that makes every candidate set feasible):
 
     minimise    cᵀt − α ψᵀω + ρ s
-    subject to  S₁ = A(ω) − (γ − s) I ⪰ 0,   S₂ = β I − A(ω) ⪰ 0       (P1, eq. 10b–c)
-                t − ω ≥ 0,  t + ω ≥ 0,  s ≥ 0,   F ω = 0                 (|ω| ≤ t; eq. 10d)
+    subject to  S₁ = A(ω) − (γ − s) I ⪰ 0,   S₂ = β I − A(ω) ⪰ 0       (P1, eq. 9b–c)
+                t − ω ≥ 0,  t + ω ≥ 0,  s ≥ 0,   F ω = 0                 (|ω| ≤ t; eq. 9d)
 
-F has orthonormal rows spanning the row space of E (eq. 8) on the candidates. Its dual:
+F has orthonormal rows spanning the row space of E (eq. 7) on the candidates. Its dual:
 
     maximise    γ tr X₁ − β tr X₂
     subject to  |α ψ_k + ψ_kᵀ (X₁ − X₂) ψ_k − (Fᵀ y)_k| ≤ c_k  (every k),  tr X₁ ≤ ρ,  X₁, X₂ ⪰ 0.

@@ -7,7 +7,7 @@ ends present, not dead), the heal is, in order:
 
 1. **Re-weight S.** The fixed-support rate SDP
 
-       max t   s.t.   tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI,   ω ∈ ker E_S          (eq. 10b–d on S)
+       max t   s.t.   tI ⪯ Ψ_S diag(ω) Ψ_Sᵀ ⪯ βI,   ω ∈ ker E_S          (eq. 9b–d on S)
 
    gives the fastest stress on S; S heals alone when its rate reaches the floor: γ/β, the
    one P1 itself guarantees (λ_{D+2} ≥ γ with λ_max ≤ β), or the rate of the design being
@@ -18,7 +18,7 @@ ends present, not dead), the heal is, in order:
    (the rate gradient of step 3, with no extra solve). No link changes. For a leader-aware
    epoch, a re-weighting that holds the followers' rate (λ_min(Ω_ff)/λ_max ≥
    `follower_floor_of`, the objective the epoch was designed for) is tried first.
-2. **Add the fewest links.** Otherwise P1 (eq. 10) on S ∪ C (C: the other allowed pairs) with
+2. **Add the fewest links.** Otherwise P1 (eq. 9) on S ∪ C (C: the other allowed pairs) with
    the sparsity costs c_e = 0 on S (surviving links are free), c_e = 1 on C and α at
    HEAL_ALPHA_SHARE of P1's (its −αψᵀω term pays for links: at P1's own α one cut of
    random:20:2 kept 7 new links, at 0.3 α 2), solved by Clarabel directly up to K =
@@ -146,7 +146,7 @@ def _rate_on(data: P1Data, mask: np.ndarray) -> _RateSolve:
 
     (t = 1 − s, β = 1; P1's restricted problem with α = 0, γ = β, ρ = 1 and a negligible L1
     cost), and its dual (X₁, X₂, y) gives the same price g_e = ψ_eᵀ(X₁ − X₂)ψ_e − (Eᵀy)_e (the
-    reduced cost of eq. 10's dual, `designer.p1_fast.reduced_costs`), ∂t/∂ω_e. A support that
+    reduced cost of eq. 9's dual, `designer.p1_fast.reduced_costs`), ∂t/∂ω_e. A support that
     fails a cheap necessary test (`_stress_space`) is not solved."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = SupportRate(edges, None, 0.0)
@@ -306,7 +306,7 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
 
 def _costed_strengths(data: P1Data, n_kept: int, alpha: float, params: DesignParams) -> np.ndarray:
     """|ω_e| of the costed P1 of step 2 on every candidate of ``data`` (0 off its support): P1
-    (eq. 10) at sparsity weight ``alpha`` with c_e = 0 on the first ``n_kept`` links (the
+    (eq. 9) at sparsity weight ``alpha`` with c_e = 0 on the first ``n_kept`` links (the
     surviving ones, never pruned) and 1 on the others, solved on the fast path
     (`designer.p1_fast.solve_p1_fast`) on the pool's own data; then pruned and projected onto
     ker E_S as `designer.p1.finish_design` does (the order of the strengths decides the forward

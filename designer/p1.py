@@ -1,12 +1,12 @@
-"""Sparse stress design by the convex SDP P1 of Li, Leus & Rajan (Section III, eq. 10):
+"""Sparse stress design by the convex SDP P1 of Li, Leus & Rajan (Section III, eq. 9):
 
-    minimise_ω   c ∘ |ω| summed − α ψᵀω                 (10a; c = 1: the L1 norm)
-    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (10b)
-                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (10c)
-                 E ω = 0                                  (10d, eq. 8)
+    minimise_ω   c ∘ |ω| summed − α ψᵀω                 (9a; c = 1: the L1 norm)
+    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (9b)
+                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (9c)
+                 E ω = 0                                  (9d, eq. 7)
 
-with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 9), B̄ the incidence matrix
-of the candidate graph (complete by default) and E as in eq. (8). Defaults β = 1, γ = 0.1 and
+with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 8), B̄ the incidence matrix
+of the candidate graph (complete by default) and E as in eq. (7). Defaults β = 1, γ = 0.1 and
 α = 1/‖ψ‖∞ (the upper end of the sparse range, eq. 11).
 
 Solver paths (all give the same optimum):
@@ -392,7 +392,7 @@ def design_sparse_stress(
     objective: str = "formation",
     gamma_ff: float | None = None,
 ) -> StressDesign:
-    """Solve P1 (eq. 10) for ``formation`` and return a verified, normalised sparse stress.
+    """Solve P1 (eq. 9) for ``formation`` and return a verified, normalised sparse stress.
 
     minimise Σ c_e|ω_e| − α ψᵀω  s.t.  γI ⪯ Ψ diag(ω) Ψᵀ,  ‖Ω‖₂ ≤ β,  Eω = 0, over the
     candidate links, then prune, polish on the support and check (PSD, rank N − D − 1,

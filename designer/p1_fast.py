@@ -1,6 +1,6 @@
 """The fast path for P1: column generation over the candidate links with a certified optimum.
 
-P1 (designer/p1.py, paper eq. 10) in its two-small-LMI form
+P1 (designer/p1.py, paper eq. 9) in its two-small-LMI form
 
     minimise   Σ_e c_e |ω_e| − α ψᵀω   s.t.   γI ⪯ Ψ diag(ω) Ψᵀ ⪯ βI,   E ω = 0
 

@@ -1,14 +1,14 @@
-"""Problem P1 of Li, Leus & Rajan (Section III, eq. 10) as data: its constant matrices, its
+"""Problem P1 of Li, Leus & Rajan (Section III, eq. 9) as data: its constant matrices, its
 hyper-parameters and their defaults, and the errors it raises. The solvers (`designer.p1`, the
 fast path `designer.p1_fast`) and the baselines import it; it imports no solver.
 
-    minimise_ω   Σ_e c_e |ω_e| − α ψᵀω                   (10a; c = 1: the L1 norm)
-    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (10b)
-                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (10c)
-                 E ω = 0                                  (10d, eq. 8)
+    minimise_ω   Σ_e c_e |ω_e| − α ψᵀω                   (9a; c = 1: the L1 norm)
+    subject to   Ψ diag(ω) Ψᵀ − γ I ⪰ 0                  (9b)
+                 ‖B̄ diag(ω) B̄ᵀ‖₂ ≤ β                     (9c)
+                 E ω = 0                                  (9d, eq. 7)
 
-with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 9), B̄ the incidence matrix
-of the candidate graph (complete by default) and E as in eq. (8).
+with Q an orthonormal basis of ker P̄, Ψ = QᵀB̄, ψ = diag(ΨᵀΨ) (eq. 8), B̄ the incidence matrix
+of the candidate graph (complete by default) and E as in eq. (7).
 """
 
 from __future__ import annotations
@@ -63,7 +63,7 @@ class P1Data:
     incidence: np.ndarray  # B̄, N × M
     psi_matrix: np.ndarray  # Ψ = QᵀB̄, (N−D−1) × M
     psi: np.ndarray  # ψ = diag(ΨᵀΨ), M
-    e: np.ndarray  # E of eq. (8), N(D+1) × M
+    e: np.ndarray  # E of eq. (7), N(D+1) × M
 
     @property
     def n(self) -> int:
@@ -92,7 +92,7 @@ class P1Data:
 
 
 def equilibrium_matrix(positions: np.ndarray, edges: tuple[Edge, ...] | list[Edge]) -> np.ndarray:
-    """E ∈ ℝ^{N(D+1)×M} of eq. (8): block row i is P̄ B̄ diag(b̄_i), so E ω = vec((Ω P̄ᵀ)ᵀ)."""
+    """E ∈ ℝ^{N(D+1)×M} of eq. (7): block row i is P̄ B̄ diag(b̄_i), so E ω = vec((Ω P̄ᵀ)ᵀ)."""
     pbar = augmented_configuration(positions)
     n, d1 = positions.shape[0], pbar.shape[0]
     e = np.zeros((n * d1, len(edges)))
@@ -202,7 +202,7 @@ def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
 @dataclass(frozen=True)
 class FollowerBlock:
     """The leader-aware constraint γ_ff I ⪯ Ω_ff(ω) on the ``followers`` (sorted indices): the
-    leader-aware design replaces P1's (10b) by it and keeps γ only as a floor on Ψ diag(ω) Ψᵀ."""
+    leader-aware design replaces P1's (9b) by it and keeps γ only as a floor on Ψ diag(ω) Ψᵀ."""
 
     followers: tuple[int, ...]
     gamma_ff: float
@@ -221,7 +221,7 @@ class P1Solution:
 
 
 def l1_costs(l1_weights: np.ndarray | None, m: int) -> np.ndarray:
-    """The per-link costs c of the sparsity term Σ c_e |ω_e| (eq. 10a); c = 1 by default."""
+    """The per-link costs c of the sparsity term Σ c_e |ω_e| (eq. 9a); c = 1 by default."""
     c = np.ones(m) if l1_weights is None else np.asarray(l1_weights, dtype=float)
     if c.shape != (m,) or np.any(c < 0) or not np.all(np.isfinite(c)):
         raise DesignError("l1_weights must be one finite, non-negative number per candidate edge")

@@ -1,9 +1,9 @@
 """How good a stress a restricted link set can carry, and the shortest radio range that carries one.
 
 γ_max. On an allowed link set A the largest convergence floor any valid stress reaches (with
-λ_max bounded by β, the scale of P1's eq. 10c) is
+λ_max bounded by β, the scale of P1's eq. 9c) is
 
-    γ_max(A) = max_{ω ∈ ℝ^A, t}  t   s.t.   t I ⪯ Ψ_A diag(ω) Ψ_Aᵀ ⪯ β I,   E_A ω = 0      (eq. 10b–d)
+    γ_max(A) = max_{ω ∈ ℝ^A, t}  t   s.t.   t I ⪯ Ψ_A diag(ω) Ψ_Aᵀ ⪯ β I,   E_A ω = 0      (eq. 9b–d)
 
 P1 on A is feasible exactly when γ ≤ γ_max(A); γ_max(A) ≤ 0 (to solver precision) means that no
 PSD stress of rank N − D − 1 exists on A at all, and no smaller γ fixes that: only more links do.

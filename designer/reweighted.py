@@ -1,6 +1,6 @@
 """Iteratively reweighted L1 on P1 (Candès, Wakin & Boyd, "Enhancing sparsity by reweighted ℓ1
 minimization", J. Fourier Anal. Appl. 14, 2008): a push from the L1 relaxation of P1 toward the
-L0 problem P0 (the paper's eq. 7).
+L0 problem P0 (the paper's eq. 6).
 
 Iteration k solves P1 with the weighted L1 term Σ_e c_e^{(k)} |ω_e| (`design_sparse_stress(...,
 l1_weights=c)`), starting from c^{(0)} = 1 (plain P1), with

@@ -2,18 +2,18 @@
 rank-one IPM).
 
 **The rate SDP.** On a fixed set of links S with ω = B z (B an orthonormal basis of ker E_S, so every ω is an
-exact equilibrium, eq. 4/8) the fastest stress is the small SDP in (z, t)
+exact equilibrium, eq. 4/7) the fastest stress is the small SDP in (z, t)
 
     maximise t   s.t.   t I ⪯ Σ_r z_r H_r,   [Σ_r z_r G_r ⪰ 0],   Σ_r z_r G_r ⪯ β I
 
-with G_r = Ψ_S diag(b_r) Ψ_Sᵀ (eq. 9–10b/c on S) and H_r = G_r (the rate λ_{D+2}/λ_max), or
+with G_r = Ψ_S diag(b_r) Ψ_Sᵀ (eq. 8–9b/c on S) and H_r = G_r (the rate λ_{D+2}/λ_max), or
 H_r = B̄_ff diag(b_r) B̄_ffᵀ (the followers' rate λ_min(Ω_ff)/λ_max of a leader-aware epoch;
 then Σ z_r G_r ⪰ 0 keeps Ω a stress). It has a handful of variables and two or three cones of
 size ≤ N, so cvxpy's canonicalisation took ~80 % of a solve (5–6 ms of 6–7 ms at K = 7);
 building Clarabel's data here takes ~0.1 ms. The multipliers X₁ of the rate cone and X₂ of the
 upper cone (tr X₁ = 1) price the links not in S (`designer.healing.rate_gradient`).
 
-**The costed P1** of a heal (`costed_p1`): P1 (eq. 10) with per-link costs c_e ≥ 0,
+**The costed P1** of a heal (`costed_p1`): P1 (eq. 9) with per-link costs c_e ≥ 0,
 
     minimise Σ_e c_e u_e − α ψᵀω   s.t.   −u ≤ ω_C ≤ u,   γI ⪯ Ψ diag(ω) Ψᵀ ⪯ βI,   F ω = 0
 
@@ -146,7 +146,7 @@ def _solve(q: np.ndarray, a: np.ndarray, b: np.ndarray, cones: list, tol: float 
 def costed_p1(psi_matrix: np.ndarray, psi: np.ndarray, e: np.ndarray, alpha: float,
               beta: float, gamma: float, costs: np.ndarray) -> np.ndarray | None:
     """The costed P1 of the module doc on m candidate links: ``psi_matrix`` Ψ (K × m), ``psi``
-    ψ = diag(ΨᵀΨ), ``e`` E (eq. 8), ``costs`` c ≥ 0 (m). Returns ω, or None when Clarabel
+    ψ = diag(ΨᵀΨ), ``e`` E (eq. 7), ``costs`` c ≥ 0 (m). Returns ω, or None when Clarabel
     finds none (e.g. infeasible).
 
     >>> from rigidswarm.designer.problem import p1_data

@@ -28,8 +28,8 @@ def test_every_exported_name_resolves_and_is_documented() -> None:
 
 
 # The paper's equations (sparse-urf-stress-design.tex) each exported piece of math implements.
-EQUATIONS = {"stress_matrix": "eq. 3", "check_stress": "eq. 4", "design_sparse_stress": "eq. 10",
-             "design": "eq. 10", "control_input": "eq. 5", "simulate": "eq. 5",
+EQUATIONS = {"stress_matrix": "eq. 3", "check_stress": "eq. 4", "design_sparse_stress": "eq. 9",
+             "design": "eq. 9", "control_input": "eq. 5", "simulate": "eq. 5",
              "DesignParams": "eq. 11"}
 
 

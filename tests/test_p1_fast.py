@@ -50,7 +50,7 @@ def check_certificate(formation, data, alpha, c, sol, tol=1e-6):
     omega = stress_matrix(data.n, data.edges, w)
     pbar = augmented_configuration(formation.positions)
     eig = np.linalg.eigvalsh(data.q.T @ omega @ data.q)
-    # primal feasibility (eq. 10b–d)
+    # primal feasibility (eq. 9b–d)
     assert eig[0] >= GAMMA - tol
     assert eig[-1] <= BETA + tol
     assert np.linalg.norm(omega @ pbar.T) <= tol * max(np.linalg.norm(omega), 1.0)

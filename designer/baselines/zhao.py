@@ -1,7 +1,7 @@
 """Zhao, "Affine formation maneuver control of multiagent systems", IEEE Trans. Automatic
 Control 63(12), 2018 (Section IV-B, the stress design of the 7-agent example).
 
-On a given graph G, every equilibrium stress is ω = N_E z with N_E a basis of ker E_G (eq. (8)
+On a given graph G, every equilibrium stress is ω = N_E z with N_E a basis of ker E_G (eq. (7)
 of the paper restricted to G: Ω P̄ᵀ = 0). Zhao then finds z by an LMI that makes Ω positive
 semidefinite of rank N − D − 1, i.e. Qᵀ Ω Q ≻ 0. Scaling makes ≻ 0 equivalent to ⪰ I; among the
 solutions we take the one of least trace (a definite, reproducible point of the LMI's feasible
