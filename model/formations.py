@@ -256,10 +256,11 @@ def validate_positions(positions: Any, name: str = "formation") -> np.ndarray:
     pair = coincident_pair(arr, 1e-9 * scale)
     if pair is not None:
         a, b = pair
-        raise FormationError(
-            f"{where}: agents {a} and {b} are at the same point {arr[a].tolist()}; every agent "
-            "needs its own position"
-        )
+        gap = float(np.linalg.norm(arr[a] - arr[b]))
+        at = (f"are at the same point {arr[a].tolist()}" if gap == 0 else  # else: say how close
+              f"are {gap:.3g} apart, within 1e-9 of the formation's size {scale:g}")
+        raise FormationError(f"{where}: agents {a} and {b} {at}; every agent needs its own "
+                             "position")
     centred = arr - arr.mean(axis=0)  # a large offset must not hide the spread (UTM)
     sv = np.linalg.svd(centred, compute_uv=False)
     if sv[-1] <= 1e-9 * max(sv[0], 1e-300):
