@@ -235,7 +235,7 @@ def test_coincidence_is_relative_to_the_formation_not_to_the_unit():
     its width apart are still one point."""
     base = np.random.default_rng(0).uniform(-1.0, 1.0, (8, 2))
     assert Formation("nano", base * 1e-9).n == 8
-    with pytest.raises(FormationError, match="agents 0 and 8 are at the same point"):
+    with pytest.raises(FormationError, match=r"agents 0 and 8 are \S+ apart, within 1e-9 of the formation"):
         Formation("pair", np.vstack([base, base[:1] + 1e-12]) * 1e-9)
 
 
