@@ -3,16 +3,18 @@ IEEE Trans. Automatic Control 61(10), 2016.
 
 Lin et al. design the stress on a **given** graph G: a stress ω supported on the edges of G with
 Ω P̄ᵀ = 0 and Ω ⪰ 0 of rank N − D − 1 (their Theorem on universal rigidity / affine
-localizability). We solve it as the SDP the paper's comparison uses (the paper's Section IV,
-normalised to λ_max = 1):
+localizability). We solve it for the fastest such stress on G (normalised to λ_max = 1):
 
     maximise t   s.t.   t I ⪯ Qᵀ Ω Q ⪯ β I,   Ω = B_G diag(ω) B_Gᵀ,   E_G ω = 0,
 
-i.e. the fastest stress on G (λ_{D+2}/λ_max ≥ t/β), by `designer.p1.maximise_rate_on_support`
-on the P1 data restricted to G. Lin's method is not generative: the graph comes from a sparse
-universally rigid construction (`designer.baselines.structures`: the polygon wheel, the
-Connelly structure of xiao-6, or a Henneberg-style construction for point sets in general
-position). If G carries no such stress the method fails with a DesignError saying so.
+(λ_{D+2}/λ_max ≥ t/β), by `designer.p1.maximise_rate_on_support` on the P1 data restricted to
+G. The paper's own comparison code (github.com/asil-lab/zli-sparse-urf, state-of-arts/lin2016.m)
+takes any feasible point of Qᵀ Ω Q ⪰ 10⁻³ I, Ω P̄ᵀ = 0 on G instead, so our Lin rows give the
+best rate Lin's graph allows: a comparison that favours Lin, not P1.
+
+Lin's method is not generative: the graph comes from a sparse universally rigid construction
+(`designer.baselines.structures`: the polygon wheel, the Connelly structure of xiao-6, or a
+Henneberg-style construction for point sets in general position). If G carries no such stress the method fails with a DesignError saying so.
 """
 
 from __future__ import annotations
