@@ -14,7 +14,8 @@ best rate Lin's graph allows: a comparison that favours Lin, not P1.
 
 Lin's method is not generative: the graph comes from a sparse universally rigid construction
 (`designer.baselines.structures`: the polygon wheel, the Connelly structure of xiao-6, or a
-Henneberg-style construction for point sets in general position). If G carries no such stress the method fails with a DesignError saying so.
+Henneberg-style construction for point sets in general position). If G carries no such stress
+the method fails with a DesignError saying so.
 """
 
 from __future__ import annotations
