@@ -78,6 +78,12 @@ from rigidswarm.wire.edges import Edge
 # machine (issue 14) and 14x, 15x at N = 30, 50 under load 9.7 (OpenBLAS threads spin-wait
 # for a core; the fast path's matrices are at most N x N). Cluster designs solve N <= 100.
 BLAS_THREADS = 1
+# P1 with β/γ above this is solved with β capped at this many γ first (`solve_capped`): the
+# solvers' absolute tolerances cannot resolve a wider spread (measured, random:10 at β = 1:
+# γ = 1e-9 gave the complete graph, 45 links, "optimal", against 25 at every γ/β from 1e-6 to
+# 0.1 once capped; the cvxpy path was already off at γ/β = 1e-3: 33 links)
+BOUND_RATIO_CAP = 100.0
+CAP_MARGIN = 1e-6  # λ_max of the capped answer this far below the cap: the cap is inactive
 # The P1 solve behind the default γ_ff stops at ROUND_TOL (its 1e-9 polish skipped), so its
 # follower rate is known to ~3e-4 (measured at random:20–100): the base is raised by this much
 # so that the default still gives at least DEFAULT_GAMMA_FF_GAIN / 1.5 times P1's exact rate
@@ -154,6 +160,23 @@ def solve_p1_cvxpy(
         solve_time_s=elapsed,
         info={"iterations": getattr(stats, "num_iters", None)},
     )
+
+
+def solve_capped(solve_at: Callable[[float, float], P1Solution], data: P1Data, beta: float,
+                 gamma: float) -> P1Solution:
+    """P1 at β/γ > BOUND_RATIO_CAP: first with β replaced by cap = BOUND_RATIO_CAP·γ (solved at
+    β = 1, its weights scaled back). Where that answer keeps λ_max below the cap, the cap is
+    inactive and (P1 being convex) it is P1's optimum at the true β too; else, or when the capped
+    problem is not solved, P1 is solved at the true β. ``solve_at(β, γ)`` solves P1."""
+    cap = BOUND_RATIO_CAP * gamma
+    sol = solve_at(1.0, 1.0 / BOUND_RATIO_CAP)
+    if sol.status in ("optimal", "optimal_inaccurate") and np.all(np.isfinite(sol.weights)):
+        top = float(np.linalg.eigvalsh((data.psi_matrix * sol.weights) @ data.psi_matrix.T)[-1])
+        if top < 1.0 - CAP_MARGIN:
+            return dataclasses.replace(sol, weights=sol.weights * cap,
+                                       objective=sol.objective * cap,
+                                       info={**sol.info, "beta_capped_at_gammas": BOUND_RATIO_CAP})
+    return solve_at(beta, gamma)
 
 
 def _raise_for_status(sol: P1Solution, gamma: float, beta: float, restricted: P1Data | None,
@@ -509,14 +532,20 @@ def _design_sparse_stress(
     beta, gamma = 1.0, float(gamma) / unit
     gamma_ff = None if gamma_ff is None else float(gamma_ff) / unit
 
-    def solve(block: FollowerBlock | None, **fast: Any) -> P1Solution:
-        """``fast``: keywords of `solve_p1_fast` only (the cvxpy paths ignore them)."""
-        floor = gamma if block is None else follower_floor(formation, block.gamma_ff)
+    def solve_at(block: FollowerBlock | None, beta: float, floor: float, **fast: Any
+                 ) -> P1Solution:
         if solver_path == "fast":
             return solve_p1_fast(data, alpha_used, beta, floor, l1_weights, progress=progress,
                                  block=block, **fast)
         return solve_p1_cvxpy(data, alpha_used, beta, floor, solver_path, l1_weights,
                               block=block)
+
+    def solve(block: FollowerBlock | None, **fast: Any) -> P1Solution:
+        """``fast``: keywords of `solve_p1_fast` only (the cvxpy paths ignore them)."""
+        floor = gamma if block is None else follower_floor(formation, block.gamma_ff)
+        if block is None and beta > BOUND_RATIO_CAP * floor:
+            return solve_capped(lambda b, g: solve_at(None, b, g, **fast), data, beta, floor)
+        return solve_at(block, beta, floor, **fast)
 
     block = None
     if objective == "formation":

@@ -139,3 +139,21 @@ def test_docstrings_cite_the_papers_equation_numbers() -> None:
         assert f"eq. ({eq['equ: Zhao2018E']})" in doc and f"(eq. {eq['equ: trace linear']})" in doc
     assert f"eq. {eq['equ: range alpha']}" in problem.recommended_alpha.__doc__
     assert f"eq. {eq['equ: primitive formulation']})" in reweighted.__doc__
+
+
+def test_a_tiny_gamma_over_beta_gives_the_design_of_a_moderate_one() -> None:
+    # Where β is inactive, P1's optimum at γ is γ/γ₀ times that at γ₀ (P1 is homogeneous). At
+    # γ/β = 1e-9 the solvers' absolute tolerances returned the complete graph (45 links of
+    # random:10, "optimal"); β is now capped at 100 γ first (inactive there: the same optimum).
+    pos = np.random.default_rng(3).normal(size=(10, 2))
+    ref = design(pos, gamma=0.1)
+    for gamma in (1e-9, 1e-4):
+        d = design(pos, gamma=gamma)
+        checked(d, pos)
+        assert d.edges == ref.edges, f"gamma = {gamma:g}: {d.n_edges} links, {ref.n_edges} at 0.1"
+        assert d.metrics.convergence_ratio == pytest.approx(ref.metrics.convergence_ratio, abs=1e-6)
+    # with α far above the sparse range β is active: the cap is dropped, all links, ratio 1
+    dense = design(pos, gamma=1e-6, alpha=5.0)
+    checked(dense, pos)
+    assert dense.n_edges == 45 and dense.metrics.convergence_ratio == pytest.approx(1.0, abs=1e-6)
+    assert "beta_capped_at_gammas" not in dense.solver
