@@ -314,10 +314,13 @@ def _costed_strengths(data: P1Data, n_kept: int, alpha: float, params: DesignPar
     and metrics) is not computed: every support tried is solved and checked by the rate SDP."""
     validate_hyperparameters(alpha, params.beta, params.gamma)
     costs = np.r_[np.zeros(n_kept), np.ones(data.m - n_kept)]
-    raw = costed_p1(data.psi_matrix, data.psi, data.e, alpha, params.beta, params.gamma, costs) \
+    # solved at β = 1 (P1 is homogeneous, and only the support and order are used): the
+    # solvers' tolerances are absolute (`designer.p1._design_sparse_stress`)
+    gamma = params.gamma / params.beta
+    raw = costed_p1(data.psi_matrix, data.psi, data.e, alpha, 1.0, gamma, costs) \
         if data.q.shape[1] <= DIRECT_MAX_DIM else None
     if raw is None:  # above DIRECT_MAX_DIM, or Clarabel ended without a solution
-        sol = solve_p1_fast(data, alpha, params.beta, params.gamma, costs)
+        sol = solve_p1_fast(data, alpha, 1.0, gamma, costs)
         raw = sol.weights if sol.status in ("optimal", "optimal_inaccurate") else None
     if raw is None or not np.all(np.isfinite(raw)):
         raise DesignError("the heal's costed P1 found no usable answer; re-design from scratch")

@@ -18,7 +18,8 @@ from rigidswarm.designer.problem import DesignError
 from rigidswarm.model.formations import FormationError
 from rigidswarm.model.stress import check_stress
 
-PAPER = Path("/work/shared/paper/sparse-urf-stress-design.tex")
+# the paper beside the repository, as the project brief has it (../shared/paper)
+PAPER = Path(__file__).resolve().parents[2] / "shared" / "paper" / "sparse-urf-stress-design.tex"
 
 
 def polygon(n: int, radius: float = 1.0) -> np.ndarray:
@@ -157,3 +158,19 @@ def test_a_tiny_gamma_over_beta_gives_the_design_of_a_moderate_one() -> None:
     checked(dense, pos)
     assert dense.n_edges == 45 and dense.metrics.convergence_ratio == pytest.approx(1.0, abs=1e-6)
     assert "beta_capped_at_gammas" not in dense.solver
+
+
+def test_a_heal_at_a_tiny_beta_adds_the_links_of_beta_1() -> None:
+    # The heal's costed P1 is solved at β = 1 too (only its support and order are used): at
+    # β = 1e-9 the absolute tolerances picked other links for polygon:10 (same count).
+    from rigidswarm.designer.healing import heal_design
+    from rigidswarm.designer.problem import DesignParams
+    from rigidswarm.model.formations import load_formation
+
+    f = load_formation("polygon:10")
+    d = design_sparse_stress(f)
+    cut = set(d.edges[:2])
+    ref = heal_design(f, range(f.n), cut, d.edges, DesignParams(beta=1.0, gamma=0.1))
+    tiny = heal_design(f, range(f.n), cut, d.edges, DesignParams(beta=1e-9, gamma=1e-10))
+    assert tiny.check().valid and ref.check().valid
+    assert tiny.extra["added"] == ref.extra["added"]
