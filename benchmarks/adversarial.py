@@ -19,7 +19,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -27,17 +26,13 @@ import time
 from pathlib import Path
 from typing import Any
 
+from rigidswarm.orchestrator.launch import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 ATTACKS = ("garbage", "forged-step", "forged-epoch", "oversized", "flood")
 ROWS = ("none", *ATTACKS, "sigkill-designer", "sigkill-router")
 N = 6
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def processes_of(swarm: str) -> list[int]:

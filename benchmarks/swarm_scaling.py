@@ -46,7 +46,6 @@ import os
 import random
 import shutil
 import signal
-import socket
 import subprocess
 import sys
 import tempfile
@@ -55,6 +54,8 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidswarm.orchestrator.launch import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 RESULTS = ROOT / "benchmarks" / "results" / "swarm_scaling.json"
@@ -62,12 +63,6 @@ CLK_TCK = os.sysconf("SC_CLK_TCK")
 REFERENCE_REV = "ce6e348"  # main before the light agents (agent/process.py of issue 14, point 3)
 LATENCY_AGENTS = 20  # agents whose frames this process timestamps (each costs a callback)
 PACKAGES = ("wire", "model", "agent", "designer", "orchestrator")
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def cpu_seconds(pid: int) -> float:

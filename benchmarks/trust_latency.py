@@ -17,7 +17,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import subprocess
 import sys
 import tempfile
@@ -26,16 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
+from rigidswarm.orchestrator.launch import free_port
+
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results" / "trust_latency.json"
 SWARM = "bench"
 CONFIGS = ("plain", "usrpwd", "usrpwd+acl", "mtls+acl")
-
-
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
 
 
 def _client(role: str, endpoint: str, pings: int) -> int:
@@ -94,7 +89,7 @@ def _wait_line(proc: subprocess.Popen, text: str) -> None:
 def measure(config: str, trust_dir: Path, pings: int) -> list[float]:
     """Round trips (µs) of ``pings`` messages through a router in ``config``."""
     proto = "tls" if config.startswith("mtls") else "tcp"
-    endpoint = f"{proto}/127.0.0.1:{_free_port()}"
+    endpoint = f"{proto}/127.0.0.1:{free_port()}"
     router_args = ["-m", "rigidswarm.wire.router", "--listen", endpoint]
     none = {"RIGIDSWARM_CREDENTIALS": "", "RS_BENCH_ZENOH_CONFIG": ""}
 

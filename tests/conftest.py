@@ -8,14 +8,16 @@ from __future__ import annotations
 import contextlib
 import os
 import signal
-import socket
 import subprocess
 import sys
 import time
 from collections.abc import Iterator, Sequence
 from pathlib import Path
+from typing import Any
 
 import pytest
+
+from rigidswarm.orchestrator.launch import free_port  # re-exported for the tests
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -46,11 +48,14 @@ except OSError as exc:
 """
 
 
-def free_port() -> int:
-    """A TCP port on 127.0.0.1 that was free a moment ago (the OS picks it)."""
-    with socket.socket(socket.AF_INET, socket.SOCK_STREAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
+def next_sample(sub: Any, timeout: float, why: str = "") -> Any:
+    """The next sample of a Zenoh channel subscriber ``sub`` within ``timeout`` s (a bare
+    ``recv()`` blocks for ever when nothing comes); AssertionError naming ``why`` otherwise."""
+    deadline = time.monotonic() + timeout
+    while (s := sub.try_recv()) is None:
+        assert time.monotonic() < deadline, f"nothing received within {timeout} s {why}"
+        time.sleep(0.01)
+    return s
 
 
 def child_pids(parent: int | None = None) -> set[int]:

@@ -19,6 +19,7 @@ from collections.abc import Iterator
 from pathlib import Path
 
 import pytest
+from conftest import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 CALLER_UID = 4321  # the "calling user" of the README test when this runs as root
@@ -138,12 +139,6 @@ def _rigidswarm(folder: Path, *args: str) -> str:
     return _run([str(ROOT / ".venv" / "bin" / "rigidswarm"), *args], folder).stdout
 
 
-def _free_port() -> int:
-    from conftest import free_port
-
-    return free_port()
-
-
 def _summary(folder: Path, name: str) -> dict:
     return json.loads((folder / "runs" / name / "summary.json").read_text())
 
@@ -197,7 +192,7 @@ def _readme_run(folder: Path) -> None:
 def test_a_run_that_does_not_converge_exits_non_zero(tmp_path: Path, images: None,
                                                      projects: list[Project]) -> None:
     _scenario(tmp_path, "short", duration=5)  # 5 steps: far from the formation at the end
-    port = _free_port()
+    port = free_port()
     (tmp_path / "docker-compose.yml").write_text(
         _rigidswarm(tmp_path, "compose", "scenarios/short.toml", "--port", str(port)))
     project = Project(tmp_path, f"rs-test-short-{os.getpid()}")
@@ -210,7 +205,7 @@ def test_a_run_that_does_not_converge_exits_non_zero(tmp_path: Path, images: Non
 def test_members_only_in_containers_and_a_container_without_credentials_cannot_join(
         tmp_path: Path, images: None, projects: list[Project]) -> None:
     _scenario(tmp_path, "members", duration=250)
-    port = _free_port()
+    port = free_port()
     _rigidswarm(tmp_path, "trust", "--scenario", "scenarios/members.toml", "--out", "trust")
     (tmp_path / "docker-compose.yml").write_text(_rigidswarm(
         tmp_path, "compose", "scenarios/members.toml", "--trust", "./trust", "--port", str(port)))
@@ -234,7 +229,7 @@ def test_members_only_in_containers_and_a_container_without_credentials_cannot_j
 def test_two_hosts_agents_in_their_own_project_join_the_routers_published_port(
         tmp_path: Path, images: None, projects: list[Project]) -> None:
     _scenario(tmp_path, "twohosts", duration=250)
-    port = _free_port()
+    port = free_port()
     (tmp_path / "swarm.yml").write_text(
         _rigidswarm(tmp_path, "compose", "scenarios/twohosts.toml", "--port", str(port)))
     (tmp_path / "agents.yml").write_text(_rigidswarm(
@@ -282,7 +277,7 @@ def _wait_for_step(port: int, swarm: str, step: int, timeout: float = WAIT_S) ->
 def test_faults_a_killed_agent_container_is_healed_and_a_router_restart_is_survived(
         tmp_path: Path, images: None, projects: list[Project]) -> None:
     _scenario(tmp_path, "faults", duration=750, extra='[design]\nredesign = true\n')
-    port = _free_port()
+    port = free_port()
     (tmp_path / "docker-compose.yml").write_text(_rigidswarm(
         tmp_path, "compose", "scenarios/faults.toml", "--port", str(port), "--lease-ms", "2000"))
     project = Project(tmp_path, f"rs-test-faults-{os.getpid()}")

@@ -37,7 +37,7 @@ from rigidswarm.wire.messages import (
     Weights,
 )
 from rigidswarm.wire.session import ZenohOptions, open_session
-from tests.conftest import Processes
+from tests.conftest import Processes, next_sample
 from tests.test_agents import (
     ASYNC_GAIN,
     ASYNC_RATE,
@@ -187,8 +187,7 @@ def test_links_a_far_off_report_killed_come_back(procs: Processes, router: str) 
         deadline = time.monotonic() + 60
         newest = w0
         while newest.epoch == w0.epoch:
-            assert time.monotonic() < deadline, procs.log("designer")
-            smp = sub.recv()
+            smp = next_sample(sub, max(0.0, deadline - time.monotonic()), procs.log("designer"))
             newest = Weights.decode(smp.payload.to_bytes())
         assert cut not in {(i, j) for i, j, _ in newest.edges}, procs.log("designer")
     procs.close()

@@ -10,7 +10,7 @@ import time
 import numpy as np
 import pytest
 import zenoh
-from conftest import Processes
+from conftest import Processes, next_sample
 
 from rigidswarm.designer.problem import DesignError, DesignParams
 from rigidswarm.designer.service import (
@@ -167,9 +167,9 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
 
         i, j, _ = next(e for e in w0.edges if e[2] > 0)
         s.put(keys.faults(swarm), Fault("cut", links=((i, j),)).encode())
-        w1 = Weights.decode(sub.recv().payload.to_bytes())
+        w1 = Weights.decode(next_sample(sub, 60, "after the cut").payload.to_bytes())
         while w1.epoch == 0:  # the designer's own first put may be queued before
-            w1 = Weights.decode(sub.recv().payload.to_bytes())
+            w1 = Weights.decode(next_sample(sub, 60, "after the cut").payload.to_bytes())
         assert w1.epoch == 1 and (i, j) not in {(a, b) for a, b, _ in w1.edges}
         (raw,) = _get(s, keys.weights(swarm))
         assert Weights.decode(raw).epoch == 1  # late joiners get the new epoch
@@ -179,7 +179,7 @@ def test_service_process_answers_and_heals(procs: Processes, router: str) -> Non
         (raw,) = _get(s, keys.design(swarm), req.encode())
         reply = DesignReply.decode(raw)
         assert reply.ok and reply.epoch == 2
-        w2 = Weights.decode(sub.recv().payload.to_bytes())
+        w2 = Weights.decode(next_sample(sub, 60, "after the published query").payload.to_bytes())
         assert w2.epoch == 2 and len(w2.edges) == len(reply.design["edges"])
         req = DesignRequest("pub6", positions=pos, publish=True)  # N = 6 into a swarm of 10
         (raw,) = _get(s, keys.design(swarm), req.encode())
