@@ -12,7 +12,7 @@ Methods (``parse_method``): ``p1`` / ``p1:ALPHA`` (Li, Leus & Rajan, P1), ``rewe
 
 Figures like the paper's Fig. 2–4: the graphs side by side (`designer.plot.draw_graph`), the
 normalised eigenvalues (`draw_eigenvalues`) and the tracking error δ(t) on a log scale from the
-reference simulator (`agent.simulator.simulate_discrete` — the agents' Euler scheme — and
+reference simulator (`model.simulator.simulate_discrete` — the agents' Euler scheme — and
 `tracking_errors`: leaderless, the distance to the nearest affine image of P; with leaders
 holding at P, ‖z − p‖), from one random initial configuration shared by all methods.
 """

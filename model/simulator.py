@@ -1,7 +1,7 @@
 """Reference simulator of the AFC closed loop (pure numpy; no network).
 
 The ground truth the distributed runs are checked against. Single integrators ż_i = u_i under
-the law of `agent.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's Sec. II-B, eq. 5),
+the law of `model.control` give, row-wise with Z ∈ ℝ^{N×D} (the paper's Sec. II-B, eq. 5),
 
     leaderless:       Ż = −g Ω Z                                                      (1)
     leader–follower:  Ż_f = −g (Ω_ff Z_f + Ω_fl Z_l),  Z_l(t) = A(t) P*_l + b(t)       (2)
@@ -18,8 +18,8 @@ Two integrators, documented by name:
   Simulator rule): t_k = t0 + k dt; at every step k (k = 0 included, overriding Z0) the leaders sit
   on the maneuver target A(t_k) p*_l + b(t_k); every other agent does
   z_i(k+1) = euler_step(z_i(k), control_input(z_i(k), z_N(k), ω, g), dt). It is evaluated for
-  the whole swarm at once with `agent.control.swarm_velocity` (−g Ω Z, whose row i equals
-  `control_input` of agent i because Ω_ii = Σ_j ω_ij, Ω_ij = −ω_ij) and `agent.control.euler_step`
+  the whole swarm at once with `model.control.swarm_velocity` (−g Ω Z, whose row i equals
+  `control_input` of agent i because Ω_ii = Σ_j ω_ij, Ω_ij = −ω_ij) and `model.control.euler_step`
   — the same functions, not a copy. Leaderless it is Z(k) = (I − dt g Ω)^k Z0, stable iff
   dt < 2/(g λ_max).
 
@@ -106,7 +106,7 @@ def _check_omega(omega: np.ndarray) -> np.ndarray:
         raise SimulationError("Omega contains NaN or infinity; pass a finite stress matrix")
     if not np.allclose(om, om.T, atol=1e-12 * max(1.0, np.abs(om).max())):
         raise SimulationError("Omega is not symmetric; a stress matrix is B diag(w) B' "
-                              "(build it with designer.stress.stress_matrix)")
+                              "(build it with model.stress.stress_matrix)")
     return om
 
 

@@ -223,7 +223,7 @@ class Scenario:
     netns: NetnsSpec = field(default_factory=NetnsSpec)  # `rigidswarm netns` only
 
     def maneuver(self) -> Any:
-        """The leaders' maneuver as an ``agent.maneuver.Maneuver`` (hold at identity when the
+        """The leaders' maneuver as an ``model.maneuver.Maneuver`` (hold at identity when the
         scenario gives none)."""
         from rigidswarm.model.maneuver import Maneuver
 

@@ -1,6 +1,6 @@
 """Agents as real OS processes over a real Zenoh router on loopback (free ports, multicast off).
 
-(a) sync lockstep reproduces `agent.simulator.simulate_discrete` to 1e-9 (polygon-10 leaderless;
+(a) sync lockstep reproduces `model.simulator.simulate_discrete` to 1e-9 (polygon-10 leaderless;
     zhao-7 with leaders 0, 1, 2 on a maneuver; weights served by query with an epoch switch at a
     given step, agents started before the router and before the weights exist);
 (b) async free-running: tracking error < 1e-3 and fitted rate >= 0.9x the theoretical rate;

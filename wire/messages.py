@@ -319,7 +319,7 @@ class Weights:
     edges: tuple[tuple[int, int, float], ...]  # (i, j, ω_ij), i < j, each link once
     leaders: tuple[int, ...]
     positions: tuple[tuple[float, ...], ...]  # target configuration P, (N, D)
-    maneuver: dict[str, Any] | None = None  # agent.maneuver.Maneuver.to_dict()
+    maneuver: dict[str, Any] | None = None  # model.maneuver.Maneuver.to_dict()
     gain: float | None = None  # None: the agent's own --gain
     dt: float | None = None  # None: the agent's own --dt
     switch_step: int | None = None  # sync mode: switch at this step boundary (None: next one)
