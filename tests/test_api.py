@@ -37,6 +37,9 @@ EQUATIONS = {"stress_matrix": "eq. 3", "check_stress": "eq. 4", "design_sparse_s
 def test_help_states_the_math_with_the_paper_equation(name: str) -> None:
     doc = getattr(rigidswarm, name).__doc__
     assert EQUATIONS[name] in doc, f"help(rigidswarm.{name}) does not cite the paper's {EQUATIONS[name]}"
+
+
+def test_a_name_not_exported_is_an_attribute_error() -> None:
     with pytest.raises(AttributeError, match="no attribute 'nope'"):
         _ = rigidswarm.nope  # type: ignore[attr-defined]
 
