@@ -125,15 +125,22 @@ def _outside(args: argparse.Namespace, scenario: Any, out: Path, sites: int,
             inner.append("--no-progress")
         if args.stale_after is not None:
             inner += ["--stale-after", repr(args.stale_after)]
-        proc = subprocess.Popen(lab.exec_argv(lab.hosts[0], inner))
-        previous = {s: signal.signal(s, lambda sig, _f: proc.send_signal(sig))
-                    for s in (signal.SIGINT, signal.SIGTERM)}
+        proc: subprocess.Popen | None = None
+
+        def forward(sig: int, _frame: Any) -> None:  # the inner run stops in order, then we do
+            if proc is None:  # not started yet: stop here (the lab still comes down)
+                raise KeyboardInterrupt
+            proc.send_signal(sig)
+
+        # handlers first: a SIGTERM just after the start must not leave the inner run behind
+        previous = {s: signal.signal(s, forward) for s in (signal.SIGINT, signal.SIGTERM)}
         try:
+            proc = subprocess.Popen(lab.exec_argv(lab.hosts[0], inner))
             return proc.wait()
         finally:
             for s, h in previous.items():
                 signal.signal(s, h)
-            if proc.poll() is None:
+            if proc is not None and proc.poll() is None:
                 proc.kill()
                 proc.wait()
 

@@ -17,7 +17,7 @@ import signal
 import socket
 import subprocess
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
@@ -53,7 +53,8 @@ class ProcessGroup:
     """Spawn and stop named child processes; logs go to ``logdir/<name>.log``."""
 
     def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None,
-                 wrap: Any = None, env_of: Any = None) -> None:
+                 wrap: Callable[[str, list[str]], Sequence[str]] | None = None,
+                 env_of: Callable[[str], dict[str, str]] | None = None) -> None:
         """``wrap`` (name, argv) -> argv, if given, rewrites each command before it starts
         (e.g. ``ip netns exec NS ...`` to place it in a network namespace); ``env_of`` (name)
         -> dict adds to a child's environment (e.g. its own credentials)."""
@@ -81,11 +82,15 @@ class ProcessGroup:
             raise RuntimeError(f"{name} is already running (pid {old.pid})")
         argv = list(argv) if self.wrap is None else list(self.wrap(name, list(argv)))
         log = open(self.logdir / f"{name}.log", "ab")  # noqa: SIM115 - closed in close()
-        proc = subprocess.Popen(
-            argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
-            env={**self.env, **(self.env_of(name) if self.env_of else {})},
-            start_new_session=True, close_fds=True,
-        )
+        try:
+            proc = subprocess.Popen(
+                argv, stdin=subprocess.DEVNULL, stdout=log, stderr=subprocess.STDOUT,
+                env={**self.env, **(self.env_of(name) if self.env_of else {})},
+                start_new_session=True, close_fds=True,
+            )
+        except BaseException:  # no child to own the log: close it here (e.g. no such program)
+            log.close()
+            raise
         child = Child(name, list(argv), proc, (log,))
         if old is not None:
             child.exits = [*old.exits, old.proc.returncode]
