@@ -76,7 +76,6 @@ PRUNE_TOLERANCE = 0.02  # with a range, a cluster is dropped while the sum keeps
 PRUNE_ROUNDS = 8  # cutting-plane rounds re-scaling the sum without one cluster (warm start)
 PRUNE_MISSES = 3  # stop pruning after this many drops in a row that lose too much rate
 PARALLEL_MIN = 12  # fewer clusters than this: spawning workers (~1 s each) does not pay
-AUTO_CLUSTER_N = 150  # `rigidswarm design` and the service switch to clusters above this N
 
 
 @dataclass(frozen=True)

@@ -25,8 +25,12 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
+
+if TYPE_CHECKING:
+    from scipy.sparse import csr_matrix
 
 ROUNDS = 40  # at most this many cutting-plane rounds (each: two sparse eigensolves and an LP)
 VECTORS = 6  # eigenvectors added to V and to U per round
@@ -46,7 +50,8 @@ class ClusterScales:
     rounds: int
 
 
-def stress_operator(n: int, edges: Sequence[tuple[int, int]], weights: np.ndarray):
+def stress_operator(n: int, edges: Sequence[tuple[int, int]] | np.ndarray,
+                    weights: np.ndarray) -> csr_matrix:
     """Ω (eq. 3) as a sparse CSR matrix."""
     from scipy.sparse import coo_matrix
 
@@ -57,7 +62,7 @@ def stress_operator(n: int, edges: Sequence[tuple[int, int]], weights: np.ndarra
     return coo_matrix((np.concatenate([-w, -w, w, w]), (rows, cols)), shape=(n, n)).tocsr()
 
 
-def extreme_eigenpairs(omega, kernel: np.ndarray, k: int
+def extreme_eigenpairs(omega: csr_matrix, kernel: np.ndarray, k: int
                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The ``k`` smallest eigenpairs of Ω on the complement of span ``kernel`` (orthonormal
     columns) and its ``k`` largest: Lanczos, shift-inverted for the small end with the kernel
@@ -83,7 +88,7 @@ def extreme_eigenpairs(omega, kernel: np.ndarray, k: int
     return low_vals, low_vecs, top_vals, top_vecs
 
 
-def ratio_of(omega, kernel: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
+def ratio_of(omega: csr_matrix, kernel: np.ndarray) -> tuple[float, float, np.ndarray, np.ndarray]:
     """λ_{D+2}/λ_max and λ_max of Ω, and the eigenvectors of both ends (`VECTORS` each)."""
     low_vals, low_vecs, top_vals, top_vecs = extreme_eigenpairs(omega, kernel, VECTORS)
     lmax = float(top_vals.max())

@@ -36,6 +36,9 @@ REDESIGN_MODES = ("minimal", "scratch")
 # for the given leaders ("followers"), or "followers" when the leaders affinely span and else
 # "formation" ("auto"; the default of `rigidswarm design`, scenarios and the designer service).
 OBJECTIVES = ("formation", "followers", "auto")
+# `rigidswarm design` (method auto) and the designer service design by clusters above this N
+# (`designer.cluster.design_multicluster`)
+AUTO_CLUSTER_N = 150
 # γ_ff = None: this many times λ_min(Ω_ff)/λ_max of the P1 design, times β (measured,
 # docs/leaders.md: a median 2x P1's follower rate with fewer links at N = 20-100).
 DEFAULT_GAMMA_FF_GAIN = 3.0

@@ -59,7 +59,7 @@ from rigidswarm.designer.healing import (
     support_rate,
 )
 from rigidswarm.designer.p1 import design_sparse_stress
-from rigidswarm.designer.problem import GAMMA_AUTO, DesignError, DesignParams
+from rigidswarm.designer.problem import AUTO_CLUSTER_N, GAMMA_AUTO, DesignError, DesignParams
 from rigidswarm.model.formations import (
     Formation,
     FormationError,
@@ -335,8 +335,6 @@ class SwarmDesigner:
     def clustered(self) -> bool:
         """Cluster design (`designer.cluster`, also within a radio range and with γ = "auto"):
         asked for, or P1 asked for a large swarm."""
-        from rigidswarm.designer.cluster import AUTO_CLUSTER_N
-
         return self.params.method == "cluster" or (
             self.params.method == "p1" and self.formation.n > AUTO_CLUSTER_N)
 
@@ -505,9 +503,9 @@ class SwarmDesigner:
         if self.formation.leaders:
             index = {g: k for k, g in enumerate(agents)}
             omega = design.omega[np.ix_(agents, agents)]
-            local = [index[g] for g in self.leaders if g in index]
-            while (f := promote_leader(omega, base.positions[agents], local)) is not None:
-                local.append(f)
+            local_leaders = [index[g] for g in self.leaders if g in index]
+            while (f := promote_leader(omega, base.positions[agents], local_leaders)) is not None:
+                local_leaders.append(f)
                 promoted.append(agents[f])
             self.leaders += promoted
         final = self.formation.with_leaders(tuple(g for g in self.leaders if g in set(agents)))

@@ -7,15 +7,23 @@ import sys
 import time
 from collections.abc import Callable
 from pathlib import Path
+from typing import TYPE_CHECKING
 
-from rigidswarm.designer.problem import DEFAULT_BETA, GAMMA_AUTO, OBJECTIVES, DesignError
+from rigidswarm.designer.problem import (
+    AUTO_CLUSTER_N,
+    DEFAULT_BETA,
+    GAMMA_AUTO,
+    OBJECTIVES,
+    DesignError,
+)
 from rigidswarm.orchestrator.restrictions import (
     add_restriction_arguments,
     gamma_from_args,
     restrictions_from_args,
 )
 
-AUTO_CLUSTER_N = 150  # = designer.cluster.AUTO_CLUSTER_N (not imported: --help stays light)
+if TYPE_CHECKING:
+    from rigidswarm.model.stress import StressCheck, StressDesign
 
 NAME = "design"
 HELP = "design a sparse stress matrix for a formation (problem P1)"
@@ -105,7 +113,7 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
     add_restriction_arguments(p)
 
 
-def summary(design) -> str:
+def summary(design: StressDesign) -> str:
     m = design.metrics
     p = design.params
     n_candidates = design.extra.get("before_polish", {}).get("n_candidates", "?")
@@ -161,7 +169,7 @@ def summary(design) -> str:
     return "\n".join(lines)
 
 
-def cluster_summary(design, verdict) -> str:
+def cluster_summary(design: StressDesign, verdict: StressCheck) -> str:
     """The summary of a multicluster design (`designer.cluster.design_multicluster`)."""
     m = design.metrics
     clusters = design.extra["clusters"]
