@@ -73,7 +73,6 @@ class FaultFilter:
     links: dict[int, LinkFault] = field(default_factory=dict)
     everywhere: Fault | None = None  # the last fault without links (applies to every sender)
     comm_range: float | None = None
-    out_of_range_dropped: int = 0
 
     @property
     def active(self) -> bool:
@@ -82,12 +81,11 @@ class FaultFilter:
         return bool(self.links) or self.everywhere is not None or self.comm_range is not None
 
     def out_of_range(self, own: Sequence[float] | None, sender_position: Sequence[float]) -> bool:
-        """True (and counted) when ‖z_sender − z_own‖ > comm_range: the radio cannot hear it."""
+        """True when ‖z_sender − z_own‖ > comm_range: the radio cannot hear it (the agent counts
+        the drop, under ``out_of_range`` or the frame's sequence fault)."""
         if self.comm_range is None or own is None:
             return False
-        far = math.dist(sender_position, own) > self.comm_range
-        self.out_of_range_dropped += far
-        return far
+        return math.dist(sender_position, own) > self.comm_range
 
     def _fresh(self, sender: int, fault: Fault) -> LinkFault:
         a, b = min(sender, self.receiver), max(sender, self.receiver)

@@ -154,7 +154,6 @@ def test_fault_filter_drops_beyond_comm_range():
     f = FaultFilter(0, comm_range=2.0)
     own = np.array([0.0, 0.0])
     assert not f.out_of_range(own, (1.9, 0.0)) and f.out_of_range(own, (1.5, 1.5))
-    assert f.out_of_range_dropped == 1
     assert not FaultFilter(0).out_of_range(own, (100.0, 0.0))
 
 
