@@ -279,6 +279,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     if cfg.live is not None and cfg.live.enabled and not sc.record.rrd:
         raise UserError(f"{sc.source}: a live view needs the recording: set [record] rrd = true")
     check_output_path(out, "run folder", folder=True)
+    # read before the run folder is made: a bad trust folder leaves nothing behind
+    swarm_trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
     new_folder = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
     (out / "agents").mkdir(parents=True, exist_ok=True)
     for old in (out / "agents").glob("agent-*.json"):
@@ -292,7 +294,6 @@ def run_scenario(cfg: RunConfig) -> RunResult:
     t_wall = time.monotonic()
     rec_path = out / "run.rrd"
     hosted = cfg.attach is None
-    swarm_trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
     with _removed_on_user_error(new_folder, out / "logs"), stop_on_signals() as stop, \
             (router_session(endpoint, swarm_trust, cfg.lease_ms) if hosted
              else client_session(cfg.attach)) \

@@ -447,6 +447,20 @@ def test_a_busy_port_is_one_line_and_leaves_no_folder(tmp_path: Path) -> None:
     assert not (tmp_path / "new").exists() and not processes_of(name)
 
 
+def test_a_bad_trust_folder_is_one_line_and_leaves_no_folder(tmp_path: Path) -> None:
+    """--trust naming no trust folder: one line with the fix, exit 2, no run folder (its
+    agents/ folder used to be made before the trust folder was read)."""
+    path, _ = write_scenario(tmp_path, POLYGON, mode="async", redesign="true", duration=10)
+    proc = subprocess.run(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--trust",
+         str(tmp_path / "no-trust"), "--out", str(tmp_path / "new" / "run"), "--no-progress"],
+        cwd=ROOT, capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2, proc.stderr[-2000:]
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "is not a trust folder" in lines[0] and "rigidswarm trust" in lines[0]
+    assert not (tmp_path / "new").exists()
+
+
 def test_the_last_line_names_a_refused_re_design_also_when_the_run_converged(tmp_path: Path) -> None:
     """A heal the designer found no design for keeps the old epoch (flying on a dead link); when
     the error still ends under the tolerance the line says "converged" and names the refusal."""
