@@ -187,6 +187,8 @@ def real_number(name: str, value: Any) -> float:
 
 
 def validate_hyperparameters(alpha: float, beta: float, gamma: float) -> None:
+    """DesignError unless α > 0, γ > 0 and β > γ: P1 (eq. 9) with γ ≤ 0 admits ω = 0, and
+    β ≤ γ leaves no room between the bounds of eq. 9b and eq. 9c on the nonzero eigenvalues."""
     alpha, beta, gamma = (real_number(k, v) for k, v in
                           (("alpha", alpha), ("beta", beta), ("gamma", gamma)))
     if alpha <= 0:

@@ -192,6 +192,18 @@ def stress_metrics(
     leaders: tuple[int, ...] | list[int] = (),
     rank_tol: float = RANK_TOL,
 ) -> StressMetrics:
+    """The figures of ``omega`` for the (N, D) ``positions``: the eigenvalues of (Ω + Ωᵀ)/2,
+    its rank (eigenvalues above ``rank_tol`` · max |λ|), λ_{D+2}/λ_max, the residual of
+    Ω P̄ᵀ = 0 (eq. 4), the degrees and signs of the weights on ``edges`` (default: the nonzero
+    off-diagonal entries, ω_ij = −Ω_ij), and with ``leaders`` λ_min(Ω_ff). Judging them is
+    `check_stress`'s work; a non-finite Ω gives NaN figures instead of raising.
+
+    >>> from rigidswarm.model.formations import load_formation
+    >>> p = load_formation("xiao-6").positions
+    >>> m = stress_metrics(stress_matrix(6, complete_graph_edges(6), np.ones(15)), p)
+    >>> m.n_edges, m.rank  # K_6 with unit weights is a Laplacian: rank N − 1, not N − D − 1
+    (15, 5)
+    """
     omega = np.asarray(omega, dtype=float)
     positions = np.asarray(positions, dtype=float)
     if positions.ndim != 2:
