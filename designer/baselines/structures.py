@@ -45,7 +45,7 @@ STRUCTURES = ("wheel", "chords", "connelly-xiao6", "henneberg", "zhao-7")
 CONNELLY_XIAO6_EDGES: tuple[Edge, ...] = (
     (0, 1), (0, 2), (0, 3), (0, 4), (1, 2), (1, 3), (1, 5), (2, 4), (3, 5), (4, 5),
 )
-# Zhao (2018), Fig. 2 (the 7-agent maneuver example), 0-based, as in designer/reference/zhao-7.json.
+# Zhao (2018), Fig. 2 (the 7-agent maneuver example), 0-based, as in model/reference/zhao-7.json.
 ZHAO7_EDGES: tuple[Edge, ...] = (
     (0, 1), (0, 2), (0, 3), (0, 4), (1, 3), (2, 4), (2, 5), (3, 4), (3, 5), (1, 6), (4, 6), (5, 6),
 )
