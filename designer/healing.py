@@ -58,6 +58,7 @@ from rigidswarm.designer.p1 import designer_threads, drop_zeroed, project_to_equ
 from rigidswarm.designer.p1_fast import reduced_costs, solve_p1_fast, solve_subset
 from rigidswarm.designer.problem import (
     DEFAULT_GAMMA_FF_GAIN,
+    GAMMA_AUTO,
     DesignError,
     DesignParams,
     P1Data,
@@ -518,6 +519,9 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     >>> healed.check().valid, healed.extra["added"], healed.extra["removed"]
     (True, [], [[0, 2]])
     """
+    if params.gamma == GAMMA_AUTO:  # the floor γ/β needs a number (the service designs afresh)
+        raise DesignError("heal_design needs a numeric gamma, not 'auto': give the γ the "
+                          "previous design used (its params['gamma'])")
     agents = sorted(int(i) for i in agents)
     index = {g: k for k, g in enumerate(agents)}
     sub = sub_formation(formation, agents)

@@ -16,7 +16,7 @@ from rigidswarm.designer.healing import (
     heal_design,
     support_rate,
 )
-from rigidswarm.designer.problem import DesignParams
+from rigidswarm.designer.problem import DesignError, DesignParams
 from rigidswarm.designer.service import SwarmDesigner, design_over
 from rigidswarm.model.formations import load_formation
 from rigidswarm.orchestrator.scenario import ScenarioError, parse_scenario_text
@@ -352,3 +352,11 @@ def test_a_cut_that_leaves_less_than_gamma_heals_at_a_lower_gamma() -> None:
     assert e1 is not None, state.refusal
     assert (0, 3) not in e1.design.edges and e1.design.check().valid
     assert e1.design.extra["sub_metrics"]["follower_lambda_min"] > 1e-3
+
+
+def test_gamma_auto_is_refused_by_name_not_a_type_error() -> None:
+    """The heal's floor is γ/β: with γ = "auto" it was a TypeError ('str' / 'float')."""
+    form = load_formation("xiao-6")
+    base = design_over(form, range(form.n), set(), PARAMS)
+    with pytest.raises(DesignError, match="numeric gamma"):
+        heal_design(form, range(form.n), {base.edges[0]}, base.edges, DesignParams(gamma="auto"))
