@@ -47,6 +47,7 @@ from typing import Any
 
 NETNS_DIR = Path("/run/netns")
 FAULT_TABLE = "rsfault"
+COMMAND_TIMEOUT_S = 60.0  # an ip/nft command answers in ms; bounded all the same
 
 
 class NetnsError(RuntimeError):
@@ -71,8 +72,12 @@ def netns_unavailable_reason() -> str | None:
     return None
 
 
-def _run(argv: Sequence[str], stdin: str | None = None) -> str:
-    proc = subprocess.run(list(argv), input=stdin, capture_output=True, text=True, check=False)
+def _run(argv: Sequence[str], stdin: str | None = None, timeout: float = COMMAND_TIMEOUT_S) -> str:
+    try:
+        proc = subprocess.run(list(argv), input=stdin, capture_output=True, text=True, check=False,
+                              timeout=timeout)
+    except subprocess.TimeoutExpired:
+        raise NetnsError(f"{' '.join(argv)}: no answer within {timeout:g} s") from None
     if proc.returncode != 0:
         raise NetnsError(f"{' '.join(argv)}: {proc.stderr.strip() or f'exit {proc.returncode}'}")
     return proc.stdout

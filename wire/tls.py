@@ -36,8 +36,11 @@ ROUTER_NAMES = ("127.0.0.1", "localhost", "router")
 def _openssl(*args: str, cwd: Path) -> None:
     if shutil.which("openssl") is None:
         raise TrustError("the 'openssl' command is needed for TLS certificates: install openssl")
-    proc = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True,
-                          check=False)
+    try:
+        proc = subprocess.run(["openssl", *args], cwd=cwd, capture_output=True, text=True,
+                              check=False, timeout=120)  # a key takes < 1 s: bounded all the same
+    except subprocess.TimeoutExpired:
+        raise TrustError(f"openssl {args[0]} did not finish within 120 s") from None
     if proc.returncode != 0:
         raise TrustError(f"openssl {args[0]} failed: {proc.stderr.strip()[-400:]}")
 
