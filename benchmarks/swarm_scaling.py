@@ -197,6 +197,7 @@ class Probe:
             env={**os.environ, ENV_PARENT_PID: str(os.getpid())})
         line = self.latency.stdout.readline().decode()
         if "probe ready" not in line:
+            self.close()  # the probe and our session, before the caller ever holds this Probe
             raise RuntimeError(f"the latency probe did not start: {line!r}")
 
     def frames(self, t0: float, t1: float) -> np.ndarray:
