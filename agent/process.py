@@ -2,9 +2,9 @@
 
 Agent i publishes z_i on ``rs/<swarm>/pos/i``, subscribes to the positions of its neighbours
 N_i (one polled `RingChannel` subscriber per neighbour, so the router forwards only what i
-needs), and applies the law of `agent.control` — u_i = −g Σ_{j∈N_i} ω_ij (z_i − z_j),
+needs), and applies the law of `model.control` — u_i = −g Σ_{j∈N_i} ω_ij (z_i − z_j),
 z_i ← z_i + dt u_i (the paper's eq. 5, forward Euler) — the same functions the reference
-simulator `agent.simulator.simulate_discrete` calls. Leaders do not run the law: at step k
+simulator `model.simulator.simulate_discrete` calls. Leaders do not run the law: at step k
 (time t_k = k dt) they sit on the maneuver target A(t_k) p*_l + b(t_k).
 
 Modes
@@ -292,7 +292,7 @@ class Agent:
         return self.weights is not None and self.cfg.id in self.weights.leaders
 
     def leader_target(self, t: float) -> tuple[float, ...]:
-        """A(t) p*_i + b(t) (`agent.maneuver.Maneuver.target`; p*_i when no maneuver)."""
+        """A(t) p*_i + b(t) (`model.maneuver.Maneuver.target`; p*_i when no maneuver)."""
         p = self.weights.positions[self.cfg.id]
         if self.maneuver is None:
             return tuple(p)
@@ -612,7 +612,7 @@ class Agent:
 
     def advance(self, terms: list[tuple[float, tuple[float, ...]]]) -> None:
         """z(k) → z(k+1) from the pairs (ω_ij, z_j) used this step, in ascending j
-        (`agent.control`; the simulator sums in that order too)."""
+        (`model.control`; the simulator sums in that order too)."""
         self.z_prev = self.z
         if self.is_leader:
             self.z = self.leader_target(self._maneuver_time((self.step + 1) * self.dt))
@@ -912,6 +912,7 @@ def unstable_step(config: AgentConfig, w: Weights) -> str | None:
         return None
     import numpy as np  # not model.stress: agents stay free of scipy (pyproject's contracts)
 
+    # the twin of `model.stress.stress_matrix`, which costs an agent ≈ 82 ms of imports
     omega = np.zeros((w.n, w.n))
     for i, j, x in w.edges:  # Ω = Σ ω_ij (e_i − e_j)(e_i − e_j)ᵀ
         omega[[i, j, i, j], [j, i, i, j]] += (-x, -x, x, x)

@@ -378,6 +378,8 @@ def solve_restricted(
     on Ψ diag(ω) Ψᵀ that keeps Ω a valid stress; ``gamma`` = 0 drops that cone (right when
     there are D + 1 spanning leaders: then Q_ff is square and invertible and λ_min(Ψ diag(ω) Ψᵀ)
     ≥ λ_min(Ω_ff) > 0 follows). Pure numpy in/out."""
+    if max_iter < 1:
+        raise ValueError(f"max_iter = {max_iter}: at least one interior-point iteration is needed")
     if followers is None:
         cones = _Cones((links,), (gamma,), links)
     elif gamma > 0:

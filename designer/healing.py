@@ -292,6 +292,14 @@ def can_carry_stress(positions: np.ndarray, edges: Sequence[Edge]) -> bool:
     return True
 
 
+def require_numeric_gamma(params: DesignParams, caller: str) -> None:
+    """DesignError for γ = "auto": a heal's floor γ/β needs a number (the service designs
+    afresh at "auto")."""
+    if params.gamma == GAMMA_AUTO:
+        raise DesignError(f"{caller} needs a numeric gamma, not 'auto': give the γ the "
+                          "previous design used (its params['gamma'])")
+
+
 def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Sequence[Edge],
               params: DesignParams, floor: float | None = None,
               follower_floor: float | None = None) -> HealPlan:
@@ -300,6 +308,7 @@ def plan_heal(formation: Formation, surviving: Sequence[Edge], candidates: Seque
     reach (default γ/β). ``follower_floor`` (a leader-aware epoch, `follower_floor_of`): a
     re-weighting of ``surviving`` is accepted first when its followers' λ_min(Ω_ff)/λ_max
     reaches it. Raises DesignError when even all candidates carry no valid stress."""
+    require_numeric_gamma(params, "plan_heal")
     with designer_threads():
         return _plan_heal(formation, surviving, candidates, params,
                           params.gamma / params.beta if floor is None else floor, follower_floor)
@@ -519,9 +528,7 @@ def heal_design(formation: Formation, agents: Sequence[int], dead_links: set[Edg
     >>> healed.check().valid, healed.extra["added"], healed.extra["removed"]
     (True, [], [[0, 2]])
     """
-    if params.gamma == GAMMA_AUTO:  # the floor γ/β needs a number (the service designs afresh)
-        raise DesignError("heal_design needs a numeric gamma, not 'auto': give the γ the "
-                          "previous design used (its params['gamma'])")
+    require_numeric_gamma(params, "heal_design")
     agents = sorted(int(i) for i in agents)
     index = {g: k for k, g in enumerate(agents)}
     sub = sub_formation(formation, agents)

@@ -212,7 +212,6 @@ class Scenario:
     name: str
     swarm: str
     formation: Formation
-    formation_spec: str
     design: DesignSpec
     run: RunSpec
     maneuver_points: tuple[dict[str, Any], ...]
@@ -330,7 +329,7 @@ def _matrix(value: Any, rows: int, cols: int, where: str, example: str) -> list[
 # --- sections ------------------------------------------------------------------------------
 
 
-def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
+def _parse_formation(table: Any, base: Path | None) -> Formation:
     table = _check_keys(table, FORMATION_KEYS, "[formation]")
     if "shape" not in table:
         raise _fail("[formation]", "missing 'shape'",
@@ -365,7 +364,7 @@ def _parse_formation(table: Any, base: Path | None) -> tuple[Formation, str]:
     if formation.leaders_problem():
         raise ScenarioError(f"[formation].leaders: {formation.leaders_problem()}, or leaders = [] "
                             "for a leaderless swarm")
-    return formation, spec
+    return formation
 
 
 def _auto_leaders(formation: Formation, k: int) -> Formation:
@@ -608,7 +607,7 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
     swarm = _name(data.get("swarm", name), "swarm")
     if "formation" not in data:
         raise _fail("scenario", "missing [formation]", 'add [formation] with shape = "xiao-6"')
-    formation, spec = _parse_formation(data["formation"], base)
+    formation = _parse_formation(data["formation"], base)
     run, z0 = _parse_run(data.get("run", {}), formation)
     design = _parse_design(data.get("design", {}), run.comm_range)
     maneuver = _parse_maneuver(data.get("maneuver", {}), formation.dim, run.duration)
@@ -633,7 +632,7 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
     except NetSpecError as exc:
         raise ScenarioError(f"[netns].{exc}") from None
     return Scenario(
-        name=name, swarm=swarm, formation=formation, formation_spec=spec, design=design, run=run,
+        name=name, swarm=swarm, formation=formation, design=design, run=run,
         maneuver_points=maneuver, faults=parsed, record=record, source=source,
         initial_positions=z0, netns=netns,
     )

@@ -36,7 +36,6 @@ class Swarm:
 
     def __init__(self, tmp_path: Path) -> None:
         self.tmp_path = tmp_path
-        self.runs: list[Any] = []
 
     def scenario_dict(self, scenario: Mapping[str, Any] | str | Path,
                       faults: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
@@ -71,9 +70,7 @@ class Swarm:
         data = self.scenario_dict(scenario, faults)
         out = self.tmp_path / data["name"]
         sc = load_scenario(write_scenario(data, out / "scenario.toml"))
-        result = run_scenario(RunConfig(sc, out, progress=progress, on_tick=on_tick))
-        self.runs.append(result)
-        return result
+        return run_scenario(RunConfig(sc, out, progress=progress, on_tick=on_tick))
 
 
 @pytest.fixture

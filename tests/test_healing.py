@@ -14,6 +14,7 @@ from rigidswarm.designer.healing import (
     EXTRA_LINK_GAIN,
     fewest_additions_exhaustive,
     heal_design,
+    plan_heal,
     support_rate,
 )
 from rigidswarm.designer.problem import DesignError, DesignParams
@@ -360,3 +361,5 @@ def test_gamma_auto_is_refused_by_name_not_a_type_error() -> None:
     base = design_over(form, range(form.n), set(), PARAMS)
     with pytest.raises(DesignError, match="numeric gamma"):
         heal_design(form, range(form.n), {base.edges[0]}, base.edges, DesignParams(gamma="auto"))
+    with pytest.raises(DesignError, match="plan_heal needs a numeric gamma"):
+        plan_heal(form, list(base.edges[1:]), [base.edges[0]], DesignParams(gamma="auto"))
