@@ -429,6 +429,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         monitor.closing = True
         history.interrupted = stop.is_set()
         if history.interrupted:
+            # cut short: not converged, whatever the last error (the rule of `stopped_early`)
+            history.stopped_early = history.stopped_early or "interrupted (SIGINT/SIGTERM)"
             monitor.event("stop", "interrupted: stopping every process", "WARN")
         progress.show(monitor.t, monitor.last_error,
                       None if monitor.weights is None else monitor.weights.epoch,
@@ -458,14 +460,17 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         tap.close()
         token.undeclare()
         fault_pub.undeclare()
-    summary_path = write_summary(history, out, {
-        "scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
-        "faults": [f.to_dict() for f in sc.faults], "wall_seconds": time.monotonic() - t_wall,
-        "bad_messages": monitor.bad,
-        "process_names": [process_name(i) for i in range(n)] + ["designer"]})
-    summary = json.loads(summary_path.read_text())
-    if sc.record.figures:
-        plot_error(history, out / "error.png", f"{sc.name}: {sc.formation.name}, {r.mode}")
-        plot_epochs(history, out / "epochs.png")
+    # Every process has stopped: a signal now (a late Ctrl-C) would leave a summary without its
+    # figures and no verdict, so the last ~1 s of writing finishes first.
+    with stop_on_signals():
+        summary_path = write_summary(history, out, {
+            "scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
+            "faults": [f.to_dict() for f in sc.faults], "wall_seconds": time.monotonic() - t_wall,
+            "bad_messages": monitor.bad,
+            "process_names": [process_name(i) for i in range(n)] + ["designer"]})
+        summary = json.loads(summary_path.read_text())
+        if sc.record.figures:
+            plot_error(history, out / "error.png", f"{sc.name}: {sc.formation.name}, {r.mode}")
+            plot_epochs(history, out / "epochs.png")
     return RunResult(out, bool(summary["converged"]), history.interrupted,
                      summary.get("final_tracking_error"), len(history.epochs), summary)

@@ -159,7 +159,8 @@ class Monitor:
             added_links=tuple(sorted(new - old)) if self.weights is not None else (),
             rate_before=self.history.epochs[-1].rate if self.history.epochs else None,
             leaders=tuple(int(g) for g in w.leaders),
-            promoted=tuple(sorted(set(w.leaders) - set(self.weights.leaders)))
+            # followers of the previous epoch that lead now (not a leader back after a death)
+            promoted=tuple(sorted((set(w.leaders) & set(self.agents)) - set(self.weights.leaders)))
             if self.weights is not None else (),
         )
         self.weights, self.agents = w, agents

@@ -1,0 +1,126 @@
+"""What a new user's sweep of `rigidswarm run` found (docs/running.md, "An operator's sweep"):
+an interrupted run claimed `converged`, a signal while the figures were written killed the
+orchestrator without a verdict, and a leader back after a death was reported as promoted.
+
+Real processes on loopback (the hosted router, the designer, the agents); the epoch records are
+fed real P1 designs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import uuid
+from pathlib import Path
+
+import numpy as np
+
+from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def _processes_of(swarm: str) -> list[int]:
+    """PIDs of live processes whose command line names ``swarm`` (orphans would show)."""
+    found = []
+    for entry in os.listdir("/proc"):
+        if not entry.isdigit() or int(entry) == os.getpid():
+            continue
+        try:
+            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
+            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if f"--swarm {swarm} " in cmd + " " and state != "Z":
+            found.append(int(entry))
+    return found
+
+
+def test_an_interrupted_run_is_not_converged_and_says_why(swarm) -> None:
+    """A SIGTERM at t = 60 of 200, after polygon-10 has converged (≈ 33 s): the summary says
+    the run stopped early and is not converged (it was `converged: true`, `stopped_early: null`);
+    the recording still verifies and covers the flown time only."""
+    def interrupt(t: float, _event) -> None:
+        if t >= 60 and not fired:
+            fired.append(t)
+            os.kill(os.getpid(), signal.SIGTERM)  # caught by the engine's stop_on_signals
+
+    fired: list[float] = []
+    result = swarm.run({"formation": {"shape": "polygon-10", "leaders": [0, 3, 7]},
+                        "run": {"rate": 25, "dt": 0.5, "duration": 200, "seed": 1}},
+                       on_tick=interrupt)
+    s = result.summary
+    assert fired and result.interrupted and result.exit_code == 130
+    assert s["final_tracking_error"] < s["tolerance"]  # converged by then ...
+    assert not s["converged"] and not result.converged  # ... but the run was cut short
+    assert "interrupted" in (s["stopped_early"] or "")
+    assert s["final_time"] < 200
+    assert not _processes_of(s["swarm"])
+    ok, text = verify_rrd(result.rrd_path)
+    assert ok, text
+    times = [v for v in rrd_contents(result.rrd_path).column("/metrics/tracking_error", "sim_time")
+             if v is not None]
+    assert max(times) / 1e9 <= s["final_time"] + 1e-9
+
+
+def test_a_signal_while_the_figures_are_written_still_finishes_the_run_folder(tmp_path: Path) -> None:
+    """SIGTERM lands while error.png is being written (an audit hook sends it when the file is
+    opened): the orchestrator finishes both figures and prints its verdict with the run's exit
+    code (it died by the signal, exit -15, with no epochs.png and no verdict)."""
+    name = f"fig{uuid.uuid4().hex[:8]}"
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text(f'name = "{name}"\n[formation]\nshape = "xiao-6"\n'
+                        "[run]\nrate = 25\ndt = 0.5\nduration = 20\n")
+    out = tmp_path / "run"
+    code = ("import os, signal, sys\n"
+            "sent = []\n"
+            "def hook(ev, args):\n"
+            "    if ev == 'open' and str(args[0]).endswith('error.png') and not sent:\n"
+            "        sent.append(1)\n"
+            "        os.kill(os.getpid(), signal.SIGTERM)\n"
+            "sys.addaudithook(hook)\n"
+            "from rigidswarm.orchestrator.cli import main\n"
+            "sys.exit(main(['run', sys.argv[1], '--out', sys.argv[2], '--no-progress']))\n")
+    proc = subprocess.run([sys.executable, "-c", code, str(scenario), str(out)], cwd=ROOT,
+                          capture_output=True, text=True, timeout=180)
+    assert proc.returncode in (0, 1), (proc.returncode, proc.stderr[-2000:])
+    last = proc.stderr.strip().splitlines()[-1]
+    assert last.startswith(f"{name}: ") and "wrote summary.json" in last, last
+    assert (out / "error.png").stat().st_size > 0 and (out / "epochs.png").stat().st_size > 0
+    s = json.loads((out / "summary.json").read_text())
+    assert not s["interrupted"] and s["final_time"] == 20
+    assert not _processes_of(name)
+
+
+def test_a_leader_back_after_a_death_is_not_reported_as_promoted() -> None:
+    """xiao-6 (leaders 0, 1, 2): leader 1 dies, follower 5 is promoted (epoch 1); leader 1 comes
+    back (epoch 2, leaders 0, 1, 2, 5). Only 5 was ever a promoted follower; epoch 2 promoted
+    nobody (it said "1 promoted")."""
+    from rigidswarm import design, load_formation
+    from rigidswarm.model.formations import Formation
+    from rigidswarm.orchestrator.monitor import Monitor
+    from rigidswarm.orchestrator.summary import RunHistory
+    from rigidswarm.wire.messages import Weights
+
+    full = load_formation("xiao-6")
+    positions = tuple(tuple(map(float, p)) for p in full.positions)
+
+    def weights(epoch: int, agents: list[int], leaders: tuple[int, ...]) -> Weights:
+        local = [agents.index(g) for g in leaders]
+        d = design(Formation("part", full.positions[agents], tuple(local)))
+        edges = tuple((agents[a], agents[b], float(w)) for (a, b), w in zip(d.edges, d.weights, strict=True))
+        return Weights(epoch=epoch, n=6, dim=2, edges=edges, leaders=leaders, positions=positions)
+
+    monitor = Monitor(full, None, RunHistory(dt=0.5, duration=100, tol=1e-3))
+    monitor.on_weights(weights(0, [0, 1, 2, 3, 4, 5], (0, 1, 2)))
+    monitor.on_weights(weights(1, [0, 2, 3, 4, 5], (0, 2, 5)))
+    monitor.on_weights(weights(2, [0, 1, 2, 3, 4, 5], (0, 1, 2, 5)))
+    epochs = monitor.history.epochs
+    assert [e.epoch for e in epochs] == [0, 1, 2] and all(e.valid for e in epochs)
+    assert np.array_equal(epochs[2].leaders, (0, 1, 2, 5))
+    assert epochs[1].promoted == (5,)
+    assert epochs[2].promoted == ()
+    assert "promoted" not in monitor.history.events[-1].text
