@@ -114,17 +114,20 @@ def _designer_argv(cfg: RunConfig, endpoint: str, first_epoch: int = 0,
     return argv
 
 
-def _check_fault_links(faults: Any, weights: Any) -> None:
+def _check_fault_links(faults: Any, weights: Any, source: Any) -> None:
     """A link fault must name a link of the design (else it would be logged as a real fault
-    and change nothing)."""
-    from rigidswarm.orchestrator.scenario import ScenarioError
+    and change nothing). The design is known in advance only until the first fault that can
+    change it (any but a kill or restart of the designer: loss can make a link dead too), so
+    only the faults up to that instant are checked: a later one may name a link a heal adds."""
+    from rigidswarm.orchestrator.scenario import DESIGNER, ScenarioError
 
     links = {(i, j) for i, j, _ in weights.edges}
+    t_change = min((f.t for f in faults if f.target != DESIGNER), default=math.inf)
     for f in faults:
-        if f.link is not None and f.link not in links:
+        if f.t <= t_change and f.link is not None and f.link not in links:
             raise ScenarioError(
-                f"[[faults]] at t = {f.t:g}: {f.kind} of link {f.link[0]}-{f.link[1]}, which is "
-                f"not in the design (epoch {weights.epoch} links: "
+                f"{source}: [[faults]] at t = {f.t:g}: {f.kind} of link {f.link[0]}-{f.link[1]}, "
+                f"which is not in the design (epoch {weights.epoch} links: "
                 f"{' '.join(f'{i}-{j}' for i, j in sorted(links))}); name one of those links")
 
 
@@ -347,7 +350,7 @@ def run_scenario(cfg: RunConfig) -> RunResult:
                 monitor.event("range", warning, "WARN", t=0.0)
                 print(f"warning: {warning}", file=sys.stderr, flush=True)
         if hosted and monitor.weights is not None:
-            _check_fault_links(sc.faults, monitor.weights)
+            _check_fault_links(sc.faults, monitor.weights, sc.source)
         designer_backoff = Backoff()
 
         def restart(name: str) -> bool:

@@ -124,3 +124,41 @@ def test_a_leader_back_after_a_death_is_not_reported_as_promoted() -> None:
     assert epochs[1].promoted == (5,)
     assert epochs[2].promoted == ()
     assert "promoted" not in monitor.history.events[-1].text
+
+
+XIAO = '[formation]\nshape = "xiao-6"\n[run]\nrate = 25\ndt = 0.5\nduration = 60\n'
+
+
+def test_a_fault_on_a_link_outside_the_design_is_one_line_naming_the_file(tmp_path: Path) -> None:
+    """Loss on link 0-3 of xiao-6, which epoch 0 does not have: exit code 2, one line that
+    names the scenario file, the link and the links to choose from; nothing left behind."""
+    name = f"nodes{uuid.uuid4().hex[:8]}"
+    scenario = tmp_path / f"{name}.toml"
+    scenario.write_text(f'name = "{name}"\n{XIAO}[[faults]]\nt = 20\nloss = {{link = [0, 3], p = 0.5}}\n')
+    out = tmp_path / "run"
+    proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(scenario),
+                           "--out", str(out), "--no-progress"], cwd=ROOT, capture_output=True,
+                          text=True, timeout=180)
+    lines = proc.stderr.strip().splitlines()
+    assert proc.returncode == 2 and len(lines) == 1, proc.stderr[-2000:]
+    assert lines[0].startswith(f"rigidswarm run: error: {scenario}: [[faults]] at t = 20: loss of "
+                               "link 0-3, which is not in the design"), lines[0]
+    assert "name one of those links" in lines[0]
+    assert not out.exists() and not _processes_of(name)
+
+
+def test_a_later_fault_may_name_a_link_a_heal_adds(swarm) -> None:
+    """xiao-6: cutting 3-5 at t = 5 makes the minimal heal add 0-3 and 3-4 (docs/running.md, the
+    demo); a cut of 3-4 at t = 30 is then a fault on the design in force. It was refused at the
+    start because epoch 0 has no link 3-4; only faults up to the first one that can change the
+    design are checked against epoch 0 now."""
+    result = swarm.run({"formation": {"shape": "xiao-6"},
+                        "run": {"rate": 25, "dt": 0.5, "duration": 60}},
+                       faults=[{"t": 5, "cut": [3, 5]}, {"t": 30, "cut": [3, 4]}])
+    s = result.summary
+    texts = [e["text"] for e in s["events"]]
+    assert any("cut link 3-5" in t for t in texts) and any("cut link 3-4" in t for t in texts), texts
+    assert len(s["epochs"]) >= 2 and [3, 5] in s["epochs"][1]["removed_links"]
+    if [3, 4] in s["epochs"][1]["added_links"]:  # the heal the docstring describes
+        assert any([3, 4] in e["removed_links"] for e in s["epochs"][2:]), s["epochs"]
+    assert not _processes_of(s["swarm"])
