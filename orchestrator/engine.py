@@ -357,8 +357,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
             if not hosted:
                 return False
             if name == "designer":
-                if group.children[name].running():
-                    return True
+                if group.children[name].running():  # e.g. already restarted by the supervisor
+                    return False
                 # The new designer resumes above the swarm's epoch, without the cut links
                 # and the agents gone (it would not hear their tokens go).
                 epoch = monitor.weights.epoch + 1 if monitor.weights is not None else 0
