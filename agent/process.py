@@ -61,6 +61,7 @@ from typing import TYPE_CHECKING, Any
 
 import zenoh
 
+from rigidswarm.agent.clocks import split_clock_skew
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.agent.phases import auto_slots, phase_slots, tick_offset
 from rigidswarm.model.control import agent_step, euler_stability_problem
@@ -115,7 +116,7 @@ REQUERY_S = 1.0  # an agent behind the swarm's epoch asks for the weights at mos
 MAX_FORMER = 16  # former neighbours still listened to (their links' health, for a come-back)
 POLL_S = 0.0005  # sync mode: sleep between polls while waiting for neighbours
 STOP_POLL_S = 0.1  # async mode: a signal ends the loop within this long
-LATENCY_SAMPLES = 2000  # receipt latencies kept for the report (the most recent ones)
+DELAY_SAMPLES = 500  # receipt delays kept per neighbour for the report (the most recent ones)
 # A process that holds our id's token may be a crashed predecessor whose token is about to go:
 # ≈ 3 ms after a SIGKILL on loopback, but only when its lease ends if its link was cut as it
 # died. Wait out a lease (and a margin) before calling it a second agent.
@@ -217,6 +218,7 @@ class Neighbour:
         self.dropped = 0
         self.used = 0  # steps/ticks in which z_j entered the sum
         self.missed = 0  # steps/ticks in which z_j was missing (sync timeout or stale)
+        self.delays: deque[float] = deque(maxlen=DELAY_SAMPLES)  # receipt time − its frame's t
 
 
 class Agent:
@@ -244,7 +246,6 @@ class Agent:
         self.ticks = 0
         self.late_ticks = 0
         self.health_seq = 0
-        self.latencies: deque[float] = deque(maxlen=LATENCY_SAMPLES)  # the most recent
         self.history: list[list[float]] = []
         self.epochs_seen: list[int] = []
         self.t_start_wall = time.time()
@@ -309,6 +310,10 @@ class Agent:
             return None
         if self.cfg.id >= w.n:
             self.drops["id_range"] += 1
+            if self.weights is None:  # not flying yet: the id is wrong, waiting cannot help
+                raise ValueError(f"--id {self.cfg.id}: swarm {self.cfg.swarm}'s design (weights "
+                                 f"epoch {w.epoch}) has agents 0..{w.n - 1}; start this agent "
+                                 "with one of those ids")
             log(self.name, f"weights epoch {w.epoch} has N = {w.n}: agent {self.cfg.id} is not "
                            "part of it; ignored")
             return None
@@ -544,7 +549,7 @@ class Agent:
             return ""
         if newest is not None and m.epoch > newest and self.behind_since is None:
             self.behind_since = now
-        self.latencies.append(wall - m.t)
+        nb.delays.append(wall - m.t)
         if self.cfg.mode == "sync":
             nb.states.setdefault(m.step, m.position)
             if m.prev is not None and m.step > 0:
@@ -810,8 +815,9 @@ class Agent:
 
     def report(self, elapsed: float) -> dict[str, Any]:
         ru = resource.getrusage(resource.RUSAGE_SELF)
-        lat = [v * 1e3 for v in self.latencies]
         nbs = self.neighbours.values()
+        delays, skew = split_clock_skew({nb.j: nb.delays for nb in (*self.former.values(), *nbs)})
+        lat = [v * 1e3 for v in delays]
         return {
             "swarm": self.cfg.swarm, "id": self.cfg.id, "mode": self.cfg.mode,
             "epoch": None if self.weights is None else self.weights.epoch,
@@ -829,6 +835,7 @@ class Agent:
             "drops": dict(self.drops),
             "latency_ms": {"n": len(lat), "p50": quantile(lat, 0.5) if lat else None,
                            "p99": quantile(lat, 0.99) if lat else None},
+            "clock_skew_s": {str(j): v for j, v in skew.items()},
             "elapsed_s": elapsed, "cpu_s": ru.ru_utime + ru.ru_stime,
             "max_rss_mib": peak_rss_mib(), "stopped_by": self.stopped_by or "done",
             "startup_s": self.startup, "phase_slot": self.phase,

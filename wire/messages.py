@@ -60,7 +60,7 @@ MAX_SMALL_BYTES = 64 * 1024
 class Position:
     id: int
     seq: int  # per-sender publication counter (resends of one step get new seqs)
-    t: float  # sender's wall clock at publication (time.time(), s): age and latency
+    t: float  # sender's wall clock at publication (time.time(), s): receipt delay (agent.clocks)
     epoch: int  # weights epoch the sender runs
     position: tuple[float, ...]
     step: int  # sync: the step k of ``position``; async: the sender's tick count

@@ -10,9 +10,12 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import json
 import os
+import re
 import signal
+import socket
 import sys
 import threading
 import time
@@ -29,6 +32,9 @@ DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 ENV_CONNECT = "RIGIDSWARM_CONNECT"  # comma-separated endpoints when no --connect is given
 ENV_LISTEN = "RIGIDSWARM_LISTEN"  # comma-separated endpoints when no --listen is given
 MODES = ("client", "peer", "router")
+IP_PROTOCOLS = ("tcp", "tls", "udp", "quic")  # endpoints PROTO/HOST:PORT
+# HOST:PORT with an optional ?config / #metadata tail; an IPv6 host goes in brackets
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.%]+\]|[^:\[\]/?#]+):(\d{1,5})(?:[?#].*)?$")
 
 
 class SessionError(RuntimeError):
@@ -80,8 +86,8 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
         conf = zenoh.Config()
     connect, listen = opts.endpoints()
     for ep in (*connect, *listen):
-        if "/" not in ep:
-            raise SessionError(f"endpoint {ep!r}: write PROTO/ADDRESS, e.g. {DEFAULT_ENDPOINT}")
+        if why := endpoint_syntax_error(ep):
+            raise SessionError(f"endpoint {ep!r}: {why}")
     settings: list[tuple[str, Any]] = [
         ("mode", opts.mode),
         ("scouting/multicast/enabled", False),
@@ -101,6 +107,76 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
         except Exception as exc:
             raise SessionError(f"zenoh config {key} = {value!r}: {exc}") from None
     return conf
+
+
+def endpoint_syntax_error(endpoint: str) -> str | None:
+    """What is wrong with the form of ``endpoint`` (None when nothing is): ``PROTO/ADDRESS``,
+    and for an IP protocol ADDRESS = ``HOST:PORT`` with the port in 1..65535 and an IPv6
+    address in brackets (Zenoh accepts ``tcp/::1:7447`` and ``tcp/127.0.0.1`` into a config and
+    fails only when the session opens, with a message that names neither)."""
+    proto, sep, address = endpoint.partition("/")
+    if not sep or not proto or not address:
+        return f"write PROTO/ADDRESS, e.g. {DEFAULT_ENDPOINT}"
+    if proto not in IP_PROTOCOLS:
+        return None  # unixsock-stream//PATH, serial/..., ...: Zenoh's own syntax
+    m = _HOST_PORT.match(address)
+    if m is None or not 0 < int(m.group(2)) < 65536:
+        return (f"write {proto}/HOST:PORT with a port in 1..65535 and an IPv6 address in "
+                f"brackets, e.g. {proto}/127.0.0.1:7447 or {proto}/[::1]:7447")
+    return None
+
+
+def listen_failure(endpoints: Sequence[str]) -> str | None:
+    """Why a session could not listen on one of ``endpoints`` (None if each can be bound now).
+
+    Zenoh's error for a failed listener is long and, through `trust.diagnose_open_failure`,
+    read as "no router listens": this binds each IP endpoint the way the listener would and
+    names the cause and the fix (a port in use, an address not of this machine, a host name
+    that does not resolve, a folder missing or a socket held for a Unix socket)."""
+    for ep in endpoints:
+        if why := _listen_problem(ep):
+            return f"cannot listen on {ep}: {why}"
+    return None
+
+
+def _listen_problem(endpoint: str) -> str | None:
+    proto, _, address = endpoint.partition("/")
+    address = re.split(r"[?#]", address, maxsplit=1)[0]
+    if proto.startswith("unixsock"):
+        path = Path(address)
+        if not path.parent.is_dir():
+            return f"folder {path.parent} does not exist: create it or choose another path"
+        with socket.socket(socket.AF_UNIX) as s:
+            try:
+                s.connect(str(path))
+            except OSError:
+                return None
+        return "another process listens on this socket: stop it or choose another path"
+    m = _HOST_PORT.match(address)
+    if proto not in IP_PROTOCOLS or m is None:
+        return None
+    host, port = m.group(1).strip("[]"), int(m.group(2))
+    kind = socket.SOCK_DGRAM if proto in ("udp", "quic") else socket.SOCK_STREAM
+    try:
+        family, _, _, _, sockaddr = socket.getaddrinfo(host, port, type=kind)[0]
+    except socket.gaierror:
+        return (f"host name {host!r} does not resolve: give an address of this machine, e.g. "
+                f"{proto}/0.0.0.0:{port}")
+    with socket.socket(family, kind) as s:
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)  # as Zenoh's listener does
+        try:
+            s.bind(sockaddr)
+        except OSError as exc:
+            if exc.errno == errno.EADDRINUSE:
+                return (f"port {port} is in use (another router?): stop what holds it "
+                        "(`ss -ltnp`) or choose another port")
+            if exc.errno == errno.EADDRNOTAVAIL:
+                return (f"{host} is not an address of this machine: listen on one of its own, "
+                        f"e.g. {proto}/0.0.0.0:{port}")
+            if exc.errno == errno.EACCES:
+                return f"port {port} needs privileges: choose one above 1023"
+            return exc.strerror or str(exc)
+    return None
 
 
 def _leaves(tree: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
@@ -133,10 +209,13 @@ def open_session(
             if stop is not None and stop.is_set():
                 raise Interrupted(f"interrupted while waiting for a zenoh router at "
                                   f"{', '.join(opts.endpoints()[0])}") from None
+            zenoh_says = f"(zenoh: {str(exc).split(' at ')[0]})"
+            if unlistenable := listen_failure(opts.endpoints()[1]):  # waiting would not help
+                raise SessionError(f"{unlistenable} {zenoh_says}") from None
             if time.monotonic() >= deadline:
                 why = trust.diagnose_open_failure(opts.endpoints()[0], opts.credentials)
                 raise SessionError(f"zenoh session not opened after {wait_s:g} s: {why} "
-                                   f"(zenoh: {str(exc).split(' at ')[0]})") from None
+                                   f"{zenoh_says}") from None
             if not logged:
                 log(name, f"waiting up to {wait_s:g} s for a zenoh router at "
                           f"{', '.join(opts.endpoints()[0])} ...")

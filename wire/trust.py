@@ -331,11 +331,26 @@ def read_swarm_trust(root: str | os.PathLike[str]) -> SwarmTrust:
 # --- why did zenoh.open fail? --------------------------------------------------------------------
 
 
-def _tcp_address(endpoint: str) -> tuple[str, int] | None:
-    m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:]+):(\d+)", endpoint)
-    if not m:
-        return None
-    return m.group(1).strip("[]"), int(m.group(2))  # tls/ runs over TCP too
+def _accepts(endpoint: str, timeout: float) -> bool:
+    """Whether something accepts a stream connection at a TCP, TLS (over TCP) or Unix socket
+    endpoint; False for other protocols, which cannot be probed this way."""
+    if endpoint.startswith("unixsock-stream/"):
+        family, addr = socket.AF_UNIX, re.split(r"[?#]", endpoint.split("/", 1)[1])[0]
+    else:
+        m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:]+):(\d+)", endpoint)
+        if not m:
+            return False
+        family, addr = None, (m.group(1).strip("[]"), int(m.group(2)))
+    try:
+        if family is None:
+            socket.create_connection(addr, timeout=timeout).close()
+        else:
+            with socket.socket(family) as s:
+                s.settimeout(timeout)
+                s.connect(addr)
+    except OSError:
+        return False
+    return True
 
 
 def diagnose_open_failure(endpoints: Sequence[str], credentials: Credentials | None,
@@ -344,19 +359,10 @@ def diagnose_open_failure(endpoints: Sequence[str], credentials: Credentials | N
 
     Zenoh reports a refused login with the same text as an absent router ("Unable to connect to
     any of [...]"); the reason is only in the router's log. This probes each TCP endpoint: if one
-    accepts a TCP connection the router is there and refused the session, i.e. the credentials are
-    missing or wrong.
+    accepts a TCP (or Unix socket) connection the router is there and refused the session, i.e.
+    the credentials are missing or wrong.
     """
-    reachable = []
-    for ep in endpoints:
-        addr = _tcp_address(ep)
-        if addr is None:
-            continue
-        try:
-            with socket.create_connection(addr, timeout=timeout):
-                reachable.append(ep)
-        except OSError:
-            pass
+    reachable = [ep for ep in endpoints if _accepts(ep, timeout)]
     if not reachable:
         return (f"no Zenoh router listens at {', '.join(endpoints)}: start the router or fix "
                 "--connect")

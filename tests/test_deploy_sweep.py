@@ -1,0 +1,152 @@
+"""A new user's deployment by hand, on loopback: routers on IPv6 and Unix socket endpoints,
+listen failures, an agent id the design does not know, and a neighbour whose wall clock is two
+minutes behind (docs/deployment.md, "Deploying by hand: what was checked"). Real processes,
+real SDPs; no mocks.
+"""
+
+from __future__ import annotations
+
+import json
+import socket
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from conftest import Processes, free_port
+
+SKEW_S = -120.0  # the forged neighbour's clock: two minutes behind the receiver's
+
+# A neighbour that runs on its own clock: it learns the design from the designer's weights and
+# publishes, at 20 Hz, the target position of every agent but the real one, with honest seq/inc;
+# the first neighbour of the real agent stamps its frames with a wall clock SKEW_S off.
+FORGER = """
+import json, random, sys, time
+from rigidswarm.wire import keys
+from rigidswarm.wire.messages import Position, Weights
+from rigidswarm.wire.session import ZenohOptions, open_session
+
+endpoint, swarm = sys.argv[1], sys.argv[2]
+real, seconds, skew = int(sys.argv[3]), float(sys.argv[4]), float(sys.argv[5])
+with open_session(ZenohOptions(connect=(endpoint,)), wait_s=20) as s:
+    w = None
+    deadline = time.monotonic() + 30
+    while w is None and time.monotonic() < deadline:
+        for r in s.get(keys.weights(swarm), timeout=1.0):
+            if r.ok is not None:
+                w = Weights.decode(r.ok.payload.to_bytes())
+    skewed = min(w.neighbours(real))
+    print(json.dumps({"skewed": skewed, "target": list(w.positions[real])}), flush=True)
+    pubs = {j: s.declare_publisher(keys.pos(swarm, j)) for j in range(w.n) if j != real}
+    inc = {j: random.getrandbits(32) + 1 for j in pubs}
+    end = time.monotonic() + seconds
+    k = 0
+    while time.monotonic() < end:
+        for j, pub in pubs.items():
+            t = time.time() + (skew if j == skewed else 0.0)
+            pub.put(Position(id=j, seq=k, t=t, epoch=w.epoch, position=tuple(w.positions[j]),
+                             step=k, inc=inc[j]).encode())
+        k += 1
+        time.sleep(0.05)
+"""
+
+
+def _router(procs: Processes, endpoint: str, timeout: float = 15.0) -> subprocess.Popen:
+    proc = procs.spawn("rigidswarm.wire.router", "--listen", endpoint, name="router")
+    deadline = time.monotonic() + timeout
+    while "router ready" not in procs.log("router", "out"):
+        assert proc.poll() is None, procs.log("router")
+        assert time.monotonic() < deadline, f"router not ready: {procs.log('router')}"
+        time.sleep(0.05)
+    return proc
+
+
+def _designer(procs: Processes, endpoint: str, swarm: str) -> subprocess.Popen:
+    return procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", swarm,
+                       "--formation", "xiao-6", "--leaders", "0,1,2", "--connect", endpoint,
+                       name="designer")
+
+
+def _run_router(*endpoint: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "rigidswarm.wire.router", "--listen", *endpoint],
+                          capture_output=True, text=True, timeout=30)
+
+
+def test_router_that_cannot_listen_says_why_in_one_line(tmp_path: Path) -> None:
+    """Before: every listen failure read "no Zenoh router listens at : start the router or fix
+    --connect" (the client's diagnosis, with no endpoint), and tcp/::1:PORT reached Zenoh."""
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen()
+        port = held.getsockname()[1]
+        busy = _run_router(f"tcp/127.0.0.1:{port}")
+    cases = {
+        "busy": (busy, f"port {port} is in use"),
+        "foreign": (_run_router("tcp/192.0.2.1:7447"), "192.0.2.1 is not an address of this machine"),
+        "no folder": (_run_router(f"unixsock-stream/{tmp_path}/missing/r.sock"),
+                      f"folder {tmp_path}/missing does not exist"),
+        "bare ipv6": (_run_router(f"tcp/::1:{free_port()}"), "an IPv6 address in brackets"),
+    }
+    for name, (done, expected) in cases.items():
+        assert done.returncode == 2, (name, done.stderr)
+        lines = done.stderr.strip().splitlines()
+        assert len(lines) == 1 and expected in lines[0], (name, lines)
+        assert "no Zenoh router listens" not in lines[0], (name, lines)
+
+
+def test_agent_with_an_id_the_design_lacks_exits_at_once(procs: Processes, tmp_path: Path) -> None:
+    """Over IPv6 loopback: agent 9 of a 6-agent swarm. Before: it logged "not part of it" at
+    every retry for --wait-weights seconds, then blamed the designer ("start the designer") and
+    exited 3 (no router/weights)."""
+    endpoint = f"tcp/[::1]:{free_port()}"
+    _router(procs, endpoint)
+    _designer(procs, endpoint, "v6")
+    agent = procs.spawn("rigidswarm.agent", "--swarm", "v6", "--id", "9", "--connect", endpoint,
+                        "--wait-weights", "60", name="agent-9")
+    assert procs.wait_all([agent], timeout=90) == [2], procs.log("agent-9")
+    log = procs.log("agent-9")
+    assert "--id 9: swarm v6's design" in log and "agents 0..5" in log, log
+    assert "start the designer" not in log and log.count("not part of it") == 0, log
+
+
+def test_neighbour_on_a_skewed_clock_is_used_and_not_counted_as_latency(
+        procs: Processes, tmp_path: Path) -> None:
+    """Over a Unix socket: real agent 4 among forged neighbours, one of which stamps its frames
+    two minutes in the past. Its frames must be used (staleness and order run on the receiver's
+    monotonic clock), and the report must say its clock is off instead of a p99 "latency" of
+    120 000 ms (before: the receipt delays of every neighbour were pooled as latencies)."""
+    sock = tmp_path / "router.sock"
+    endpoint = f"unixsock-stream/{sock}"
+    router = _router(procs, endpoint)
+    _designer(procs, endpoint, "skew")
+    (tmp_path / "forge_skewed.py").write_text(FORGER)
+    forger = procs.spawn("forge_skewed", endpoint, "skew", "4", "25", str(SKEW_S), name="forger",
+                         cwd=tmp_path)
+    deadline = time.monotonic() + 60
+    while not procs.log("forger", "out").strip():
+        assert forger.poll() is None and time.monotonic() < deadline, procs.log("forger")
+        time.sleep(0.1)
+    forged = json.loads(procs.log("forger", "out").splitlines()[0])
+    report = tmp_path / "agent-4.json"
+    agent = procs.spawn("rigidswarm.agent", "--swarm", "skew", "--id", "4", "--connect", endpoint,
+                        "--rate", "20", "--duration", "8", "--history", "--report", str(report),
+                        name="agent-4")
+    assert procs.wait_all([agent], timeout=60) == [0], procs.log("agent-4")
+    rep = json.loads(report.read_text())
+    j = str(forged["skewed"])
+    assert rep["received"][j] > 50 and rep["used"][j] > 50, rep
+    assert rep["missed"][j] <= 0.1 * rep["used"][j], rep
+    assert rep["drops"].get("implausible", 0) == rep["drops"].get("reordered", 0) == 0, rep["drops"]
+    assert set(rep["clock_skew_s"]) == {j}, rep["clock_skew_s"]
+    assert abs(rep["clock_skew_s"][j] - SKEW_S) < 1.0, rep["clock_skew_s"]
+    assert rep["latency_ms"]["n"] > 0 and rep["latency_ms"]["p99"] < 5000, rep["latency_ms"]
+    # and the law used them: agent 4 closed in on its target between its first and last tick
+    target = forged["target"]
+    first, last = rep["history"][0][2:], rep["history"][-1][2:]
+
+    def err(z: list[float]) -> float:
+        return sum((a - b) ** 2 for a, b in zip(z, target, strict=True)) ** 0.5
+
+    assert err(last) < 0.5 * err(first), (first, last, target)
+    procs.close()
+    assert router.returncode == 0 and not sock.exists()  # the socket file went with the router
