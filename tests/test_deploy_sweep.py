@@ -150,3 +150,24 @@ def test_neighbour_on_a_skewed_clock_is_used_and_not_counted_as_latency(
     assert err(last) < 0.5 * err(first), (first, last, target)
     procs.close()
     assert router.returncode == 0 and not sock.exists()  # the socket file went with the router
+
+
+def test_endpoints_in_a_zenoh_config_file_are_used(procs: Processes, tmp_path: Path) -> None:
+    """`--zenoh-config FILE` alone: the router listens, and a client connects, where the file
+    says. Before: the default tcp/127.0.0.1:7447 silently replaced the file's endpoints."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    (tmp_path / "router.json5").write_text(
+        f'{{ mode: "router", listen: {{ endpoints: ["{endpoint}"] }} }}')
+    (tmp_path / "client.json5").write_text(
+        f'{{ mode: "client", connect: {{ endpoints: {{ client: ["{endpoint}"] }} }} }}')
+    router = procs.spawn("rigidswarm.wire.router", "--zenoh-config", str(tmp_path / "router.json5"),
+                         name="router")
+    designer = procs.spawn("rigidswarm.orchestrator.cli", "designer", "--swarm", "file",
+                           "--formation", "xiao-6", "--leaders", "0,1,2",
+                           "--zenoh-config", str(tmp_path / "client.json5"), name="designer")
+    deadline = time.monotonic() + 60
+    while "[designer] ready" not in procs.log("designer"):
+        assert designer.poll() is None and router.poll() is None, procs.log("designer")
+        assert time.monotonic() < deadline, procs.log("designer")
+        time.sleep(0.1)
+    assert procs.log("router", "out").split() == ["router", "ready", endpoint]

@@ -64,14 +64,35 @@ class ZenohOptions:
     fragments: tuple[Mapping[str, Any], ...] = field(default_factory=tuple)
 
     def endpoints(self) -> tuple[tuple[str, ...], tuple[str, ...]]:
-        """(connect, listen) with the defaults filled in: a client connects to, a router
-        listens on, ``DEFAULT_ENDPOINT``."""
+        """(connect, listen) with the defaults filled in: those given here, else those the
+        config file sets for this mode, else a client connects to, a router listens on,
+        ``DEFAULT_ENDPOINT``."""
         connect, listen = self.connect, self.listen
+        if self.config_file is not None and not (connect and listen):
+            in_file = file_endpoints(self.config_file, self.mode)
+            connect, listen = connect or in_file[0], listen or in_file[1]
         if self.mode == "client" and not connect:
             connect = (DEFAULT_ENDPOINT,)
         if self.mode == "router" and not listen:
             listen = (DEFAULT_ENDPOINT,)
         return connect, listen
+
+
+def file_endpoints(path: Path, mode: str) -> tuple[tuple[str, ...], tuple[str, ...]]:
+    """(connect, listen) endpoints that the Zenoh config file ``path`` sets for ``mode``; () for
+    each it leaves at Zenoh's default (and for a file that does not load: `make_config` says
+    why). A value may be a list or a map mode -> list."""
+    try:
+        conf = zenoh.Config.from_file(str(path))
+    except Exception:
+        return (), ()
+    found: list[tuple[str, ...]] = []
+    for key in ("connect/endpoints", "listen/endpoints"):
+        value = json.loads(conf.get_json(key))
+        if value == json.loads(zenoh.Config().get_json(key)):
+            value = []
+        found.append(tuple(value.get(mode, []) if isinstance(value, dict) else value))
+    return found[0], found[1]
 
 
 def make_config(opts: ZenohOptions) -> zenoh.Config:
