@@ -121,15 +121,16 @@ def router_argv(opts: ComposeOptions) -> list[str]:
     return argv + _lease(opts)
 
 
-def _scenario_dir(opts: ComposeOptions) -> str:
-    parent = str(PurePosixPath(opts.scenario_file).parent)
-    return parent if parent.startswith((".", "/")) else f"./{parent}"
+def _bind_path(path: str) -> str:
+    """``path`` as the source of a bind mount: compose reads a short-syntax volume source that
+    does not start with ".", "/" or "~" (``trust``, ``runs``) as a named volume."""
+    return path if path.startswith((".", "/", "~")) else f"./{path}"
 
 
 def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
     """The compose document (a dict) for ``scenario`` laid out as ``opts`` says."""
     n = int(scenario.formation.positions.shape[0])
-    scenario_volume = f"{_scenario_dir(opts)}:{SCENARIO_MOUNT}:ro"
+    scenario_volume = f"{_bind_path(str(PurePosixPath(opts.scenario_file).parent))}:{SCENARIO_MOUNT}:ro"
 
     def base(command: list[str], role_user: str | None, agent: bool = False) -> dict[str, Any]:
         svc: dict[str, Any] = {
@@ -159,7 +160,7 @@ def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
             "test": ["CMD", "python", "-m", "rigidswarm.wire.probe", f"tcp/127.0.0.1:{opts.port}"],
             "interval": "2s", "timeout": "2s", "retries": 15, "start_period": "5s"}
         if opts.trust_dir is not None:
-            router["volumes"] = [f"{opts.trust_dir}:{TRUST_MOUNT}:ro"]
+            router["volumes"] = [f"{_bind_path(opts.trust_dir)}:{TRUST_MOUNT}:ro"]
         services[ROUTER] = router
 
         designer = base(designer_argv(scenario, opts), trust.DESIGNER)
@@ -167,7 +168,7 @@ def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
         services[DESIGNER] = designer
 
         orch = base(orchestrator_argv(scenario, opts), trust.ORCHESTRATOR)
-        orch["volumes"] = [scenario_volume, f"{opts.runs_dir}:{RUNS_MOUNT}"]
+        orch["volumes"] = [scenario_volume, f"{_bind_path(opts.runs_dir)}:{RUNS_MOUNT}"]
         orch["depends_on"][DESIGNER] = {"condition": "service_started"}
         # healthy once it records (its run.rrd is newer than the container's init process): the
         # agents start then, so the recording and the fault schedule see them from step 0
@@ -180,7 +181,7 @@ def compose_spec(scenario: Scenario, opts: ComposeOptions) -> dict[str, Any]:
 
     for i in range(n):
         agent = base(compose_agent_argv(scenario, i, opts), trust.agent_user(i), agent=True)
-        agent["volumes"] = [f"{opts.runs_dir}:{RUNS_MOUNT}"]
+        agent["volumes"] = [f"{_bind_path(opts.runs_dir)}:{RUNS_MOUNT}"]
         if opts.connect is None:
             agent["depends_on"][ORCHESTRATOR] = {"condition": "service_healthy"}
         services[agent_service(i)] = agent

@@ -171,3 +171,55 @@ def test_endpoints_in_a_zenoh_config_file_are_used(procs: Processes, tmp_path: P
         assert time.monotonic() < deadline, procs.log("designer")
         time.sleep(0.1)
     assert procs.log("router", "out").split() == ["router", "ready", endpoint]
+
+
+def test_compose_for_agents_elsewhere_takes_bracketed_ipv6_only(tmp_path: Path) -> None:
+    """`rigidswarm compose --connect`: a bare IPv6 address is bad input (exit 2, one line);
+    before, tcp/::1:7447 was written into every agent's RIGIDSWARM_CONNECT."""
+    from conftest import ROOT
+
+    def compose(endpoint: str) -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "compose",
+                               str(ROOT / "examples/demo.toml"), "--connect", endpoint],
+                              capture_output=True, text=True, timeout=60)
+
+    bare, bracketed = compose("tcp/::1:7447"), compose("tcp/[::1]:7447")
+    assert bare.returncode == 2 and bare.stdout == "", bare
+    assert len(bare.stderr.strip().splitlines()) == 1 and "in brackets" in bare.stderr
+    assert bracketed.returncode == 0 and 'RIGIDSWARM_CONNECT: "tcp/[::1]:7447"' in bracketed.stdout
+
+
+def test_docker_compose_accepts_every_generated_file(tmp_path: Path) -> None:
+    """The real `docker compose config` (it parses and resolves, no engine needed) on the files
+    `rigidswarm compose` writes: plain, members only, and agents joining over IPv6. Before, the
+    folders written as a user would (``--trust trust --runs out``) became named volumes, which
+    compose refused ("refers to undefined volume trust")."""
+    import shutil
+
+    from conftest import ROOT
+
+    if shutil.which("docker") is None or subprocess.run(
+            ["docker", "compose", "version"], capture_output=True, timeout=30).returncode != 0:
+        import pytest
+        pytest.skip("docker compose v2 is not installed (docker/engine.sh ensure installs it)")
+    cli = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
+    demo = str(ROOT / "examples/demo.toml")
+    subprocess.run([*cli, "trust", "--scenario", demo, "--out", str(tmp_path / "trust")],
+                   check=True, capture_output=True, timeout=60)
+    variants = {"plain": [], "trust": ["--trust", "trust", "--runs", "out"],
+                "v6": ["--connect", "tcp/[::1]:7447"]}
+    for name, extra in variants.items():
+        out = tmp_path / f"{name}.yml"
+        subprocess.run([*cli, "compose", demo, "--out", str(out), *extra], check=True, cwd=tmp_path,
+                       capture_output=True, timeout=60)
+        done = subprocess.run(["docker", "compose", "-f", str(out), "config", "--format", "json"],
+                              capture_output=True, text=True, timeout=60, cwd=tmp_path)
+        assert done.returncode == 0, (name, done.stderr)
+        services = json.loads(done.stdout)["services"]
+        agents = sorted(s for s in services if s.startswith("agent-"))
+        assert agents == [f"agent-{i}" for i in range(6)], (name, sorted(services))
+        mounts = [v for s in services.values() for v in s.get("volumes", [])]
+        assert mounts and all(v["type"] == "bind" for v in mounts), (name, mounts)
+        if name == "trust":
+            assert all(services[a].get("secrets") for a in agents), services["agent-0"]
+            assert {v["source"] for v in mounts} >= {str(tmp_path / "trust"), str(tmp_path / "out")}
