@@ -7,6 +7,7 @@ real SDPs; no mocks.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -223,3 +224,30 @@ def test_docker_compose_accepts_every_generated_file(tmp_path: Path) -> None:
         if name == "trust":
             assert all(services[a].get("secrets") for a in agents), services["agent-0"]
             assert {v["source"] for v in mounts} >= {str(tmp_path / "trust"), str(tmp_path / "out")}
+
+
+def test_members_only_over_a_unix_socket(procs: Processes, tmp_path: Path) -> None:
+    """A members-only router on a Unix socket: a refused login is named as such (before: "no
+    Zenoh router listens", since only TCP endpoints were probed), and an agent started with
+    another agent's credentials is bad input (before: it flew, and the router silently dropped
+    everything it published)."""
+    from rigidswarm.wire.trust import ENV_CREDENTIALS, Credentials, diagnose_open_failure
+
+    trust_dir = tmp_path / "trust"
+    subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "trust", "--swarm", "m",
+                    "--agents", "6", "--out", str(trust_dir)], check=True, capture_output=True,
+                   timeout=60)
+    endpoint = f"unixsock-stream/{tmp_path}/r.sock"
+    procs.spawn("rigidswarm.wire.router", "--listen", endpoint, "--trust", str(trust_dir),
+                name="router")
+    deadline = time.monotonic() + 15
+    while "router ready" not in procs.log("router", "out"):
+        assert time.monotonic() < deadline, procs.log("router")
+        time.sleep(0.05)
+    why = diagnose_open_failure([endpoint], Credentials("agent-3", "wrong"))
+    assert why.startswith(f"the router at {endpoint} is reachable but refused"), why
+    agent = subprocess.run([sys.executable, "-m", "rigidswarm.agent", "--swarm", "m", "--id", "4",
+                            "--connect", endpoint], capture_output=True, text=True, timeout=60,
+                           env={**os.environ, ENV_CREDENTIALS: str(trust_dir / "members/agent-3.cred")})
+    assert agent.returncode == 2, agent.stderr
+    assert "--id 4 with the credentials of agent-3" in agent.stderr, agent.stderr
