@@ -75,7 +75,7 @@ def _run_router(*endpoint: str) -> subprocess.CompletedProcess:
 
 def test_router_that_cannot_listen_says_why_in_one_line(tmp_path: Path) -> None:
     """Before: every listen failure read "no Zenoh router listens at : start the router or fix
-    --connect" (the client's diagnosis, with no endpoint), and tcp/::1:PORT reached Zenoh."""
+    --connect" (the client's diagnosis, with no endpoint)."""
     with socket.socket() as held:
         held.bind(("127.0.0.1", 0))
         held.listen()
@@ -86,7 +86,7 @@ def test_router_that_cannot_listen_says_why_in_one_line(tmp_path: Path) -> None:
         "foreign": (_run_router("tcp/192.0.2.1:7447"), "192.0.2.1 is not an address of this machine"),
         "no folder": (_run_router(f"unixsock-stream/{tmp_path}/missing/r.sock"),
                       f"folder {tmp_path}/missing does not exist"),
-        "bare ipv6": (_run_router(f"tcp/::1:{free_port()}"), "an IPv6 address in brackets"),
+        "no port": (_run_router("tcp/127.0.0.1"), "write tcp/HOST:PORT"),
     }
     for name, (done, expected) in cases.items():
         assert done.returncode == 2, (name, done.stderr)
@@ -172,22 +172,6 @@ def test_endpoints_in_a_zenoh_config_file_are_used(procs: Processes, tmp_path: P
         assert time.monotonic() < deadline, procs.log("designer")
         time.sleep(0.1)
     assert procs.log("router", "out").split() == ["router", "ready", endpoint]
-
-
-def test_compose_for_agents_elsewhere_takes_bracketed_ipv6_only(tmp_path: Path) -> None:
-    """`rigidswarm compose --connect`: a bare IPv6 address is bad input (exit 2, one line);
-    before, tcp/::1:7447 was written into every agent's RIGIDSWARM_CONNECT."""
-    from conftest import ROOT
-
-    def compose(endpoint: str) -> subprocess.CompletedProcess:
-        return subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "compose",
-                               str(ROOT / "examples/demo.toml"), "--connect", endpoint],
-                              capture_output=True, text=True, timeout=60)
-
-    bare, bracketed = compose("tcp/::1:7447"), compose("tcp/[::1]:7447")
-    assert bare.returncode == 2 and bare.stdout == "", bare
-    assert len(bare.stderr.strip().splitlines()) == 1 and "in brackets" in bare.stderr
-    assert bracketed.returncode == 0 and 'RIGIDSWARM_CONNECT: "tcp/[::1]:7447"' in bracketed.stdout
 
 
 def test_docker_compose_accepts_every_generated_file(tmp_path: Path) -> None:

@@ -12,7 +12,7 @@ import os
 import socket
 import sys
 
-from rigidswarm.wire.session import DEFAULT_ENDPOINT, ENV_CONNECT, endpoint_syntax_error
+from rigidswarm.wire.session import DEFAULT_ENDPOINT, ENV_CONNECT
 
 
 def tcp_address(endpoint: str) -> tuple[str, int]:
@@ -20,14 +20,11 @@ def tcp_address(endpoint: str) -> tuple[str, int]:
 
     >>> tcp_address("tcp/router:7447")
     ('router', 7447)
-    >>> tcp_address("tcp/[::1]:7447")
-    ('::1', 7447)
     """
     proto, _, rest = endpoint.strip().partition("/")
     host, _, port = rest.rpartition(":")
-    if proto != "tcp" or endpoint_syntax_error(endpoint.strip()) or not port.isdigit():
-        raise ValueError(f"{endpoint!r}: give a Zenoh TCP endpoint tcp/HOST:PORT (an IPv6 "
-                         "address in brackets: tcp/[::1]:7447)")
+    if proto != "tcp" or not host or not port.isdigit():
+        raise ValueError(f"{endpoint!r}: give a Zenoh TCP endpoint tcp/HOST:PORT")
     return host.strip("[]"), int(port)
 
 

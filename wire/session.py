@@ -33,8 +33,9 @@ ENV_CONNECT = "RIGIDSWARM_CONNECT"  # comma-separated endpoints when no --connec
 ENV_LISTEN = "RIGIDSWARM_LISTEN"  # comma-separated endpoints when no --listen is given
 MODES = ("client", "peer", "router")
 IP_PROTOCOLS = ("tcp", "tls", "udp", "quic")  # endpoints PROTO/HOST:PORT
-# HOST:PORT with an optional ?config / #metadata tail; an IPv6 host goes in brackets
-_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.%]+\]|[^:\[\]/?#]+):(\d{1,5})(?:[?#].*)?$")
+# HOST:PORT with an optional ?config / #metadata tail; an IPv6 host in brackets or bare (Zenoh
+# reads tcp/::1:7447 as [::1]:7447: the port is after the last colon)
+_HOST_PORT = re.compile(r"^(\[[0-9A-Fa-f:.%]+\]|[^\[\]/?#]+):(\d{1,5})(?:[?#].*)?$")
 
 
 class SessionError(RuntimeError):
@@ -132,9 +133,15 @@ def make_config(opts: ZenohOptions) -> zenoh.Config:
 
 def endpoint_syntax_error(endpoint: str) -> str | None:
     """What is wrong with the form of ``endpoint`` (None when nothing is): ``PROTO/ADDRESS``,
-    and for an IP protocol ADDRESS = ``HOST:PORT`` with the port in 1..65535 and an IPv6
-    address in brackets (Zenoh accepts ``tcp/::1:7447`` and ``tcp/127.0.0.1`` into a config and
-    fails only when the session opens, with a message that names neither)."""
+    and for an IP protocol ADDRESS = ``HOST:PORT`` with the port in 1..65535 (Zenoh accepts
+    ``tcp/127.0.0.1`` into a config and fails only when the session opens, "invalid socket
+    address").
+
+    >>> endpoint_syntax_error("tcp/[::1]:7447") is None
+    True
+    >>> endpoint_syntax_error("tcp/127.0.0.1")
+    'write tcp/HOST:PORT with a port in 1..65535, e.g. tcp/127.0.0.1:7447 or tcp/[::1]:7447'
+    """
     proto, sep, address = endpoint.partition("/")
     if not sep or not proto or not address:
         return f"write PROTO/ADDRESS, e.g. {DEFAULT_ENDPOINT}"
@@ -142,8 +149,8 @@ def endpoint_syntax_error(endpoint: str) -> str | None:
         return None  # unixsock-stream//PATH, serial/..., ...: Zenoh's own syntax
     m = _HOST_PORT.match(address)
     if m is None or not 0 < int(m.group(2)) < 65536:
-        return (f"write {proto}/HOST:PORT with a port in 1..65535 and an IPv6 address in "
-                f"brackets, e.g. {proto}/127.0.0.1:7447 or {proto}/[::1]:7447")
+        return (f"write {proto}/HOST:PORT with a port in 1..65535, e.g. {proto}/127.0.0.1:7447 "
+                f"or {proto}/[::1]:7447")
     return None
 
 

@@ -337,7 +337,7 @@ def _accepts(endpoint: str, timeout: float) -> bool:
     if endpoint.startswith("unixsock-stream/"):
         family, addr = socket.AF_UNIX, re.split(r"[?#]", endpoint.split("/", 1)[1])[0]
     else:
-        m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^:]+):(\d+)", endpoint)
+        m = re.match(r"^(?:tcp|tls)/(\[[^\]]+\]|[^\[\]/?#]+):(\d+)", endpoint)  # bare IPv6 too
         if not m:
             return False
         family, addr = None, (m.group(1).strip("[]"), int(m.group(2)))
