@@ -549,6 +549,7 @@ class ServiceConfig:
 
 
 LIVELINESS_S = 1.0  # after this long the liveliness history (every token up) has come
+TOKEN_GRACE_S = 0.5  # a client's own router link is known lost this long after its tokens go
 
 
 def _log(text: str) -> None:
@@ -624,6 +625,12 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     origins: dict[int, float] = {}
     seen_alive: set[int] = set()
     live: set[int] = set()  # agents whose token is up now
+    # A token's DELETE is weighed TOKEN_GRACE_S later: if by then this client has no router
+    # (a router restart), the token went with our own link, not with the agent; those not back
+    # LIVELINESS_S after we reconnect have left.
+    maybe_gone: dict[int, float] = {}  # agent -> when its token vanished
+    vanished_offline: set[int] = set()
+    reconnected_at: float | None = None
     resume_above: int | None = None  # an agent's health showed this epoch, newer than ours
     bad = 0
     current = weights_message(cfg, epoch, None)
@@ -753,13 +760,37 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     continue
                 if s.kind == zenoh.SampleKind.DELETE:
                     live.discard(i)
-                    if i in seen_alive:
+                    if i in seen_alive and zopts.mode == "client":
+                        maybe_gone[i] = now
+                    elif i in seen_alive:
                         state.agent_left(i)
                 else:
                     live.add(i)
                     if i not in seen_alive:
                         seen_alive.add(i)
                     state.agent_joined(i)
+            if maybe_gone and now - min(maybe_gone.values()) >= TOKEN_GRACE_S:
+                online = bool(session.info.routers_zid())
+                if not online and not vanished_offline:
+                    _log("lost the router: the agents' tokens went with it; not re-designing "
+                         "until it is back")
+                for i in [i for i, t in maybe_gone.items() if now - t >= TOKEN_GRACE_S]:
+                    del maybe_gone[i]
+                    if i in live:  # back already
+                        continue
+                    if online:
+                        state.agent_left(i)
+                    else:
+                        vanished_offline.add(i)
+            if vanished_offline and session.info.routers_zid():
+                reconnected_at = now if reconnected_at is None else reconnected_at
+                if now - reconnected_at >= LIVELINESS_S:
+                    if gone := sorted(vanished_offline - live):
+                        _log(f"router back; agents {gone} did not come back with it")
+                    for i in gone:
+                        state.agent_left(i)
+                    vanished_offline.clear()
+                    reconnected_at = None
             if resume_above is not None and now - t_ready >= LIVELINESS_S and state.epoch is not None:
                 # Restarted by hand (no --first-epoch): the agents fly an epoch of a designer
                 # before us, and those without a token (the history has come by now) died

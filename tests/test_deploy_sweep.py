@@ -235,3 +235,44 @@ def test_members_only_over_a_unix_socket(procs: Processes, tmp_path: Path) -> No
                            env={**os.environ, ENV_CREDENTIALS: str(trust_dir / "members/agent-3.cred")})
     assert agent.returncode == 2, agent.stderr
     assert "--id 4 with the credentials of agent-3" in agent.stderr, agent.stderr
+
+
+def test_designer_rides_out_a_router_restart(procs: Processes, tmp_path: Path) -> None:
+    """Router restarted mid-run (SIGINT, a new process on the same port), agent 5 stopped while
+    it is down. The designer's own link went with the router, and every token with it; before,
+    it read that as agents leaving one by one: three re-designs for one restart (epoch 1 without
+    the first token to go, a follower promoted to leader, epochs 2 and 3 as they came back).
+    Now: no re-design for the restart, one for agent 5, which did not come back."""
+    import signal
+
+    from conftest import start_router
+
+    port = free_port()
+    endpoint = start_router(procs, port)
+    router = procs.procs[-1][0]
+    designer = _designer(procs, endpoint, "restart")
+    agents = [procs.spawn("rigidswarm.agent", "--swarm", "restart", "--id", str(i), "--connect",
+                          endpoint, "--rate", "20", "--duration", "30", "--report",
+                          str(tmp_path / f"agent-{i}.json"), name=f"agent-{i}") for i in range(6)]
+    deadline = time.monotonic() + 60
+    while not all("first frame" in procs.log(f"agent-{i}") for i in range(6)):
+        assert time.monotonic() < deadline, [procs.log(f"agent-{i}") for i in range(6)]
+        time.sleep(0.2)
+    router.send_signal(signal.SIGINT)
+    assert procs.wait_all([router], timeout=15) == [0]
+    agents[5].send_signal(signal.SIGTERM)
+    assert procs.wait_all([agents[5]], timeout=15) == [0]
+    time.sleep(1.0)
+    start_router(procs, port)
+    deadline = time.monotonic() + 30
+    while "did not come back" not in procs.log("designer"):
+        assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
+        time.sleep(0.2)
+    assert procs.wait_all(agents[:5], timeout=60) == [0] * 5, procs.log("agent-0")
+    log = procs.log("designer")
+    assert "lost the router" in log and "agents [5] did not come back" in log, log
+    assert "[designer] epoch 1:" in log and "[designer] epoch 2:" not in log, log
+    assert "(agent 5 gone)" in log.split("[designer] epoch 1:")[1].splitlines()[0], log
+    for i in range(5):
+        rep = json.loads((tmp_path / f"agent-{i}.json").read_text())
+        assert rep["epochs"] == [0, 1], (i, rep["epochs"])
