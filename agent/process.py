@@ -389,7 +389,8 @@ class Agent:
                 break
             if time.monotonic() >= deadline:
                 raise SessionError(f"no weights on {key} after {self.cfg.wait_weights:g} s: "
-                                   "start the designer (or give --weights FILE)")
+                                   f"start the designer of swarm {self.cfg.swarm!r} (is --swarm "
+                                   "its name?) or give --weights FILE")
             if not logged:
                 log(self.name, f"waiting up to {self.cfg.wait_weights:g} s for weights on {key} "
                                "(designer not up yet?) ...")

@@ -107,7 +107,7 @@ def test_agent_with_an_id_the_design_lacks_exits_at_once(procs: Processes, tmp_p
     assert procs.wait_all([agent], timeout=90) == [2], procs.log("agent-9")
     log = procs.log("agent-9")
     assert "--id 9: swarm v6's design" in log and "agents 0..5" in log, log
-    assert "start the designer" not in log and log.count("not part of it") == 0, log
+    assert "start the designer" not in log and "not part of it" not in log, log
 
 
 def test_neighbour_on_a_skewed_clock_is_used_and_not_counted_as_latency(
