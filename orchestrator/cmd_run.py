@@ -85,7 +85,7 @@ def report(result: RunResult, scenario: Any) -> str:
     return (f"{scenario.name}: {verdict}: final tracking error "
             f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
             f"{'' if result.converged else ended_early(result.summary, scenario.run)}"
-            f"{refused(result.out / 'logs' / 'designer.log')}; wrote "
+            f"{refused(result.summary, result.out / 'logs' / 'designer.log')}; wrote "
             f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
 
@@ -123,16 +123,12 @@ def too_short(summary: dict[str, Any], run: Any) -> str:
 
 
 STALLED = 0.25  # an error decaying slower than this fraction of g*rate has stalled
-REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it found no design for
-
-
-def refused(log: Path) -> str:
-    """"; the designer could not re-design ..." with its first refusal, from its log (a heal
-    with no valid stress keeps the old epoch, which may then not hold the formation; a run that
-    converges anyway says so too, since it flew on links known dead); "" when the designer
-    refused nothing or ran elsewhere."""
-    lines = log.read_text(errors="replace").splitlines() if log.is_file() else []
-    refusals = [line.removeprefix("[designer] ") for line in lines if REFUSAL in line]
+def refused(summary: dict[str, Any], log: Path) -> str:
+    """"; the designer could not re-design ..." with its first refusal (summary.json's
+    ``redesign_refused``: a heal with no valid stress keeps the old epoch, which may then not
+    hold the formation; a run that converges anyway says so too, since it flew on links known
+    dead); "" when the designer refused nothing or ran elsewhere."""
+    refusals = summary.get("redesign_refused") or []
     if not refusals:
         return ""
     return (f"; the designer could not re-design {len(refusals)} time(s), first: {refusals[0]} "

@@ -131,6 +131,16 @@ def _check_fault_links(faults: Any, weights: Any, source: Any) -> None:
                 f"{' '.join(f'{i}-{j}' for i, j in sorted(links))}); name one of those links")
 
 
+REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it found no design for
+
+
+def designer_refusals(log: Path) -> list[str]:
+    """The re-designs the designer refused, as it logged them (`REFUSAL`; a heal with no valid
+    stress keeps the old epoch): summary.json's ``redesign_refused``."""
+    lines = log.read_text(errors="replace").splitlines() if log.is_file() else []
+    return [line.removeprefix("[designer] ") for line in lines if REFUSAL in line]
+
+
 def _last_line(log: Path) -> str:
     """The last line a process wrote to its log (its error), without the command's prefix."""
     lines = log.read_text(errors="replace").strip().splitlines() if log.is_file() else []
@@ -469,7 +479,8 @@ def run_scenario(cfg: RunConfig) -> RunResult:
         summary_path = write_summary(history, out, {
             "scenario": sc.name, "swarm": sc.swarm, "mode": r.mode, "n_agents": n,
             "faults": [f.to_dict() for f in sc.faults], "wall_seconds": time.monotonic() - t_wall,
-            "bad_messages": monitor.bad,
+            "bad_messages": monitor.bad, "bad_reasons": dict(monitor.bad_reasons),
+            "redesign_refused": designer_refusals(out / "logs" / "designer.log"),
             "process_names": [process_name(i) for i in range(n)] + ["designer"]})
         summary = json.loads(summary_path.read_text())
         if sc.record.figures:

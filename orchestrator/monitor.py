@@ -8,7 +8,8 @@ of the agents' latest steps) is already ``lag`` steps ahead (then the latest kno
 a missing agent is used). No single frame can drag that clock: a frame is taken only when it is
 newer in its sender's order (`wire.ordering.SenderOrder`: incarnation and sequence) and its
 step is at most ``max_ahead`` steps ahead of the median of the other agents; the rest is
-counted in ``bad``. Likewise a weights epoch is taken only when it is plausible. The tracking
+counted in ``bad``, by reason in ``bad_reasons``. Likewise a weights epoch is taken only when it
+is plausible. The tracking
 error of a frame is ‖Z − target(t)‖_F over the epoch's agents that have reported, whichever they
 are (`Monitor._target`): with leaders the maneuver's target (as `model.simulator.tracking_error`),
 leaderless the nearest affine image of their P (a projection, so it is defined even while too
@@ -19,6 +20,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections import Counter
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -78,7 +80,7 @@ class Monitor:
     max_step: int = -1
     steps: dict[int, int] = field(default_factory=dict)  # latest step of each live agent
     last_error: float = float("nan")
-    bad: int = 0
+    bad_reasons: Counter[str] = field(default_factory=Counter)  # messages dropped, by why
     last_step: int | None = None  # no frames after this step (the end of the run)
     moving: set[int] = field(default_factory=set)  # agents that have taken a step
     gone: set[int] = field(default_factory=set)
@@ -118,6 +120,15 @@ class Monitor:
         """Simulated time of `clock_step`."""
         return self.clock_step * self.dt
 
+    @property
+    def bad(self) -> int:
+        """Messages dropped as implausible or malformed (`bad_reasons` gives why)."""
+        return sum(self.bad_reasons.values())
+
+    def drop(self, reason: str) -> None:
+        """Count one dropped message under ``reason`` (e.g. ``pos:ahead``, ``health:shape``)."""
+        self.bad_reasons[reason] += 1
+
     def event(self, kind: str, text: str, level: str = "INFO", t: float | None = None) -> None:
         """Record an event at ``t`` (default: the agents' clock)."""
         t = self.t_agents if t is None else t
@@ -130,12 +141,12 @@ class Monitor:
     def on_weights(self, w: Any) -> None:
         if not epoch_plausible(w.epoch, None if self.weights is None else self.weights.epoch):
             if self.weights is not None and w.epoch > self.weights.epoch:
-                self.bad += 1
+                self.drop("weights:epoch_jump")
             return
         try:
             self._take_weights(w)
         except (ValueError, np.linalg.LinAlgError):  # weights no design can be made of (forged)
-            self.bad += 1
+            self.drop("weights:no_design")
 
     def _take_weights(self, w: Any) -> None:
         old = set() if self.weights is None else {(i, j) for i, j, _ in self.weights.edges}
@@ -202,23 +213,24 @@ class Monitor:
         return Formation(self.formation.name, self.formation.positions[list(agents)],
                          tuple(index[g] for g in leaders if g in index))
 
-    def plausible(self, p: Any) -> bool:
-        """A frame newer in its sender's order, whose step is not far ahead of the others (of
-        step 0 before any other, unless the monitor ``joins_late``: then nothing is known)."""
+    def implausible(self, p: Any) -> str:
+        """Why frame ``p`` is not taken ("" when it is): not newer in its sender's order, or its
+        step far ahead of the others (of step 0 before any other, unless the monitor
+        ``joins_late``: then nothing is known)."""
         others = [k for i, k in self.steps.items() if i != p.id]
         if (others or not self.joins_late) and \
                 p.step > (int(np.median(others)) if others else 0) + self.max_ahead:
-            return False
+            return "ahead"
         order = self.order.setdefault(p.id, SenderOrder(self.rate))
-        return order.accept(p.inc, p.seq, time.monotonic()) == ""
+        return order.accept(p.inc, p.seq, time.monotonic())
 
     def restarted(self, i: int, z0: np.ndarray) -> None:
         """Agent i was restarted from ``z0`` (its last reported position)."""
         self.restarting[i] = (time.monotonic(), np.asarray(z0, dtype=float))
 
     def on_position(self, p: Any) -> None:
-        if not self.plausible(p):
-            self.bad += 1
+        if why := self.implausible(p):
+            self.drop(f"pos:{why}")
             return
         z = np.asarray(p.position, dtype=float)
         if p.id in self.restarting:
@@ -395,8 +407,8 @@ class SwarmTap:
                 try:
                     self.monitor.on_weights(Weights.decode(reply.ok.payload.to_bytes(),
                                                            self.monitor.formation.n))
-                except WireError:
-                    self.monitor.bad += 1
+                except WireError as exc:
+                    self.monitor.drop(f"weights:{exc.reason}")
 
     def poll(self) -> int:
         """Drain every channel; returns the number of samples handled."""
@@ -410,22 +422,22 @@ class SwarmTap:
             count += 1
             try:
                 m.on_weights(Weights.decode(s.payload.to_bytes(), n))
-            except WireError:
-                m.bad += 1
+            except WireError as exc:
+                m.drop(f"weights:{exc.reason}")
         while (s := self._subs["pos"].try_recv()) is not None:
             count += 1
             try:
                 m.on_position(Position.decode(s.payload.to_bytes(), n, dim,
                                               keys.last_id(str(s.key_expr))))
-            except WireError:
-                m.bad += 1
+            except WireError as exc:
+                m.drop(f"pos:{exc.reason}")
         while (s := self._subs["health"].try_recv()) is not None:
             count += 1
             try:
                 m.on_health(Health.decode(s.payload.to_bytes(), n, keys.last_id(str(s.key_expr)),
                                           dim))
-            except WireError:
-                m.bad += 1
+            except WireError as exc:
+                m.drop(f"health:{exc.reason}")
         while (s := self._alive.try_recv()) is not None:
             count += 1
             i = keys.last_id(str(s.key_expr))

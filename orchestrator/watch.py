@@ -99,8 +99,8 @@ class OrderTap:
         while (s := self._faults.try_recv()) is not None:
             try:
                 f = Fault.decode(s.payload.to_bytes(), self.n)
-            except WireError:
-                monitor.bad += 1
+            except WireError as exc:
+                monitor.drop(f"fault:{exc.reason}")
                 continue
             if f.seq not in self._seen:
                 self._seen.add(f.seq)
@@ -109,8 +109,8 @@ class OrderTap:
         while (s := self._ctl.try_recv()) is not None:
             try:
                 stopped |= Control.decode(s.payload.to_bytes()).command == "stop"
-            except WireError:
-                monitor.bad += 1
+            except WireError as exc:
+                monitor.drop(f"ctl:{exc.reason}")
         return stopped
 
     def close(self) -> None:
@@ -190,7 +190,8 @@ def watch_swarm(cfg: WatchConfig, stop: threading.Event, echo: Any = None) -> Ru
             orders.close()
     write_summary(history, cfg.out, {
         "swarm": cfg.swarm, "watched": True, "n_agents": formation.n,
-        "wall_seconds": time.monotonic() - t_wall, "bad_messages": monitor.bad})
+        "wall_seconds": time.monotonic() - t_wall, "bad_messages": monitor.bad,
+        "bad_reasons": dict(monitor.bad_reasons)})
     if cfg.figures:
         plot_error(history, cfg.out / "error.png", f"{cfg.swarm}: {formation.name} (watched)")
         plot_epochs(history, cfg.out / "epochs.png")

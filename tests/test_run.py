@@ -424,6 +424,8 @@ def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path)
     assert "t = 10: cut link 0-4" in events and "t = 10: cut link 2-5" in events, events
     line = proc.stderr.strip().splitlines()[-1]
     assert "the designer could not re-design" in line and "link 2-5 dead" in line, line
+    assert summary["redesign_refused"] and "link 2-5 dead" in summary["redesign_refused"][0]
+    assert summary["bad_messages"] == sum(summary["bad_reasons"].values())
 
 
 def test_a_busy_port_is_one_line_and_leaves_no_folder(tmp_path: Path) -> None:
@@ -464,16 +466,21 @@ def test_a_bad_trust_folder_is_one_line_and_leaves_no_folder(tmp_path: Path) -> 
 def test_the_last_line_names_a_refused_re_design_also_when_the_run_converged(tmp_path: Path) -> None:
     """A heal the designer found no design for keeps the old epoch (flying on a dead link); when
     the error still ends under the tolerance the line says "converged" and names the refusal."""
-    from rigidswarm.orchestrator.cmd_run import REFUSAL, report
-    from rigidswarm.orchestrator.engine import RunResult
+    from rigidswarm.orchestrator.cmd_run import report
+    from rigidswarm.orchestrator.engine import REFUSAL, RunResult, designer_refusals
     from rigidswarm.orchestrator.scenario import parse_scenario_text
 
     sc = parse_scenario_text('[formation]\nshape = "prism"\n[run]\nduration = 20\n')
     (tmp_path / "logs").mkdir()
     log = tmp_path / "logs" / "designer.log"
     log.write_text(f"[designer] ready\n[designer] link 2-5 dead{REFUSAL}no stress); keeping epoch 1\n")
-    summary = {"final_time": 20.0, "interrupted": False, "agents_never_heard": []}
+    refusals = designer_refusals(log)  # summary.json's redesign_refused
+    assert refusals == [f"link 2-5 dead{REFUSAL}no stress); keeping epoch 1"]
+    summary = {"final_time": 20.0, "interrupted": False, "agents_never_heard": [],
+               "redesign_refused": refusals}
     line = report(RunResult(tmp_path, True, False, 4e-4, 2, summary), sc)
     assert line.startswith(f"{sc.name}: converged") and "could not re-design 1 time(s)" in line, line
     log.write_text("[designer] ready\n")
+    assert designer_refusals(log) == []
+    summary["redesign_refused"] = []
     assert "re-design" not in report(RunResult(tmp_path, True, False, 4e-4, 2, summary), sc)
