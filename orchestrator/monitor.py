@@ -215,11 +215,12 @@ class Monitor:
 
     def implausible(self, p: Any) -> str:
         """Why frame ``p`` is not taken ("" when it is): not newer in its sender's order, or its
-        step far ahead of the others (of step 0 before any other, unless the monitor
-        ``joins_late``: then nothing is known)."""
+        step far ahead of the others (with no other live agent, of the swarm's clock: step 0
+        before any agent reported, unless the monitor ``joins_late``: then nothing is known; the
+        last clock once the others left, so the last agent's frames at the end are not bad)."""
         others = [k for i, k in self.steps.items() if i != p.id]
         if (others or not self.joins_late) and \
-                p.step > (int(np.median(others)) if others else 0) + self.max_ahead:
+                p.step > (int(np.median(others)) if others else self.clock_step) + self.max_ahead:
             return "ahead"
         order = self.order.setdefault(p.id, SenderOrder(self.rate))
         return order.accept(p.inc, p.seq, time.monotonic())

@@ -428,3 +428,29 @@ def test_the_swarm_clock_does_not_go_back_when_the_agents_ahead_leave() -> None:
     assert mon.clock_step == before
     times = [e.t for e in mon.history.events]
     assert times == sorted(times)
+
+
+def test_the_last_agent_flying_is_not_ahead_of_the_ones_that_left() -> None:
+    """A frame is measured against the other live agents' median; with none left (the end of a
+    run, the others exited) it was measured against step 0, so the last agent's frames were
+    counted as bad (`pos:ahead`, 1 in 4 fault-free runs). The swarm's clock is the reference."""
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0, max_ahead=16)
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    t0 = time.monotonic()
+    for i in range(form.n):
+        mon.on_alive(i, True)
+    for step in range(40):
+        for i in range(form.n):
+            mon.on_position(Position(i, step, t0, 0, tuple(form.positions[i]), step, inc=i + 1))
+        mon.advance()
+    for i in range(1, form.n):
+        mon.on_alive(i, False)
+    for step in range(40, 46):
+        mon.on_position(Position(0, step, t0, 0, tuple(form.positions[0]), step, inc=1))
+    assert mon.bad == 0, mon.bad_reasons
+    # still a frame far ahead of the swarm's clock is dropped
+    mon.on_position(Position(0, 10**6, t0, 0, tuple(form.positions[0]), 10**6, inc=1))
+    assert mon.bad_reasons == {"pos:ahead": 1}
