@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import threading
 from pathlib import Path
 
 NAME = "designer"
@@ -84,6 +85,15 @@ def _agents(text: str, n: int) -> tuple[int, ...]:
 
 
 def run(args: argparse.Namespace) -> int:
+    from rigidswarm.wire.session import stop_on_signals
+
+    # From the first line: a SIGTERM while the designer still imports cvxpy (its first 1–2 s)
+    # is a clean stop too, not a death by the signal (exit -15).
+    with stop_on_signals() as stop:
+        return _serve(args, stop)
+
+
+def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
     from dataclasses import replace
 
     from rigidswarm.designer.api import read_design
@@ -91,13 +101,7 @@ def run(args: argparse.Namespace) -> int:
     from rigidswarm.model.formations import load_formation, parse_leaders
     from rigidswarm.orchestrator.errors import UserError
     from rigidswarm.orchestrator.scenario import DesignSpec, load_scenario
-    from rigidswarm.wire.session import (
-        Interrupted,
-        SessionError,
-        log,
-        options_from_args,
-        stop_on_signals,
-    )
+    from rigidswarm.wire.session import Interrupted, SessionError, log, options_from_args
 
     scenario = load_scenario(args.scenario) if args.scenario else None
     if scenario is None and args.formation is None:
@@ -137,13 +141,15 @@ def run(args: argparse.Namespace) -> int:
     )
     from rigidswarm.wire.supervise import die_with_parent
 
-    with stop_on_signals() as stop:
-        die_with_parent()
-        try:
-            return run_service(cfg, options_from_args(args), stop)
-        except Interrupted as exc:
-            log("designer", f"stopped (signal): {exc}")
-            return 0
-        except SessionError as exc:
-            log("designer", f"error: {exc}")
-            return 2
+    die_with_parent()
+    if stop.is_set():
+        log("designer", "stopped (signal) before it started")
+        return 0
+    try:
+        return run_service(cfg, options_from_args(args), stop)
+    except Interrupted as exc:
+        log("designer", f"stopped (signal): {exc}")
+        return 0
+    except SessionError as exc:
+        log("designer", f"error: {exc}")
+        return 2

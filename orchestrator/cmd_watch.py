@@ -67,8 +67,14 @@ def run(args: argparse.Namespace) -> int:
             result = watch_swarm(cfg, stop)
         except Interrupted:  # before a router was reached
             raise KeyboardInterrupt from None
-    verdict = "converged" if result.converged else "did NOT converge"
     final = result.final_tracking_error
+    verdict = "converged" if result.converged else "did NOT converge"
+    if result.interrupted:  # Ctrl-C is how a watch usually ends: say where the swarm was
+        t_end, tol = result.summary.get("final_time"), result.summary.get("tolerance")
+        held = "" if final is None or tol is None else \
+            f" ({'under' if final < tol else 'above'} the tolerance {tol:.2g})"
+        verdict = ("stopped (signal) before any frame" if t_end is None else
+                   f"stopped (signal) at t = {t_end:g} s{held}")
     wrote = ["run.rrd", "summary.json"] + (["error.png", "epochs.png"] if cfg.figures else [])
     print(f"watch {args.swarm}: {verdict}: final tracking error "
           f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s); wrote "

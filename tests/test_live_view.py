@@ -177,6 +177,8 @@ def test_watch_joins_a_guarded_swarm_as_the_recorder(tmp_path: Path, procs) -> N
     seen = json.loads((tmp_path / "watch" / "summary.json").read_text())
     assert seen["interrupted"] and seen["n_agents"] == n and seen["bad_messages"] == 0
     assert seen["final_tracking_error"] < 1e-3  # the leaders hold still: the target is P itself
+    last = (tmp_path / "watch.err").read_text().strip().splitlines()[-1]
+    assert f"watch {swarm}: stopped (signal) at t = " in last and "under the tolerance" in last, last
     ok, text = verify_rrd(tmp_path / "watch" / "run.rrd")
     assert ok, text
     rows = rrd_contents(tmp_path / "watch" / "run.rrd").column("/swarm/agents",

@@ -177,3 +177,35 @@ def test_a_scheduled_restart_of_a_designer_already_back_says_it_did_nothing(swar
     assert "t = 30: restart the designer (running, or not started here: nothing to do)" in texts, texts
     assert s["exits"]["designer"][0] == -9 and len(s["exits"]["designer"]) == 2
     assert not _processes_of(s["swarm"])
+
+
+def _catches_sigterm(pid: int) -> bool:
+    with open(f"/proc/{pid}/status") as f:
+        mask = next(int(line.split()[1], 16) for line in f if line.startswith("SigCgt:"))
+    return bool(mask & (1 << (signal.SIGTERM - 1)))
+
+
+def test_a_designer_stopped_as_soon_as_it_can_be_exits_0(tmp_path: Path) -> None:
+    """The designer catches SIGTERM from its command's first line (it used to be after its
+    imports and arguments: a SIGTERM in its first ≈ 0.6 s killed it, exit −15 in the run's
+    `exits`). SIGTERM the moment the handler is in place: a clean exit 0 that says so."""
+    import time
+
+    log = tmp_path / "designer.log"
+    with open(log, "wb") as out:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--formation",
+             "xiao-6", "--swarm", f"sig{uuid.uuid4().hex[:6]}", "--connect", "tcp/127.0.0.1:1"],
+            stdout=out, stderr=subprocess.STDOUT)
+        try:
+            deadline = time.monotonic() + 60
+            while proc.poll() is None and not _catches_sigterm(proc.pid) \
+                    and time.monotonic() < deadline:
+                time.sleep(0.001)
+            proc.send_signal(signal.SIGTERM)
+            code = proc.wait(60)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    assert code == 0 and "stopped (signal)" in log.read_text(), (code, log.read_text())
