@@ -45,6 +45,17 @@ class ManeuverError(ValueError):
     """An invalid maneuver; the message names the problem and the fix."""
 
 
+class CollapseError(ManeuverError):
+    """A maneuver whose A(t) becomes singular (the formation would collapse onto a line or a
+    plane). ``core`` is the problem and the fix without the escape hatch ``allow_collapse``,
+    for callers that do not offer it (a scenario's agents refuse a collapse)."""
+
+    def __init__(self, core: str) -> None:
+        self.core = core
+        super().__init__(f"{core}; or pass allow_collapse=True (\"allow_collapse\": true in a "
+                         "maneuver JSON) to collapse on purpose")
+
+
 @dataclass(frozen=True, eq=False)
 class ViaPoint:
     """One via-point of a maneuver: at time t the map is x ↦ A x + b (A: (D, D), b: (D,))."""
@@ -155,23 +166,29 @@ class Maneuver:
                 raise ManeuverError(f"{where}: t = {t:g} is not after the previous via-point "
                                     f"(t = {checked[-1].t:g}); times must strictly increase")
             if not self.allow_collapse and _relative_det(a) < SINGULAR_TOL:
-                raise ManeuverError(
+                raise CollapseError(
                     f"{where} (t = {t:g}): A is singular (|det A|/||A||^D = {_relative_det(a):.1e})"
-                    ", the formation would collapse; use an invertible A or pass "
-                    "allow_collapse=True")
+                    ", the formation would collapse; use an invertible A")
             a.setflags(write=False)
             b.setflags(write=False)
             checked.append(ViaPoint(t, a, b))
         if not self.allow_collapse:
-            for k in range(len(checked) - 1):
-                s = _segment_collapses(checked[k].A, checked[k + 1].A)
-                if s is not None:
-                    t = checked[k].t + s * (checked[k + 1].t - checked[k].t)
-                    raise ManeuverError(
-                        f"between via-points {k} and {k + 1} the interpolated A becomes singular "
-                        f"at t = {t:g} (e.g. a half-turn I -> -I in one segment); add "
-                        "intermediate via-points (Maneuver.rotation does) or pass "
-                        "allow_collapse=True")
+            for k, (v0, v1) in enumerate(zip(checked, checked[1:])):
+                s = _segment_collapses(v0.A, v1.A)
+                if s is None:
+                    continue
+                t = v0.t + s * (v1.t - v0.t)
+                between = (f"between via-points {k} (t = {v0.t:g}) and {k + 1} (t = {v1.t:g}) the "
+                           f"interpolated A becomes singular at t = {t:g}")
+                if np.linalg.slogdet(v0.A)[0] * np.linalg.slogdet(v1.A)[0] < 0:  # no overflow
+                    # det A(t) is continuous: every path from det > 0 to det < 0 crosses 0
+                    raise CollapseError(
+                        f"{between}: via-point {k + 1} mirrors the formation (det A changes sign "
+                        "from the one before), and no path of invertible maps joins a map to its "
+                        "mirror image, whatever the via-points in between; start the maneuver at "
+                        "the mirror image (its first via-point) instead")
+                raise CollapseError(f"{between} (e.g. a half-turn I -> -I in one segment); add "
+                                    "intermediate via-points (Maneuver.rotation does)")
         object.__setattr__(self, "via_points", tuple(checked))
 
     # ---- queries -------------------------------------------------------------------------

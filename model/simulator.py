@@ -45,6 +45,9 @@ from rigidswarm.model.formations import augmented_configuration, normalised_conf
 from rigidswarm.model.maneuver import Maneuver
 
 
+TAIL_DECADES = 4.0  # a default fit window spanning more decades of δ keeps its lower half
+
+
 class SimulationError(ValueError):
     """Inputs the simulator cannot use; the message names the problem and the fix."""
 
@@ -417,7 +420,9 @@ def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
     δ < floor_factor · floor, where the floor is the smallest positive δ seen (round-off, ~1e-15
     relative, or a plateau); near the floor log δ bends, and a factor 10 above it the bias is at
     most log(1.1). When the smallest δ is the last sample, δ is still decaying and there is no
-    floor to cut.
+    floor to cut. A window spanning more than `TAIL_DECADES` decades keeps its lower half (in
+    log δ): the asymptotic rate is the slowest mode's, which may take many decades to dominate
+    (after a fast maneuver the error sits mostly in the faster modes).
     Pass ``window=(t_start, t_end)`` to choose the samples yourself. Raises SimulationError
     when fewer than 3 samples qualify.
     """
@@ -440,6 +445,14 @@ def fit_convergence_rate(times: np.ndarray, errors: np.ndarray,
         mask = np.zeros(len(errs), dtype=bool)
         mask[:cut] = errs[:cut] <= upper * float(np.max(errs))
         mask &= positive
+        # δ ≤ upper·max δ need not be the slowest mode yet (after a fast maneuver the faster
+        # modes hold most of the error: 1.14× theory on polygon:5); over a long window its
+        # rate is the lower half's, in log δ
+        if mask.any():
+            logs = np.log10(np.where(mask, errs, 1.0))
+            high, low = float(logs[mask].max()), float(logs[mask].min())
+            if high - low > TAIL_DECADES:
+                mask &= logs <= 0.5 * (high + low)
     if int(mask.sum()) < 3:
         raise SimulationError(
             f"only {int(mask.sum())} samples in the fit window; simulate longer (more steps) or "
@@ -529,16 +542,24 @@ def simulate(omega: np.ndarray, positions: np.ndarray, z0: np.ndarray, steps: in
     sample = np.unique(np.linspace(0, steps, min(steps + 1, exact_samples)).astype(int))
     exact = simulate_exact(om, z0, euler.times[sample], gain, lead, maneuver, pos)
     exact_errors = tracking_errors(exact, pos, lead, maneuver)
-    settle = euler.times > (maneuver.t_end if maneuver is not None else -math.inf)
+    t_run = float(euler.times[-1])
+    # The rate is fitted where the leaders hold still: after the maneuver, or over the whole
+    # run when the maneuver starts only after it (the leaders then hold at A(t_0)p* + b(t_0)).
+    moves = maneuver is not None and maneuver.t_start < t_run and maneuver.max_speed(pos) > 0
+    settle = euler.times > maneuver.t_end if moves else np.ones(len(euler.times), dtype=bool)
     try:
         fit, no_fit = fit_convergence_rate(euler.times[settle], errors[settle]), ""
     except SimulationError:
         fit, no_fit = None, ("delta did not fall 100x after the transient"
-                             + (" and the maneuver" if maneuver is not None else ""))
+                             + (" and the maneuver" if moves else ""))
+        if moves and maneuver.t_end >= t_run:
+            no_fit = (f"the maneuver runs until t = {maneuver.t_end:g} s, past the end of the run "
+                      f"(T = {t_run:g} s)")
     lag = moving_max = None
-    if maneuver is not None and maneuver.max_speed(pos) > 0:
+    if moves:  # a maneuver that starts after the run never moves the leaders: no lag to bound
         lag = tracking_lag_bound(om, lead, maneuver.max_speed(pos), gain, dt=dt)
-        moving = (euler.times >= maneuver.t_start) & (euler.times <= maneuver.t_end)
+        # up to the first sample at or after t_end: a maneuver shorter than dt is seen there
+        moving = (euler.times >= maneuver.t_start) & (euler.times < maneuver.t_end + dt)
         moving_max = float(errors[moving].max()) if moving.any() else None
     return SimulationReport(
         euler, errors, exact, exact_errors, theoretical_rate(om, dim, gain, lead),

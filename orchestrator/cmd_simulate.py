@@ -199,8 +199,13 @@ def main(config: SimulateConfig) -> int:
           + (f"; fitted {fit.rate:.4f}/s on {fit.t_start:.1f}-{fit.t_end:.1f} s "
              f"({fit.rate / rate_disc:.3f} x theory)" if fit else
              f"; fitted: n/a, {rep.no_fit}; raise --steps"))
-    if rep.lag_bound is not None:
-        print(f"maneuver    max delta while moving {rep.max_error_while_moving:.4e}, lag bound "
+    if maneuver is not None and maneuver.t_start >= euler.times[-1]:
+        print(f"maneuver    starts at t = {maneuver.t_start:g} s, after the run (T = "
+              f"{euler.times[-1]:g} s): the leaders held still; raise --steps to see it")
+    elif rep.lag_bound is not None:
+        moving = "n/a" if rep.max_error_while_moving is None else \
+            f"{rep.max_error_while_moving:.4e}"
+        print(f"maneuver    max delta while moving {moving}, lag bound "
               f"speed/(g lambda_min) = {rep.lag_bound:.4e}")
     if config.out:
         report = {

@@ -503,10 +503,12 @@ def _parse_maneuver(table: Any, dim: int, duration: float) -> tuple[dict[str, An
                         "tracking error would overflow)", "scale the maneuver down")
         points.append({"t": t, "A": a, "b": b})
     if points:
-        from rigidswarm.model.maneuver import Maneuver, ManeuverError
+        from rigidswarm.model.maneuver import CollapseError, Maneuver, ManeuverError
 
         try:
             Maneuver.from_dict({"via_points": points})
+        except CollapseError as exc:  # the agents refuse a collapse: no allow_collapse to offer
+            raise ScenarioError(f"[maneuver] (via-points counted from 0): {exc.core}") from None
         except ManeuverError as exc:
             raise ScenarioError(f"[maneuver]: {exc}") from None
     if points and points[-1]["t"] > duration:
