@@ -30,6 +30,7 @@ interpolant is a degree-D polynomial in s, checked for roots in [0, 1]), unless 
 
 from __future__ import annotations
 
+import itertools
 import math
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -173,7 +174,7 @@ class Maneuver:
             b.setflags(write=False)
             checked.append(ViaPoint(t, a, b))
         if not self.allow_collapse:
-            for k, (v0, v1) in enumerate(zip(checked, checked[1:])):
+            for k, (v0, v1) in enumerate(itertools.pairwise(checked)):
                 s = _segment_collapses(v0.A, v1.A)
                 if s is None:
                     continue

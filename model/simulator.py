@@ -44,7 +44,6 @@ from rigidswarm.model.control import euler_step, swarm_velocity
 from rigidswarm.model.formations import augmented_configuration, normalised_configuration
 from rigidswarm.model.maneuver import Maneuver
 
-
 TAIL_DECADES = 4.0  # a default fit window spanning more decades of δ keeps its lower half
 
 

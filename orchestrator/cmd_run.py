@@ -12,6 +12,7 @@ from typing import Any
 from rigidswarm.orchestrator.engine import RunConfig, RunResult, run_scenario
 from rigidswarm.orchestrator.live import add_arguments as live_arguments
 from rigidswarm.orchestrator.live import from_args as live_from_args
+from rigidswarm.orchestrator.summary import DECAY_WINDOW
 
 NAME = "run"
 HELP = "run a scenario: router, designer and N agent processes, faults, Rerun recording"
@@ -82,15 +83,24 @@ def report(result: RunResult, scenario: Any) -> str:
     wrote = ["summary.json"] + (["run.rrd"] if rec.rrd else []) + \
         (["error.png", "epochs.png"] if rec.figures else [])
     final = result.final_tracking_error
+    why_not = ended_early(result.summary, scenario.run, moving_until(scenario))
     return (f"{scenario.name}: {verdict}: final tracking error "
             f"{'n/a' if final is None else f'{final:.2e}'}, {result.epochs} epoch(s)"
-            f"{'' if result.converged else ended_early(result.summary, scenario.run)}"
+            f"{'' if result.converged else why_not}"
             f"{refused(result.summary, result.out / 'logs' / 'designer.log')}; wrote "
             f"{', '.join(wrote)} in {result.out}"
             + (f"; replay: rerun {result.rrd_path}" if rec.rrd else ""))
 
 
-def ended_early(summary: dict[str, Any], run: Any) -> str:
+def moving_until(scenario: Any) -> float | None:
+    """When the leaders' maneuver stops moving them (simulated s), None without a motion."""
+    if not scenario.maneuver_points:
+        return None
+    maneuver = scenario.maneuver()
+    return maneuver.t_end if maneuver.max_speed(scenario.formation.positions) > 0 else None
+
+
+def ended_early(summary: dict[str, Any], run: Any, maneuver_end: float | None = None) -> str:
     """" (agents ... never reported ...)" when the final error leaves out agents never heard
     from; " (the run stopped at t = ... : why)" when it ended before its duration (every agent
     exited, the wall-clock cap) and was not interrupted; else `too_short`."""
@@ -100,24 +110,32 @@ def ended_early(summary: dict[str, Any], run: Any) -> str:
                 "only the others: check that every agent process started)")
     t_end, why = summary.get("final_time"), summary.get("stopped_early")
     if summary.get("interrupted") or t_end is None or not why:
-        return too_short(summary, run)
+        return too_short(summary, run, maneuver_end)
     return f" (the run stopped at t = {t_end:g} of {run.duration:g}: {why})"
 
 
-def too_short(summary: dict[str, Any], run: Any) -> str:
+def too_short(summary: dict[str, Any], run: Any, maneuver_end: float | None = None) -> str:
     """", raise [run].duration ..." when the error fell but the run ended before it reached the
     tolerance: at the last epoch's rate r (λ_min(Ω_ff), or λ_{D+2} leaderless) δ decays as
-    exp(-g r t), so it needs ln(δ / tol) / (g r) more simulated seconds; "" otherwise."""
+    exp(-g r t), so it needs ln(δ / tol) / (g r) more simulated seconds; "" otherwise. When the
+    leaders moved into the last quarter of the run (``maneuver_end``, where the decay rate is
+    measured), the error is the followers' lag behind a moving target, not a stall."""
     final, peak, tol, seen = (summary.get(k) for k in (
         "final_tracking_error", "max_tracking_error", "tolerance", "decay_rate_at_end"))
     rate = summary["epochs"][-1]["rate"] if summary.get("epochs") else None
     if summary.get("interrupted") or None in (final, peak, tol, rate, seen) or rate <= 0 \
             or not tol < final < peak:
         return ""
+    more = math.log(final / tol) / (run.gain * rate)
+    if maneuver_end is not None and maneuver_end > (1 - DECAY_WINDOW) * run.duration:
+        return (f" (the leaders were still moving: their maneuver ends at t = {maneuver_end:g} "
+                f"of {run.duration:g} and the followers lag a moving target; at g*rate = "
+                f"{run.gain * rate:.3g}/s they need ~{more:.0f} simulated s after it to reach "
+                f"{tol:g}: end the maneuver earlier or raise [run].duration to "
+                f"~{maneuver_end + more:.0f})")
     if seen < STALLED * run.gain * rate:  # it stopped falling: more time would not help
         return (f" (it stopped falling: over the last quarter of the run it decayed at "
                 f"{seen:.2g}/s, the design's g*rate is {run.gain * rate:.3g}/s)")
-    more = math.log(final / tol) / (run.gain * rate)
     return (f" (falling at g*rate = {run.gain * rate:.3g}/s, it needs ~{more:.0f} more simulated "
             f"s to reach {tol:g}: raise [run].duration to ~{run.duration + more:.0f})")
 

@@ -11,7 +11,7 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.formations import parse_leaders
+from rigidswarm.model.formations import parse_auto_leaders, parse_leaders
 from rigidswarm.model.maneuver import MANEUVER_PRESETS
 from rigidswarm.orchestrator.errors import UserError, check_output_path
 
@@ -98,6 +98,10 @@ def config_from_args(args: argparse.Namespace) -> SimulateConfig:
             args.maneuver).is_file():
         raise UserError(f"--maneuver {args.maneuver!r}: neither a preset "
                         f"({', '.join(MANEUVER_PRESETS)}) nor an existing JSON file")
+    if parse_auto_leaders(args.leaders):
+        raise UserError(f"--leaders {args.leaders}: the leaders are chosen with the design; run "
+                        f"rigidswarm design {args.formation} --leaders {args.leaders} --out "
+                        "design.json, then rigidswarm simulate design.json")
     return SimulateConfig(
         spec=args.formation, alpha=args.alpha, leaders=parse_leaders(args.leaders),
         steps=args.steps, dt=args.dt, gain=args.gain, maneuver=args.maneuver,

@@ -115,7 +115,11 @@ def time_to_converge(times: np.ndarray, errors: np.ndarray, start: float, end: f
     return float(ts[first] - start)
 
 
-def decay_rate(times: np.ndarray, errors: np.ndarray, fraction: float = 0.25) -> float | None:
+DECAY_WINDOW = 0.25  # decay_rate_at_end is fitted over this last fraction of the run
+
+
+def decay_rate(times: np.ndarray, errors: np.ndarray, fraction: float = DECAY_WINDOW
+               ) -> float | None:
     """−d ln δ/dt fitted (least squares) over the last ``fraction`` of the run's time span:
     > 0 while the error still falls, ≈ 0 when it stalls; None with fewer than 5 samples."""
     ok = np.isfinite(errors) & (errors > 0)
