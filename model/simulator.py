@@ -41,7 +41,12 @@ from typing import Any
 import numpy as np
 
 from rigidswarm.model.control import euler_step, swarm_velocity
-from rigidswarm.model.formations import augmented_configuration, normalised_configuration
+from rigidswarm.model.formations import (
+    FormationError,
+    augmented_configuration,
+    normalised_configuration,
+    validate_leaders,
+)
 from rigidswarm.model.maneuver import Maneuver
 
 TAIL_DECADES = 4.0  # a default fit window spanning more decades of δ keeps its lower half
@@ -123,12 +128,11 @@ def _check_state(z: np.ndarray, n: int, what: str = "z0") -> np.ndarray:
 
 
 def _check_leaders(leaders: Sequence[int], n: int) -> list[int]:
-    out = [int(i) for i in leaders]
-    if any(i < 0 or i >= n for i in out) or len(set(out)) != len(out):
-        raise SimulationError(f"leaders {list(leaders)} must be distinct indices in 0..{n - 1}")
-    if len(out) == n:
-        raise SimulationError("every agent is a leader; leave at least one follower")
-    return out
+    """Distinct integer indices 0..N−1, not all of them (`validate_leaders`: 2.5 was read as 2)."""
+    try:
+        return list(validate_leaders(leaders, n))
+    except FormationError as exc:
+        raise SimulationError(str(exc)) from None
 
 
 def _check_positive(name: str, value: Any, what: str) -> float:

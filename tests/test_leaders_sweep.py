@@ -153,3 +153,17 @@ def test_a_run_ending_mid_maneuver_blames_the_lag_and_its_error_is_the_simulator
     assert summary["max_tracking_error"] == pytest.approx(errors.max(), rel=1e-6)
     assert errors[-1] > summary["tolerance"]
     print("load average", os.getloadavg())
+
+
+def test_the_simulator_refuses_leaders_that_are_not_indices(pentagon):
+    """`simulate(..., leaders=[0, 2.5, 4])` ran with leader 2 (int(2.5)); strings were read as
+    numbers. Now the same one-line check as a formation's leaders."""
+    pos = pentagon.formation.positions
+    for bad, message in (([0, 2.5, 4], "leader 2.5 is not an agent index"),
+                         (["0", "2", "4"], "not an agent index"),
+                         ([0, 2, 9], "out of range; agents are numbered 0..4"),
+                         ([0, 2, 2], "repeated index")):
+        with pytest.raises(sim.SimulationError, match=message):
+            sim.simulate(pentagon.omega, pos, pos, 10, 0.1, 1.0, bad)
+    ok = sim.simulate(pentagon.omega, pos, pos + 0.1, 10, 0.1, 1.0, np.array([0, 2, 4]))
+    assert ok.errors[-1] < ok.errors[0]
