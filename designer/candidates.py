@@ -42,7 +42,7 @@ from rigidswarm.designer.problem import (
     edge_list,
     real_number,
 )
-from rigidswarm.designer.range import GammaMax, gamma_max, poor_agents, smallest_range
+from rigidswarm.designer.range import GammaMax, gamma_max, poor_agents, range_up, smallest_range
 from rigidswarm.model.formations import Formation, augmented_configuration
 from rigidswarm.model.stress import StressDesign, complete_graph_edges
 from rigidswarm.wire.edges import Edge
@@ -102,7 +102,7 @@ def candidate_set(
             if (i, j) in req:
                 raise DesignError(
                     f"required link ({i}, {j}) is {length:.4g} long, beyond the range R = "
-                    f"{max_range:g}; raise R to at least {length:.4g} or drop the requirement"
+                    f"{max_range:g}; raise R to at least {range_up(length)} or drop the requirement"
                 )
             continue
         allowed.append((i, j))
@@ -179,7 +179,7 @@ def range_hint(formation: Formation, cs: CandidateSet, beta: float) -> str:
     if v.smallest_range is None:
         return "; no range admits one with these forbidden/candidate links"
     return (f"; no valid stress within R = {cs.max_range:g}; the smallest range that admits one "
-            f"is {v.smallest_range:.4g} (gamma_max there {v.gamma_max:.2g}; a longer range gives a "
+            f"is {range_up(v.smallest_range)} (gamma_max there {v.gamma_max:.2g}; a longer range gives a "
             "faster stress)")
 
 

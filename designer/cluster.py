@@ -152,12 +152,39 @@ def grow(positions: np.ndarray, core: np.ndarray, pool: np.ndarray, extra: int) 
     return np.sort(np.concatenate([core, band]))
 
 
+def spanning(positions: np.ndarray, core: np.ndarray, pool: np.ndarray) -> np.ndarray:
+    """``core``, plus agents of ``pool`` until it affinely spans ℝ^D with ≥ D + 2 agents: each
+    time the nearest of the agents at least a tenth as far off the core's affine hull as the
+    farthest (so that the added direction is well conditioned). A tile of agents on one line (a
+    formation of a few lines, a grid row) carries no stress of its own; once it spans, the
+    complete graph on it does (Ω = QQᵀ, Q a basis of the complement of [P_cᵀ 1])."""
+    dim = positions.shape[1]
+    core = np.sort(core)
+    while core.size < dim + 2 or affine_rank(positions[core]) < dim + 1:
+        outside = np.setdiff1d(pool, core)
+        if outside.size == 0:
+            return core
+        pts = positions[core] - positions[core].mean(axis=0)
+        _, sv, vt = np.linalg.svd(pts, full_matrices=False)
+        basis = vt[sv > 1e-9 * max(float(sv[0]), 1e-300)] if core.size > 1 else vt[:0]
+        rel = positions[outside] - positions[core].mean(axis=0)
+        off = np.linalg.norm(rel - (rel @ basis.T) @ basis, axis=1)
+        if core.size >= dim + 1 and off.max() <= 0:
+            return core  # the pool itself does not span: check_cover says so
+        near = np.linalg.norm(positions[outside][:, None, :] - positions[core][None, :, :],
+                              axis=2).min(axis=1)
+        near[off < 0.1 * off.max()] = np.inf
+        core = np.sort(np.append(core, outside[int(np.argmin(near))]))
+    return core
+
+
 def tiles(positions: np.ndarray, agents: np.ndarray, tile_size: int,
           overlap: int) -> list[tuple[np.ndarray, np.ndarray]]:
-    """(core, members) of equal tiles of at most ``tile_size`` agents grown by ``overlap``."""
+    """(core, members) of equal tiles of at most ``tile_size`` agents, each made to span
+    (`spanning`) and grown by ``overlap``."""
     parts = max(1, -(-agents.size // tile_size))
-    return [(core, grow(positions, core, agents, overlap))
-            for core in bisect(positions, agents, parts)]
+    cores = [spanning(positions, core, agents) for core in bisect(positions, agents, parts)]
+    return [(core, grow(positions, core, agents, overlap)) for core in cores]
 
 
 def tile_cover(positions: np.ndarray, agents: Iterable[int] | None = None,
@@ -310,7 +337,7 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
                                frames: list[np.ndarray]) -> tuple[list[int], list[Edge],
                                                                   np.ndarray, float]:
     from rigidswarm.designer.candidates import resolve_gamma
-    from rigidswarm.designer.range import gamma_max, poor_agents
+    from rigidswarm.designer.range import gamma_max, poor_agents, range_up
     from rigidswarm.designer.range_cover import range_edges
 
     dim = formation.dim
@@ -332,8 +359,9 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
                 break
             drop = set(gm.weak_agents())
         if not drop or len(members) - len(drop) < dim + 2:
-            fix = (f"links within R = {max_range:g}; raise the range (in Python also "
-                   "design_multicluster's tile_size)" if max_range
+            fix = (f"links within R = {max_range:g}; raise the range (e.g. to "
+                   f"{range_up(1.25 * max_range)}; in Python also design_multicluster's tile_size)"
+                   if max_range
                    else "links; raise design_multicluster's tile_size")
             raise DesignError(f"a cluster of {len(members)} agents carries no valid stress on its {fix}")
         members = [g for k, g in enumerate(members) if k not in drop]
@@ -647,6 +675,8 @@ def _cover(positions: np.ndarray, frames: Sequence[np.ndarray], pool: np.ndarray
 def _check_held(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.ndarray,
                 max_range: float | None) -> None:
     """`check_cover` once the clusters have shed the agents their links cannot hold."""
+    from rigidswarm.designer.range import range_up
+
     try:
         check_cover(positions, clusters, pool)
     except DesignError as exc:
@@ -654,7 +684,7 @@ def _check_held(positions: np.ndarray, clusters: Sequence[Cluster], pool: np.nda
             raise
         raise DesignError(f"the clusters within R = {max_range:g} do not make a valid cover once "
                           f"each keeps only the agents its links hold ({exc}); raise the range "
-                          f"(e.g. to {1.25 * max_range:.3g})") from None
+                          f"(e.g. to {range_up(1.25 * max_range)})") from None
 
 
 def _range_extra(frames: Sequence[np.ndarray], parts: Sequence[tuple[list[Edge], np.ndarray]],

@@ -93,6 +93,20 @@ def gamma_max(positions: np.ndarray, edges: Sequence[Edge], beta: float = DEFAUL
     return GammaMax(float(beta - res.s), beta, edges, res.w, motion, res.converged, res.iterations)
 
 
+def range_up(length: float, digits: int = 4) -> str:
+    """``length`` in ``digits`` significant digits, rounded up, so that a range typed back from
+    a message is no shorter than the one it names (√2 → "1.415", not "1.414", which would lose
+    the diagonals of a unit grid).
+
+    >>> range_up(2 ** 0.5), range_up(7.0), range_up(0.041884), range_up(123456.0)
+    ('1.415', '7', '0.04189', '1.235e+05')
+    """
+    if not np.isfinite(length) or length <= 0:
+        return f"{length:g}"
+    unit = 10.0 ** (int(np.floor(np.log10(length))) - digits + 1)
+    return f"{np.ceil(round(length / unit, 6)) * unit:.{digits}g}"
+
+
 def pair_lengths(positions: np.ndarray) -> tuple[list[Edge], np.ndarray]:
     """All pairs (i < j) and their lengths ‖p_i − p_j‖."""
     pos = np.asarray(positions, dtype=float)

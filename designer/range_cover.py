@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from rigidswarm.designer.range import holds, poor_agents
+from rigidswarm.designer.range import holds, poor_agents, range_up
 from rigidswarm.wire.edges import Edge
 
 # Measured at random:300:2, R = 0.25 (13 agents within R): depth 0.2 / 0.35 / 0.5 gave 2.4 / 3.3 /
@@ -125,7 +125,7 @@ class RangeGraphVerdict:
             why.append(f"{len(self.poor)} agent(s) ({named}) have too few links within it to be "
                        "held (p_i must be an affine combination of its neighbours)")
         return (f"no valid stress within R = {self.max_range:g}: {'; '.join(why)}; raise the "
-                f"range to at least {self.floor:.4g} (connected, every agent held)")
+                f"range to at least {range_up(self.floor)} (connected, every agent held)")
 
 
 def range_verdict(frames: Sequence[np.ndarray], agents: Sequence[int], max_range: float,

@@ -189,7 +189,7 @@ def design_in_range(sub: Formation, frames: Sequence[np.ndarray], dead: set[Edge
     longer than it in any configuration of ``frames`` (rows as ``sub``); when no valid stress
     exists there, the error gives the smallest range that would admit one in them."""
     from rigidswarm.designer.candidates import design_restricted
-    from rigidswarm.designer.range import pair_lengths, smallest_range
+    from rigidswarm.designer.range import pair_lengths, range_up, smallest_range
 
     pairs, _ = pair_lengths(sub.positions)
     longest = dict(zip(pairs, np.max([pair_lengths(f)[1] for f in frames], axis=0), strict=True))
@@ -203,7 +203,7 @@ def design_in_range(sub: Formation, frames: Sequence[np.ndarray], dead: set[Edge
             raise
         v = smallest_range(sub.positions, sorted(dead), beta=params.beta, frames=frames)
         hint = ("no range admits one without the dead links" if v.smallest_range is None else
-                f"the smallest range that admits one now is {v.smallest_range:.4g}")
+                f"the smallest range that admits one now is {range_up(v.smallest_range)}")
         raise DesignError(f"no valid stress within R = {max_range:g} where the swarm is and "
                           f"is going ({exc}); {hint}") from None
 
