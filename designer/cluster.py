@@ -482,8 +482,17 @@ def _assemble(formation: Formation, agents: np.ndarray, clusters: Sequence[Clust
                                  normalise=False, extra=info)
     verdict = check_stress(design.omega, sub.positions, design.edges, sub.leaders)
     if not verdict.valid:
-        raise DesignError(f"the summed cluster stress is not valid ({verdict.explain()}); "
-                          "raise design_multicluster's overlap or tile_size")
+        fix = "raise design_multicluster's overlap or tile_size"
+        if (max_range := options.get("max_range")) is not None:
+            # measured on a ring of 150 within R = 0.2: each ball valid, the sum's slowest
+            # modes at 2.5e-8 (γ_max of all links within R is 5.4e-5), below the rank tolerance
+            from rigidswarm.designer.range import range_up
+
+            fix = (f"within R = {max_range:g} the balls hold the formation-wide motions too "
+                   f"weakly (λ_{{D+2}}/λ_max = {design.metrics.lambda_d2:.2g}); raise the range "
+                   f"(e.g. to {range_up(1.25 * max_range)}) or design by one P1 within R "
+                   "(method p1, slower)")
+        raise DesignError(f"the summed cluster stress is not valid ({verdict.explain()}); {fix}")
     if full:
         return design
     return design_from_weights(formation, edges, design.weights, method="cluster", params=params,
