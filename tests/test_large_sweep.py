@@ -40,7 +40,7 @@ def ring(n: int) -> np.ndarray:
 def test_agents_on_a_few_lines_get_a_valid_cluster_design():
     # before: "cluster 3 (20 agents) does not affinely span R^2; use larger clusters" although
     # the formation spans (and the CLI has no tile size to raise)
-    positions = lines(5, 24)
+    positions = lines(5, 40)
     cover = hierarchical_cover(positions)
     assert all(affine_rank(positions[list(c.members)]) == 3 for c in cover)
     d = design(positions, method="cluster")
@@ -53,7 +53,7 @@ def test_agents_on_a_few_lines_get_a_valid_cluster_design():
 def test_lines_at_another_scale_and_offset_give_the_same_rate():
     # collinear agents make P1's optimum non-unique, so the links may differ (356-358 of ~357
     # measured at 1e3 x and + 5e3), the cover and the rate may not
-    positions = lines(4, 25, seed=3)
+    positions = lines(5, 40)
     a = design_multicluster(as_formation(positions), workers=1)
     b = design_multicluster(as_formation(1e3 * positions + 5e3), workers=1)
     assert a.extra["clusters"] and [c["members"] for c in a.extra["clusters"]] == \
