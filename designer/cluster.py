@@ -352,8 +352,10 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
         index = {g: k for k, g in enumerate(members)}
         local = [(index[i], index[j]) for i, j in edges]
         pts = formation.positions[members]
-        drop = set(poor_agents(pts, local))
-        if not drop:
+        # a ball of agents on one line (plane in 3-D) "admits" only a stress of lower dimension
+        flat = affine_rank(pts) < dim + 1
+        drop = set() if flat else set(poor_agents(pts, local))
+        if not drop and not flat:
             gm = gamma_max(pts, local, p1["beta"])
             if gm.admits_stress:
                 break
@@ -363,7 +365,9 @@ def _design_cluster_restricted(formation: Formation, members: list[int], exclude
                    f"{range_up(1.25 * max_range)}; in Python also design_multicluster's tile_size)"
                    if max_range
                    else "links; raise design_multicluster's tile_size")
-            raise DesignError(f"a cluster of {len(members)} agents carries no valid stress on its {fix}")
+            what = f" (its agents do not affinely span R^{dim})" if flat else ""
+            raise DesignError(f"a cluster of {len(members)} agents{what} carries no valid stress "
+                              f"on its {fix}")
         members = [g for k, g in enumerate(members) if k not in drop]
     gamma = resolve_gamma(p1["gamma"], p1["gamma_fraction"], gm)
     if gamma > gm.gamma_max:

@@ -105,3 +105,13 @@ def test_a_ring_within_a_short_range_says_which_range_to_try():
         assert "method p1" in str(exc)
     else:  # a better cover: then it must be valid
         assert check_stress(d.omega, positions, list(d.edges)).valid
+
+
+def test_a_range_ball_on_one_line_is_named_not_blamed_on_the_formation():
+    # before: FormationError "formation 'positions[cluster]': the points are collinear ...; move
+    # at least one agent off that line" for a formation that spans: one ball within R was a line
+    with pytest.raises(DesignError) as info:
+        design(lines(5, 40), method="cluster", max_range=0.2431)
+    text = str(info.value)
+    assert "do not affinely span R^2" in text and "raise the range (e.g. to 0.3039" in text
+    assert "positions[cluster]" not in text
