@@ -46,8 +46,12 @@ def test_design_cli_gamma_auto_and_r_star(tmp_path):
     assert lengths(pos, [tuple(e[:2]) for e in d["edges"]]).max() <= 1.5
     bad = run_cli("design", OCTAGON, "--max-range", "1.2")
     assert bad.returncode == 2
-    assert "no valid stress within R = 1.2; the smallest range that admits one is 1.414" \
+    assert "no valid stress within R = 1.2; the smallest range that admits one is " \
         in bad.stderr and len(bad.stderr.strip().splitlines()) == 1
+    # R* is the span-2 chord, √2; the range named (rounded up) designs when typed back
+    named = re.search(r"the smallest range that admits one is ([0-9.]+)", bad.stderr).group(1)
+    assert np.sqrt(2) <= float(named) < 1.001 * np.sqrt(2)
+    assert run_cli("design", OCTAGON, "--max-range", named).returncode == 0
 
 
 def test_design_cli_candidate_file_forbid_and_fixed_gamma(tmp_path):
@@ -136,7 +140,9 @@ def test_redesign_stays_within_range_where_the_swarm_is_and_goes():
     state.link_dead(side, "cut")
     assert state.update() is None
     assert "no valid stress within R = 1.9" in state.refusal
-    assert "the smallest range that admits one now is 2.121" in state.refusal
+    # the span-2 chords at scale 1.5: 1.5 √2 = 2.1213, named rounded up (2.121 would not do)
+    named = re.search(r"the smallest range that admits one now is ([0-9.]+)", state.refusal)
+    assert named and 1.5 * np.sqrt(2) <= float(named.group(1)) < 1.001 * 1.5 * np.sqrt(2)
 
 
 def test_current_configuration_fits_the_affine_image():

@@ -5,7 +5,7 @@ import pytest
 
 from rigidswarm.designer.candidates import candidate_set, design_restricted
 from rigidswarm.designer.problem import DesignError
-from rigidswarm.designer.range import gamma_max, holds, pair_lengths, poor_agents, smallest_range
+from rigidswarm.designer.range import gamma_max, holds, pair_lengths, poor_agents, range_up, smallest_range
 from rigidswarm.model.formations import load_formation
 from rigidswarm.model.stress import complete_graph_edges
 from tests.cases import assert_valid_afc_stress
@@ -58,7 +58,7 @@ def test_too_short_range_says_so_and_gives_r_star():
     r_star = smallest_range(form.positions).smallest_range
     r = r_star * 0.999
     with pytest.raises(DesignError, match=rf"no valid stress within R = {r:g}; the smallest "
-                       rf"range that admits one is {r_star:.4g}"):
+                       rf"range that admits one is {range_up(r_star)}"):
         design_restricted(form, max_range=r)
     # at R* itself γ_max is tiny (3.6e-5 here) and P1 numerically delicate; 5 % more range is
     # comfortable
