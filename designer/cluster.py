@@ -224,7 +224,9 @@ def hierarchical_cover(positions: np.ndarray, agents: Iterable[int] | None = Non
     children: list[int] = []  # clusters of the level below, waiting for a parent
     while True:
         top = level_pool.size <= (coarse_max if level else tile_size)
-        parts = [(level_pool, level_pool)] if top else (
+        # the top cluster may take any agent: its representatives of a slab 1e-9 thick did not span
+        top_members = spanning(positions, level_pool, pool) if top else level_pool
+        parts = [(top_members, top_members)] if top else (
             tiles(positions, level_pool, tile_size, overlap) if level == 0
             else tiles(positions, level_pool, coarse_max - coarse_overlap, coarse_overlap))
         first = len(clusters)

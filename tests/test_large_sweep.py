@@ -115,3 +115,16 @@ def test_a_range_ball_on_one_line_is_named_not_blamed_on_the_formation():
     text = str(info.value)
     assert "do not affinely span R^2" in text and "raise the range (e.g. to 0.3039" in text
     assert "positions[cluster]" not in text
+
+
+def test_a_slab_at_the_rank_tolerance_is_called_degenerate():
+    # 1e-9 thick: the top cluster's representatives did not span R^3 and the error said "use
+    # larger clusters" (no such option on the command line); the top cluster now takes agents
+    # off their plane, and what fails is named: a formation close to coplanar
+    positions = np.random.default_rng(0).uniform(0, 1, (200, 3)) * [1, 1, 1e-9]
+    try:
+        d = design(positions, method="cluster")
+    except DesignError as exc:
+        assert "coplanar" in str(exc) and "larger clusters" not in str(exc)
+    else:
+        assert check_stress(d.omega, positions, list(d.edges)).valid
