@@ -167,9 +167,10 @@ def test_endpoints_in_a_zenoh_config_file_are_used(procs: Processes, tmp_path: P
                            "--formation", "xiao-6", "--leaders", "0,1,2",
                            "--zenoh-config", str(tmp_path / "client.json5"), name="designer")
     deadline = time.monotonic() + 60
-    while "[designer] ready" not in procs.log("designer"):
+    # the designer may connect before the router has printed its line (a loaded machine)
+    while "[designer] ready" not in procs.log("designer") or not procs.log("router", "out"):
         assert designer.poll() is None and router.poll() is None, procs.log("designer")
-        assert time.monotonic() < deadline, procs.log("designer")
+        assert time.monotonic() < deadline, procs.log("designer") + procs.log("router")
         time.sleep(0.1)
     assert procs.log("router", "out").split() == ["router", "ready", endpoint]
 

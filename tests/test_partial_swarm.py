@@ -253,6 +253,9 @@ def test_watch_and_run_attach_join_a_swarm_hundreds_of_steps_into_its_flight(
     assert run.returncode == 0, run.stderr[-2000:]
 
 
+# The designer is killed well after epoch 1 designed agent 3 out: at 25 Hz with dt = 0.5 a
+# simulated second is 80 ms of wall time, and that re-design took until t = 11.5 on a quiet
+# machine (so a kill at t = 12 raced it on a busy one); the restart's epoch 2 comes at t ≈ 52.
 RESTART = """
 name = "{name}"
 [formation]
@@ -270,7 +273,7 @@ spread = 0.3
 t = 5
 kill = 3
 [[faults]]
-t = 12
+t = 40
 kill = "designer"
 [record]
 figures = false
