@@ -252,8 +252,10 @@ def test_designer_rides_out_a_router_restart(procs: Processes, tmp_path: Path) -
     endpoint = start_router(procs, port)
     router = procs.procs[-1][0]
     designer = _designer(procs, endpoint, "restart")
+    # the restart, agent 5's stop and epoch 1 are over ~7 s after the spawn (load 3): 22 s of
+    # flight leave a re-design the restart would wrong-foot the time to show
     agents = [procs.spawn("rigidswarm.agent", "--swarm", "restart", "--id", str(i), "--connect",
-                          endpoint, "--rate", "20", "--duration", "30", "--report",
+                          endpoint, "--rate", "20", "--duration", "22", "--report",
                           str(tmp_path / f"agent-{i}.json"), name=f"agent-{i}") for i in range(6)]
     deadline = time.monotonic() + 60
     while not all("first frame" in procs.log(f"agent-{i}") for i in range(6)):

@@ -68,7 +68,7 @@ mode = "async"
 rate = 25
 dt = 0.25
 gain = 1.0
-duration = 150
+duration = 80
 seed = 4
 spread = 0.5
 [[faults]]
@@ -132,7 +132,7 @@ def test_run_streams_to_a_viewer_that_is_already_running(tmp_path: Path, procs) 
     grpc = free_port()
     viewer = procs.spawn("rerun_cli", "--port", str(grpc), "--save", str(tmp_path / "got.rrd"),
                          name="viewer")
-    scenario, _ = _scenario(tmp_path, POLYGON.replace("duration = 150", "duration = 40")
+    scenario, _ = _scenario(tmp_path, POLYGON.replace("duration = 80", "duration = 40")
                             .replace("t = 20\ncut = [0, 1]", "t = 5\nloss = {p = 0.1}"))
     _wait_line(tmp_path / "viewer.err", "Listening for gRPC", 60, viewer)
     run = procs.spawn("rigidswarm.orchestrator.cli", "run", str(scenario), "--connect",
