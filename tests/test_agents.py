@@ -337,7 +337,14 @@ def test_sigkill_token_vanishes_before_the_lease_and_sigterm_exits_cleanly(desig
 
         up = drain(time.monotonic() + 30, lambda: alive == {0, 1, 2})
         assert up is not None, (alive, [p.poll() for p in agents], procs.log("agent-1"))
-        time.sleep(0.5)  # let them tick
+        # let them tick: a token (and the first frames, sent during the start barrier) come
+        # before the first tick, which a loaded machine can delay past a fixed sleep
+        pos = s.declare_subscriber(keys.pos(swarm, 2), zenoh.handlers.RingChannel(16))
+        ticking = time.monotonic() + 30
+        while (smp := pos.try_recv()) is None or Position.decode(smp.payload.to_bytes()).step < 1:
+            assert time.monotonic() < ticking, ("agent 2 never ticked", procs.log("agent-2"))
+            time.sleep(0.01)
+        pos.undeclare()
         agents[1].send_signal(signal.SIGKILL)
         killed = time.monotonic()
         assert drain(killed + 5, lambda: 1 not in alive) is not None  # 5 s: half the lease
