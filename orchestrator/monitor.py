@@ -261,6 +261,10 @@ class Monitor:
             self.link_counts[(h.id, lk.neighbour)] = (lk.expected, lk.received, lk.dropped)
 
     def on_alive(self, i: int, up: bool) -> None:
+        if up and self.closing and i in self.gone:
+            # the run is over: a token seen again is a copy another router still held (a mesh
+            # of site routers shutting down), not an agent back
+            return
         if up and i not in self.alive:
             self.alive.add(i)
             if i in self.gone:

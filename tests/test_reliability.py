@@ -454,3 +454,21 @@ def test_the_last_agent_flying_is_not_ahead_of_the_ones_that_left() -> None:
     # still a frame far ahead of the swarm's clock is dropped
     mon.on_position(Position(0, 10**6, t0, 0, tuple(form.positions[0]), 10**6, inc=1))
     assert mon.bad_reasons == {"pos:ahead": 1}
+
+
+def test_a_token_seen_again_as_the_run_closes_is_not_an_agent_back() -> None:
+    """Site routers shutting down still hand out copies of tokens that went: the monitor logged
+    "agent i is back" after the exit events (test_sites under load)."""
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
+    for i in range(form.n):
+        mon.on_alive(i, True)
+    mon.on_alive(3, False)
+    mon.on_alive(3, True)  # during the run: a real come-back
+    assert mon.rejoined == [3]
+    mon.closing = True
+    for i in range(form.n):
+        mon.on_alive(i, False)
+    mon.on_alive(4, True)
+    kinds = [e.kind for e in mon.history.events]
+    assert kinds.count("join") == 1 and kinds[-1] == "exit" and mon.rejoined == [3], kinds
