@@ -19,24 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
+from tests.test_run import processes_of
 
 ROOT = Path(__file__).resolve().parents[1]
-
-
-def _processes_of(swarm: str) -> list[int]:
-    """PIDs of live processes whose command line names ``swarm`` (orphans would show)."""
-    found = []
-    for entry in os.listdir("/proc"):
-        if not entry.isdigit() or int(entry) == os.getpid():
-            continue
-        try:
-            cmd = Path(f"/proc/{entry}/cmdline").read_bytes().replace(b"\0", b" ").decode()
-            state = Path(f"/proc/{entry}/stat").read_text().rsplit(")", 1)[1].split()[0]
-        except OSError:
-            continue
-        if f"--swarm {swarm} " in cmd + " " and state != "Z":
-            found.append(int(entry))
-    return found
 
 
 def test_an_interrupted_run_is_not_converged_and_says_why(swarm) -> None:
@@ -58,7 +43,7 @@ def test_an_interrupted_run_is_not_converged_and_says_why(swarm) -> None:
     assert not s["converged"] and not result.converged  # ... but the run was cut short
     assert "interrupted" in (s["stopped_early"] or "")
     assert s["final_time"] < 200
-    assert not _processes_of(s["swarm"])
+    assert not processes_of(s["swarm"])
     ok, text = verify_rrd(result.rrd_path)
     assert ok, text
     times = [v for v in rrd_contents(result.rrd_path).column("/metrics/tracking_error", "sim_time")
@@ -92,7 +77,7 @@ def test_a_signal_while_the_figures_are_written_still_finishes_the_run_folder(tm
     assert (out / "error.png").stat().st_size > 0 and (out / "epochs.png").stat().st_size > 0
     s = json.loads((out / "summary.json").read_text())
     assert not s["interrupted"] and s["final_time"] == 20
-    assert not _processes_of(name)
+    assert not processes_of(name)
 
 
 def test_a_leader_back_after_a_death_is_not_reported_as_promoted() -> None:
@@ -144,7 +129,7 @@ def test_a_fault_on_a_link_outside_the_design_is_one_line_naming_the_file(tmp_pa
     assert lines[0].startswith(f"rigidswarm run: error: {scenario}: [[faults]] at t = 20: loss of "
                                "link 0-3, which is not in the design"), lines[0]
     assert "name one of those links" in lines[0]
-    assert not out.exists() and not _processes_of(name)
+    assert not out.exists() and not processes_of(name)
 
 
 def test_a_later_fault_may_name_a_link_a_heal_adds(swarm) -> None:
@@ -161,7 +146,7 @@ def test_a_later_fault_may_name_a_link_a_heal_adds(swarm) -> None:
     assert len(s["epochs"]) >= 2 and [3, 5] in s["epochs"][1]["removed_links"]
     if [3, 4] in s["epochs"][1]["added_links"]:  # the heal the docstring describes
         assert any([3, 4] in e["removed_links"] for e in s["epochs"][2:]), s["epochs"]
-    assert not _processes_of(s["swarm"])
+    assert not processes_of(s["swarm"])
 
 
 def test_a_scheduled_restart_of_a_designer_already_back_says_it_did_nothing(swarm) -> None:
@@ -176,7 +161,7 @@ def test_a_scheduled_restart_of_a_designer_already_back_says_it_did_nothing(swar
     assert any(t.startswith("designer restarted") for t in texts), texts
     assert "t = 30: restart the designer (running, or not started here: nothing to do)" in texts, texts
     assert s["exits"]["designer"][0] == -9 and len(s["exits"]["designer"]) == 2
-    assert not _processes_of(s["swarm"])
+    assert not processes_of(s["swarm"])
 
 
 def _catches_sigterm(pid: int) -> bool:
