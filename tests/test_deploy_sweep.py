@@ -274,8 +274,14 @@ def test_designer_rides_out_a_router_restart(procs: Processes, tmp_path: Path) -
     assert procs.wait_all(agents[:5], timeout=60) == [0] * 5, procs.log("agent-0")
     log = procs.log("designer")
     assert "lost the router" in log and "agents [5] did not come back" in log, log
-    assert "[designer] epoch 1:" in log and "[designer] epoch 2:" not in log, log
-    assert "(agent 5 gone)" in log.split("[designer] epoch 1:")[1].splitlines()[0], log
+    # the restart itself re-designs nothing: epoch 1 is for agent 5, and no epoch has an agent
+    # other than 5 leave or a follower promoted. (A later epoch for a link found stale, and
+    # back, is the link-health mechanism: under a full suite's load a new link 0-3 of epoch 1
+    # was stale for 0.5 s, so epochs 2 and 3 are allowed.)
+    epochs = [line for line in log.splitlines() if line.startswith("[designer] epoch ")][1:]
+    assert epochs and "(agent 5 gone)" in epochs[0], log
+    assert all("leaders [0, 1, 2]" in e for e in epochs), log
+    assert not [e for e in epochs[1:] if "gone" in e or "promoted" in e], log
     for i in range(5):
         rep = json.loads((tmp_path / f"agent-{i}.json").read_text())
-        assert rep["epochs"] == [0, 1], (i, rep["epochs"])
+        assert rep["epochs"][:2] == [0, 1], (i, rep["epochs"])  # no epoch of the restart
