@@ -298,15 +298,19 @@ def test_async_epoch_switch_waits_until_the_new_neighbours_are_heard(designs, pr
 # ---- (d) liveliness and signals --------------------------------------------------------------
 
 
+LONG_LEASE_S = 60.0  # a lease no connection close on loopback comes near, even under load
+
+
 def test_sigkill_token_vanishes_before_the_lease_and_sigterm_exits_cleanly(designs, procs, router,
                                                                             tmp_path) -> None:
-    """A SIGKILLed agent's token goes when its connection closes, not when the lease (Zenoh's
-    default 10 s here) runs out: within half of it. No wall-time bound tighter than that (the
-    machine is shared): ≈ 3 ms on a quiet loopback."""
+    """A SIGKILLed agent's token goes when its connection closes, not when its lease runs out.
+    The agents' lease is set to LONG_LEASE_S, so the two are told apart by a bounded wait of
+    half of it, not by a wall-time bound (≈ 3 ms on a quiet loopback)."""
     _, path = designs["polygon-10"]
     swarm = "alive"
     agents = spawn_agents(procs, router, 3, swarm, tmp_path, "--weights", str(path),
-                          "--mode", "async", "--rate", "20", "--start-wait", "0.2")
+                          "--mode", "async", "--rate", "20", "--start-wait", "0.2",
+                          "--lease-ms", str(int(LONG_LEASE_S * 1000)))
     with open_session(ZenohOptions(connect=(router,))) as s:
         deadline = time.monotonic() + 30
         while time.monotonic() < deadline:  # all three tokens present (liveliness query)
@@ -347,7 +351,7 @@ def test_sigkill_token_vanishes_before_the_lease_and_sigterm_exits_cleanly(desig
         pos.undeclare()
         agents[1].send_signal(signal.SIGKILL)
         killed = time.monotonic()
-        assert drain(killed + 5, lambda: 1 not in alive) is not None  # 5 s: half the lease
+        assert drain(killed + LONG_LEASE_S / 2, lambda: 1 not in alive) is not None
         agents[2].send_signal(signal.SIGTERM)
         assert agents[2].wait(10) == 0
         assert drain(time.monotonic() + 5, lambda: 2 not in alive) is not None
