@@ -102,7 +102,7 @@ from rigidswarm.wire.supervise import (
     peak_rss_mib,
     set_timer_slack,
 )
-from rigidswarm.wire.trust import agent_user
+from rigidswarm.wire.trust import AGENT_USER_PREFIX, agent_user
 
 if TYPE_CHECKING:  # numpy (~14 MiB) loads only for a maneuver or the default seeded start
     from rigidswarm.model.maneuver import Maneuver
@@ -946,7 +946,8 @@ def main(config: AgentConfig) -> int:
         weights = None if config.weights_file is None else weights_from_file(
             config.weights_file, config.maneuver_file)
         creds = config.zenoh.credentials
-        if creds is not None and creds.user.startswith("agent-") and creds.user != agent_user(config.id):
+        if creds is not None and creds.user.startswith(AGENT_USER_PREFIX) \
+                and creds.user != agent_user(config.id):
             # the router's access control would drop everything it publishes, without a word
             raise ValueError(f"--id {config.id} with the credentials of {creds.user}: give agent "
                              f"{config.id} its own ({agent_user(config.id)}.cred)")

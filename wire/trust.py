@@ -86,9 +86,12 @@ class Credentials:
         return f"{self.user}:{self.password}"
 
 
+AGENT_USER_PREFIX = "agent-"  # agent i logs in as agent-<i>
+
+
 def agent_user(agent_id: int) -> str:
     """The user name of agent ``agent_id``."""
-    return f"agent-{int(agent_id)}"
+    return f"{AGENT_USER_PREFIX}{int(agent_id)}"
 
 
 def member_users(n_agents: int) -> list[str]:
