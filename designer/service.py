@@ -552,6 +552,48 @@ LIVELINESS_S = 1.0  # after this long the liveliness history (every token up) ha
 TOKEN_GRACE_S = 0.5  # a client's own router link is known lost this long after its tokens go
 
 
+@dataclass
+class TokensGone:
+    """Agents whose liveliness token went, for a designer that is a Zenoh client: a DELETE is
+    weighed TOKEN_GRACE_S later. If by then the designer has no router (a router restart), the
+    token went with its own link, not with the agent: the agents not back LIVELINESS_S after
+    it reconnects have left; the others never did."""
+
+    pending: dict[int, float] = field(default_factory=dict)  # agent -> when its token went
+    offline: set[int] = field(default_factory=set)  # tokens that went with the router link
+    reconnected_at: float | None = None
+
+    def vanished(self, agent: int, now: float) -> None:
+        self.pending[agent] = now
+
+    def left(self, now: float, online: Callable[[], bool], live: set[int]) -> list[int]:
+        """The agents known to have left by ``now`` (``online()``: has the designer a router;
+        ``live``: the agents whose token is up); logs a router lost and found."""
+        gone: list[int] = []
+        if self.pending and now - min(self.pending.values()) >= TOKEN_GRACE_S:
+            up = online()
+            if not up and not self.offline:
+                _log("lost the router: the agents' tokens went with it; not re-designing "
+                     "until it is back")
+            for i in [i for i, t in self.pending.items() if now - t >= TOKEN_GRACE_S]:
+                del self.pending[i]
+                if i in live:  # back already
+                    continue
+                if up:
+                    gone.append(i)
+                else:
+                    self.offline.add(i)
+        if self.offline and online():
+            self.reconnected_at = now if self.reconnected_at is None else self.reconnected_at
+            if now - self.reconnected_at >= LIVELINESS_S:
+                if missing := sorted(self.offline - live):
+                    _log(f"router back; agents {missing} did not come back with it")
+                gone += missing
+                self.offline.clear()
+                self.reconnected_at = None
+        return gone
+
+
 def _log(text: str) -> None:
     from rigidswarm.wire.session import log
 
@@ -625,12 +667,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
     origins: dict[int, float] = {}
     seen_alive: set[int] = set()
     live: set[int] = set()  # agents whose token is up now
-    # A token's DELETE is weighed TOKEN_GRACE_S later: if by then this client has no router
-    # (a router restart), the token went with our own link, not with the agent; those not back
-    # LIVELINESS_S after we reconnect have left.
-    maybe_gone: dict[int, float] = {}  # agent -> when its token vanished
-    vanished_offline: set[int] = set()
-    reconnected_at: float | None = None
+    tokens_gone = TokensGone()  # a router restart is not every agent leaving
     resume_above: int | None = None  # an agent's health showed this epoch, newer than ours
     bad = 0
     current = weights_message(cfg, epoch, None)
@@ -761,7 +798,7 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                 if s.kind == zenoh.SampleKind.DELETE:
                     live.discard(i)
                     if i in seen_alive and zopts.mode == "client":
-                        maybe_gone[i] = now
+                        tokens_gone.vanished(i, now)
                     elif i in seen_alive:
                         state.agent_left(i)
                 else:
@@ -769,28 +806,8 @@ def run_service(cfg: ServiceConfig, zopts: Any, stop: Any) -> int:
                     if i not in seen_alive:
                         seen_alive.add(i)
                     state.agent_joined(i)
-            if maybe_gone and now - min(maybe_gone.values()) >= TOKEN_GRACE_S:
-                online = bool(session.info.routers_zid())
-                if not online and not vanished_offline:
-                    _log("lost the router: the agents' tokens went with it; not re-designing "
-                         "until it is back")
-                for i in [i for i, t in maybe_gone.items() if now - t >= TOKEN_GRACE_S]:
-                    del maybe_gone[i]
-                    if i in live:  # back already
-                        continue
-                    if online:
-                        state.agent_left(i)
-                    else:
-                        vanished_offline.add(i)
-            if vanished_offline and session.info.routers_zid():
-                reconnected_at = now if reconnected_at is None else reconnected_at
-                if now - reconnected_at >= LIVELINESS_S:
-                    if gone := sorted(vanished_offline - live):
-                        _log(f"router back; agents {gone} did not come back with it")
-                    for i in gone:
-                        state.agent_left(i)
-                    vanished_offline.clear()
-                    reconnected_at = None
+            for i in tokens_gone.left(now, lambda: bool(session.info.routers_zid()), live):
+                state.agent_left(i)
             if resume_above is not None and now - t_ready >= LIVELINESS_S and state.epoch is not None:
                 # Restarted by hand (no --first-epoch): the agents fly an epoch of a designer
                 # before us, and those without a token (the history has come by now) died
