@@ -110,7 +110,11 @@ def test_watch_records_a_swarm_that_another_process_runs(tmp_path: Path, procs) 
     assert len(seen["epochs"]) == len(ran["epochs"]) >= 2  # the cut was healed by a new epoch
     assert [e["n_edges"] for e in seen["epochs"]] == [e["n_edges"] for e in ran["epochs"]]
     kinds = [e["kind"] for e in seen["events"]]
-    assert "fault" in kinds and "stop" in kinds and "death" not in kinds
+    assert "fault" in kinds and "stop" in kinds
+    # no death in flight; an agent ending its own run a moment before the stop reached the
+    # watcher is logged as a death at the stop's instant (a known race, docs/live-view.md)
+    t_stop = next(e["t"] for e in seen["events"] if e["kind"] == "stop")
+    assert not [e for e in seen["events"] if e["kind"] == "death" and e["t"] < t_stop - 1.0], kinds
     log = procs.log("watch")
     assert "[fault] cut on 0-1" in log and "converged" in log
     assert "wrote run.rrd, summary.json, error.png, epochs.png in" in log  # what it wrote
