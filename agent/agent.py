@@ -98,6 +98,7 @@ class Agent:
         self.v_prev: State | None = None  # sync: the body's shared velocity at step − 1
         self.last_advance: float | None = None  # monotonic time of the last body tick
         self.epochs = Epochs()
+        self.weights_taken = b""  # the last weights message offered without a drop
         self.law: AfcLaw | None = None
         self.maneuver: Maneuver | None = None
         self.z: State | None = None
@@ -163,8 +164,13 @@ class Agent:
 
     def take_weights(self, data: bytes) -> None:
         """Weights received: judged (`agent.epochs.judge_weights`), counted and logged when
-        dropped, else offered as the next epoch; raises ValueError when this agent cannot fly."""
-        verdict = judge_weights(data, self.cfg, self.weights)
+        dropped, else offered as the next epoch; raises ValueError when this agent cannot fly.
+        The designer re-announces its epoch every second: a copy of the last message taken
+        changes nothing and is not decoded again (200 agents decoding and checking a 200-agent
+        design each second took more than the 2 cores)."""
+        if data == self.weights_taken:
+            return
+        verdict = judge_weights(data, self.cfg, self.weights, self.epochs.pending)
         if verdict.reason:
             self.drops[verdict.reason] += 1
         if verdict.fatal:
@@ -178,7 +184,9 @@ class Agent:
             self.verifier.weights(w)
         if why := self.epochs.offer(w, time.monotonic()):
             self.drops[why] += 1
-        elif self.epochs.pending is w and self.weights is not None:
+            return
+        self.weights_taken = data
+        if self.epochs.pending is w and self.weights is not None:
             self.links.presubscribe(w.neighbours(self.cfg.id))
 
     def query_weights(self) -> None:

@@ -113,6 +113,13 @@ def dense_stress(w: Weights) -> Any:
     return omega
 
 
+def same_flight(a: Weights, b: Weights) -> bool:
+    """Whether epochs ``a`` and ``b`` fly the same: the same links, leaders, gain, dt and
+    maneuver (what `unstable_step` and `check_maneuver` judge)."""
+    return (a.n, a.dim, a.edges, a.leaders, a.gain, a.dt, a.maneuver) == \
+        (b.n, b.dim, b.edges, b.leaders, b.gain, b.dt, b.maneuver)
+
+
 @dataclass(frozen=True)
 class Verdict:
     """What to do with weights received: fly ``weights`` (``reason`` ""), or drop them, counted
@@ -125,10 +132,13 @@ class Verdict:
     fatal: bool = False
 
 
-def judge_weights(data: bytes, config: AgentConfig, current: Weights | None) -> Verdict:
+def judge_weights(data: bytes, config: AgentConfig, current: Weights | None,
+                  pending: Weights | None = None) -> Verdict:
     """Decode and check weights received by agent ``config.id`` flying ``current`` (None: not
     yet flying): N (`Weights.decode`) and D of the swarm kept, the id inside the design, a
-    stable Euler step, a maneuver that parses and has the swarm's dimension."""
+    stable Euler step, a maneuver that parses and has the swarm's dimension. The step and the
+    maneuver are not checked again for the links, gain, dt and maneuver of an epoch already
+    taken (``current`` or ``pending``): an eigenvalue problem of size N per re-announcement."""
     try:
         w = Weights.decode(data, n_agents=current.n if current else None)
     except WireError as exc:
@@ -139,6 +149,8 @@ def judge_weights(data: bytes, config: AgentConfig, current: Weights | None) -> 
             f"agents 0..{w.n - 1}; start this agent with one of those ids"))
     if current is not None and w.dim != current.dim:
         return Verdict(None, "dimension")
+    if any(same_flight(w, x) for x in (current, pending) if x is not None):
+        return Verdict(w)
     if (unstable := unstable_step(config, w)) is not None:
         return Verdict(None, "unstable", f"weights epoch {w.epoch}: {unstable}; ignored")
     if w.maneuver is not None:

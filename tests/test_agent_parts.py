@@ -71,6 +71,25 @@ def test_a_smaller_gain_makes_the_same_design_stable() -> None:
     assert judge_weights(steep.encode(), replace(CONFIG, gain=0.5), None).weights == steep
 
 
+def test_an_epoch_already_taken_is_not_checked_again_but_a_changed_one_is(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    import rigidswarm.agent.epochs as epochs_module
+
+    checked: list[int] = []
+    real = epochs_module.unstable_step
+    monkeypatch.setattr(epochs_module, "unstable_step",
+                        lambda config, w: checked.append(w.epoch) or real(config, w))
+    later = replace(SQUARE, epoch=1, t_start=12.5)  # the same flight announced with a start
+    assert judge_weights(later.encode(), CONFIG, SQUARE).weights == later and checked == []
+    assert judge_weights(later.encode(), CONFIG, None, pending=SQUARE).weights == later
+    assert checked == []
+    steep = replace(SQUARE, epoch=1, edges=((0, 1, 1.0), (1, 2, 1.0)))
+    assert judge_weights(steep.encode(), CONFIG, SQUARE).reason == "unstable"
+    faster = replace(SQUARE, epoch=1, gain=8.0)  # same links, a gain that diverges
+    assert judge_weights(faster.encode(), replace(CONFIG, gain=None), SQUARE).reason == "unstable"
+    assert checked == [1, 1]
+
+
 def test_only_a_plausible_newer_epoch_becomes_pending() -> None:
     epochs = Epochs()
     assert epochs.offer(SQUARE, now=1.0) == "" and epochs.pending is SQUARE
