@@ -379,15 +379,23 @@ def test_ctrl_c_stops_everything_and_the_recording_verifies(tmp_path: Path) -> N
 
 def test_ctrl_c_while_the_commands_are_imported_is_one_line(tmp_path: Path) -> None:
     """SIGINT lands while `rigidswarm` still imports its commands (an audit hook sends it when
-    cmd_run's code is opened): one line and exit code 130, no traceback."""
-    code = ("import os, signal, sys\n"
-            "sys.addaudithook(lambda ev, a: ev == 'open' and 'cmd_run' in str(a[0]) and "
-            "os.kill(os.getpid(), signal.SIGINT))\n"
+    cmd_run's code is opened, and leaves a mark): one line and exit code 130, no traceback. The
+    child's SIGINT is reset to Python's default first: a disposition inherited from the test
+    runner (ignored) is not what a user's Ctrl-C meets."""
+    mark = tmp_path / "signalled"
+    code = ("import os, pathlib, signal, sys\n"
+            "signal.signal(signal.SIGINT, signal.default_int_handler)\n"
+            "def hook(ev, a):\n"
+            "    if ev == 'open' and 'cmd_run' in str(a[0]) and not os.path.exists(sys.argv[2]):\n"
+            "        pathlib.Path(sys.argv[2]).touch()\n"
+            "        os.kill(os.getpid(), signal.SIGINT)\n"
+            "sys.addaudithook(hook)\n"
             "from rigidswarm.orchestrator.cli import main\n"
             "sys.exit(main(['run', 'no-such.toml', '--out', sys.argv[1]]))\n")
-    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run")], cwd=ROOT,
-                          capture_output=True, text=True, timeout=60)
-    assert proc.returncode == 130 and proc.stderr.strip() == "rigidswarm: interrupted", proc.stderr
+    proc = subprocess.run([sys.executable, "-c", code, str(tmp_path / "run"), str(mark)],
+                          cwd=ROOT, capture_output=True, text=True, timeout=60)
+    assert proc.returncode == 130 and proc.stderr.strip() == "rigidswarm: interrupted", \
+        (proc.returncode, proc.stderr, "signalled" if mark.exists() else "hook never fired")
     assert not (tmp_path / "run").exists()
 
 
