@@ -104,6 +104,8 @@ class ServiceConfig:
     verify: SwarmLaw | None = None  # re-check reported lies with this law (None: not judged)
     frames_kept: int = 256  # position frames kept per agent for re-checks (~5 s at 50 Hz)
     epochs_kept: int = 16  # published epochs kept for re-checks
+    last_step: int | None = None  # the run's last step: once the agents' median reaches it,
+    # the agents finishing their spare steps are leaving, not dying (the service stops)
 
 
 @dataclass(frozen=True)
@@ -222,6 +224,11 @@ class ServicePolicy:
         if self.stopped or h.id in self.isolated:
             return
         self.steps[h.id] = h.step
+        if self.cfg.last_step is not None and h.step >= self.cfg.last_step and np.median(
+                [self.steps.get(i, 0) for i in self.live | {h.id}]) >= self.cfg.last_step:
+            self._finish(f"the agents reached the run's last step ({self.cfg.last_step})",
+                         stop_service=False)  # the orchestrator stops it: no restart wanted
+            return
         if epoch_plausible(h.epoch, max(self.weights.epoch, self.resume_above or 0)):
             self.resume_above = h.epoch  # the swarm flew under a designer before this one
         if h.t_start is not None and h.id not in self.origins:
@@ -272,10 +279,16 @@ class ServicePolicy:
     def on_ctl(self, c: Control, now: float) -> None:
         """A swarm-wide command: ``stop`` ends the run, and this service with it."""
         if c.command == "stop" and not self.stopped:
-            self.stopped = "stop on ctl"
-            self._log(f"stop on ctl: the swarm's run ends; epoch {self.weights.epoch} is the "
-                      "last, the agents leaving are no deaths")
-            self._outbox.append(Stop(self.stopped))
+            self._finish("stop on ctl", stop_service=True)
+
+    def _finish(self, why: str, stop_service: bool) -> None:
+        """The swarm's run ends: no more epochs (the agents leaving are no deaths), and the
+        service stops if ``stop_service``."""
+        self.stopped = why
+        self._log(f"{why}: the swarm's run ends; epoch {self.weights.epoch} is the last, the "
+                  "agents leaving are no deaths")
+        if stop_service:
+            self._outbox.append(Stop(why))
 
     def on_weights_seen(self, w: Weights, now: float) -> None:
         """A weights frame on the wire: an epoch newer than ours is not this designer's."""

@@ -188,6 +188,7 @@ def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
         parent_pid=args.parent_pid, dead_links=_links(args.dead_links, formation.n),
         gone_agents=_agents(args.gone_agents, formation.n),
         verify=_swarm_law(run_spec, scenario.agent_maneuver()) if verify else None,
+        last_step=run_spec.steps if run_spec else None,
     )
     from rigidswarm.wire.supervise import die_with_parent
 

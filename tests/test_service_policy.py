@@ -228,6 +228,26 @@ def test_after_a_stop_on_ctl_departures_are_no_deaths_and_the_service_stops() ->
         p.adopt(p.swarm.epoch.design, 10.0)
 
 
+def test_once_the_agents_reach_the_runs_last_step_departures_are_no_deaths() -> None:
+    """swarm-200 on a busy machine: agents finishing their spare steps while the designer still
+    ran read as deaths (five re-designs in the run's last 8 s). The median step of the live
+    agents decides, not one report; the service goes on (a designer that exits is restarted)."""
+    p = policy(last_step=100)
+    for i in range(6):
+        p.on_token(i, True, 0.0)
+    p.on_health(health(0, step=100), 1.0)  # one agent (or one forged report) is not the swarm
+    p.on_token(5, False, 1.0)
+    assert len(published(p.tick(1.0))) == 1 and not p.stopped  # still a death: designed out
+    for i in range(1, 5):
+        p.on_health(health(i, epoch=1, step=99 + i), 2.0)
+    assert p.stopped
+    for i in range(5):
+        p.on_token(i, False, 2.1)
+    acts = p.tick(5.0)
+    assert published(acts) == [] and "the run's last step (100)" in logs(acts)
+    assert not [a for a in acts if isinstance(a, Stop)]  # the orchestrator stops it, no restart
+
+
 def test_a_foreign_epoch_on_weights_makes_the_count_go_on_above_it() -> None:
     p = policy()
     p.on_weights_seen(p.weights, 1.0)  # our own frame, heard back: nothing
