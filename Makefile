@@ -26,11 +26,11 @@ sysdeps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
 	  || echo "chromium not installed: the headless-browser test of the live view will skip"; fi
 
-# Three pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
-# time (the suite's CPU is ~0.6 of its wall time serially), 29.5 min serial, 11.7 min so.
+# Two pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
+# time (serially the suite uses 0.67 of a core); three overloaded the machine (load 5-9).
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 3 --durations=15 --ignore=tests/test_docker.py
+	$(BIN)/python -m pytest -q -n 2 --durations=15 --ignore=tests/test_docker.py
 	@$(MAKE) --no-print-directory test-compose
 
 # The compose files in real containers (tests/test_docker.py): installs Docker and compose v2

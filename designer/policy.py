@@ -105,7 +105,7 @@ class ServiceConfig:
     frames_kept: int = 256  # position frames kept per agent for re-checks (~5 s at 50 Hz)
     epochs_kept: int = 16  # published epochs kept for re-checks
     last_step: int | None = None  # the run's last step: once the agents' median reaches it,
-    # the agents finishing their spare steps are leaving, not dying (the service stops)
+    # the agents finishing their spare steps are leaving, not dying (no more re-designs)
 
 
 @dataclass(frozen=True)

@@ -52,6 +52,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "in health plus STEPS (all at the same step); default: at their next step")
     p.add_argument("--parent-pid", type=int, default=None,
                    help="stop when the process PID (the orchestrator) is gone")
+    p.add_argument("--last-step", type=int, default=None, metavar="K",
+                   help="the run's last step: once the live agents' median step reaches it, "
+                   "no more re-designs (agents leaving then are finishing; `rigidswarm run` "
+                   "gives it)")
     p.add_argument("--first-epoch", type=int, default=0,
                    help="number of the first epoch (a restarted designer continues the count)")
     p.add_argument("--dead-links", default="", metavar="I-J,...",
@@ -168,7 +172,8 @@ def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
     if resume is not None and (args.first_epoch or args.weights):
         raise UserError("--resume goes on with the epoch of its frame: leave out --first-epoch "
                         "and --weights")
-    for flag, value in (("--first-epoch", args.first_epoch), ("--switch-margin", args.switch_margin)):
+    for flag, value in (("--first-epoch", args.first_epoch), ("--switch-margin", args.switch_margin),
+                        ("--last-step", args.last_step)):
         if value is not None and value < 0:
             raise UserError(f"{flag} {value}: must be an integer >= 0")
     if args.stale_after is not None and not args.stale_after > 0:
@@ -188,7 +193,7 @@ def _serve(args: argparse.Namespace, stop: threading.Event) -> int:
         parent_pid=args.parent_pid, dead_links=_links(args.dead_links, formation.n),
         gone_agents=_agents(args.gone_agents, formation.n),
         verify=_swarm_law(run_spec, scenario.agent_maneuver()) if verify else None,
-        last_step=run_spec.steps if run_spec else None,
+        last_step=args.last_step,
     )
     from rigidswarm.wire.supervise import die_with_parent
 

@@ -82,7 +82,7 @@ class RunProcesses:
         sc = self.scenario  # the designer reads it from its file (`engine.run_scenario` checks)
         argv = [sys.executable, "-m", "rigidswarm.orchestrator.cli", "designer", "--scenario",
                 str(Path(str(sc.source)).resolve()), "--swarm", sc.swarm, "--connect", self.endpoint,
-                "--parent-pid", str(os.getpid())]
+                "--parent-pid", str(os.getpid()), "--last-step", str(sc.run.steps)]
         if resume is not None:
             argv += ["--resume", str(resume)]
         if dead := sorted(dead_links):

@@ -64,6 +64,9 @@ def test_converges_under_30_percent_real_loss_on_every_link(tmp_path: Path) -> N
     # so the error at t = 100 ranged 1e-7 … 3e-3 over runs (the time is benchmarks/faults.py's)
     assert summary["final_tracking_error"] < 1e-3, (summary["final_tracking_error"], events)
     assert summary["converged"] is True
-    assert all(code == 0 for name, code in summary["exits"].items() if name.startswith("agent-"))
+    failed = {name: code for name, code in summary["exits"].items()
+              if name.startswith("agent-") and code != 0}
+    assert not failed, (failed, {name: (out / "logs" / f"{name}.log").read_text()[-600:]
+                                 for name in failed if (out / "logs" / f"{name}.log").exists()})
     # a lossy link is not a dead one: the design was never torn down to fewer agents
     assert all(len(ep["agents"]) == 10 for ep in summary["epochs"]), summary["epochs"]
