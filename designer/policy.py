@@ -262,6 +262,10 @@ class ServicePolicy:
             self.swarm.agent_joined(agent)
             return
         self.live.discard(agent)
+        if self._finished(agent):
+            self._finish(f"agent {agent} finished the run's last step ({self.cfg.last_step})",
+                         stop_service=False)
+            return
         if agent in self.seen_alive:
             if self.client:
                 self.tokens.vanished(agent, now)  # weighed in `tick`: the router may have gone
@@ -280,6 +284,15 @@ class ServicePolicy:
         """A swarm-wide command: ``stop`` ends the run, and this service with it."""
         if c.command == "stop" and not self.stopped:
             self._finish("stop on ctl", stop_service=True)
+
+    def _finished(self, agent: int) -> bool:
+        """Whether agent ``agent``, leaving, finished the run: it reported the last step and the
+        live agents' median is within 10 % of it (async agents count their steps from their own
+        start, which a paced start of 200 spreads over seconds; one forged report mid-run is
+        not the run's end)."""
+        last = self.cfg.last_step
+        return last is not None and self.steps.get(agent, -1) >= last and \
+            np.median([self.steps.get(i, 0) for i in self.live | {agent}]) >= 0.9 * last
 
     def _finish(self, why: str, stop_service: bool) -> None:
         """The swarm's run ends: no more epochs (the agents leaving are no deaths), and the

@@ -248,6 +248,27 @@ def test_once_the_agents_reach_the_runs_last_step_departures_are_no_deaths() -> 
     assert not [a for a in acts if isinstance(a, Stop)]  # the orchestrator stops it, no restart
 
 
+def test_an_agent_that_leaves_after_reporting_the_last_step_finished_the_run() -> None:
+    """A paced start spreads async agents' steps: the first to finish leaves before the
+    median reaches the last step (swarm-200: six re-designs then, and no convergence)."""
+    p = policy(last_step=100)
+    for i in range(6):
+        p.on_token(i, True, 0.0)
+    p.on_health(health(3, step=100), 1.0)  # mid-run (the others at 0): not the run's end
+    p.on_token(3, False, 1.0)
+    assert len(published(p.tick(1.0))) == 1 and not p.stopped
+    p.on_token(3, True, 2.0)
+    p.tick(2.0)
+    for i in range(6):
+        p.on_health(health(i, epoch=2, step=92 + i), 3.0)  # median 94.5 < 100, agent 5 at 97
+    p.on_health(health(5, epoch=2, step=100), 3.5)
+    p.on_token(5, False, 4.0)
+    acts = p.tick(4.0)
+    assert published(acts) == [] and "agent 5 finished the run's last step (100)" in logs(acts)
+    p.on_token(4, False, 4.5)  # the rest leave: no deaths
+    assert published(p.tick(5.0)) == []
+
+
 def test_a_foreign_epoch_on_weights_makes_the_count_go_on_above_it() -> None:
     p = policy()
     p.on_weights_seen(p.weights, 1.0)  # our own frame, heard back: nothing
