@@ -9,12 +9,15 @@ smallest distance), or for a body with a speed limit to `model.safety.min_sensin
 two ticks (a tick and a frame's latency), if larger. An agent without a speed limit (a point)
 takes `model.safety.certified_speed` of r over two ticks: no agent it does not sense can reach
 it within them (as `benchmarks/safety.py`'s *cells* variant). The filter keeps
-(1 + `LATENCY_MARGIN`) d_s: the positions it senses are up to a tick old.
+(1 + `LATENCY_MARGIN`) d_s: the positions it senses are up to a tick old. Until its sensing
+sees (`agent.sensing.Sensing.sees`), the agent holds still (`model.safety.hold_command`): an
+agent that has just subscribed has heard nobody, and flew blind into a neighbour at its start.
 """
 
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from dataclasses import replace
 from typing import TYPE_CHECKING
@@ -27,6 +30,7 @@ from rigidswarm.model.safety import (
     Nearby,
     SafetyLimits,
     certified_speed,
+    hold_command,
     min_sensing_radius,
     safety_filter,
 )
@@ -81,6 +85,7 @@ class Guard:
         self.ticks = 0  # commands filtered
         self.changed = 0  # of them, held back by a sensed agent (a barrier row), not a limit
         self.closest = math.inf  # the nearest sensed agent over the run
+        self.held = 0  # commands held still: its sensing could not see yet
 
     def epoch(self, dt: float) -> None:
         """The limits of tick ``dt``; the sensing radius is fixed by the first epoch."""
@@ -93,9 +98,12 @@ class Guard:
                velocity: Sequence[float] | None, heading: float | None,
                leaders: tuple[int, ...]) -> np.ndarray:
         """The filtered ``command`` of an agent at ``position`` (a unicycle's look-ahead point)."""
-        pos, vel, coop = self.sensing.nearby(position, leaders)
         p = np.asarray(position, dtype=float)
         v = None if velocity is None else np.asarray(velocity, dtype=float)
+        if not self.sensing.sees(time.monotonic()):
+            self.held += 1
+            return hold_command(self.limits, v, p.size)
+        pos, vel, coop = self.sensing.nearby(position, leaders)
         res = safety_filter(command, AgentState(p, v, heading), Nearby(pos, vel, coop),
                             self.limits)
         self.ticks += 1

@@ -87,4 +87,4 @@ def safety_report(agent: Agent) -> SafetyReport | None:
         min_distance=g.min_distance,
         sensing_radius=None if g.sensing is None else g.sensing.radius, filtered=g.ticks,
         changed=g.changed, closest=g.closest if math.isfinite(g.closest) else None,
-        sensed_frames=0 if g.sensing is None else g.sensing.received)
+        sensed_frames=0 if g.sensing is None else g.sensing.received, held=g.held)

@@ -10,13 +10,16 @@ Leaders publish on their cells but sense nothing: they are placed on the maneuve
 Each sensed agent keeps its latest frame (by the sender's time ``t``); one older than
 ``stale_after`` s by receipt time is forgotten (a killed agent drops out). Velocities: the
 frame's ``vel`` (a double integrator's), else the difference of its last two positions over
-their times. Frames that do not decode are dropped and counted (``drops``); a cell frame is not
-a link, so link faults do not apply to it (the filter models a range sensor).
+their times. Until a frame comes on its cells, or for ``stale_after`` s, an agent cannot see
+(`sees`), and its filter holds it still (`model.safety.hold_command`). Frames that do not decode are dropped
+and counted (``drops``); a cell frame is not a link, so link faults do not apply to it (the
+filter models a range sensor).
 """
 
 from __future__ import annotations
 
 import math
+import time
 
 import numpy as np
 import zenoh
@@ -64,6 +67,15 @@ class Sensing:
         self.agents: dict[int, Sensed] = {}
         self.received = 0  # cell frames taken (the measured cost: per tick, docs/safety.md)
         self.resubscriptions = 0
+        self.since: float | None = None  # monotonic time of the first subscriptions
+
+    def sees(self, now: float) -> bool:
+        """Whether the cells carry what is near: a frame has come on them (the subscriptions
+        reached the publishers), or they have been held for ``stale_after`` s (the bound by
+        which a sensed agent is forgotten: every agent near that publishes has been heard).
+        An agent just subscribed hears nobody, whoever is near."""
+        return self.since is not None and (self.received > 0 or
+                                           now - self.since >= self.stale_after)
 
     def follow(self, z: State) -> None:
         """Hold the cells around ``z`` (module docstring)."""
@@ -76,6 +88,8 @@ class Sensing:
             self.subs[c] = self.session.declare_subscriber(
                 cells.cell_subscription(self.swarm, c), zenoh.handlers.RingChannel(RING))
         self.resubscriptions += 1
+        if self.since is None:
+            self.since = time.monotonic()
 
     def poll(self, n: int, dim: int, now: float) -> None:
         """Drain the cell subscriptions; forget agents not heard for ``stale_after`` s."""

@@ -258,6 +258,26 @@ def braking(limits: SafetyLimits, dim: int) -> float:
     return limit_polytope(dim)[1] * limits.max_accel
 
 
+def hold_command(limits: SafetyLimits, velocity: Any, dim: int) -> np.ndarray:
+    """The command of an agent that cannot yet see: stand still. A velocity command is 0; an
+    acceleration brakes, a = −v min(1/dt, a_b/‖v‖) (0 at rest; `braking`, full braking
+    without a tick).
+
+    >>> hold_command(SafetyLimits(0.1), None, 2).tolist()
+    [0.0, 0.0]
+    >>> hold_command(SafetyLimits(0.1, "double", max_accel=1.0, dt=0.1), [3.0, 4.0], 2).round(3)
+    array([-0.588, -0.785])
+    """
+    if limits.command != "acceleration" or velocity is None:
+        return np.zeros(dim)
+    v = np.asarray(velocity, dtype=float).reshape(dim)
+    speed = float(np.linalg.norm(v))
+    if speed == 0.0:
+        return np.zeros(dim)
+    rate = braking(limits, dim) / speed
+    return -v * (rate if limits.dt is None else min(1.0 / limits.dt, rate))
+
+
 @lru_cache(maxsize=64)
 def _ball_rows(dim: int, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """The rows of the limit polytope of a ball of ``radius`` (read-only, cached)."""

@@ -19,7 +19,9 @@ few agents have reported to span R^D).
 Closest approach: async agents' step k is not one instant (each counts its own ticks), so it is
 taken as the frames arrive: each position against the latest of every other live agent (at
 most a tick or a latency old), O(N) per frame; the run's minimum, its pair and the sender's
-time go to the history, each frame's minimum since the last one to the recording.
+time go to the history; to the recording, each frame k's minimum over the positions that
+carry step k (one arriving after its frame goes to the next: however many frames one poll
+completes, each has its own).
 """
 
 from __future__ import annotations
@@ -88,7 +90,7 @@ class Monitor:
     as_of: dict[int, np.ndarray] = field(default_factory=dict)
     # the live agents' latest positions (N, D), NaN rows for the unknown and the dead
     live_positions: np.ndarray | None = None
-    approach: float = math.inf  # the closest approach since the last frame
+    approach: dict[int, float] = field(default_factory=dict)  # step → its closest approach
     attitudes: dict[int, tuple[float, ...]] = field(default_factory=dict)  # bodies' (w, x, y, z)
     pending: dict[int, dict[int, np.ndarray]] = field(default_factory=dict)
     health: dict[int, Any] = field(default_factory=dict)
@@ -297,7 +299,7 @@ class Monitor:
         if np.isnan(dist).all():
             return
         j = int(np.nanargmin(dist))
-        self.approach = min(self.approach, float(dist[j]))
+        self.approach[step] = min(self.approach.get(step, math.inf), float(dist[j]))
         self.history.add_closest(step, step * self.dt, float(dist[j]), (min(i, j), max(i, j)))
 
     def _never_heard(self) -> None:
@@ -395,8 +397,8 @@ class Monitor:
             self.event("unstable", f"t = {t:g}: tracking error {error:.3g} > "
                        f"{self.history.unstable['factor']:g}× its start: the swarm diverges "
                        "(a delay beyond the margin? see model.delay)", "ERROR", t)
-        closest = self.approach if math.isfinite(self.approach) else None
-        self.approach = math.inf
+        due = [k for k in self.approach if k <= step]
+        closest = min((self.approach.pop(k) for k in due), default=None)
         if self.recorder is not None:
             shown = [i for i in range(n) if np.isfinite(z[i]).all() and
                      (i in self.alive or i in got)]

@@ -26,7 +26,7 @@ import shutil
 import sys
 import threading
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -83,6 +83,8 @@ if TYPE_CHECKING:
 REFUSAL = ": cannot re-design ("  # how the designer service logs a heal it found no design for
 FLYING_AFTER = 30.0  # s after the spawn: faults start even if some agent has not moved yet
 STOP_GRACE = 3.0  # s the agents get to finish after the ctl stop
+DRAIN_WAIT = 10.0  # s, every agent gone: to take what they sent before it is judged
+DRAIN_QUIET = 0.5  # s without a sample: the router has delivered all it held
 REPORTS_WAIT = 10.0  # s, attached: for the agents elsewhere to write their reports
 JUMP_NOISE = 1e-3  # × the tolerance: jumps of δ peaking below are round-off, not reported
 
@@ -329,6 +331,12 @@ def _flight_over(run: OpenRun, wall_cap: float) -> bool:
         h.stopped_early = f"unstable: the tracking error grew at t = {h.unstable['t']:g}"
         return True
     if run.processes.agents() and not run.processes.agents_running():
+        # A busy recorder lags the agents: what they sent is still queued, and their clock
+        # (`Monitor.t_agents`) is read after it is taken (a run of 5 s of flight at load 7 was
+        # judged at step 29 of its 80: stopped early, not converged).
+        drain(run.tap.poll, DRAIN_QUIET, DRAIN_WAIT)
+        if m.next_step > r.steps:
+            return True
         why = "every agent process has exited"
         if m.t_agents < r.duration - r.dt:
             h.stopped_early = why
@@ -339,6 +347,20 @@ def _flight_over(run: OpenRun, wall_cap: float) -> bool:
         m.event("stop", h.stopped_early, "ERROR")
         return True
     return False
+
+
+def drain(poll: Callable[[], int], quiet: float, limit: float) -> int:
+    """Call ``poll`` (it returns the samples it took) until it took none for ``quiet`` s, or
+    for ``limit`` s in all; returns the samples taken. Senders that have exited can still have
+    samples on their way: in the router's queues of a starved process, not yet delivered."""
+    start = last = time.monotonic()
+    taken = 0
+    while (now := time.monotonic()) - last < quiet and now - start < limit:
+        if got := poll():
+            taken, last = taken + got, time.monotonic()
+        else:
+            time.sleep(0.02)
+    return taken
 
 
 def _show_progress(run: OpenRun, force: bool = False) -> None:

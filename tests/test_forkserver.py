@@ -40,7 +40,8 @@ with ProcessGroup(Path(sys.argv[1]), fork=True) as g:
     child = g.spawn("agent-0", agent)
     code = helped.proc.wait(60)
     log, deadline = Path(sys.argv[1]) / "agent-0.log", time.monotonic() + 60
-    while time.monotonic() < deadline and "waiting up to" not in log.read_text():
+    while time.monotonic() < deadline and \
+            "waiting up to" not in (log.read_text() if log.exists() else ""):  # made by the fork
         time.sleep(0.05)  # its signal handlers are set: a SIGTERM now is a clean stop
     ppid, pgid = stat(child.pid)
     print(json.dumps({"help": code, "pid": child.pid, "ppid": ppid, "pgid": pgid,
@@ -104,6 +105,14 @@ def _gone(pid: int) -> bool:
     return state == "Z"
 
 
+def _wait_gone(pids: tuple[int, ...], seconds: float = 30) -> None:
+    """Until every pid is gone or ``seconds`` passed: the server notices its client's exit on
+    its own (the client's end of its liveness pipe closes), after the client has exited."""
+    deadline = time.monotonic() + seconds
+    while time.monotonic() < deadline and not all(_gone(pid) for pid in pids):
+        time.sleep(0.1)
+
+
 def test_a_forked_agent_is_its_own_process_with_its_log_and_env_and_stops_on_sigterm(
         tmp_path: Path) -> None:
     proc, info = _group(tmp_path, "stop")
@@ -115,6 +124,7 @@ def test_a_forked_agent_is_its_own_process_with_its_log_and_env_and_stops_on_sig
     assert info["pgid"] == info["pid"]  # its own session, like start_new_session
     assert json.loads(out.splitlines()[-1]) == {"stopped": 0}  # SIGTERM while waiting: exit 0
     assert "[agent 0]" in (tmp_path / "logs" / "agent-0.log").read_text()
+    _wait_gone((info["pid"], info["ppid"]))
     assert _gone(info["pid"]) and _gone(info["ppid"])  # the server left with its client
 
 
@@ -126,9 +136,7 @@ def test_forked_agents_and_their_server_die_with_a_sigkilled_orchestrator(tmp_pa
         assert not _gone(info["pid"]) and not _gone(info["ppid"])
         proc.send_signal(signal.SIGKILL)
         proc.wait(30)
-        deadline = time.monotonic() + 30
-        while time.monotonic() < deadline and not (_gone(info["pid"]) and _gone(info["ppid"])):
-            time.sleep(0.1)
+        _wait_gone((info["pid"], info["ppid"]))
         assert _gone(info["ppid"]), "the fork server outlived the orchestrator"
         assert _gone(info["pid"]), "a forked agent outlived the orchestrator"
     finally:

@@ -121,6 +121,29 @@ def test_the_monitor_clock_is_not_dragged_by_one_frame() -> None:
     assert mon.weights.epoch == 0 and mon.bad == 3
 
 
+def test_each_frame_records_the_closest_approach_of_its_own_step(tmp_path: Path) -> None:
+    """Frames a single poll completes (a busy recorder catching up) each get their step's
+    closest approach: a run in CI recorded 3 of ~80, the first frame of each batch taking all."""
+    from rigidswarm.designer.p1 import design_sparse_stress
+    from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents
+
+    form = load_formation("polygon-10")
+    gaps = [0.5 + 0.1 * k for k in range(12)]  # agent 1 approaches agent 0 at its step's gap
+    with RunRecorder(tmp_path / "r.rrd", 2) as rec:
+        mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), rec, rate=25.0)
+        mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+        t0 = time.monotonic()
+        for step, gap in enumerate(gaps):
+            for i in (1, 0, *range(2, form.n)):  # 1 first: its gap against 0 as it stands
+                z = 10.0 * form.positions[i]
+                z = 10.0 * form.positions[0] + (gap, 0.0) if i == 1 else z
+                mon.on_position(Position(i, step, t0, 0, tuple(z), step, inc=i + 1))
+        assert mon.advance() == len(gaps)  # one poll, twelve frames
+    recorded = rrd_contents(tmp_path / "r.rrd").column("/safety/closest_approach",
+                                                       "Scalars:scalars")
+    assert np.allclose([row[0] for row in recorded], gaps)
+
+
 def test_links_come_back_after_a_hold_down_that_doubles() -> None:
     hold = HoldDown(base=2.0)
     link = (3, 5)
@@ -385,7 +408,13 @@ def test_with_trust_the_router_drops_the_forgeries(tmp_path: Path) -> None:
     assert [e["epoch"] for e in s["epochs"]] == [0]  # no forged weights epoch either
     assert s["closest_approach"]["distance"] >= d_s, s["closest_approach"]
     sensing = s["safety"]["agents"]
-    assert len(sensing) == 10 and all(a["sensed_frames"] > 0 for a in sensing.values()), sensing
+    assert len(sensing) == 10, sensing
+    # The closest pair came within the sensing radius, so each heard the other on its cells
+    # through the access control. Not every agent need hear one: the leaderless swarm settles on
+    # an affine image of its polygon whose sides may be longer than the radius.
+    pair, sensed = s["closest_approach"]["pair"], {i: a["sensed_frames"] for i, a in sensing.items()}
+    assert s["closest_approach"]["distance"] < sensing[str(pair[0])]["sensing_radius"]
+    assert all(sensed[str(i)] > 0 for i in pair), (pair, sensed)
 
 
 def test_the_monitor_measures_frames_with_too_few_agents_to_span_the_plane() -> None:

@@ -178,6 +178,27 @@ def stale_links(cause: str) -> set[tuple[int, int]]:
     return {(int(a), int(b)) for a, bs in (e.split("<-") for e in entries) for b in bs.split("/")}
 
 
+def _arrivals(at: Sequence[float], batch: int = 5) -> Any:
+    """A tap's ``poll``: ``batch`` samples become due at each time in ``at`` (s from now)."""
+    start, due = time.monotonic(), list(at)
+
+    def poll() -> int:
+        ready = [a for a in due if time.monotonic() - start >= a]
+        for a in ready:
+            due.remove(a)
+        return batch * len(ready)
+    return poll
+
+
+def test_the_end_of_a_run_takes_the_samples_still_on_their_way() -> None:
+    """Every agent has exited but a starved router still delivers what they sent: the run is
+    judged after it (a run on a busy machine was judged at step 29 of 80, stopped early)."""
+    from rigidswarm.orchestrator.run_phases import drain
+
+    assert drain(_arrivals([0.0, 0.2, 0.4]), quiet=2.0, limit=30.0) == 15  # gaps < quiet
+    assert drain(_arrivals([0.0, 20.0]), quiet=30.0, limit=0.5) == 5  # bounded by the limit
+
+
 @pytest.mark.parametrize(("redesign", "silent"), [(False, False), (True, False), (True, True)],
                          ids=["without-redesign", "with-redesign", "silent-loss-detected"])
 def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) -> None:
@@ -201,17 +222,20 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     # during which the swarm diverges; at 25 Hz that is fewer simulated seconds. The minimal
     # heal of a perimeter cut re-converges at λ ≈ 0.22 (P1 from scratch: 0.32), hence the time.
     fault = f"loss = {{link = [{i}, {j}], p = 1.0}}" if silent else f"cut = [{i}, {j}]"
-    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = 20\n{fault}\n", rate=25,
+    safety = redesign and not silent  # the healed cut, with the safety filter on (issue 27)
+    # The filter slows the bunched start (barriers, and each agent held still for stale_after
+    # s of wall time, 7.5 ticks of 0.5 s, until its sensing sees): the cut comes later.
+    t_cut = 30 if safety else 20
+    path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = {t_cut}\n{fault}\n", rate=25,
                              redesign=str(redesign).lower(), mode="async",
                              duration=150 if silent else 130)
-    safety = redesign and not silent  # the healed cut, with the safety filter on (issue 27)
     if safety:
         d_s = safe_distance(path.read_text())
         path.write_text(path.read_text() + f"[safety]\nmin_distance = {d_s}\n")
     code, s, rrd = run_scenario(path, tmp_path / "run")
     if safety:
         check_safety(s, rrd, d_s)
-    before = errors_between(s, rrd, 15, 20)
+    before = errors_between(s, rrd, t_cut - 5, t_cut)
     assert before.max() < 1e-2  # converging before the cut
     # messages accounted for: a frame the cut drops was sent too
     links = s["links"]

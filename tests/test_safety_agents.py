@@ -8,6 +8,7 @@ import argparse
 import json
 import subprocess
 import sys
+import time
 import uuid
 from pathlib import Path
 
@@ -15,13 +16,15 @@ import numpy as np
 import pytest
 
 from rigidswarm.agent.cli import add_arguments, config_from_args
-from rigidswarm.agent.guard import guard_limits
+from rigidswarm.agent.drops import DropCounts
+from rigidswarm.agent.guard import Guard, guard_limits
 from rigidswarm.model.bodies import BodySpec
 from rigidswarm.model.safety import min_sensing_radius
 from rigidswarm.orchestrator.commandlines import agent_argv
 from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
 from rigidswarm.orchestrator.scenario import ScenarioError, load_scenario, parse_scenario_text
 from rigidswarm.wire.report import AgentReport
+from rigidswarm.wire.session import ZenohOptions, open_session
 
 ROOT = Path(__file__).resolve().parents[1]
 CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
@@ -67,6 +70,39 @@ def test_safe_shrink_example_never_breaks_min_distance_and_converges(tmp_path: P
     assert ok, text
     rows = rrd_contents(out / "run.rrd").column("/safety/closest_approach", "Scalars:scalars")
     assert len(rows) > 20 and min(r[0] for r in rows[1:]) >= d_s
+
+
+def test_a_guard_holds_its_agent_still_until_its_sensing_can_see(router: str) -> None:
+    """Just subscribed to its cells, an agent has heard nobody however near (a start on a busy
+    machine flew one into its neighbour, 0.149 < d_s = 0.156): its filter holds it still until
+    a frame comes on its cells, here from a second session, or ``stale_after`` s pass."""
+    from rigidswarm.wire.cells import cell_key, cell_of
+    from rigidswarm.wire.messages import encode_position
+
+    command, here, there = np.array([0.01, 0.0]), (0.0, 0.0), (0.0, 0.5)
+    with open_session(ZenohOptions(connect=(router,))) as s, \
+            open_session(ZenohOptions(connect=(router,))) as other:
+        guard = Guard(s, "hold", 0, 0.1, None, None, stale_after=3600.0, drops=DropCounts())
+        guard.epoch(0.1)
+        assert not guard.sensing.sees(time.monotonic())
+        guard.sensing.follow(here)
+        assert guard.filter(command, here, None, None, ()).tolist() == [0.0, 0.0]
+        assert guard.held == 1 and guard.ticks == 0
+        key = cell_key("hold", cell_of(there, guard.sensing.cell_size), 1)
+        deadline = time.monotonic() + 20
+        while not guard.sensing.sees(time.monotonic()) and time.monotonic() < deadline:
+            other.put(key, encode_position(1, 0, time.time(), 0, there, 0))
+            time.sleep(0.05)
+            guard.sensing.poll(2, 2, time.monotonic())
+        assert np.allclose(guard.filter(command, here, None, None, ()), command)  # not toward 1
+        assert guard.held == 1 and guard.ticks == 1 and guard.sensing.received > 0
+        alone = Guard(s, "hold", 0, 0.1, None, None, stale_after=0.3, drops=DropCounts())
+        alone.epoch(0.1)
+        alone.sensing.follow((50.0, 50.0))  # nobody near: it sees after stale_after
+        while not alone.sensing.sees(time.monotonic()) and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert np.allclose(alone.filter(command, (50.0, 50.0), None, None, ()), command)
+        assert alone.held == 0 and alone.sensing.received == 0
 
 
 def test_agents_get_min_distance_only_with_a_safety_table() -> None:

@@ -61,7 +61,8 @@ class SafetyReport:
     ``sensing_radius``; ``filtered``: commands it filtered (follower ticks); ``changed``: of
     them, those a sensed agent changed (a barrier row active, an escape, or infeasible: not a
     limit alone); ``closest``: the nearest sensed agent over the run (None: none sensed);
-    ``sensed_frames``: the frames received on its spatial cells (`agent.sensing`)."""
+    ``sensed_frames``: the frames received on its spatial cells (`agent.sensing`); ``held``:
+    commands held still before its sensing could see (`agent.sensing.Sensing.sees`)."""
 
     min_distance: float
     sensing_radius: float | None
@@ -69,6 +70,7 @@ class SafetyReport:
     changed: int
     closest: float | None
     sensed_frames: int
+    held: int = 0
 
 
 @dataclass(frozen=True)
@@ -367,7 +369,8 @@ def _safety(value: Any) -> SafetyReport:
     sub = _Fields(_map(value), "safety.")
     return SafetyReport(sub.get("min_distance", _float), sub.optional("sensing_radius", _float),
                         sub.get("filtered", _int), sub.get("changed", _int),
-                        sub.optional("closest", _float), sub.get("sensed_frames", _int))
+                        sub.optional("closest", _float), sub.get("sensed_frames", _int),
+                        sub.optional("held", _int) or 0)
 
 
 def _robot(value: Any) -> RobotReport:
