@@ -223,8 +223,8 @@ def test_cut_of_a_positive_link(tmp_path: Path, redesign: bool, silent: bool) ->
     # heal of a perimeter cut re-converges at λ ≈ 0.22 (P1 from scratch: 0.32), hence the time.
     fault = f"loss = {{link = [{i}, {j}], p = 1.0}}" if silent else f"cut = [{i}, {j}]"
     safety = redesign and not silent  # the healed cut, with the safety filter on (issue 27)
-    # The filter slows the bunched start (barriers, and each agent held still for stale_after
-    # s of wall time, 7.5 ticks of 0.5 s, until its sensing sees): the cut comes later.
+    # The filter slows the bunched start (barriers, and each agent held still until its
+    # sensing sees, a tick of 0.5 s each): the cut comes later.
     t_cut = 30 if safety else 20
     path, _ = write_scenario(tmp_path, POLYGON, f"[[faults]]\nt = {t_cut}\n{fault}\n", rate=25,
                              redesign=str(redesign).lower(), mode="async",
