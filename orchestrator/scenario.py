@@ -67,10 +67,10 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
                               # link = [[0, 3], [1, 2]]) or of agents (kill = [3, 4]) is
                               # one fault each, at the same t
 
-    [safety]                  # optional (docs/safety.md)
-    min_distance = 0.2        # d_s: every agent runs the safety filter keeping it; the pre-run
-                              # check warns when the maneuver brings a pair closer (without
-                              # [safety]: no filter, warned at half the smallest distance)
+    [safety]                  # optional (docs/safety.md): every agent runs the safety filter
+    min_distance = 0.2        # d_s, the distance it keeps (default: half the formation's
+                              # smallest); the pre-run check warns when the maneuver brings a
+                              # pair closer (without [safety]: no filter, warned at that half)
 
     [record]
     out = "runs/demo"
@@ -791,11 +791,15 @@ def _check_safety_body(safety: SafetySpec, body: Any) -> None:
 
 
 def _parse_safety(table: Any, formation: Formation) -> SafetySpec | None:
-    from rigidswarm.model.safety import min_distance_problem
+    """None without the table; with it, even empty, the filter on at ``min_distance`` or the
+    default d_s (`model.safety.default_min_distance`)."""
+    from rigidswarm.model.safety import default_min_distance, min_distance_problem
 
-    table = _check_keys(table, SAFETY_KEYS, "[safety]")
-    if "min_distance" not in table:
+    if table is None:
         return None
+    table = _check_keys(table, SAFETY_KEYS, "[safety]")
+    if "min_distance" not in table:  # an empty [safety] once meant no filter, silently
+        return SafetySpec(default_min_distance(formation.positions))
     d_s = _number(table["min_distance"], "[safety].min_distance", "min_distance = 0.2",
                   positive=True)
     problem = min_distance_problem(formation.positions, d_s)
@@ -853,7 +857,7 @@ def parse_scenario(data: dict[str, Any], name: str = "scenario", base: Path | No
                     'set mode = "async" or remove the restart')
     _check_restarts(parsed)
     record = _parse_record(data.get("record", {}), name, base)
-    safety = _parse_safety(data.get("safety", {}), formation)
+    safety = _parse_safety(data.get("safety"), formation)
     if safety is not None and run.body is not None:
         _check_safety_body(safety, run.body)
     if safety is not None and run.robots is not None and run.body is not None \

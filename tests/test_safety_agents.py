@@ -111,6 +111,11 @@ def test_agents_get_min_distance_only_with_a_safety_table() -> None:
     assert "--min-distance" not in plain
     safe = agent_argv(parse_scenario_text(base + "[safety]\nmin_distance = 0.3\n", name="x"), 2)
     assert safe[safe.index("--min-distance") + 1] == "0.3"
+    # an empty [safety] is the filter at the default d_s, half the hexagon's side (it was off)
+    empty = parse_scenario_text(base + "[safety]\n", name="x")
+    assert empty.safety is not None and empty.safety.min_distance == pytest.approx(0.5)
+    default = agent_argv(empty, 2)
+    assert float(default[default.index("--min-distance") + 1]) == pytest.approx(0.5)
     p = argparse.ArgumentParser()
     add_arguments(p)
     cfg = config_from_args(p.parse_args(safe[2:]))
