@@ -338,6 +338,10 @@ class Monitor:
             # would otherwise be logged at step 0).
             if self.closing:
                 self.event("exit", f"agent {i} left (end of run)")
+            elif self.last_step is not None and self.steps.get(i, -1) >= self.last_step:
+                # it flew the run's last step: a recording that lags the agents is not yet
+                # closing when they finish (149 of swarm-200's were read as deaths)
+                self.event("exit", f"agent {i} left after the run's last step {self.last_step}")
             else:
                 self.event("death", f"agent {i} liveliness token gone", "WARN")
             self.steps.pop(i, None)

@@ -144,6 +144,26 @@ def test_each_frame_records_the_closest_approach_of_its_own_step(tmp_path: Path)
     assert np.allclose([row[0] for row in recorded], gaps)
 
 
+def test_an_agent_leaving_after_the_last_step_is_no_death() -> None:
+    """A recording that lags the agents is not yet closing when they finish: an agent whose
+    token goes after it reported the run's last step left, it did not die; one gone before did."""
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=10.0), None, rate=25.0, last_step=20)
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    t0 = time.monotonic()
+    for i in range(form.n):
+        mon.on_alive(i, True)
+        for step in range(21 if i != 4 else 12):  # agent 4 stops short of step 20
+            mon.on_position(Position(i, step, t0, 0, tuple(form.positions[i]), step, inc=i + 1))
+    mon.on_alive(3, False)
+    mon.on_alive(4, False)
+    kinds = {e.text: e.kind for e in mon.history.events}
+    assert kinds["agent 3 left after the run's last step 20"] == "exit"
+    assert kinds["agent 4 liveliness token gone"] == "death"
+
+
 def test_links_come_back_after_a_hold_down_that_doubles() -> None:
     hold = HoldDown(base=2.0)
     link = (3, 5)
