@@ -210,7 +210,7 @@ def router_session(endpoint: str, swarm_trust: Any = None,
     import re
 
     from rigidswarm.orchestrator.errors import UserError
-    from rigidswarm.wire.session import SessionError, ZenohOptions, open_session
+    from rigidswarm.wire.session import SessionError, ZenohOptions, close_quietly, open_session
 
     fragments = () if swarm_trust is None else (swarm_trust.router_config(),)
     try:
@@ -222,8 +222,10 @@ def router_session(endpoint: str, swarm_trust: Any = None,
         raise UserError(f"cannot host the Zenoh router on {endpoint}: "
                         f"{why.group(1) if why else exc}; free that port or choose another "
                         "(rigidswarm run --port; without it a free one is chosen)") from None
-    with session:
+    try:
         yield session
+    finally:
+        close_quietly(session, "router")
 
 
 def scenario_trust(scenario: Any, trust_dir: Any, source: Any) -> Any:

@@ -229,6 +229,16 @@ def drained(channel: Any, budget: int = DRAIN_BUDGET) -> Iterator[Any]:
         yield s
 
 
+def close_quietly(session: zenoh.Session, name: str) -> None:
+    """Close ``session``; a close that times out is logged, not raised: it has sent what it
+    sent, and a hosted router's close timing out on a busy machine (netns, 30 % loss) raised
+    before the run wrote its summary."""
+    try:
+        session.close()
+    except zenoh.ZError as exc:
+        log(name, f"closing the zenoh session: {str(exc).split(' at ')[0]}; going on")
+
+
 def log(prefix: str, text: str) -> None:
     print(f"[{prefix}] {text}", file=sys.stderr, flush=True)
 
