@@ -3,9 +3,10 @@ the stand-in for a fleet the agents fly with ``--pose-from`` / ``--command-to`` 
 
 Robot i is ROS 2 node ``/<name><i>`` on the world's Zenoh session (`wire.ros2_node`): it
 publishes geometry_msgs/PoseStamped on ``/<name><i>/pose`` (frame ``world``, stamped with the
-wall clock) and takes geometry_msgs/Twist on ``/<name><i>/cmd_vel``. Every tick of ``dt`` s
-(wall time since the last, at most `MAX_TICK_PERIODS` periods) the world steps all N bodies at
-once with the model the simulator uses (`model.bodies`), within the body's limits:
+wall-clock time its state describes) and takes geometry_msgs/Twist on ``/<name><i>/cmd_vel``.
+Every tick of ``dt`` s (real time since the last, at most `MAX_TICK_PERIODS` periods) the world
+steps all N bodies at once with the model the simulator uses (`model.bodies`), within the body's
+limits:
 
 - ``single`` (holonomic: a Crazyflie under a velocity controller, an omni base): the Twist's
   linear part is the velocity, u_i = (linear.x, linear.y[, linear.z]);
@@ -164,6 +165,9 @@ class World:
         self.stopped = np.zeros(n, dtype=int)  # ticks a robot was stopped by the watchdog
         self.ticks = self.late_ticks = 0
         self.saturated = np.zeros(n, dtype=int)
+        # Stamps come from the clock the integration steps by (monotonic), offset to the wall
+        # clock once: a pose's stamp is then the instant its state describes, not when it was sent.
+        self.wall_ns_at_mono0 = time.time_ns() - round(time.monotonic() * 1e9)
 
     def take_commands(self, now: float) -> np.ndarray:
         """The (N, 6) twists in force at ``now``: each robot's newest, zero once older than the
@@ -184,10 +188,11 @@ class World:
         self.state = step.state
         self.saturated += step.saturated
         self.ticks += 1
-        self.publish()
+        self.publish(now)
 
-    def publish(self) -> None:
-        stamp = time.time_ns()
+    def publish(self, now: float) -> None:
+        """Publish every pose, stamped with the wall-clock time of ``now`` (monotonic s)."""
+        stamp = self.wall_ns_at_mono0 + round(now * 1e9)
         pos, q = body_poses(self.body, self.state)
         for pub, p, r in zip(self.poses, pos.tolist(), q.tolist(), strict=True):
             pub.publish(PoseStamped.at(p, stamp, self.cfg.frame, r), source_timestamp_ns=stamp)
@@ -196,7 +201,7 @@ class World:
         """Tick at the configured rate until ``stop`` (or the duration)."""
         period = 1.0 / self.cfg.rate
         t0 = last = next_tick = time.monotonic()
-        self.publish()
+        self.publish(t0)
         while not stop.is_set():
             now = time.monotonic()
             if self.cfg.duration is not None and now - t0 >= self.cfg.duration:

@@ -112,14 +112,14 @@ def test_a_world_process_moves_its_robots_by_twist_and_stops_them_without(procs,
                                      zenoh.handlers.RingChannel(1)) for i in range(2)]
         pub = s.declare_publisher(ros2_key("/robot1/cmd_vel", TWIST))
 
-        def pose(i: int, timeout: float = 60.0) -> tuple[float, np.ndarray]:
+        def pose(i: int, timeout: float = 60.0) -> tuple[int, np.ndarray]:
             deadline = time.monotonic() + timeout
             while (smp := subs[i].try_recv()) is None:
                 assert time.monotonic() < deadline, procs.log("world")
                 time.sleep(0.01)
             m = STORE.deserialize_cdr(smp.payload.to_bytes(), POSE)
             assert m.header.frame_id == "world" and m.pose.orientation.w == 1.0
-            stamp = m.header.stamp.sec + 1e-9 * m.header.stamp.nanosec
+            stamp = m.header.stamp.sec * 10**9 + m.header.stamp.nanosec  # exact, in ns
             return stamp, np.array([m.pose.position.x, m.pose.position.y, m.pose.position.z])
 
         t_a, p_a = pose(1)
@@ -132,7 +132,8 @@ def test_a_world_process_moves_its_robots_by_twist_and_stops_them_without(procs,
         moved = p_b - p_a
         assert np.linalg.norm(moved) > 0.5  # it moved about 1 m, along the command:
         assert moved[1] / moved[0] == pytest.approx(-0.5, rel=1e-6) and moved[2] == 0.0
-        assert np.linalg.norm(moved) <= math.hypot(0.5, 0.25) * (t_b - t_a) + 1e-9
+        # no faster than commanded over the time between the stamps (the time each pose describes)
+        assert np.linalg.norm(moved) <= math.hypot(0.5, 0.25) * (t_b - t_a) * 1e-9 + 1e-9
         time.sleep(1.0)  # past the command timeout: stopped
         t_c, p_c = pose(1)
         time.sleep(0.5)
