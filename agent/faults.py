@@ -68,6 +68,11 @@ class LinkFault:
         self.last_release = max(received + hold, self.last_release)
         return self.last_release
 
+    @property
+    def drops_any(self) -> bool:
+        """A cut, loss or burst is on the link (a delay alone drops nothing)."""
+        return self.cut or self.burst_left > 0 or self.loss > 0 or self.burst_p > 0
+
     def drops(self) -> bool:
         if self.cut:
             self.dropped += 1
@@ -98,6 +103,7 @@ class FaultFilter:
     # the last fault without links of each action (applies to every sender, in this order)
     everywhere: dict[str, Fault] = field(default_factory=dict)
     comm_range: float | None = None
+    judged: dict[int, int] = field(default_factory=dict)  # sender → samples under a drop fault
 
     @property
     def active(self) -> bool:
@@ -168,7 +174,11 @@ class FaultFilter:
     def drops(self, sender: int) -> bool:
         """True when the sample just received from ``sender`` is to be dropped."""
         state = self._state(sender)
-        return state is not None and state.drops()
+        if state is None:
+            return False
+        if state.drops_any:
+            self.judged[sender] = self.judged.get(sender, 0) + 1
+        return state.drops()
 
     def release_time(self, sender: int, received: float) -> float | None:
         """When the sample from ``sender`` received at ``received`` (monotonic s) may be used,

@@ -61,7 +61,7 @@ def agent_report(agent: Agent, elapsed: float) -> AgentReport:
         gain=agent.gain, position=None if agent.z is None else tuple(map(float, agent.z)),
         sent=agent.outbox.seq,
         links={j: LinkReport(nb.received, nb.expected, nb.dropped, nb.used, nb.missed,
-                             nb.delayed)
+                             nb.delayed, agent.faults.judged.get(j, 0))
                for j, nb in nbs.items()},
         drops=dict(agent.drops), latency_ms=latency_report(delays), clock_skew_s=skew,
         elapsed_s=elapsed, cpu_s=ru.ru_utime + ru.ru_stime, max_rss_mib=peak_rss_mib(),

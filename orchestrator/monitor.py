@@ -99,7 +99,7 @@ class Monitor:
     causes: deque[Cause] = field(default_factory=lambda: deque(maxlen=MAX_CAUSES))
     stale_links: dict[int, set[int]] = field(default_factory=dict)  # per agent, its last health's
     # (receiver, sender) → (expected, received, dropped): the newest counts of each direction
-    link_counts: dict[Edge, tuple[int, int, int]] = field(default_factory=dict)
+    link_counts: dict[Edge, tuple[int, int, int, int]] = field(default_factory=dict)
     next_step: int = 0
     max_step: int = -1
     steps: dict[int, int] = field(default_factory=dict)  # latest step of each live agent
@@ -318,7 +318,7 @@ class Monitor:
         self.health[h.id] = h
         self.stale_links[h.id] = stale
         for lk in h.links:
-            self.link_counts[(h.id, lk.neighbour)] = (lk.expected, lk.received, lk.dropped)
+            self.link_counts[(h.id, lk.neighbour)] = (lk.expected, lk.received, lk.dropped, 0)
 
     def on_alive(self, i: int, up: bool) -> None:
         if up and self.closing and i in self.gone:
@@ -448,11 +448,12 @@ class Monitor:
         health reports during the run (so links of earlier epochs are kept), overridden by the
         agents' exit reports when given."""
         links: dict[Edge, LinkStats] = {}
-        for (i, j), (sent, received, dropped) in sorted(self.link_counts.items()):
+        for (i, j), (sent, received, dropped, faulted) in sorted(self.link_counts.items()):
             s = links.setdefault(normalise_edge(i, j), LinkStats())
             s.sent += sent
             s.received += received
             s.dropped += dropped
+            s.faulted += faulted
         self.history.links = links
 
 

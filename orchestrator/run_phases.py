@@ -510,9 +510,10 @@ def _load_reports(out: Path, n: int) -> dict[int, AgentReport]:
 
 
 def _counts_from_reports(reports: dict[int, AgentReport]) -> dict[tuple[int, int],
-                                                                  tuple[int, int, int]]:
-    """(receiver, sender) → (expected, received, dropped) from the agents' exit reports."""
-    return {(i, j): (link.expected, link.received, link.dropped)
+                                                                  tuple[int, int, int, int]]:
+    """(receiver, sender) → (expected, received, dropped, faulted) from the agents' exit
+    reports."""
+    return {(i, j): (link.expected, link.received, link.dropped, link.faulted)
             for i, rep in reports.items() for j, link in rep.links.items()}
 
 

@@ -70,11 +70,13 @@ class EpochRecord:
 class LinkStats:
     """Counts for one undirected link, summed over its two directions (from health reports):
     ``sent`` = frames the senders numbered (the span of their seq), ``received`` accepted,
-    ``dropped`` rejected."""
+    ``dropped`` rejected; ``faulted``: frames that arrived while a cut, loss or burst was on
+    the link (from the agents' exit reports, 0 without them), of which a loss p drops ~p."""
 
     sent: int = 0
     received: int = 0
     dropped: int = 0
+    faulted: int = 0
 
 
 @dataclass

@@ -135,11 +135,16 @@ def test_fault_filter_is_seeded_per_link_and_matches_the_requested_loss() -> Non
     assert pa == pb  # reproducible
     assert pa != _pattern(a, 2)  # links do not share a stream
     assert 0.17 < np.mean(pa) < 0.23
+    assert a.judged == {1: 2000, 2: 2000}  # every sample under loss
     c = FaultFilter(3)
     c.apply(Fault("cut", links=((3, 4),)))
     assert all(_pattern(c, 4, 50)) and not any(_pattern(c, 5, 50))
     c.apply(Fault("restore", links=((4, 3),)))
     assert not any(_pattern(c, 4, 50))
+    assert c.judged == {4: 50}  # kept over the restore; none after it
+    c.apply(Fault("delay", links=((3, 5),), delay_ms=20.0))
+    _pattern(c, 5, 50)
+    assert 5 not in c.judged  # a delay drops nothing, so it judges nothing
     burst = FaultFilter(1)
     burst.apply(Fault("burst", links=((1, 2),), p=0.05, burst=6, seed=1))
     drops = np.array(_pattern(burst, 2, 5000), dtype=int)
@@ -149,6 +154,7 @@ def test_fault_filter_is_seeded_per_link_and_matches_the_requested_loss() -> Non
     assert len(runs) > 20 and np.all(runs % 6 == 0)  # runs of L (or back-to-back bursts)
     burst.apply(Fault("clear"))
     assert not any(_pattern(burst, 2, 100))
+    assert burst.judged == {2: 5000}
 
 
 # ---- (a) sync lockstep equals the reference simulator --------------------------------------

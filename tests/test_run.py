@@ -164,8 +164,12 @@ def test_converges_with_30_percent_loss_on_every_link(swarm: Any) -> None:
     links = s["links"]
     assert links and all(v["sent"] > 0 for v in links.values())
     dropped = sum(v["dropped"] for v in links.values())
+    faulted = sum(v["faulted"] for v in links.values())  # arrived while the loss was on
     received = sum(v["received"] for v in links.values())
-    assert 0.2 < dropped / (dropped + received) < 0.4  # 30 % of the samples were dropped
+    assert 0 < faulted <= dropped + received
+    # 30 % of the samples under the loss were dropped (frames before it, while a busy machine
+    # still starts the agents, are in received but not in faulted)
+    assert 0.2 < dropped / faulted < 0.4
     assert all(code == 0 for name, code in s["exits"].items())
     check_recording(rrd, 10, ["loss p = 0.3 on every link", "[epoch] epoch 0"])
 

@@ -3,9 +3,10 @@
 An agent writes it as one JSON object when it stops (`AgentReport.to_dict`); the run engine,
 the benchmarks and the tests read it back with `AgentReport.load`, which names the file and
 the field when something is wrong with it. The JSON keys are the field names below, except
-that the per-link counts travel as five maps keyed by the neighbour's id as a string
-(``received``, ``expected``, ``dropped``, ``used``, ``missed``), the form the file has always
-had. Positions and the history may hold NaN or ±inf (a diverging run is reported as it is).
+that the per-link counts travel as one map per count keyed by the neighbour's id as a string
+(``received``, ``expected``, ``dropped``, ``used``, ``missed``, ``delayed``, ``faulted``), the
+form the file has always had. Positions and the history may hold NaN or ±inf (a diverging run
+is reported as it is).
 """
 
 from __future__ import annotations
@@ -16,8 +17,9 @@ from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
 
-LINK_COUNTS = ("received", "expected", "dropped", "used", "missed", "delayed")  # LinkReport's
-OPTIONAL_COUNTS = ("delayed",)  # 0 when a report (of an older agent) has no map of it
+LINK_COUNTS = ("received", "expected", "dropped", "used", "missed", "delayed",
+               "faulted")  # LinkReport's
+OPTIONAL_COUNTS = ("delayed", "faulted")  # 0 when a report (of an older agent) has no map of it
 
 
 class ReportError(ValueError):
@@ -33,7 +35,9 @@ class LinkReport:
     its incarnations), so ``expected − received − dropped`` is what the network lost;
     ``dropped``: frames from j dropped by this agent for any reason; ``used``: steps/ticks in
     which z_j entered the sum; ``missed``: steps/ticks in which it was missing (sync timeout or
-    stale); ``delayed``: frames of ``received`` that a delay fault held before use.
+    stale); ``delayed``: frames of ``received`` that a delay fault held before use;
+    ``faulted``: frames from j that arrived while a cut, loss or burst fault was on the link
+    (those the fault judged: a loss p drops about p of them).
     """
 
     received: int
@@ -42,6 +46,7 @@ class LinkReport:
     used: int
     missed: int
     delayed: int = 0
+    faulted: int = 0
 
 
 @dataclass(frozen=True)
