@@ -46,7 +46,7 @@ RATE = 20.0
 T_MANEUVER = (150.0, 190.0)
 T_CUT = 400.0
 DURATION = 520.0
-EVENTS = "{threshold = 1e-5, heartbeat = 0.25}"
+HEARTBEAT = 0.25  # s, the agents' default (--heartbeat)
 FLOOR_PROCS = 20
 SCENARIO = """
 name = "{name}"
@@ -103,11 +103,15 @@ def converged_at(summary: dict, after: float, before: float) -> float | None:
     return None
 
 
-def run_case(tmp: Path, n: int, events: bool, link: tuple[int, int]) -> dict[str, Any]:
+def events_spec(heartbeat: float) -> str:
+    return f"{{threshold = 1e-5, heartbeat = {heartbeat:g}}}"
+
+
+def run_case(tmp: Path, n: int, events: str | None, link: tuple[int, int]) -> dict[str, Any]:
     name = f"ev{n}{'on' if events else 'off'}{os.getpid()}"
     sc = tmp / f"{name}.toml"
     sc.write_text(SCENARIO.format(name=name, n=n, leaders=leaders(n), rate=RATE, duration=DURATION,
-                                  events=f"events = {EVENTS}" if events else "",
+                                  events=f"events = {events}" if events else "",
                                   m0=T_MANEUVER[0], m1=T_MANEUVER[1], t_cut=T_CUT,
                                   i=link[0], j=link[1]))
     out = tmp / name
@@ -127,7 +131,7 @@ def run_case(tmp: Path, n: int, events: bool, link: tuple[int, int]) -> dict[str
     start, man, cut = (converged_at(s, t0, t1) for t0, t1 in (
         (0.0, T_MANEUVER[0]), (T_MANEUVER[1], T_CUT), (T_CUT, math.inf)))
     return {
-        "n": n, "events": EVENTS if events else None, "converged": s["converged"],
+        "n": n, "events": events, "converged": s["converged"],
         "final_error": s["final_tracking_error"], "tolerance": s["tolerance"],
         "converge_from_start": start,
         "converge_after_maneuver": None if man is None else man - T_MANEUVER[1],
@@ -222,17 +226,17 @@ def table(rows: list[dict[str, Any]], fl: dict[str, Any]) -> None:
           f"{fl['cpu_per_proc']:.4f} CPU s per s each")
 
 
-def main(sizes: list[int]) -> dict[str, Any]:
-    rows = []
+def main(sizes: list[int], heartbeat: float = HEARTBEAT) -> dict[str, Any]:
+    rows, spec = [], events_spec(heartbeat)
     with tempfile.TemporaryDirectory(prefix="event-frames-") as tmp:
         for n in sizes:
             link = strongest_link(n)
-            for events in (False, True):
+            for events in (None, spec):
                 rows.append(run_case(Path(tmp), n, events, link))
                 print(json.dumps(rows[-1]), flush=True)
     fl = floor(DURATION / (0.5 * RATE))
     table(rows, fl)
-    result = {"rate": RATE, "events": EVENTS, "duration": DURATION, "maneuver": T_MANEUVER,
+    result = {"rate": RATE, "events": spec, "duration": DURATION, "maneuver": T_MANEUVER,
               "cut_at": T_CUT, "rows": rows, "floor": fl}
     RESULTS.write_text(json.dumps(result, indent=1) + "\n")
     return result
@@ -244,4 +248,7 @@ if __name__ == "__main__":
         sys.exit(0)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 100])
-    main(ap.parse_args().sizes)
+    ap.add_argument("--heartbeat", type=float, default=HEARTBEAT, metavar="S",
+                    help=f"the event runs' heartbeat (default {HEARTBEAT:g} s)")
+    args = ap.parse_args()
+    main(args.sizes, args.heartbeat)

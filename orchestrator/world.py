@@ -18,7 +18,8 @@ A robot whose newest Twist is older than ``command_timeout`` s (or that never ha
 as real robots' command watchdogs do. A Twist that does not decode is dropped and counted
 (`Ros2Subscription.drops`). SIGINT/SIGTERM end the loop within one tick; the nodes leave the
 graph and ``report`` (JSON: ticks, each robot's final state, commands heard and dropped,
-ticks stopped by the watchdog) is written.
+ticks stopped by the watchdog, the robots' true closest approach over the ticks' motion) is
+written.
 """
 
 from __future__ import annotations
@@ -35,6 +36,7 @@ import numpy as np
 
 from rigidswarm.model.bodies import BodySpec, make_body
 from rigidswarm.model.bodies.base import Body
+from rigidswarm.model.safety_swarm import closest_along_step
 from rigidswarm.wire.ros2_cdr import PoseStamped, Twist
 from rigidswarm.wire.ros2_keys import check_node_name
 from rigidswarm.wire.ros2_node import Ros2Node, Ros2Publisher, Ros2Subscription
@@ -168,6 +170,10 @@ class World:
         # Stamps come from the clock the integration steps by (monotonic), offset to the wall
         # clock once: a pose's stamp is then the instant its state describes, not when it was sent.
         self.wall_ns_at_mono0 = time.time_ns() - round(time.monotonic() * 1e9)
+        self.t0 = time.monotonic()
+        # the robots' true closest approach (what frames paired by step only estimate):
+        # (distance, pair, s since the start), over every tick's straight-line motion
+        self.closest: tuple[float, tuple[int, int], float] | None = None
 
     def take_commands(self, now: float) -> np.ndarray:
         """The (N, 6) twists in force at ``now``: each robot's newest, zero once older than the
@@ -185,6 +191,11 @@ class World:
         """Step every robot over ``dt`` s under its command, then publish the poses."""
         command = body_commands(self.body, self.state, self.take_commands(now))
         step = self.body.step(self.state, command, dt, self.cfg.body.limits)
+        if len(self.nodes) > 1:
+            d, pair = closest_along_step(body_poses(self.body, self.state)[0],
+                                         body_poses(self.body, step.state)[0])
+            if self.closest is None or d < self.closest[0]:
+                self.closest = (d, pair, now - self.t0)
         self.state = step.state
         self.saturated += step.saturated
         self.ticks += 1
@@ -200,7 +211,7 @@ class World:
     def run(self, stop: threading.Event) -> None:
         """Tick at the configured rate until ``stop`` (or the duration)."""
         period = 1.0 / self.cfg.rate
-        t0 = last = next_tick = time.monotonic()
+        t0 = last = next_tick = self.t0 = time.monotonic()
         self.publish(t0)
         while not stop.is_set():
             now = time.monotonic()
@@ -218,7 +229,11 @@ class World:
         """What the world did, JSON-ready."""
         pos, q = body_poses(self.body, self.state)
         return {"robots": len(self.nodes), "body": self.cfg.body.to_dict(), "rate": self.cfg.rate,
-                "ticks": self.ticks, "late_ticks": self.late_ticks, "agents": {
+                "ticks": self.ticks, "late_ticks": self.late_ticks,
+                "closest_approach": None if self.closest is None else {
+                    "distance": self.closest[0], "pair": list(self.closest[1]),
+                    "t": self.closest[2]},
+                "agents": {
                     str(i): {"pose": pos[i].tolist(), "orientation": q[i].tolist(),
                              "state": self.state[i].tolist(), "commands": sub.received,
                              "command_drops": dict(sub.drops),

@@ -153,6 +153,8 @@ def test_a_world_process_moves_its_robots_by_twist_and_stops_them_without(procs,
     assert r1["commands"] >= 30 and not r1["command_drops"] and r1["stopped_ticks"] > 0
     assert (r1["pose_topic"], r1["command_topic"]) == ("/robot1/pose", "/robot1/cmd_vel")
     np.testing.assert_allclose(r1["pose"], p_d, atol=1e-12)
+    closest = rep["closest_approach"]  # robot 1 only ever moved away from robot 0
+    assert closest["pair"] == [0, 1] and closest["distance"] == pytest.approx(1.0, abs=1e-12)
 
 
 ROBOTS = """
@@ -274,7 +276,8 @@ def test_holonomic_robots_fly_through_the_safety_filter(tmp_path) -> None:
     targets), filters its commanded velocity (a holonomic robot is a single integrator) at its
     robot's pose, against the others' frames;
     from a bunched start (a 3 x 2 grid 0.4 apart) a sensed robot changed some commands, no
-    pair of recorded frames came closer than d_s = 0.15, and the swarm converges."""
+    two robots came closer than d_s = 0.15 (the world's own closest approach), and the swarm
+    converges."""
     grid = "[[0, 0], [0.4, 0], [0.8, 0], [0, 0.4], [0.4, 0.4], [0.8, 0.4]]"
     text = FLEET.replace("spread = 0.3\n", f"initial = {grid}\n").replace(
         "duration = 20", "duration = 30").replace("[record]\nrrd = true\n", "")
@@ -283,7 +286,12 @@ def test_holonomic_robots_fly_through_the_safety_filter(tmp_path) -> None:
     proc = run_command(path, out, timeout=400.0)
     summary = json.loads((out / "summary.json").read_text())
     assert proc.returncode == 0 and summary["converged"], proc.stderr[-3000:]
-    assert summary["closest_approach"]["distance"] >= 0.15, summary["closest_approach"]
+    physical = summary["robots"]["world"]["closest_approach"]  # the robots' own, every tick
+    assert physical["distance"] >= 0.15, (physical, summary["closest_approach"])
+    # Frames paired by step were sampled up to a tick's jitter apart: at the start's ~1.3 m/s
+    # relative speed, 20 ms is 2.6 cm (a loaded machine recorded 0.148 for pair 1-4 at step 7).
+    assert summary["closest_approach"]["distance"] >= 0.15 - 0.026, (
+        summary["closest_approach"], physical)
     agents = summary["safety"]["agents"]
     assert all(agents[str(i)]["filtered"] > 50 for i in range(6)), agents
     assert sum(agents[str(i)]["changed"] for i in range(6)) > 0, agents
