@@ -17,14 +17,16 @@ import subprocess
 import sys
 import time
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pytest
 
 from rigidswarm.designer.swarm import SwarmDesigner
 from rigidswarm.designer.watch import HoldDown
-from rigidswarm.model.formations import load_formation
+from rigidswarm.model.formations import Formation, load_formation
 from rigidswarm.orchestrator.monitor import Monitor
+from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents
 from rigidswarm.orchestrator.summary import RunHistory
 from rigidswarm.orchestrator.supervisor import Backoff
 from rigidswarm.wire.messages import Position, Weights
@@ -99,6 +101,18 @@ def test_step_and_epoch_bounds() -> None:
     assert not epoch_plausible(2, 2) and not epoch_plausible(10**9, 2)
 
 
+def polygon_monitor(duration: float = 100.0, recorder: RunRecorder | None = None,
+                    **options: Any) -> tuple[Formation, Monitor]:
+    """A monitor of polygon-10 (dt 0.5, 25 Hz) that has taken P1's weights for it."""
+    from rigidswarm.designer.p1 import design_sparse_stress
+
+    form = load_formation("polygon-10")
+    mon = Monitor(form, None, RunHistory(dt=0.5, duration=duration), recorder, rate=25.0,
+                  **options)
+    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    return form, mon
+
+
 def test_the_monitor_clock_is_not_dragged_by_one_frame() -> None:
     form = load_formation("polygon-10")
     mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0, max_ahead=266)
@@ -124,14 +138,9 @@ def test_the_monitor_clock_is_not_dragged_by_one_frame() -> None:
 def test_each_frame_records_the_closest_approach_of_its_own_step(tmp_path: Path) -> None:
     """Frames a single poll completes (a busy recorder catching up) each get their step's
     closest approach: a run in CI recorded 3 of ~80, the first frame of each batch taking all."""
-    from rigidswarm.designer.p1 import design_sparse_stress
-    from rigidswarm.orchestrator.recorder import RunRecorder, rrd_contents
-
-    form = load_formation("polygon-10")
     gaps = [0.5 + 0.1 * k for k in range(12)]  # agent 1 approaches agent 0 at its step's gap
     with RunRecorder(tmp_path / "r.rrd", 2) as rec:
-        mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), rec, rate=25.0)
-        mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+        form, mon = polygon_monitor(recorder=rec)
         t0 = time.monotonic()
         for step, gap in enumerate(gaps):
             for i in (1, 0, *range(2, form.n)):  # 1 first: its gap against 0 as it stands
@@ -147,11 +156,7 @@ def test_each_frame_records_the_closest_approach_of_its_own_step(tmp_path: Path)
 def test_an_agent_leaving_after_the_last_step_is_no_death() -> None:
     """A recording that lags the agents is not yet closing when they finish: an agent whose
     token goes after it reported the run's last step left, it did not die; one gone before did."""
-    from rigidswarm.designer.p1 import design_sparse_stress
-
-    form = load_formation("polygon-10")
-    mon = Monitor(form, None, RunHistory(dt=0.5, duration=10.0), None, rate=25.0, last_step=20)
-    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    form, mon = polygon_monitor(duration=10.0, last_step=20)
     t0 = time.monotonic()
     for i in range(form.n):
         mon.on_alive(i, True)
@@ -441,11 +446,7 @@ def test_the_monitor_measures_frames_with_too_few_agents_to_span_the_plane() -> 
     """Before every agent has reported, a frame may hold two agents of a 2-D swarm (no leader
     among them): their positions do not span R², yet the frame's error is defined (a projection)
     and the monitor goes on."""
-    form = load_formation("polygon-10")
-    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
-    from rigidswarm.designer.p1 import design_sparse_stress
-
-    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    form, mon = polygon_monitor()
     t0 = time.monotonic()
     for step in range(8):
         for i in (3, 4):
@@ -467,11 +468,7 @@ def test_the_monitor_measures_frames_with_too_few_agents_to_span_the_plane() -> 
 def test_the_swarm_clock_does_not_go_back_when_the_agents_ahead_leave() -> None:
     """The monitor's clock is the median of the agents' latest steps; agents leaving take their
     steps out of it, and event times went back (900, 893, 887 s) as the ones ahead left."""
-    form = load_formation("polygon-10")
-    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0)
-    from rigidswarm.designer.p1 import design_sparse_stress
-
-    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    form, mon = polygon_monitor()
     t0 = time.monotonic()
     for i in range(form.n):
         mon.on_alive(i, True)
@@ -490,11 +487,7 @@ def test_the_last_agent_flying_is_not_ahead_of_the_ones_that_left() -> None:
     """A frame is measured against the other live agents' median; with none left (the end of a
     run, the others exited) it was measured against step 0, so the last agent's frames were
     counted as bad (`pos:ahead`, 1 in 4 fault-free runs). The swarm's clock is the reference."""
-    form = load_formation("polygon-10")
-    mon = Monitor(form, None, RunHistory(dt=0.5, duration=100.0), None, rate=25.0, max_ahead=16)
-    from rigidswarm.designer.p1 import design_sparse_stress
-
-    mon.on_weights(Weights.from_design_dict(design_sparse_stress(form).to_dict()))
+    form, mon = polygon_monitor(max_ahead=16)
     t0 = time.monotonic()
     for i in range(form.n):
         mon.on_alive(i, True)
