@@ -6,7 +6,8 @@ N / 10): λ_min(Ω_ff) ≈ 0.05 at N = 20 and 100), async at 20 Hz, dt 0.5, from
 0.1·N(0, I), 10 % loss on every link from t = 1, the leaders' maneuver (scale 1.2 and a shift)
 over t = 150 … 190, a cut of the design's strongest link at t = 400 (re-designed), to t = 520
 (simulated s; 52 s of wall time); once every tick, once with ``[run] events =
-{threshold = 1e-5, heartbeat = 0.25}`` (`agent.outbox.EventTrigger`). Reported side by side:
+{threshold = 1e-5, heartbeat = 0.25}`` (`agent.outbox.EventTrigger`; ``--threshold``,
+``--heartbeat`` change them). Reported side by side:
 
 - frames sent (the agents' reports), and the fraction of every-tick's;
 - time to converge (δ below the tolerance, 1e-3 of the formation's extent, and staying there)
@@ -19,7 +20,9 @@ over t = 150 … 190, a cut of the design's strongest link at t = 400 (re-design
   drained every tick, no control law) at the same rate on a router of their own, measured the
   same way, after the runs.
 
-    nice -n 10 .venv/bin/python benchmarks/event_frames.py [--sizes 20 100]
+    nice -n 10 .venv/bin/python benchmarks/event_frames.py [--sizes 20 100] [--threshold X]
+        [--heartbeat S]
+
 
 Prints a table and writes benchmarks/results/event_frames.json. The machine is shared: the
 1-minute load average is recorded with each row; CPU ratios compare rows of this process only.
@@ -47,6 +50,7 @@ T_MANEUVER = (150.0, 190.0)
 T_CUT = 400.0
 DURATION = 520.0
 HEARTBEAT = 0.25  # s, the agents' default (--heartbeat)
+THRESHOLD = 1e-5  # of the formation's extent
 FLOOR_PROCS = 20
 SCENARIO = """
 name = "{name}"
@@ -103,8 +107,8 @@ def converged_at(summary: dict, after: float, before: float) -> float | None:
     return None
 
 
-def events_spec(heartbeat: float) -> str:
-    return f"{{threshold = 1e-5, heartbeat = {heartbeat:g}}}"
+def events_spec(threshold: float, heartbeat: float) -> str:
+    return f"{{threshold = {threshold:g}, heartbeat = {heartbeat:g}}}"
 
 
 def run_case(tmp: Path, n: int, events: str | None, link: tuple[int, int]) -> dict[str, Any]:
@@ -226,8 +230,9 @@ def table(rows: list[dict[str, Any]], fl: dict[str, Any]) -> None:
           f"{fl['cpu_per_proc']:.4f} CPU s per s each")
 
 
-def main(sizes: list[int], heartbeat: float = HEARTBEAT) -> dict[str, Any]:
-    rows, spec = [], events_spec(heartbeat)
+def main(sizes: list[int], threshold: float = THRESHOLD,
+         heartbeat: float = HEARTBEAT) -> dict[str, Any]:
+    rows, spec = [], events_spec(threshold, heartbeat)
     with tempfile.TemporaryDirectory(prefix="event-frames-") as tmp:
         for n in sizes:
             link = strongest_link(n)
@@ -248,7 +253,9 @@ if __name__ == "__main__":
         sys.exit(0)
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--sizes", type=int, nargs="+", default=[20, 100])
+    ap.add_argument("--threshold", type=float, default=THRESHOLD, metavar="X",
+                    help=f"the event runs' threshold (default {THRESHOLD:g})")
     ap.add_argument("--heartbeat", type=float, default=HEARTBEAT, metavar="S",
                     help=f"the event runs' heartbeat (default {HEARTBEAT:g} s)")
     args = ap.parse_args()
-    main(args.sizes, args.heartbeat)
+    main(args.sizes, args.threshold, args.heartbeat)
