@@ -5,9 +5,9 @@ processes, async at RATE Hz, dt = 0.5) with a ``delay`` fault of d ticks (`hold_
 jitter) on every link from t = 0; bisection on d finds the largest d under which the swarm
 still converges. A run counts as stable when it converged, or when its error still fell at the
 end (``decay_rate_at_end`` > 0) and the monitor did not flag it ``unstable``; bisection assumes
-stability is monotone in d. A run in which the agents held fewer than half their frames
-(``held_fraction``, from their reports: the fault message was missed) is run again. Beside
-it, the predictions of `model.delay`:
+stability is monotone in d; a delay is stable when `REPEATS` runs all are. A run in which
+the agents held fewer than half their frames (``held_fraction``, from their reports: the fault
+message was missed) is run again. Beside it, the predictions of `model.delay`:
 
 - ``kuruklis``: the margin of x(k+1) = x(k) − hλ x(k − d) over the design's modes (the whole
   term late, own state included), what `rigidswarm design`/`simulate` and the run print;
@@ -15,9 +15,10 @@ it, the predictions of `model.delay`:
   `neighbour_delay_margin`, up to MAX_D.
 
 The injected delay comes on top of the loop's own (a frame published in the same grid instant
-as the neighbour's poll is read then or a tick later). One run per delay, so a delay near the
-edge can fall either way from one run to the next (a d = 16 run of prism at g·dt = 1 converged
-once with whole-period holds, where the agents' law predicts growth beyond 2).
+as the neighbour's poll is read then or a tick later). A delay near the edge can fall either
+way from one run to the next (a d = 16 run of prism at g·dt = 1 converged once with
+whole-period holds, a d = 4 one with these, where the agents' law predicts growth beyond 2):
+hence the repeats.
 Prints a table, writes benchmarks/results/delay_margin.json.
 
     nice -n 10 .venv/bin/python benchmarks/delay_margin.py [--max-d 16]
@@ -40,6 +41,8 @@ DT = 0.5
 FORMATIONS = ("polygon-10", "xiao-6", "prism")  # with their files' leaders (xiao-6: 0, 1, 2)
 GAINS = (1.0, 2.0)
 RETRIES = 2  # runs again when fewer than half the frames were held (the fault was missed)
+REPEATS = 2  # runs per delay: a delay is stable only if every one is (one prism run at g·dt = 1
+# converged at d = 4, which the next two runs and the agents' law both put beyond the margin, 2)
 MAX_D = 16  # ticks: the largest injected delay tried (320 ms at 50 Hz)
 BASE = """
 name = "{name}"
@@ -117,19 +120,27 @@ def measure(tmp: Path, formation: str, gain: float, max_d: int, duration: float)
     that is stable: the margin is at least max_d; −1 when d = 0 is not)."""
     runs: dict[int, dict] = {}
 
-    def probe(d: int) -> bool:
+    def one_run(d: int, repeat: int) -> tuple[dict, int]:
         for attempt in range(RETRIES + 1):  # a run whose agents missed the fault is not one
-            s = run_case(tmp, f"dm-{formation}-{gain:g}-{d}-{attempt}", formation, gain, d,
-                         duration)
+            s = run_case(tmp, f"dm-{formation}-{gain:g}-{d}-{repeat}-{attempt}", formation,
+                         gain, d, duration)
             if d == 0 or s["held_fraction"] > 0.5:
                 break
-        runs[d] = {"d": d, "stable": stable(s), "converged": s["converged"],
+        return s, attempt + 1
+
+    def probe(d: int) -> bool:
+        for repeat in range(REPEATS):  # stops at the first unstable run
+            s, attempts = one_run(d, repeat)
+            if not stable(s):
+                break
+        runs[d] = {"d": d, "stable": stable(s), "runs": repeat + 1, "converged": s["converged"],
                    "unstable": s.get("unstable"), "final_error": s["final_tracking_error"],
                    "decay_rate_at_end": s.get("decay_rate_at_end"), "wall_s": s["bench_wall_s"],
                    "run_h_lambda_max": (s.get("delay_margin") or {}).get("h_lambda_max"),
-                   "held_fraction": s["held_fraction"], "attempts": attempt + 1}
+                   "held_fraction": s["held_fraction"], "attempts": attempts}
         print(f"  {formation} g={gain:g} d={d}: {'stable' if runs[d]['stable'] else 'UNSTABLE'}"
-              f" (final {s['final_tracking_error']}, {s['bench_wall_s']:.0f} s)", flush=True)
+              f" in run {repeat + 1} (final {s['final_tracking_error']}, "
+              f"{s['bench_wall_s']:.0f} s)", flush=True)
         return runs[d]["stable"]
 
     if probe(max_d):
