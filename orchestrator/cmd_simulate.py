@@ -297,10 +297,10 @@ def main(config: SimulateConfig) -> int:
         print(f"warning     dt = {dt:g} >= {rep.max_stable_dt:.4g} s, the largest stable step: the "
               f"{'Euler step' if config.body is None else 'swarm'} (and an agent running it) "
               "diverges")
-    if config.body is None:
-        from rigidswarm.model.delay import delay_margin
+    from rigidswarm.model.delay import delay_margin
 
-        print(f"delay       {delay_margin(design.omega, form.dim, g, dt, lead).describe()}")
+    body = None if config.body is None else make_body(rep.body.spec, form.dim)  # damping chosen
+    print(f"delay       {delay_margin(design.omega, form.dim, g, dt, lead, body=body).describe()}")
     label = "delta euler" if config.body is None else "delta body"
     print(f"\n{'t [s]':>10}  {label:>12}  {'delta exact':>12}")
     rows = np.unique(np.linspace(0, len(sample) - 1, config.rows).astype(int))

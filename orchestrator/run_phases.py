@@ -33,6 +33,8 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
+from rigidswarm.model.bodies import make_body
+from rigidswarm.model.bodies.stability import resolve
 from rigidswarm.model.delay import DelayMargin, delay_margin
 from rigidswarm.orchestrator.errors import UserError, check_output_path
 from rigidswarm.orchestrator.faults import FaultInjector, FaultSchedule, process_name
@@ -253,12 +255,15 @@ def first_weights(run: OpenRun) -> None:
 
 
 def run_delay_margin(sc: Scenario, h: RunHistory) -> DelayMargin | None:
-    """The first epoch's delay margin at the run's gain, tick and rate (`model.delay`; the
-    async loop: a lockstep one waits for late values instead), None before any design."""
+    """The first epoch's delay margin at the run's gain, tick, rate and body (`model.delay`;
+    the async loop: a lockstep one waits for late values instead), None before any design."""
     if not h.designs:
         return None
-    return delay_margin(h.designs[0].omega, sc.formation.dim, sc.run.gain, sc.run.dt,
-                        h.designs[0].formation.leaders, sc.run.rate)
+    first, dim = h.designs[0], sc.formation.dim
+    body = None if sc.run.body is None else make_body(
+        resolve(sc.run.body, first.omega, dim, first.formation.leaders, sc.run.gain), dim)
+    return delay_margin(first.omega, dim, sc.run.gain, sc.run.dt, first.formation.leaders,
+                        sc.run.rate, body=body)
 
 
 def _check_body(sc: Scenario, weights: Weights) -> None:

@@ -390,6 +390,7 @@ def test_cli_flies_unicycles_and_writes_what_each_agent_did(tmp_path):
                "--max-speed", "0.5", "--steps", "3000", "--out", str(out))
     assert res.returncode == 0, res.stderr
     assert "ticks of unicycle bodies" in res.stdout and "saturated" in res.stdout
+    assert "Kuruklis 1994" in res.stdout  # its look-ahead point's margin is a point's
     data = json.loads(out.read_text())
     assert data["body"]["kind"] == "unicycle" and data["body"]["limits"] == {
         "max_speed": 0.5, "max_accel": 2.0, "max_turn_rate": 2.84}  # the rest: a TurtleBot3's
@@ -405,6 +406,7 @@ def test_cli_takes_body_parameters_and_warns_of_an_unstable_tick(tmp_path):
                "damping=3", "--dt", "0.8", "--steps", "200", "--out", str(out))
     assert res.returncode == 0, res.stderr
     assert "warning" in res.stdout and "diverges" in res.stdout
+    assert "delay margin: none" in res.stdout and "double body" in res.stdout
     data = json.loads(out.read_text())
     assert data["body"]["params"] == {"damping": 3.0} and data["errors"][-1] > data["errors"][0]
 

@@ -17,7 +17,10 @@ import pytest
 
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.designer.p1 import design_sparse_stress
+from rigidswarm.model.bodies import BodySpec, make_body
+from rigidswarm.model.bodies.stability import resolve
 from rigidswarm.model.delay import (
+    companion_margin_steps,
     delay_margin,
     kuruklis_bound,
     margin_steps,
@@ -125,6 +128,51 @@ def test_the_agents_own_current_state_is_at_least_as_delay_tolerant(designs) -> 
         assert growth(step, x0, d, 20000) < 1.0
         if d < 12:
             assert growth(step, x0, d + 1, 20000) > 1.0
+
+
+# ---- bodies: the network term late, through the body's own tick -------------------------------
+
+
+@pytest.mark.parametrize("a", [inside(d) for d in (0, 1, 2, 4, 9)] + [0.05, 0.7, 1.3])
+def test_the_point_bodys_companion_margin_is_kuruklis(a: float) -> None:
+    """s(k+1) = M₀ s(k) + (M − M₀) s(k − d) with M₀ = 1, M = 1 − hλ is Kuruklis's recursion:
+    the companion matrices' margin equals the closed form's."""
+    assert companion_margin_steps(np.eye(1), np.array([[[1.0 - a]]])) == margin_steps(a)
+
+
+def test_a_double_integrators_margin_holds_for_the_swarm_flown_by_its_own_step(designs) -> None:
+    """zhao-7 with leaders 0, 1, 2 (at rest on their targets), the followers' bodies ticked by
+    `Body.step` under `Body.command` of the network term Ω_ff s(k − d) (the shared states
+    (p, v) d ticks late): the error decays at the body's `delay_margin` and grows one tick
+    beyond. (The quadrotor's margin comes from its sampled velocity loop, a model of its
+    controller's lag: not checked against its full dynamics here.)"""
+    design = designs["zhao-7"]
+    lead, fol = [0, 1, 2], [3, 4, 5, 6]
+    dim, kind = 2, "double"
+    omega = design.omega
+    spec = resolve(BodySpec.default(kind), omega, 2, lead, 1.0)
+    body = make_body(spec, dim)
+    dt = 0.05
+    margin = delay_margin(omega, 2, 1.0, dt, lead, rate=20, body=body)
+    assert margin.next_bound is None and margin.body == kind and 1 <= margin.steps < 40
+    assert margin.steps != delay_margin(omega, 2, 1.0, dt, lead).steps  # not the point's
+    om = omega[np.ix_(fol, fol)]
+    rng = np.random.default_rng(3)
+    s0 = body.initial_state(rng.standard_normal((len(fol), dim)))
+
+    def flown(d: int, ticks: int = 6000) -> float:
+        hist = [s0.copy() for _ in range(d + 1)]
+        for _ in range(ticks):
+            late = np.asarray(body.shared(hist[-1 - d]), dtype=float)
+            command = body.command(om @ late, 1.0)
+            hist.append(body.step(hist[-1], command, dt, spec.limits).state)
+            hist.pop(0)
+            if not np.all(np.abs(hist[-1]) < 1e6):
+                return math.inf
+        return float(np.abs(body.position(hist[-1])).max() / np.abs(body.position(s0)).max())
+
+    assert flown(margin.steps) < 1e-2
+    assert flown(margin.steps + 1) > 1.0
 
 
 # ---- the receiver's hold -----------------------------------------------------------------------
