@@ -34,13 +34,23 @@ from rigidswarm.wire.messages import Weights
 MAX_TICK_PERIODS = 3.0  # async: a tick integrates at most this many periods of wall time
 
 
+def members_stress(w: Weights) -> tuple[np.ndarray, list[int]]:
+    """Ω of epoch ``w`` over its members (`Weights.members`) and the leaders' places in it: an
+    agent the epoch leaves out (gone, no links) is no zero mode of its Ω_ff (a double
+    integrator's damping is chosen from the modes: a zero one broke every agent of a run when
+    the epoch without a killed leader came)."""
+    members = list(w.members)
+    return dense_stress(w)[np.ix_(members, members)], [members.index(i) for i in w.leaders]
+
+
 def body_problem(spec: BodySpec, w: Weights, gain: float, dt: float) -> str | None:
     """Why ``spec`` would go unstable flying epoch ``w`` at gain g and tick dt (s), naming the
-    bound (`stability.stability_problem`), or None."""
+    bound (`stability.stability_problem`), or None; judged on the epoch's members."""
     if not w.edges:
         return None
     spec.check_dim(w.dim)
-    return stability_problem(spec, dense_stress(w), w.dim, w.leaders, gain, dt)
+    omega, leaders = members_stress(w)
+    return stability_problem(spec, omega, w.dim, leaders, gain, dt)
 
 
 def attitude_of(kind: str, state: np.ndarray) -> State | None:
@@ -70,8 +80,8 @@ class BodyDriver:
     def epoch(self, w: Weights, gain: float) -> None:
         """Fix what the design decides: a double integrator's damping, when not given."""
         if self.spec.kind == "double" and self.spec.params.damping is None:
-            resolved = resolve(self.spec, dense_stress(w), w.dim, w.leaders, gain)
-            self.model = make_body(resolved, self.dim)
+            omega, leaders = members_stress(w)
+            self.model = make_body(resolve(self.spec, omega, w.dim, leaders, gain), self.dim)
 
     def start(self, z0: Sequence[float], heading: float | None = None) -> None:
         """At rest with its formation point at z0 (a unicycle facing ``heading`` rad)."""

@@ -61,11 +61,6 @@ def nearest_affine_image(z: np.ndarray, positions: np.ndarray,
     return (basis if onto is None else augmented_configuration(onto).T) @ coef
 
 
-def epoch_agents(edges: Any, leaders: Any) -> tuple[int, ...]:
-    """Agents taking part in an epoch: the ends of its links and its leaders."""
-    return tuple(sorted({int(v) for e in edges for v in e[:2]} | {int(v) for v in leaders}))
-
-
 MAX_CAUSES = 200_000  # health-reported causes kept (a flapping link adds one per report)
 
 
@@ -227,7 +222,7 @@ class Monitor:
         announcement comes within a second). A design may keep an agent without links: no PSD
         stress reaches an agent off the line of all the others (its row sums to 0, so it is 0),
         e.g. a 2x4 grid that lost three agents of one row."""
-        agents = epoch_agents(w.edges, w.leaders)
+        agents = w.members
         try:
             return agents, self._sub_formation(agents, w.leaders)
         except FormationError:

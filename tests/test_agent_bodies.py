@@ -191,6 +191,32 @@ def test_body_fields_round_trip_and_malformed_ones_are_rejected() -> None:
         assert exc.value.reason == reason, fields
 
 
+def test_an_epoch_without_an_agent_is_judged_on_its_members() -> None:
+    """An epoch that leaves agent 7 out (killed: no links) keeps its index: its zero row was a
+    zero mode of Ω_ff, from which a double integrator's damping was chosen (math domain error
+    in every agent of a new user's run when the killed leader's epoch came)."""
+    from rigidswarm.agent.body import BodyDriver, body_problem
+    from rigidswarm.model.bodies import BodySpec
+    from rigidswarm.wire.messages import Weights
+
+    design = design_sparse_stress(load_formation("zhao-7", leaders=[0, 1, 2]))
+    w = Weights.from_design_dict(design.to_dict())
+    eight = Weights(w.epoch, 8, w.dim, w.edges, w.leaders, (*w.positions, (9.0, 9.0)))
+    assert eight.members == tuple(range(7))
+    for kind in ("double", "single", "quadrotor"):
+        spec = BodySpec.default(kind)
+        assert body_problem(spec, eight, 1.0, 0.05) == body_problem(spec, w, 1.0, 0.05), kind
+    assert body_problem(BodySpec.default("double"), eight, 1.0, 0.05) is None
+    driver, alone = BodyDriver(BodySpec.default("double"), 2), BodyDriver(BodySpec.default("double"), 2)
+    driver.epoch(eight, 1.0)
+    alone.epoch(w, 1.0)
+    assert driver.model.damping == pytest.approx(alone.model.damping) and driver.model.damping > 0
+    forged = Weights(w.epoch, 7, w.dim, tuple((i, j, 0.0 if 6 in (i, j) else x)
+                                             for i, j, x in w.edges), w.leaders, w.positions)
+    problem = body_problem(BodySpec.default("double"), forged, 1.0, 0.05)
+    assert "not positive definite" in problem  # follower 6 unlinked: dropped, no crash
+
+
 @pytest.mark.parametrize(("args", "message"), [
     (["--body", "unicycle", "--weights", "{zhao}", "--heading", "nan"], "heading nan"),
     (["--body", "double", "--body-param", "dampign=2"], "no parameter dampign"),

@@ -403,6 +403,12 @@ class Weights:
 
     KIND: ClassVar[str] = "weights"
 
+    @property
+    def members(self) -> tuple[int, ...]:
+        """The agents taking part in the epoch: the ends of its links and its leaders (an agent
+        gone, designed out or isolated has no link; its row of Ω is zero)."""
+        return tuple(sorted({int(v) for e in self.edges for v in e[:2]} | set(self.leaders)))
+
     def neighbours(self, i: int) -> dict[int, float]:
         """N_i with ω_ij: the row of Ω an agent needs (off-diagonal entries only)."""
         out: dict[int, float] = {}

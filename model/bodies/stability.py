@@ -27,6 +27,8 @@ import numpy as np
 from rigidswarm.model.bodies import Body, BodySpec, make_body
 from rigidswarm.model.simulator import relevant_eigenvalues
 
+SINGULAR_RATIO = 1e-12  # λ_min / λ_max at or below which a design's modes count as singular
+
 
 def mode_rates(body: Body, lam: np.ndarray, gain: float) -> np.ndarray:
     """Continuous-time decay rate of each mode λ: −max Re of its polynomial's roots."""
@@ -160,5 +162,11 @@ def stability_problem(spec: BodySpec, omega: np.ndarray, dim: int, leaders: Sequ
                       gain: float = 1.0, dt: float = 0.05) -> str | None:
     """Why this body's swarm is unstable at gain g and tick dt (naming the bound and the fix),
     or None when every mode decays. The single integrator's message is the one
-    `model.simulator.simulate` has always given (dt < 2/(g λ_max))."""
+    `model.simulator.simulate` has always given (dt < 2/(g λ_max)). A design whose relevant
+    modes are not all positive (Ω_ff singular: a follower without links, a forged epoch) is a
+    problem too, named, not an error of the damping chosen from those modes."""
+    lam = relevant_eigenvalues(omega, dim, leaders)
+    if lam.size and not np.min(lam) > SINGULAR_RATIO * np.max(np.abs(lam)):
+        return (f"the design's smallest follower mode is lambda = {np.min(lam):.3g} (Omega_ff not "
+                "positive definite): the followers would not converge on it")
     return assess(spec, omega, dim, leaders, gain, dt).problem
