@@ -156,7 +156,9 @@ def prepare(cfg: RunConfig) -> Plan:
     trust = None if cfg.trust is None else scenario_trust(sc, cfg.trust, sc.source)
     new_folder = next((p for p in [out, *out.parents][::-1] if not p.exists()), None)
     (out / "agents").mkdir(parents=True, exist_ok=True)
-    for old in (out / "agents").glob("agent-*.json"):
+    # a run into an earlier run's folder: its reports and logs go (a restarted process of
+    # this run appends to its own log; an old designer.log's refusals were summarised again)
+    for old in [*(out / "agents").glob("agent-*.json"), *(out / "logs").glob("*.log")]:
         old.unlink()
     return Plan(new_folder, trust, f"{cfg.proto}/{cfg.host}:{cfg.port or free_port()}",
                 time.monotonic(), spawn)

@@ -334,7 +334,14 @@ def test_kill_the_designer_and_the_swarm_keeps_its_formation(tmp_path: Path) -> 
     # 20 Hz, 100 s: the restarted designer needs a few wall seconds to import and solve.
     path, _ = write_scenario(tmp_path, POLYGON, faults, rate=20, redesign="true",
                              mode="async", duration=100)
+    old_logs = tmp_path / "run" / "logs"  # an earlier run's, in the same folder: they go
+    old_logs.mkdir(parents=True)
+    (old_logs / "designer.log").write_text("[designer] ready\n[designer] agent 3 gone: cannot "
+                                           "re-design (only 0 agents remain); keeping epoch 0\n")
+    (old_logs / "agent-99.log").write_text("[agent 99] an earlier swarm\n")
     code, s, rrd = run_scenario(path, tmp_path / "run")
+    assert s["redesign_refused"] == [] and not (old_logs / "agent-99.log").exists()
+    assert (old_logs / "designer.log").read_text().count("[designer] ready") == 2  # this run's
     assert s["exits"]["designer"] == [-signal.SIGKILL, 0]  # killed, then restarted and stopped
     alone = errors_between(s, rrd, 2, 10)  # no designer at all: still converging
     assert alone[-1] < alone[0] / 5
