@@ -151,7 +151,11 @@ def judge_weights(data: bytes, config: AgentConfig, current: Weights | None,
         return Verdict(None, "dimension")
     if any(same_flight(w, x) for x in (current, pending) if x is not None):
         return Verdict(w)
-    if (unstable := unstable_step(config, w)) is not None:
+    try:
+        unstable = unstable_step(config, w)
+    except (ArithmeticError, ValueError) as exc:  # a design the checks cannot judge: no epoch
+        unstable = f"its stability could not be checked ({exc})"
+    if unstable is not None:
         return Verdict(None, "unstable", f"weights epoch {w.epoch}: {unstable}; ignored")
     if w.maneuver is not None:
         try:

@@ -90,6 +90,22 @@ def test_an_epoch_already_taken_is_not_checked_again_but_a_changed_one_is(
     assert checked == [1, 1]
 
 
+def test_a_design_the_checks_cannot_judge_is_dropped_not_fatal(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """A check that raises on a design (a math domain error took every agent of a run down)
+    drops those weights as ``unstable``, logged; the agent flies on."""
+    import rigidswarm.agent.epochs as epochs_module
+
+    def broken(config: AgentConfig, w: Weights) -> str | None:
+        raise ValueError("math domain error")
+
+    monkeypatch.setattr(epochs_module, "unstable_step", broken)
+    verdict = judge_weights(replace(SQUARE, epoch=1, edges=SQUARE.edges[:3]).encode(), CONFIG,
+                            SQUARE)
+    assert verdict.weights is None and verdict.reason == "unstable" and not verdict.fatal
+    assert "could not be checked (math domain error)" in verdict.note
+
+
 def test_only_a_plausible_newer_epoch_becomes_pending() -> None:
     epochs = Epochs()
     assert epochs.offer(SQUARE, now=1.0) == "" and epochs.pending is SQUARE
