@@ -296,17 +296,20 @@ def test_delayed_frames_arrive_later_in_order_counted_and_the_swarm_converges(
 
 def test_a_delay_beyond_the_margin_is_flagged_unstable_and_the_run_stops(swarm) -> None:
     """prism, leaderless, g·dt = 1 at 50 Hz: the agents' law is stable up to 2 ticks of delay
-    (`neighbour_delay_margin`); 8 ticks (160 ms) on every link make δ grow, the monitor
-    flags it and the run stops before its end, saying so in summary.json."""
+    (`neighbour_delay_margin`); 8 ticks (160 ms) on every link make δ grow (ρ = 1.049 a tick),
+    the monitor flags it and the run stops before its end, saying so in summary.json.
+    Undelayed, g·dt·λ = 1 converges in one tick: the ticks before the fault reaches the agents
+    can leave δ at round-off (a loaded run's grew to 8e-5 by t = 300), and from 1e-16 of the
+    extent the growth needs ~830 ticks to reach the flag: the run lasts 1400."""
     result = swarm.run({"formation": {"shape": "prism"},
                         "run": {"mode": "async", "rate": 50, "dt": 0.5, "gain": 2.0,
-                                "duration": 300, "seed": 3, "spread": 0.5}},
+                                "duration": 700, "seed": 3, "spread": 0.5}},
                        faults=[{"t": 0, "delay": {"ms": 160}}])
     s = result.summary
     assert s["unstable"] is not None and not s["converged"]
     extent = s["tolerance"] / TOL
     assert s["unstable"]["error"] > 10 * max(s["unstable"]["initial_error"], extent)
-    assert s["stopped_early"].startswith("unstable") and s["final_time"] < 300
+    assert s["stopped_early"].startswith("unstable") and s["final_time"] < 700
     assert s["delay_margin"]["steps"] < 8
     kinds = [e["kind"] for e in s["events"]]
     assert "unstable" in kinds and "preflight" in kinds
