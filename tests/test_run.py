@@ -348,7 +348,9 @@ def test_kill_the_designer_and_the_swarm_keeps_its_formation(tmp_path: Path) -> 
     assert code == 0 and s["converged"] and s["final_tracking_error"] < TOL
     assert [e["epoch"] for e in s["epochs"]] == [0]
     assert all(c == 0 for name, c in s["exits"].items() if name.startswith("agent"))
-    check_recording(rrd, 10, ["kill the designer", "restart the designer", "resuming epoch 0"])
+    check_recording(rrd, 10, ["kill the designer", "restart the designer"])
+    # restarted by the fault or by the supervisor first (0.4 s apart at 20 Hz): it resumed
+    assert "epoch 0 (resumed)" in (old_logs / "designer.log").read_text()
 
 
 def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
