@@ -244,13 +244,15 @@ def test_a_cut_site_is_designed_around_and_rejoins_when_its_uplink_is_back(
     assert all(r.step >= RESTORE + 210 for r in reports)
 
 
-ROUTER_RESTART = SCENARIO.replace('net = ["200:cut:site2"]\n', "").replace("duration = 600",
-                                                                          "duration = 500") + """
+# restarted 18 s (wall) after the kill, as the cut's uplink: the lease, the re-design and the
+# recorder hearing it fit on a loaded machine (a restart 1.5 s after the kill once came first)
+ROUTER_RESTART = SCENARIO.replace('net = ["200:cut:site2"]\n', "").replace(
+    "duration = 600", f"duration = {RESTORE + 220}") + f"""
 [[faults]]
 t = 200
 kill = "router-2"
 [[faults]]
-t = 230
+t = {RESTORE}
 restart = "router-2"
 """
 
@@ -277,12 +279,12 @@ def test_a_site_router_that_crashes_and_restarts_takes_its_site_down_and_back(
     assert summary["exits"]["router-2"] == [-9, 0]  # killed, then its second life ended well
     deaths = [e for e in events if e["kind"] == "death"]
     assert sorted(int(e["text"].split()[1]) for e in deaths) == members
-    assert all(200 <= e["t"] < 230 for e in deaths)
-    during = [ep for ep in summary["epochs"] if 200 <= ep["t"] < 230]
+    assert all(200 <= e["t"] < RESTORE for e in deaths)
+    during = [ep for ep in summary["epochs"] if 200 <= ep["t"] < RESTORE]
     assert during and during[-1]["agents"] == sorted(set(range(12)) - set(members))
     joins = [e for e in events if e["kind"] == "join"]
     assert sorted(int(e["text"].split()[1]) for e in joins) == members
-    assert all(e["t"] >= 230 for e in joins)
+    assert all(e["t"] >= RESTORE for e in joins)
     assert summary["epochs"][-1]["agents"] == list(range(12)) and summary["epochs"][-1]["valid"]
     assert summary["converged"] is True and summary["final_tracking_error"] < 1e-3
 
