@@ -16,6 +16,7 @@ when asked.
 
 from __future__ import annotations
 
+import faulthandler
 import os
 import threading
 import time
@@ -144,6 +145,7 @@ def main(config: AgentConfig) -> int:
     """Run one agent until done or stopped; returns the exit code (0 ok, 3 no router/weights,
     2 bad input)."""
     imported = process_age()  # interpreter start-up and imports
+    faulthandler.enable()  # a fatal signal (the launcher's SIGABRT to a stuck agent): stacks to the log
     name = f"agent {config.id}"
     try:
         weights, zopts = checked_inputs(config)

@@ -5,7 +5,8 @@ so starting them after ``zenoh.open`` is safe; the ``multiprocessing`` fork star
 not), each in its own session (``start_new_session``) so that a Ctrl-C in the terminal reaches
 only the orchestrator, which then stops them in order. `ProcessGroup` is a context manager:
 leaving it — normally, by an exception or by KeyboardInterrupt — sends SIGTERM to every child
-still running, waits ``grace`` seconds, then SIGKILLs the rest and reaps them. No orphan is ever
+still running, waits ``grace`` seconds, then SIGABRTs the rest (an agent writes where it hangs),
+waits `STACK_DUMP_S` and SIGKILLs them, and reaps them. No orphan is ever
 left: the group also kills a child's own descendants (its process group). With ``fork``,
 agent commands are forked from a preloaded server instead (`orchestrator.forkserver`): the same
 process, environment and log, without each agent's ~0.3 s of imports.
@@ -27,6 +28,8 @@ from typing import IO, Any
 
 from rigidswarm.orchestrator.forkserver import ForkedProcess, forkable
 from rigidswarm.wire.supervise import ENV_PARENT_PID
+
+STACK_DUMP_S = 1.0  # s a stuck child has, after SIGABRT, to write its stacks before SIGKILL
 
 
 def free_port() -> int:
@@ -150,6 +153,12 @@ class ProcessGroup:
             try:
                 c.proc.wait(max(0.0, deadline - time.monotonic()))
             except subprocess.TimeoutExpired:
+                # stuck: SIGABRT first, so that a child with faulthandler on (an agent) writes
+                # where it hangs into its log (an agent under 30 % netns loss hung, unexplained)
+                with contextlib.suppress(ProcessLookupError, PermissionError):
+                    os.kill(c.pid, signal.SIGABRT)
+                with contextlib.suppress(subprocess.TimeoutExpired):
+                    c.proc.wait(STACK_DUMP_S)
                 _signal_group(c.pid, signal.SIGKILL)
                 c.proc.wait()
             # A descendant that outlived its parent would be an orphan: take the group down.

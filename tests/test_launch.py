@@ -29,3 +29,38 @@ def test_a_program_that_does_not_exist_leaves_its_log_closed(tmp_path: Path) -> 
         # any caller that logs or re-raises it) still holds spawn's frame
         assert failed.tb is not None and log not in _open_files()
         assert "ghost" not in group.children
+
+
+STUCK = """
+import faulthandler, signal, sys, time
+faulthandler.enable()
+signal.signal(signal.SIGTERM, signal.SIG_IGN)  # deaf to the polite stop
+
+
+def waiting_for_a_network_that_never_answers():
+    print("stuck", flush=True)
+    while True:
+        time.sleep(0.05)
+
+
+waiting_for_a_network_that_never_answers()
+"""
+
+
+def test_a_child_stuck_past_the_grace_writes_where_it_hangs_before_it_is_killed(
+        tmp_path: Path) -> None:
+    """SIGTERM ignored: after the grace the group sends SIGABRT (faulthandler writes the
+    stacks to the child's log), then SIGKILL; the child is reaped either way."""
+    import sys
+    import time
+
+    with ProcessGroup(tmp_path / "logs", grace=0.5) as group:
+        child = group.spawn("stuck", [sys.executable, "-c", STUCK])
+        log = tmp_path / "logs" / "stuck.log"
+        deadline = time.monotonic() + 30
+        while "stuck" not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+    assert child.proc.returncode is not None and child.proc.returncode < 0
+    text = log.read_text()
+    assert "Fatal Python error: Aborted" in text, text
+    assert "waiting_for_a_network_that_never_answers" in text, text
