@@ -18,7 +18,9 @@ The injected delay comes on top of the loop's own (a frame published in the same
 as the neighbour's poll is read then or a tick later). A delay near the edge can fall either
 way from one run to the next (a d = 16 run of prism at g·dt = 1 converged once with
 whole-period holds, a d = 4 one with these, where the agents' law predicts growth beyond 2):
-hence the repeats.
+hence the repeats. The likely cause: undelayed, prism at g·dt = 1 converges in one tick, so a
+run whose agents flew a few ticks before the fault reached them starts its growth at
+round-off, which a 400-tick run may not show.
 Prints a table, writes benchmarks/results/delay_margin.json.
 
     nice -n 10 .venv/bin/python benchmarks/delay_margin.py [--max-d 16]
