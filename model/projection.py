@@ -34,7 +34,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-ROW_TOL = 1e-10  # a row a_kᵀu ≤ b_k counts as violated above this (rows of norm 1)
+ROW_TOL = 1e-10  # a row a_kᵀu ≤ b_k counts as violated above this × max(1, |a_k|ᵀ|u|)
 DEPENDENT = 1e-12  # ‖z‖² below this: a_p is in the span of the active normals (rows of norm 1)
 RELAXATION_WEIGHT = 1e6  # M in (R): σ costs 1000x more than the same change of u (rows of norm 1)
 
@@ -80,7 +80,7 @@ def project(u0: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float = ROW_TOL) 
     a, b : (m, n) and (m,) arrays
         The constraints a_kᵀ u ≤ b_k; rows should have norm ≈ 1 (``tol`` is absolute).
     tol : float
-        A row counts as violated when a_kᵀ u − b_k > tol.
+        A row counts as violated when a_kᵀ u − b_k > tol · max(1, |a_k|ᵀ|u|).
 
     Examples
     --------
@@ -96,9 +96,12 @@ def project(u0: np.ndarray, a: np.ndarray, b: np.ndarray, tol: float = ROW_TOL) 
     steps = 0
     max_steps = 4 * (len(b) + u.size) + 8  # far above the finite bound met in practice
     while steps < max_steps:
-        viol = a @ u - b
-        p = int(viol.argmax()) if viol.size else 0
-        if not viol.size or viol[p] <= tol:
+        # each row's tolerance follows the size of its terms, |a_k|ᵀ|u|: round-off grows with
+        # it, and a lifted least-violating problem (its slack ~4.6e3) cycled to max_steps on
+        # a 2.2e-10 excess of a row whose terms are ~5
+        excess = a @ u - b - tol * np.maximum(1.0, np.abs(a) @ np.abs(u))
+        p = int(excess.argmax()) if excess.size else 0
+        if not excess.size or excess[p] <= 0:
             return _result(u, active, lam, True, steps)
         lam_p = 0.0
         while steps < max_steps:

@@ -46,17 +46,19 @@ def _reference(u0: np.ndarray, a: np.ndarray, b: np.ndarray) -> np.ndarray | Non
 
 def _reference_relaxed(u0: np.ndarray, a: np.ndarray, b: np.ndarray,
                        soft: np.ndarray) -> tuple[np.ndarray, float, bool]:
-    """The relaxed QP by Clarabel: (u, s, whether Clarabel calls its answer accurate)."""
-    x, s = cp.Variable(u0.size), cp.Variable()
-    cons = [a[soft] @ x - s <= b[soft], s >= 0]
+    """The relaxed QP by Clarabel: (u, s, whether Clarabel calls its answer accurate). The
+    slack is solved for as t = √weight · s, the objective ‖x − u0‖² + t² (priced 1e6 as s,
+    Clarabel failed outright on a case whose slack is 4.6)."""
+    root = float(np.sqrt(RELAXATION_WEIGHT))
+    x, t = cp.Variable(u0.size), cp.Variable()
+    cons = [a[soft] @ x - t / root <= b[soft], t >= 0]
     if np.any(~soft):
         cons.append(a[~soft] @ x <= b[~soft])
-    prob = cp.Problem(cp.Minimize(cp.sum_squares(x - u0) + RELAXATION_WEIGHT * cp.square(s)),
-                      cons)
+    prob = cp.Problem(cp.Minimize(cp.sum_squares(x - u0) + cp.square(t)), cons)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", UserWarning)  # "Solution may be inaccurate": returned
         prob.solve(solver=cp.CLARABEL, **TIGHT)
-    return np.asarray(x.value), float(s.value), prob.status == "optimal"
+    return np.asarray(x.value), float(t.value) / root, prob.status == "optimal"
 
 
 def _check_relaxed(u0: np.ndarray, a: np.ndarray, b: np.ndarray, soft: np.ndarray,
