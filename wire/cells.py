@@ -94,9 +94,11 @@ def cells_to_hear(position: Sequence[float], radius: float, cell_size: float) ->
     r = float(radius)
     if not (r >= 0 and math.isfinite(r)):
         raise KeySpaceError(f"radius = {radius!r} must be a finite distance >= 0")
-    reach = (r * (1 + EDGE_TOL) + EDGE_TOL * s) ** 2
-    ranges = [range(math.floor((x - r) / s), math.floor((x + r) / s) + 1) for x in p]
-    out = tuple(c for c in itertools.product(*ranges) if _box_distance2(c, p, s) <= reach)
+    tolerant = r * (1 + EDGE_TOL) + EDGE_TOL * s
+    # the candidates with the same tolerance as the test below: from p = -0.6, r = 0.9 - 1e-16
+    # the exact bound was 0.29999999999999993, and the cell of q = 0.3 was not a candidate
+    ranges = [range(math.floor((x - tolerant) / s), math.floor((x + tolerant) / s) + 1) for x in p]
+    out = tuple(c for c in itertools.product(*ranges) if _box_distance2(c, p, s) <= tolerant ** 2)
     for c in out:
         for k in c:
             _coord(k)
