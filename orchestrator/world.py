@@ -174,6 +174,7 @@ class World:
         # the robots' true closest approach (what frames paired by step only estimate):
         # (distance, pair, s since the start), over every tick's straight-line motion
         self.closest: tuple[float, tuple[int, int], float] | None = None
+        self.published = body_poses(self.body, self.state)[0]  # the poses last sent
 
     def take_commands(self, now: float) -> np.ndarray:
         """The (N, 6) twists in force at ``now``: each robot's newest, zero once older than the
@@ -191,20 +192,21 @@ class World:
         """Step every robot over ``dt`` s under its command, then publish the poses."""
         command = body_commands(self.body, self.state, self.take_commands(now))
         step = self.body.step(self.state, command, dt, self.cfg.body.limits)
-        if len(self.nodes) > 1:
-            d, pair = closest_along_step(body_poses(self.body, self.state)[0],
-                                         body_poses(self.body, step.state)[0])
-            if self.closest is None or d < self.closest[0]:
-                self.closest = (d, pair, now - self.t0)
+        before = self.published
         self.state = step.state
         self.saturated += step.saturated
         self.ticks += 1
         self.publish(now)
+        if len(self.nodes) > 1:
+            d, pair = closest_along_step(before, self.published)
+            if self.closest is None or d < self.closest[0]:
+                self.closest = (d, pair, now - self.t0)
 
     def publish(self, now: float) -> None:
         """Publish every pose, stamped with the wall-clock time of ``now`` (monotonic s)."""
         stamp = self.wall_ns_at_mono0 + round(now * 1e9)
         pos, q = body_poses(self.body, self.state)
+        self.published = pos
         for pub, p, r in zip(self.poses, pos.tolist(), q.tolist(), strict=True):
             pub.publish(PoseStamped.at(p, stamp, self.cfg.frame, r), source_timestamp_ns=stamp)
 
