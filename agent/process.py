@@ -9,15 +9,17 @@ what it drops), `agent.faults`, `agent.phases`, `agent.clocks`.
 Start-up: bad input (a weights file, the credentials of another agent, an id outside the
 design, an unstable Euler step) is reported before the network is touched (exit 2); the router
 is waited for (bounded, exit 3); an id that another live process holds is refused (exit 2).
-SIGINT/SIGTERM (or a ``stop`` on ``rs/<swarm>/ctl``) ends the loop within one poll; the session
-is closed (so the liveliness token ``rs/<swarm>/alive/i`` disappears) and the report written
-when asked.
+SIGINT/SIGTERM (or a ``stop`` on ``rs/<swarm>/ctl``) ends the loop within one poll; the report
+is written when asked, then the session is closed (so the liveliness token
+``rs/<swarm>/alive/i`` disappears) within `wire.session.CLOSE_WAIT_S`: a close that hangs
+(30 % netns loss) is logged and the process exits without it.
 """
 
 from __future__ import annotations
 
 import faulthandler
 import os
+import sys
 import threading
 import time
 from dataclasses import replace
@@ -35,6 +37,7 @@ from rigidswarm.wire.session import (
     Interrupted,
     SessionError,
     ZenohOptions,
+    close_quietly,
     log,
     make_config,
     open_session,
@@ -110,35 +113,55 @@ def failed(name: str, exc: SessionError | ValueError) -> int:
     return 3 if isinstance(exc, SessionError) else 2
 
 
+def conclude(config: AgentConfig, rep: AgentReport) -> None:
+    """Write the report (when asked) and the last log line: before the session closes, since
+    a close under heavy loss can outlast the launcher's grace."""
+    if config.report is not None:
+        rep.save(config.report)
+    log(f"agent {config.id}", f"stopped ({rep.stopped_by}) at step {rep.step}, sent {rep.sent}, "
+                              f"dropped {sum(rep.drops.values())}")
+
+
+def flight(config: AgentConfig, session: zenoh.Session, weights: Weights | None,
+           stop: threading.Event, imported: float | None) -> AgentReport | int:
+    """Make sure no live process holds this id, run the agent and conclude: its report, or
+    the exit code when it could not run (2 bad input, 3 no weights)."""
+    name = f"agent {config.id}"
+    lease = (ZENOH_DEFAULT_LEASE_S if config.zenoh.lease_ms is None
+             else config.zenoh.lease_ms / 1000)
+    token = keys.alive(config.swarm, config.id)
+    if id_taken(session, token, lease + DUPLICATE_MARGIN_S, stop):
+        log(name, f"error: agent {config.id} of swarm {config.swarm} is already running "
+                  f"(it holds {token}); stop it first or start this one with another --id")
+        return 2
+    agent = Agent(config, session, stop)
+    if imported is not None:
+        agent.startup["imports"] = imported
+    agent.mark("session")
+    try:
+        rep = agent.run(weights)
+    except (SessionError, ValueError) as exc:
+        return failed(name, exc)
+    if stop.is_set() and not agent.stopped_by:
+        rep = replace(rep, stopped_by="signal")
+    conclude(config, rep)
+    return rep
+
+
 def fly(config: AgentConfig, zopts: ZenohOptions, weights: Weights | None,
-        stop: threading.Event, imported: float | None) -> AgentReport | int:
-    """Open the session, make sure no live process holds this id, and run the agent: its
-    report, or the exit code when it could not run (0 a signal while waiting for the router,
-    2 bad input, 3 no router or no weights)."""
+        stop: threading.Event, imported: float | None) -> tuple[AgentReport | int, bool]:
+    """Open the session and fly (`flight`): the report or the exit code (0 also for a signal
+    while waiting for the router, 3 no router), and whether the session closed in time."""
     name = f"agent {config.id}"
     try:
         session = open_session(zopts, wait_s=config.wait_router, name=name, stop=stop)
     except SessionError as exc:
-        return failed(name, exc)
-    with session:
-        lease = (ZENOH_DEFAULT_LEASE_S if config.zenoh.lease_ms is None
-                 else config.zenoh.lease_ms / 1000)
-        token = keys.alive(config.swarm, config.id)
-        if id_taken(session, token, lease + DUPLICATE_MARGIN_S, stop):
-            log(name, f"error: agent {config.id} of swarm {config.swarm} is already running "
-                      f"(it holds {token}); stop it first or start this one with another --id")
-            return 2
-        agent = Agent(config, session, stop)
-        if imported is not None:
-            agent.startup["imports"] = imported
-        agent.mark("session")
-        try:
-            rep = agent.run(weights)
-        except (SessionError, ValueError) as exc:
-            return failed(name, exc)
-    if stop.is_set() and not agent.stopped_by:
-        rep = replace(rep, stopped_by="signal")
-    return rep
+        return failed(name, exc), True
+    try:
+        rep = flight(config, session, weights, stop, imported)
+    finally:
+        closed = close_quietly(session, name)
+    return rep, closed
 
 
 def main(config: AgentConfig) -> int:
@@ -157,16 +180,15 @@ def main(config: AgentConfig) -> int:
         set_timer_slack(min(MAX_TIMER_SLACK_S, TIMER_SLACK_PERIODS / config.rate))
     with stop_on_signals() as stop:
         die_with_parent()
-        rep = fly(config, zopts, weights, stop, imported)
-    if isinstance(rep, int):
-        return rep
-    if config.report is not None:
-        rep.save(config.report)
-    log(name, f"stopped ({rep.stopped_by}) at step {rep.step}, sent {rep.sent}, "
-              f"dropped {sum(rep.drops.values())}")
-    if config.hold > 0 and rep.stopped_by == "ctl stop":
+        rep, closed = fly(config, zopts, weights, stop, imported)
+    code = rep if isinstance(rep, int) else 0
+    if isinstance(rep, AgentReport) and config.hold > 0 and rep.stopped_by == "ctl stop":
         # Under docker compose `--exit-code-from orchestrator` stops every container as soon as
         # one exits: the orchestrator, still writing its run folder, must be the first to go.
         with stop_on_signals() as gone:
             gone.wait(config.hold)
-    return 0
+    if not closed:
+        # a close still hanging in its thread would hold the interpreter's exit too
+        sys.stderr.flush()
+        os._exit(code)
+    return code

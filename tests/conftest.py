@@ -16,8 +16,16 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+from hypothesis import settings
 
 from rigidswarm.orchestrator.launch import free_port  # re-exported for the tests
+
+# Property tests draw the same examples on every run (a landing does not hang on a new one):
+# HYPOTHESIS_PROFILE=explore draws fresh ones, as the hunts that found the projection's and the
+# cells' edge cases did. No deadline: a busy machine is not a failing example.
+settings.register_profile("rigidswarm", deadline=None, derandomize=True, print_blob=True)
+settings.register_profile("explore", deadline=None, derandomize=False, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "rigidswarm"))
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -89,8 +97,9 @@ def child_pids(parent: int | None = None) -> set[int]:
 
 class Processes:
     """Spawns real child processes (``sys.executable -m module ...``, never fork after zenoh)
-    with stdout/stderr in files under ``logdir``; `close` stops them all: SIGTERM, then SIGKILL
-    after ``grace`` seconds."""
+    with stdout/stderr in files under ``logdir``, each in its own process group; `close` stops
+    them all: SIGTERM, then SIGKILL after ``grace`` seconds, then SIGKILL to each group, so a
+    grandchild (the viewer binary `rerun_cli` execs) does not outlive the test."""
 
     def __init__(self, logdir: Path) -> None:
         self.logdir = logdir
@@ -105,6 +114,7 @@ class Processes:
         proc = subprocess.Popen(
             [python, "-m", module, *args], cwd=cwd, stdout=out, stderr=err,
             env={**os.environ, "PYTHONUNBUFFERED": "1", **(env or {})},
+            start_new_session=True,
         )
         proc._log_files = (out, err)  # type: ignore[attr-defined]
         self.procs.append((proc, name))
@@ -136,6 +146,8 @@ class Processes:
                 p.kill()
                 p.wait()
         for p, _ in self.procs:
+            with contextlib.suppress(ProcessLookupError, PermissionError):
+                os.killpg(p.pid, signal.SIGKILL)
             for f in p._log_files:  # type: ignore[attr-defined]
                 f.close()
 

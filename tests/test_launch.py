@@ -1,8 +1,10 @@
-"""`orchestrator.launch.ProcessGroup`: a child that cannot start leaves no open log behind."""
+"""`orchestrator.launch.ProcessGroup` and `wire.session.close_quietly`: a child that cannot start
+leaves no open log behind, a stuck one says where it hangs, a hanging close is given up on."""
 
 from __future__ import annotations
 
 import os
+import threading
 from pathlib import Path
 
 import pytest
@@ -64,3 +66,32 @@ def test_a_child_stuck_past_the_grace_writes_where_it_hangs_before_it_is_killed(
     text = log.read_text()
     assert "Fatal Python error: Aborted" in text, text
     assert "waiting_for_a_network_that_never_answers" in text, text
+
+
+class _DeafSession:
+    """A session whose close never returns (what an agent's did under 30 % netns loss)."""
+
+    def __init__(self) -> None:
+        self.release = threading.Event()
+
+    def close(self) -> None:
+        self.release.wait(60)
+
+
+def test_a_session_close_that_hangs_is_given_up_on_and_logged(
+        capsys: pytest.CaptureFixture[str]) -> None:
+    import zenoh
+
+    from rigidswarm.wire.session import close_quietly
+
+    real = zenoh.open(zenoh.Config.from_json5(
+        '{mode: "peer", scouting: {multicast: {enabled: false}}, listen: {endpoints: []}}'))
+    assert close_quietly(real, "agent 1", wait_s=5.0)
+    deaf = _DeafSession()
+    try:
+        assert not close_quietly(deaf, "agent 2", wait_s=0.2)  # type: ignore[arg-type]
+    finally:
+        deaf.release.set()
+    err = capsys.readouterr().err
+    assert "[agent 2] closing the zenoh session: not done after 0.2 s; going on" in err
+    assert "agent 1" not in err

@@ -58,6 +58,14 @@ def test_nobody_within_the_radius_is_missed(case: tuple, seed: int) -> None:
                     assert cell_of(q.tolist(), s) in block
 
 
+def test_an_agent_exactly_at_the_radius_across_walls_is_heard() -> None:
+    # found by Hypothesis: the ball's exact bound -0.6 + (0.9 - 1e-16) rounds to
+    # 0.29999999999999993, below the wall at 0.3 where the other agent sits, 0.9 - 1e-16 away
+    p, q, r, s = [-0.6, 0.0], [0.3, 0.0], 0.9 - 1e-16, 0.3
+    assert np.linalg.norm(np.subtract(q, p)) <= r
+    assert cell_of(q, s) in set(cells_to_hear(p, r, s))
+
+
 @settings(max_examples=200, deadline=None)
 @given(near_walls())
 def test_cells_to_hear_are_only_cells_meeting_the_ball(case: tuple) -> None:

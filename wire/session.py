@@ -217,6 +217,9 @@ def _leaves(tree: Mapping[str, Any], prefix: str = "") -> list[tuple[str, Any]]:
 
 
 DRAIN_BUDGET = 4000  # samples taken from one channel per loop turn (`drained`)
+# s a session close may take (`close_quietly`): within the launcher's 3 s grace, with room
+# for the process to exit after it
+CLOSE_WAIT_S = 2.0
 
 
 def drained(channel: Any, budget: int = DRAIN_BUDGET) -> Iterator[Any]:
@@ -229,14 +232,28 @@ def drained(channel: Any, budget: int = DRAIN_BUDGET) -> Iterator[Any]:
         yield s
 
 
-def close_quietly(session: zenoh.Session, name: str) -> None:
-    """Close ``session``; a close that times out is logged, not raised: it has sent what it
-    sent, and a hosted router's close timing out on a busy machine (netns, 30 % loss) raised
-    before the run wrote its summary."""
-    try:
-        session.close()
-    except zenoh.ZError as exc:
-        log(name, f"closing the zenoh session: {str(exc).split(' at ')[0]}; going on")
+def close_quietly(session: zenoh.Session, name: str, wait_s: float = CLOSE_WAIT_S) -> bool:
+    """Close ``session`` within ``wait_s`` seconds; whether it closed. A close that fails or
+    outlasts the wait is logged, not raised, and left to a daemon thread: the session has sent
+    what it sent, and under 30 % netns loss a close (a hosted router's, an agent's) raised or
+    hung past the launcher's grace before the run or the agent wrote what it had."""
+    failure: list[str] = []
+
+    def close() -> None:
+        try:
+            session.close()
+        except zenoh.ZError as exc:
+            failure.append(str(exc).split(" at ")[0])
+
+    closing = threading.Thread(target=close, name=f"{name} close", daemon=True)
+    closing.start()
+    closing.join(wait_s)
+    if closing.is_alive():
+        log(name, f"closing the zenoh session: not done after {wait_s:g} s; going on")
+        return False
+    if failure:
+        log(name, f"closing the zenoh session: {failure[0]}; going on")
+    return True
 
 
 def log(prefix: str, text: str) -> None:
