@@ -115,8 +115,9 @@ class Agent:
         self.phase: tuple[int, int] | None = None  # (slot, slots) of the grid ticks (async)
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.outbox = Outbox(session, sw, config.id)
-        self.events = None if config.event_threshold is None else \
-            EventTrigger(config.event_threshold, config.heartbeat)  # async: frames on events
+        self.events = None if config.event_threshold is None else EventTrigger(
+            config.event_threshold, config.heartbeat,  # async: frames on events
+            predictive=config.body is None)  # a body's frames carry its velocity state
         self.query = WeightsQuery(session, sw)
         self.guard: Guard | None = None  # --min-distance: the safety filter (agent.guard)
         if config.min_distance is not None:
@@ -297,9 +298,10 @@ class Agent:
                     self.verifier.accuse = self.step >= lie.after
                 z, flood = lie.shown(z, self.step, self.frozen), lie.flood(z, self.step)
                 z_prev = None if z_prev is None else lie.shown(z_prev, self.step - 1, self.frozen)
+            rate = None if self.events is None else self.events.velocity  # the frame's vel
             for shown in (z, *flood):
                 t = self.outbox.position(self.weights.epoch, shown, self.step, z_prev,
-                                         inputs=self.step_inputs)
+                                         velocity=rate, inputs=self.step_inputs)
                 if self.verifier is not None:  # its neighbours' steps name the own frames too
                     self.verifier.store.add(Position(self.cfg.id, self.outbox.seq - 1, t,
                                                      self.weights.epoch, shown, self.step, z_prev,

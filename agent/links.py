@@ -8,8 +8,9 @@ pending epoch are heard the same way before the switch (`Links.presubscribe`).
 
 A neighbour's value is its position, followed by its velocity (the frame's ``vel``) when this
 agent flies a double integrator (``velocities``), whose law needs both; a frame without one is
-then dropped (``dimension``). Every frame is validated (`wire.messages.PositionDecoder`); what
-does not validate, what a link
+then dropped (``dimension``). A point agent keeps a frame's ``vel`` (``latest_rate``: an
+event-triggered sender's, `agent.outbox.EventTrigger`) to hold the value first-order.
+Every frame is validated (`wire.messages.PositionDecoder`); what does not validate, what a link
 fault or the radio range drops (`agent.faults`), frames from agents that are not neighbours,
 frames whose key and payload ids differ, and frames out of their sender's order
 (`wire.ordering`) are dropped and counted per reason (`agent.drops`) and against the link.
@@ -54,6 +55,7 @@ class Neighbour:
         self.latest: tuple[float, ...] | None = None
         self.latest_step = -1
         self.latest_rx = -math.inf  # monotonic receipt time of the latest sample
+        self.latest_rate: tuple[float, ...] | None = None  # a point's vel: held first-order
         self.latest_ref: InputRef | None = None  # --verify: the frame ``latest`` came in
         self.refs: dict[int, InputRef] = {}  # --verify, sync: the frame of each of ``states``
         self.order = SenderOrder(rate)  # async: inc/seq plausibility (wire.ordering)
@@ -227,8 +229,9 @@ class Links:
         tap = self.tap
         if tap is not None:
             tap(m, now)
+        rate = None if self.velocities else m.velocity
         if nb.j in self.former:  # heard for its link's health only (and its value at a switch)
-            nb.latest, nb.latest_step, nb.latest_rx = value, m.step, now
+            nb.latest, nb.latest_step, nb.latest_rx, nb.latest_rate = value, m.step, now, rate
             if tap is not None:
                 nb.latest_ref = InputRef(m.id, m.inc, m.seq)
             return ""
@@ -242,7 +245,7 @@ class Links:
                     nb.refs[m.step - 1] = InputRef(m.id, m.inc, m.seq, prev=True)
             if m.step < nb.latest_step:
                 return ""
-        nb.latest, nb.latest_step, nb.latest_rx = value, m.step, now
+        nb.latest, nb.latest_step, nb.latest_rx, nb.latest_rate = value, m.step, now, rate
         if tap is not None:
             nb.latest_ref = InputRef(m.id, m.inc, m.seq)
         return ""

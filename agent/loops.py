@@ -18,8 +18,9 @@
   link known to be lost (its frames dropped by a cut or the radio range) is not held: that
   value will not come. With ``hold_stale = False`` (``--drop-stale``) every stale neighbour is
   dropped. With ``--event-threshold`` a tick sends its frame only on an event or a heartbeat
-  (`agent.outbox.EventTrigger`): a quiet neighbour's last value stays in the sum, and it is not
-  stale while its heartbeats (more than two per ``stale_after``) arrive.
+  (`agent.outbox.EventTrigger`): a quiet neighbour's last value stays in the sum (a point's
+  extrapolated by the velocity its frame carries), and it is not stale while its heartbeats
+  (more than two per ``stale_after``) arrive.
 
 Both start with a barrier: before the first step the agent waits (bounded by ``start_wait``)
 until it has heard from every neighbour (sync: their step-0 state), publishing meanwhile, so
@@ -62,7 +63,9 @@ def async_values(neighbours: Mapping[int, Neighbour], now: float, stale_after: f
                  hold_stale: bool, drops: DropCounts) -> dict[int, State]:
     """The neighbours' latest states for a tick at ``now``: a stale one (not heard for
     ``stale_after`` s, or never) is counted as ``missed`` and ``stale``, and still used when
-    ``hold_stale`` unless its link is known lost (see the module docstring)."""
+    ``hold_stale`` unless its link is known lost (see the module docstring). A value that came
+    with a velocity v (a point's event frame) is held first-order: z_j + v·τ, τ its age since
+    receipt, at most ``stale_after``."""
     values = {}
     for j, nb in neighbours.items():
         z_j = nb.latest
@@ -71,6 +74,10 @@ def async_values(neighbours: Mapping[int, Neighbour], now: float, stale_after: f
             drops["stale"] += 1
             if not (hold_stale and z_j is not None and not nb.known_lost):
                 continue
+        if nb.latest_rate is not None and z_j is not None:  # first-order hold, up to stale
+            age = min(now - nb.latest_rx, stale_after)
+            held = tuple(x + v * age for x, v in zip(z_j, nb.latest_rate, strict=True))
+            z_j = held if all(map(math.isfinite, held)) else z_j  # a forged vel overflows
         values[j] = z_j
         nb.used += 1
     return values

@@ -35,25 +35,34 @@ def formation_extent(positions: Sequence[Sequence[float]]) -> float:
 
 class EventTrigger:
     """When an async agent sends its frame (``--event-threshold``): a mixed trigger, at a tick
-    where the state x_i (its position, and velocity for a body) is off the value x̂_i of its
-    last frame by
+    where the state x_i (its position, and velocity for a body) is off what its neighbours
+    hold of it, x̂_i(t), by
 
-        ‖x_i − x̂_i‖ > max(θ · extent(P), σ · ‖x_i(k) − x_i(k−1)‖),
+        ‖x_i − x̂_i(t)‖ > max(θ · extent(P), σ · ‖x_i(k) − x_i(k−1)‖),
 
-    or ``heartbeat`` s after that frame, or on a new epoch. The constant part θ · extent(P)
-    (send-on-delta, Miskowicz 2006; the constant threshold of Seyboth, Dimarogonas & Johansson
-    2013) lets a still swarm fall quiet and bounds what a receiver's held x̂_j is off by; the
-    part relative to the agent's own motion (Dimarogonas, Frazzoli & Johansson 2012 bound the
-    error by the local disagreement, which one tick's motion is h times) lets a moving agent
-    send every σ ticks or so, a hold of at most σ = `RELATIVE` ticks, inside the delay margin
-    the pre-flight prints. The heartbeat keeps a quiet link fresh (``stale_after`` > 2
-    heartbeats, `agent.config`) and refreshes the exact value."""
+    or ``heartbeat`` s after the last frame, or on a new epoch. What neighbours hold
+    (``predictive``, a point agent): the first-order hold x̂_i(t) = x_s + v_s (t − t_s) of the
+    last frame's position x_s and velocity v_s (the frame's ``vel``, its motion over the last
+    tick per second; receivers extrapolate it, `agent.loops.async_values`), so a steady
+    maneuver or a smooth decay sends little; a body: the zero-order hold x_s. The constant part
+    θ · extent(P) (send-on-delta, Miskowicz 2006; the constant threshold of Seyboth, Dimarogonas
+    & Johansson 2013) lets a still swarm fall quiet and bounds what a receiver's x̂_j is off
+    by; the part relative to the agent's own motion (Dimarogonas, Frazzoli & Johansson 2012
+    bound the error by the local disagreement, which one tick's motion is h times) keeps that
+    error within σ = `RELATIVE` ticks of motion, inside the delay margin the pre-flight prints.
+    The heartbeat keeps a quiet link fresh (``stale_after`` > 2 heartbeats, `agent.config`)
+    and refreshes the exact value."""
 
-    def __init__(self, threshold: float, heartbeat: float, relative: float = RELATIVE) -> None:
+    def __init__(self, threshold: float, heartbeat: float, relative: float = RELATIVE,
+                 predictive: bool = False) -> None:
         self.fraction, self.heartbeat, self.relative = threshold, heartbeat, relative
+        self.predictive = predictive
         self.threshold = math.inf  # θ · extent(P), from the epoch (`scale`)
         self.value: tuple[float, ...] | None = None  # of the last frame
+        self.rate: tuple[float, ...] | None = None  # predictive: the last frame's velocity
         self.last: tuple[float, ...] | None = None  # at the previous tick
+        self.last_t = -math.inf
+        self.velocity: tuple[float, ...] | None = None  # predictive: over the last tick, per s
         self.epoch: int | None = None
         self.t = -math.inf
         self.skipped = 0  # ticks without a frame
@@ -62,20 +71,32 @@ class EventTrigger:
         """Set θ · extent(P) for an epoch's target positions P."""
         self.threshold = self.fraction * formation_extent(positions)
 
+    def held(self, now: float) -> tuple[float, ...] | None:
+        """x̂_i(now): what the neighbours hold of this agent (None before the first frame)."""
+        if self.value is None or self.rate is None:
+            return self.value
+        age = now - self.t
+        return tuple(x + v * age for x, v in zip(self.value, self.rate, strict=True))
+
     def due(self, value: tuple[float, ...], epoch: int, now: float) -> bool:
         """Whether the tick at monotonic ``now`` sends (see the class docstring); counts the
         ticks that do not in ``skipped``."""
-        last, self.last = self.last, value
+        last, last_t, self.last, self.last_t = self.last, self.last_t, value, now
+        motion = 0.0 if last is None else math.dist(value, last)
+        self.velocity = None if not self.predictive or last is None or now <= last_t else \
+            tuple((a - b) / (now - last_t) for a, b in zip(value, last, strict=True))
         if self.value is None or epoch != self.epoch or now - self.t >= self.heartbeat:
             return True
-        motion = 0.0 if last is None else math.dist(value, last)
-        if math.dist(value, self.value) > max(self.threshold, self.relative * motion):
+        held = self.held(now)
+        assert held is not None
+        if math.dist(value, held) > max(self.threshold, self.relative * motion):
             return True
         self.skipped += 1
         return False
 
     def sent(self, value: tuple[float, ...], epoch: int, now: float) -> None:
         self.value, self.epoch, self.t = value, epoch, now
+        self.rate = self.velocity
 
 
 class Outbox:

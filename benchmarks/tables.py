@@ -448,8 +448,8 @@ def byzantine_honest(results: Path) -> str:
 
 
 def event_frames(results: Path) -> str:
-    """Per N, event-triggered / every-tick frames (one run each): frames sent, the times to
-    converge (from the start, after the maneuver, after the cut), δ/tol, CPU / the floor."""
+    """Per N, event-triggered (its setting) / every-tick frames (one run each): frames sent,
+    the times to converge (from the start, after the maneuver, after the cut), δ/tol, CPU / the floor."""
     data = load("event_frames", results)
     floor = data["floor"]["cpu_per_proc"]
     runs: dict[int, dict[bool, Any]] = {}
@@ -463,9 +463,10 @@ def event_frames(results: Path) -> str:
         return ", ".join(NONE if r[k] is None else f"{r[k]:g}" for k in (
             "converge_from_start", "converge_after_maneuver", "converge_after_cut"))
 
-    return markdown(("N", "frames", "converged (s): start, maneuver, cut", "δ / tol",
+    return markdown(("N", "events", "frames", "converged (s): start, maneuver, cut", "δ / tol",
                      "CPU / floor"),
-                    ((n, f"{p[True]['frames_sent']} / {p[False]['frames_sent']}", both(times, p),
+                    ((n, p[True]["events"].strip("{}").replace(" = ", " "),
+                      f"{p[True]['frames_sent']} / {p[False]['frames_sent']}", both(times, p),
                       both(lambda r: num(r["final_error"] / r["tolerance"], 2), p),
                       both(lambda r: f"{r['cpu_per_agent'] / floor:.2f}", p))
                      for n, p in sorted(runs.items())))

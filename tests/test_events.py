@@ -74,6 +74,44 @@ def test_a_moving_agent_sends_about_every_other_tick() -> None:
     assert 40 <= sent <= 60
 
 
+def test_a_predictive_trigger_sends_a_steady_motion_once_and_a_turn_at_once() -> None:
+    """First-order hold: receivers extrapolate the frame's velocity, so a constant velocity
+    (1 per tick, 100 ticks) needs the first frames only, and a turn is sent on its tick."""
+    ev = EventTrigger(1e-6, heartbeat=100.0, predictive=True)
+    ev.scale([(0.0,), (1.0,)])
+    sent = []
+    for k in range(100):
+        x, now = (float(k) if k < 60 else 60.0 - (k - 60),), k * 0.01
+        if ev.due(x, 0, now):
+            ev.sent(x, 0, now)
+            sent.append(k)
+    assert sent[:2] == [0, 2] and 60 < sent[2] <= 62, sent  # the first frame has no velocity
+    assert len(sent) <= 5, sent
+    assert ev.rate is not None and ev.rate[0] == pytest.approx(-100.0)  # per second
+    held = ev.held(1.0)
+    assert held is not None and held[0] == pytest.approx(60.0 - 40, abs=1.5)
+
+
+def test_a_receiver_holds_a_point_frame_first_order_until_stale() -> None:
+    import zenoh
+
+    from rigidswarm.agent.drops import DropCounts
+    from rigidswarm.agent.links import Neighbour
+    from rigidswarm.agent.loops import async_values
+
+    conf = zenoh.Config.from_json5(
+        '{mode: "peer", scouting: {multicast: {enabled: false}}, listen: {endpoints: []}}')
+    with zenoh.open(conf) as session:
+        nb = Neighbour(3, session, "rs/t/pos/3", rate=20.0)
+        nb.latest, nb.latest_rx, nb.latest_rate = (1.0, 2.0), 10.0, (0.5, -1.0)
+        drops = DropCounts()
+        assert async_values({3: nb}, 10.2, 1.0, True, drops)[3] == pytest.approx((1.1, 1.8))
+        assert async_values({3: nb}, 13.0, 1.0, True, drops)[3] == pytest.approx((1.5, 1.0))
+        assert drops["stale"] == 1  # held, extrapolated no further than stale_after
+        nb.latest_rate = (1e308, 0.0)  # a forged velocity: the value is held as it came
+        assert async_values({3: nb}, 12.0, 5.0, True, drops)[3] == (1.0, 2.0)
+
+
 @pytest.mark.parametrize(("kwargs", "needle"), [
     ({"mode": "sync"}, "async mode"),
     ({"heartbeat": 0.3}, "two heartbeats"),
