@@ -6,11 +6,11 @@ Frames: positions are grouped by the step k they carry (t_k = k·dt). Frame k is
 every agent of the current epoch has reported step k, or when the swarm's clock (the median
 of the agents' latest steps) is already ``lag`` steps ahead (then the last known position of
 a missing agent as of step k is used: a quiet, event-triggered agent's last frame, not one
-from a later step). No single frame can drag that clock: a frame is taken only when it is
-newer in its sender's order (`wire.ordering.SenderOrder`: incarnation and sequence) and its
-step is at most ``max_ahead`` steps ahead of the median of the other agents; the rest is
-counted in ``bad``, by reason in ``bad_reasons``. Likewise a weights epoch is taken only when it
-is plausible. The tracking
+from a later step, moved by the velocity it carried). No single frame can drag that clock: a
+frame is taken only when it is newer in its sender's order (`wire.ordering.SenderOrder`:
+incarnation and sequence) and its step is at most ``max_ahead`` steps ahead of the median of
+the other agents; the rest is counted in ``bad``, by reason in ``bad_reasons``. Likewise a
+weights epoch is taken only when it is plausible. The tracking
 error of a frame is ‖Z − target(t)‖_F over the epoch's agents that have reported, whichever they
 are (`Monitor._target`): with leaders the maneuver's target (as `model.simulator.tracking_error`),
 leaderless the nearest affine image of their P (a projection, so it is defined even while too
@@ -61,6 +61,9 @@ def nearest_affine_image(z: np.ndarray, positions: np.ndarray,
     return (basis if onto is None else augmented_configuration(onto).T) @ coef
 
 
+# s a quiet agent's position is moved by its frame's velocity at most (its heartbeats come
+# sooner; a dead agent's last velocity must not carry it off)
+HOLD_MAX_S = 2.0
 MAX_CAUSES = 200_000  # health-reported causes kept (a flapping link adds one per report)
 
 
@@ -83,6 +86,9 @@ class Monitor:
     # each agent's position as of the last frame emitted: a frame uses it for an agent whose
     # latest is from a later step (a quiet, event-triggered one that published ahead)
     as_of: dict[int, np.ndarray] = field(default_factory=dict)
+    # the velocity the latest frame carried (a point's event frame, a body's): a quiet agent's
+    # position at a later step is held first-order, as its neighbours hold it
+    velocities: dict[int, np.ndarray] = field(default_factory=dict)
     # the live agents' latest positions (N, D), NaN rows for the unknown and the dead
     live_positions: np.ndarray | None = None
     approach: dict[int, float] = field(default_factory=dict)  # step → its closest approach
@@ -264,6 +270,10 @@ class Monitor:
                        f"{np.round(z0, 4).tolist()} (its last reported position)")
         first = p.id not in self.latest
         self.latest[p.id] = z
+        if p.velocity is not None and len(p.velocity) == z.size:
+            self.velocities[p.id] = np.asarray(p.velocity, dtype=float)
+        else:
+            self.velocities.pop(p.id, None)
         self._approach(p.id, z, p.step)
         if self.first_heard is None:
             self.first_heard = self.clock()
@@ -382,7 +392,8 @@ class Monitor:
         z = np.full((n, d), np.nan)
         self.as_of.update(got)
         for i, zi in self.latest.items():
-            z[i] = self.as_of[i] if i in self.as_of and self.steps.get(i, -1) > step else zi
+            z[i] = self.as_of[i] if i in self.as_of and self.steps.get(i, -1) > step else \
+                self._held(i, zi, step)
         for i, zi in got.items():
             z[i] = zi
         agents = [i for i in self.agents if np.isfinite(z[i]).all()]
@@ -404,6 +415,16 @@ class Monitor:
             failed = sorted(self.cut | self._stale_links())
             self.recorder.log_frame(step, t, z, shown, self.weights.edges, failed, target, error,
                                     self.attitudes, closest)
+
+    def _held(self, i: int, zi: np.ndarray, step: int) -> np.ndarray:
+        """Agent i's latest position ``zi`` (of step ``steps[i]`` ≤ ``step``) as of ``step``:
+        moved by the velocity its frame carried over the ticks since (at ``rate``), at most
+        `HOLD_MAX_S`, as the agents hold it (`agent.loops.async_values`)."""
+        v = self.velocities.get(i)
+        if v is None or not math.isfinite(self.rate) or step <= self.steps.get(i, step):
+            return zi
+        held = zi + v * min((step - self.steps[i]) / self.rate, HOLD_MAX_S)
+        return held if np.isfinite(held).all() else zi
 
     def targets(self, agents: list[int], z: np.ndarray) -> np.ndarray:
         """The target of ``agents`` at rows ``z`` at the newest frame's time (`_target`)."""

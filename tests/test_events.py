@@ -186,3 +186,35 @@ def test_the_monitor_takes_a_quiet_agent_as_of_the_frame_not_from_a_later_step()
     mon.advance()
     errors = mon.history.errors
     assert len(errors) >= 6 and max(errors[:5]) < 1e-9 < errors[5], errors
+
+
+def test_the_monitor_holds_a_quiet_agent_first_order_by_the_velocity_it_sent() -> None:
+    """The swarm translates at 2.5/s (0.1 a tick at 25 Hz); agent 0 sends step 0 only, with
+    that velocity: the frames after place it where it is (no error against the nearest affine
+    image); sent without the velocity it is held where it was (the error grows)."""
+    import time
+
+    from test_partial_swarm import monitor_of
+
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.wire.messages import Position
+
+    form = load_formation("xiao-6", [])  # leaderless: the target is the nearest affine image
+    for velocity in ((2.5, 0.0), None):
+        mon = monitor_of(form)
+        t0 = time.monotonic()
+        for i in range(form.n):
+            mon.on_alive(i, True)
+        for step in range(9):
+            for i in range(form.n):
+                if i or step == 0:
+                    moved = form.positions[i] + (0.1 * step, 0.0)
+                    mon.on_position(Position(i, step, t0, 0, tuple(moved), step, inc=i + 1,
+                                             velocity=velocity if i == 0 else (2.5, 0.0)))
+        mon.advance()
+        errors = mon.history.errors
+        assert len(errors) >= 5, errors
+        if velocity is not None:
+            assert max(errors) < 1e-9, errors
+        else:
+            assert errors[0] < 1e-9 < min(errors[1:]), errors
