@@ -73,9 +73,10 @@ def add_arguments(p: argparse.ArgumentParser) -> None:
                    "its graph neighbourhood's slot (default auto: one slot per 12 agents, at "
                    "most 16)")
     p.add_argument("--event-threshold", type=float, default=None, metavar="X",
-                   help="async: send a frame only when the state has moved more than X times "
-                   "the formation's extent since the last one, or every --heartbeat (default: "
-                   "every tick; docs/running.md)")
+                   help="async: send a frame only when the state is off what the neighbours "
+                   "hold of it (a point: the last frame moved by its velocity) by more than X "
+                   "times the formation's extent, or every --heartbeat (default: every tick; "
+                   "docs/running.md)")
     p.add_argument("--heartbeat", type=float, default=0.25, metavar="S",
                    help="with --event-threshold: send at least every S s (default 0.25; "
                    "--stale-after must exceed 2 S)")

@@ -4,8 +4,9 @@ For each N: the same scenario twice, one run after the other in this process (`r
 run`: router, designer, N agent processes): ``random:N:2`` (seed 1) with leaders 0 … K−1 (K = max(4,
 N / 10): λ_min(Ω_ff) ≈ 0.05 at N = 20 and 100), async at 20 Hz, dt 0.5, from the target plus
 0.1·N(0, I), 10 % loss on every link from t = 1, the leaders' maneuver (scale 1.2 and a shift)
-over t = 150 … 190, a cut of the design's strongest link at t = 400 (re-designed), to t = 520
-(simulated s; 52 s of wall time); once every tick, once with ``[run] events =
+over t = 150 … 190, a cut of the design's strongest link at t = 400 (re-designed), to t = 1200
+(simulated s; 120 s of wall time: at N = 100 on 2 cores, under the load of 100 agents, the
+leader-aware re-design took more than 30 s after the cut); once every tick, once with ``[run] events =
 {threshold = 1e-5, heartbeat = 0.25}`` (`agent.outbox.EventTrigger`; ``--threshold``,
 ``--heartbeat`` change them). Reported side by side:
 
@@ -48,7 +49,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "event_frames.json"
 RATE = 20.0
 T_MANEUVER = (150.0, 190.0)
 T_CUT = 400.0
-DURATION = 520.0
+DURATION = 1200.0
 HEARTBEAT = 0.25  # s, the agents' default (--heartbeat)
 THRESHOLD = 1e-5  # of the formation's extent
 FLOOR_PROCS = 20

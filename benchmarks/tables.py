@@ -463,9 +463,9 @@ def event_frames(results: Path) -> str:
         return ", ".join(NONE if r[k] is None else f"{r[k]:g}" for k in (
             "converge_from_start", "converge_after_maneuver", "converge_after_cut"))
 
-    return markdown(("N", "events", "frames", "converged (s): start, maneuver, cut", "δ / tol",
+    return markdown(("N", "θ, heartbeat s", "frames", "converged (s): start, maneuver, cut", "δ / tol",
                      "CPU / floor"),
-                    ((n, p[True]["events"].strip("{}").replace(" = ", " "),
+                    ((n, re.sub(r"[a-z_]+ = ", "", p[True]["events"].strip("{}")),
                       f"{p[True]['frames_sent']} / {p[False]['frames_sent']}", both(times, p),
                       both(lambda r: num(r["final_error"] / r["tolerance"], 2), p),
                       both(lambda r: f"{r['cpu_per_agent'] / floor:.2f}", p))

@@ -42,7 +42,8 @@ A scenario is parsed with ``tomllib`` and validated field by field; every error 
     verify = true             # optional: agents check each other's steps, the designer
                               # designs a liar out (docs/security.md; point agents only)
     events = {threshold = 1e-5, heartbeat = 0.25}  # optional, async: a frame when the state
-                              # moved threshold × the formation's extent, else every heartbeat s
+                              # is off its neighbours' first-order hold by threshold × the
+                              # formation's extent, else every heartbeat s
 
     [body]                    # the body's parameters and limits (docs/bodies.md), e.g.
     max_speed = 0.22          # m/s ("none": no limit); max_accel, max_turn_rate (unicycles)
@@ -186,8 +187,9 @@ class DesignSpec:
 
 @dataclass(frozen=True)
 class EventSpec:
-    """Event-triggered frames (`agent.outbox.EventTrigger`): a frame when the state moved
-    ``threshold`` × the formation's extent since the last one, else every ``heartbeat`` s."""
+    """Event-triggered frames (`agent.outbox.EventTrigger`): a frame when the state is off
+    what the neighbours hold of it (a point's last frame moved by its velocity) by
+    ``threshold`` × the formation's extent, else every ``heartbeat`` s."""
 
     threshold: float = 1e-5
     heartbeat: float = 0.25
