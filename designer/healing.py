@@ -55,6 +55,7 @@ from rigidswarm.designer.problem import (
     GAMMA_AUTO,
     DesignError,
     DesignParams,
+    FollowerBlock,
     P1Data,
     p1_data,
     recommended_alpha,
@@ -194,17 +195,30 @@ def stress_rank_reachable(data: P1Data, mask: np.ndarray, basis: np.ndarray | No
 def _follower_rate_on(data: P1Data, mask: np.ndarray, followers: Sequence[int],
                       leaders: Sequence[int]) -> tuple[SupportRate, float]:
     """The leader-aware rate SDP on the links ``mask``: max t s.t. tI ⪯ Ω_ff, 0 ⪯ Ψ_S diag(ω) Ψ_Sᵀ
-    ⪯ I, ω ∈ ker E_S (`designer.small_sdp.max_rate` with the followers' rows of B̄), checked
-    as a stress. Returns the support's rate λ_{D+2}/λ_max and its followers' λ_min(Ω_ff)/λ_max
-    (both 0 when no valid stress)."""
+    ⪯ I, ω ∈ ker E_S, checked as a stress. Returns the support's rate λ_{D+2}/λ_max and its
+    followers' λ_min(Ω_ff)/λ_max (both 0 when no valid stress, or not solved). Up to K =
+    DIRECT_MAX_DIM it is `designer.small_sdp.max_rate` with the followers' rows of B̄; above,
+    with D + 1 leaders, the rank-one IPM's elastic problem t = 1 − s (as `_rate_on`; Ω_ff ≻ 0
+    then keeps Ω a stress, designer/conic.py). With more leaders above K = DIRECT_MAX_DIM it is
+    not solved: the dense SDP took 238 s at N = 100 (K = 97, a swarm's heal after a cut), and
+    the heal goes on by the rate alone."""
     edges = tuple(e for e, k in zip(data.edges, mask, strict=True) if k)
     none = SupportRate(edges, None, 0.0), 0.0
     basis = _stress_space(data, mask)
     if basis is None:
         return none
-    sol = max_rate(_grams(data.psi_matrix[:, mask], basis), 1.0,
-                   _grams(data.incidence[np.ix_(list(followers), np.flatnonzero(mask))], basis))
-    checked = None if sol is None else _checked(data, mask, basis @ sol.z)
+    if data.q.shape[1] <= DIRECT_MAX_DIM:
+        sol = max_rate(_grams(data.psi_matrix[:, mask], basis), 1.0,
+                       _grams(data.incidence[np.ix_(list(followers), np.flatnonzero(mask))],
+                              basis))
+        w = None if sol is None else basis @ sol.z
+    elif len(leaders) == data.dim + 1:
+        res, _ = solve_subset(data, mask, 0.0, 1.0, 0.0, np.full(data.m, RATE_COST), 1.0,
+                              RATE_TOL, FollowerBlock(tuple(followers), 1.0))
+        w = None if 1.0 - res.s <= RATE_TOL else project_to_equilibrium(data.e[:, mask], res.w)
+    else:
+        return none
+    checked = None if w is None else _checked(data, mask, w)
     if checked is None:
         return none
     rate, omega = checked

@@ -262,6 +262,46 @@ def test_leader_aware_cuts_reweight_on_the_followers_floor() -> None:
     assert follower_floor_of(e1.design) == pytest.approx(floor)  # the next heal holds the same
 
 
+def test_a_large_leader_aware_heal_reweights_by_the_rank_one_ipm() -> None:
+    """Above K = DIRECT_MAX_DIM the followers' re-weight of a heal is the rank-one IPM's (with
+    D + 1 leaders): random:40:2 after its strongest link's cut, the same followers' rate as the
+    dense SDP (which took 238 s at N = 100); with more leaders it is not solved and the heal
+    goes on by the rate, still a valid stress that keeps the surviving links."""
+    import scipy.linalg
+
+    from rigidswarm.designer.healing import DIRECT_MAX_DIM, _follower_rate_on, follower_floor_of
+    from rigidswarm.designer.problem import p1_data
+    from rigidswarm.designer.small_sdp import max_rate
+    from rigidswarm.model.stress import follower_lambda_min
+
+    for leaders in ((0, 1, 2), (0, 1, 2, 3, 4)):
+        form = load_formation("random:40:2:seed=1", list(leaders))
+        base = design_over(form, range(form.n), set(), PARAMS)
+        cut = max(zip(base.edges, base.weights, strict=True), key=lambda e: e[1])[0]
+        kept = [e for e in base.edges if e != cut]
+        data = p1_data(form.positions, kept)
+        assert data.q.shape[1] > DIRECT_MAX_DIM
+        mask = np.ones(len(kept), dtype=bool)
+        held, rate_ff = _follower_rate_on(data, mask, form.followers, form.leaders)
+        healed = heal_design(form, range(form.n), {cut}, base.edges, PARAMS, None,
+                             follower_floor_of(base))
+        assert healed.check().valid and set(kept) <= set(healed.edges)
+        if len(leaders) > 3:
+            assert held.weights is None and healed.extra["strategy"] != "re-weight (followers)"
+            continue
+        basis = scipy.linalg.null_space(data.e, rcond=1e-10)
+        b_ff = data.incidence[list(form.followers)]
+        ref = max_rate(np.einsum("ke,er,le->rkl", data.psi_matrix, basis, data.psi_matrix), 1.0,
+                       np.einsum("ke,er,le->rkl", b_ff, basis, b_ff))
+        assert ref is not None and held.weights is not None
+        omega = basis @ ref.z
+        ref_omega = sum(w * np.outer(data.incidence[:, k], data.incidence[:, k])
+                        for k, w in enumerate(omega))
+        ref_rate = follower_lambda_min(ref_omega, form.leaders) / np.linalg.eigvalsh(ref_omega)[-1]
+        assert rate_ff == pytest.approx(ref_rate, rel=1e-4)
+        assert healed.extra["strategy"] == "re-weight (followers)"
+
+
 def test_small_sdps_by_clarabel_match_the_reference_solvers() -> None:
     """`designer.small_sdp`: the rate SDP (plain and the followers' block) has the optimum of
     cvxpy's `maximise_rate_on_support`; the costed P1 of a cube cut has the rank-one IPM's
