@@ -37,7 +37,7 @@ from typing import TYPE_CHECKING
 from rigidswarm.agent.drops import DropCounts
 from rigidswarm.agent.links import Neighbour
 from rigidswarm.agent.phases import auto_slots, phase_slots, tick_offset
-from rigidswarm.model.control import State
+from rigidswarm.model.control import State, first_order_hold
 from rigidswarm.wire.messages import Weights
 
 if TYPE_CHECKING:
@@ -75,8 +75,7 @@ def async_values(neighbours: Mapping[int, Neighbour], now: float, stale_after: f
             if not (hold_stale and z_j is not None and not nb.known_lost):
                 continue
         if nb.latest_rate is not None and z_j is not None:  # first-order hold, up to stale
-            age = min(now - nb.latest_rx, stale_after)
-            held = tuple(x + v * age for x, v in zip(z_j, nb.latest_rate, strict=True))
+            held = first_order_hold(z_j, nb.latest_rate, min(now - nb.latest_rx, stale_after))
             z_j = held if all(map(math.isfinite, held)) else z_j  # a forged vel overflows
         values[j] = z_j
         nb.used += 1

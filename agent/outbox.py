@@ -11,7 +11,7 @@ from typing import Any
 
 import zenoh
 
-from rigidswarm.model.control import State
+from rigidswarm.model.control import State, first_order_hold
 from rigidswarm.wire import cells, keys
 from rigidswarm.wire.inputs import StepInputs
 from rigidswarm.wire.messages import Health, LinkHealth, PositionEncoder, encode_position
@@ -75,8 +75,7 @@ class EventTrigger:
         """x̂_i(now): what the neighbours hold of this agent (None before the first frame)."""
         if self.value is None or self.rate is None:
             return self.value
-        age = now - self.t
-        return tuple(x + v * age for x, v in zip(self.value, self.rate, strict=True))
+        return first_order_hold(self.value, self.rate, now - self.t)
 
     def due(self, value: tuple[float, ...], epoch: int, now: float) -> bool:
         """Whether the tick at monotonic ``now`` sends (see the class docstring); counts the

@@ -137,6 +137,17 @@ def single_integrator_step(state: State, command: Command, dt: float) -> State:
     return tuple(float(a) + dt * u for a, u in zip(state, command.velocity, strict=True))
 
 
+def first_order_hold(value: Sequence[float], velocity: Sequence[float], age: float) -> State:
+    """x̂(t_s + τ) = x_s + τ·v_s: what a receiver holds of a frame (value x_s, velocity v_s)
+    ``age`` = τ after it, and what its sender expects the receiver to hold
+    (`agent.outbox.EventTrigger`).
+
+    >>> first_order_hold((1.0, 2.0), (0.5, -1.0), 0.2)
+    (1.1, 1.8)
+    """
+    return tuple(x + v * age for x, v in zip(value, velocity, strict=True))
+
+
 def control_input(
     z_i: np.ndarray, z_neighbours: np.ndarray, weights: np.ndarray, gain: float = 1.0
 ) -> np.ndarray:
