@@ -4,7 +4,8 @@ dense eigen-decompositions of `designer.leaders` (N = 1000: 123 of them, 38 s).
 
 The reduced model. The followers' slowest motion is smooth: it lies close to the span of Ω's
 own slowest modes. With W = [U V] (U an orthonormal basis of range P̄ᵀ, the affine motions;
-V the `MODES` eigenvectors of Ω nearest 0 on its complement, eigenvalues μ; one sparse
+V the `MODES` + K eigenvectors of Ω nearest 0 on its complement, eigenvalues μ: K leaders
+pin K directions of span W, and `MODES` must be left to rank the rest by; one sparse
 factorisation and Lanczos, `model.sparse_stress.PseudoInverse.low_modes`) and Λ = diag(0, μ),
 
     λ̂(L) = min { cᵀΛc : ‖c‖ = 1, (Wc)_L = 0 } = λ_min(NᵀΛN),  N a basis of ker W_L,
@@ -17,10 +18,11 @@ so every j is scored at once by the secular equation of H = N₀ᵀΛN₀ restri
 agents costs O(K N r²) with r ≈ MODES, no factorisation.
 
 Search (as `designer.leaders.select_leaders` does densely): the anchor simplex
-(`anchor_agents`) and the `STARTS` best of `SAMPLES` random sets by λ̂, each improved by
-steepest swaps on λ̂; the distinct results are evaluated exactly (a sparse LDLᵀ of Ω_ff and
-Lanczos on its inverse, `follower_lambda_min_sparse`), and the best is polished by exact
-evaluation of the `SHORTLIST` best swaps by λ̂ until none raises λ_min(Ω_ff).
+(`anchor_agents`) and the `STARTS` best of `SAMPLES` random sets by λ̂ (the best one when
+K > `MODES`), each improved by steepest swaps on λ̂; the distinct results are evaluated exactly
+(a sparse LDLᵀ of Ω_ff and Lanczos on its inverse, `follower_lambda_min_sparse`), and the best
+is polished by exact evaluation of the `SHORTLIST` best swaps by λ̂ until none raises
+λ_min(Ω_ff) or `EXACT_BUDGET` evaluations are spent.
 """
 
 from __future__ import annotations
@@ -39,22 +41,26 @@ from rigidswarm.model.sparse_stress import (
     follower_lambda_min_sparse,
 )
 
-MODES = 40  # Ω's slowest modes in the reduced model (20 / 40 / 80 ranked the same at N = 1000)
+MODES = 40  # Ω's slowest modes beyond K in the reduced model (20 / 40 / 80 ranked the same at
+# N = 1000, K = 3); with MODES in all, K ≥ MODES + D + 1 leaders left no mode (an IndexError)
 SAMPLES = 300  # random leader sets scored by the reduced model
 STARTS = 6  # ... of which the best this many (and the anchor simplex) are improved by swaps
 SHORTLIST = 4  # swaps per leader evaluated exactly in the final polish
 MAX_PASSES = 20
+# Exact evaluations in all: the polish stops there. With many leaders the model ranks less well
+# (N = 1000, K = 60: the polish raised λ_min(Ω_ff) 3.6×, but took 1410 evaluations)
+EXACT_BUDGET = 300
 
 
 class _Reduced:
     """The reduced model of the module doc: W (N × r) and Λ (r)."""
 
-    def __init__(self, omega: object, positions: np.ndarray) -> None:
+    def __init__(self, omega: object, positions: np.ndarray, k: int) -> None:
         pinv = PseudoInverse.of(omega, positions, anchor_agents(positions))
         if pinv.singular or pinv.factor.negative:
             raise DesignError("the stress is not valid (Ω_FF is not positive definite); check "
                               "the design before choosing leaders")
-        mu, vecs = pinv.low_modes(MODES)
+        mu, vecs = pinv.low_modes(MODES + k)
         self.w = np.hstack([pinv.basis, vecs])
         self.lam = np.concatenate([np.zeros(pinv.basis.shape[1]), mu])
 
@@ -112,9 +118,11 @@ def _polish(model: _Reduced, exact: _Exact, leaders: list[int]) -> list[int]:
     """Exact swaps among the `SHORTLIST` best by λ̂, per leader, until none raises the rate."""
     best = exact(leaders)
     improved = True
-    while improved:
+    while improved and len(exact.cache) < EXACT_BUDGET:
         improved = False
         for pos in range(len(leaders)):
+            if len(exact.cache) >= EXACT_BUDGET:
+                break
             rest = [*leaders[:pos], *leaders[pos + 1:]]
             est = model.with_each(rest)
             for j in np.argsort(-est)[:SHORTLIST]:
@@ -169,7 +177,7 @@ def select_leaders_sparse(omega: object, positions: np.ndarray, k: int, seed: in
 def _select(omega: object, positions: np.ndarray, k: int, seed: int,
             start: Sequence[int] | None) -> LeaderChoice:
     n = positions.shape[0]
-    model = _Reduced(omega, positions)
+    model = _Reduced(omega, positions, k)
     exact = _Exact(omega, positions)
     rng = np.random.default_rng(seed)
     anchor = list(anchor_agents(positions))
@@ -177,7 +185,8 @@ def _select(omega: object, positions: np.ndarray, k: int, seed: int,
         anchor.append(int(np.argmax(model.with_each(anchor))))
     randoms = [[int(v) for v in rng.choice(n, size=k, replace=False)] for _ in range(SAMPLES)]
     randoms.sort(key=model.score, reverse=True)
-    starts = [anchor, *randoms[:STARTS], *([list(start)] if start is not None else [])]
+    starts = [anchor, *randoms[:STARTS if k <= MODES else 1],
+              *([list(start)] if start is not None else [])]
     finals = {tuple(sorted(leaders)) for leaders, _ in (_steepest(model, s) for s in starts)}
     best = max(finals, key=exact)
     leaders = sorted(_polish(model, exact, list(best)))

@@ -14,7 +14,12 @@ from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.designer.p1_fast import ROUND_TOL, solve_p1_fast
 from rigidswarm.designer.problem import DesignError, FollowerBlock, p1_data, recommended_alpha
 from rigidswarm.designer.tradeoff import sweep
-from rigidswarm.model.formations import FormationError, load_formation, parse_auto_leaders
+from rigidswarm.model.formations import (
+    FormationError,
+    affine_rank,
+    load_formation,
+    parse_auto_leaders,
+)
 from rigidswarm.model.stress import follower_lambda_min
 from rigidswarm.orchestrator.scenario import ScenarioError, parse_scenario_text
 
@@ -238,6 +243,25 @@ def test_auto_leaders_on_a_cluster_design(capsys):
                           "--leaders", "auto:3"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "on the summed cluster stress" in res.stdout and "valid stress" in res.stdout
+
+
+def test_many_leaders_on_a_sparse_design_beat_random_sets_within_the_budget():
+    """K above the reduced model's `MODES` + D + 1 (an IndexError before: no mode was left to
+    rank by): K spanning leaders, better than the best of 300 random sets, the polish within
+    its budget of exact evaluations."""
+    from rigidswarm.designer import leaders_sparse
+    from rigidswarm.designer.cluster import design_multicluster
+
+    form = load_formation("random:150:2:seed=2")
+    d = design_multicluster(form)
+    k = leaders_sparse.MODES + 3 + 7
+    choice = leaders_sparse.select_leaders_sparse(d.sparse_omega, form.positions, k)
+    assert len(set(choice.leaders)) == k and affine_rank(form.positions[list(choice.leaders)]) == 3
+    assert choice.rate == pytest.approx(follower_lambda_min(d.omega, choice.leaders), rel=1e-5)
+    rng = np.random.default_rng(5)
+    best = max(follower_lambda_min(d.omega, rng.choice(150, k, replace=False)) for _ in range(300))
+    assert choice.rate > best
+    assert choice.evaluations <= leaders_sparse.EXACT_BUDGET + leaders_sparse.STARTS + 2
 
 
 def test_a_formation_far_from_the_origin_designs_as_at_the_origin():
