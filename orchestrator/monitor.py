@@ -27,6 +27,7 @@ completes, each has its own).
 from __future__ import annotations
 
 import math
+import statistics
 import time
 from collections import Counter, deque
 from dataclasses import dataclass, field
@@ -246,9 +247,10 @@ class Monitor:
         step far ahead of the others (with no other live agent, of the swarm's clock: step 0
         before any agent reported, unless the monitor ``joins_late``: then nothing is known; the
         last clock once the others left, so the last agent's frames at the end are not bad)."""
+        # per frame: statistics.median sorts a short list where numpy's costs ~20 µs a call
         others = [k for i, k in self.steps.items() if i != p.id]
         if (others or not self.joins_late) and \
-                p.step > (int(np.median(others)) if others else self.clock_step) + self.max_ahead:
+                p.step > (int(statistics.median(others)) if others else self.clock_step) + self.max_ahead:
             return "ahead"
         order = self.order.setdefault(p.id, SenderOrder(self.rate))
         return order.accept(p.inc, p.seq, time.monotonic())

@@ -160,6 +160,7 @@ class RunRecorder:
         self._strips = rr.LineStrips2D if self.dim == 2 else rr.LineStrips3D
         self._closed = False
         self._epoch: tuple[float, float, float] | None = None  # number, edges, rate
+        self._cleared: set[str] = set()  # link entities whose last frame logged no strip
         origin, self.size = frame if frame is not None else (np.zeros(self.dim), 1.0)
         self.origin = np.asarray(origin, dtype=float)
         self._rec.log("coordinates", rr.AnyValues(origin=self.origin, size=float(self.size)),
@@ -281,13 +282,12 @@ class RunRecorder:
             widths = [(0.01 + 0.04 * min(abs(w), 1.0)) * size for i, j, w in active
                       if keep(w) and {i, j} <= shown]
             color = POSITIVE if name == "positive" else NEGATIVE
-            self._rec.log(f"swarm/edges/{name}", self._strips(
-                strips, colors=[color] * len(strips), radii=widths))
+            self._log_strips(f"swarm/edges/{name}", strips, colors=[color] * len(strips),
+                             radii=widths)
         down = [(i, j) for i, j in failed if {i, j} <= shown]
-        self._rec.log("swarm/edges/failed", self._strips(
-            [[pos[i], pos[j]] for i, j in down], colors=[FAILED] * len(down),
-            radii=[0.015 * size] * len(down), labels=[f"{i}-{j} down" for i, j in down],
-        ))
+        self._log_strips("swarm/edges/failed", [[pos[i], pos[j]] for i, j in down],
+                         colors=[FAILED] * len(down), radii=[0.015 * size] * len(down),
+                         labels=[f"{i}-{j} down" for i, j in down])
         if attitudes:
             self._log_bodies(pos, [i for i in agents if i in attitudes], attitudes)
         if error is not None and np.isfinite(error):
@@ -298,6 +298,16 @@ class RunRecorder:
             self._rec.log("safety/closest_approach", rr.Scalars(float(closest)))
         self._log_epoch_scalars()
         self.flush()
+
+    def _log_strips(self, entity: str, strips: list, **style: Any) -> None:
+        """Log ``strips`` at ``entity``; none again after none is not logged (the viewer shows
+        the latest: nothing), which spares most frames their failed and negative links."""
+        if strips or entity not in self._cleared:
+            self._rec.log(entity, self._strips(strips, **style))
+        if strips:
+            self._cleared.discard(entity)
+        else:
+            self._cleared.add(entity)
 
     def _log_bodies(self, pos: np.ndarray, ids: list[int],
                     attitudes: Mapping[int, Sequence[float]]) -> None:

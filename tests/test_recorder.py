@@ -70,6 +70,21 @@ def test_recording_reads_back(tmp_path: Path, dim: int) -> None:
     assert rates == pytest.approx([0.25] * 13)  # at the epoch, then with every frame (a step plot)
 
 
+def test_links_gone_are_cleared_once_then_not_logged_again(tmp_path: Path) -> None:
+    path = tmp_path / "run.rrd"
+    failed = [[], [(0, 3)], [], [], []]  # the cut comes and goes
+    with RunRecorder(path, 2) as rec:
+        for k, down in enumerate(failed):
+            rec.log_frame(k, 0.5 * k, np.eye(4, 2), [0, 1, 2, 3], active=[(0, 1, 0.4)],
+                          failed=down)
+    c = rrd_contents(path)
+    assert c.rows["/swarm/edges/positive"] == len(failed)
+    assert c.column("/swarm/edges/failed", "step") == [0, 1, 2]  # none, the cut, none (a clear)
+    assert [len(row or []) for row in c.column("/swarm/edges/failed", "LineStrips2D:labels")] \
+        == [0, 1, 0]
+    assert c.column("/swarm/edges/negative", "step") == [0]
+
+
 @pytest.mark.parametrize("bind", ["127.0.0.1", "0.0.0.0"])
 def test_served_recording_is_also_written_to_its_file(tmp_path: Path, bind: str) -> None:
     """--serve tees the stream: the web viewer and gRPC ports accept connections, on the
