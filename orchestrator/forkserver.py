@@ -6,7 +6,9 @@ for minutes (issue 29, point 6). Here the agents are still one OS process each, 
 forked by a server (``multiprocessing``'s forkserver context) that imported those modules
 once, so a child starts at its session's open. The server is itself exec'ed fresh by the
 orchestrator (never a fork of its Zenoh-threaded process) and holds one thread when it forks:
-no Zenoh session, no runtime, no numpy (a point agent loads neither).
+no Zenoh session, no runtime, and no numpy unless the swarm has bodies (`BODY_PRELOAD`: a
+point agent never imports it; a body agent spends ~0.2 s of CPU on it, and OpenBLAS stops its
+threads across a fork).
 
 A forked agent runs what `python -m rigidswarm.agent ARGS` runs, with the environment, log
 file and own session (``setsid``) a `ProcessGroup` child gets; `ForkedProcess` is the handle
@@ -28,6 +30,8 @@ from pathlib import Path
 AGENT_MODULE = "rigidswarm.agent"
 # imported once by the server: what a point agent's process imports before its first tick
 PRELOAD = ("rigidswarm.orchestrator.forkserver", "rigidswarm.agent.__main__", "zenoh", "msgpack")
+# and what a body agent's adds (`agent.body`: the safety filter and `model.bodies`, on numpy)
+BODY_PRELOAD = ("numpy", "rigidswarm.agent.body")
 
 
 FORK_FROM = 50  # "auto" forks swarms this large: below, the imports cost a few CPU-seconds
@@ -53,9 +57,9 @@ def forkable(argv: Sequence[str]) -> bool:
                                                                                AGENT_MODULE]
 
 
-def _context() -> multiprocessing.context.BaseContext:
+def _context(preload: Sequence[str]) -> multiprocessing.context.BaseContext:
     ctx = multiprocessing.get_context("forkserver")
-    ctx.set_forkserver_preload(list(PRELOAD))  # takes effect when the server first starts
+    ctx.set_forkserver_preload([*PRELOAD, *preload])  # takes effect when the server first starts
     return ctx
 
 
@@ -97,13 +101,16 @@ def _drop_server_liveness() -> None:
 class ForkedProcess:
     """A `subprocess.Popen`-like handle of an agent forked by the server (see the module)."""
 
-    def __init__(self, argv: Sequence[str], env: Mapping[str, str], log: Path) -> None:
+    def __init__(self, argv: Sequence[str], env: Mapping[str, str], log: Path,
+                 preload: Sequence[str] = ()) -> None:
+        """``preload``: modules the server imports besides `PRELOAD` (e.g. `BODY_PRELOAD`),
+        if this is the first agent it forks."""
         if not forkable(argv):
             raise ValueError(f"not an agent command this interpreter can fork: {list(argv)}")
         self.args = list(argv)
         # daemon: if the orchestrator exits without stopping it, multiprocessing's exit hook
         # terminates it rather than waiting for it
-        self._process: BaseProcess = _context().Process(
+        self._process: BaseProcess = _context(preload).Process(
             target=_run_agent, args=(list(argv[3:]), dict(env), str(log)), daemon=True,
             name=f"agent:{log.stem}")
         self._process.start()

@@ -61,16 +61,18 @@ class ProcessGroup:
     def __init__(self, logdir: Path, grace: float = 3.0, env: dict[str, str] | None = None,
                  wrap: Callable[[str, list[str]], Sequence[str]] | None = None,
                  env_of: Callable[[str], dict[str, str]] | None = None,
-                 fork: bool = False) -> None:
+                 fork: bool = False, preload: Sequence[str] = ()) -> None:
         """``wrap`` (name, argv) -> argv, if given, rewrites each command before it starts
         (e.g. ``ip netns exec NS ...`` to place it in a network namespace); ``env_of`` (name)
         -> dict adds to a child's environment (e.g. its own credentials); ``fork``: agent
         commands are forked from the preloaded server (never with ``wrap``: a fork cannot
-        enter another namespace)."""
+        enter another namespace), from a server that imported ``preload`` too (e.g.
+        `forkserver.BODY_PRELOAD`)."""
         if fork and wrap is not None:
             raise ValueError("fork=True cannot place children with wrap")
         self.wrap = wrap
         self.fork = fork
+        self.preload = tuple(preload)
         self.env_of = env_of
         self.logdir = Path(logdir)
         self.logdir.mkdir(parents=True, exist_ok=True)
@@ -96,7 +98,8 @@ class ProcessGroup:
         env = {**self.env, **(self.env_of(name) if self.env_of else {})}
         if self.fork and forkable(argv):
             # the child opens its log itself
-            child = Child(name, argv, ForkedProcess(argv, env, self.logdir / f"{name}.log"))
+            child = Child(name, argv, ForkedProcess(argv, env, self.logdir / f"{name}.log",
+                                                   self.preload))
         else:
             child = Child(name, argv, *self._popen(argv, env, self.logdir / f"{name}.log"))
         if old is not None:

@@ -38,7 +38,7 @@ from rigidswarm.model.bodies.stability import resolve
 from rigidswarm.model.delay import DelayMargin, delay_margin
 from rigidswarm.orchestrator.errors import UserError, check_output_path
 from rigidswarm.orchestrator.faults import FaultInjector, FaultSchedule, process_name
-from rigidswarm.orchestrator.forkserver import spawn_method
+from rigidswarm.orchestrator.forkserver import BODY_PRELOAD, spawn_method
 from rigidswarm.orchestrator.jumps import Jump, jumps_of_run
 from rigidswarm.orchestrator.launch import (
     Child,
@@ -175,6 +175,7 @@ def open_run(cfg: RunConfig, plan: Plan, stack: contextlib.ExitStack) -> OpenRun
     trust = plan.trust
     group = stack.enter_context(ProcessGroup(
         cfg.out / "logs", wrap=cfg.wrap, fork=plan.spawn == "fork" and cfg.attach is None,
+        preload=() if r.body is None else BODY_PRELOAD,
         env_of=None if trust is None else lambda name: member_env(trust, name)))
     recorder = None
     if sc.record.rrd:

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 GROUP = """
 import json, os, sys, time
 from pathlib import Path
+from rigidswarm.orchestrator.forkserver import BODY_PRELOAD
 from rigidswarm.orchestrator.launch import ProcessGroup, free_port
 
 def stat(pid):
@@ -35,7 +36,8 @@ def stat(pid):
 
 agent = [sys.executable, "-m", "rigidswarm.agent", "--swarm", "fk", "--id", "0", "--connect",
          f"tcp/127.0.0.1:{free_port()}", "--wait-router", "120"]
-with ProcessGroup(Path(sys.argv[1]), fork=True) as g:
+preload = BODY_PRELOAD if sys.argv[3] == "bodies" else ()
+with ProcessGroup(Path(sys.argv[1]), fork=True, preload=preload) as g:
     helped = g.spawn("agent-help", [sys.executable, "-m", "rigidswarm.agent", "--help"])
     child = g.spawn("agent-0", agent)
     code = helped.proc.wait(60)
@@ -44,8 +46,9 @@ with ProcessGroup(Path(sys.argv[1]), fork=True) as g:
             "waiting up to" not in (log.read_text() if log.exists() else ""):  # made by the fork
         time.sleep(0.05)  # its signal handlers are set: a SIGTERM now is a clean stop
     ppid, pgid = stat(child.pid)
+    numpy = "_multiarray_umath" in Path(f"/proc/{ppid}/maps").read_text()  # in the server
     print(json.dumps({"help": code, "pid": child.pid, "ppid": ppid, "pgid": pgid,
-                      "me": os.getpid()}),
+                      "me": os.getpid(), "server_numpy": numpy}),
           flush=True)
     if sys.argv[2] == "hold":
         time.sleep(300)
@@ -86,8 +89,9 @@ def test_the_scenario_key_is_checked_and_a_fork_into_namespaces_is_refused_early
     assert not out.exists()  # refused before the run folder is made
 
 
-def _group(tmp_path: Path, mode: str) -> tuple[subprocess.Popen, dict]:
-    proc = subprocess.Popen([sys.executable, "-c", GROUP, str(tmp_path / "logs"), mode], cwd=ROOT,
+def _group(tmp_path: Path, mode: str, bodies: bool = False) -> tuple[subprocess.Popen, dict]:
+    proc = subprocess.Popen([sys.executable, "-c", GROUP, str(tmp_path / "logs"), mode,
+                             "bodies" if bodies else "points"], cwd=ROOT,
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     assert proc.stdout is not None
     line = proc.stdout.readline()  # bounded: the agent waits 120 s at most, --help not at all
@@ -124,8 +128,18 @@ def test_a_forked_agent_is_its_own_process_with_its_log_and_env_and_stops_on_sig
     assert info["pgid"] == info["pid"]  # its own session, like start_new_session
     assert json.loads(out.splitlines()[-1]) == {"stopped": 0}  # SIGTERM while waiting: exit 0
     assert "[agent 0]" in (tmp_path / "logs" / "agent-0.log").read_text()
+    assert info["server_numpy"] is False  # a point agent's server has no numpy
     _wait_gone((info["pid"], info["ppid"]))
     assert _gone(info["pid"]) and _gone(info["ppid"])  # the server left with its client
+
+
+def test_a_server_for_body_agents_imported_numpy_before_it_forks(tmp_path: Path) -> None:
+    proc, info = _group(tmp_path, "stop", bodies=True)
+    out, err = proc.communicate(timeout=90)
+    assert proc.returncode == 0, err[-2000:]
+    assert info["server_numpy"] is True
+    assert json.loads(out.splitlines()[-1]) == {"stopped": 0}
+    _wait_gone((info["pid"], info["ppid"]))
 
 
 def test_forked_agents_and_their_server_die_with_a_sigkilled_orchestrator(tmp_path: Path) -> None:
