@@ -7,8 +7,10 @@ forked by a server (``multiprocessing``'s forkserver context) that imported thos
 once, so a child starts at its session's open. The server is itself exec'ed fresh by the
 orchestrator (never a fork of its Zenoh-threaded process) and holds one thread when it forks:
 no Zenoh session, no runtime, and no numpy unless the swarm has bodies (`BODY_PRELOAD`: a
-point agent never imports it; a body agent spends ~0.2 s of CPU on it, and OpenBLAS stops its
-threads across a fork).
+point agent never imports it; a body agent spends ~0.2 s of CPU on it). numpy's OpenBLAS pool
+is then a second, idle thread of the server; a forked child starts with the forking thread
+only, and OpenBLAS starts its pool again in the child on first use (a child's matrix product
+runs on 2 threads).
 
 A forked agent runs what `python -m rigidswarm.agent ARGS` runs, with the environment, log
 file and own session (``setsid``) a `ProcessGroup` child gets; `ForkedProcess` is the handle
