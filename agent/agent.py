@@ -41,7 +41,7 @@ from rigidswarm.agent.epochs import (
 from rigidswarm.agent.faults import FaultFilter
 from rigidswarm.agent.links import Links
 from rigidswarm.agent.outbox import EventTrigger, Outbox, WeightsQuery
-from rigidswarm.agent.reporting import agent_report, process_age
+from rigidswarm.agent.reporting import agent_report, process_age, process_cpu
 from rigidswarm.model.control import (
     AfcLaw,
     Command,
@@ -112,6 +112,7 @@ class Agent:
         self.t_start_wall = time.time()
         self.stopped_by = ""
         self.startup: dict[str, float] = {}  # phase -> seconds since the process started
+        self.flight_cpu0: float | None = None  # process CPU (s) at the first step
         self.phase: tuple[int, int] | None = None  # (slot, slots) of the grid ticks (async)
         self.token = session.liveliness().declare_token(keys.alive(sw, config.id))
         self.outbox = Outbox(session, sw, config.id)
@@ -482,6 +483,7 @@ class Agent:
         if self.cfg.history:
             self.history.append([time.time(), 0, *self.z])
         t0 = self.health_t = time.monotonic()
+        self.flight_cpu0 = process_cpu()
         try:
             if self.cfg.mode == "sync":
                 loops.run_sync(self, t0)
@@ -506,5 +508,6 @@ class Agent:
         if self.cfg.history:
             self.history.append([time.time(), 0, *self.z])
         t0 = self.health_t = time.monotonic()
+        self.flight_cpu0 = process_cpu()
         loops.run_async(self)
         return agent_report(self, time.monotonic() - t0)

@@ -48,9 +48,15 @@ def process_age() -> float | None:
     return max(0.0, uptime - ticks / os.sysconf("SC_CLK_TCK"))
 
 
+def process_cpu() -> float:
+    """User + system CPU seconds this process has used."""
+    ru = resource.getrusage(resource.RUSAGE_SELF)
+    return ru.ru_utime + ru.ru_stime
+
+
 def agent_report(agent: Agent, elapsed: float) -> AgentReport:
     """The exit report of ``agent``, ``elapsed`` seconds after its first step."""
-    ru = resource.getrusage(resource.RUSAGE_SELF)
+    cpu = process_cpu()
     cfg, w = agent.cfg, agent.weights
     nbs = agent.links.neighbours
     delays, skew = split_clock_skew({nb.j: nb.delays for nb in agent.links.all()})
@@ -64,7 +70,7 @@ def agent_report(agent: Agent, elapsed: float) -> AgentReport:
                              nb.delayed, agent.faults.judged.get(j, 0))
                for j, nb in nbs.items()},
         drops=dict(agent.drops), latency_ms=latency_report(delays), clock_skew_s=skew,
-        elapsed_s=elapsed, cpu_s=ru.ru_utime + ru.ru_stime, max_rss_mib=peak_rss_mib(),
+        elapsed_s=elapsed, cpu_s=cpu, max_rss_mib=peak_rss_mib(),
         stopped_by=agent.stopped_by or "done", startup_s=dict(agent.startup),
         phase_slot=agent.phase,
         history=tuple(map(tuple, agent.history)) if cfg.history else None,
@@ -75,6 +81,7 @@ def agent_report(agent: Agent, elapsed: float) -> AgentReport:
         safety=safety_report(agent),
         robot=None if agent.robot is None else agent.robot.report(),
         verification=None if agent.verifier is None else dict(agent.verifier.counts),
+        flight_cpu_s=None if agent.flight_cpu0 is None else cpu - agent.flight_cpu0,
     )
 
 

@@ -15,11 +15,12 @@ leader-aware re-design took more than 30 s after the cut); once every tick, once
   from the start, after the maneuver's end and after the cut, each from the scheduled time of
   its disturbance (so a monitor clock lagging behind quiet agents does not shorten it);
 - the final tracking error against the tolerance; the epochs (the cut's re-design only);
-- CPU per agent (rusage of the whole process, start-up included, per second of flight) beside
-  the floor: ``FLOOR_PROCS`` bare Zenoh processes (this file's ``--floor`` child: a session,
-  a publisher putting a 40-byte frame every tick on the wall clock's grid, four subscriptions
-  drained every tick, no control law) at the same rate on a router of their own, measured the
-  same way, after the runs.
+- CPU per agent per second of flight, twice: in flight (from the first step on, the
+  report's ``flight_cpu_s``) and for the whole process (rusage, start-up included), each
+  beside the same figure of the floor: ``FLOOR_PROCS`` bare Zenoh processes (this file's
+  ``--floor`` child: a session, a publisher putting a 40-byte frame every tick on the wall
+  clock's grid, four subscriptions drained every tick, no control law) at the same rate on a
+  router of their own, after the runs.
 
     nice -n 10 .venv/bin/python benchmarks/event_frames.py [--sizes 20 100] [--threshold X]
         [--heartbeat S]
@@ -132,6 +133,8 @@ def run_case(tmp: Path, n: int, events: str | None, link: tuple[int, int]) -> di
     sent = sum(r["sent"] for r in reports)
     ticks = sum(r["ticks"] for r in reports)
     cpu = [r["cpu_s"] / r["elapsed_s"] for r in reports if r["elapsed_s"] > 0]
+    flight = [r["flight_cpu_s"] / r["elapsed_s"] for r in reports
+              if r["elapsed_s"] > 0 and r.get("flight_cpu_s") is not None]
     designer_log = (out / "logs" / "designer.log").read_text()
     start, man, cut = (converged_at(s, t0, t1) for t0, t1 in (
         (0.0, T_MANEUVER[0]), (T_MANEUVER[1], T_CUT), (T_CUT, math.inf)))
@@ -150,6 +153,7 @@ def run_case(tmp: Path, n: int, events: str | None, link: tuple[int, int]) -> di
         "missed_terms": sum(sum(r["missed"].values()) for r in reports),
         "used_terms": sum(sum(r["used"].values()) for r in reports),
         "cpu_per_agent": sum(cpu) / len(cpu) if cpu else None,
+        "flight_cpu_per_agent": sum(flight) / len(flight) if flight else None,
         "elapsed_s": max((r["elapsed_s"] for r in reports), default=None),
         "wall_s": wall, "exit": proc.returncode, "load": os.getloadavg()[0],
     }
@@ -166,7 +170,7 @@ def floor_child(endpoint: str, i: int, count: int, seconds: float, rate: float) 
         subs = [s.declare_subscriber(f"rs/floor/pos/{(i + d) % count}",
                                      zenoh.handlers.RingChannel(64)) for d in (-2, -1, 1, 2)]
         period, payload = 1.0 / rate, bytes(40)
-        t0 = time.monotonic()
+        t0, cpu0 = time.monotonic(), time.process_time()
         tick = t0 + (-time.time()) % period
         while (now := time.monotonic()) < t0 + seconds:
             for sub in subs:
@@ -177,8 +181,10 @@ def floor_child(endpoint: str, i: int, count: int, seconds: float, rate: float) 
             if tick > now:
                 time.sleep(tick - now)
         elapsed = time.monotonic() - t0
+        flight = time.process_time() - cpu0
     ru = resource.getrusage(resource.RUSAGE_SELF)
-    print(json.dumps({"cpu_per_s": (ru.ru_utime + ru.ru_stime) / elapsed}))
+    print(json.dumps({"cpu_per_s": (ru.ru_utime + ru.ru_stime) / elapsed,
+                      "flight_cpu_per_s": flight / elapsed}))
 
 
 def floor(seconds: float) -> dict[str, Any]:
@@ -199,15 +205,17 @@ def floor(seconds: float) -> dict[str, Any]:
                                   str(FLOOR_PROCS), str(seconds)], cwd=ROOT,
                                  stdout=subprocess.PIPE, text=True)
                 for i in range(FLOOR_PROCS)]
-        cpu = []
+        done = []
         for k in kids:
             out, _ = k.communicate(timeout=seconds + 120)
-            cpu.append(json.loads(out.strip().splitlines()[-1])["cpu_per_s"])
+            done.append(json.loads(out.strip().splitlines()[-1]))
     finally:
         router.terminate()
         router.wait(timeout=10)
     return {"procs": FLOOR_PROCS, "seconds": seconds, "rate": RATE,
-            "cpu_per_proc": sum(cpu) / len(cpu), "load": os.getloadavg()[0]}
+            "cpu_per_proc": sum(d["cpu_per_s"] for d in done) / len(done),
+            "flight_cpu_per_proc": sum(d["flight_cpu_per_s"] for d in done) / len(done),
+            "load": os.getloadavg()[0]}
 
 
 def table(rows: list[dict[str, Any]], fl: dict[str, Any]) -> None:
@@ -215,20 +223,23 @@ def table(rows: list[dict[str, Any]], fl: dict[str, Any]) -> None:
         return "—" if x is None or (isinstance(x, float) and math.isnan(x)) else format(x, spec)
 
     print(f"{'N':>4} {'frames':>7} {'sent':>8} {'x every':>7} {'conv s':>6} {'man s':>6} "
-          f"{'cut s':>6} {'final δ':>8} {'ok':>3} {'epochs':>6} {'CPU/agent':>9} {'x floor':>7}"
-          f" {'load':>5}")
+          f"{'cut s':>6} {'final δ':>8} {'ok':>3} {'epochs':>6} {'flight':>7} {'x floor':>7}"
+          f" {'process':>7} {'x floor':>7} {'load':>5}")
     for r in rows:
         base = next(b for b in rows if b["n"] == r["n"] and b["events"] is None)
-        cpu = r["cpu_per_agent"]
+        cpu, fly = r["cpu_per_agent"], r.get("flight_cpu_per_agent")
         print(f"{r['n']:>4} {'events' if r['events'] else 'every':>7} {r['frames_sent']:>8} "
               f"{r['frames_sent'] / base['frames_sent']:>7.3f} {f(r['converge_from_start']):>6} "
               f"{f(r['converge_after_maneuver']):>6} {f(r['converge_after_cut']):>6} "
               f"{f(r['final_error'], '.1e'):>8} {'yes' if r['converged'] else 'no':>3} "
-              f"{r['epochs']:>6} {f(cpu, '.4f'):>9} "
+              f"{r['epochs']:>6} {f(fly, '.4f'):>7} "
+              f"{f(None if fly is None else fly / fl['flight_cpu_per_proc'], '.2f'):>7} "
+              f"{f(cpu, '.4f'):>7} "
               f"{f(None if cpu is None else cpu / fl['cpu_per_proc'], '.2f'):>7} "
               f"{r['load']:>5.1f}")
     print(f"floor: {fl['procs']} bare Zenoh processes at {fl['rate']:g} Hz: "
-          f"{fl['cpu_per_proc']:.4f} CPU s per s each")
+          f"{fl['flight_cpu_per_proc']:.4f} CPU s per s each in flight, "
+          f"{fl['cpu_per_proc']:.4f} for the whole process")
 
 
 def main(sizes: list[int], threshold: float = THRESHOLD,

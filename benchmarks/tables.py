@@ -397,12 +397,12 @@ def scale_flight(results: Path) -> str:
     rec, des, simu = f.get("recording") or {}, f["design"], f["simulate"]
     final = next((x for x in simu["stdout"] if x.startswith("final")), "")
     delta = [float(v) for v in re.findall(r"= ([\d.e+-]+)", final)[:2]]  # δ(end), δ(0)
-    return markdown(("formation", "design + auto:3 s (load)", "simulate s (2000 steps)",
-                     "ms per step", "links cut, healed", "δ(0) → δ(end)",
-                     "recording MiB, frames"),
-                    [(short(f["formation"]),
+    return markdown(("formation, leaders", "design s (load)", "simulate s (steps, dt)",
+                     "ms/step", "cut, healed", "δ(0) → δ(end)", "rrd MiB, frames"),
+                    [(f"{short(f['formation'])}, {f.get('leaders', 'auto:3')}",
                       f"{num(des['wall_s'])} ({des['load_1min']:.0f}–{des['load_1min_after']:.0f})",
-                      num(simu["wall_s"]), num(f["ms_per_step"]),
+                      f"{num(simu['wall_s'])} ({f.get('steps', 2000)}, {f.get('dt', 0.05):g})",
+                      num(f["ms_per_step"]),
                       f"{f['cut']}, {'yes' if f['healed'] else 'no'}",
                       f"{num(delta[1])} → {num(delta[0])}" if len(delta) == 2 else NONE,
                       f"{num(rec.get('bytes', 0) / 2**20)}, {rec.get('frames', NONE)}")])
@@ -447,11 +447,19 @@ def byzantine_honest(results: Path) -> str:
                       total["isolated"])])
 
 
+def cpu_ratios(row: dict[str, Any], floor: dict[str, Any]) -> str:
+    """An agent's CPU over the floor's, in flight (rows measured before it: —) and per process."""
+    fly = row.get("flight_cpu_per_agent")
+    flight = NONE if fly is None else f"{fly / floor['flight_cpu_per_proc']:.2f}"
+    return f"{flight}, {row['cpu_per_agent'] / floor['cpu_per_proc']:.2f}"
+
+
 def event_frames(results: Path) -> str:
     """Per N, event-triggered (its setting) / every-tick frames (one run each): frames sent,
-    the times to converge (from the start, after the maneuver, after the cut), δ/tol, CPU / the floor."""
+    the times to converge (from the start, after the maneuver, after the cut), δ/tol, CPU / the
+    floor's in flight and for the whole process (start-up included)."""
     data = load("event_frames", results)
-    floor = data["floor"]["cpu_per_proc"]
+    floor = data["floor"]
     runs: dict[int, dict[bool, Any]] = {}
     for r in data["rows"]:
         runs.setdefault(r["n"], {})[r["events"] is not None] = r
@@ -464,11 +472,11 @@ def event_frames(results: Path) -> str:
             "converge_from_start", "converge_after_maneuver", "converge_after_cut"))
 
     return markdown(("N", "θ, heartbeat s", "frames", "converged (s): start, maneuver, cut", "δ / tol",
-                     "CPU / floor"),
+                     "CPU / floor: flight, process"),
                     ((n, re.sub(r"[a-z_]+ = ", "", p[True]["events"].strip("{}")),
                       f"{p[True]['frames_sent']} / {p[False]['frames_sent']}", both(times, p),
                       both(lambda r: num(r["final_error"] / r["tolerance"], 2), p),
-                      both(lambda r: f"{r['cpu_per_agent'] / floor:.2f}", p))
+                      both(lambda r: cpu_ratios(r, floor), p))
                      for n, p in sorted(runs.items())))
 
 

@@ -327,3 +327,5 @@ def test_agent_process_flies_without_numpy_and_reports_its_start_up(router, tmp_
     assert ages == sorted(ages) and ages[0] > 0, phases
     assert "first frame on epoch 0" in out.stderr
     assert rep.step == 5 and rep.max_rss_mib > 0
+    # the flight's CPU is a part of the process's, its imports not in it
+    assert rep.flight_cpu_s is not None and 0 <= rep.flight_cpu_s < rep.cpu_s

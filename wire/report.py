@@ -117,7 +117,9 @@ class AgentReport:
     - ``latency_ms``: `LatencyReport`; ``clock_skew_s``: per sender whose clock is off by more
       than `agent.clocks.CLOCK_SKEW_S`, how far (s) it runs ahead of this agent's clock.
     - ``elapsed_s`` (s): from the first step to the end; ``cpu_s`` (s): user + system CPU of
-      the process; ``max_rss_mib`` (MiB): its peak resident memory.
+      the process, start-up included; ``flight_cpu_s`` (s): the part of it spent from the
+      first step on (None in reports written before it was added); ``max_rss_mib`` (MiB): its
+      peak resident memory.
     - ``stopped_by``: "done" (steps or duration reached), "signal", "ctl stop", or why the
       orchestrator was taken to be gone.
     - ``startup_s``: start-up phase → seconds since the process started when it ended
@@ -165,6 +167,7 @@ class AgentReport:
     safety: SafetyReport | None = None
     robot: RobotReport | None = None
     verification: Mapping[str, int] | None = None
+    flight_cpu_s: float | None = None
 
     def to_dict(self) -> dict[str, Any]:
         """The JSON object of the report file."""
@@ -194,6 +197,8 @@ class AgentReport:
             out["robot"] = asdict(self.robot)
         if self.verification is not None:
             out["verification"] = dict(self.verification)
+        if self.flight_cpu_s is not None:
+            out["flight_cpu_s"] = self.flight_cpu_s
         return out
 
     @classmethod
@@ -223,6 +228,7 @@ class AgentReport:
             robot=d.optional("robot", _robot) if "robot" in data else None,
             verification=d.map_of("verification", _int, ids=False)
             if "verification" in data else None,
+            flight_cpu_s=d.optional("flight_cpu_s", _float) if "flight_cpu_s" in data else None,
         )
 
     @classmethod
