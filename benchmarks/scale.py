@@ -39,6 +39,10 @@ RANDOM_SETS = 300
 METHODS = ("scale_now", "scale_before")
 FLIGHT_SPEC = "random:10000:2:seed=1"
 FLIGHT_CUT = 20
+# 1 % of the drones lead: three leaders hold 10,000 followers at λ_min(Ω_ff) 5.4e-5, which no
+# flight of a few thousand steps converges at; dt 1 is g·dt·λ_max = 1 (stable below 2)
+FLIGHT_LEADERS = "auto:100"
+FLIGHT_STEPS, FLIGHT_DT = 15000, 1.0
 
 
 def load_1min() -> float:
@@ -155,17 +159,18 @@ def print_row(row: dict[str, Any]) -> None:
 
 
 def flight(root: Path) -> dict[str, Any]:
-    """``rigidswarm design FLIGHT_SPEC --leaders auto:3 --out`` then ``rigidswarm simulate
-    --maneuver rotate --cut FLIGHT_CUT --record``, as a user runs them: wall times, the lines
-    the CLI prints, the recording's size and frames."""
-    result: dict[str, Any] = {"formation": FLIGHT_SPEC, "cut": FLIGHT_CUT}
+    """``rigidswarm design FLIGHT_SPEC --leaders FLIGHT_LEADERS --out`` then ``rigidswarm
+    simulate --maneuver rotate --steps FLIGHT_STEPS --dt FLIGHT_DT --cut FLIGHT_CUT --record``,
+    as a user runs them: wall times, the lines the CLI prints, the recording's size and frames."""
+    result: dict[str, Any] = {"formation": FLIGHT_SPEC, "cut": FLIGHT_CUT,
+                              "leaders": FLIGHT_LEADERS, "steps": FLIGHT_STEPS, "dt": FLIGHT_DT}
     with tempfile.TemporaryDirectory() as tmp:
         design, rrd = Path(tmp) / "design.json", Path(tmp) / "flight.rrd"
-        for name, argv in (("design", ["design", FLIGHT_SPEC, "--leaders", "auto:3", "--out",
-                                       str(design)]),
+        for name, argv in (("design", ["design", FLIGHT_SPEC, "--leaders", FLIGHT_LEADERS,
+                                       "--out", str(design)]),
                            ("simulate", ["simulate", str(design), "--maneuver", "rotate",
-                                         "--steps", "2000", "--cut", str(FLIGHT_CUT),
-                                         "--record", str(rrd)])):
+                                         "--steps", str(FLIGHT_STEPS), "--dt", f"{FLIGHT_DT:g}",
+                                         "--cut", str(FLIGHT_CUT), "--record", str(rrd)])):
             load = load_1min()
             t0 = time.perf_counter()
             proc = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", *argv],

@@ -296,7 +296,11 @@ class PseudoInverse:
         n = self.basis.shape[0]
         k = min(k, n - self.basis.shape[1] - 1)
         op = LinearOperator((n, n), matvec=lambda x: self(np.ravel(x)), dtype=float)
-        theta, vecs = eigsh(op, k=k, which="LM", tol=1e-6, ncv=min(n - 1, max(2 * k + 1, 20)))
+        # a seeded start: ARPACK's own is random, and the modes found pick the leaders
+        # (auto:100 at N = 10000 chose two different sets in two runs of one command)
+        start = np.random.default_rng(0).standard_normal(n)
+        theta, vecs = eigsh(op, k=k, which="LM", tol=1e-6, ncv=min(n - 1, max(2 * k + 1, 20)),
+                            v0=start)
         mu = 1.0 / theta
         order = np.argsort(np.abs(mu))
         return mu[order], vecs[:, order]

@@ -262,6 +262,10 @@ def test_many_leaders_on_a_sparse_design_beat_random_sets_within_the_budget():
     best = max(follower_lambda_min(d.omega, rng.choice(150, k, replace=False)) for _ in range(300))
     assert choice.rate > best
     assert choice.evaluations <= leaders_sparse.EXACT_BUDGET + leaders_sparse.STARTS + 2
+    # the same answer every time (the reduced model's Lanczos start is seeded)
+    again = [leaders_sparse.select_leaders_sparse(d.sparse_omega, form.positions, 3).leaders
+             for _ in range(2)]
+    assert again[0] == again[1]
 
 
 def test_a_formation_far_from_the_origin_designs_as_at_the_origin():
