@@ -287,6 +287,8 @@ class Monitor:
             self.moving.add(p.id)
         if p.step >= self.next_step:
             self.pending.setdefault(p.step, {})[p.id] = z
+        else:  # its frame is taken: this is where it is as of every frame still to come
+            self.as_of[p.id] = z
         self.max_step = max(self.max_step, p.step)
         self.steps[p.id] = p.step
 

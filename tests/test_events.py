@@ -218,3 +218,46 @@ def test_the_monitor_holds_a_quiet_agent_first_order_by_the_velocity_it_sent() -
             assert max(errors) < 1e-9, errors
         else:
             assert errors[0] < 1e-9 < min(errors[1:]), errors
+
+
+def test_a_quiet_agents_late_frame_is_its_position_for_the_frames_after() -> None:
+    """Agent 0's step-3 frame arrives after frame 3 was taken (its clock lags the swarm's); its
+    step-40 frame arrives next. Frames 11 … 20, taken while that newer frame is ahead of them,
+    show it as of step 3 (moved by 1), not as of step 0 (found at the end of a 100-agent event
+    run: leaders drawn at their place before the maneuver, 1000 s earlier)."""
+    import time
+
+    from test_partial_swarm import monitor_of
+
+    from rigidswarm.model.formations import load_formation
+    from rigidswarm.wire.messages import Position
+
+    form = load_formation("xiao-6")  # leaders 0, 1, 2 held: agent 0's target is p_0
+    mon = monitor_of(form)
+    t0 = time.monotonic()
+    for i in range(form.n):
+        mon.on_alive(i, True)
+
+    sent = dict.fromkeys(range(form.n), 0)
+
+    def send(i: int, step: int, shift: float) -> None:  # seq counts frames, step ticks
+        z = form.positions[i] + (shift, 0.0)
+        mon.on_position(Position(i, sent[i], t0, 0, tuple(z), step, inc=i + 1))
+        sent[i] += 1
+
+    send(0, 0, 0.0)
+    for step in range(11):
+        for i in range(1, form.n):
+            send(i, step, 0.0)
+    mon.advance()
+    assert mon.next_step > 3
+    send(0, 3, 1.0)  # late: frame 3 is taken
+    send(0, 40, 2.0)
+    assert mon.bad == 0 and mon.steps[0] == 40
+    for step in range(11, 21):
+        for i in range(1, form.n):
+            send(i, step, 0.0)
+    mon.advance()
+    errors = dict(zip(mon.history.steps, mon.history.errors, strict=True))
+    later = [errors[k] for k in range(11, 21) if k in errors]
+    assert later and all(e == pytest.approx(1.0) for e in later), errors
