@@ -482,8 +482,7 @@ class Agent:
             self.z = self.body.position
         if self.cfg.history:
             self.history.append([time.time(), 0, *self.z])
-        t0 = self.health_t = time.monotonic()
-        self.flight_cpu0 = process_cpu()
+        t0 = self.take_off()
         try:
             if self.cfg.mode == "sync":
                 loops.run_sync(self, t0)
@@ -493,6 +492,13 @@ class Agent:
             if self.ros2_node is not None:
                 self.ros2_node.close()
         return agent_report(self, time.monotonic() - t0)
+
+    def take_off(self) -> float:
+        """Mark the first step: the health clock and the process CPU start here (the report's
+        ``elapsed_s`` and ``flight_cpu_s``); returns its monotonic time."""
+        self.health_t = time.monotonic()
+        self.flight_cpu0 = process_cpu()
+        return self.health_t
 
     def fly_robot(self) -> AgentReport:
         """Fly the robot of ``--pose-from`` from its first pose (waited for up to
@@ -507,7 +513,6 @@ class Agent:
         self.mark("pose")
         if self.cfg.history:
             self.history.append([time.time(), 0, *self.z])
-        t0 = self.health_t = time.monotonic()
-        self.flight_cpu0 = process_cpu()
+        t0 = self.take_off()
         loops.run_async(self)
         return agent_report(self, time.monotonic() - t0)

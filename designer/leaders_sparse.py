@@ -118,7 +118,7 @@ def _polish(model: _Reduced, exact: _Exact, leaders: list[int]) -> list[int]:
     """Exact swaps among the `SHORTLIST` best by λ̂, per leader, until none raises the rate."""
     best = exact(leaders)
     improved = True
-    while improved and len(exact.cache) < EXACT_BUDGET:
+    while improved:
         improved = False
         for pos in range(len(leaders)):
             if len(exact.cache) >= EXACT_BUDGET:
