@@ -23,7 +23,7 @@ run whose agents flew a few ticks before the fault reached them starts its growt
 round-off, which a 400-tick run may not show.
 Prints a table, writes benchmarks/results/delay_margin.json.
 
-    nice -n 10 .venv/bin/python benchmarks/delay_margin.py [--max-d 16]
+    nice -n 10 .venv/bin/python benchmarks/delay_margin.py [--max-d 16] [--formations prism]
 """
 
 from __future__ import annotations
@@ -40,7 +40,9 @@ ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "benchmarks" / "results"
 RATE = 50.0
 DT = 0.5
-FORMATIONS = ("polygon-10", "xiao-6", "prism")  # with their files' leaders (xiao-6: 0, 1, 2)
+# with their files' leaders (xiao-6: 0, 1, 2); polygon-10 and xiao-6 tolerate more than MAX_D by
+# the agents' law at both gains, the last three a finite delay within it
+FORMATIONS = ("polygon-10", "xiao-6", "prism", "polygon:8", "octahedron")
 GAINS = (1.0, 2.0)
 RETRIES = 2  # runs again when fewer than half the frames were held (the fault was missed)
 REPEATS = 2  # runs per delay: a delay is stable only if every one is (one prism run at g·dt = 1
@@ -121,10 +123,11 @@ def measure(tmp: Path, formation: str, gain: float, max_d: int, duration: float)
     """Bisection on the injected delay d in [0, max_d]: the largest stable d (max_d when even
     that is stable: the margin is at least max_d; −1 when d = 0 is not)."""
     runs: dict[int, dict] = {}
+    tag = "".join(c if c.isalnum() else "_" for c in formation)  # a plain swarm name
 
     def one_run(d: int, repeat: int) -> tuple[dict, int]:
         for attempt in range(RETRIES + 1):  # a run whose agents missed the fault is not one
-            s = run_case(tmp, f"dm-{formation}-{gain:g}-{d}-{repeat}-{attempt}", formation,
+            s = run_case(tmp, f"dm-{tag}-{gain:g}-{d}-{repeat}-{attempt}", formation,
                          gain, d, duration)
             if d == 0 or s["held_fraction"] > 0.5:
                 break
@@ -159,21 +162,25 @@ def measure(tmp: Path, formation: str, gain: float, max_d: int, duration: float)
             "runs": [runs[d] for d in sorted(runs)]}
 
 
-def main(max_d: int, duration: float, predict_only: bool = False) -> dict:
-    """Measure every case (or, ``predict_only``, keep the measured rows of the JSON and
-    compute the predictions again); write the JSON, print the table."""
+def main(max_d: int, duration: float, predict_only: bool = False,
+         formations: tuple[str, ...] = FORMATIONS) -> dict:
+    """Measure every case of ``formations`` (the JSON's rows of other formations are kept) or,
+    ``predict_only``, keep the measured rows and compute the predictions again; write the JSON,
+    print the table."""
     path = RESULTS / "delay_margin.json"
+    kept = json.loads(path.read_text())["rows"] if path.exists() else []
     if predict_only:
-        out = json.loads(path.read_text())
-        rows = [{**r, **predictions(r["formation"], r["gain"])} for r in out["rows"]]
+        rows = [{**r, **predictions(r["formation"], r["gain"])} for r in kept]
     else:
-        rows = []
+        rows = [r for r in kept if r["formation"] not in formations]
         with tempfile.TemporaryDirectory(prefix="delay-margin-") as tmpdir:
-            for formation in FORMATIONS:
+            for formation in formations:
                 for gain in GAINS:
                     rows.append({"formation": formation, "gain": gain, "dt": DT, "rate": RATE,
                                  **predictions(formation, gain),
                                  **measure(Path(tmpdir), formation, gain, max_d, duration)})
+        rows.sort(key=lambda r: (FORMATIONS.index(r["formation"])
+                                 if r["formation"] in FORMATIONS else len(FORMATIONS)))
     out = {"rate": RATE, "dt": DT, "max_d": max_d, "duration": duration, "rows": rows}
     RESULTS.mkdir(parents=True, exist_ok=True)
     path.write_text(json.dumps(out, indent=1))
@@ -191,5 +198,7 @@ if __name__ == "__main__":
     ap.add_argument("--duration", type=float, default=200.0, help="simulated s per run")
     ap.add_argument("--predict-only", action="store_true",
                     help="keep the measured rows of the JSON, compute the predictions again")
+    ap.add_argument("--formations", nargs="+", default=list(FORMATIONS), metavar="SHAPE",
+                    help="measure only these (the JSON keeps the other formations' rows)")
     args = ap.parse_args()
-    main(args.max_d, args.duration, args.predict_only)
+    main(args.max_d, args.duration, args.predict_only, tuple(args.formations))

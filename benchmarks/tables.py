@@ -298,15 +298,15 @@ def sites_cut(results: Path) -> str:
 
 def delay_margin(results: Path) -> str:
     """Per formation and g·dt: the predicted margins (Kuruklis, the agents' exact law) and the
-    one measured over real processes, in ticks and ms at the run's rate."""
+    one measured over real processes, in ticks (a tick's ms in the header)."""
     data = load("delay_margin", results)
-    ms = 1e3 / data["rate"]
+    tick = f"ticks of {1e3 / data['rate']:g} ms"
 
     def ticks(d: int, at_least: bool = False) -> str:
-        return "none" if d < 0 else f"{'≥ ' if at_least else ''}{d} ({d * ms:g} ms)"
+        return "none" if d < 0 else f"{'≥ ' if at_least else ''}{d}"
 
-    return markdown(("formation", "leaders", "g·dt", "Kuruklis, ticks", "agents' law, ticks",
-                     "measured, ticks injected"),
+    return markdown(("formation", "leaders", "g·dt", f"Kuruklis, {tick}", "agents' law",
+                     "measured (injected)"),
                     ((r["formation"], ", ".join(map(str, r["leaders"])) or "none",
                       f"{r['gain'] * r['dt']:g}", ticks(r["kuruklis_steps"]),
                       ticks(r["neighbours_steps"], r["neighbours_steps"] >= 40),
