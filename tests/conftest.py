@@ -11,7 +11,7 @@ import signal
 import subprocess
 import sys
 import time
-from collections.abc import Iterator, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ import pytest
 from hypothesis import settings
 
 from rigidswarm.orchestrator.launch import free_port  # re-exported for the tests
+from rigidswarm.testing import Swarm
 
 # Property tests draw the same examples on every run (a landing does not hang on a new one):
 # HYPOTHESIS_PROFILE=explore draws fresh ones, as the hunts that found the projection's and the
@@ -182,6 +183,23 @@ def router(procs: Processes) -> str:
     """The endpoint (``tcp/127.0.0.1:PORT``) of a fresh router process for this test."""
     return start_router(procs)
 
+
+class FigurelessSwarm(Swarm):
+    """The plugin's ``swarm`` (rigidswarm.testing), but a scenario without a ``[record]``
+    ``figures`` of its own writes no PNGs: matplotlib's figures cost a run ~1 CPU s and no test
+    of this fixture reads them (test_operator_sweep and test_live_view check them)."""
+
+    def scenario_dict(self, scenario: Mapping[str, Any] | str | Path,
+                      faults: Sequence[Mapping[str, Any]] = ()) -> dict[str, Any]:
+        data = super().scenario_dict(scenario, faults)
+        data["record"] = {"figures": False, **data.get("record", {})}
+        return data
+
+
+@pytest.fixture
+def swarm(tmp_path: Path) -> Iterator[Swarm]:
+    """Fly a real swarm, figures off unless asked: ``swarm.run(scenario, faults=[...])``."""
+    yield FigurelessSwarm(tmp_path)
 
 @pytest.fixture(autouse=True)
 def no_leftover_processes() -> Iterator[None]:

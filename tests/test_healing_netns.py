@@ -32,6 +32,8 @@ gain = 1.0
 duration = 300
 seed = 0
 spread = 0.5
+[record]
+figures = false  # the figures are test_operator_sweep's
 """
 
 

@@ -104,6 +104,8 @@ gain = 1.5
 duration = 660
 seed = 7
 spread = 0.8
+[record]
+figures = false  # the figures are test_operator_sweep's
 """
 
 

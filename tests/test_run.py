@@ -80,11 +80,15 @@ def processes_of(swarm: str) -> list[int]:
 
 
 def write_scenario(tmp: Path, body: str, faults: str = "", rate: float = 50,
-                   **fmt: Any) -> tuple[Path, str]:
-    """A scenario file with a unique swarm name (so leftovers can be found by name)."""
+                   figures: bool = False, **fmt: Any) -> tuple[Path, str]:
+    """A scenario file with a unique swarm name (so leftovers can be found by name). Without
+    ``figures`` and a ``[record]`` table of its own it writes no PNGs (matplotlib's import and
+    two figures cost a run ~1.4 CPU s; test_operator_sweep and test_live_view check them)."""
     name = f"t{uuid.uuid4().hex[:10]}"
     path = tmp / f"{name}.toml"
-    path.write_text(body.format(name=name, rate=rate, **fmt) + faults)
+    text = body.format(name=name, rate=rate, **fmt) + faults
+    path.write_text(text + ("" if figures or "[record]" in text else
+                            "\n[record]\nfigures = false\n"))
     return path, name
 
 

@@ -184,6 +184,8 @@ spread = 0.5
 [netns]
 sites = 3
 net = ["200:cut:site2"]
+[record]
+figures = false  # the figures are test_operator_sweep's
 """
 
 
