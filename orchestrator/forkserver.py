@@ -21,6 +21,8 @@ Its parent is the server, which exits when the orchestrator does; the agent's
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import multiprocessing
 import os
 import subprocess
@@ -36,7 +38,8 @@ PRELOAD = ("rigidswarm.orchestrator.forkserver", "rigidswarm.agent.__main__", "z
 BODY_PRELOAD = ("numpy", "rigidswarm.agent.body")
 
 
-FORK_FROM = 50  # "auto" forks swarms this large: below, the imports cost a few CPU-seconds
+FORK_FROM = 3  # "auto" forks swarms this large (the server's own start costs about what one
+# agent's imports do: ~0.3 s of CPU; a 10-agent run spent 2.4 of its 6.4 CPU s in agents)
 
 
 def spawn_method(spawn: str, n: int, placed: bool) -> str:
@@ -60,6 +63,11 @@ def forkable(argv: Sequence[str]) -> bool:
 
 
 def _context(preload: Sequence[str]) -> multiprocessing.context.BaseContext:
+    from multiprocessing import resource_tracker
+
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    if tracker is not None and getattr(tracker, "_pid", None) is None:
+        _TRACKER_OURS[0] = True  # the server's start will start it
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload([*PRELOAD, *preload])  # takes effect when the server first starts
     return ctx
@@ -81,9 +89,49 @@ def _run_agent(args: list[str], env: dict[str, str], log: str) -> None:
     os.environ.clear()
     os.environ.update(env)
     sys.argv = [AGENT_MODULE, *args]
+    show_command_line([sys.executable, "-m", AGENT_MODULE, *args])
     from rigidswarm.agent.__main__ import cli
 
     sys.exit(cli(args))
+
+
+def show_command_line(argv: Sequence[str]) -> None:
+    """Rewrite this process's command line in place (the bytes /proc/PID/cmdline, ps and
+    ``pgrep -f`` read, between the kernel's arg_start and arg_end), cut to the room there: a
+    forked agent shows the ``python -m rigidswarm.agent ...`` it runs, as an exec'ed one does,
+    not the server's. Python keeps its own copies of argv, so nothing reads these bytes back."""
+    try:  # fields 48 and 49 of /proc/self/stat (Linux >= 3.5), counted after the name's ")"
+        fields = Path("/proc/self/stat").read_text().rsplit(")", 1)[1].split()
+        start, end = int(fields[45]), int(fields[46])
+    except (OSError, IndexError, ValueError):
+        return
+    if end <= start:
+        return
+    room = end - start
+    text = "\0".join(argv).encode(errors="replace")[:room - 1]
+    ctypes.memmove(start, text.ljust(room, b"\0"), room)
+
+
+def stop_server() -> None:
+    """Stop the fork server of this process, and multiprocessing's resource tracker if the
+    server started it (both are this process's children: an orchestrator hosted in a longer-
+    lived process, e.g. a test runner, must not leave them behind); the next fork starts a
+    fresh server with its own preload. Only after every forked child has been reaped."""
+    from multiprocessing import forkserver, resource_tracker
+
+    server = getattr(forkserver, "_forkserver", None)
+    if getattr(server, "_forkserver_pid", None) is None:
+        return
+    with contextlib.suppress(OSError, ChildProcessError):
+        server._stop()  # type: ignore[union-attr]
+    tracker = getattr(resource_tracker, "_resource_tracker", None)
+    if tracker is not None and getattr(tracker, "_pid", None) is not None and _TRACKER_OURS[0]:
+        with contextlib.suppress(OSError, ChildProcessError):
+            tracker._stop()
+    _TRACKER_OURS[0] = False
+
+
+_TRACKER_OURS = [False]  # the resource tracker was started by our server (not by other code)
 
 
 def _drop_server_liveness() -> None:

@@ -26,7 +26,7 @@ from pathlib import Path
 from types import TracebackType
 from typing import IO, Any
 
-from rigidswarm.orchestrator.forkserver import ForkedProcess, forkable
+from rigidswarm.orchestrator.forkserver import ForkedProcess, forkable, stop_server
 from rigidswarm.wire.supervise import ENV_PARENT_PID
 
 STACK_DUMP_S = 1.0  # s a stuck child has, after SIGABRT, to write its stacks before SIGKILL
@@ -175,6 +175,8 @@ class ProcessGroup:
             self._stop(list(self.children.values()), self.grace if grace is None else grace)
             for c in self.children.values():
                 self._close_logs(c)
+            if any(isinstance(c.proc, ForkedProcess) for c in self.children.values()):
+                stop_server()  # its children are all reaped: it would outlive the run
 
     @staticmethod
     def _close_logs(c: Child) -> None:

@@ -47,12 +47,16 @@ with ProcessGroup(Path(sys.argv[1]), fork=True, preload=preload) as g:
         time.sleep(0.05)  # its signal handlers are set: a SIGTERM now is a clean stop
     ppid, pgid = stat(child.pid)
     numpy = "_multiarray_umath" in Path(f"/proc/{ppid}/maps").read_text()  # in the server
+    argv = [a.decode() for a in Path(f"/proc/{child.pid}/cmdline").read_bytes().split(b"\\0") if a]
     print(json.dumps({"help": code, "pid": child.pid, "ppid": ppid, "pgid": pgid,
-                      "me": os.getpid(), "server_numpy": numpy}),
+                      "me": os.getpid(), "server_numpy": numpy, "argv": argv}),
           flush=True)
     if sys.argv[2] == "hold":
         time.sleep(300)
     print(json.dumps({"stopped": g.stop("agent-0")}), flush=True)
+children = [e for e in os.listdir("/proc") if e.isdigit() and Path(f"/proc/{e}/stat").exists()
+            and stat(e)[0] == os.getpid()]
+print(json.dumps({"children_after_close": children}), flush=True)
 """
 
 
@@ -126,11 +130,16 @@ def test_a_forked_agent_is_its_own_process_with_its_log_and_env_and_stops_on_sig
     assert "usage: python -m rigidswarm.agent" in (tmp_path / "logs" / "agent-help.log").read_text()
     assert info["ppid"] != info["me"]  # forked by the server, not by the group's process
     assert info["pgid"] == info["pid"]  # its own session, like start_new_session
-    assert json.loads(out.splitlines()[-1]) == {"stopped": 0}  # SIGTERM while waiting: exit 0
+    assert json.loads(out.splitlines()[-2]) == {"stopped": 0}  # SIGTERM while waiting: exit 0
     assert "[agent 0]" in (tmp_path / "logs" / "agent-0.log").read_text()
     assert info["server_numpy"] is False  # a point agent's server has no numpy
+    # ps and pgrep -f see the agent's own command line, not the server's
+    assert info["argv"][:4] == [sys.executable, "-m", "rigidswarm.agent", "--swarm"]
+    assert "forkserver" not in " ".join(info["argv"])
+    # the closed group stopped its server and the resource tracker: no child of it is left
+    assert json.loads(out.splitlines()[-1]) == {"children_after_close": []}
     _wait_gone((info["pid"], info["ppid"]))
-    assert _gone(info["pid"]) and _gone(info["ppid"])  # the server left with its client
+    assert _gone(info["pid"]) and _gone(info["ppid"])
 
 
 def test_a_server_for_body_agents_imported_numpy_before_it_forks(tmp_path: Path) -> None:
@@ -138,7 +147,7 @@ def test_a_server_for_body_agents_imported_numpy_before_it_forks(tmp_path: Path)
     out, err = proc.communicate(timeout=90)
     assert proc.returncode == 0, err[-2000:]
     assert info["server_numpy"] is True
-    assert json.loads(out.splitlines()[-1]) == {"stopped": 0}
+    assert json.loads(out.splitlines()[-2]) == {"stopped": 0}
     _wait_gone((info["pid"], info["ppid"]))
 
 
