@@ -26,11 +26,13 @@ sysdeps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
 	  || echo "chromium not installed: the headless-browser test of the live view will skip"; fi
 
-# Two pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
-# time (serially the suite uses 0.67 of a core); three overloaded the machine (load 5-9).
+# Three pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
+# time (at two workers the suite kept 1.1 of the 2 cores busy, since agents fork from 3 and the
+# tests' runs draw no figures); worksteal evens out the long multi-process tests (a worker of
+# the default scheduler ran 765 s, the others 570).
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 2 --durations=15 --ignore=tests/test_docker.py
+	$(BIN)/python -m pytest -q -n 3 --dist worksteal --durations=15 --ignore=tests/test_docker.py
 	@$(MAKE) --no-print-directory test-compose
 
 # The compose files in real containers (tests/test_docker.py): installs Docker and compose v2
