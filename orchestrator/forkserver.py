@@ -15,8 +15,10 @@ runs on 2 threads).
 A forked agent runs what `python -m rigidswarm.agent ARGS` runs, with the environment, log
 file and own session (``setsid``) a `ProcessGroup` child gets; `ForkedProcess` is the handle
 the group keeps for it, with `subprocess.Popen`'s ``pid``/``poll``/``wait``/``returncode``.
-Its parent is the server, which exits when the orchestrator does; the agent's
-`die_with_parent` then ends it.
+Its parent is the server, which exits when the orchestrator does (or when the group closes,
+`stop_server`); the agent's `die_with_parent` then ends it. Its command line reads as the agent
+command it runs (`show_command_line`), so ``ps`` and ``pgrep -f`` find it as they find an
+exec'ed agent.
 """
 
 from __future__ import annotations
