@@ -485,23 +485,13 @@ def design_sparse_stress(
                                      gamma_ff, tolerance)
 
 
-def _design_sparse_stress(
-    formation: Formation,
-    alpha: float | None,
-    beta: float,
-    gamma: float,
-    candidates: list[Edge] | tuple[Edge, ...] | None,
-    polish: str,
-    prune_tol: float,
-    solver_path: str,
-    l1_weights: np.ndarray | None,
-    keep_edges: list[Edge] | tuple[Edge, ...] | None,
-    progress: Callable[[str], None] | None,
-    objective: str,
-    gamma_ff: float | None,
-    tolerance: float | None = None,
-) -> StressDesign:
-    t0 = time.perf_counter()
+def _checked_inputs(formation: Formation, alpha: float | None, beta: float, gamma: float,
+                    candidates: list[Edge] | tuple[Edge, ...] | None, polish: str,
+                    prune_tol: float, progress: Callable[[str], None] | None, objective: str,
+                    gamma_ff: float | None, keep_edges: list[Edge] | tuple[Edge, ...] | None
+                    ) -> tuple[P1Data, set[Edge], float, str]:
+    """`_design_sparse_stress`'s arguments checked, each refusal naming the fix: P1's data on
+    the candidate links, the kept links, α (the recommended one for None) and the objective."""
     if polish not in POLISH_MODES:
         raise DesignError(f"unknown polish mode {polish!r}; choose one of {POLISH_MODES}")
     if progress is not None and not callable(progress):  # else a TypeError mid-solve
@@ -531,6 +521,29 @@ def _design_sparse_stress(
     if gamma_ff is not None and not 0 < real_number("gamma_ff", gamma_ff) < beta:
         raise DesignError(f"gamma_ff = {gamma_ff:g} must be in (0, beta = {beta:g}): it "
                           "bounds λ_min(Ω_ff) from below; e.g. omit it (3x P1's value)")
+    return data, keep, alpha_used, objective
+
+
+def _design_sparse_stress(
+    formation: Formation,
+    alpha: float | None,
+    beta: float,
+    gamma: float,
+    candidates: list[Edge] | tuple[Edge, ...] | None,
+    polish: str,
+    prune_tol: float,
+    solver_path: str,
+    l1_weights: np.ndarray | None,
+    keep_edges: list[Edge] | tuple[Edge, ...] | None,
+    progress: Callable[[str], None] | None,
+    objective: str,
+    gamma_ff: float | None,
+    tolerance: float | None = None,
+) -> StressDesign:
+    t0 = time.perf_counter()
+    data, keep, alpha_used, objective = _checked_inputs(
+        formation, alpha, beta, gamma, candidates, polish, prune_tol, progress, objective,
+        gamma_ff, keep_edges)
     # P1 is homogeneous, ω*(β, γ) = β ω*(1, γ/β), and the delivered Ω is normalised, but the
     # solvers' tolerances are absolute (set for β = 1): so P1 is solved at β = 1 (measured at
     # β = 1e-6: the complete graph of polygon:8, 28 links, "optimal", against 12 at β = 1)

@@ -214,6 +214,27 @@ def solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamm
     return res, y_full
 
 
+def next_support(mask: np.ndarray, drops: np.ndarray, w: np.ndarray, slack: np.ndarray,
+                 enter: np.ndarray, c: np.ndarray, n: int, scale: float, fraction: float
+                 ) -> tuple[np.ndarray, np.ndarray]:
+    """The next master's links S (a mask over the candidates) and each link's drop count, from
+    S = ``mask``, its weights ``w``, every link's ``slack`` |g_e| − (1 − TIGHT_TOL) c_e and the
+    links that may ``enter`` (slack ≥ 0, off S). A link of S that carries no weight (below
+    DROP_WEIGHT · ``scale`` of max|ω|; ``scale`` γ_ff/β for the leader-aware design: links
+    with γ_ff/β of the largest weight can carry all the followers' rate, and dropping them at
+    random:100:3, γ_ff ≈ 2e-4 β, emptied S of any rate) and is far from entering (slack <
+    −DROP_SLACK c_e) leaves, at most MAX_DROPS times; then the most violated enter, at most
+    ``fraction`` of |S| (and at least 2n): S stays small."""
+    w_abs = np.zeros(mask.size)
+    w_abs[mask] = np.abs(w)
+    drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * scale * w_abs.max())
+            & (slack < -DROP_SLACK * c))
+    mask = mask & ~drop
+    limit = max(int(fraction * mask.sum()), 2 * n)
+    mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
+    return mask, drops + drop
+
+
 def solve_p1_fast(
     data: P1Data,
     alpha: float,
@@ -299,20 +320,9 @@ def solve_p1_fast(
                 tol = final_tol  # the support is found: now solve to full accuracy on it
                 continue
             break
-        # links that carry no weight and are far from entering make room; "no weight" is
-        # relative to the followers' rate too: links with γ_ff/β of the largest weight can carry
-        # all of it (at random:100:3, γ_ff ≈ 2e-4 β, dropping them emptied S of any rate)
-        w_abs = np.zeros(data.m)
-        w_abs[mask] = np.abs(res.w)
-        scale = 1.0 if block is None else min(1.0, block.gamma_ff / beta)
-        drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * scale * w_abs.max())
-                & (slack < -DROP_SLACK * c))
-        mask &= ~drop
-        drops += drop
-        # the most violated first, at most as many as are in S already (keeps S small)
-        fraction = ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION
-        limit = max(int(fraction * mask.sum()), 2 * data.n)
-        mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True
+        mask, drops = next_support(mask, drops, res.w, slack, enter, c, data.n,
+                                   1.0 if block is None else min(1.0, block.gamma_ff / beta),
+                                   ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION)
         if enter.size <= FEW_ENTERING * mask.sum():
             tol = final_tol  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)
