@@ -184,6 +184,25 @@ def router(procs: Processes) -> str:
     return start_router(procs)
 
 
+def run_netns(argv: Sequence[str], timeout: float) -> tuple[subprocess.CompletedProcess[str],
+                                                            list[str]]:
+    """``argv`` (a ``rigidswarm netns`` command) run to its end within ``timeout`` s, from the
+    repository root, output captured; with the namespaces of *its* lab still present after it
+    (``rsnet<its pid>-*``: another test's lab may come and go meanwhile, on another worker)."""
+    from rigidswarm.orchestrator.netns import NETNS_DIR
+
+    with subprocess.Popen(list(argv), cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                          text=True) as proc:
+        try:
+            out, err = proc.communicate(timeout=timeout)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait()
+    left = sorted(p.name for p in NETNS_DIR.glob(f"rsnet{proc.pid}-*")) \
+        if NETNS_DIR.is_dir() else []
+    return subprocess.CompletedProcess(list(argv), proc.returncode, out, err), left
+
 class FigurelessSwarm(Swarm):
     """The plugin's ``swarm`` (rigidswarm.testing), but a scenario without a ``[record]``
     ``figures`` of its own writes no PNGs: matplotlib's figures cost a run ~1 CPU s and no test

@@ -7,15 +7,14 @@ made (not root, no iproute2 or nftables); the namespaces are deleted by `rigidsw
 from __future__ import annotations
 
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pytest
 
-from rigidswarm.orchestrator.netns import NETNS_DIR, netns_unavailable_reason
+from rigidswarm.orchestrator.netns import netns_unavailable_reason
+from tests.conftest import run_netns
 
-ROOT = Path(__file__).resolve().parents[1]
 REASON = netns_unavailable_reason()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"network namespaces: {REASON}")
 
@@ -42,19 +41,11 @@ def test_converges_under_30_percent_real_loss_on_every_link(tmp_path: Path) -> N
     scenario.write_text(SCENARIO)
     out = tmp_path / "run"
     # No --stale-after: the agents' default bound. Loss on every link from t = 1 s to the end.
-    with subprocess.Popen(
-            [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
-             "--out", str(out), "--no-progress", "--net", f"1:loss:{LOSS_PERCENT}"],
-            cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True) as proc:
-        try:
-            _, stderr = proc.communicate(timeout=420)
-        finally:
-            if proc.poll() is None:
-                proc.kill()
-                proc.wait()
-    # its namespaces are rsnet<pid>-*; other engineers' labs may exist meanwhile
-    mine = sorted(p.name for p in NETNS_DIR.glob(f"rsnet{proc.pid}-*")) if NETNS_DIR.is_dir() else []
-    assert mine == [], "namespaces left behind"
+    proc, left = run_netns(
+        [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
+         "--out", str(out), "--no-progress", "--net", f"1:loss:{LOSS_PERCENT}"], timeout=420)
+    stderr = proc.stderr
+    assert left == [], "namespaces left behind"
     summary_file = out / "summary.json"
     assert summary_file.exists(), (proc.returncode, stderr[-2000:])
     summary = json.loads(summary_file.read_text())

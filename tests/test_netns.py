@@ -20,9 +20,8 @@ from rigidswarm.orchestrator.netns import (
     loss_ruleset,
     netns_unavailable_reason,
 )
-from tests.conftest import ECHO_CLIENT, ECHO_SERVER
+from tests.conftest import ECHO_CLIENT, ECHO_SERVER, run_netns
 
-ROOT = Path(__file__).resolve().parents[1]
 REASON = netns_unavailable_reason()
 pytestmark = pytest.mark.skipif(REASON is not None, reason=f"network namespaces: {REASON}")
 
@@ -115,15 +114,12 @@ def test_swarm_flies_across_namespaces_survives_loss_and_heals_a_downed_link(
 
     scenario = tmp_path / "across.toml"
     scenario.write_text(SCENARIO)
-    before = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
     out = tmp_path / "run"
-    proc = subprocess.run(
+    proc, left = run_netns(
         [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario), "--out", str(out),
          "--no-progress", "--lease-ms", "3000", "--stale-after", "2",
-         "--net", "130:loss:30", "--net", "200:loss:0", "--net", "230:down:4"],
-        cwd=ROOT, capture_output=True, text=True, timeout=150)
-    after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
-    assert not set(after) - set(before), "namespaces left behind"  # others may remove theirs
+         "--net", "130:loss:30", "--net", "200:loss:0", "--net", "230:down:4"], timeout=150)
+    assert left == [], "namespaces left behind"
     summary = json.loads((out / "summary.json").read_text())
     events = [e["text"] for e in summary["events"]]
     assert proc.returncode == 0, (proc.stderr[-2000:], events)

@@ -25,7 +25,7 @@ from rigidswarm.orchestrator.sites import (
     router_peers,
 )
 from rigidswarm.wire.report import AgentReport
-from tests.conftest import ECHO_CLIENT, ECHO_SERVER
+from tests.conftest import ECHO_CLIENT, ECHO_SERVER, run_netns
 
 ROOT = Path(__file__).resolve().parents[1]
 REASON = netns_unavailable_reason()
@@ -205,15 +205,12 @@ def test_a_cut_site_is_designed_around_and_rejoins_when_its_uplink_is_back(
     site = assign_sites(sc.formation.positions, 3)
     cut = sorted(i for i in range(12) if site[i] == 2)
     assert 7 in cut  # a leader is in the cut site: a follower must be promoted
-    before = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
     out = tmp_path / "run"
-    proc = subprocess.run(
+    proc, left = run_netns(
         [sys.executable, "-m", "rigidswarm.orchestrator.cli", "netns", str(scenario),
          "--out", str(out), "--no-progress", "--lease-ms", "1000", "--stale-after", "2",
-         "--net", f"{RESTORE}:restore:site2"],
-        cwd=ROOT, capture_output=True, text=True, timeout=240)
-    after = sorted(p.name for p in NETNS_DIR.iterdir()) if NETNS_DIR.is_dir() else []
-    assert not set(after) - set(before), "namespaces left behind"  # others may remove theirs
+         "--net", f"{RESTORE}:restore:site2"], timeout=240)
+    assert left == [], "namespaces left behind"
     summary = json.loads((out / "summary.json").read_text())
     events = summary["events"]
     assert proc.returncode == 0, (proc.stderr[-2000:], [e["text"] for e in events])
