@@ -40,8 +40,9 @@ PRELOAD = ("rigidswarm.orchestrator.forkserver", "rigidswarm.agent.__main__", "z
 BODY_PRELOAD = ("numpy", "rigidswarm.agent.body")
 
 
-FORK_FROM = 3  # "auto" forks swarms this large (the server's own start costs about what one
-# agent's imports do: ~0.3 s of CPU; a 10-agent run spent 2.4 of its 6.4 CPU s in agents)
+FORK_FROM = 3  # "auto" forks swarms this large (the server's own start, 0.1-0.3 s of CPU, costs
+# about one exec'ed agent's imports; a 10-agent run spent 2.4 of its 6.4 CPU s in agents)
+_started_tracker = False  # multiprocessing's resource tracker came up with our server
 
 
 def spawn_method(spawn: str, n: int, placed: bool) -> str:
@@ -67,9 +68,10 @@ def forkable(argv: Sequence[str]) -> bool:
 def _context(preload: Sequence[str]) -> multiprocessing.context.BaseContext:
     from multiprocessing import resource_tracker
 
+    global _started_tracker
     tracker = getattr(resource_tracker, "_resource_tracker", None)
     if tracker is not None and getattr(tracker, "_pid", None) is None:
-        _TRACKER_OURS[0] = True  # the server's start will start it
+        _started_tracker = True  # the server's start will start it
     ctx = multiprocessing.get_context("forkserver")
     ctx.set_forkserver_preload([*PRELOAD, *preload])  # takes effect when the server first starts
     return ctx
@@ -121,19 +123,17 @@ def stop_server() -> None:
     fresh server with its own preload. Only after every forked child has been reaped."""
     from multiprocessing import forkserver, resource_tracker
 
+    global _started_tracker
     server = getattr(forkserver, "_forkserver", None)
     if getattr(server, "_forkserver_pid", None) is None:
         return
     with contextlib.suppress(OSError, ChildProcessError):
         server._stop()  # type: ignore[union-attr]
     tracker = getattr(resource_tracker, "_resource_tracker", None)
-    if tracker is not None and getattr(tracker, "_pid", None) is not None and _TRACKER_OURS[0]:
+    if _started_tracker and tracker is not None and getattr(tracker, "_pid", None) is not None:
         with contextlib.suppress(OSError, ChildProcessError):
             tracker._stop()
-    _TRACKER_OURS[0] = False
-
-
-_TRACKER_OURS = [False]  # the resource tracker was started by our server (not by other code)
+    _started_tracker = False
 
 
 def _drop_server_liveness() -> None:
