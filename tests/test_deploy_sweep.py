@@ -255,10 +255,10 @@ def test_designer_rides_out_a_router_restart(procs: Processes, tmp_path: Path) -
     endpoint = start_router(procs, port)
     router = procs.procs[-1][0]
     designer = _designer(procs, endpoint, "restart")
-    # the restart, agent 5's stop and epoch 1 are over ~7 s after the spawn (load 3): 22 s of
-    # flight leave a re-design the restart would wrong-foot the time to show
+    # the agents fly until the test stops them: an agent ending its own flight is a departure
+    # the designer re-designs for (under a suite's load agent 0 ended first and was "gone")
     agents = [procs.spawn("rigidswarm.agent", "--swarm", "restart", "--id", str(i), "--connect",
-                          endpoint, "--rate", "20", "--duration", "22", "--report",
+                          endpoint, "--rate", "20", "--duration", "120", "--report",
                           str(tmp_path / f"agent-{i}.json"), name=f"agent-{i}") for i in range(6)]
     deadline = time.monotonic() + 60
     while not all("first frame" in procs.log(f"agent-{i}") for i in range(6)):
@@ -270,12 +270,15 @@ def test_designer_rides_out_a_router_restart(procs: Processes, tmp_path: Path) -
     assert procs.wait_all([agents[5]], timeout=15) == [0]
     time.sleep(1.0)
     start_router(procs, port)
-    deadline = time.monotonic() + 30
-    while "did not come back" not in procs.log("designer"):
+    deadline = time.monotonic() + 45
+    while "[designer] epoch 1" not in procs.log("designer"):
         assert designer.poll() is None and time.monotonic() < deadline, procs.log("designer")
         time.sleep(0.2)
-    assert procs.wait_all(agents[:5], timeout=60) == [0] * 5, procs.log("agent-0")
+    time.sleep(5.0)  # a re-design the restart wrong-footed would come within this window
     log = procs.log("designer")
+    for agent in agents[:5]:
+        agent.send_signal(signal.SIGTERM)
+    assert procs.wait_all(agents[:5], timeout=60) == [0] * 5, procs.log("agent-0")
     assert "lost the router" in log and "agents [5] did not come back" in log, log
     # the restart itself re-designs nothing: epoch 1 is for agent 5, and no epoch has an agent
     # other than 5 leave or a follower promoted. (A later epoch for a link found stale, and

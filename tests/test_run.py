@@ -145,12 +145,15 @@ def safe_distance(scenario: dict[str, Any] | str) -> float:
 
 
 def check_safety(s: dict, rrd: Any, d_s: float, n_reports: int = 10) -> None:
-    """Every agent ran the safety filter, it acted, and no pair came closer than ``d_s``
-    (issue 27, point 6: faults still heal with the filter on)."""
+    """Every agent ran the safety filter on its commands and no pair came closer than ``d_s``
+    (issue 27, point 6: faults still heal with the filter on). Whether the filter had to act
+    depends on the flight (under 30 % loss and a suite's load no pair came near d_s); the
+    safe-shrink example is the run that forces it to."""
     assert s["closest_approach"]["distance"] >= d_s, s["closest_approach"]
     agents = s["safety"]["agents"]
     assert len(agents) == n_reports, agents
-    assert sum(a["changed"] for a in agents.values() if a) > 0  # the filter acted
+    assert all(a and abs(a["min_distance"] - d_s) < 1e-9 and a["filtered"] > 0
+               for a in agents.values()), agents
     assert rrd.rows["/safety/closest_approach"] > 20
 
 
