@@ -13,6 +13,7 @@ import signal
 import subprocess
 import sys
 import time
+import urllib.request
 import uuid
 from collections.abc import Callable
 from pathlib import Path
@@ -157,8 +158,7 @@ def test_run_streams_to_a_viewer_that_is_already_running(tmp_path: Path, procs) 
 def test_watch_joins_a_guarded_swarm_as_the_recorder(tmp_path: Path, procs) -> None:
     """A swarm started by hand behind a router with logins and access control (xiao-6 with
     leaders): `watch --serve` logs in as `recorder`, records it to convergence and serves it
-    on loopback only (shown in headless Chromium), and Ctrl-C ends it with a complete
-    recording."""
+    on loopback only, and Ctrl-C ends it with a complete recording."""
     from conftest import start_router
 
     from rigidswarm.wire.trust import DESIGNER, ENV_CREDENTIALS, RECORDER, agent_user, write_swarm_trust
@@ -183,8 +183,10 @@ def test_watch_joins_a_guarded_swarm_as_the_recorder(tmp_path: Path, procs) -> N
     url = _wait_line(tmp_path / "watch.err", r"live view: (http://\S+) \(this machine only, "
                      r"the swarm is guarded", 5, watch).group(1)
     _served_on_loopback(url)
-    shown = _viewer_shows_swarm(url, lambda: watch.poll() is None, "watch-view.png") \
-        if CHROMIUM.exists() else None  # the browser part is skipped below, after the rest
+    # the web viewer answers (that it renders a stream served by the same recorder is the
+    # browser test below, of `run --serve`)
+    with urllib.request.urlopen(url, timeout=30) as page:
+        assert page.status == 200 and b"rerun" in page.read().lower()
     watch.send_signal(signal.SIGINT)
     assert procs.wait_all([watch], timeout=60) == [130], procs.log("watch")[-2000:]
     seen = json.loads((tmp_path / "watch" / "summary.json").read_text())
@@ -200,9 +202,6 @@ def test_watch_joins_a_guarded_swarm_as_the_recorder(tmp_path: Path, procs) -> N
     # designer reads deaths and promotes others: the last rows may name other leaders)
     full = [r for r in rows if len(r) == n]
     assert full and full[0][:3] == ["L0", "L1", "L2"] and full[0][3:] == ["3", "4", "5"]
-    if shown is None:
-        _browser()  # skips, saying why
-    assert shown > 2000, f"the viewer shows no swarm (see {ARTIFACTS / 'watch-view.png'})"
 
 
 def test_watch_refuses_credentials_of_another_member(tmp_path: Path) -> None:

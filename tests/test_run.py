@@ -484,11 +484,13 @@ def test_a_run_too_short_to_converge_says_how_long_it_needs(tmp_path: Path) -> N
 
 def test_a_burst_longer_than_the_run_stalls_and_the_last_line_does_not_ask_for_more_time(
         tmp_path: Path) -> None:
-    """From t = 2 every link loses every message (bursts of 10⁵ frames): the error stays where
-    it was. The last line says it stopped falling; it used to say "raise [run].duration", as if
-    the error still fell at the design's rate. Every dropped frame is accounted for."""
-    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 2\nburst = {p = 1.0, length = "
-                             "100000}\n", redesign="true", mode="async", duration=40)
+    """From the start every link loses every message (bursts of 10⁵ frames): the error stays
+    where it was. The last line says it stopped falling; it used to say "raise [run].duration",
+    as if the error still fell at the design's rate. Every dropped frame is accounted for. At
+    10 Hz: a fault lands when the orchestrator's clock passes it, and at 50 Hz one that a
+    loaded machine's orchestrator sent a second late came after the swarm had converged."""
+    path, _ = write_scenario(tmp_path, POLYGON, "[[faults]]\nt = 0\nburst = {p = 1.0, length = "
+                             "100000}\n", rate=10, redesign="true", mode="async", duration=40)
     out = tmp_path / "run"
     proc = run_command(path, out)
     s = json.loads((out / "summary.json").read_text())
