@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: demo test test-compose lint paper bench clean sysdeps
+.PHONY: demo test test-suite test-compose lint paper bench clean sysdeps
 
 $(STAMP): pyproject.toml
 	$(PYTHON) -m venv $(VENV)
@@ -26,14 +26,16 @@ sysdeps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
 	  || echo "chromium not installed: the headless-browser test of the live view will skip"; fi
 
-# Three pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
-# time (at two workers the suite kept 1.1 of the 2 cores busy, since agents fork from 3 and the
-# tests' runs draw no figures); worksteal evens out the long multi-process tests (a worker of
-# the default scheduler ran 765 s, the others 570).
+# The suite and the compose tests run side by side (make -j2; each one's output shows when it
+# ends): the compose tests mostly wait on containers starting and flying. Four pytest-xdist
+# workers on the 2 cores: most tests wait on real processes flying in real time (at -n 4 the
+# suite keeps 1.8 cores busy); worksteal evens out the long multi-process tests.
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
-	$(BIN)/python -m pytest -q -n 3 --dist worksteal --durations=15 --ignore=tests/test_docker.py
-	@$(MAKE) --no-print-directory test-compose
+	@$(MAKE) --no-print-directory -j2 --output-sync=target test-suite test-compose
+
+test-suite: $(STAMP)
+	$(BIN)/python -m pytest -q -n 4 --dist worksteal --durations=15 --ignore=tests/test_docker.py
 
 # The compose files in real containers (tests/test_docker.py): installs Docker and compose v2
 # where it can (root with apt), starts dockerd if none runs (and stops it after), builds the
