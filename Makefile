@@ -26,13 +26,13 @@ sysdeps:
 	  (apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium >/dev/null) \
 	  || echo "chromium not installed: the headless-browser test of the live view will skip"; fi
 
-# The suite and the compose tests run side by side (make -j2; each one's output shows when it
-# ends): the compose tests mostly wait on containers starting and flying. Four pytest-xdist
-# workers on the 2 cores: most tests wait on real processes flying in real time (at -n 4 the
-# suite keeps 1.8 cores busy); worksteal evens out the long multi-process tests.
+# Four pytest-xdist workers on the 2 cores: most tests wait on real processes flying in real
+# time (at -n 4 the suite keeps 1.8 cores busy: 1,046 CPU s in 581 s); worksteal evens out the
+# long multi-process tests. The compose tests come after it: run side by side (make -j2) they
+# took the load to 22 and three real-time tests failed.
 test: $(STAMP) sysdeps
 	$(BIN)/ruff check .
-	@$(MAKE) --no-print-directory -j2 --output-sync=target test-suite test-compose
+	@$(MAKE) --no-print-directory test-suite test-compose
 
 test-suite: $(STAMP)
 	$(BIN)/python -m pytest -q -n 4 --dist worksteal --durations=15 --ignore=tests/test_docker.py
