@@ -11,14 +11,15 @@ with the formation's leaders taken as agents 0..D (D + 1 of them):
 
 Rates are λ_min(Ω_ff)/λ_max (every design is normalised to λ_max = 1). The selection is compared
 with the best of 300 random leader sets on the same P1 Ω (a different random stream from the
-one the selection starts from). Times are wall seconds in this process; the machine is shared,
-so the 1-minute load average is recorded with each row, and the designs' time ratio
+one the selection starts from). Times are wall seconds in this process, each design's the least
+of ``--repeats`` runs taken in turns; the machine is shared, so the 1-minute load average is
+recorded with each row, and the designs' time ratio
 (``time_ratio`` = followers / p1, same process, the P1 solve behind the default γ_ff included)
 says more than either time; ``cpu_ratio`` is the same in CPU seconds and ``work_ratio`` the
 load-free IPM work (Σ iterations × links³ over every master, that P1 solve's included).
 
     .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
-        [--out benchmarks/results/leaders.json]
+        [--repeats 3] [--out benchmarks/results/leaders.json]
 
 Prints a table and writes benchmarks/results/leaders.json (after every formation).
 """
@@ -27,11 +28,14 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import os
 import statistics
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -41,7 +45,7 @@ RESULTS = ROOT / "benchmarks" / "results" / "leaders.json"
 RANDOM_SETS = 300
 
 
-def measure(n: int, dim: int, seed: int) -> dict:
+def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     from rigidswarm.designer.leaders import choose_leaders, select_leaders
     from rigidswarm.designer.p1 import design_sparse_stress
     from rigidswarm.model.formations import load_formation
@@ -50,12 +54,9 @@ def measure(n: int, dim: int, seed: int) -> dict:
     spec = f"random:{n}:{dim}:seed={seed}"
     form = load_formation(spec, list(range(dim + 1)))
     load = os.getloadavg()[0]
-    t, c = time.perf_counter(), time.process_time()
-    p1 = design_sparse_stress(form, objective="formation")
-    t_p1, c_p1 = time.perf_counter() - t, time.process_time() - c
-    t, c = time.perf_counter(), time.process_time()
-    ff = design_sparse_stress(form, objective="followers")
-    t_ff, c_ff = time.perf_counter() - t, time.process_time() - c
+    (p1, t_p1, c_p1), (ff, t_ff, c_ff) = timed_pair(
+        lambda: design_sparse_stress(form, objective="formation"),
+        lambda: design_sparse_stress(form, objective="followers"), repeats)
     t = time.perf_counter()
     choice = select_leaders(p1.omega, form.positions, dim + 1)
     t_sel = time.perf_counter() - t
@@ -67,6 +68,7 @@ def measure(n: int, dim: int, seed: int) -> dict:
     t_auto = time.perf_counter() - t
     row = {
         "formation": spec, "n": n, "dim": dim, "leaders": list(form.leaders), "load": load,
+        "repeats": repeats,
         "p1": {"links": p1.n_edges, "rate": p1.metrics.follower_lambda_min, "time_s": t_p1,
                "valid": p1.check().valid, "rounds": p1.solver.get("rounds"),
                "master_links": [r["links"] for r in p1.solver["round_log"]]},
@@ -92,6 +94,23 @@ def measure(n: int, dim: int, seed: int) -> dict:
     row["work_ratio"] = ipm_work(ff) / ipm_work(p1)
     row["auto_gain"] = row["auto"]["rate"] / row["p1"]["rate"]
     return row
+
+
+def timed_pair(first: Callable[[], Any], second: Callable[[], Any], repeats: int
+               ) -> tuple[tuple[Any, float, float], tuple[Any, float, float]]:
+    """(result, wall s, CPU s) of ``first`` and of ``second``, each the least of ``repeats``
+    runs taken in turns (first, second, first, ...): on a shared machine one run's CPU time
+    varied by ±30 % (P1 at random:100:2: 3.3–4.3 CPU s), the least of a few is the solve's
+    own; the results are those of the first runs (the designs are deterministic)."""
+    out: list[list[Any]] = [[None, math.inf, math.inf], [None, math.inf, math.inf]]
+    for _ in range(repeats):
+        for slot, call in zip(out, (first, second), strict=True):
+            t, c = time.perf_counter(), time.process_time()
+            result = call()
+            slot[1] = min(slot[1], time.perf_counter() - t)
+            slot[2] = min(slot[2], time.process_time() - c)
+            slot[0] = result if slot[0] is None else slot[0]
+    return tuple(out[0]), tuple(out[1])  # type: ignore[return-value]
 
 
 def ipm_work(design) -> float:
@@ -142,6 +161,8 @@ def main() -> int:
     ap.add_argument("--sizes", default="20,50,100")
     ap.add_argument("--dims", default="2,3")
     ap.add_argument("--seeds", default="1")
+    ap.add_argument("--repeats", type=int, default=3,
+                    help="runs of each design whose least time is kept (default 3)")
     ap.add_argument("--out", type=Path, default=RESULTS)
     args = ap.parse_args()
     sizes = [int(v) for v in args.sizes.split(",")]
@@ -155,7 +176,7 @@ def main() -> int:
     for n in sizes:
         for dim in dims:
             for seed in seeds:
-                rows.append(measure(n, dim, seed))
+                rows.append(measure(n, dim, seed, args.repeats))
                 print(line(rows[-1]), flush=True)
                 args.out.parent.mkdir(parents=True, exist_ok=True)
                 args.out.write_text(json.dumps({"rows": rows, "summary": summarise(rows)},
