@@ -16,103 +16,137 @@ from rigidswarm.wire.session import options_from_args as zenoh_options
 
 
 def add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--swarm", required=True, help="swarm name (key prefix rs/<swarm>)")
-    p.add_argument("--id", type=int, required=True, help="agent index i in 0..N-1")
-    p.add_argument("--weights", type=Path, default=None, metavar="FILE",
+    """Every option of `rigidswarm agent`, in groups by concern (as --help shows them)."""
+    for group in (_swarm_arguments, _flight_arguments, _link_arguments, _body_arguments,
+                  _robot_arguments, _verify_arguments):
+        group(p)
+    session_arguments(p, mode="client", mode_flag="--zenoh-mode")
+
+
+def _swarm_arguments(p: argparse.ArgumentParser) -> None:
+    """Which swarm and agent, and where the weights come from."""
+    g = p.add_argument_group("swarm")
+    g.add_argument("--swarm", required=True, help="swarm name (key prefix rs/<swarm>)")
+    g.add_argument("--id", type=int, required=True, help="agent index i in 0..N-1")
+    g.add_argument("--weights", type=Path, default=None, metavar="FILE",
                    help="a StressDesign JSON (standalone); default: query rs/<swarm>/weights")
-    p.add_argument("--maneuver", type=Path, default=None, metavar="FILE",
+    g.add_argument("--maneuver", type=Path, default=None, metavar="FILE",
                    help="with --weights: a Maneuver JSON for the leaders")
-    p.add_argument("--mode", choices=("sync", "async"), default="async",
+
+
+def _flight_arguments(p: argparse.ArgumentParser) -> None:
+    """The control loop: mode, rate, step, gain, start and end, when frames are sent."""
+    g = p.add_argument_group("flight")
+    g.add_argument("--mode", choices=("sync", "async"), default="async",
                    help="sync: lockstep steps; async: free-running at --rate (default)")
-    p.add_argument("--rate", type=float, default=20.0,
+    g.add_argument("--rate", type=float, default=20.0,
                    help="Hz: publication/tick rate (sync: maximum step rate, 0 = unlimited)")
-    p.add_argument("--dt", type=float, default=None,
+    g.add_argument("--dt", type=float, default=None,
                    help="Euler step in s (default: the weights' dt, else 1/rate)")
-    p.add_argument("--gain", type=float, default=None,
+    g.add_argument("--gain", type=float, default=None,
                    help="control gain g (default: the weights' gain, else 1)")
-    p.add_argument("--initial", type=coordinates, default=None, metavar="X,Y[,Z]",
+    g.add_argument("--initial", type=coordinates, default=None, metavar="X,Y[,Z]",
                    help="initial position (default: p_i plus seeded noise of --spread)")
-    p.add_argument("--spread", type=float, default=0.5, help="std of the default initial noise")
-    p.add_argument("--seed", type=int, default=0, help="seed of the default initial position")
-    stop = p.add_mutually_exclusive_group()
+    g.add_argument("--spread", type=float, default=0.5, help="std of the default initial noise")
+    g.add_argument("--seed", type=int, default=0, help="seed of the default initial position")
+    stop = g.add_mutually_exclusive_group()
     stop.add_argument("--steps", type=int, default=None, help="stop after K steps/ticks")
     stop.add_argument("--duration", type=float, default=None, help="stop after S seconds")
-    p.add_argument("--stale-after", type=float, default=0.5,
-                   help="async: a neighbour not heard for this many s is stale (default 0.5)")
-    p.add_argument("--drop-stale", action="store_true",
-                   help="async: drop a stale neighbour from the sum (default: use its last value)")
-    p.add_argument("--sync-timeout", type=float, default=1.0,
-                   help="sync: treat a neighbour as a lost link for a step after this many s")
-    p.add_argument("--start-wait", type=float, default=10.0,
-                   help="wait up to this many s to hear every neighbour before the first step "
-                   "(sync: their step-0 state)")
-    p.add_argument("--wait-router", type=float, default=30.0,
-                   help="wait up to this many s for the zenoh router")
-    p.add_argument("--wait-weights", type=float, default=30.0,
-                   help="wait up to this many s for the designer's weights")
-    p.add_argument("--health-period", type=float, default=1.0,
-                   help="publish link health every this many s")
-    p.add_argument("--report", type=Path, default=None, metavar="FILE",
-                   help="write a JSON report (counts, final position) here at exit")
-    p.add_argument("--comm-range", type=float, default=None, metavar="R",
-                   help="radio range: drop frames from agents farther than R from this one")
-    p.add_argument("--history", action="store_true",
-                   help="include (wall time, step, position) of every step in the report")
-    p.add_argument("--hold", type=float, default=0.0, metavar="S",
-                   help="after the orchestrator's stop, stay up (idle, report written) up to S "
-                   "seconds or until SIGINT/SIGTERM, so the orchestrator exits first (compose)")
-    p.add_argument("--watch-orchestrator", action="store_true",
-                   help="stop when the orchestrator's liveliness token (alive/orchestrator) has "
-                   "been seen and is gone for 1 s while connected (10 s after a reconnect), or no router "
-                   "is reached for 30 s (processes it did not start, e.g. compose)")
-    p.add_argument("--own-phase", action="store_true",
+    g.add_argument("--own-phase", action="store_true",
                    help="async: tick on this agent's own clock, not on the wall clock's grid of "
                    "periods (spreads a host's load over the period, ~20 %% more CPU per agent)")
-    p.add_argument("--phase-slots", type=phase_slot_count, default=None, metavar="S|auto",
+    g.add_argument("--phase-slots", type=phase_slot_count, default=None, metavar="S|auto",
                    help="async grid ticks: cut the period into S slots, each agent ticking in "
                    "its graph neighbourhood's slot (default auto: one slot per 12 agents, at "
                    "most 16)")
-    p.add_argument("--event-threshold", type=float, default=None, metavar="X",
+    g.add_argument("--event-threshold", type=float, default=None, metavar="X",
                    help="async: send a frame only when the state is off what the neighbours "
                    "hold of it (a point: the last frame moved by its velocity) by more than X "
                    "times the formation's extent, or every --heartbeat (default: every tick; "
                    "docs/running.md)")
-    p.add_argument("--heartbeat", type=float, default=0.25, metavar="S",
+    g.add_argument("--heartbeat", type=float, default=0.25, metavar="S",
                    help="with --event-threshold: send at least every S s (default 0.25; "
                    "--stale-after must exceed 2 S)")
-    add_body_arguments(p)
-    p.add_argument("--heading", type=float, default=None, metavar="RAD",
+
+
+def _link_arguments(p: argparse.ArgumentParser) -> None:
+    """Neighbours, waits, health, the report and how the agent ends."""
+    g = p.add_argument_group("links, waits and report")
+    g.add_argument("--stale-after", type=float, default=0.5,
+                   help="async: a neighbour not heard for this many s is stale (default 0.5)")
+    g.add_argument("--drop-stale", action="store_true",
+                   help="async: drop a stale neighbour from the sum (default: use its last value)")
+    g.add_argument("--sync-timeout", type=float, default=1.0,
+                   help="sync: treat a neighbour as a lost link for a step after this many s")
+    g.add_argument("--start-wait", type=float, default=10.0,
+                   help="wait up to this many s to hear every neighbour before the first step "
+                   "(sync: their step-0 state)")
+    g.add_argument("--wait-router", type=float, default=30.0,
+                   help="wait up to this many s for the zenoh router")
+    g.add_argument("--wait-weights", type=float, default=30.0,
+                   help="wait up to this many s for the designer's weights")
+    g.add_argument("--health-period", type=float, default=1.0,
+                   help="publish link health every this many s")
+    g.add_argument("--report", type=Path, default=None, metavar="FILE",
+                   help="write a JSON report (counts, final position) here at exit")
+    g.add_argument("--comm-range", type=float, default=None, metavar="R",
+                   help="radio range: drop frames from agents farther than R from this one")
+    g.add_argument("--history", action="store_true",
+                   help="include (wall time, step, position) of every step in the report")
+    g.add_argument("--hold", type=float, default=0.0, metavar="S",
+                   help="after the orchestrator's stop, stay up (idle, report written) up to S "
+                   "seconds or until SIGINT/SIGTERM, so the orchestrator exits first (compose)")
+    g.add_argument("--watch-orchestrator", action="store_true",
+                   help="stop when the orchestrator's liveliness token (alive/orchestrator) has "
+                   "been seen and is gone for 1 s while connected (10 s after a reconnect), or no router "
+                   "is reached for 30 s (processes it did not start, e.g. compose)")
+
+
+def _body_arguments(p: argparse.ArgumentParser) -> None:
+    """The body (docs/bodies.md) and the safety filter (docs/safety.md)."""
+    g = p.add_argument_group("body and safety")
+    add_body_arguments(g)
+    g.add_argument("--heading", type=float, default=None, metavar="RAD",
                    help="--body unicycle: the initial heading in rad (default 0, facing +x)")
-    p.add_argument("--min-distance", type=float, default=None, metavar="D",
+    g.add_argument("--min-distance", type=float, default=None, metavar="D",
                    help="the safety filter: keep every agent at least D away (docs/safety.md; "
                    "default: off)")
-    p.add_argument("--sensing-radius", type=float, default=None, metavar="R",
+    g.add_argument("--sensing-radius", type=float, default=None, metavar="R",
                    help="with --min-distance: sense the agents within R (default: 5 D, or "
                    "what the body's speed limit needs)")
-    p.add_argument("--pose-from", default=None, metavar="ros2:TOPIC",
+
+
+def _robot_arguments(p: argparse.ArgumentParser) -> None:
+    """A ROS 2 robot to fly (docs/robots.md)."""
+    g = p.add_argument_group("robots (ROS 2)")
+    g.add_argument("--pose-from", default=None, metavar="ros2:TOPIC",
                    help="fly a robot: its pose, geometry_msgs/PoseStamped on ROS 2 TOPIC "
                    "(docs/robots.md); needs --command-to")
-    p.add_argument("--command-to", default=None, metavar="ros2:TOPIC",
+    g.add_argument("--command-to", default=None, metavar="ros2:TOPIC",
                    help="with --pose-from: send the robot geometry_msgs/Twist on ROS 2 TOPIC "
                    "(world-frame velocity; --body unicycle: forward speed and yaw rate)")
-    p.add_argument("--pose-timeout", type=float, default=0.5, metavar="S",
+    g.add_argument("--pose-timeout", type=float, default=0.5, metavar="S",
                    help="with --pose-from: a pose older than S s stops the robot (zero Twist; "
                    "default 0.5)")
-    p.add_argument("--ros2-pose", action="store_true",
+    g.add_argument("--ros2-pose", action="store_true",
                    help="also publish the state as ROS 2 topic /<swarm>/agent<i>/pose "
                    "(geometry_msgs/PoseStamped, frame world; docs/robots.md)")
-    p.add_argument("--ros-domain-id", type=int, default=None, metavar="N",
+    g.add_argument("--ros-domain-id", type=int, default=None, metavar="N",
                    help="with --pose-from or --ros2-pose: the ROS 2 domain (default "
                    "$ROS_DOMAIN_ID, else 0)")
-    p.add_argument("--verify", action="store_true",
+
+
+def _verify_arguments(p: argparse.ArgumentParser) -> None:
+    """Verified frames and, for tests, lies (docs/security.md)."""
+    g = p.add_argument_group("verification")
+    g.add_argument("--verify", action="store_true",
                    help="name each step's inputs in the frames and check the neighbours' steps, "
                    "reporting a lie to the designer (docs/security.md)")
-    p.add_argument("--lie", default=None, metavar="KIND[:VALUE]",
+    g.add_argument("--lie", default=None, metavar="KIND[:VALUE]",
                    help="tests and benchmarks, with --verify: lie (offset:A, drift:A, freeze, "
                    "gain:A, some:A, flood:A, accuse; agent/lies.py)")
-    p.add_argument("--lie-after", type=int, default=0, metavar="K",
+    g.add_argument("--lie-after", type=int, default=0, metavar="K",
                    help="with --lie: the first step that lies (default 0)")
-    session_arguments(p, mode="client", mode_flag="--zenoh-mode")
 
 
 def phase_slot_count(text: str) -> int | None:

@@ -235,6 +235,19 @@ def next_support(mask: np.ndarray, drops: np.ndarray, w: np.ndarray, slack: np.n
     return mask, drops + drop
 
 
+def solution_status(cert: Certificate, res: ConicResult, settled: bool) -> str:
+    """The status of the last master ``res`` with certificate ``cert`` (``settled``: no link
+    entered after it): ``infeasible`` (even the elastic optimum relaxes γ: s > 0), ``optimal``
+    (certified), ``optimal_inaccurate`` (a master that stalled short of FINAL_TOL, by round-off
+    that depends on the BLAS thread count, still leaves a feasible ω within ROUND_TOL of
+    optimal: usable) or ``failed``."""
+    if res.s > CERT_TOL and settled:
+        return "infeasible"
+    if cert.optimal:
+        return "optimal"
+    return "optimal_inaccurate" if res.converged or cert.within(ROUND_TOL) else "failed"
+
+
 def solve_p1_fast(
     data: P1Data,
     alpha: float,
@@ -329,18 +342,10 @@ def solve_p1_fast(
     w[solved] = res.w
     cert = certify(data, alpha, beta, gamma, c, w, res.x1, res.x2, y, res.s, block, res.x_ff)
     info = {} if block is None else {"gamma": gamma, "gamma_ff": block.gamma_ff}
-    if res.s > CERT_TOL and enter.size == 0:
-        status = "infeasible"  # even the elastic optimum needs λ_min ≥ γ − s with s > 0
-    elif cert.optimal:
-        status = "optimal"
-    else:
-        # A last master that stalls short of FINAL_TOL (round-off; it depends on the BLAS
-        # thread count) still leaves a feasible ω within ROUND_TOL of optimal: usable
-        status = "optimal_inaccurate" if res.converged or cert.within(ROUND_TOL) else "failed"
     return FastP1Solution(
         weights=w,
         objective=cert.primal_objective,
-        status=status,
+        status=solution_status(cert, res, settled=enter.size == 0),
         solver=SOLVER_NAME,
         solve_time_s=time.perf_counter() - t0,
         info={"iterations": iterations, "rounds": len(rounds), "master_links": int(solved.sum()),
