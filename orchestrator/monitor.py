@@ -141,7 +141,7 @@ class Monitor:
         their own clock; frames can lag behind it), never going back (agents leaving take their
         steps out of the median); after the last agent left, its last value."""
         if self.steps:
-            self.last_clock = max(self.last_clock, int(np.median(list(self.steps.values()))))
+            self.last_clock = max(self.last_clock, int(statistics.median(self.steps.values())))
         return self.last_clock
 
     @property
