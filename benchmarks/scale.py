@@ -42,7 +42,10 @@ FLIGHT_CUT = 20
 # 1 % of the drones lead: three leaders hold 10,000 followers at λ_min(Ω_ff) 5.4e-5, which no
 # flight of a few thousand steps converges at; dt 1 is g·dt·λ_max = 1 (stable below 2)
 FLIGHT_LEADERS = "auto:100"
-FLIGHT_STEPS, FLIGHT_DT = 15000, 1.0
+# λ_min(Ω_ff) 4-5e-4 at g·dt = 1: the followers' time constant is ~2,000-2,400 steps, so the quarter
+# turn flies early (t = 1000-5000) and the cut (at half the run) has 15,000 steps to heal in
+FLIGHT_STEPS, FLIGHT_DT = 30000, 1.0
+FLIGHT_MANEUVER_START, FLIGHT_MANEUVER_S = 1000, 4000
 
 
 def load_1min() -> float:
@@ -160,15 +163,19 @@ def print_row(row: dict[str, Any]) -> None:
 
 def flight(root: Path) -> dict[str, Any]:
     """``rigidswarm design FLIGHT_SPEC --leaders FLIGHT_LEADERS --out`` then ``rigidswarm
-    simulate --maneuver rotate --steps FLIGHT_STEPS --dt FLIGHT_DT --cut FLIGHT_CUT --record``,
+    simulate --maneuver rotate --maneuver-start .. --maneuver-duration .. --steps FLIGHT_STEPS
+    --dt FLIGHT_DT --cut FLIGHT_CUT --record``,
     as a user runs them: wall times, the lines the CLI prints, the recording's size and frames."""
     result: dict[str, Any] = {"formation": FLIGHT_SPEC, "cut": FLIGHT_CUT,
-                              "leaders": FLIGHT_LEADERS, "steps": FLIGHT_STEPS, "dt": FLIGHT_DT}
+                              "leaders": FLIGHT_LEADERS, "steps": FLIGHT_STEPS, "dt": FLIGHT_DT,
+                              "maneuver": ["rotate", FLIGHT_MANEUVER_START, FLIGHT_MANEUVER_S]}
     with tempfile.TemporaryDirectory() as tmp:
         design, rrd = Path(tmp) / "design.json", Path(tmp) / "flight.rrd"
         for name, argv in (("design", ["design", FLIGHT_SPEC, "--leaders", FLIGHT_LEADERS,
                                        "--out", str(design)]),
                            ("simulate", ["simulate", str(design), "--maneuver", "rotate",
+                                         "--maneuver-start", str(FLIGHT_MANEUVER_START),
+                                         "--maneuver-duration", str(FLIGHT_MANEUVER_S),
                                          "--steps", str(FLIGHT_STEPS), "--dt", f"{FLIGHT_DT:g}",
                                          "--cut", str(FLIGHT_CUT), "--record", str(rrd)])):
             load = load_1min()
