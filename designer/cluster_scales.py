@@ -62,9 +62,13 @@ def extreme_eigenpairs(omega: csr_matrix, kernel: np.ndarray, k: int
 
     n = omega.shape[0]
     k = min(k, n - kernel.shape[1] - 2)
+    # seeded starts: ARPACK's own is random, and the loose top end's vectors make the cuts,
+    # so the scales (and the design) differed from run to run (by 2e-5 at random:2000:2)
+    start = np.random.default_rng(0).standard_normal(n)
     # the top end clusters (every ball's λ_max near 1): a loose tolerance saves most of the
     # Lanczos steps, and any unit vector still makes a valid cut
-    top_vals, top_vecs = eigsh(omega, k=k, which="LA", tol=TOP_TOL, ncv=min(n, 4 * k + 1))
+    top_vals, top_vecs = eigsh(omega, k=k, which="LA", tol=TOP_TOL, ncv=min(n, 4 * k + 1),
+                               v0=start)
     eps = 1e-9 * float(top_vals.max())
     lu = splu((omega + eps * identity(n, format="csc")).tocsc())
 
@@ -73,7 +77,7 @@ def extreme_eigenpairs(omega: csr_matrix, kernel: np.ndarray, k: int
 
     op = LinearOperator((n, n), matvec=lambda x: project(lu.solve(project(np.ravel(x)))),
                         dtype=float)
-    nu, low_vecs = eigsh(op, k=k, which="LA", tol=1e-8)
+    nu, low_vecs = eigsh(op, k=k, which="LA", tol=1e-8, v0=project(start))
     low_vals = 1.0 / nu - eps
     return low_vals, low_vecs, top_vals, top_vecs
 

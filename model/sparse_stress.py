@@ -152,7 +152,8 @@ def _largest_of(matvec: Any, n: int, k: int, which: str) -> np.ndarray:
     op = LinearOperator((n, n), matvec=lambda x: matvec(np.ravel(x)), dtype=float)
     try:
         return eigsh(op, k=k, which=which, tol=LANCZOS_TOL, return_eigenvectors=False,
-                     ncv=min(n - 1, max(2 * k + 1, 20)))
+                     ncv=min(n - 1, max(2 * k + 1, 20)),
+                     v0=np.random.default_rng(0).standard_normal(n))  # the same every run
     except ArpackNoConvergence as exc:  # keep the Ritz values that did converge
         if len(exc.eigenvalues):
             return np.asarray(exc.eigenvalues)

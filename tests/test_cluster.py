@@ -1,5 +1,5 @@
 """Multicluster design (designer/cluster.py): real fast-P1 solves per cluster, every sum checked
-by `check_stress`; local healing re-designs only the touched clusters. N ≤ 160 here."""
+by `check_stress`; local healing re-designs only the touched clusters. N ≤ 300 here."""
 
 import subprocess
 import sys
@@ -141,3 +141,18 @@ def test_swarm_200_example_flies_a_cluster_design_with_a_period_aware_stale_boun
     bound = float(argv[argv.index("--stale-after") + 1])
     assert bound == pytest.approx(STALE_PERIODS / sc.run.rate) and bound > 2 / sc.run.rate
     assert bound < sc.design.stale_after  # the designer declares links dead only after it
+
+
+def test_a_cluster_design_is_the_same_in_every_process(tmp_path) -> None:
+    """`rigidswarm design` twice, each in its own process: the same links and weights to the
+    last bit (the re-scaling's Lanczos starts were ARPACK's random ones: the weights differed
+    by 4e-10 at N = 300 and 2e-5 at N = 2000, and auto:20 chose other leaders)."""
+    import json
+
+    outs = [tmp_path / f"d{k}.json" for k in (1, 2)]
+    for out in outs:
+        subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "design",
+                        "random:300:2:seed=1", "--out", str(out)], check=True,
+                       capture_output=True, timeout=300)
+    first, second = (json.loads(out.read_text()) for out in outs)
+    assert first["method"] == "cluster" and first["edges"] == second["edges"]
