@@ -29,7 +29,7 @@ from typing import TYPE_CHECKING
 
 import numpy as np
 
-from rigidswarm.model.sparse_stress import sparse_stress_matrix
+from rigidswarm.model.sparse_stress import lanczos_start, sparse_stress_matrix
 
 if TYPE_CHECKING:
     from scipy.sparse import csr_matrix
@@ -62,9 +62,7 @@ def extreme_eigenpairs(omega: csr_matrix, kernel: np.ndarray, k: int
 
     n = omega.shape[0]
     k = min(k, n - kernel.shape[1] - 2)
-    # seeded starts: ARPACK's own is random, and the loose top end's vectors make the cuts,
-    # so the scales (and the design) differed from run to run (by 2e-5 at random:2000:2)
-    start = np.random.default_rng(0).standard_normal(n)
+    start = lanczos_start(n)
     # the top end clusters (every ball's λ_max near 1): a loose tolerance saves most of the
     # Lanczos steps, and any unit vector still makes a valid cut
     top_vals, top_vecs = eigsh(omega, k=k, which="LA", tol=TOP_TOL, ncv=min(n, 4 * k + 1),

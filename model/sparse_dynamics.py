@@ -22,7 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from rigidswarm.model.sparse_stress import extreme_eigenvalue, factor_spd, follower_lambda_min_sparse
+from rigidswarm.model.sparse_stress import (
+    extreme_eigenvalue,
+    factor_spd,
+    follower_lambda_min_sparse,
+    lanczos_start,
+)
 
 KERNEL_SHIFT = 1e-6  # × λ_max: the shift below 0 that finds λ_{D+2} of a leaderless Ω
 
@@ -63,7 +68,7 @@ def relevant_extremes(omega: Any, dim: int, leaders: Sequence[int]) -> np.ndarra
 
     # shift-invert just below 0: the D + 1 zeros and then λ_{D+2} are the nearest
     low = eigsh(omega, k=dim + 2, sigma=-KERNEL_SHIFT * top, which="LM",
-                return_eigenvectors=False)
+                return_eigenvectors=False, v0=lanczos_start(n))
     return np.array([float(np.sort(low)[dim + 1]), top])
 
 

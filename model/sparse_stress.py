@@ -59,6 +59,13 @@ LANCZOS_TOL = 1e-9  # relative accuracy of the Lanczos eigenvalues
 DENSE_BELOW = 40  # fewer unknowns than this: the small eigenproblems are solved densely
 
 
+def lanczos_start(n: int) -> np.ndarray:
+    """The start vector of every Lanczos run here (``eigsh``'s ``v0``), the same in every run:
+    ARPACK's own is random, and the vectors found pick leaders and cluster scales (auto:100 at
+    N = 10000 chose other sets run to run, and the scales at random:2000:2 differed by 2e-5)."""
+    return np.random.default_rng(0).standard_normal(n)
+
+
 def is_sparse(omega: Any) -> bool:
     """Is ``omega`` a scipy sparse matrix (or array)?"""
     return hasattr(omega, "tocsr") and hasattr(omega, "nnz")
@@ -152,8 +159,7 @@ def _largest_of(matvec: Any, n: int, k: int, which: str) -> np.ndarray:
     op = LinearOperator((n, n), matvec=lambda x: matvec(np.ravel(x)), dtype=float)
     try:
         return eigsh(op, k=k, which=which, tol=LANCZOS_TOL, return_eigenvectors=False,
-                     ncv=min(n - 1, max(2 * k + 1, 20)),
-                     v0=np.random.default_rng(0).standard_normal(n))  # the same every run
+                     ncv=min(n - 1, max(2 * k + 1, 20)), v0=lanczos_start(n))
     except ArpackNoConvergence as exc:  # keep the Ritz values that did converge
         if len(exc.eigenvalues):
             return np.asarray(exc.eigenvalues)
@@ -297,11 +303,8 @@ class PseudoInverse:
         n = self.basis.shape[0]
         k = min(k, n - self.basis.shape[1] - 1)
         op = LinearOperator((n, n), matvec=lambda x: self(np.ravel(x)), dtype=float)
-        # a seeded start: ARPACK's own is random, and the modes found pick the leaders
-        # (auto:100 at N = 10000 chose two different sets in two runs of one command)
-        start = np.random.default_rng(0).standard_normal(n)
         theta, vecs = eigsh(op, k=k, which="LM", tol=1e-6, ncv=min(n - 1, max(2 * k + 1, 20)),
-                            v0=start)
+                            v0=lanczos_start(n))
         mu = 1.0 / theta
         order = np.argsort(np.abs(mu))
         return mu[order], vecs[:, order]
