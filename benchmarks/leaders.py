@@ -6,6 +6,8 @@ with the formation's leaders taken as agents 0..D (D + 1 of them):
 - ``p1``: the paper's P1 (``objective="formation"``), α = 1/‖ψ‖∞, β = 1, γ = 0.1;
 - ``followers``: the leader-aware design for the same leaders (``objective="followers"``, the
   default γ_ff = 3 × P1's follower rate, settled lower where out of reach);
+- ``fixed``: the leader-aware objective alone, its γ_ff given (``followers``' settled value, as
+  ``--gamma-ff`` gives it): no P1 solve behind it;
 - ``auto``: K = D + 1 leaders chosen by `select_leaders` on P1's Ω, then the leader-aware design
   for them (the first round of `choose_leaders`, reusing the P1 design).
 
@@ -14,9 +16,10 @@ with the best of 300 random leader sets on the same P1 Ω (a different random st
 one the selection starts from). Times are wall seconds in this process, each design's the least
 of ``--repeats`` runs taken in turns; the machine is shared, so the 1-minute load average is
 recorded with each row, and the designs' time ratio
-(``time_ratio`` = followers / p1, same process, the P1 solve behind the default γ_ff included)
-says more than either time; ``cpu_ratio`` is the same in CPU seconds and ``work_ratio`` the
-load-free IPM work (Σ iterations × links³ over every master, that P1 solve's included).
+(``time_ratio`` = followers / p1, same process, the P1 solve behind the default γ_ff included;
+``fixed_time_ratio`` = fixed / p1) says more than either time; ``cpu_ratio`` is the same in CPU
+seconds and ``work_ratio`` the load-free IPM work (Σ iterations × links³ over every master,
+that P1 solve's included).
 
     .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
         [--repeats 3] [--out benchmarks/results/leaders.json]
@@ -33,7 +36,7 @@ import os
 import statistics
 import sys
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -54,9 +57,15 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     spec = f"random:{n}:{dim}:seed={seed}"
     form = load_formation(spec, list(range(dim + 1)))
     load = os.getloadavg()[0]
-    (p1, t_p1, c_p1), (ff, t_ff, c_ff) = timed_pair(
-        lambda: design_sparse_stress(form, objective="formation"),
-        lambda: design_sparse_stress(form, objective="followers"), repeats)
+    def p1_design() -> Any:
+        return design_sparse_stress(form, objective="formation")
+
+    (p1, t_p1, c_p1), (ff, t_ff, c_ff) = timed_in_turns(
+        [p1_design, lambda: design_sparse_stress(form, objective="followers")], repeats)
+    (_, t_p1b, c_p1b), (fixed, t_fixed, c_fixed) = timed_in_turns(
+        [p1_design, lambda: design_sparse_stress(form, objective="followers",
+                                                 gamma_ff=ff.params["gamma_ff"])], repeats)
+    t_p1, c_p1 = min(t_p1, t_p1b), min(c_p1, c_p1b)
     t = time.perf_counter()
     choice = select_leaders(p1.omega, form.positions, dim + 1)
     t_sel = time.perf_counter() - t
@@ -79,6 +88,9 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
                       "preceding_rounds": len(ff.solver.get("preceding_round_log", [])),
                       "master_links": [r["links"] for r in ff.solver["round_log"]],
                       "certificate": ff.solver.get("certificate")},
+        "fixed": {"links": fixed.n_edges, "rate": fixed.metrics.follower_lambda_min,
+                  "time_s": t_fixed, "cpu_s": c_fixed, "valid": fixed.check().valid,
+                  "status": fixed.solver["status"], "rounds": fixed.solver.get("rounds")},
         "selection_on_p1": {"leaders": list(choice.leaders), "rate": choice.rate,
                             "best_of_random": best_random, "random_sets": RANDOM_SETS,
                             "evaluations": choice.evaluations, "time_s": t_sel},
@@ -89,6 +101,8 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
     row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
     row["cpu_ratio"] = c_ff / c_p1  # the same in CPU seconds (less sensitive to the load)
+    row["fixed_time_ratio"] = t_fixed / t_p1  # the objective alone (γ_ff given) / P1
+    row["fixed_cpu_ratio"] = c_fixed / c_p1
     # a load-free proxy of the IPM work: Σ over the master solves of iterations × links³ (the
     # m × m Cholesky), the leader-aware design's own P1 solve (and any failed try) included
     row["work_ratio"] = ipm_work(ff) / ipm_work(p1)
@@ -96,21 +110,21 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     return row
 
 
-def timed_pair(first: Callable[[], Any], second: Callable[[], Any], repeats: int
-               ) -> tuple[tuple[Any, float, float], tuple[Any, float, float]]:
-    """(result, wall s, CPU s) of ``first`` and of ``second``, each the least of ``repeats``
-    runs taken in turns (first, second, first, ...): on a shared machine one run's CPU time
-    varied by ±30 % (P1 at random:100:2: 3.3–4.3 CPU s), the least of a few is the solve's
-    own; the results are those of the first runs (the designs are deterministic)."""
-    out: list[list[Any]] = [[None, math.inf, math.inf], [None, math.inf, math.inf]]
+def timed_in_turns(calls: Sequence[Callable[[], Any]], repeats: int
+                   ) -> list[tuple[Any, float, float]]:
+    """(result, wall s, CPU s) of each call, each the least of ``repeats`` runs taken in turns
+    (first, second, ..., first, ...): on a shared machine one run's CPU time varied by ±30 %
+    (P1 at random:100:2: 3.3–4.3 CPU s), the least of a few is the solve's own; the results
+    are those of the first runs (the designs are deterministic)."""
+    out: list[list[Any]] = [[None, math.inf, math.inf] for _ in calls]
     for _ in range(repeats):
-        for slot, call in zip(out, (first, second), strict=True):
+        for slot, call in zip(out, calls, strict=True):
             t, c = time.perf_counter(), time.process_time()
             result = call()
             slot[1] = min(slot[1], time.perf_counter() - t)
             slot[2] = min(slot[2], time.process_time() - c)
             slot[0] = result if slot[0] is None else slot[0]
-    return tuple(out[0]), tuple(out[1])  # type: ignore[return-value]
+    return [(r, t, c) for r, t, c in out]
 
 
 def ipm_work(design) -> float:
@@ -134,6 +148,8 @@ def summarise(rows: list[dict]) -> dict:
         "median_time_ratio": statistics.median(r["time_ratio"] for r in rows),
         "max_time_ratio": max(r["time_ratio"] for r in rows),
         "median_cpu_ratio": statistics.median(r["cpu_ratio"] for r in rows),
+        "median_fixed_time_ratio": statistics.median(r["fixed_time_ratio"] for r in rows),
+        "max_fixed_time_ratio": max(r["fixed_time_ratio"] for r in rows),
         "median_work_ratio": statistics.median(r["work_ratio"] for r in rows),
         "max_work_ratio": max(r["work_ratio"] for r in rows),
         "max_selection_s": max(r["selection_on_p1"]["time_s"] for r in rows),
@@ -151,7 +167,7 @@ def line(r: dict) -> str:
             f"{s['rate']:9.2e} {s['best_of_random']:9.2e} {s['time_s']:6.1f} "
             f"{r['auto']['links']:5d} {r['auto']['rate']:9.2e} {r['auto_gain']:6.1f}x "
             f"{r['p1']['time_s']:6.1f} {r['followers']['time_s']:6.1f} {r['time_ratio']:5.2f} "
-            f"{r['cpu_ratio']:5.2f} "
+            f"{r['cpu_ratio']:5.2f} {r['fixed_time_ratio']:5.2f} "
             f"{r['work_ratio']:5.2f} {r['p1']['rounds']:3d} {r['followers']['rounds']:3d} "
             f"{r['followers']['status'][:9]:9} {r['load']:5.1f}")
 
@@ -170,7 +186,7 @@ def main() -> int:
     seeds = [int(v) for v in args.seeds.split(",")]
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
-          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'cpu':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
+          f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'cpu':>5} {'fixed':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
           f"{'status':9} {'load':>5}", flush=True)
     rows: list[dict] = []
     for n in sizes:

@@ -177,10 +177,11 @@ def leaders(results: Path) -> str:
         rows.append((short(r["formation"]), p1["links"], num(p1["rate"]), la["links"],
                      num(la["rate"]), f"{r['followers_gain']:.1f}×", num(sel["rate"]),
                      num(sel["best_of_random"]), auto["links"], num(auto["rate"]),
-                     f"{r['auto_gain']:.0f}×", f"{r['time_ratio']:.1f}×"))
+                     f"{r['auto_gain']:.0f}×", f"{r['time_ratio']:.1f}×",
+                     f"{r['fixed_time_ratio']:.1f}×"))
     return markdown(("formation", "P1 links", "P1 rate", "leader-aware links", "rate", "× P1",
                      "selected (on P1's Ω)", "best of 300 random", "both: links", "rate",
-                     "× P1", "design time × P1"), rows)
+                     "× P1", "time × P1", "γ_ff given: time × P1"), rows)
 
 
 def radio_range(results: Path) -> str:

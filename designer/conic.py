@@ -75,6 +75,7 @@ class ConicResult:
     iterations: int
     converged: bool
     x_ff: np.ndarray = field(default_factory=lambda: np.zeros((0, 0)))  # of Ω_ff ⪰ γ_ff I
+    point: _Point | None = None  # the iterate returned: ``start`` of a tighter solve of it
 
 
 def _min_step(x: np.ndarray, dx: np.ndarray) -> float:
@@ -383,6 +384,7 @@ def solve_restricted(
     max_iter: int = 100,
     followers: Links | None = None,
     gamma_ff: float = 0.0,
+    start: ConicResult | None = None,
 ) -> ConicResult:
     """Solve the restricted problem of the module doc; ``links`` gives Ψ (K × m), ``psi_vec`` ψ (m),
     ``f`` is F (r × m, orthonormal rows), ``c`` the L1 weights (m). With ``followers`` (the
@@ -390,9 +392,14 @@ def solve_restricted(
     constraint Ω_ff(ω) − (γ_ff − s) I ⪰ 0 is a second lower cone, and ``gamma`` is the floor
     on Ψ diag(ω) Ψᵀ that keeps Ω a valid stress; ``gamma`` = 0 drops that cone (right when
     there are D + 1 spanning leaders: then Q_ff is square and invertible and λ_min(Ψ diag(ω) Ψᵀ)
-    ≥ λ_min(Ω_ff) > 0 follows). Pure numpy in/out."""
+    ≥ λ_min(Ω_ff) > 0 follows). ``start``: the answer to this same problem at a looser ``tol``,
+    whose iterate the path continues from: the iterations a solve to ``tol`` would take after
+    that point, without the ones before it (the last master of a column generation, solved
+    again on the same links to the final accuracy). Pure numpy in/out."""
     if max_iter < 1:
         raise ValueError(f"max_iter = {max_iter}: at least one interior-point iteration is needed")
+    if start is not None and (start.point is None or start.w.size != links.m):
+        raise ValueError("start must be an answer of solve_restricted to the same problem")
     if followers is None:
         cones = _Cones((links,), (gamma,), links)
     elif gamma > 0:
@@ -411,6 +418,8 @@ def solve_restricted(
                s2=beta * np.eye(k), l1=np.ones(m), l2=np.ones(m),
                x1=tuple(np.eye(n) for n in sizes), x2=np.eye(k), z1=z0, z2=z0.copy(),
                z3=max(rho - sum(sizes), 1.0), y=np.zeros(f.shape[0]))
+    if start is not None:
+        p = start.point
     nu = sum(sizes) + k + 2 * m + 1
     fraction = STEP_FRACTION if followers is None else FOLLOWER_STEP_FRACTION
     refine = followers is not None and tol < REFINE_BELOW_TOL  # the masters that certify
@@ -460,5 +469,5 @@ def solve_restricted(
         x2=p.x2, y=p.y,
         primal_objective=float(c @ np.abs(p.w) + lin @ p.w + rho * p.s), dual_objective=dobj,
         dual_residual=res, iterations=it, converged=merit < 1e3 * tol,
-        x_ff=p.x1[-1] if followers is not None else np.zeros((0, 0)),
+        x_ff=p.x1[-1] if followers is not None else np.zeros((0, 0)), point=p,
     )

@@ -84,10 +84,14 @@ BLAS_THREADS = 1
 # 0.1 once capped; the cvxpy path was already off at γ/β = 1e-3: 33 links)
 BOUND_RATIO_CAP = 100.0
 CAP_MARGIN = 1e-6  # λ_max of the capped answer this far below the cap: the cap is inactive
-# The P1 solve behind the default γ_ff stops at ROUND_TOL (its 1e-9 polish skipped), so its
-# follower rate is known to ~3e-4 (measured at random:20–100): the base is raised by this much
-# so that the default still gives at least DEFAULT_GAMMA_FF_GAIN / 1.5 times P1's exact rate
-BASE_RATE_MARGIN = 1e-3
+# The P1 solve behind the default γ_ff stops at ROUND_TOL (its 1e-9 polish skipped) once fewer
+# than PRECEDING_STOP_ENTERING of its master's links would enter (its last rounds change little
+# but cost ~0.2 s each at N = 100): its follower rate is then that of the exact P1 design within
+# −0.34 % … +0.63 % (measured at random:20/50/100, 2-D and 3-D, seeds 1–3; a 5 % stop gave
+# −10.7 %). The base is raised by BASE_RATE_MARGIN so that the default still gives at least
+# DEFAULT_GAMMA_FF_GAIN / 1.5 times P1's exact rate
+PRECEDING_STOP_ENTERING = 0.02
+BASE_RATE_MARGIN = 5e-3
 
 
 @contextlib.contextmanager
@@ -647,7 +651,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
         block = FollowerBlock(followers, float(gamma_ff))
         return solve(block), block
     # only P1's rate and final master are needed: its last polish to FINAL_TOL is skipped
-    p1 = solve(None, final_tol=ROUND_TOL)
+    p1 = solve(None, final_tol=ROUND_TOL, stop_entering=PRECEDING_STOP_ENTERING)
     _raise_for_status(p1, gamma, beta, data if restricted else None, unit=unit)
     spent = list(p1.info.get("round_log", []))  # every master solved before the answer's
     omega = stress_matrix(data.n, list(data.edges), p1.weights)

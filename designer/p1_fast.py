@@ -200,15 +200,17 @@ def row_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
 
 def solve_subset(data: P1Data, mask: np.ndarray, alpha: float, beta: float, gamma: float,
                   c: np.ndarray, rho: float, tol: float,
-                  block: FollowerBlock | None = None) -> tuple[ConicResult, np.ndarray]:
-    """P1 on the candidates in ``mask``; returns the restricted result and y for the full E."""
+                  block: FollowerBlock | None = None, start: ConicResult | None = None
+                  ) -> tuple[ConicResult, np.ndarray]:
+    """P1 on the candidates in ``mask``; returns the restricted result and y for the full E
+    (``start``: the answer on the same ``mask`` at a looser ``tol``, continued)."""
     idx = np.flatnonzero(mask)
     u, sv, f = row_basis(data.e[:, idx])
     links = _links(data, idx)
     res = solve_restricted(
         links, data.psi[idx], f, c[idx], alpha, beta, gamma, rho, tol,
         followers=None if block is None else follower_links(links, np.array(block.followers)),
-        gamma_ff=0.0 if block is None else block.gamma_ff)
+        gamma_ff=0.0 if block is None else block.gamma_ff, start=start)
     # F = Σ⁻¹Uᵀ E_S on the kept rows, so Fᵀy = E_Sᵀ (U Σ⁻¹ y): the multiplier of E ω = 0 itself
     y_full = u @ (res.y / sv)
     return res, y_full
@@ -261,6 +263,7 @@ def solve_p1_fast(
     initial: np.ndarray | None = None,
     settle: Callable[[float, float], float] | None = None,
     final_tol: float = FINAL_TOL,
+    stop_entering: float = 0.0,
 ) -> FastP1Solution:
     """Solve P1 on all candidates of ``data`` by column generation (module doc); the answer
     carries its certificate in ``info["certificate"]`` and the dual in ``x1, x2, y``. Up to
@@ -277,7 +280,11 @@ def solve_p1_fast(
     generation goes on from the same S, instead of raising ρ and repricing every link at the new
     dual scale. The bounds used are in ``info["gamma_ff"]`` and ``info["gamma"]``; the
     certificate is that of the final problem. ``final_tol`` is the accuracy of the last master
-    (ROUND_TOL: an answer good to ~1e-5, status ``optimal_inaccurate``, skipping the polish)."""
+    (ROUND_TOL: an answer good to ~1e-5, status ``optimal_inaccurate``, skipping the polish).
+    ``stop_entering`` > 0 ends the column generation once at most that fraction of |S| would
+    enter (the answer on S, ``optimal_inaccurate``: for a rate and a first master, not the
+    optimum). A master solved again on the same links and problem, to ``final_tol`` after the
+    round that found no link to enter, continues that round's interior-point path."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
@@ -297,10 +304,16 @@ def solve_p1_fast(
     iterations = 0
     tol = final_tol if mask.all() else max(ROUND_TOL, final_tol)
     drops = np.zeros(data.m, dtype=int)  # a link leaves S at most MAX_DROPS times (no cycling)
+    res: ConicResult | None = None
+    solved, problem = mask, None
     for _ in range(max_rounds):
         tr = time.perf_counter()
-        solved = mask.copy()
-        res, y = solve_subset(data, solved, alpha, beta, gamma, c, rho, tol, block)
+        # the same links and problem, only a tighter tol: continue the last path (P1 at
+        # random:100:2, leader-aware: the final 627-link master took 31 iterations afresh)
+        same = np.array_equal(mask, solved) and problem == (gamma, rho, block)
+        solved, problem = mask.copy(), (gamma, rho, block)
+        res, y = solve_subset(data, solved, alpha, beta, gamma, c, rho, tol, block,
+                              start=res if same else None)
         iterations += res.iterations
         g = reduced_costs(data, alpha, res.x1, res.x2, y, block, res.x_ff)
         slack = np.abs(g) - (1.0 - TIGHT_TOL) * c
@@ -333,6 +346,8 @@ def solve_p1_fast(
                 tol = final_tol  # the support is found: now solve to full accuracy on it
                 continue
             break
+        if enter.size <= stop_entering * mask.sum():
+            break  # S is close enough for the caller's purpose (a rate, a first master)
         mask, drops = next_support(mask, drops, res.w, slack, enter, c, data.n,
                                    1.0 if block is None else min(1.0, block.gamma_ff / beta),
                                    ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION)

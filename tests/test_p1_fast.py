@@ -205,3 +205,61 @@ def test_a_huge_alpha_is_feasible_as_any_alpha():
     design = design_sparse_stress(formation, alpha=1e9)
     assert_valid_afc_stress(design)
     assert design.n_edges == design_sparse_stress(formation, alpha=1e9, solver_path="lmi").n_edges
+
+
+def test_a_master_solved_again_to_final_tol_continues_its_path():
+    """`solve_restricted(start=...)`: the same master, first to ROUND_TOL, then on to FINAL_TOL
+    from that answer's iterate, reaches the optimum of a fresh FINAL_TOL solve in fewer new
+    iterations; a start from another problem's answer is refused."""
+    from rigidswarm.designer.p1_fast import (
+        ELASTIC_PENALTY,
+        FINAL_TOL,
+        ROUND_TOL,
+        initial_links,
+        solve_subset,
+    )
+    from rigidswarm.designer.problem import l1_costs
+
+    data = p1_data(load_formation("random:40:2:seed=3").positions)
+    alpha, c = recommended_alpha(data), l1_costs(None, data.m)
+    mask = initial_links(data, 12, 3)
+    args = (data, mask, alpha, BETA, GAMMA, c, ELASTIC_PENALTY)
+    rough, _ = solve_subset(*args, ROUND_TOL)
+    fresh, _ = solve_subset(*args, FINAL_TOL)
+    continued, _ = solve_subset(*args, FINAL_TOL, start=rough)
+    assert continued.converged and fresh.converged
+    assert continued.dual_residual <= FINAL_TOL
+    assert continued.primal_objective == pytest.approx(fresh.primal_objective, rel=1e-8)
+    assert np.max(np.abs(continued.w - fresh.w)) <= 1e-5 * np.max(np.abs(fresh.w))
+    assert continued.iterations < fresh.iterations - 5
+    other = mask.copy()
+    other[np.flatnonzero(~mask)[:3]] = True
+    with pytest.raises(ValueError, match="same problem"):
+        solve_subset(data, other, alpha, BETA, GAMMA, c, ELASTIC_PENALTY, FINAL_TOL, start=rough)
+
+
+def test_a_column_generation_told_to_stop_when_few_links_enter_stops_there():
+    """``stop_entering``: the P1 solve behind the default γ_ff ends once at most that fraction of
+    its master would enter; its answer is usable (``optimal_inaccurate``, not certified) and
+    its follower rate close to the certified P1's."""
+    from rigidswarm.designer.p1 import designer_threads
+    from rigidswarm.designer.p1_fast import ROUND_TOL
+    from rigidswarm.model.stress import follower_lambda_min
+
+    formation = load_formation("random:60:2:seed=2", [0, 1, 2])
+    data = p1_data(formation.positions)
+    alpha = recommended_alpha(data)
+    with designer_threads():
+        full = solve_p1_fast(data, alpha, BETA, GAMMA)
+        early = solve_p1_fast(data, alpha, BETA, GAMMA, final_tol=ROUND_TOL, stop_entering=0.02)
+    assert full.status == "optimal" and early.status == "optimal_inaccurate"
+    last = early.info["round_log"][-1]
+    assert 0 < last["entering"] <= 0.02 * last["links"]
+    assert early.info["rounds"] < full.info["rounds"]
+
+    def rate(sol):
+        omega = stress_matrix(data.n, data.edges, sol.weights)
+        return follower_lambda_min(omega, formation.leaders) / np.linalg.eigvalsh(omega)[-1]
+
+    assert rate(early) == pytest.approx(rate(full), rel=1e-2)
+    assert early.objective == pytest.approx(full.objective, rel=1e-4)
