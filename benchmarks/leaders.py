@@ -57,6 +57,7 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     spec = f"random:{n}:{dim}:seed={seed}"
     form = load_formation(spec, list(range(dim + 1)))
     load = os.getloadavg()[0]
+
     def p1_design() -> Any:
         return design_sparse_stress(form, objective="formation")
 
