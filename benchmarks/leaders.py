@@ -63,10 +63,10 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
 
     (p1, t_p1, c_p1), (ff, t_ff, c_ff) = timed_in_turns(
         [p1_design, lambda: design_sparse_stress(form, objective="followers")], repeats)
+    # its own pair: each ratio is of two designs timed in the same turns, as many runs each
     (_, t_p1b, c_p1b), (fixed, t_fixed, c_fixed) = timed_in_turns(
         [p1_design, lambda: design_sparse_stress(form, objective="followers",
                                                  gamma_ff=ff.params["gamma_ff"])], repeats)
-    t_p1, c_p1 = min(t_p1, t_p1b), min(c_p1, c_p1b)
     t = time.perf_counter()
     choice = select_leaders(p1.omega, form.positions, dim + 1)
     t_sel = time.perf_counter() - t
@@ -102,8 +102,8 @@ def measure(n: int, dim: int, seed: int, repeats: int) -> dict:
     row["followers_gain"] = row["followers"]["rate"] / row["p1"]["rate"]
     row["time_ratio"] = t_ff / t_p1  # the leader-aware design (its P1 solve included) / P1
     row["cpu_ratio"] = c_ff / c_p1  # the same in CPU seconds (less sensitive to the load)
-    row["fixed_time_ratio"] = t_fixed / t_p1  # the objective alone (γ_ff given) / P1
-    row["fixed_cpu_ratio"] = c_fixed / c_p1
+    row["fixed_time_ratio"] = t_fixed / t_p1b  # the objective alone (γ_ff given) / P1
+    row["fixed_cpu_ratio"] = c_fixed / c_p1b
     # a load-free proxy of the IPM work: Σ over the master solves of iterations × links³ (the
     # m × m Cholesky), the leader-aware design's own P1 solve (and any failed try) included
     row["work_ratio"] = ipm_work(ff) / ipm_work(p1)
