@@ -139,9 +139,10 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     assert "agent(s) 3, 4, 5 of the design never reported" in run.stderr, run.stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert not summary["converged"] and summary["agents_never_heard"] == [3, 4, 5]
-    # recorded past the first frame to the run's end (t = 20; a loaded machine samples fewer
-    # of the steps: 9 of 12, and 1, when the run lasted 6)
-    assert summary["samples"] >= 3 and summary["final_time"] >= 18.0, summary
+    # recorded past the first frame to the run's end, on the swarm's own clock (its last frame
+    # at step 36 or later of the 40, dt = 0.5; a loaded machine samples fewer of the steps:
+    # 9 of 12, and 1, when the run lasted 6); no wall clock is read
+    assert summary["samples"] >= 3 and summary["final_time"] / 0.5 >= 36, summary
     assert summary["final_tracking_error"] < 1e-3  # of the leaders
     ok, text = verify_rrd(tmp_path / "run" / "run.rrd")
     assert ok, text
