@@ -644,8 +644,8 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     of P1's). If that is infeasible, the fast path's elastic answer s tells how far the followers'
     rate can go (≈ γ_ff − s ≥ r β, where P1's own ω scaled to λ_max = β is feasible), and the
     target becomes FALLBACK_REACH of that within the same column generation (``settle``, which
-    starts from P1's support; the cvxpy paths halve the target and try again instead); after
-    FALLBACK_TRIES the P1 solution is returned with block None."""
+    starts from P1's support and the links at the leaders; the cvxpy paths halve the target and
+    try again instead); after FALLBACK_TRIES the P1 solution is returned with block None."""
     followers = tuple(i for i in range(data.n) if i not in set(leaders))
     if gamma_ff is not None:
         block = FollowerBlock(followers, float(gamma_ff))
@@ -659,8 +659,9 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
         / float(np.linalg.eigvalsh(omega)[-1])
     target = min(DEFAULT_GAMMA_FF_GAIN * base, beta / 2)
     # P1's final master (its support and the links tight at its optimum) starts the column
-    # generation; where the target is out of reach, the fast path settles below the rate its
-    # elastic answer reaches instead of an infeasible try
+    # generation, with the links at the leaders (`leader_links`); where the target is out of
+    # reach, the fast path settles below the rate its elastic answer reaches instead of an
+    # infeasible try
     support = p1.master if isinstance(p1, FastP1Solution) else prune_mask(p1.weights)
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)

@@ -33,8 +33,11 @@ from an early iterate of the previous one did not save iterations, nor did solvi
 masters (many links entering) to 1e-3.
 
 The leader-aware design (docs/leaders.md) starts from the final S of the P1 solve behind its
-default γ_ff (``initial``, P1's ``master``), lets at most half of |S| enter a round, and
-counts a link as carrying no weight below DROP_WEIGHT·γ_ff/β of max|ω|: its rates are
+default γ_ff (``initial``, P1's ``master``), or with γ_ff given from the nearest and farthest
+links, and in both cases from the links at the leaders too (`leader_links`: over random:50/100,
+2-D and 3-D, seeds 1–3, the time with γ_ff given fell from a median 1.78× P1's to 1.26×, and
+the default's from 2.23× to 2.05×, its P1 solve included). It lets at most half of |S| enter a
+round, and counts a link as carrying no weight below DROP_WEIGHT·γ_ff/β of max|ω|: its rates are
 10⁻⁴–10⁻² of λ_max, so links with 10⁻⁴ of the largest weight can carry the followers' rate;
 dropping them (the P1 rule) emptied S of any rate (ω = 0, s = γ_ff) and 8–23 rounds followed.
 """
@@ -176,18 +179,37 @@ def certify(data: P1Data, alpha: float, beta: float, gamma: float, c: np.ndarray
     )
 
 
-def initial_links(data: P1Data, near: int, far: int) -> np.ndarray:
+def initial_links(data: P1Data, near: int, far: int, among: np.ndarray | None = None
+                  ) -> np.ndarray:
     """Mask of the candidates that join each agent to its ``near`` nearest and ``far`` farthest
-    candidate neighbours: optimal supports are mostly short links plus a few of the longest."""
+    candidate neighbours (those in the mask ``among``, default all): optimal supports are mostly
+    short links plus a few of the longest."""
     ends = np.array(data.edges).reshape(-1, 2)
     length = np.linalg.norm(data.positions[ends[:, 0]] - data.positions[ends[:, 1]], axis=1)
     mask = np.zeros(data.m, dtype=bool)
+    pool = np.ones(data.m, dtype=bool) if among is None else among
     for agent in range(data.n):
-        mine = np.flatnonzero((ends[:, 0] == agent) | (ends[:, 1] == agent))
+        mine = np.flatnonzero(pool & ((ends[:, 0] == agent) | (ends[:, 1] == agent)))
         order = mine[np.argsort(length[mine], kind="stable")]
         mask[order[:near]] = True
         mask[order[::-1][:far]] = True
     return mask
+
+
+def leader_links(data: P1Data, followers: tuple[int, ...]) -> np.ndarray:
+    """Mask of the candidates between two leaders, and of those that join a follower to one of
+    its INITIAL_NEAR·D nearest and INITIAL_FAR farthest leaders (to every leader, up to that
+    many). A leader–follower link adds ω_e to one diagonal entry of Ω_ff only (φ_e =
+    ±e_follower): leader-aware optima are full of them (random:100:3 with leaders 0–3: 146 of
+    its 404 links, against 33 of P1's 485), and the nearest and farthest links of each agent
+    hold few of them. Without the links between the leaders, which balance the leaders' own
+    equilibrium, the first master at random:100:2 took 35 iterations instead of 25 and the
+    column generation 7 rounds instead of 4."""
+    ends = np.array(data.edges).reshape(-1, 2)
+    led = ~np.isin(ends, np.asarray(followers, dtype=int))
+    between = led.all(axis=1)
+    return between | initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR,
+                                   among=led.any(axis=1) & ~between)
 
 
 def row_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -271,11 +293,12 @@ def solve_p1_fast(
     With ``block`` it solves the leader-aware design instead: γ_ff I ⪯ Ω_ff(ω) is added and γ is
     the floor on Ψ diag(ω) Ψᵀ (designer/conic.py); the dual X_ff is in ``x_ff``. ``initial``
     (a mask over the candidates, e.g. the final S of a related design, ``master``) is the first
-    S instead of the nearest and farthest links.
+    S instead of the nearest and farthest links; with ``block``, `leader_links` join either.
 
-    ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0 (from
-    the second round, or when no link enters), γ_ff − s is a rate the followers reach on S at the
-    price ρ (tr X_ff = ρ), hence on all candidates; γ_ff (and the floor alike) becomes
+    ``settle`` (with ``block``, for a default γ_ff): once the elastic answer keeps s > 0, γ_ff − s
+    is a rate the followers reach on S at the price ρ (tr X_ff = ρ), hence on all candidates
+    (with the leader links in S, close to what all reach: at random:100:2:seed=3, s was 0.00232
+    on the first S and on the next, 47 % larger, alike); γ_ff (and the floor alike) becomes
     ``settle(γ_ff, γ_ff − s)`` (< γ_ff − s, where the penalty is exact) and the column
     generation goes on from the same S, instead of raising ρ and repricing every link at the new
     dual scale. The bounds used are in ``info["gamma_ff"]`` and ``info["gamma"]``; the
@@ -289,10 +312,11 @@ def solve_p1_fast(
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
         mask = np.ones(data.m, dtype=bool)
-    elif initial is not None:
-        mask = np.asarray(initial, dtype=bool).copy()
     else:
-        mask = initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR)
+        mask = (np.asarray(initial, dtype=bool).copy() if initial is not None
+                else initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR))
+        if block is not None:
+            mask |= leader_links(data, block.followers)
     # the duals (tr X₁) grow with the objective's coefficients c and αψ: so must ρ (at α = 1e9
     # the unscaled ρ relaxed γ and called a feasible P1 infeasible)
     rho_scale = max(1.0, float(np.max(c)), alpha * float(np.max(data.psi)))
@@ -327,17 +351,12 @@ def solve_p1_fast(
                      f"iterations (tol {tol:.0e}), objective {log['objective']:.9g}, "
                      f"{enter.size} links enter ({time.perf_counter() - t0:.1f} s)")
         if settle is not None and block is not None and res.s > SETTLE_ELASTIC * block.gamma_ff:
-            # γ_ff − s is reached on S at the price ρ, so on all candidates too; the target
-            # settles after the first round (the initial S alone falls short of what all
-            # candidates reach), or at once when no reach could settle it higher (the cap of
-            # ``settle``): then the settled target does not depend on S
+            # γ_ff − s is reached on S at the price ρ, so on all candidates too
             goal = settle(block.gamma_ff, block.gamma_ff - res.s)
-            if enter.size == 0 or len(rounds) > 1 or goal >= settle(block.gamma_ff, np.inf):
-                scale = goal / block.gamma_ff
-                block = FollowerBlock(block.followers, goal)
-                gamma *= scale
-                settle = None
-                continue
+            gamma *= goal / block.gamma_ff
+            block = FollowerBlock(block.followers, goal)
+            settle = None
+            continue
         if enter.size == 0:
             if res.s > CERT_TOL and rho < ELASTIC_PENALTY_MAX * rho_scale:
                 rho *= 100.0  # the penalty may not be exact: the γ bound is still relaxed

@@ -195,7 +195,11 @@ def test_default_gamma_ff_settles_below_an_unreachable_target_and_matches_the_re
     assert abs(d.solver["objective"] - obj) < 1e-5 * (1 + abs(obj))
 
 
-def test_followers_column_generation_starts_from_p1s_final_master():
+def test_followers_column_generation_starts_from_p1s_final_master_and_the_leaders_links():
+    from rigidswarm.designer.p1 import PRECEDING_STOP_ENTERING, designer_threads
+    from rigidswarm.designer.p1_fast import INITIAL_FAR, INITIAL_NEAR, initial_links, leader_links
+    from rigidswarm.designer.problem import DEFAULT_GAMMA
+
     # 30 agents in 3-D: 435 candidates, so column generation rather than one solve on all
     form = load_formation("random:30:3:seed=1", [0, 1, 2, 3])
     d = design_sparse_stress(form, objective="followers")
@@ -204,11 +208,46 @@ def test_followers_column_generation_starts_from_p1s_final_master():
     p1_rounds = d.solver["preceding_round_log"]
     # the P1 solve behind the default γ_ff stops at ROUND_TOL (no 1e-9 polish) ...
     assert p1_rounds and all(r["tol"] == ROUND_TOL for r in p1_rounds)
-    # ... and its final master (support and tight links) is the first S of the leader-aware one
-    assert d.solver["round_log"][0]["links"] == p1_rounds[-1]["links"]
+    # ... and its final master (support and tight links), with every link between two leaders
+    # and each follower's to the leaders, is the first S of the leader-aware one
+    data = p1_data(form.positions)
+    with designer_threads():
+        master = solve_p1_fast(data, d.params["alpha"], 1.0, DEFAULT_GAMMA, final_tol=ROUND_TOL,
+                               stop_entering=PRECEDING_STOP_ENTERING).master
+    at_leaders = leader_links(data, tuple(range(4, form.n)))
+    # 4 leaders, fewer than INITIAL_NEAR·D + INITIAL_FAR: every link at a leader
+    assert np.all(at_leaders == np.isin(np.array(data.edges), [0, 1, 2, 3]).any(axis=1))
+    assert np.count_nonzero(at_leaders & ~master) > 0
+    assert d.solver["round_log"][0]["links"] == np.count_nonzero(master | at_leaders)
+    # with γ_ff given (no P1 solve) they join the nearest and farthest links, to the same optimum
+    given = design_sparse_stress(form, objective="followers", gamma_ff=d.params["gamma_ff"])
+    assert given.solver["status"] == "optimal"
+    near_far = initial_links(data, INITIAL_NEAR * 3, INITIAL_FAR)
+    assert given.solver["round_log"][0]["links"] == np.count_nonzero(near_far | at_leaders)
+    obj = d.solver["objective"]
+    assert abs(given.solver["objective"] - obj) < 1e-6 * (1 + abs(obj))
     p1 = design_sparse_stress(form, objective="formation")
     assert d.metrics.follower_lambda_min >= 2 * p1.metrics.follower_lambda_min
     assert d.n_edges <= p1.n_edges
+
+
+def test_an_unreachable_default_target_settles_on_the_first_master():
+    """random:50:2:seed=3: 3x P1's follower rate is out of reach; the elastic answer of the
+    first master (P1's and the leaders' links) already tells the reach, so the target settles
+    at once and the column generation goes on from the same links, to a rate between P1's and
+    the 2x cap (FALLBACK_REACH of the reach)."""
+    form = load_formation("random:50:2:seed=3", [0, 1, 2])
+    p1 = design_sparse_stress(form, objective="formation")
+    d = design_sparse_stress(form, objective="followers")
+    assert_valid(d)
+    assert d.solver["status"] in ("optimal", "optimal_inaccurate")
+    rounds = d.solver["round_log"]
+    assert rounds[0]["elastic"] > 0 and rounds[1]["links"] == rounds[0]["links"]
+    assert all(r["elastic"] < 1e-9 for r in rounds[1:])
+    rate, base = d.metrics.follower_lambda_min, p1.metrics.follower_lambda_min
+    # its last master stalls short of FINAL_TOL here (optimal_inaccurate: within ~1e-5 of γ_ff)
+    assert rate >= d.params["gamma_ff"] - 1e-5
+    assert 1.2 * base < rate < 2 * base
 
 
 def test_radio_range_with_the_followers_objective():
