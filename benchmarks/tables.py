@@ -181,7 +181,7 @@ def leaders(results: Path) -> str:
                      f"{r['fixed_time_ratio']:.1f}×"))
     return markdown(("formation", "P1 links", "P1 rate", "leader-aware links", "rate", "× P1",
                      "selected (on P1's Ω)", "best of 300 random", "both: links", "rate",
-                     "× P1", "time × P1", "γ_ff given: time × P1"), rows)
+                     "× P1", "time × P1", "γ_ff given"), rows)
 
 
 def radio_range(results: Path) -> str:
