@@ -197,19 +197,23 @@ def initial_links(data: P1Data, near: int, far: int, among: np.ndarray | None = 
 
 
 def leader_links(data: P1Data, followers: tuple[int, ...]) -> np.ndarray:
-    """Mask of the candidates between two leaders, and of those that join a follower to one of
-    its INITIAL_NEAR·D nearest and INITIAL_FAR farthest leaders (to every leader, up to that
-    many). A leader–follower link adds ω_e to one diagonal entry of Ω_ff only (φ_e =
-    ±e_follower): leader-aware optima are full of them (random:100:3 with leaders 0–3: 146 of
-    its 404 links, against 33 of P1's 485), and the nearest and farthest links of each agent
-    hold few of them. Without the links between the leaders, which balance the leaders' own
-    equilibrium, the first master at random:100:2 took 35 iterations instead of 25 and the
-    column generation 7 rounds instead of 4."""
+    """Mask of the candidates between two leaders and, of those between a leader and a
+    follower, each agent's D + 1 shortest and its longest (`initial_links` over them): every
+    follower joined to its D + 1 nearest leaders and its farthest (with D + 1 leaders: every
+    link at a leader).
+    A leader–follower link adds ω_e to one diagonal entry of Ω_ff only (φ_e = ±e_follower):
+    leader-aware optima are full of them (random:100:3 with leaders 0–3: 146 of its 404 links,
+    against 33 of P1's 485), while the nearest and farthest links of each agent hold few. With 8
+    leaders at random:100:3:seed=1, 85 % of the leader–follower links of the optimum were to
+    one of the follower's D + 1 nearest leaders and 8 % to its farthest; with 20 at random:100:2,
+    every follower's 12 nearest and 3 farthest made a first master of 1752 links and a design of
+    8.3 s, D + 1 and 1 one of 892 links and 5.3 s (7.1 s with no leader links). Without the
+    links between the leaders, which balance the leaders' own equilibrium, the first master at
+    random:100:2 took 35 iterations instead of 25 and the column generation 7 rounds, not 4."""
     ends = np.array(data.edges).reshape(-1, 2)
     led = ~np.isin(ends, np.asarray(followers, dtype=int))
     between = led.all(axis=1)
-    return between | initial_links(data, INITIAL_NEAR * data.dim, INITIAL_FAR,
-                                   among=led.any(axis=1) & ~between)
+    return between | initial_links(data, data.dim + 1, 1, among=led.any(axis=1) & ~between)
 
 
 def row_basis(e: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -215,7 +215,7 @@ def test_followers_column_generation_starts_from_p1s_final_master_and_the_leader
         master = solve_p1_fast(data, d.params["alpha"], 1.0, DEFAULT_GAMMA, final_tol=ROUND_TOL,
                                stop_entering=PRECEDING_STOP_ENTERING).master
     at_leaders = leader_links(data, tuple(range(4, form.n)))
-    # 4 leaders, fewer than INITIAL_NEAR·D + INITIAL_FAR: every link at a leader
+    # D + 1 = 4 leaders: every link at a leader
     assert np.all(at_leaders == np.isin(np.array(data.edges), [0, 1, 2, 3]).any(axis=1))
     assert np.count_nonzero(at_leaders & ~master) > 0
     assert d.solver["round_log"][0]["links"] == np.count_nonzero(master | at_leaders)

@@ -207,6 +207,28 @@ def test_a_huge_alpha_is_feasible_as_any_alpha():
     assert design.n_edges == design_sparse_stress(formation, alpha=1e9, solver_path="lmi").n_edges
 
 
+def test_leader_links_join_each_follower_to_its_nearest_leaders_and_its_farthest():
+    from rigidswarm.designer.p1_fast import leader_links
+
+    form = load_formation("random:30:2:seed=4")
+    leaders, dim = list(range(8)), form.dim
+    data = p1_data(form.positions)
+    mask = leader_links(data, tuple(range(8, form.n)))
+    ends = np.array(data.edges)
+    at = np.isin(ends, leaders)
+    assert np.all(mask[at.all(axis=1)])  # every link between two leaders
+    assert not np.any(mask[~at.any(axis=1)])  # none between two followers
+    chosen = {tuple(e) for e in ends[mask]}
+    for f in range(8, form.n):
+        dist = np.linalg.norm(form.positions[leaders] - form.positions[f], axis=1)
+        order = np.argsort(dist, kind="stable")
+        for leader in [*order[:dim + 1], order[-1]]:
+            assert (min(leader, f), max(leader, f)) in chosen
+    # each follower's D + 2 and each leader's D + 2 at most, not all 8 × 22 leader-follower links
+    assert np.count_nonzero(mask & ~at.all(axis=1)) <= (dim + 2) * form.n
+    assert np.count_nonzero(mask) < np.count_nonzero(at.any(axis=1))
+
+
 def test_a_master_solved_again_to_final_tol_continues_its_path():
     """`solve_restricted(start=...)`: the same master, first to ROUND_TOL, then on to FINAL_TOL
     from that answer's iterate, reaches the optimum of a fresh FINAL_TOL solve in fewer new
