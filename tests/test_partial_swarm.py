@@ -21,7 +21,7 @@ from rigidswarm.designer.p1 import design_sparse_stress
 from rigidswarm.model.formations import Formation
 from rigidswarm.model.maneuver import Maneuver
 from rigidswarm.orchestrator.monitor import Monitor
-from rigidswarm.orchestrator.recorder import verify_rrd
+from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
 from rigidswarm.orchestrator.summary import RunHistory, summarise
 from rigidswarm.wire.messages import Position, Weights
 
@@ -139,13 +139,15 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     assert "agent(s) 3, 4, 5 of the design never reported" in run.stderr, run.stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert not summary["converged"] and summary["agents_never_heard"] == [3, 4, 5]
-    # recorded past the first frame to the run's end, on the swarm's own clock (its last frame
-    # at step 36 or later of the 40, dt = 0.5; a loaded machine samples fewer of the steps:
-    # 9 of 12, and 1, when the run lasted 6); no wall clock is read
-    assert summary["samples"] >= 3 and summary["final_time"] / 0.5 >= 36, summary
     assert summary["final_tracking_error"] < 1e-3  # of the leaders
     ok, text = verify_rrd(tmp_path / "run" / "run.rrd")
     assert ok, text
+    # recorded past the first frame to the run's end: the recording's last frame is at step 36
+    # or later of the swarm's 40 (a loaded machine samples fewer of the steps: 9 of 12, and 1,
+    # when the run lasted 6)
+    steps = [s for s in rrd_contents(tmp_path / "run" / "run.rrd")
+             .column("/metrics/tracking_error", "step") if s is not None]
+    assert summary["samples"] >= 3 and max(steps, default=0) >= 36, (summary["samples"], steps)
 
 
 def test_ctrl_c_before_the_first_design_starts_no_agent(tmp_path: Path) -> None:
