@@ -309,9 +309,10 @@ def solve_p1_fast(
     certificate is that of the final problem. ``final_tol`` is the accuracy of the last master
     (ROUND_TOL: an answer good to ~1e-5, status ``optimal_inaccurate``, skipping the polish).
     ``stop_entering`` > 0 ends the column generation once at most that fraction of |S| would
-    enter (the answer on S, ``optimal_inaccurate``: for a rate and a first master, not the
-    optimum). A master solved again on the same links and problem, to ``final_tol`` after the
-    round that found no link to enter, continues that round's interior-point path."""
+    enter and at most that fraction leave (the answer on S, ``optimal_inaccurate``: for a rate
+    and a first master, not the optimum). A master solved again on the same links and problem,
+    to ``final_tol`` after the round that found no link to enter, continues that round's
+    interior-point path."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
@@ -369,11 +370,14 @@ def solve_p1_fast(
                 tol = final_tol  # the support is found: now solve to full accuracy on it
                 continue
             break
-        if enter.size <= stop_entering * mask.sum():
-            break  # S is close enough for the caller's purpose (a rate, a first master)
-        mask, drops = next_support(mask, drops, res.w, slack, enter, c, data.n,
+        mask, drops = next_support(solved, drops, res.w, slack, enter, c, data.n,
                                    1.0 if block is None else min(1.0, block.gamma_ff / beta),
                                    ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION)
+        if max(enter.size, np.count_nonzero(solved & ~mask)) <= stop_entering * solved.sum():
+            # S is close enough for the caller's purpose (a rate, a first master); not while
+            # links leave: a first master of 494 links, 6 entering, had 10.7 % less than P1's
+            # follower rate (random:50:2:seed=2; its support is 190 links)
+            break
         if enter.size <= FEW_ENTERING * mask.sum():
             tol = final_tol  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)

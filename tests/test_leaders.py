@@ -20,7 +20,7 @@ from rigidswarm.model.formations import (
     load_formation,
     parse_auto_leaders,
 )
-from rigidswarm.model.stress import follower_lambda_min
+from rigidswarm.model.stress import follower_lambda_min, stress_matrix
 from rigidswarm.orchestrator.scenario import ScenarioError, parse_scenario_text
 
 CLI = [sys.executable, "-m", "rigidswarm.orchestrator.cli"]
@@ -229,6 +229,27 @@ def test_followers_column_generation_starts_from_p1s_final_master_and_the_leader
     p1 = design_sparse_stress(form, objective="formation")
     assert d.metrics.follower_lambda_min >= 2 * p1.metrics.follower_lambda_min
     assert d.n_edges <= p1.n_edges
+
+
+def test_the_p1_solve_behind_the_default_gamma_ff_has_p1s_follower_rate():
+    """random:50:2:seed=2: P1's first master (494 links) already has fewer than 2 % of them
+    entering, but 304 leave it, and its follower rate was 10.7 % below P1's; the solve goes on
+    until few links enter or leave, to within 1 % of the exact P1 design's rate."""
+    from rigidswarm.designer.p1 import PRECEDING_STOP_ENTERING, designer_threads
+    from rigidswarm.designer.problem import DEFAULT_GAMMA
+
+    form = load_formation("random:50:2:seed=2", [0, 1, 2])
+    p1 = design_sparse_stress(form, objective="formation")
+    data = p1_data(form.positions)
+    with designer_threads():
+        sol = solve_p1_fast(data, p1.params["alpha"], 1.0, DEFAULT_GAMMA, final_tol=ROUND_TOL,
+                            stop_entering=PRECEDING_STOP_ENTERING)
+    rounds = sol.info["round_log"]
+    assert rounds[0]["entering"] <= PRECEDING_STOP_ENTERING * rounds[0]["links"]
+    assert len(rounds) > 1 and sol.master.sum() < rounds[0]["links"] / 2
+    omega = stress_matrix(form.n, list(data.edges), sol.weights)
+    rate = follower_lambda_min(omega, form.leaders) / np.linalg.eigvalsh(omega)[-1]
+    assert rate == pytest.approx(p1.metrics.follower_lambda_min, rel=1e-2)
 
 
 def test_an_unreachable_default_target_settles_on_the_first_master():
