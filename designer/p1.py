@@ -85,12 +85,12 @@ BLAS_THREADS = 1
 BOUND_RATIO_CAP = 100.0
 CAP_MARGIN = 1e-6  # λ_max of the capped answer this far below the cap: the cap is inactive
 # The P1 solve behind the default γ_ff stops at ROUND_TOL (its 1e-9 polish skipped) once fewer
-# than PRECEDING_STOP_ENTERING of its master's links would enter or leave (its last rounds
-# change little but cost ~0.2 s each at N = 100): its follower rate is then that of the exact
-# P1 design within −0.17 % … +0.63 % (measured at random:20/50/100, 2-D and 3-D, seeds 1–3;
-# stopping on the first master, 494 links of which 304 leave, gave −10.7 % at
-# random:50:2:seed=2). The base is raised by BASE_RATE_MARGIN so that the default still gives
-# at least DEFAULT_GAMMA_FF_GAIN / 1.5 times P1's exact rate
+# than PRECEDING_STOP_ENTERING of its master's links would enter (and few leave: `solve_p1_fast`;
+# its last rounds change little but cost ~0.2 s each at N = 100): its follower rate is then that
+# of the exact P1 design within −0.34 % … +0.63 % (measured at random:20/50/100, 2-D and 3-D,
+# seeds 1–3; stopping on a first master that loses most of its links gave −10.7 %). The base is
+# raised by BASE_RATE_MARGIN so that the default still gives at least DEFAULT_GAMMA_FF_GAIN / 1.5
+# times P1's exact rate
 PRECEDING_STOP_ENTERING = 0.02
 BASE_RATE_MARGIN = 5e-3
 

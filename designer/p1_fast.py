@@ -68,6 +68,11 @@ INITIAL_FAR = 3  # ... and 3 farthest candidate neighbours of every agent
 ROUND_TOL = 1e-5  # accuracy of the intermediate master solves (enough to rank the links)
 FINAL_TOL = 1e-9  # accuracy of the last master solve
 FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
+# ``stop_entering`` also waits until at most this many times its fraction of |S| would leave: a
+# first master of 494 links, 6 entering and 304 leaving, had 10.7 % less than P1's follower rate
+# (random:50:2:seed=2, support 190); at 1x, N = 100 masters ran one more round for nothing (14 of
+# 540 leaving at random:100:2, rate −0.07 % either way; the default's time 1.8x → 2.2x P1's)
+STOP_LEAVING_FACTOR = 5.0
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
 DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
 MAX_DROPS = 3
@@ -309,10 +314,10 @@ def solve_p1_fast(
     certificate is that of the final problem. ``final_tol`` is the accuracy of the last master
     (ROUND_TOL: an answer good to ~1e-5, status ``optimal_inaccurate``, skipping the polish).
     ``stop_entering`` > 0 ends the column generation once at most that fraction of |S| would
-    enter and at most that fraction leave (the answer on S, ``optimal_inaccurate``: for a rate
-    and a first master, not the optimum). A master solved again on the same links and problem,
-    to ``final_tol`` after the round that found no link to enter, continues that round's
-    interior-point path."""
+    enter and at most STOP_LEAVING_FACTOR times it leave (the answer on S,
+    ``optimal_inaccurate``: for a rate and a first master, not the optimum). A master solved
+    again on the same links and problem, to ``final_tol`` after the round that found no link to
+    enter, continues that round's interior-point path."""
     t0 = time.perf_counter()
     c = l1_costs(l1_weights, data.m)
     if data.m <= full_solve_max_edges:
@@ -373,11 +378,9 @@ def solve_p1_fast(
         mask, drops = next_support(solved, drops, res.w, slack, enter, c, data.n,
                                    1.0 if block is None else min(1.0, block.gamma_ff / beta),
                                    ENTER_FRACTION if block is None else FOLLOWER_ENTER_FRACTION)
-        if max(enter.size, np.count_nonzero(solved & ~mask)) <= stop_entering * solved.sum():
-            # S is close enough for the caller's purpose (a rate, a first master); not while
-            # links leave: a first master of 494 links, 6 entering, had 10.7 % less than P1's
-            # follower rate (random:50:2:seed=2; its support is 190 links)
-            break
+        leaving = np.count_nonzero(solved & ~mask) / STOP_LEAVING_FACTOR
+        if max(enter.size, leaving) <= stop_entering * solved.sum():
+            break  # S is close enough for the caller's purpose (a rate, a first master)
         if enter.size <= FEW_ENTERING * mask.sum():
             tol = final_tol  # S is nearly complete: the next solve is likely the last
     w = np.zeros(data.m)

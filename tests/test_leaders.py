@@ -234,7 +234,7 @@ def test_followers_column_generation_starts_from_p1s_final_master_and_the_leader
 def test_the_p1_solve_behind_the_default_gamma_ff_has_p1s_follower_rate():
     """random:50:2:seed=2: P1's first master (494 links) already has fewer than 2 % of them
     entering, but 304 leave it, and its follower rate was 10.7 % below P1's; the solve goes on
-    until few links enter or leave, to within 1 % of the exact P1 design's rate."""
+    until few links enter and few leave, to within 1 % of the exact P1 design's rate."""
     from rigidswarm.designer.p1 import PRECEDING_STOP_ENTERING, designer_threads
     from rigidswarm.designer.problem import DEFAULT_GAMMA
 

@@ -262,13 +262,13 @@ def test_a_master_solved_again_to_final_tol_continues_its_path():
 
 def test_a_column_generation_told_to_stop_when_few_links_enter_stops_there():
     """``stop_entering``: the P1 solve behind the default γ_ff ends once at most that fraction of
-    its master would enter and leave; its answer is usable (``optimal_inaccurate``, not
+    its master would enter (and few leave); its answer is usable (``optimal_inaccurate``, not
     certified) and its follower rate close to the certified P1's."""
     from rigidswarm.designer.p1 import designer_threads
     from rigidswarm.designer.p1_fast import ROUND_TOL
     from rigidswarm.model.stress import follower_lambda_min
 
-    formation = load_formation("random:60:3:seed=1", [0, 1, 2, 3])
+    formation = load_formation("random:60:2:seed=2", [0, 1, 2])
     data = p1_data(formation.positions)
     alpha = recommended_alpha(data)
     with designer_threads():
