@@ -306,8 +306,10 @@ def polish_support(
 
 # When the links pruning keeps carry no valid stress, pruning retries this much finer, down to
 # the fast path's zeros (≈1e-12 relative): near-coincident agents need weights ~1e-7 of the
-# largest to balance a short link (measured: clusters 1e-6 apart, leader-aware design).
-PRUNE_RETRY_FACTOR = 1e-3
+# largest to balance a short link (measured: clusters 1e-6 apart, leader-aware design). Tenfold
+# steps: the leader-aware design of random:100:3:seed=3 was valid at 1e-7 with 389 links, and
+# steps of 1e-3 kept 924 at 1e-9 (535 of them below 1e-7 of the largest weight), same rate.
+PRUNE_RETRY_FACTOR = 0.1
 PRUNE_TOL_FLOOR = 1e-12
 
 
@@ -315,7 +317,7 @@ def prune_tolerances(prune_tol: float) -> list[float]:
     """``prune_tol``, then finer by PRUNE_RETRY_FACTOR while above PRUNE_TOL_FLOOR.
 
     >>> prune_tolerances(1e-6)
-    [1e-06, 1e-09, 1e-12]
+    [1e-06, 1e-07, 1e-08, 1e-09, 1e-10, 1e-11, 1e-12]
     """
     out = [prune_tol]
     while out[-1] * PRUNE_RETRY_FACTOR >= PRUNE_TOL_FLOOR * (1 - 1e-9):

@@ -191,7 +191,8 @@ def test_p1_too_large_for_memory_is_refused_before_allocating():
 def test_near_coincident_agents_keep_the_small_weights_that_balance_them():
     """Each leader with a follower 1e-6 from it: the short links carry the followers' rate and
     weights ~1e-7 of the largest balance them; pruning at 1e-6 cut those (rank 5 of 8), so the
-    prune tolerance is lowered until the links carry a valid stress."""
+    prune tolerance is lowered, tenfold a step, until the links carry a valid stress (steps of
+    1e-3 went to 1e-9 and kept 38 links where 1e-8 keeps 29, at the same rate)."""
     from rigidswarm.model.formations import Formation
 
     rng = np.random.default_rng(0)
@@ -202,6 +203,16 @@ def test_near_coincident_agents_keep_the_small_weights_that_balance_them():
     assert d.metrics.follower_lambda_min > 1e-3
     assert d.extra["prune_tol"] < d.extra["prune_tol_requested"] == 1e-6
     assert {(0, 8), (1, 9), (2, 10)} <= set(d.edges)
+    # the step it took is the coarsest valid one: asked for one step coarser, pruning goes finer
+    coarser = design_sparse_stress(Formation("pairs", pos, leaders=(0, 1, 2)),
+                                   objective="followers", prune_tol=10 * d.extra["prune_tol"])
+    assert coarser.extra["prune_tol"] == d.extra["prune_tol"] and coarser.n_edges == d.n_edges
+    finer = design_sparse_stress(Formation("pairs", pos, leaders=(0, 1, 2)),
+                                 objective="followers", prune_tol=d.extra["prune_tol"] / 10)
+    assert_valid_afc_stress(finer)
+    assert d.n_edges < finer.n_edges
+    assert d.metrics.follower_lambda_min == pytest.approx(finer.metrics.follower_lambda_min,
+                                                          rel=1e-6)
 
 
 def test_a_solver_failure_offers_a_fix_only_where_there_is_one():
