@@ -307,8 +307,9 @@ def polish_support(
 # When the links pruning keeps carry no valid stress, pruning retries this much finer, down to
 # the fast path's zeros (≈1e-12 relative): near-coincident agents need weights ~1e-7 of the
 # largest to balance a short link (measured: clusters 1e-6 apart, leader-aware design). Tenfold
-# steps: the leader-aware design of random:100:3:seed=3 was valid at 1e-7 with 389 links, and
-# steps of 1e-3 kept 924 at 1e-9 (535 of them below 1e-7 of the largest weight), same rate.
+# steps: such pairs were valid at 1e-8 with 29 links where steps of 1e-3 kept 38 at 1e-9, and a
+# leader-aware answer at random:100:3:seed=3 (from a smaller elastic price) 389 at 1e-7 against
+# 924 at 1e-9, most of those below 1e-7 of the largest weight; the rates alike.
 PRUNE_RETRY_FACTOR = 0.1
 PRUNE_TOL_FLOOR = 1e-12
 
