@@ -140,21 +140,21 @@ def summary(design: StressDesign) -> str:
         f"edges       {m.n_edges} of {n_candidates} candidates ({m.n_positive} positive, "
         f"{m.n_negative} negative), max degree {m.max_degree}",
         floor_line(m),
-        f"lambda      lambda_{m.dimension + 2}/lambda_max = {m.convergence_ratio:.4f}, "
+        f"lambda      lambda_{m.dimension + 2}/lambda_max = {m.convergence_ratio:.4g}, "
         f"lambda_min = {m.lambda_min:.1e}, rank {m.rank} (N-D-1 = {m.expected_rank})",
         f"residual    ||Omega Pbar'|| / (||Omega|| ||Pbar||) = {m.null_residual:.1e}",
     ]
     if m.follower_lambda_min is not None:
         lines.append(
-            f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.4f}, "
+            f"followers   lambda_min(Omega_ff) = {m.follower_lambda_min:.4g}, "
             f"leaders span R^D: {m.leaders_span}"
         )
     before = design.extra.get("before_polish")
     if before:
         lines.append(
             f"polish      {design.extra['polish']}: before residual {before['null_residual']:.1e},"
-            f" ratio {before['convergence_ratio']:.4f} -> after {m.null_residual:.1e},"
-            f" {m.convergence_ratio:.4f}"
+            f" ratio {before['convergence_ratio']:.4g} -> after {m.null_residual:.1e},"
+            f" {m.convergence_ratio:.4g}"
             + (f" (pruned at {design.extra['prune_tol']:g}: at "
                f"{design.extra['prune_tol_requested']:g} the links carried no valid stress)"
                if "prune_tol_requested" in design.extra else "")

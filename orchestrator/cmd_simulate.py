@@ -322,9 +322,9 @@ def _print_rates(config: SimulateConfig, rep: Any, form: Any, lead: list[int],
     modes = "Omega_ff" if lead else f"lambda_{form.dim + 2}..lambda_N"
     theory = f"g*{which}" if config.body is None else f"the {config.body.kind} modes of {modes}"
     fit, rate_disc = rep.fit, rep.rate_theory_euler
-    print(f"rate        theory {theory} = {rep.rate_theory_continuous:.4f}/s (continuous), "
-          f"{rate_disc:.4f}/s ({'Euler, ' if config.body is None else ''}dt = {config.dt:g})"
-          + (f"; fitted {fit.rate:.4f}/s on {fit.t_start:.1f}-{fit.t_end:.1f} s "
+    print(f"rate        theory {theory} = {rep.rate_theory_continuous:.4g}/s (continuous), "
+          f"{rate_disc:.4g}/s ({'Euler, ' if config.body is None else ''}dt = {config.dt:g})"
+          + (f"; fitted {fit.rate:.4g}/s on {fit.t_start:.1f}-{fit.t_end:.1f} s "
              f"({fit.rate / rate_disc:.3f} x theory)" if fit else
              f"; fitted: n/a, {rep.no_fit}; raise --steps"))
     if maneuver is not None and maneuver.t_start >= rep.euler.times[-1]:

@@ -208,9 +208,9 @@ class Monitor:
         self.history.epochs.append(rec)
         self.history.designs.append(full)
         text = (f"epoch {w.epoch}: {m.n_edges} edges ({m.n_positive}+/{m.n_negative}-), rate "
-                f"{rate:.4f}, {len(agents)} agents")
+                f"{rate:.4g}, {len(agents)} agents")
         if rec.rate_before is not None:
-            text += (f" (was {rec.rate_before:.4f}); links removed "
+            text += (f" (was {rec.rate_before:.4g}); links removed "
                      f"{' '.join(f'{i}-{j}' for i, j in rec.removed_links) or 'none'}, added "
                      f"{' '.join(f'{i}-{j}' for i, j in rec.added_links) or 'none'}")
         if rec.promoted:

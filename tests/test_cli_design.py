@@ -1,6 +1,7 @@
 """`rigidswarm design` as a user runs it: a real process, real solve, files on disk."""
 
 import json
+import re
 import subprocess
 import sys
 
@@ -42,6 +43,22 @@ def test_design_writes_json_and_plot(tmp_path):
     assert all(0 <= i < j < 10 for i, j, _ in data["edges"])
     assert data["metrics"]["n_edges"] == len(data["edges"]) == 15
     assert png.stat().st_size > 10_000 and png.read_bytes()[:4] == b"\x89PNG"
+
+
+def test_small_rates_are_printed_to_four_significant_digits(tmp_path):
+    """random:50:3 with leaders 0..3: P1's λ_5/λ_max and λ_min(Ω_ff) are ~1e-3 and 4e-4; four
+    decimals printed them as 0.0012 and 0.0004 (a rate of 1e-5 as 0.0000)."""
+    out = tmp_path / "d.json"
+    res = run_cli("design", "random:50:3:seed=1", "--leaders", "0,1,2,3", "--objective",
+                  "formation", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    metrics = json.loads(out.read_text())["metrics"]
+    printed = dict(re.findall(r"(lambda_5/lambda_max|lambda_min\(Omega_ff\)) = ([-+.e\d]+)",
+                              res.stdout))
+    assert float(printed["lambda_5/lambda_max"]) == pytest.approx(
+        metrics["convergence_ratio"], rel=1e-3)
+    assert float(printed["lambda_min(Omega_ff)"]) == pytest.approx(
+        metrics["follower_lambda_min"], rel=1e-3)
 
 
 def test_default_alpha_is_printed():
