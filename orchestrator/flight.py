@@ -64,10 +64,13 @@ def heal(design: Any, dead: list[Edge]) -> tuple[Any, float]:
 
             healed = heal_clusters(form, design, range(form.n), dead)
         else:
-            from rigidswarm.designer.healing import heal_design
+            from rigidswarm.designer.healing import follower_floor_of, heal_design, rate_reference
             from rigidswarm.designer.problem import DesignParams
 
-            healed = heal_design(form, range(form.n), set(dead), design.edges, DesignParams())
+            # the floors the designer service holds (`heal_or_scratch`): the design's own rate
+            # and, leader-aware, its followers'
+            healed = heal_design(form, range(form.n), set(dead), design.edges, DesignParams(),
+                                 rate_reference(design), follower_floor_of(design))
     except DesignError as exc:
         raise UserError(f"the re-design after cutting {len(dead)} link(s) failed: {exc}; cut "
                         "fewer links") from None

@@ -34,6 +34,23 @@ def test_simulate_maneuver_writes_json_and_plot(tmp_path):
     assert png.stat().st_size > 10_000 and png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
+def test_a_cut_in_a_leader_aware_design_heals_at_its_own_floors(tmp_path):
+    """`simulate --cut` heals as the designer service does (`heal_or_scratch`): at the design's
+    own rate and its followers' floor. At γ/β = 0.1, far above the leader-aware design's
+    λ_4/λ_max, one cut link of random:50:2:seed=1 brought 11 new ones (and a 70-agent one
+    gained 68 for 6 cut, in 17 s); at its floors the heal adds at most the one it lost."""
+    out = tmp_path / "sim.json"
+    res = run_cli("simulate", "random:50:2:seed=1", "--leaders", "0,1,2", "--steps", "200",
+                  "--cut", "1", "--out", str(out))
+    assert res.returncode == 0, res.stderr
+    data = json.loads(out.read_text())
+    design, cut, healed = data["epochs"]
+    assert data["healed_valid"] and cut["links"] == design["links"] - 1
+    assert healed["links"] <= design["links"]
+    # the followers' rate kept: here above a third of the design's (its floor, γ_ff / 3, is less)
+    assert healed["rate"] >= design["rate"] / 3
+
+
 def test_simulate_design_file_leaderless(tmp_path):
     design = tmp_path / "d.json"
     assert run_cli("design", "xiao-6", "--out", str(design)).returncode == 0
