@@ -38,7 +38,7 @@ def test_a_cut_in_a_leader_aware_design_heals_at_its_own_floors(tmp_path):
     """`simulate --cut` heals as the designer service does (`heal_or_scratch`): at the design's
     own rate and its followers' floor. At γ/β = 0.1, far above the leader-aware design's
     λ_4/λ_max, one cut link of random:50:2:seed=1 brought 11 new ones (and a 70-agent one
-    gained 68 for 6 cut, in 17 s); at its floors the heal adds at most the one it lost."""
+    gained 68 for 6 cut); at its floors the heal adds at most the one it lost."""
     out = tmp_path / "sim.json"
     res = run_cli("simulate", "random:50:2:seed=1", "--leaders", "0,1,2", "--steps", "200",
                   "--cut", "1", "--out", str(out))
