@@ -116,7 +116,7 @@ def run_flight(design: Any, plan: FlightPlan, z0: np.ndarray, steps: int, dt: fl
         epochs += [(k_cut, without(design, dead)), (k_heal, healed.working_omega())]
         h = healed.extra.get("healing", {})
         info["epochs"] += [{"step": k_cut, "links": design.n_edges - len(dead),
-                            "what": f"{len(dead)} link(s) cut", "rate": float("nan")},
+                            "what": f"{len(dead)} link(s) cut", "rate": None},  # JSON null
                            {"step": k_heal, "links": healed.n_edges, "rate": _rate(healed),
                             "what": f"healed in {heal_s:.2f} s"
                             + (f" ({len(h['clusters'])} clusters re-designed)" if h else "")}]
@@ -165,7 +165,8 @@ def record(path: Path, design: Any, healed: Any, dead: list[Edge], flight: Any,
             while shown < epoch:
                 shown += 1
                 e = epochs[shown]
-                rec.log_epoch(e["step"], e["step"] * dt, shown, e["links"], e["rate"], e["what"])
+                rate = math.nan if e["rate"] is None else e["rate"]  # a gap in the plot
+                rec.log_epoch(e["step"], e["step"] * dt, shown, e["links"], rate, e["what"])
             target = man.target(form.positions, float(t)) if form.leaders else None
             rec.log_frame(step, float(t), z, agents, links[epoch] if frame % LINK_FRAMES == 0
                           or step in starts else None, dead if epoch >= 1 else (),

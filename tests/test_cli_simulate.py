@@ -43,9 +43,10 @@ def test_a_cut_in_a_leader_aware_design_heals_at_its_own_floors(tmp_path):
     res = run_cli("simulate", "random:50:2:seed=1", "--leaders", "0,1,2", "--steps", "200",
                   "--cut", "1", "--out", str(out))
     assert res.returncode == 0, res.stderr
-    data = json.loads(out.read_text())
+    # strict JSON (NaN is not JSON: jq and browsers refuse it): the cut epoch's rate is null
+    data = json.loads(out.read_text(), parse_constant=lambda c: pytest.fail(f"{c} in the JSON"))
     design, cut, healed = data["epochs"]
-    assert data["healed_valid"] and cut["links"] == design["links"] - 1
+    assert data["healed_valid"] and cut["links"] == design["links"] - 1 and cut["rate"] is None
     assert healed["links"] <= design["links"]
     # the followers' rate kept: here above a third of the design's (its floor, γ_ff / 3, is less)
     assert healed["rate"] >= design["rate"] / 3
