@@ -142,12 +142,12 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     assert summary["final_tracking_error"] < 1e-3  # of the leaders
     ok, text = verify_rrd(tmp_path / "run" / "run.rrd")
     assert ok, text
-    # recorded past the first frame to the run's end: the recording's last frame is at step 36
-    # or later of the swarm's 40 (a loaded machine samples fewer of the steps: 9 of 12, and 1,
-    # when the run lasted 6)
+    # recorded past the first frame (it used to die there) to the run's end: the run reached its
+    # last step (not stopped early) and the recording's last frame is the summary's last one
+    assert summary["samples"] >= 3 and summary["stopped_early"] is None, summary
     steps = [s for s in rrd_contents(tmp_path / "run" / "run.rrd")
              .column("/metrics/tracking_error", "step") if s is not None]
-    assert summary["samples"] >= 3 and max(steps, default=0) >= 36, (summary["samples"], steps)
+    assert max(steps, default=-1) * 0.5 == pytest.approx(summary["final_time"]), steps
 
 
 def test_ctrl_c_before_the_first_design_starts_no_agent(tmp_path: Path) -> None:
