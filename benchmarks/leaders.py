@@ -22,7 +22,10 @@ seconds and ``work_ratio`` the load-free IPM work (Σ iterations × links³ over
 that P1 solve's included).
 
     .venv/bin/python benchmarks/leaders.py [--sizes 20,50,100] [--dims 2,3] [--seeds 1]
-        [--repeats 3] [--out benchmarks/results/leaders.json]
+        [--spread 100:2,3] [--repeats 3] [--out benchmarks/results/leaders.json]
+
+``--spread N:S,...`` adds those seeds at size N (the time ratios vary with the formation more
+than with the load: the summary's ``by_size`` gives each size's median and max).
 
 Prints a table and writes benchmarks/results/leaders.json (after every formation).
 """
@@ -158,6 +161,10 @@ def summarise(rows: list[dict]) -> dict:
         "median_rounds_p1": statistics.median(r["p1"]["rounds"] for r in rows),
         "median_rounds_followers": statistics.median(r["followers"]["rounds"] for r in rows),
         "load_range": [min(r["load"] for r in rows), max(r["load"] for r in rows)],
+        "by_size": {str(n): {f"{stat.__name__}_{key}": stat(r[key] for r in rows if r["n"] == n)
+                             for key in ("time_ratio", "fixed_time_ratio")
+                             for stat in (statistics.median, max)}
+                    for n in sorted({r["n"] for r in rows})},
     }
 
 
@@ -178,6 +185,8 @@ def main() -> int:
     ap.add_argument("--sizes", default="20,50,100")
     ap.add_argument("--dims", default="2,3")
     ap.add_argument("--seeds", default="1")
+    ap.add_argument("--spread", default="100:2,3",
+                    help="N:S,S,...: more seeds at size N (default 100:2,3; '' for none)")
     ap.add_argument("--repeats", type=int, default=3,
                     help="runs of each design whose least time is kept (default 3)")
     ap.add_argument("--out", type=Path, default=RESULTS)
@@ -185,6 +194,8 @@ def main() -> int:
     sizes = [int(v) for v in args.sizes.split(",")]
     dims = [int(v) for v in args.dims.split(",")]
     seeds = [int(v) for v in args.seeds.split(",")]
+    spread_n, _, spread_seeds = args.spread.partition(":")
+    extra = {int(spread_n): [int(v) for v in spread_seeds.split(",")]} if args.spread else {}
     print(f"{'formation':22} {'P1':>5} {'rate':>9} {'lead':>5} {'rate':>9} {'gain':>6} "
           f"{'select':>9} {'rand300':>9} {'sel s':>6} {'auto':>5} {'rate':>9} {'gain':>7} "
           f"{'P1 s':>6} {'lead s':>6} {'ratio':>5} {'cpu':>5} {'fixed':>5} {'work':>5} {'rP1':>3} {'rLA':>3} "
@@ -192,7 +203,7 @@ def main() -> int:
     rows: list[dict] = []
     for n in sizes:
         for dim in dims:
-            for seed in seeds:
+            for seed in seeds + [s for s in extra.get(n, []) if s not in seeds]:
                 rows.append(measure(n, dim, seed, args.repeats))
                 print(line(rows[-1]), flush=True)
                 args.out.parent.mkdir(parents=True, exist_ok=True)

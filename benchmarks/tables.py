@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 import json
 import re
+import statistics
 import sys
 from collections.abc import Callable, Iterable, Sequence
 from pathlib import Path
@@ -171,8 +172,11 @@ def healing(results: Path) -> str:
 
 
 def leaders(results: Path) -> str:
-    rows = []
+    rows, shown = [], set()
     for r in load("leaders", results)["rows"]:
+        if (r["n"], r["dim"]) in shown:  # a further seed: in `leaders_spread`
+            continue
+        shown.add((r["n"], r["dim"]))
         p1, la, sel, auto = r["p1"], r["followers"], r["selection_on_p1"], r["auto"]
         rows.append((short(r["formation"]), p1["links"], num(p1["rate"]), la["links"],
                      num(la["rate"]), f"{r['followers_gain']:.1f}×", num(sel["rate"]),
@@ -182,6 +186,20 @@ def leaders(results: Path) -> str:
     return markdown(("formation", "P1 links", "P1 rate", "leader-aware links", "rate", "× P1",
                      "selected (on P1's Ω)", "best of 300 random", "both: links", "rate",
                      "× P1", "time × P1", "γ_ff given"), rows)
+
+
+def leaders_spread(results: Path) -> str:
+    """The time ratios of each size run at more than one seed per dimension (``--spread``)."""
+    rows = load("leaders", results)["rows"]
+    sizes = sorted({r["n"] for r in rows
+                    if sum(q["n"] == r["n"] and q["dim"] == r["dim"] for q in rows) > 1})
+
+    def spread(n: int, key: str) -> str:
+        values = [r[key] for r in rows if r["n"] == n]
+        return f"{statistics.median(values):.1f}×, {max(values):.1f}×"
+
+    return markdown(("N", "time × P1: median, max", "γ_ff given"),
+                    ((n, spread(n, "time_ratio"), spread(n, "fixed_time_ratio")) for n in sizes))
 
 
 def radio_range(results: Path) -> str:
@@ -483,7 +501,7 @@ def event_frames(results: Path) -> str:
 
 TABLES: dict[str, Callable[[Path], str]] = {
     f.__name__: f for f in (designer_scaling, cluster_scaling, cluster_range, cluster_healing,
-                            cluster_healing_range, healing, leaders, radio_range,
+                            cluster_healing_range, healing, leaders, leaders_spread, radio_range,
                             radio_range_fraction, faults, faults_netns, adversarial,
                             swarm_scaling, sites_probe, sites_swarm, sites_cut, trust_latency,
                             safety, safety_frames, safety_cost, designer_scale, scale_growth,
