@@ -67,6 +67,12 @@ INITIAL_NEAR = 6  # the first candidate set: 6·D nearest ...
 INITIAL_FAR = 3  # ... and 3 farthest candidate neighbours of every agent
 ROUND_TOL = 1e-5  # accuracy of the intermediate master solves (enough to rank the links)
 FINAL_TOL = 1e-9  # accuracy of the last master solve
+# A feasible answer whose duality gap and dual infeasibility are within this is usable
+# (``optimal_inaccurate``) even where the interior-point method stalled short of ROUND_TOL:
+# Clarabel's reduced accuracy (its reduced_tol_feas). A 120-agent heart outline (points on one
+# curve) ended its leader-aware masters feasible at gaps of 2–6e-5, was called failed three times
+# and fell back to P1 after 72 s
+REDUCED_TOL = 1e-4
 FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve to FINAL_TOL next
 # ``stop_entering`` also waits until at most this many times its fraction of |S| would leave: a
 # first master of 494 links, 6 entering and 304 leaving, had 10.7 % less than P1's follower rate
@@ -272,13 +278,13 @@ def solution_status(cert: Certificate, res: ConicResult, settled: bool) -> str:
     """The status of the last master ``res`` with certificate ``cert`` (``settled``: no link
     entered after it): ``infeasible`` (even the elastic optimum relaxes γ: s > 0), ``optimal``
     (certified), ``optimal_inaccurate`` (a master that stalled short of FINAL_TOL, by round-off
-    that depends on the BLAS thread count, still leaves a feasible ω within ROUND_TOL of
+    that depends on the BLAS thread count, still leaves a feasible ω within REDUCED_TOL of
     optimal: usable) or ``failed``."""
     if res.s > CERT_TOL and settled:
         return "infeasible"
     if cert.optimal:
         return "optimal"
-    return "optimal_inaccurate" if res.converged or cert.within(ROUND_TOL) else "failed"
+    return "optimal_inaccurate" if res.converged or cert.within(REDUCED_TOL) else "failed"
 
 
 def solve_p1_fast(

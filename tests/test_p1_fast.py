@@ -177,12 +177,12 @@ def test_a_final_master_that_stalls_short_of_final_tol_is_usable_not_failed():
     """random:100:2 within R = 0.45 as `rigidswarm design` runs it (one BLAS thread): the last
     master stalled at a duality gap of 2e-7 (> CERT_TOL, the IPM short of FINAL_TOL) and the
     design was refused as 'failed' although ω was feasible. It is `optimal_inaccurate` now, and
-    a feasible ω whose gap or dual infeasibility exceeds ROUND_TOL is still not usable."""
+    a feasible ω whose gap or dual infeasibility exceeds REDUCED_TOL is still not usable."""
     from dataclasses import replace
 
     from rigidswarm.designer.api import design
     from rigidswarm.designer.p1 import designer_threads
-    from rigidswarm.designer.p1_fast import CERT_TOL, ROUND_TOL, Certificate
+    from rigidswarm.designer.p1_fast import CERT_TOL, REDUCED_TOL, Certificate
 
     with designer_threads():
         d = design("random:100:2:seed=1", max_range=0.45, gamma="auto")
@@ -190,9 +190,53 @@ def test_a_final_master_that_stalls_short_of_final_tol_is_usable_not_failed():
     assert d.extra["longest_link"] <= 0.45
     assert d.solver["status"] in ("optimal", "optimal_inaccurate")
     stalled = Certificate(4.63793, 4.63792, 2.2e-7, 7e-7, 0.0, 1e-14, 1e-10, 3e-17, 0.0)
-    assert stalled.primal_feasible and not stalled.optimal and stalled.within(ROUND_TOL)
-    assert not replace(stalled, duality_gap=10 * ROUND_TOL).within(ROUND_TOL)
-    assert not replace(stalled, lambda_min_minus_gamma=-10 * CERT_TOL).within(ROUND_TOL)
+    assert stalled.primal_feasible and not stalled.optimal and stalled.within(REDUCED_TOL)
+    assert not replace(stalled, duality_gap=10 * REDUCED_TOL).within(REDUCED_TOL)
+    assert not replace(stalled, lambda_min_minus_gamma=-10 * CERT_TOL).within(REDUCED_TOL)
+
+
+def test_an_iterate_within_reduced_accuracy_is_usable_and_that_close_to_the_optimum():
+    """The interior-point iterates of one P1 master, stopped after k iterations: those the
+    status calls usable (not ``failed``) are feasible and within REDUCED_TOL of the optimum's
+    objective; one whose gap lies between ROUND_TOL and REDUCED_TOL, short of converging, is
+    usable (a 120-agent heart outline's leader-aware masters stalled there and were called
+    failed), and a feasible one further out is not."""
+    from rigidswarm.designer.conic import solve_restricted
+    from rigidswarm.designer.p1_fast import (
+        ELASTIC_PENALTY,
+        FINAL_TOL,
+        REDUCED_TOL,
+        ROUND_TOL,
+        _links,
+        certify,
+        row_basis,
+        solution_status,
+    )
+    from rigidswarm.designer.problem import l1_costs
+
+    data = p1_data(load_formation("random:12:2:seed=1").positions)
+    alpha, c = recommended_alpha(data), l1_costs(None, data.m)
+    u, sv, f = row_basis(data.e)
+
+    def stopped_after(k: int) -> tuple:
+        res = solve_restricted(_links(data), data.psi, f, c, alpha, BETA, GAMMA,
+                               ELASTIC_PENALTY, FINAL_TOL, max_iter=k)
+        cert = certify(data, alpha, BETA, GAMMA, c, res.w, res.x1, res.x2, u @ (res.y / sv),
+                       res.s)
+        return cert, solution_status(cert, res, settled=True), res.converged
+
+    optimum, status, _ = stopped_after(100)
+    assert status == "optimal"
+    iterates = [stopped_after(k) for k in range(4, 20)]
+    for cert, status, _ in iterates:
+        if status in ("optimal", "optimal_inaccurate"):
+            assert cert.primal_feasible
+            assert (cert.primal_objective - optimum.primal_objective) \
+                <= REDUCED_TOL * (1 + abs(optimum.primal_objective))
+    assert any(ROUND_TOL < cert.duality_gap <= REDUCED_TOL and status == "optimal_inaccurate"
+               and not converged for cert, status, converged in iterates)
+    assert any(cert.primal_feasible and cert.duality_gap > REDUCED_TOL and status == "failed"
+               for cert, status, _ in iterates)
 
 
 def test_a_huge_alpha_is_feasible_as_any_alpha():
