@@ -593,6 +593,8 @@ def _design_sparse_stress(
         "solver_path": solver_path,
         "objective": objective,
     }
+    if "followers_fallback" in sol.info:
+        params["followers_fallback"] = sol.info["followers_fallback"]
     if block is not None:
         params["gamma_ff"] = block.gamma_ff * unit
         params["gamma_ff_is_default"] = gamma_ff is None
@@ -667,6 +669,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     # reach, the fast path settles below the rate its elastic answer reaches instead of an
     # infeasible try
     support = p1.master if isinstance(p1, FastP1Solution) else prune_mask(p1.weights)
+    tries = []
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
         sol = solve(block, initial=support,
@@ -674,8 +677,15 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
         if sol.status in ("optimal", "optimal_inaccurate"):
             sol = dataclasses.replace(sol, info={**sol.info, "preceding_round_log": spent})
             return sol, FollowerBlock(followers, float(sol.info.get("gamma_ff", target)))
+        tries.append(f"{sol.status} at gamma_ff {target * unit:.3g}")
         spent += sol.info.get("round_log", [])
         elastic = sol.info.get("certificate", {}).get("elastic")
         target = _fallback_target(target, target - elastic if sol.status == "infeasible"
                                   and elastic is not None else target / 2 / FALLBACK_REACH)
-    return p1, None  # no usable leader-aware answer: deliver P1 (verified like any design)
+    # no usable leader-aware answer: deliver P1 itself, solved to the end (the solve above
+    # stopped early, for a rate: at a 120-agent heart outline it kept 1153 links, P1 797)
+    if isinstance(p1, FastP1Solution):
+        p1 = solve(None, initial=support)
+    note = (f"the leader-aware design found no usable answer ({', '.join(tries)}); this is "
+            "P1's design: give --gamma-ff lower than these, or use --objective formation")
+    return dataclasses.replace(p1, info={**p1.info, "followers_fallback": note}), None

@@ -128,6 +128,8 @@ def summary(design: StressDesign) -> str:
         + (f", gamma_ff {p['gamma_ff']:.4g}" if "gamma_ff" in p else ""),
         f"objective   {p.get('objective', 'formation')}",
     ]
+    if "followers_fallback" in p:
+        lines.append(f"fallback    {p['followers_fallback']}")
     if "gamma_max" in design.extra:
         frac = design.extra.get("gamma_fraction")
         r = design.extra["restriction"]

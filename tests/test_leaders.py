@@ -252,6 +252,38 @@ def test_the_p1_solve_behind_the_default_gamma_ff_has_p1s_follower_rate():
     assert rate == pytest.approx(p1.metrics.follower_lambda_min, rel=1e-2)
 
 
+def test_with_no_usable_leader_aware_answer_p1_itself_is_delivered_and_said_so():
+    """When every leader-aware try fails (here each target is put out of reach, γ_ff above β,
+    and not allowed to settle: the fast path reports it infeasible), the answer is P1's design
+    solved to the end (certified, as `objective="formation"` gives), not the P1 solve that
+    stopped early for a rate, and a note names the tries and the fixes."""
+    from rigidswarm.designer.p1 import _solve_followers
+    from rigidswarm.designer.p1_fast import FINAL_TOL
+    from rigidswarm.designer.problem import DEFAULT_GAMMA, FALLBACK_TRIES
+
+    form = load_formation("random:12:2:seed=1", [0, 1, 2])
+    data = p1_data(form.positions)
+    alpha = recommended_alpha(data)
+    targets = []
+
+    def solve(block, **fast):
+        if block is None:
+            return solve_p1_fast(data, alpha, 1.0, DEFAULT_GAMMA, **fast)
+        fast.pop("settle")
+        targets.append(block.gamma_ff)
+        return solve_p1_fast(data, alpha, 1.0, 0.0, **fast,
+                             block=FollowerBlock(block.followers, 2.0 + block.gamma_ff))
+
+    sol, block = _solve_followers(data, form.leaders, None, DEFAULT_GAMMA, 1.0, solve, False)
+    assert block is None and len(targets) == FALLBACK_TRIES
+    assert sol.status == "optimal"
+    p1 = solve_p1_fast(data, alpha, 1.0, DEFAULT_GAMMA, final_tol=FINAL_TOL)
+    assert np.allclose(sol.weights, p1.weights, atol=1e-7 * np.max(np.abs(p1.weights)))
+    note = sol.info["followers_fallback"]
+    assert note.count("infeasible at gamma_ff") == FALLBACK_TRIES
+    assert "--gamma-ff" in note and "--objective formation" in note
+
+
 def test_an_unreachable_default_target_settles_on_the_first_master():
     """random:50:2:seed=3: 3x P1's follower rate is out of reach; the elastic answer of the
     first master (P1's and the leaders' links) already tells the reach, so the target settles
