@@ -268,6 +268,13 @@ def _flight(config: SimulateConfig, design: Any, maneuver: Any) -> int:
     errors = info["errors"]
     print(f"final       delta = {errors[-1]:.4e}; delta(0) = {errors[0]:.4e}; max "
           f"{max(errors):.4e}")
+    # the slowest epoch's rate says how long δ takes to fall (a 1000-agent outline: 2000 s)
+    rate = config.gain * min(e["rate"] for e in info["epochs"] if e["rate"] is not None)
+    span = config.steps * config.dt
+    print(f"rate        g*{'lambda_min(Omega_ff)' if form.leaders else 'lambda_{D+2}'} = "
+          f"{rate:.4g}/s (slowest epoch): delta falls e-fold in {1 / rate:.4g} s, the run is "
+          f"{span:g} s" + ("; raise --steps or --gain for it to settle" if 3 / rate > span
+                           else ""))
     if config.out:
         config.out.parent.mkdir(parents=True, exist_ok=True)
         config.out.write_text(json.dumps({"formation": form.name, "dt": config.dt,
