@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import math
 import time
 import warnings
 from collections.abc import Callable, Iterator
@@ -38,7 +39,7 @@ import numpy as np
 import scipy.linalg
 from numpy.typing import ArrayLike
 
-from rigidswarm.designer.p1_fast import ROUND_TOL, FastP1Solution, solve_p1_fast
+from rigidswarm.designer.p1_fast import REDUCED_TOL, ROUND_TOL, FastP1Solution, solve_p1_fast
 from rigidswarm.designer.problem import (
     DEFAULT_BETA,
     DEFAULT_GAMMA,
@@ -326,6 +327,37 @@ def prune_tolerances(prune_tol: float) -> list[float]:
     return out
 
 
+# An inaccurate answer (a stalled interior-point method, ``optimal_inaccurate``) leaves its zero
+# weights at about its accuracy, not at the fast path's ~1e-12: pruning there first, kept when
+# the rate the design is for loses at most COARSE_PRUNE_RATE_LOSS, dropped links that carried
+# nothing (a 30-agent heart outline's leader-aware design: 92 links for 129, at one rate)
+COARSE_PRUNE_RATE_LOSS = 0.01
+
+
+def coarse_prune_tol(sol: P1Solution, prune_tol: float) -> float | None:
+    """The power of ten at or above the accuracy of an ``optimal_inaccurate`` fast-path answer
+    (its certificate's larger of |duality gap| and dual infeasibility), at most REDUCED_TOL;
+    None when that is not above ``prune_tol`` or the answer carries no certificate."""
+    cert = sol.info.get("certificate")
+    if sol.status != "optimal_inaccurate" or not cert:
+        return None
+    accuracy = max(abs(cert["duality_gap"]), cert["dual_infeasibility"])
+    tol = min(10.0 ** math.ceil(math.log10(max(accuracy, 1e-300))), REDUCED_TOL)
+    return tol if tol > prune_tol else None
+
+
+def design_rate(data: P1Data, edges: list[Edge], weights: np.ndarray,
+                block: FollowerBlock | None) -> float:
+    """The rate a design is for: λ_min(Ω_ff)/λ_max with ``block`` (the leader-aware design),
+    else λ_{D+2}/λ_max (P1)."""
+    omega = stress_matrix(data.n, edges, weights)
+    top = float(np.linalg.eigvalsh(omega)[-1])
+    if block is not None:
+        followers = set(block.followers)
+        return follower_lambda_min(omega, [i for i in range(data.n) if i not in followers]) / top
+    return float(np.linalg.eigvalsh(omega)[data.dim + 1]) / top
+
+
 def finish_design(
     formation: Formation,
     data: P1Data,
@@ -356,6 +388,16 @@ def finish_design(
             failure = exc
     else:
         raise failure
+    coarse = None if polish == "none" else coarse_prune_tol(sol, prune_tol)
+    if coarse is not None:
+        try:
+            fewer = _prune_and_polish(data, sol.weights, polish, coarse, beta, kept, block)
+        except DesignError:
+            fewer = None  # no valid stress on the links kept there: the design above stands
+        if fewer is not None and len(fewer[0]) < len(edges) \
+                and design_rate(data, fewer[0], fewer[1], block) \
+                >= (1 - COARSE_PRUNE_RATE_LOSS) * design_rate(data, edges, polished, block):
+            (edges, polished, before), tol = fewer, coarse
     total = (elapsed if elapsed is not None else sol.solve_time_s) + time.perf_counter() - t0
     info = {"polish": polish, "prune_tol": tol, "before_polish": before, **(extra or {})}
     if tol != prune_tol:

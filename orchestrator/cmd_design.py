@@ -8,7 +8,7 @@ import time
 from collections.abc import Callable
 from dataclasses import fields, replace
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 from rigidswarm.designer.problem import (
     AUTO_CLUSTER_N,
@@ -157,9 +157,7 @@ def summary(design: StressDesign) -> str:
             f"polish      {design.extra['polish']}: before residual {before['null_residual']:.1e},"
             f" ratio {before['convergence_ratio']:.4g} -> after {m.null_residual:.1e},"
             f" {m.convergence_ratio:.4g}"
-            + (f" (pruned at {design.extra['prune_tol']:g}: at "
-               f"{design.extra['prune_tol_requested']:g} the links carried no valid stress)"
-               if "prune_tol_requested" in design.extra else "")
+            + _prune_note(design.extra)
         )
     lines.append(f"delay       {_margin_line(design)}")
     verdict = design.check()
@@ -181,6 +179,18 @@ def floor_line(m: StressMetrics) -> str:
 
 
 MARGIN_MAX_N = 2000  # the delay margin's dense eigenvalue problem stays under a few seconds
+
+
+def _prune_note(extra: dict[str, Any]) -> str:
+    """Why the design was pruned at another tolerance than asked for: finer, where the links
+    kept carried no valid stress, or coarser, an inaccurate answer's accuracy."""
+    if "prune_tol_requested" not in extra:
+        return ""
+    used, asked = extra["prune_tol"], extra["prune_tol_requested"]
+    if used < asked:
+        return f" (pruned at {used:g}: at {asked:g} the links carried no valid stress)"
+    return (f" (pruned at {used:g}, the solver's accuracy: fewer links than at {asked:g}, the same"
+            " rate within 1 %)")
 
 
 def _margin_line(design: StressDesign) -> str:

@@ -284,6 +284,38 @@ def test_with_no_usable_leader_aware_answer_p1_itself_is_delivered_and_said_so()
     assert "--gamma-ff" in note and "--objective formation" in note
 
 
+def test_an_inaccurate_answer_is_pruned_at_its_accuracy_where_that_keeps_its_rate(tmp_path):
+    """A 30-agent heart outline (every agent on one curve): the leader-aware masters stall at
+    a gap or dual infeasibility of ~1e-5, so weights of that size are noise; pruning there
+    first (not at the requested 1e-6) keeps far fewer links, at the followers' rate of the
+    1e-6 prune."""
+    import json
+    import math
+
+    from rigidswarm.designer.p1 import COARSE_PRUNE_RATE_LOSS
+    from rigidswarm.designer.p1_fast import REDUCED_TOL
+
+    t = 2 * np.pi * np.arange(30) / 30
+    heart = np.column_stack([4 * np.sin(t) ** 3, (13 * np.cos(t) - 5 * np.cos(2 * t)
+                                                  - 2 * np.cos(3 * t) - np.cos(4 * t)) / 4])
+    path = tmp_path / "heart.json"
+    path.write_text(json.dumps({"positions": heart.tolist(), "leaders": [0, 7, 22]}))
+    form = load_formation(path)
+    d = design_sparse_stress(form, objective="followers")
+    assert_valid(d)
+    cert = d.solver["certificate"]
+    accuracy = max(abs(cert["duality_gap"]), cert["dual_infeasibility"])
+    assert d.solver["status"] == "optimal_inaccurate" and 1e-6 < accuracy <= REDUCED_TOL
+    assert d.extra["prune_tol"] == 10.0 ** math.ceil(math.log10(accuracy))
+    assert d.extra["prune_tol_requested"] == 1e-6
+    # taken because it kept fewer links than the 1e-6 prune at its rate; the same answer
+    # pruned at 1e-6 with no polish has more, at (near) that rate
+    fine = design_sparse_stress(form, objective="followers", polish="none")
+    assert d.n_edges < fine.n_edges
+    assert d.metrics.follower_lambda_min >= (1 - COARSE_PRUNE_RATE_LOSS) \
+        * fine.metrics.follower_lambda_min * (1 - 1e-3)
+
+
 def test_an_unreachable_default_target_settles_on_the_first_master():
     """random:50:2:seed=3: 3x P1's follower rate is out of reach; the elastic answer of the
     first master (P1's and the leaders' links) already tells the reach, so the target settles
