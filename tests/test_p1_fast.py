@@ -201,29 +201,19 @@ def test_an_iterate_within_reduced_accuracy_is_usable_and_that_close_to_the_opti
     objective; one whose gap lies between ROUND_TOL and REDUCED_TOL, short of converging, is
     usable (a 120-agent heart outline's leader-aware masters stalled there and were called
     failed), and a feasible one further out is not."""
+    from rigidswarm.designer import p1_fast as fast
     from rigidswarm.designer.conic import solve_restricted
-    from rigidswarm.designer.p1_fast import (
-        ELASTIC_PENALTY,
-        FINAL_TOL,
-        REDUCED_TOL,
-        ROUND_TOL,
-        _links,
-        certify,
-        row_basis,
-        solution_status,
-    )
-    from rigidswarm.designer.problem import l1_costs
 
     data = p1_data(load_formation("random:12:2:seed=1").positions)
-    alpha, c = recommended_alpha(data), l1_costs(None, data.m)
-    u, sv, f = row_basis(data.e)
+    alpha, c = recommended_alpha(data), np.ones(data.m)
+    u, sv, f = fast.row_basis(data.e)
 
     def stopped_after(k: int) -> tuple:
-        res = solve_restricted(_links(data), data.psi, f, c, alpha, BETA, GAMMA,
-                               ELASTIC_PENALTY, FINAL_TOL, max_iter=k)
-        cert = certify(data, alpha, BETA, GAMMA, c, res.w, res.x1, res.x2, u @ (res.y / sv),
-                       res.s)
-        return cert, solution_status(cert, res, settled=True), res.converged
+        res = solve_restricted(fast._links(data), data.psi, f, c, alpha, BETA, GAMMA,
+                               fast.ELASTIC_PENALTY, fast.FINAL_TOL, max_iter=k)
+        cert = fast.certify(data, alpha, BETA, GAMMA, c, res.w, res.x1, res.x2,
+                            u @ (res.y / sv), res.s)
+        return cert, fast.solution_status(cert, res, settled=True), res.converged
 
     optimum, status, _ = stopped_after(100)
     assert status == "optimal"
@@ -232,10 +222,10 @@ def test_an_iterate_within_reduced_accuracy_is_usable_and_that_close_to_the_opti
         if status in ("optimal", "optimal_inaccurate"):
             assert cert.primal_feasible
             assert (cert.primal_objective - optimum.primal_objective) \
-                <= REDUCED_TOL * (1 + abs(optimum.primal_objective))
-    assert any(ROUND_TOL < cert.duality_gap <= REDUCED_TOL and status == "optimal_inaccurate"
-               and not converged for cert, status, converged in iterates)
-    assert any(cert.primal_feasible and cert.duality_gap > REDUCED_TOL and status == "failed"
+                <= fast.REDUCED_TOL * (1 + abs(optimum.primal_objective))
+    assert any(fast.ROUND_TOL < cert.duality_gap <= fast.REDUCED_TOL and not converged
+               and status == "optimal_inaccurate" for cert, status, converged in iterates)
+    assert any(cert.primal_feasible and cert.duality_gap > fast.REDUCED_TOL and status == "failed"
                for cert, status, _ in iterates)
 
 
