@@ -150,16 +150,19 @@ def test_a_later_fault_may_name_a_link_a_heal_adds(swarm) -> None:
 
 
 def test_a_scheduled_restart_of_a_designer_already_back_says_it_did_nothing(swarm) -> None:
-    """The designer killed at t = 10 is restarted by the run's supervisor 0.5 s later; the
-    scheduled `restart = "designer"` at t = 30 then has nothing to do, and its event says so
-    (it read "t = 30: restart the designer", as if it had restarted it)."""
+    """The designer killed at t = 5 is restarted by the run's supervisor 0.5 s later; the
+    scheduled `restart = "designer"` at t = 40 then has nothing to do, and its event says so
+    (it read "t = 40: restart the designer", as if it had restarted it). Simulated time runs
+    2.5x the wall clock here, so the supervisor has 14 s of wall time to bring the designer
+    back (at dt = 0.5, 12.5x, it had 1.6 s, and a loaded machine's designer start-up took
+    longer: the scheduled restart found it still down)."""
     result = swarm.run({"formation": {"shape": "xiao-6"},
-                        "run": {"rate": 25, "dt": 0.5, "duration": 50}},
-                       faults=[{"t": 10, "kill": "designer"}, {"t": 30, "restart": "designer"}])
+                        "run": {"rate": 25, "dt": 0.1, "duration": 50}},
+                       faults=[{"t": 5, "kill": "designer"}, {"t": 40, "restart": "designer"}])
     s = result.summary
     texts = [e["text"] for e in s["events"]]
     assert any(t.startswith("designer restarted") for t in texts), texts
-    assert "t = 30: restart the designer (running, or not started here: nothing to do)" in texts, texts
+    assert "t = 40: restart the designer (running, or not started here: nothing to do)" in texts, texts
     assert s["exits"]["designer"][0] == -9 and len(s["exits"]["designer"]) == 2
     assert not processes_of(s["swarm"])
 
