@@ -351,11 +351,12 @@ def design_rate(data: P1Data, edges: list[Edge], weights: np.ndarray,
     """The rate a design is for: λ_min(Ω_ff)/λ_max with ``block`` (the leader-aware design),
     else λ_{D+2}/λ_max (P1)."""
     omega = stress_matrix(data.n, edges, weights)
-    top = float(np.linalg.eigvalsh(omega)[-1])
+    eig = np.linalg.eigvalsh(omega)
     if block is not None:
         followers = set(block.followers)
-        return follower_lambda_min(omega, [i for i in range(data.n) if i not in followers]) / top
-    return float(np.linalg.eigvalsh(omega)[data.dim + 1]) / top
+        leaders = [i for i in range(data.n) if i not in followers]
+        return follower_lambda_min(omega, leaders) / float(eig[-1])
+    return float(eig[data.dim + 1] / eig[-1])
 
 
 def finish_design(
@@ -711,7 +712,7 @@ def _solve_followers(data: P1Data, leaders: tuple[int, ...], gamma_ff: float | N
     # reach, the fast path settles below the rate its elastic answer reaches instead of an
     # infeasible try
     support = p1.master if isinstance(p1, FastP1Solution) else prune_mask(p1.weights)
-    tries = []
+    tries: list[str] = []
     for _ in range(FALLBACK_TRIES):
         block = FollowerBlock(followers, target)
         sol = solve(block, initial=support,
