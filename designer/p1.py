@@ -71,6 +71,7 @@ from rigidswarm.model.stress import (
     follower_lambda_min,
     null_residual,
     stress_matrix,
+    stress_metrics,
 )
 from rigidswarm.wire.edges import Edge
 
@@ -350,13 +351,10 @@ def design_rate(data: P1Data, edges: list[Edge], weights: np.ndarray,
                 block: FollowerBlock | None) -> float:
     """The rate a design is for: λ_min(Ω_ff)/λ_max with ``block`` (the leader-aware design),
     else λ_{D+2}/λ_max (P1)."""
-    omega = stress_matrix(data.n, edges, weights)
-    eig = np.linalg.eigvalsh(omega)
-    if block is not None:
-        followers = set(block.followers)
-        leaders = [i for i in range(data.n) if i not in followers]
-        return follower_lambda_min(omega, leaders) / float(eig[-1])
-    return float(eig[data.dim + 1] / eig[-1])
+    followers = set(block.followers) if block is not None else set(range(data.n))
+    leaders = [i for i in range(data.n) if i not in followers]
+    m = stress_metrics(stress_matrix(data.n, edges, weights), data.positions, edges, leaders)
+    return m.convergence_ratio if block is None else m.follower_lambda_min / m.lambda_max
 
 
 def finish_design(

@@ -268,7 +268,8 @@ def _flight(config: SimulateConfig, design: Any, maneuver: Any) -> int:
     errors = info["errors"]
     print(f"final       delta = {errors[-1]:.4e}; delta(0) = {errors[0]:.4e}; max "
           f"{max(errors):.4e}")
-    # the slowest epoch's rate says how long δ takes to fall (a 1000-agent outline: 2000 s)
+    # the slowest epoch's rate says how long δ takes to fall (a 1000-agent outline: 2000 s);
+    # a run shorter than three e-folds (δ to 5 %) gets the hint
     rate = config.gain * min(e["rate"] for e in info["epochs"] if e["rate"] is not None)
     span = config.steps * config.dt
     print(f"rate        g*{'lambda_min(Omega_ff)' if form.leaders else 'lambda_{D+2}'} = "

@@ -50,7 +50,8 @@ def test_a_cut_in_a_leader_aware_design_heals_at_its_own_floors(tmp_path):
     assert healed["links"] <= design["links"]
     # the followers' rate kept: here above a third of the design's (its floor, γ_ff / 3, is less)
     assert healed["rate"] >= design["rate"] / 3
-    # the slowest epoch's rate, and the run too short for it to settle (200 steps, 10 s)
+    # the slowest epoch's rate, and the run too short for it to settle (200 steps of
+    # simulated time, 10 s)
     line = next(x for x in res.stdout.splitlines() if x.startswith("rate"))
     rate = float(line.split("= ")[1].split("/s")[0])
     assert rate == pytest.approx(min(design["rate"], healed["rate"]), rel=1e-3)
