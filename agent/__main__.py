@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import argparse
+import os
 import sys
+from typing import NoReturn
 
 from rigidswarm.agent.cli import add_arguments, config_from_args
 from rigidswarm.agent.process import main
@@ -23,5 +25,16 @@ def cli(argv: list[str] | None = None) -> int:
     return main(config)
 
 
+def exit_with_cli(argv: list[str] | None = None) -> NoReturn:
+    """`cli`, then end the process with its code at once, not in the interpreter's teardown:
+    the agent has written its report and last line, and under heavy loss Zenoh's teardown
+    outlasted a launcher's grace, so its SIGTERM (after Python's handlers were gone) made a
+    finished agent exit -15 (30 % loss on every link, in network namespaces)."""
+    code = cli(argv)
+    sys.stdout.flush()
+    sys.stderr.flush()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(cli())
+    exit_with_cli()

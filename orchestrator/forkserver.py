@@ -94,9 +94,9 @@ def _run_agent(args: list[str], env: dict[str, str], log: str) -> None:
     os.environ.update(env)
     sys.argv = [AGENT_MODULE, *args]
     show_command_line([sys.executable, "-m", AGENT_MODULE, *args])
-    from rigidswarm.agent.__main__ import cli
+    from rigidswarm.agent.__main__ import exit_with_cli
 
-    sys.exit(cli(args))
+    exit_with_cli(args)
 
 
 def show_command_line(argv: Sequence[str]) -> None:
