@@ -39,7 +39,8 @@ links, and in both cases from the links at the leaders too (`leader_links`: over
 the default's from 2.23× to 2.05×, its P1 solve included). It lets at most half of |S| enter a
 round, and counts a link as carrying no weight below DROP_WEIGHT·γ_ff/β of max|ω|: its rates are
 10⁻⁴–10⁻² of λ_max, so links with 10⁻⁴ of the largest weight can carry the followers' rate;
-dropping them (the P1 rule) emptied S of any rate (ω = 0, s = γ_ff) and 8–23 rounds followed.
+dropping them (the P1 rule) emptied S of any rate (ω = 0, s = γ_ff) and 8–23 rounds followed;
+only links far from tight (FAR_SLACK) leave by P1's DROP_WEIGHT.
 """
 
 from __future__ import annotations
@@ -81,6 +82,12 @@ FEW_ENTERING = 0.01  # when fewer links than this fraction of |S| enter, solve t
 STOP_LEAVING_FACTOR = 5.0
 DROP_WEIGHT = 1e-4  # a link with |ω_e| below this fraction of max|ω| ...
 DROP_SLACK = 1e-5  # ... and |g_e| < (1 − DROP_SLACK) c_e leaves S
+# A link far from tight (|g_e| < (1 − FAR_SLACK) c_e) with |ω_e| below DROP_WEIGHT of max|ω|
+# leaves the leader-aware masters too: at the optimum a link that carries weight is tight, and in
+# the ROUND_TOL masters of random:100:3:seed=3 the links this far off carried at most 2.75e-5 of
+# max|ω| (500–650 of ~1000 per master); dropping them cut that design's IPM work by 34 %
+# (2e-2…5e-2 alike; 1e-2 cost rounds). For P1 (scale 1) the DROP_SLACK rule already covers them
+FAR_SLACK = 3e-2
 MAX_DROPS = 3
 SETTLE_ELASTIC = 1e-2  # settle only an elastic s above this fraction of γ_ff (else raise ρ)
 ENTER_FRACTION = 1.0  # per round at most this fraction of |S| (and at least 2N) links enter
@@ -262,12 +269,14 @@ def next_support(mask: np.ndarray, drops: np.ndarray, w: np.ndarray, slack: np.n
     DROP_WEIGHT · ``scale`` of max|ω|; ``scale`` γ_ff/β for the leader-aware design: links
     with γ_ff/β of the largest weight can carry all the followers' rate, and dropping them at
     random:100:3, γ_ff ≈ 2e-4 β, emptied S of any rate) and is far from entering (slack <
-    −DROP_SLACK c_e) leaves, at most MAX_DROPS times; then the most violated enter, at most
+    −DROP_SLACK c_e) leaves, and so does one below DROP_WEIGHT of max|ω| with slack <
+    −FAR_SLACK c_e, at most MAX_DROPS times; then the most violated enter, at most
     ``fraction`` of |S| (and at least 2n): S stays small."""
     w_abs = np.zeros(mask.size)
     w_abs[mask] = np.abs(w)
-    drop = (mask & (drops < MAX_DROPS) & (w_abs <= DROP_WEIGHT * scale * w_abs.max())
-            & (slack < -DROP_SLACK * c))
+    light = w_abs <= DROP_WEIGHT * w_abs.max()
+    unused = (w_abs <= DROP_WEIGHT * scale * w_abs.max()) & (slack < -DROP_SLACK * c)
+    drop = mask & (drops < MAX_DROPS) & (unused | (light & (slack < -FAR_SLACK * c)))
     mask = mask & ~drop
     limit = max(int(fraction * mask.sum()), 2 * n)
     mask[enter[np.argsort(-slack[enter], kind="stable")[:limit]]] = True

@@ -319,3 +319,22 @@ def test_a_column_generation_told_to_stop_when_few_links_enter_stops_there():
 
     assert rate(early) == pytest.approx(rate(full), rel=1e-2)
     assert early.objective == pytest.approx(full.objective, rel=1e-4)
+
+
+def test_a_light_link_leaves_the_leader_aware_master_only_when_far_from_tight():
+    """`next_support`: with the leader-aware ``scale`` (γ_ff/β ≪ 1) a link below DROP_WEIGHT of
+    max|ω| stays while its |g_e| is within FAR_SLACK of c_e (it may carry the followers' rate)
+    and leaves beyond; P1's rule (scale 1) drops any such link off tight by DROP_SLACK."""
+    from rigidswarm.designer.p1_fast import DROP_SLACK, DROP_WEIGHT, FAR_SLACK, next_support
+
+    c = np.ones(6)
+    mask = np.array([True, True, True, True, False, False])
+    w = np.array([1.0, 0.5 * DROP_WEIGHT, 0.5 * DROP_WEIGHT, 2 * DROP_WEIGHT])
+    slack = np.array([0.0, -2 * FAR_SLACK, -10 * DROP_SLACK, -2 * FAR_SLACK, 0.1, 0.2])
+    enter = np.array([4, 5])
+    drops = np.zeros(6, dtype=int)
+    leader_aware, _ = next_support(mask, drops, w, slack, enter, c, 1, 1e-3, 0.5)
+    assert leader_aware.tolist() == [True, False, True, True, True, True]
+    p1, dropped = next_support(mask, drops, w, slack, enter, c, 1, 1.0, 0.5)
+    assert p1.tolist() == [True, False, False, True, True, True]
+    assert dropped.tolist() == [0, 1, 1, 0, 0, 0]
