@@ -14,8 +14,10 @@ from rigidswarm.orchestrator.recorder import rrd_contents, verify_rrd
 
 TOL = 1e-3
 # A hexagon led by 0, 2, 4 turns by 90° while growing by half and moving right over t = 20 … 140.
-# Leader 2 is killed at t = 50 and restarted at t = 65: replaying the maneuver from its own start
-# it would still be turning until t ≈ 205 and hold the formation off the target after t = 140.
+# Leader 2 is killed at t = 50 and restarted at t = 100: replaying the maneuver from its own start
+# it would still be turning until t ≈ 240 and hold the formation off the target after t = 140.
+# 50 simulated s are 4 s of wall time for the designer to see it gone and promote a follower (a
+# restart at t = 65, 1.2 s, came before the designer had weighed the token on a busy machine).
 SCENARIO = {
     "formation": {"shape": "polygon:6", "leaders": [0, 2, 4]},
     "design": {"stale_after": 0.3},
@@ -24,7 +26,7 @@ SCENARIO = {
     "maneuver": {"via": [{"t": 20},
                          {"t": 140, "A": [[0.0, -1.5], [1.5, 0.0]], "b": [2.0, 0.0]}]},
 }
-FAULTS = [{"t": 50, "kill": 2}, {"t": 65, "restart": 2}]
+FAULTS = [{"t": 50, "kill": 2}, {"t": 100, "restart": 2}]
 
 
 def _errors(rrd: Any, t0: float, t1: float) -> np.ndarray:

@@ -136,9 +136,11 @@ def test_a_later_fault_may_name_a_link_a_heal_adds(swarm) -> None:
     """xiao-6: cutting 3-5 at t = 5 makes the minimal heal add 0-3 and 3-4 (docs/running.md, the
     demo); a cut of 3-4 at t = 30 is then a fault on the design in force. It was refused at the
     start because epoch 0 has no link 3-4; only faults up to the first one that can change the
-    design are checked against epoch 0 now."""
+    design are checked against epoch 0 now. The run goes on 120 simulated s (4.8 s of wall
+    time) after the second cut for the re-design that removes 3-4: at 30 s (1.2 s) a busy
+    machine's run ended first."""
     result = swarm.run({"formation": {"shape": "xiao-6"},
-                        "run": {"rate": 25, "dt": 0.5, "duration": 60}},
+                        "run": {"rate": 25, "dt": 0.5, "duration": 150}},
                        faults=[{"t": 5, "cut": [3, 5]}, {"t": 30, "cut": [3, 4]}])
     s = result.summary
     texts = [e["text"] for e in s["events"]]

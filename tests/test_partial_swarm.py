@@ -128,15 +128,19 @@ def test_a_run_whose_followers_never_come_up_is_recorded_and_not_called_converge
     endpoint = start_router(procs)
     procs.spawn("rigidswarm.orchestrator.cli", "designer", "--scenario", str(scenario),
                 "--connect", endpoint, name="designer")
+    # the run attaches first (its first weights in hand: the delay-margin line), so the run's
+    # 40 steps are still ahead when the leaders fly; started after them, a busy machine's run
+    # attached at step 57 and recorded nothing
+    run = procs.spawn("rigidswarm.orchestrator.cli", "run", str(scenario), "--attach", endpoint,
+                      "--out", str(tmp_path / "run"), "--no-progress", name="run")
+    _wait_for(tmp_path / "run.err", "delay margin", 60)
     for i in (0, 1, 2):
         procs.spawn("rigidswarm.agent", "--swarm", name, "--id", str(i), "--connect", endpoint,
                     "--mode", "async", "--rate", "25", "--dt", "0.5", "--steps", "400",
                     "--start-wait", "1", name=f"agent-{i}")
-    run = subprocess.run([sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(scenario),
-                          "--attach", endpoint, "--out", str(tmp_path / "run"), "--no-progress"],
-                         cwd=ROOT, capture_output=True, text=True, timeout=150)
-    assert run.returncode == 1, run.stderr[-3000:]
-    assert "agent(s) 3, 4, 5 of the design never reported" in run.stderr, run.stderr[-3000:]
+    assert procs.wait_all([run], timeout=150) == [1], procs.log("run")[-3000:]
+    stderr = procs.log("run")
+    assert "agent(s) 3, 4, 5 of the design never reported" in stderr, stderr[-3000:]
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert not summary["converged"] and summary["agents_never_heard"] == [3, 4, 5]
     assert summary["final_tracking_error"] < 1e-3  # of the leaders

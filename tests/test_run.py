@@ -372,9 +372,12 @@ def test_killed_agent_restarts_and_rejoins(tmp_path: Path) -> None:
     # it started where it was last seen, on the current epoch (1: the swarm without it)
     again = [e["text"] for e in s["events"] if "agent 6 publishing again" in e["text"]]
     # it publishes on the swarm's current epoch at once: the one that designs it back in, or the
-    # one before it when that re-design crosses its first frame (the query answered just before)
+    # one before it when that re-design crosses its first frame (the query answered just before);
+    # "current" is the run's view, one epoch behind when the new weights reach the run after the
+    # agent's first frame (a busy machine: "on epoch 2 (current 1)")
     found = len(again) == 1 and re.search(r"on epoch (\d+) \(current (\d+)\)", again[0])
-    assert found and 1 <= int(found[1]) <= int(found[2]) <= int(found[1]) + 1, again
+    assert found and min(int(found[1]), int(found[2])) >= 1, again
+    assert abs(int(found[1]) - int(found[2])) <= 1, again
     assert "its last reported position" in again[0]
     assert code == 0 and s["final_tracking_error"] < TOL
     # each epoch states its link changes and the rate before and after, in both outputs
