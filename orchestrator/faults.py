@@ -57,13 +57,16 @@ class FaultSchedule:
 class FaultInjector:
     """Applies faults: ``publish(bytes)`` puts on the faults key, ``kill(name)`` and
     ``restart(name)`` act on processes; ``note(kind, text, level, t)`` records what happened
-    at simulated time t."""
+    at simulated time t. ``design()`` gives the epoch in force and its links (None before the
+    first): a fault on a link outside it is noted as such, since it changes nothing the swarm
+    flies (a cut still keeps the link out of later designs)."""
 
     publish: Callable[[bytes], None]
     kill: Callable[[str], Any]
     restart: Callable[[str], Any]
     note: Callable[[str, str, str, float], None]
     on_link_fault: Callable[[str, tuple[tuple[int, int], ...]], None]
+    design: Callable[[], tuple[int, set[tuple[int, int]]] | None] = lambda: None
     seed: int = 0
     seq: int = 0
     sent: list[bytes] = field(default_factory=list)
@@ -101,4 +104,16 @@ class FaultInjector:
         self.publish(self.sent[-1])
         self.on_link_fault(msg.action, msg.links)
         for g in (f, *also):
-            self.note("fault", f"t = {g.t:g}: {g.describe()}", "WARN", t)
+            self.note("fault", f"t = {g.t:g}: {g.describe()}{self._outside(g)}", "WARN", t)
+
+    def _outside(self, f: Fault) -> str:
+        """What a link fault's note adds when its link is not in the design in force."""
+        design = self.design()
+        if f.link is None or f.kind == "restore" or design is None:
+            return ""
+        epoch, links = design
+        i, j = sorted(f.link)
+        if (i, j) in links:
+            return ""
+        later = "; later designs leave it out" if f.kind == "cut" else ""
+        return f" (not a link of epoch {epoch}: no weight on it{later})"

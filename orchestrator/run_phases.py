@@ -288,6 +288,12 @@ def _no_first_weights(designer: Child | None, log: Path, timeout: float) -> User
     return UserError(f"the designer published no weights within {timeout:g} s; see {log}")
 
 
+def design_in_force(m: Monitor) -> tuple[int, set[tuple[int, int]]] | None:
+    """The epoch the run's monitor has and its links (None before the first weights)."""
+    w = m.weights
+    return None if w is None else (w.epoch, {(min(i, j), max(i, j)) for i, j, _ in w.edges})
+
+
 def fly(run: OpenRun) -> None:
     """The run's loop, until the last step, a signal, every agent gone or the wall-clock cap.
     Faults run on the agents' clock (the newest step heard), not on the frames recorded so far,
@@ -295,7 +301,8 @@ def fly(run: OpenRun) -> None:
     m, r = run.monitor, run.scenario.run
     injector = FaultInjector(publish=run.fault_pub.put, kill=run.processes.kill,
                              restart=run.processes.restart, note=m.event,
-                             on_link_fault=m.on_fault, seed=r.seed)
+                             on_link_fault=m.on_fault, design=lambda: design_in_force(m),
+                             seed=r.seed)
     schedule = FaultSchedule(list(run.scenario.faults))
     t_spawn = time.monotonic()
     wall_cap = run.cfg.start_timeout + 3.0 * r.wall_seconds + 30.0

@@ -147,6 +147,29 @@ def test_the_cuts_of_one_instant_go_out_in_one_message() -> None:
     assert len(notes) == len(faults)  # every fault is still noted on its own
 
 
+def test_a_fault_on_a_link_outside_the_design_in_force_is_noted_as_such() -> None:
+    """A link named by a fault after a re-design may not be in the epoch flying (a heal took it
+    out, or never used it): the note says the fault has no weight to act on, and that a cut
+    still keeps the link out of later designs; a fault on a link of it, on every link, or a
+    restore (which makes a link a candidate again) is noted plainly."""
+    from rigidswarm.orchestrator.faults import FaultInjector
+
+    faults = parse_scenario_text(BASE + "[run]\nduration = 50\n" + "".join(
+        f"[[faults]]\nt = {t}\n{line}\n" for t, line in [
+            (5, "cut = [3, 0]"), (6, "cut = [1, 2]"), (7, "loss = {link = [0, 4], p = 0.2}"),
+            (8, "loss = {p = 0.1}"), (9, "restore = [0, 3]")])).faults
+    notes: list[str] = []
+    injector = FaultInjector(lambda b: None, lambda name: True, lambda name: True,
+                             lambda kind, text, level, t: notes.append(text),
+                             lambda a, links: None, design=lambda: (2, {(1, 2), (2, 4)}))
+    injector.apply_all(faults, 9.0)
+    assert notes[0].endswith("cut link 0-3 (not a link of epoch 2: no weight on it; later "
+                             "designs leave it out)"), notes[0]
+    assert notes[1].endswith("cut link 1-2"), notes[1]
+    assert notes[2].endswith("on link 0-4 (not a link of epoch 2: no weight on it)"), notes[2]
+    assert "not a link" not in notes[3] + notes[4], notes[3:]
+
+
 @pytest.mark.parametrize(("text", "needles"), [
     ("[formation\nshape = 1", ["not valid TOML", "line 1"]),
     ("[formation]\nshape = 'xiao-6'\n[run]\nrat = 3\n", ["[run]", "'rat'", "did you mean 'rate'"]),
