@@ -274,8 +274,9 @@ def next_support(mask: np.ndarray, drops: np.ndarray, w: np.ndarray, slack: np.n
     ``fraction`` of |S| (and at least 2n): S stays small."""
     w_abs = np.zeros(mask.size)
     w_abs[mask] = np.abs(w)
-    light = w_abs <= DROP_WEIGHT * w_abs.max()
-    unused = (w_abs <= DROP_WEIGHT * scale * w_abs.max()) & (slack < -DROP_SLACK * c)
+    top = w_abs.max()
+    light = w_abs <= DROP_WEIGHT * top
+    unused = (w_abs <= DROP_WEIGHT * scale * top) & (slack < -DROP_SLACK * c)
     drop = mask & (drops < MAX_DROPS) & (unused | (light & (slack < -FAR_SLACK * c)))
     mask = mask & ~drop
     limit = max(int(fraction * mask.sum()), 2 * n)

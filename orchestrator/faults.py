@@ -112,8 +112,7 @@ class FaultInjector:
         if f.link is None or f.kind == "restore" or design is None:
             return ""
         epoch, links = design
-        i, j = sorted(f.link)
-        if (i, j) in links:
+        if f.link in links:  # both i < j
             return ""
         later = "; later designs leave it out" if f.kind == "cut" else ""
         return f" (not a link of epoch {epoch}: no weight on it{later})"

@@ -290,8 +290,12 @@ def _no_first_weights(designer: Child | None, log: Path, timeout: float) -> User
 
 def design_in_force(m: Monitor) -> tuple[int, set[tuple[int, int]]] | None:
     """The epoch the run's monitor has and its links (None before the first weights)."""
-    w = m.weights
-    return None if w is None else (w.epoch, {(min(i, j), max(i, j)) for i, j, _ in w.edges})
+    return None if m.weights is None else (m.weights.epoch, design_links(m.weights))
+
+
+def design_links(weights: Weights) -> set[tuple[int, int]]:
+    """The links (i < j, as the scenario's faults name them) of ``weights``."""
+    return {(i, j) for i, j, _ in weights.edges}
 
 
 def fly(run: OpenRun) -> None:
@@ -487,7 +491,7 @@ def _check_fault_links(faults: Sequence[Fault], weights: Weights, source: Path |
     and change nothing). The design is known in advance only until the first fault that can
     change it (any but a kill or restart of the designer: loss can make a link dead too), so
     only the faults up to that instant are checked: a later one may name a link a heal adds."""
-    links = {(i, j) for i, j, _ in weights.edges}
+    links = design_links(weights)
     t_change = min((f.t for f in faults if f.target != DESIGNER), default=math.inf)
     for f in faults:
         if f.t <= t_change and f.link is not None and f.link not in links:
