@@ -530,10 +530,12 @@ def test_killing_every_agent_ends_the_run_and_the_last_line_says_why(tmp_path: P
 def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path) -> None:
     """One [[faults]] block cuts two links of the octahedron (3-D); without 2-5 agents 2 and 5
     cannot be held, so the designer refuses to re-design and keeps epoch 0: the run's last line
-    says so (it only said "did NOT converge")."""
+    says so (it only said "did NOT converge"). The cut comes at t = 2, while the swarm is far
+    from P, and the run goes on 5.8 s of wall time after it: a cut at t = 10 of a 2 s run (40 Hz)
+    reached a busy machine's designer after the last step, and the swarm had converged first."""
     body = ('[formation]\nshape = "octahedron"\nleaders = [0, 1, 2, 3]\n'
-            "[run]\nrate = 40\ndt = 0.5\nduration = 40\nspread = 0.3\n")
-    path, name = write_scenario(tmp_path, body, "[[faults]]\nt = 10\ncut = [[0, 4], [2, 5]]\n")
+            "[run]\nrate = 20\ndt = 0.5\nduration = 60\nspread = 0.3\n")
+    path, name = write_scenario(tmp_path, body, "[[faults]]\nt = 2\ncut = [[0, 4], [2, 5]]\n")
     proc = subprocess.run(
         [sys.executable, "-m", "rigidswarm.orchestrator.cli", "run", str(path), "--out",
          str(tmp_path / "run"), "--no-progress"], cwd=ROOT, capture_output=True, text=True,
@@ -542,7 +544,7 @@ def test_a_cut_list_no_design_survives_is_named_in_the_last_line(tmp_path: Path)
     summary = json.loads((tmp_path / "run" / "summary.json").read_text())
     assert proc.returncode == 1 and not summary["converged"] and len(summary["epochs"]) == 1
     events = [e["text"] for e in summary["events"]]
-    assert "t = 10: cut link 0-4" in events and "t = 10: cut link 2-5" in events, events
+    assert "t = 2: cut link 0-4" in events and "t = 2: cut link 2-5" in events, events
     line = proc.stderr.strip().splitlines()[-1]
     assert "the designer could not re-design" in line and "link 2-5 dead" in line, line
     assert summary["redesign_refused"] and "link 2-5 dead" in summary["redesign_refused"][0]
